@@ -1,0 +1,6 @@
+"""ANGEL: the Automatic Network Generator & EvaLuator."""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+__all__ = ["__version__"]
