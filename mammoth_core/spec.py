@@ -47,8 +47,8 @@ class MLPSpec:
 
     @classmethod
     def parse(cls, text: str, activations: tuple[Activation, ...] = ()) -> MLPSpec:
-        """Parse ``"1924-7-11"`` (dash- or x-separated layer sizes)."""
-        parts = [p for p in text.replace("x", "-").split("-")]
+        """Parse ``"1924-7-11"``: dash-separated layer sizes, inputs first."""
+        parts = text.strip().split("-")
         try:
             layers = tuple(int(p) for p in parts)
         except ValueError:

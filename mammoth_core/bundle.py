@@ -1,0 +1,531 @@
+"""Fused training of many MLPs that share one data set: a *bundle*.
+
+Sweeping hidden units and seeds means many tiny nets over the same exemplars. One by one, each
+net's first-layer GEMM is too thin to use the machine (1924 x 7 weights against 1000 exemplars);
+together they are one wide GEMM. A bundle packs N nets so that every epoch is a handful of large
+operations, and each net still follows exactly the trajectory it would follow alone:
+
+* **Layer 1 (inputs -> first hidden layer)** — the only layer that touches the raw inputs and
+  holds almost all the FLOPs. The nets' weight rows are stacked: ``W1`` is ``(sum of hidden
+  units, inputs)``. Rows never mix, so each net's pre-activations, gradients and updates are
+  those of the net alone.
+* **Layers 2.. (hidden -> ... -> outputs)** — tiny and different in shape per net; they run as
+  batched matmuls over a zero-padded ``(N, out, in)`` stack. Padding rows and columns stay exactly
+  zero, and nets never share a matmul, so a diverging net cannot pollute another.
+* **Train and test in one pass.** The training and test inputs are one matrix. The forward pass
+  at epoch ``e`` gives the training error (and the gradient) and the test error of the same
+  weights at once.
+
+Two algebraically identical ways to run layer 1 (``engine``):
+
+* ``primal`` — the textbook one: ``Z = W1 X^T`` and ``dW1 = D X_train``.
+* ``dual`` — *exemplar coordinates*. Batch gradient descent only ever adds multiples of the
+  training exemplars to a weight row (``dW1 = D X_train``), so ``W1_e = W1_0 + C_e X_train`` for a
+  coefficient matrix ``C`` of shape ``(hidden, n_train)``, and the pre-activations are
+  ``Z_e = Z_0 + C_e G`` with the Gram matrix ``G = X_train X_all^T`` computed once. Per epoch
+  that costs ``2 * hidden * n_train * n_all`` FLOPs instead of ``2 * hidden * inputs * (n_all +
+  n_train)``: for the thesis's 1924-input nets on 1000 + 1000 exemplars, 2.9x fewer. The weights
+  themselves are formed only when needed (snapshots, the end). Biases ride along as a constant
+  input of 1 (``G + 1``). ``auto`` picks ``dual`` when it needs fewer FLOPs and the Gram matrix
+  fits in memory.
+
+Nets stop independently (max epochs, patience, divergence, a kill request); a stopped net's rows
+are dropped from the bundle, so it stops costing compute.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import torch
+
+from mammoth_core.data.dataset import Dataset
+from mammoth_core.exceptions import SpecError
+from mammoth_core.train import (
+    Directive,
+    DualState,
+    EngineMode,
+    EpochReport,
+    NetState,
+    NetStatus,
+    OnCheckpoint,
+    OnEpoch,
+    Precision,
+    bundle_key,
+    layer_lr,
+)
+
+__all__ = ["Bundle", "choose_engine", "epoch_flops"]
+
+GRAM_MEMORY_LIMIT = 1 << 30  # bytes: above this the dual engine's Gram matrix is not worth it
+
+
+def epoch_flops(hidden_total: int, inputs: int, n_train: int, n_test: int, engine: str) -> int:
+    """FLOPs of layer 1's GEMMs in one evaluated epoch (what dominates the cost)."""
+    n_all = n_train + n_test
+    if engine == "dual":
+        return 2 * hidden_total * n_train * n_all
+    return 2 * hidden_total * inputs * (n_all + n_train)
+
+
+def choose_engine(inputs: int, n_train: int, n_test: int, itemsize: int = 4) -> str:
+    """``dual`` when it needs clearly fewer FLOPs per epoch and its Gram matrix fits, else ``primal``."""
+    gram_bytes = n_train * (n_train + n_test) * itemsize
+    cheaper = epoch_flops(1, inputs, n_train, n_test, "dual") < 0.8 * epoch_flops(
+        1, inputs, n_train, n_test, "primal"
+    )
+    return "dual" if cheaper and gram_bytes <= GRAM_MEMORY_LIMIT else "primal"
+
+
+_ACT = {
+    "sigmoid": torch.sigmoid_,
+    "tanh": torch.tanh_,
+    "relu": torch.relu_,
+    "linear": lambda t: t,
+}
+
+
+def _act_grad_(delta: torch.Tensor, y: torch.Tensor, act: str) -> torch.Tensor:
+    """delta *= f'(z), written in terms of the activation's output y = f(z). In place."""
+    if act == "sigmoid":
+        return delta.mul_(y).mul_(1 - y)
+    if act == "tanh":
+        return delta.mul_(1 - y * y)
+    if act == "relu":
+        return delta.mul_(y > 0)
+    return delta
+
+
+@dataclass
+class _Net:
+    """Per-net bookkeeping inside a bundle (the tensors live packed in the Bundle)."""
+
+    state: NetState
+    sizes: tuple[int, ...]  # layer sizes
+    epoch: int
+    best_epoch: int | None
+    best_error: float
+
+
+class Bundle:
+    """N nets of the same depth, inputs, outputs and activations, trained together on one data set."""
+
+    def __init__(
+        self,
+        states: list[NetState],
+        data: Dataset,
+        *,
+        precision: Precision = "fp32",
+        engine: EngineMode = "auto",
+        device: str | torch.device = "cpu",
+    ) -> None:
+        if not states:
+            raise SpecError("a bundle needs at least one net")
+        keys = {bundle_key(s.job) for s in states}
+        if len(keys) > 1:
+            raise SpecError("nets in one bundle must share inputs, outputs, depth, activations and eval_every")
+        if len({s.net_id for s in states}) != len(states):
+            raise SpecError("net ids in a bundle must be unique")
+        self.data = data
+        self.precision = precision
+        self.device = torch.device(device)
+        self.dtype = torch.float64 if precision == "fp64" else torch.float32
+        self.gemm_dtype = torch.bfloat16 if precision == "bf16" else self.dtype
+        spec0 = states[0].spec
+        self.depth = spec0.depth
+        self.acts = spec0.activations
+        self.eval_every = states[0].job.config.eval_every
+        self.n_train, self.n_test = data.n_train, data.n_test
+        self.n_all = self.n_train + self.n_test
+        self.data_hash = data.content_hash()
+
+        want = engine
+        if engine == "auto":
+            itemsize = torch.finfo(self.dtype).bits // 8
+            want = choose_engine(data.n_inputs, self.n_train, self.n_test, itemsize)  # type: ignore[assignment]
+        if want == "dual" and not all(self._dual_representable(s) for s in states):
+            want = "primal"  # a state resumed from primal training has no exemplar coordinates
+        self.engine = want
+
+        dev, dt = self.device, self.dtype
+        x_all = torch.cat([data.train_inputs, data.test_inputs]).to(dev, dt)  # (n_all, in)
+        self.x_train = x_all[: self.n_train].contiguous()  # (n_train, in)
+        self.targets = torch.cat([data.train_targets, data.test_targets]).t().contiguous().to(dev, dt)  # (out, n_all)
+        if self.engine == "dual":
+            # (n_train, n_all): Gram matrix plus the bias's constant input of 1
+            self.gram = (self.x_train @ x_all.t()).add_(1.0)
+            self.gram_g = self.gram.to(self.gemm_dtype)
+            self.x_all_t = x_all.t().contiguous()  # only to form Z0 at packing time
+        else:
+            self.x_all_t = x_all.t().contiguous()  # (in, n_all)
+            self.x_all_t_g = self.x_all_t.to(self.gemm_dtype)
+            self.x_train_g = self.x_train.to(self.gemm_dtype)
+        self._finished: list[NetState] = []
+        self._pack(states)
+
+    # -------------------------------------------------------------------------------------
+    # packing: NetStates <-> packed tensors
+    # -------------------------------------------------------------------------------------
+    def _dual_representable(self, s: NetState) -> bool:
+        if s.dual is not None:
+            return s.dual.data_hash == self.data_hash
+        return s.epoch == 0 and s.best_epoch is None  # fresh: exemplar coordinates start at 0
+
+
+    def _layout(self, states: list[NetState], epochs: list[tuple[int, int | None, float]] | None = None) -> None:
+        """Per-net indices, learning rates, momenta and buffers for ``states`` in this order."""
+        dev, dt = self.device, self.dtype
+        if epochs is None:
+            epochs = [(s.epoch, s.best_epoch, s.best_test_error) for s in states]
+        self.nets = [_Net(s, s.spec.layers, e, be, err) for s, (e, be, err) in zip(states, epochs)]
+        n, L = len(states), self.depth
+        sizes = [s.spec.layers for s in states]
+        self.pad = [max(sz[l] for sz in sizes) for l in range(L + 1)]  # padded width per layer
+        h1 = [sz[1] for sz in sizes]
+        self.h_total = sum(h1)
+        self.offs = [0]
+        for h in h1:
+            self.offs.append(self.offs[-1] + h)
+        # padded slot (j, k) <- concatenated row offs[j] + k, or the all-zero row h_total
+        gather = torch.full((n, self.pad[1]), self.h_total, dtype=torch.long)
+        for j, h in enumerate(h1):
+            gather[j, :h] = torch.arange(self.offs[j], self.offs[j] + h)
+        self.gather = gather.flatten().to(dev)
+        self.scatter = torch.cat(
+            [torch.arange(j * self.pad[1], j * self.pad[1] + h) for j, h in enumerate(h1)]
+        ).to(dev)
+        self.row_net = torch.cat([torch.full((h,), j, dtype=torch.long) for j, h in enumerate(h1)]).to(dev)
+        cfgs = [s.job.config for s in states]
+        # step sizes carry the sign of descent: V <- m V + neg_lr * grad
+        self.neg_lr1 = torch.cat(
+            [torch.full((h, 1), -layer_lr(c, s.spec, 0), dtype=dt) for h, c, s in zip(h1, cfgs, states)]
+        ).to(dev)
+        self.neg_lr: list[torch.Tensor | None] = [None] + [
+            torch.tensor([-layer_lr(c, s.spec, l) for c, s in zip(cfgs, states)], dtype=dt).view(n, 1, 1).to(dev)
+            for l in range(1, L)
+        ]
+        mom = [c.momentum for c in cfgs]
+        self.uniform_momentum = mom[0] if len(set(mom)) == 1 else None
+        self.mom1 = torch.cat([torch.full((h, 1), m, dtype=dt) for h, m in zip(h1, mom)]).to(dev)
+        self.mom = torch.tensor(mom, dtype=dt).view(n, 1, 1).to(dev)
+        # hidden layers >= 2 of unequal width: padded units would output f(0) != 0, so mask them
+        self.masks: list[torch.Tensor | None] = [None, None]
+        for l in range(2, L):
+            if len({sz[l] for sz in sizes}) > 1:
+                m = torch.zeros(n, self.pad[l], 1, dtype=dt)
+                for j, sz in enumerate(sizes):
+                    m[j, : sz[l]] = 1
+                self.masks.append(m.to(dev))
+            else:
+                self.masks.append(None)
+        self.max_epochs = [s.job.config.max_epochs for s in states]
+        self.patience = [s.job.config.patience for s in states]
+        self.checkpoint_every = [s.job.config.checkpoint_every for s in states]
+        # layer-1 activations of train+test, with a trailing zero row for the padding gather
+        self.h1_buf = torch.zeros(self.h_total + 1, self.n_all, dtype=dt, device=dev)
+
+    def _load(self, states: list[NetState]) -> None:
+        """Pack the states' tensors."""
+        dev, dt = self.device, self.dtype
+        n, L = len(states), self.depth
+        rows = lambda ts: torch.cat(ts).to(dev, dt).contiguous()  # noqa: E731
+        if self.engine == "dual":
+            d = [self._dual_of(s) for s in states]
+            self.origin_w = rows([x.origin_w for x in d])  # (H, in)
+            self.origin_b = rows([x.origin_b.view(-1, 1) for x in d])  # (H, 1)
+            self.coeff = rows([x.coeff for x in d])  # (H, n_train)
+            self.coeff_v = rows([x.velocity for x in d])
+            self.best_coeff = rows([x.best_coeff for x in d])
+            # Z0 = W1_0 X^T + b1_0, computed net by net so its bits never depend on the bundle
+            self.z0 = torch.cat([
+                torch.addmm(x.origin_b.view(-1, 1).to(dev, dt), x.origin_w.to(dev, dt), self.x_all_t) for x in d
+            ])
+        else:
+            self.w1 = rows([s.weights[0] for s in states])  # (H, in)
+            self.b1 = rows([s.biases[0].view(-1, 1) for s in states])  # (H, 1)
+            self.v1 = rows([s.weight_velocity[0] for s in states])
+            self.vb1 = rows([s.bias_velocity[0].view(-1, 1) for s in states])
+            self.best_w1 = rows([s.best_weights[0] for s in states])
+            self.best_b1 = rows([s.best_biases[0].view(-1, 1) for s in states])
+
+        def stack(attr: str, l: int, bias: bool) -> torch.Tensor:
+            shape = (n, self.pad[l + 1], 1 if bias else self.pad[l])
+            out = torch.zeros(shape, dtype=dt)
+            for j, s in enumerate(states):
+                t = getattr(s, attr)[l]
+                if bias:
+                    out[j, : t.shape[0], 0] = t
+                else:
+                    out[j, : t.shape[0], : t.shape[1]] = t
+            return out.to(dev)
+
+        for attr, src, bias in (("w", "weights", False), ("b", "biases", True), ("v", "weight_velocity", False),
+                                ("vb", "bias_velocity", True), ("best_w", "best_weights", False),
+                                ("best_b", "best_biases", True)):
+            setattr(self, attr, [None] + [stack(src, l, bias) for l in range(1, L)])
+
+    def _pack(self, states: list[NetState]) -> None:
+        self._layout(states)
+        self._load(states)
+
+    _ROW_ATTRS = {"dual": ("origin_w", "origin_b", "coeff", "coeff_v", "best_coeff", "z0"),
+                  "primal": ("w1", "b1", "v1", "vb1", "best_w1", "best_b1")}
+    _STACK_ATTRS = ("w", "b", "v", "vb", "best_w", "best_b")
+
+    def _compact(self, keep: list[int]) -> None:
+        """Drop every net not in ``keep`` (indices in current order). The rest are exact copies."""
+        if len(keep) == len(self.nets):
+            return
+        if not keep:
+            self.nets = []
+            return
+        dev = self.device
+        rows = torch.cat([torch.arange(self.offs[j], self.offs[j + 1]) for j in keep]).to(dev)
+        idx = torch.tensor(keep, dtype=torch.long, device=dev)
+        kept_rows = {a: getattr(self, a).index_select(0, rows) for a in self._ROW_ATTRS[self.engine]}
+        kept_stacks = {a: [t.index_select(0, idx) for t in getattr(self, a)[1:]] for a in self._STACK_ATTRS}
+        old = self.nets
+        self._layout([old[j].state for j in keep], [(old[j].epoch, old[j].best_epoch, old[j].best_error) for j in keep])
+        for a, t in kept_rows.items():
+            setattr(self, a, t)
+        for a, ts in kept_stacks.items():
+            trimmed: list[torch.Tensor | None] = [None]
+            for l, t in enumerate(ts, start=1):
+                cols = 1 if a in ("b", "vb", "best_b") else self.pad[l]
+                trimmed.append(t[:, : self.pad[l + 1], :cols].contiguous())
+            setattr(self, a, trimmed)
+
+    def _dual_of(self, s: NetState) -> DualState:
+        if s.dual is not None:
+            return s.dual
+        z = torch.zeros(s.spec.layers[1], self.n_train, dtype=self.dtype)
+        return DualState(self.data_hash, s.weights[0].clone(), s.biases[0].clone(), z, z.clone(), z.clone())
+
+    def _extract(self, j: int) -> NetState:
+        """The NetState of packed net j, its layer-1 weights formed from the packed tensors."""
+        net = self.nets[j]
+        s, sz, r = net.state, net.sizes, slice(self.offs[j], self.offs[j + 1])
+        cpu = lambda t: t.detach().to("cpu").clone()  # noqa: E731
+        if self.engine == "dual":
+            c, cv, bc = self.coeff[r], self.coeff_v[r], self.best_coeff[r]
+            ow, ob = self.origin_w[r], self.origin_b[r, 0]
+            layer1 = (torch.addmm(ow, c, self.x_train), ob + c.sum(1), cv @ self.x_train, cv.sum(1),
+                      torch.addmm(ow, bc, self.x_train), ob + bc.sum(1))
+            dual: DualState | None = DualState(self.data_hash, cpu(ow), cpu(ob), cpu(c), cpu(cv), cpu(bc))
+        else:
+            layer1 = (self.w1[r], self.b1[r, 0], self.v1[r], self.vb1[r, 0], self.best_w1[r], self.best_b1[r, 0])
+            dual = None
+        lists: list[list[torch.Tensor]] = [[cpu(t)] for t in layer1]
+        for l in range(1, self.depth):
+            o, i = sz[l + 1], sz[l]
+            for out, t in zip(lists, (self.w[l][j, :o, :i], self.b[l][j, :o, 0], self.v[l][j, :o, :i],
+                                      self.vb[l][j, :o, 0], self.best_w[l][j, :o, :i], self.best_b[l][j, :o, 0])):
+                out.append(cpu(t))
+        weights, biases, wv, bv, bw, bb = lists
+        return NetState(
+            job=s.job, epoch=net.epoch, weights=weights, biases=biases, weight_velocity=wv, bias_velocity=bv,
+            best_epoch=net.best_epoch, best_test_error=net.best_error, best_weights=bw, best_biases=bb,
+            rng_state=s.rng_state, status=s.status, diverged_epoch=s.diverged_epoch,
+            train_error=list(s.train_error), test_error=list(s.test_error), dual=dual,
+        )
+
+    def states(self) -> list[NetState]:
+        """Current states of every net this bundle has trained (finished ones included)."""
+        return self._finished + [self._extract(j) for j in range(len(self.nets))]
+
+    @property
+    def running(self) -> int:
+        return len(self.nets)
+
+    # -------------------------------------------------------------------------------------
+    # one epoch
+    # -------------------------------------------------------------------------------------
+    def _forward(self, with_test: bool) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor | None]:
+        """Activations of every layer for the training (and test) exemplars; per-net SSEs."""
+        nb = self.n_all if with_test else self.n_train
+        z1 = self.h1_buf[: self.h_total, :nb]
+        if self.engine == "dual":
+            if self.gemm_dtype == self.dtype:
+                torch.addmm(self.z0[:, :nb], self.coeff, self.gram[:, :nb], out=z1)
+            else:
+                torch.add(self.z0[:, :nb], self.coeff.to(self.gemm_dtype) @ self.gram_g[:, :nb], out=z1)
+        else:
+            if self.gemm_dtype == self.dtype:
+                torch.addmm(self.b1, self.w1, self.x_all_t[:, :nb], out=z1)
+            else:
+                torch.add(self.b1, self.w1.to(self.gemm_dtype) @ self.x_all_t_g[:, :nb], out=z1)
+        _ACT[self.acts[0]](z1)
+        n = len(self.nets)
+        a = self.h1_buf[:, :nb].index_select(0, self.gather).view(n, self.pad[1], nb)  # (N, H1max, nb)
+        acts = [a]
+        for l in range(1, self.depth):
+            a = torch.baddbmm(self.b[l], self.w[l], a)  # (N, width_l+1, nb)
+            _ACT[self.acts[l]](a)
+            mask = self.masks[l + 1] if l + 1 < len(self.masks) else None
+            if mask is not None:
+                a.mul_(mask)
+            acts.append(a)
+        err = acts[-1] - self.targets[:, :nb]  # (N, out, nb)
+        sq = err.square()
+        sse_train = sq[:, :, : self.n_train].sum((1, 2))
+        sse_test = sq[:, :, self.n_train :].sum((1, 2)) if with_test else None
+        acts.append(err)
+        return acts, sse_train, sse_test
+
+    def _gradients(self, acts: list[torch.Tensor]) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor] | None], torch.Tensor]:
+        """Gradients of SSE/2 on the training exemplars. Returns (layer-1 delta, [(gW, gb)], per-net finite)."""
+        nt = self.n_train
+        err = acts[-1][:, :, :nt]
+        outs = acts[:-1]
+        delta = _act_grad_(err.clone(), outs[-1][:, :, :nt], self.acts[-1])  # (N, out, nt)
+        grads: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * self.depth
+        for l in range(self.depth - 1, 0, -1):
+            below = outs[l - 1][:, :, :nt]  # (N, width_l, nt)
+            grads[l] = (torch.bmm(delta, below.transpose(1, 2)), delta.sum(2, keepdim=True))
+            delta = _act_grad_(torch.bmm(self.w[l].transpose(1, 2), delta), below, self.acts[l - 1])
+        # back to concatenated layer-1 rows: (H, nt)
+        d1 = delta.view(-1, nt).index_select(0, self.scatter)
+        finite = torch.ones(len(self.nets), dtype=torch.bool, device=self.device)
+        row_ok = torch.isfinite(d1.sum(1))
+        if not bool(row_ok.all()):
+            finite.index_fill_(0, self.row_net[~row_ok].unique(), False)
+        for l in range(1, self.depth):
+            gw, gb = grads[l]  # type: ignore[misc]
+            finite &= torch.isfinite(gw.sum((1, 2)) + gb.sum((1, 2)))
+        return d1, grads, finite
+
+    def _apply(self, d1: torch.Tensor, grads: list[tuple[torch.Tensor, torch.Tensor] | None]) -> None:
+        """One momentum step on every packed net."""
+        d1.mul_(self.neg_lr1)  # now -lr * dE/dZ1, row by row
+        m = self.uniform_momentum
+        if self.engine == "dual":
+            # in exemplar coordinates the step of W1 is (step of C) @ X_train
+            (self.coeff_v.mul_(m) if m is not None else self.coeff_v.mul_(self.mom1)).add_(d1)
+            self.coeff.add_(self.coeff_v)
+        else:
+            if self.gemm_dtype == self.dtype:
+                if m is not None:
+                    self.v1.addmm_(d1, self.x_train, beta=m)
+                else:
+                    self.v1.mul_(self.mom1).addmm_(d1, self.x_train)
+            else:
+                step = d1.to(self.gemm_dtype) @ self.x_train_g
+                (self.v1.mul_(m) if m is not None else self.v1.mul_(self.mom1)).add_(step)
+            self.w1.add_(self.v1)
+            (self.vb1.mul_(m) if m is not None else self.vb1.mul_(self.mom1)).add_(d1.sum(1, keepdim=True))
+            self.b1.add_(self.vb1)
+        for l in range(1, self.depth):
+            gw, gb = grads[l]  # type: ignore[misc]
+            self.v[l].mul_(self.mom).addcmul_(gw, self.neg_lr[l])  # type: ignore[arg-type]
+            self.w[l].add_(self.v[l])  # type: ignore[arg-type]
+            self.vb[l].mul_(self.mom).addcmul_(gb, self.neg_lr[l])  # type: ignore[arg-type]
+            self.b[l].add_(self.vb[l])  # type: ignore[arg-type]
+
+    def _save_best(self, improved: list[int]) -> None:
+        if not improved:
+            return
+        dev = self.device
+        rows = torch.cat([torch.arange(self.offs[j], self.offs[j + 1]) for j in improved]).to(dev)
+        idx = torch.tensor(improved, dtype=torch.long, device=dev)
+        if self.engine == "dual":
+            self.best_coeff.index_copy_(0, rows, self.coeff.index_select(0, rows))
+        else:
+            self.best_w1.index_copy_(0, rows, self.w1.index_select(0, rows))
+            self.best_b1.index_copy_(0, rows, self.b1.index_select(0, rows))
+        for l in range(1, self.depth):
+            self.best_w[l].index_copy_(0, idx, self.w[l].index_select(0, idx))  # type: ignore[union-attr]
+            self.best_b[l].index_copy_(0, idx, self.b[l].index_select(0, idx))  # type: ignore[union-attr]
+
+    def _due(self, net: _Net, j: int) -> bool:
+        e = net.epoch
+        return e % self.eval_every == 0 or e >= self.max_epochs[j]
+
+    def _end(self, j: int, status: NetStatus, ended: list[tuple[str, NetStatus]], gone: set[int]) -> None:
+        net = self.nets[j]
+        net.state.status = status
+        if status is NetStatus.DIVERGED:
+            net.state.diverged_epoch = net.epoch
+        self._finished.append(self._extract(j))
+        ended.append((net.state.net_id, status))
+        gone.add(j)
+
+    def run(self, on_epoch: OnEpoch | None = None, on_checkpoint: OnCheckpoint | None = None) -> list[NetState]:
+        """Train until every net has ended (or a ``pause`` directive); return all states."""
+        for _ in self.epochs(on_epoch, on_checkpoint):
+            pass
+        return self.states()
+
+    def epochs(self, on_epoch: OnEpoch | None = None, on_checkpoint: OnCheckpoint | None = None) -> Iterator[EpochReport]:
+        """Run epoch after epoch, yielding each epoch's report."""
+        while self.nets:
+            report, directive = self._epoch(on_epoch, on_checkpoint)
+            yield report
+            if directive is not None and directive.pause:
+                return
+
+    def _epoch(self, on_epoch: OnEpoch | None, on_checkpoint: OnCheckpoint | None) -> tuple[EpochReport, Directive | None]:
+        """Evaluate every net at its current weights, end those that are done, step the rest.
+
+        Invariant between epochs: a running net at ``epoch`` e has history for epochs 0..e-1 and
+        weights w_e not yet evaluated, which is what checkpoints capture.
+        """
+        due = [self._due(net, j) for j, net in enumerate(self.nets)]
+        epochs = tuple(net.epoch for net in self.nets)
+        acts, sse_train, sse_test = self._forward(with_test=any(due))
+        tr = sse_train.tolist()
+        te = sse_test.tolist() if sse_test is not None else [math.nan] * len(tr)
+        te = [v if d else math.nan for v, d in zip(te, due)]
+        ended: list[tuple[str, NetStatus]] = []
+        gone: set[int] = set()
+        improved: list[int] = []
+        for j, net in enumerate(self.nets):
+            if not math.isfinite(tr[j]) or (due[j] and not math.isfinite(te[j])):
+                self._end(j, NetStatus.DIVERGED, ended, gone)
+                continue
+            net.state.train_error.append(tr[j])
+            net.state.test_error.append(te[j])
+            if due[j] and te[j] < net.best_error:
+                net.best_error, net.best_epoch = te[j], net.epoch
+                improved.append(j)
+        self._save_best(improved)
+        for j, net in enumerate(self.nets):
+            if j in gone:
+                continue
+            pat = self.patience[j]
+            if net.epoch >= self.max_epochs[j]:
+                self._end(j, NetStatus.FINISHED, ended, gone)
+            elif pat is not None and due[j] and net.best_epoch is not None and net.epoch - net.best_epoch >= pat:
+                self._end(j, NetStatus.STOPPED, ended, gone)
+        grads = None
+        if len(gone) < len(self.nets):
+            grads = self._gradients(acts)
+            for j, ok in enumerate(grads[2].tolist()):
+                if not ok and j not in gone:
+                    self._end(j, NetStatus.DIVERGED, ended, gone)
+        report = EpochReport(
+            epoch=max(epochs),
+            net_ids=tuple(n.state.net_id for n in self.nets),
+            train_error=tuple(tr),
+            test_error=tuple(te) if any(due) else None,
+            ended=tuple(ended),
+            epochs=epochs,
+        )
+        directive = on_epoch(report) if on_epoch is not None else None
+        if directive is not None and directive.stop:
+            for j, net in enumerate(self.nets):
+                if j not in gone and net.state.net_id in directive.stop:
+                    self._end(j, NetStatus.KILLED, [], gone)
+        if grads is not None and len(gone) < len(self.nets):
+            self._apply(grads[0], grads[1])
+            for j, net in enumerate(self.nets):
+                if j not in gone:
+                    net.epoch += 1
+        self._compact([j for j in range(len(self.nets)) if j not in gone])
+        if on_checkpoint is not None:
+            snap = [j for j, net in enumerate(self.nets)
+                    if self.checkpoint_every[j] and net.epoch % self.checkpoint_every[j] == 0]
+            if snap:
+                on_checkpoint([self._extract(j) for j in snap])
+        return report, directive
