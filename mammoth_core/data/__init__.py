@@ -3,5 +3,6 @@
 from __future__ import annotations
 
 from mammoth_core.data.dataset import Dataset, Modality
+from mammoth_core.data.edges import make_edges
 
-__all__ = ["Dataset", "Modality"]
+__all__ = ["Dataset", "Modality", "make_edges"]

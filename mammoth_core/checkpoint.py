@@ -1,0 +1,181 @@
+"""Checkpoints: a net's full training state as tensors and JSON text, never as code.
+
+A checkpoint holds everything :class:`~mammoth_core.train.NetState` holds — weights, momentum
+buffers, the generator state, best-so-far weights and error, the fitness history and (for the
+dual engine) the exemplar coordinates — so a net resumed from it, in any process, continues
+exactly as if never interrupted. The format is `safetensors <https://huggingface.co/docs/safetensors>`_:
+a JSON header and raw tensor bytes, so loading one cannot execute anything. Many nets may share
+one file (``save_states``), so a bundle of a thousand tiny nets is one file, not a thousand.
+
+Every loaded state is checked against its own spec (shapes, dtypes, finite best weights) and a
+problem raises :class:`~mammoth_core.exceptions.CheckpointError` naming the file and the net.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load as st_load
+from safetensors.torch import save as st_save
+
+from mammoth_core.exceptions import CheckpointError, SpecError
+from mammoth_core.spec import MLPSpec
+from mammoth_core.train import DualState, NetJob, NetState, NetStatus, TrainConfig
+
+__all__ = ["FORMAT", "save_states", "load_states", "states_to_bytes", "states_from_bytes"]
+
+FORMAT = "angel-netstate/1"
+_LISTS = ("weights", "biases", "weight_velocity", "bias_velocity", "best_weights", "best_biases")
+_DUAL = ("origin_w", "origin_b", "coeff", "velocity", "best_coeff")
+
+
+def _job_dict(job: NetJob) -> dict[str, Any]:
+    return {
+        "net_id": job.net_id,
+        "layers": list(job.spec.layers),
+        "activations": list(job.spec.activations),
+        "seed": job.seed,
+        "config": asdict(job.config),
+    }
+
+
+def states_to_bytes(states: Sequence[NetState]) -> bytes:
+    """Serialise net states into one safetensors blob."""
+    tensors: dict[str, torch.Tensor] = {}
+    nets: list[dict[str, Any]] = []
+    for i, s in enumerate(states):
+        p = f"{i}."
+        for name in _LISTS:
+            for l, t in enumerate(getattr(s, name)):
+                tensors[f"{p}{name}.{l}"] = t.detach().to("cpu").contiguous()
+        tensors[f"{p}rng_state"] = s.rng_state.detach().to("cpu").contiguous()
+        tensors[f"{p}train_error"] = torch.tensor(s.train_error, dtype=torch.float64)
+        tensors[f"{p}test_error"] = torch.tensor(s.test_error, dtype=torch.float64)
+        if s.dual is not None:
+            for name in _DUAL:
+                tensors[f"{p}dual.{name}"] = getattr(s.dual, name).detach().to("cpu").contiguous()
+        nets.append({
+            "job": _job_dict(s.job),
+            "epoch": s.epoch,
+            "best_epoch": s.best_epoch,
+            # repr of a float round-trips exactly; inf/nan are spelled out
+            "best_test_error": repr(s.best_test_error),
+            "status": s.status.value,
+            "diverged_epoch": s.diverged_epoch,
+            "dual_data_hash": s.dual.data_hash if s.dual is not None else None,
+        })
+    meta = {"format": FORMAT, "nets": json.dumps(nets)}
+    return bytes(st_save(tensors, metadata=meta))
+
+
+def states_from_bytes(blob: bytes, source: str = "<bytes>") -> list[NetState]:
+    """Deserialise and validate net states."""
+    try:
+        tensors = st_load(blob)
+        header_len = int.from_bytes(blob[:8], "little")
+        header = json.loads(blob[8 : 8 + header_len])
+    except (SafetensorError, ValueError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"{source}: not a readable checkpoint ({e})") from None
+    meta = header.get("__metadata__") or {}
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{source}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    try:
+        nets = json.loads(meta["nets"])
+    except (KeyError, ValueError) as e:
+        raise CheckpointError(f"{source}: damaged metadata ({e})") from None
+    return [_state(i, n, tensors, source) for i, n in enumerate(nets)]
+
+
+def _state(i: int, n: dict[str, Any], tensors: dict[str, torch.Tensor], source: str) -> NetState:
+    where = f"{source}: net #{i}"
+    try:
+        j = n["job"]
+        where = f"{source}: net {j['net_id']!r}"
+        spec = MLPSpec(tuple(j["layers"]), tuple(j["activations"]))
+        job = NetJob(j["net_id"], spec, int(j["seed"]), TrainConfig(**j["config"]))
+        p = f"{i}."
+        lists = {name: [tensors[f"{p}{name}.{l}"] for l in range(spec.depth)] for name in _LISTS}
+        dual = None
+        if n.get("dual_data_hash") is not None:
+            dual = DualState(n["dual_data_hash"], *(tensors[f"{p}dual.{name}"] for name in _DUAL))
+        state = NetState(
+            job=job,
+            epoch=int(n["epoch"]),
+            rng_state=tensors[f"{p}rng_state"],
+            best_epoch=None if n["best_epoch"] is None else int(n["best_epoch"]),
+            best_test_error=float(n["best_test_error"]),
+            status=NetStatus(n["status"]),
+            diverged_epoch=n["diverged_epoch"],
+            train_error=tensors[f"{p}train_error"].tolist(),
+            test_error=tensors[f"{p}test_error"].tolist(),
+            dual=dual,
+            **lists,
+        )
+    except KeyError as e:
+        raise CheckpointError(f"{where}: missing {e.args[0]!r}") from None
+    except (SpecError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{where}: {e}") from None
+    _validate(state, where)
+    return state
+
+
+def _validate(s: NetState, where: str) -> None:
+    layers = s.spec.layers
+    for name in _LISTS:
+        for l, t in enumerate(getattr(s, name)):
+            want = (layers[l + 1], layers[l]) if "weight" in name else (layers[l + 1],)
+            if tuple(t.shape) != want:
+                raise CheckpointError(f"{where}: {name}[{l}] has shape {tuple(t.shape)}, expected {want}")
+            if not t.is_floating_point():
+                raise CheckpointError(f"{where}: {name}[{l}] has dtype {t.dtype}, expected floating point")
+    for name in ("best_weights", "best_biases"):
+        if not all(bool(torch.isfinite(t).all()) for t in getattr(s, name)):
+            raise CheckpointError(f"{where}: {name} contain NaN or Inf")
+    if len(s.train_error) != len(s.test_error):
+        raise CheckpointError(f"{where}: train and test histories differ in length")
+    if s.epoch < 0 or (s.best_epoch is not None and not 0 <= s.best_epoch <= s.epoch):
+        raise CheckpointError(f"{where}: epoch {s.epoch} / best epoch {s.best_epoch} are inconsistent")
+    if math.isnan(s.best_test_error):
+        raise CheckpointError(f"{where}: best test error is NaN")
+    if s.dual is not None:
+        h, n_in = layers[1], layers[0]
+        d = s.dual
+        shapes = {"origin_w": (h, n_in), "origin_b": (h,)}
+        for name, want in shapes.items():
+            if tuple(getattr(d, name).shape) != want:
+                raise CheckpointError(f"{where}: dual.{name} has shape {tuple(getattr(d, name).shape)}, expected {want}")
+        n_train = d.coeff.shape[1] if d.coeff.ndim == 2 else -1
+        for name in ("coeff", "velocity", "best_coeff"):
+            if tuple(getattr(d, name).shape) != (h, n_train):
+                raise CheckpointError(f"{where}: dual.{name} has shape {tuple(getattr(d, name).shape)}, expected {(h, n_train)}")
+
+
+def save_states(path: str | os.PathLike[str], states: Sequence[NetState]) -> Path:
+    """Write states atomically (temporary file, fsync, rename): a reader never sees half a file."""
+    path = Path(path)
+    blob = states_to_bytes(states)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(blob)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def load_states(path: str | os.PathLike[str]) -> list[NetState]:
+    """Read and validate the states in a checkpoint file."""
+    path = Path(path)
+    try:
+        blob = path.read_bytes()
+    except OSError as e:
+        raise CheckpointError(f"{path}: cannot read ({e.strerror})") from None
+    return states_from_bytes(blob, str(path))

@@ -1,0 +1,124 @@
+"""Exact resume: a net checkpointed at epoch e and resumed in a new process follows, bit for bit,
+the trajectory of one never interrupted (weights, momentum, generator state, best-so-far, history).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from mammoth_core.bundle import Bundle
+from mammoth_core.checkpoint import load_states, save_states, states_from_bytes, states_to_bytes
+from mammoth_core.exceptions import CheckpointError
+from mammoth_core.train import Directive, NetState, init_state, train
+
+from tests.mammoth_core.helpers import sweep, teacher_data
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _jobs():  # type: ignore[no-untyped-def]
+    jobs = sweep(20, 5, [2, 3, 5], seeds=2, max_epochs=60, learning_rate=0.05, patience=30)
+    jobs[0] = replace(jobs[0], config=replace(jobs[0].config, max_epochs=35))  # ends after the pause
+    jobs[1] = replace(jobs[1], config=replace(jobs[1].config, momentum=0.8))
+    return jobs
+
+
+def assert_identical(a: NetState, b: NetState) -> None:
+    assert a.net_id == b.net_id
+    assert (a.epoch, a.status, a.best_epoch, a.diverged_epoch) == (b.epoch, b.status, b.best_epoch, b.diverged_epoch)
+    assert a.best_test_error == b.best_test_error
+    assert a.train_error == b.train_error  # floats compared exactly
+    assert str(a.test_error) == str(b.test_error)  # NaN-aware exact comparison
+    for name in ("weights", "biases", "weight_velocity", "bias_velocity", "best_weights", "best_biases"):
+        for x, y in zip(getattr(a, name), getattr(b, name)):
+            assert torch.equal(x, y), name
+    assert torch.equal(a.rng_state, b.rng_state)
+    assert (a.dual is None) == (b.dual is None)
+    if a.dual is not None and b.dual is not None:
+        for name in ("origin_w", "origin_b", "coeff", "velocity", "best_coeff"):
+            assert torch.equal(getattr(a.dual, name), getattr(b.dual, name)), name
+
+
+def _pause_at(epoch: int):  # type: ignore[no-untyped-def]
+    return lambda report: Directive(pause=True) if report.epoch == epoch else None
+
+
+@pytest.mark.parametrize("engine", ["primal", "dual"])
+def test_resume_in_a_new_process_is_bit_exact(engine: str, tmp_path: Path) -> None:
+    data = teacher_data()
+    jobs = _jobs()
+    uninterrupted = train(jobs, data, engine=engine)
+
+    paused = Bundle([init_state(j) for j in jobs], data, engine=engine).run(on_epoch=_pause_at(19))
+    assert all(s.epoch == 20 for s in paused)
+    ckpt = save_states(tmp_path / "paused.safetensors", paused)
+    out = tmp_path / "resumed.safetensors"
+    script = textwrap.dedent(f"""
+        import mammoth_core
+        from mammoth_core.checkpoint import load_states, save_states
+        from mammoth_core.train import train
+        from tests.mammoth_core.helpers import teacher_data
+        states = load_states({str(ckpt)!r})
+        save_states({str(out)!r}, train(states, teacher_data(), engine={engine!r}))
+    """)
+    subprocess.run([sys.executable, "-c", script], cwd=REPO, check=True, timeout=120)
+    resumed = {s.net_id: s for s in load_states(out)}
+    for s in uninterrupted:
+        assert_identical(s, resumed[s.net_id])
+
+
+def test_resume_in_process_after_a_checkpoint_callback() -> None:
+    data = teacher_data()
+    jobs = [replace(j, config=replace(j.config, checkpoint_every=10)) for j in _jobs()]
+    snapshots: dict[int, list[NetState]] = {}
+
+    def keep(states: list[NetState]) -> None:
+        snapshots.setdefault(states[0].epoch, []).extend(states)
+
+    uninterrupted = train(jobs, data, engine="dual", on_checkpoint=keep)
+    assert sorted(snapshots) == [10, 20, 30, 40, 50, 60]
+    assert all(len(v) == 6 for e, v in snapshots.items() if e <= 30)
+    for s in snapshots[30]:
+        assert s.epoch == 30 and len(s.train_error) == 30  # weights w_30, not yet evaluated
+    resumed = {s.net_id: s for s in train(states_from_bytes(states_to_bytes(snapshots[30])), data, engine="dual")}
+    for s in uninterrupted:
+        assert_identical(s, resumed[s.net_id])
+
+
+def test_checkpoint_round_trip_and_damage(tmp_path: Path) -> None:
+    data = teacher_data()
+    states = train(sweep(20, 5, [2, 4], max_epochs=5), data, engine="dual")
+    path = save_states(tmp_path / "c.safetensors", states)
+    for a, b in zip(states, load_states(path)):
+        assert_identical(a, b)
+    blob = path.read_bytes()
+    (tmp_path / "trunc").write_bytes(blob[: len(blob) // 2])
+    with pytest.raises(CheckpointError, match="trunc"):
+        load_states(tmp_path / "trunc")
+    (tmp_path / "junk").write_bytes(b"\x00" * 64)
+    with pytest.raises(CheckpointError):
+        load_states(tmp_path / "junk")
+    with pytest.raises(CheckpointError, match="cannot read"):
+        load_states(tmp_path / "missing")
+    bad = states[0]
+    bad_state = replace(bad, weights=[bad.weights[0][:, :3], *bad.weights[1:]])
+    with pytest.raises(CheckpointError, match=r"weights\[0\] has shape"):
+        states_from_bytes(states_to_bytes([bad_state]))
+    nan_best = replace(bad, best_weights=[torch.full_like(bad.best_weights[0], float("nan")), *bad.best_weights[1:]])
+    with pytest.raises(CheckpointError, match="NaN"):
+        states_from_bytes(states_to_bytes([nan_best]))
+
+
+def test_checkpoint_holds_no_code() -> None:
+    """The format is safetensors: a JSON header and raw tensor bytes (nothing to unpickle)."""
+    blob = states_to_bytes(train(sweep(20, 5, [2], max_epochs=2), teacher_data()))
+    assert b"__reduce__" not in blob and b"\x80\x04" not in blob[:16]
+    header_len = int.from_bytes(blob[:8], "little")
+    assert blob[8:9] == b"{" and blob[8 + header_len - 1 : 8 + header_len] in (b"}", b" ")
