@@ -160,3 +160,115 @@ def count(
         typer.echo(json.dumps(payload))
     else:
         Console().print(table)
+
+
+# ----------------------------------------------------------------------------------------------
+# demo: the built-in default job
+# ----------------------------------------------------------------------------------------------
+@app.command()
+def demo(
+    quick: Annotated[bool, typer.Option("--quick", help="Fewer nets and epochs: a few seconds.")] = False,
+    seeds: Annotated[int, typer.Option("--seeds", min=1, help="Repeats per architecture (initial weights).")] = 3,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+) -> None:
+    """The built-in default job: sweep hidden units x seeds for the thesis's edge-detector FeNN.
+
+    Data: the thesis's artificial 7x7 edge images (section 6.4.1.3), 900 training and 900 test
+    exemplars, built in. Each net 49-H-1 trains with batch backprop, test error every epoch,
+    stopping when it stops improving; prints the fitness table and the best net.
+    """
+    from angel.demo import DEMO_HIDDEN, QUICK_HIDDEN, demo_config, demo_data
+    from angel.sweep import local_sweep
+    from angel.tables import best_net_lines, sweep_table
+
+    data = demo_data()
+    hidden = QUICK_HIDDEN if quick else DEMO_HIDDEN
+    config = demo_config(quick)
+    console = Console(stderr=as_json)
+    console.print(soft_wrap=True, *[f"Sweeping {len(hidden) * seeds} nets {data.n_inputs}-H-{data.n_outputs}, H in "
+                  f"{list(hidden)}, {seeds} seeds, up to {config.max_epochs} epochs, on {data.name} "
+                  f"({data.n_train} train / {data.n_test} test)"])
+    with _epoch_progress(console, config.max_epochs, disable=as_json) as advance:
+        summary = local_sweep(data, hidden, seeds, config, on_epoch=advance)
+    if as_json:
+        typer.echo(json.dumps(summary.to_dict()))
+        return
+    console.print(sweep_table(summary))
+    for line in best_net_lines(summary):
+        console.print(line, soft_wrap=True)
+
+
+def _epoch_progress(console: Console, total: int, disable: bool):  # type: ignore[no-untyped-def]
+    """A context manager yielding an ``on_epoch`` callback that drives a rich progress bar."""
+    from contextlib import contextmanager
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    @contextmanager
+    def manager():  # type: ignore[no-untyped-def]
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      TextColumn("running {task.fields[running]}"), TimeElapsedColumn(),
+                      console=console, disable=disable, transient=True) as progress:
+            task = progress.add_task("epochs", total=total + 1, running=0)
+
+            def advance(report):  # type: ignore[no-untyped-def]
+                progress.update(task, completed=report.epoch + 1, running=len(report.net_ids))
+                return None
+
+            yield advance
+
+    return manager()
+
+
+# ----------------------------------------------------------------------------------------------
+# bench
+# ----------------------------------------------------------------------------------------------
+bench_app = typer.Typer(help="Benchmarks, each against a baseline measured in the same run.", no_args_is_help=True)
+app.add_typer(bench_app, name="bench")
+
+_VARIANTS = ("auto/fp32", "primal/fp32", "auto/bf16")
+
+
+@bench_app.command("sweep")
+def bench_sweep(
+    seeds: Annotated[int, typer.Option("--seeds", min=1, help="Seeds per hidden size (12 nets each).")] = 1,
+    inputs: Annotated[int, typer.Option("--inputs", help="1024 (range FeNN) or 1924 (monolith width).")] = 1024,
+    epochs: Annotated[int, typer.Option("--epochs", min=1, help="Epochs per net (Figure 4: 800).")] = 800,
+    variant: Annotated[list[str] | None, typer.Option(
+        "--variant", metavar="ENGINE/PRECISION",
+        help="Fused runs to time, e.g. auto/fp32, primal/fp32, dual/bf16 (repeat). The first is the headline.",
+    )] = None,
+    baseline: Annotated[bool, typer.Option("--baseline/--no-baseline", help="Time the per-net PyTorch loop.")] = True,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
+) -> None:
+    """The thesis's Figure 4 workload: fused bundle engine vs a plain per-net PyTorch loop.
+
+    Range FeNN 1024-H-11 for H = 1..12, 800 epochs, 1000 training and 1000 test exemplars, test
+    error every epoch; also the machine's FP32 GEMM rate for the same shapes, in the same run.
+    """
+    from angel.tables import bench_table
+    from mammoth_core.benchmark import run_sweep_benchmark
+
+    if inputs not in (1024, 1924, 900):
+        _fail(f"--inputs must be 1024, 1924 or 900, got {inputs}")
+    variants = []
+    for v in variant or _VARIANTS:
+        engine, _, precision = v.partition("/")
+        if engine not in ("auto", "primal", "dual") or precision not in ("fp32", "bf16", "fp64"):
+            _fail(f"--variant {v}: expected ENGINE/PRECISION with ENGINE auto|primal|dual and PRECISION fp32|bf16|fp64")
+        variants.append((engine, precision))
+    console = Console(stderr=True)
+    if not as_json:
+        console.print(f"Timing {len(variants)} fused run(s){' and the per-net loop' if baseline else ''}: "
+                      f"{12 * seeds} nets x {epochs} epochs at {inputs} inputs ...")
+    result = run_sweep_benchmark(inputs=inputs, seeds=seeds, epochs=epochs, variants=variants, baseline=baseline)
+    if as_json:
+        typer.echo(json.dumps(result.to_dict()))
+        return
+    out = Console()
+    out.print(bench_table(result))
+    head = result.variants[0]
+    speed = "" if result.speedup is None else f", {result.speedup:.1f}x the per-net loop"
+    out.print(soft_wrap=True, *[f"Headline ({result.fused_engine}): {result.fused_seconds:.2f} s{speed}, "
+              f"{result.weight_adjustments_per_second / 1e6:,.1f} M weight adjustments/s, "
+              f"{head.executed_gflops:,.0f} GFLOP/s executed vs {head.gemm_gflops:,.0f} GFLOP/s GEMM rate for its shapes."])

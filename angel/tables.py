@@ -6,13 +6,31 @@ the same way: thousands separators, ratios as percents.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
+from typing import TYPE_CHECKING
 
 from rich.table import Table
 
 from mammoth_core.accounting import MammothCost, NetCost, Role
 
-__all__ = ["count", "percent", "ROLE_LABELS", "net_cost_table", "mammoth_cost_table"]
+if TYPE_CHECKING:
+    from angel.sweep import SweepSummary
+    from mammoth_core.benchmark import SweepBenchmark
+
+__all__ = [
+    "count", "percent", "ROLE_LABELS", "METRIC_LABELS", "net_cost_table", "mammoth_cost_table", "sweep_table",
+    "best_net_lines", "bench_table",
+]
+
+SHORT_METRIC_LABELS = {
+    "classification_error_pct": "Wrong %",
+    "steering_deviation_pct": "Deviation %",
+}
+METRIC_LABELS = {
+    "classification_error_pct": "Classification error %",
+    "steering_deviation_pct": "Steering deviation %",
+}
 
 ROLE_LABELS: dict[Role, str] = {
     "fenn": "FeNN",
@@ -86,3 +104,71 @@ def mammoth_cost_table(cost: MammothCost, title: str = "MAMMOTH: weight adjustme
     if cost.monolith is not None:
         table.add_row("Sequential/monolith", "", "", "", percent(cost.ratio), style="bold")
     return table
+
+
+def _err(x: float | None, digits: int = 2) -> str:
+    return "—" if x is None or not math.isfinite(x) else f"{x:,.{digits}f}"
+
+
+def sweep_table(summary: SweepSummary, title: str = "Fitness by hidden units") -> Table:
+    """One row per hidden-unit count: best test error across seeds (mean ± spread, min), epochs, cost."""
+    metric = summary.metric_name
+    table = Table(title=title, caption=(
+        f"Test error: mean over seeds of each net's best summed squared output error on the "
+        f"{summary.n_test} test exemplars; best epoch: mean epoch of that error. ★ lowest single error; "
+        f"◆ lowest mean across seeds (the consistently good size)."),
+        caption_justify="left")
+    for col in ("Hidden", "Nets", "Test error", "± std", "Min", "Best epoch"):
+        table.add_column(col, justify="right", no_wrap=True)
+    if metric:
+        table.add_column(SHORT_METRIC_LABELS.get(metric, metric), justify="right", no_wrap=True)
+    for row in summary.by_hidden:
+        mark = (" ★" if row.hidden == summary.best.hidden else "") + (
+            " ◆" if row.hidden == summary.consistent_hidden else "")
+        cells = [f"{row.hidden}{mark}", str(row.nets), _err(row.mean_best_test_error), _err(row.std_best_test_error),
+                 _err(row.min_best_test_error), f"{row.mean_best_epoch:,.0f}"]
+        if metric:
+            cells.append(_err(row.mean_metric))
+        table.add_row(*cells)
+    return table
+
+
+def best_net_lines(summary: SweepSummary) -> list[str]:
+    b = summary.best
+    lines = [
+        f"Best net: {b.net} (seed {b.seed}), test error {_err(b.best_test_error)} at epoch {b.best_epoch}, "
+        f"{count(b.weight_adjustments_to_best)} weight adjustments to reach it",
+    ]
+    if summary.metric_name and b.metric is not None:
+        lines.append(f"          {METRIC_LABELS.get(summary.metric_name, summary.metric_name)}: {b.metric:.2f}")
+    lines.append(
+        f"Consistently best size: {summary.consistent_hidden} hidden units. "
+        f"{len(summary.nets)} nets, {count(summary.weight_adjustments)} weight adjustments in "
+        f"{summary.seconds:.1f} s ({summary.weight_adjustments / max(summary.seconds, 1e-9) / 1e6:,.1f} M/s)."
+    )
+    return lines
+
+
+def bench_table(result: SweepBenchmark) -> Table:
+    table = Table(
+        title=f"Figure 4 sweep: {result.nets} nets {result.inputs}-H-11, {result.epochs} epochs, "
+              f"{result.n_train}+{result.n_test} exemplars, {result.threads} threads",
+        caption=(f"Per-net PyTorch loop: {_seconds(result.per_net_seconds)}. FP32 floor: "
+                 f"{result.flops / 1e12:.2f} TFLOP at the measured FP32 GEMM rate of {result.gemm_gflops:,.0f} "
+                 f"GFLOP/s for these shapes = {result.floor_seconds:.2f} s. 'dual' trains layer 1 in exemplar "
+                 "coordinates: the same trajectory with fewer FLOPs."),
+        caption_justify="left")
+    for col in ("Engine", "Seconds", "Speed-up", "Weight adj./s", "GFLOP/s run", "% of GEMM rate", "× floor",
+                "Best-error Δ vs fp32"):
+        table.add_column(col, justify="right", no_wrap=True)
+    for v in result.variants:
+        delta = "—" if v.max_best_error_rel_diff_vs_fp32 is None else f"{v.max_best_error_rel_diff_vs_fp32:.2%}"
+        table.add_row(f"{v.engine}/{v.precision}", f"{v.seconds:.2f}",
+                      "—" if v.speedup is None else f"{v.speedup:.1f}×",
+                      f"{v.weight_adjustments_per_second / 1e6:,.1f} M", f"{v.executed_gflops:,.0f}",
+                      f"{v.fraction_of_gemm:.0%}", f"{v.vs_fp32_floor:.2f}", delta)
+    return table
+
+
+def _seconds(s: float | None) -> str:
+    return "not run" if s is None else f"{s:.2f} s"

@@ -29,6 +29,14 @@ Two algebraically identical ways to run layer 1 (``engine``):
   input of 1 (``G + 1``). ``auto`` picks ``dual`` when it needs fewer FLOPs and the Gram matrix
   fits in memory.
 
+Precision: ``fp32`` (default), ``fp64`` (for oracle tests) or opt-in ``bf16``. In bf16 mode the
+weights, momenta and every small layer stay fp32; only layer 1's big GEMMs run in bf16 (AMX on
+recent Xeons). Rounding a whole product to bf16 each epoch would add 0.4% noise to every
+pre-activation, so bf16 mode keeps the layer-1 pre-activations as a running fp32 sum and adds
+each epoch's *step* (``V X^T``, or ``V_C G`` in exemplar coordinates) computed in bf16 — the
+rounding then scales with the small step, not the whole value — and recomputes them exactly in
+fp32 every ``BF16_REFRESH`` epochs so rounding cannot accumulate.
+
 Nets stop independently (max epochs, patience, divergence, a kill request); a stopped net's rows
 are dropped from the bundle, so it stops costing compute.
 """
@@ -79,6 +87,15 @@ def choose_engine(inputs: int, n_train: int, n_test: int, itemsize: int = 4) -> 
     return "dual" if cheaper and gram_bytes <= GRAM_MEMORY_LIMIT else "primal"
 
 
+BF16_REFRESH = 50  # bf16 mode: epochs between exact fp32 recomputations of layer-1 pre-activations
+
+_ACT_OUT = {
+    "sigmoid": lambda z, out: torch.sigmoid(z, out=out),
+    "tanh": lambda z, out: torch.tanh(z, out=out),
+    "relu": lambda z, out: torch.clamp_min(z, 0.0, out=out),
+    "linear": lambda z, out: out.copy_(z),
+}
+
 _ACT = {
     "sigmoid": torch.sigmoid_,
     "tanh": torch.tanh_,
@@ -87,14 +104,14 @@ _ACT = {
 }
 
 
-def _act_grad_(delta: torch.Tensor, y: torch.Tensor, act: str) -> torch.Tensor:
-    """delta *= f'(z), written in terms of the activation's output y = f(z). In place."""
+def _act_grad(delta: torch.Tensor, y: torch.Tensor, act: str) -> torch.Tensor:
+    """delta * f'(z), written in terms of the activation's output y = f(z) (one fused kernel)."""
     if act == "sigmoid":
-        return delta.mul_(y).mul_(1 - y)
+        return torch.ops.aten.sigmoid_backward(delta, y)  # delta * y * (1 - y)
     if act == "tanh":
-        return delta.mul_(1 - y * y)
+        return torch.ops.aten.tanh_backward(delta, y)  # delta * (1 - y^2)
     if act == "relu":
-        return delta.mul_(y > 0)
+        return delta * (y > 0)
     return delta
 
 
@@ -153,16 +170,17 @@ class Bundle:
         x_all = torch.cat([data.train_inputs, data.test_inputs]).to(dev, dt)  # (n_all, in)
         self.x_train = x_all[: self.n_train].contiguous()  # (n_train, in)
         self.targets = torch.cat([data.train_targets, data.test_targets]).t().contiguous().to(dev, dt)  # (out, n_all)
+        self.x_all_t = x_all.t().contiguous()  # (in, n_all); the dual engine needs it to form Z0
         if self.engine == "dual":
             # (n_train, n_all): Gram matrix plus the bias's constant input of 1
             self.gram = (self.x_train @ x_all.t()).add_(1.0)
-            self.gram_g = self.gram.to(self.gemm_dtype)
-            self.x_all_t = x_all.t().contiguous()  # only to form Z0 at packing time
-        else:
-            self.x_all_t = x_all.t().contiguous()  # (in, n_all)
-            self.x_all_t_g = self.x_all_t.to(self.gemm_dtype)
-            self.x_train_g = self.x_train.to(self.gemm_dtype)
+            if precision == "bf16":
+                self.gram_g = self.gram.to(torch.bfloat16)
+        elif precision == "bf16":
+            self.x_all_t_g = self.x_all_t.to(torch.bfloat16)
+            self.x_train_g = self.x_train.to(torch.bfloat16)
         self._finished: list[NetState] = []
+        self.zc: torch.Tensor | None = None  # bf16 mode: running fp32 layer-1 pre-activations
         self._pack(states)
 
     # -------------------------------------------------------------------------------------
@@ -196,7 +214,7 @@ class Bundle:
         self.scatter = torch.cat(
             [torch.arange(j * self.pad[1], j * self.pad[1] + h) for j, h in enumerate(h1)]
         ).to(dev)
-        self.row_net = torch.cat([torch.full((h,), j, dtype=torch.long) for j, h in enumerate(h1)]).to(dev)
+        self.net_rows = [torch.arange(self.offs[j], self.offs[j + 1], device=dev) for j in range(n)]
         cfgs = [s.job.config for s in states]
         # step sizes carry the sign of descent: V <- m V + neg_lr * grad
         self.neg_lr1 = torch.cat(
@@ -282,9 +300,11 @@ class Bundle:
             self.nets = []
             return
         dev = self.device
-        rows = torch.cat([torch.arange(self.offs[j], self.offs[j + 1]) for j in keep]).to(dev)
+        rows = torch.cat([self.net_rows[j] for j in keep])
         idx = torch.tensor(keep, dtype=torch.long, device=dev)
         kept_rows = {a: getattr(self, a).index_select(0, rows) for a in self._ROW_ATTRS[self.engine]}
+        if self.zc is not None:
+            self.zc = self.zc.index_select(0, rows)
         kept_stacks = {a: [t.index_select(0, idx) for t in getattr(self, a)[1:]] for a in self._STACK_ATTRS}
         old = self.nets
         self._layout([old[j].state for j in keep], [(old[j].epoch, old[j].best_epoch, old[j].best_error) for j in keep])
@@ -344,19 +364,15 @@ class Bundle:
     # -------------------------------------------------------------------------------------
     def _forward(self, with_test: bool) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor | None]:
         """Activations of every layer for the training (and test) exemplars; per-net SSEs."""
-        nb = self.n_all if with_test else self.n_train
-        z1 = self.h1_buf[: self.h_total, :nb]
-        if self.engine == "dual":
-            if self.gemm_dtype == self.dtype:
-                torch.addmm(self.z0[:, :nb], self.coeff, self.gram[:, :nb], out=z1)
-            else:
-                torch.add(self.z0[:, :nb], self.coeff.to(self.gemm_dtype) @ self.gram_g[:, :nb], out=z1)
+        if self.precision == "bf16":
+            nb = self.n_all  # the running pre-activations cover every column
+            if self.zc is None or self.nets[0].epoch % BF16_REFRESH == 0:
+                self.zc = self._exact_z1(nb)
+            _ACT_OUT[self.acts[0]](self.zc, self.h1_buf[: self.h_total, :nb])
         else:
-            if self.gemm_dtype == self.dtype:
-                torch.addmm(self.b1, self.w1, self.x_all_t[:, :nb], out=z1)
-            else:
-                torch.add(self.b1, self.w1.to(self.gemm_dtype) @ self.x_all_t_g[:, :nb], out=z1)
-        _ACT[self.acts[0]](z1)
+            nb = self.n_all if with_test else self.n_train
+            z1 = self._exact_z1(nb, out=self.h1_buf[: self.h_total, :nb])
+            _ACT[self.acts[0]](z1)
         n = len(self.nets)
         a = self.h1_buf[:, :nb].index_select(0, self.gather).view(n, self.pad[1], nb)  # (N, H1max, nb)
         acts = [a]
@@ -374,27 +390,31 @@ class Bundle:
         acts.append(err)
         return acts, sse_train, sse_test
 
+    def _exact_z1(self, nb: int, out: torch.Tensor | None = None) -> torch.Tensor:
+        """Layer-1 pre-activations of the first ``nb`` exemplars, in the training dtype."""
+        if self.engine == "dual":
+            return torch.addmm(self.z0[:, :nb], self.coeff, self.gram[:, :nb], out=out)
+        return torch.addmm(self.b1, self.w1, self.x_all_t[:, :nb], out=out)
+
     def _gradients(self, acts: list[torch.Tensor]) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor] | None], torch.Tensor]:
         """Gradients of SSE/2 on the training exemplars. Returns (layer-1 delta, [(gW, gb)], per-net finite)."""
         nt = self.n_train
         err = acts[-1][:, :, :nt]
         outs = acts[:-1]
-        delta = _act_grad_(err.clone(), outs[-1][:, :, :nt], self.acts[-1])  # (N, out, nt)
+        delta = _act_grad(err, outs[-1][:, :, :nt], self.acts[-1])  # (N, out, nt)
         grads: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * self.depth
         for l in range(self.depth - 1, 0, -1):
             below = outs[l - 1][:, :, :nt]  # (N, width_l, nt)
             grads[l] = (torch.bmm(delta, below.transpose(1, 2)), delta.sum(2, keepdim=True))
-            delta = _act_grad_(torch.bmm(self.w[l].transpose(1, 2), delta), below, self.acts[l - 1])
-        # back to concatenated layer-1 rows: (H, nt)
-        d1 = delta.view(-1, nt).index_select(0, self.scatter)
-        finite = torch.ones(len(self.nets), dtype=torch.bool, device=self.device)
-        row_ok = torch.isfinite(d1.sum(1))
-        if not bool(row_ok.all()):
-            finite.index_fill_(0, self.row_net[~row_ok].unique(), False)
+            delta = _act_grad(torch.bmm(self.w[l].transpose(1, 2), delta), below, self.acts[l - 1])
+        # a NaN or Inf anywhere in a net's gradient shows in its sums (padded entries are exactly 0)
+        check = delta.sum((1, 2))
         for l in range(1, self.depth):
             gw, gb = grads[l]  # type: ignore[misc]
-            finite &= torch.isfinite(gw.sum((1, 2)) + gb.sum((1, 2)))
-        return d1, grads, finite
+            check = check + gw.sum((1, 2)) + gb.sum((1, 2))
+        # back to concatenated layer-1 rows: (H, nt)
+        d1 = delta.reshape(-1, nt).index_select(0, self.scatter)
+        return d1, grads, torch.isfinite(check)
 
     def _apply(self, d1: torch.Tensor, grads: list[tuple[torch.Tensor, torch.Tensor] | None]) -> None:
         """One momentum step on every packed net."""
@@ -404,6 +424,8 @@ class Bundle:
             # in exemplar coordinates the step of W1 is (step of C) @ X_train
             (self.coeff_v.mul_(m) if m is not None else self.coeff_v.mul_(self.mom1)).add_(d1)
             self.coeff.add_(self.coeff_v)
+            if self.zc is not None:  # bf16: move the running pre-activations by this step
+                self.zc.add_(self.coeff_v.to(self.gemm_dtype) @ self.gram_g)
         else:
             if self.gemm_dtype == self.dtype:
                 if m is not None:
@@ -416,6 +438,8 @@ class Bundle:
             self.w1.add_(self.v1)
             (self.vb1.mul_(m) if m is not None else self.vb1.mul_(self.mom1)).add_(d1.sum(1, keepdim=True))
             self.b1.add_(self.vb1)
+            if self.zc is not None:
+                self.zc.add_(self.v1.to(self.gemm_dtype) @ self.x_all_t_g).add_(self.vb1)
         for l in range(1, self.depth):
             gw, gb = grads[l]  # type: ignore[misc]
             self.v[l].mul_(self.mom).addcmul_(gw, self.neg_lr[l])  # type: ignore[arg-type]
@@ -426,8 +450,12 @@ class Bundle:
     def _save_best(self, improved: list[int]) -> None:
         if not improved:
             return
+        if len(improved) == len(self.nets):  # common early in training: copy everything
+            for a, b in self._best_pairs():
+                b.copy_(a)
+            return
         dev = self.device
-        rows = torch.cat([torch.arange(self.offs[j], self.offs[j + 1]) for j in improved]).to(dev)
+        rows = torch.cat([self.net_rows[j] for j in improved])
         idx = torch.tensor(improved, dtype=torch.long, device=dev)
         if self.engine == "dual":
             self.best_coeff.index_copy_(0, rows, self.coeff.index_select(0, rows))
@@ -437,6 +465,14 @@ class Bundle:
         for l in range(1, self.depth):
             self.best_w[l].index_copy_(0, idx, self.w[l].index_select(0, idx))  # type: ignore[union-attr]
             self.best_b[l].index_copy_(0, idx, self.b[l].index_select(0, idx))  # type: ignore[union-attr]
+
+    def _best_pairs(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """(live tensor, its best-so-far copy) for every packed tensor the best weights need."""
+        pairs = [(self.coeff, self.best_coeff)] if self.engine == "dual" else [
+            (self.w1, self.best_w1), (self.b1, self.best_b1)]
+        for l in range(1, self.depth):
+            pairs += [(self.w[l], self.best_w[l]), (self.b[l], self.best_b[l])]  # type: ignore[list-item]
+        return pairs
 
     def _due(self, net: _Net, j: int) -> bool:
         e = net.epoch

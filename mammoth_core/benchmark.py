@@ -1,0 +1,230 @@
+"""The Figure 4 sweep benchmark: the fused bundle engine against a plain per-net PyTorch loop.
+
+Workload (thesis Figure 4): a range FeNN ``1024-H-11`` for H = 1..12 (``inputs=1924`` for the
+monolith's width), each seed of each size trained ``epochs`` epochs on 1000 training exemplars with
+the test error (1000 exemplars) measured every epoch.
+
+Measured in the same run, on the same data, from the same initial weights:
+
+* the **fused engine** in each requested (engine, precision) combination;
+* the **per-net loop**: one ``nn.Module`` and one ``torch.optim.SGD`` per net, trained one after
+  another, test error every epoch and a copy of the best weights — the way a user would write it;
+* the machine's **GEMM rate for the same shapes**: the first layer's two GEMMs (forward over
+  train+test, weight gradient over train) timed alone, which gives the FP32 *floor* — the
+  workload's FLOPs at that rate — and the same for the dual engine's single GEMM.
+
+Nothing here asserts a speed; it measures and reports (``--json`` for machines).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import torch
+from torch import nn
+
+from mammoth_core.bundle import choose_engine, epoch_flops
+from mammoth_core.data.dataset import Dataset
+from mammoth_core.data.synthetic import steering_blobs
+from mammoth_core.reference import build_module
+from mammoth_core.spec import MLPSpec
+from mammoth_core.train import NetJob, TrainConfig, init_state, layer_lr, train
+
+__all__ = ["Variant", "SweepBenchmark", "sweep_jobs", "run_sweep_benchmark", "per_net_loop", "gemm_seconds"]
+
+
+@dataclass
+class Variant:
+    """One fused-engine run of the workload."""
+
+    engine: str
+    precision: str
+    seconds: float
+    speedup: float | None  # per-net loop seconds / these seconds
+    executed_gflops: float  # layer-1 GEMM FLOPs this engine executed, per second
+    gemm_gflops: float  # this machine's rate for this engine's GEMM shapes, timed alone
+    fraction_of_gemm: float  # executed_gflops / gemm_gflops
+    vs_fp32_floor: float  # seconds / (primal FLOPs at the primal FP32 GEMM rate)
+    weight_adjustments_per_second: float
+    best_test_errors: list[float]
+    max_best_error_rel_diff_vs_fp32: float | None = None  # against fp32 with the same engine
+
+
+@dataclass
+class SweepBenchmark:
+    inputs: int
+    hidden: list[int]
+    seeds: int
+    nets: int
+    epochs: int
+    n_train: int
+    n_test: int
+    threads: int
+    flops: float  # FP32 FLOPs of the workload in the textbook (primal) formulation
+    weight_adjustments: int
+    gemm_gflops: float  # FP32 GEMM rate for the primal shapes
+    floor_seconds: float  # flops / gemm rate
+    per_net_seconds: float | None
+    per_net_best_test_errors: list[float] | None
+    fused_seconds: float  # the headline: the default engine (auto) in fp32
+    fused_engine: str
+    speedup: float | None
+    weight_adjustments_per_second: float
+    gflops: float  # executed GFLOP/s of the headline run
+    variants: list[Variant] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def sweep_jobs(inputs: int, hidden: Sequence[int], seeds: int, epochs: int) -> list[NetJob]:
+    cfg = TrainConfig(max_epochs=epochs, eval_every=1)
+    return [
+        NetJob(f"{inputs}-{h}-11/s{s}", MLPSpec((inputs, h, 11)), seed=1000 * s + h, config=cfg)
+        for s in range(seeds) for h in hidden
+    ]
+
+
+def per_net_loop(jobs: Sequence[NetJob], data: Dataset) -> tuple[float, list[float]]:
+    """Train each net the plain way; (seconds, best test errors)."""
+    xtr, ttr, xte, tte = data.train_inputs, data.train_targets, data.test_inputs, data.test_targets
+    best_errors = []
+    start = time.perf_counter()
+    for job in jobs:
+        model = build_module(init_state(job))
+        lin = [m for m in model if isinstance(m, nn.Linear)]
+        opt = torch.optim.SGD(
+            [{"params": m.parameters(), "lr": layer_lr(job.config, job.spec, l)} for l, m in enumerate(lin)],
+            lr=job.config.learning_rate, momentum=job.config.momentum,
+        )
+        best, best_state = math.inf, None
+        for epoch in range(job.config.max_epochs + 1):
+            opt.zero_grad()
+            loss = 0.5 * ((model(xtr) - ttr) ** 2).sum()
+            with torch.no_grad():
+                test = ((model(xte) - tte) ** 2).sum().item()
+            if test < best:
+                best, best_state = test, copy.deepcopy(model.state_dict())
+            if epoch == job.config.max_epochs:
+                break
+            loss.backward()
+            opt.step()
+        assert best_state is not None
+        best_errors.append(best)
+    return time.perf_counter() - start, best_errors
+
+
+def gemm_seconds(engine: str, h_total: int, inputs: int, n_train: int, n_test: int,
+                 dtype: torch.dtype = torch.float32, reps: int = 30) -> float:
+    """Seconds per epoch of layer 1's GEMMs alone, for these shapes (best of three timings)."""
+    n_all = n_train + n_test
+    g = torch.Generator().manual_seed(0)
+    if engine == "dual":
+        a = torch.randn(h_total, n_train, generator=g).to(dtype)
+        gram = torch.randn(n_train, n_all, generator=g).to(dtype)
+        z0 = torch.randn(h_total, n_all, generator=g).to(dtype)
+        out = torch.empty(h_total, n_all, dtype=dtype)
+
+        def once() -> None:
+            if dtype == torch.float32:
+                torch.addmm(z0, a, gram, out=out)
+            else:
+                torch.mm(a, gram)
+    else:
+        w = torch.randn(h_total, inputs, generator=g).to(dtype)
+        xt = torch.rand(inputs, n_all, generator=g).to(dtype)
+        b = torch.zeros(h_total, 1, dtype=dtype)
+        out = torch.empty(h_total, n_all, dtype=dtype)
+        d = torch.randn(h_total, n_train, generator=g).to(dtype)
+        x = torch.rand(n_train, inputs, generator=g).to(dtype)
+        v = torch.zeros(h_total, inputs, dtype=dtype)
+
+        def once() -> None:
+            if dtype == torch.float32:
+                torch.addmm(b, w, xt, out=out)
+                v.addmm_(d, x, beta=0.5)
+            else:
+                torch.mm(w, xt)
+                torch.mm(d, x)
+    for _ in range(3):
+        once()
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            once()
+        best = min(best, (time.perf_counter() - t0) / reps)
+    return best
+
+
+def run_sweep_benchmark(
+    inputs: int = 1024,
+    seeds: int = 1,
+    epochs: int = 800,
+    hidden: Sequence[int] = tuple(range(1, 13)),
+    n_train: int = 1000,
+    n_test: int = 1000,
+    variants: Sequence[tuple[str, str]] = (("auto", "fp32"), ("primal", "fp32"), ("auto", "bf16")),
+    baseline: bool = True,
+    data: Dataset | None = None,
+) -> SweepBenchmark:
+    """Run the workload with each fused variant and (optionally) the per-net loop; measure GEMMs."""
+    data = data or steering_blobs(n_train, n_test, inputs=inputs, seed=0)
+    jobs = sweep_jobs(data.n_inputs, hidden, seeds, epochs)
+    h_total = sum(j.spec.layers[1] for j in jobs)
+    nets = len(jobs)
+    flops = float(epoch_flops(h_total, data.n_inputs, n_train, n_test, "primal") * epochs)
+    wa = sum(j.spec.connections * epochs for j in jobs)
+
+    train(jobs[:2], data, engine="auto")  # warm up the GEMM library and allocator
+
+    primal_gemm = gemm_seconds("primal", h_total, data.n_inputs, n_train, n_test)
+    gemm_gflops = epoch_flops(h_total, data.n_inputs, n_train, n_test, "primal") / primal_gemm / 1e9
+    floor = flops / (gemm_gflops * 1e9)
+
+    runs: list[Variant] = []
+    fp32_best: dict[str, list[float]] = {}
+    for engine, precision in variants:
+        resolved = choose_engine(data.n_inputs, n_train, n_test) if engine == "auto" else engine
+        t0 = time.perf_counter()
+        states = train(jobs, data, engine=resolved, precision=precision)  # type: ignore[arg-type]
+        seconds = time.perf_counter() - t0
+        best = [s.best_test_error for s in states]
+        executed = epoch_flops(h_total, data.n_inputs, n_train, n_test, resolved) * epochs
+        gemm_dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+        shape_rate = epoch_flops(h_total, data.n_inputs, n_train, n_test, resolved) / gemm_seconds(
+            resolved, h_total, data.n_inputs, n_train, n_test, gemm_dtype) / 1e9
+        v = Variant(
+            engine=resolved, precision=precision, seconds=seconds, speedup=None,
+            executed_gflops=executed / seconds / 1e9, gemm_gflops=shape_rate,
+            fraction_of_gemm=executed / seconds / 1e9 / shape_rate, vs_fp32_floor=seconds / floor,
+            weight_adjustments_per_second=wa / seconds, best_test_errors=best,
+        )
+        if precision == "fp32":
+            fp32_best[resolved] = best
+        runs.append(v)
+    for v in runs:
+        ref = fp32_best.get(v.engine)
+        if ref is not None and v.precision != "fp32":
+            v.max_best_error_rel_diff_vs_fp32 = max(abs(a - b) / b for a, b in zip(v.best_test_errors, ref))
+
+    per_net_seconds = per_net_best = None
+    if baseline:
+        per_net_seconds, per_net_best = per_net_loop(jobs, data)
+        for v in runs:
+            v.speedup = per_net_seconds / v.seconds
+    head = runs[0]
+    return SweepBenchmark(
+        inputs=data.n_inputs, hidden=list(hidden), seeds=seeds, nets=nets, epochs=epochs,
+        n_train=n_train, n_test=n_test, threads=torch.get_num_threads(), flops=flops,
+        weight_adjustments=wa, gemm_gflops=gemm_gflops, floor_seconds=floor,
+        per_net_seconds=per_net_seconds, per_net_best_test_errors=per_net_best,
+        fused_seconds=head.seconds, fused_engine=f"{head.engine}/{head.precision}", speedup=head.speedup,
+        weight_adjustments_per_second=head.weight_adjustments_per_second, gflops=head.executed_gflops,
+        variants=runs,
+    )

@@ -1,0 +1,38 @@
+"""Running a trained MLP: the forward pass from raw inputs, and its hidden activations.
+
+Weights are ``(out, in)`` per layer, as :class:`~mammoth_core.train.NetState` holds them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from mammoth_core.spec import Activation
+
+__all__ = ["forward", "hidden_activations"]
+
+_F = {"sigmoid": torch.sigmoid, "tanh": torch.tanh, "relu": torch.relu, "linear": lambda t: t}
+
+
+def hidden_activations(
+    weights: Sequence[torch.Tensor], biases: Sequence[torch.Tensor], activations: Sequence[Activation],
+    x: torch.Tensor,
+) -> list[torch.Tensor]:
+    """Every layer's activations for inputs ``x`` ``(exemplars, inputs)``; the last is the output."""
+    out = []
+    h = x.to(weights[0].dtype)
+    with torch.no_grad():
+        for w, b, act in zip(weights, biases, activations):
+            h = _F[act](torch.addmm(b, h, w.t()))  # (exemplars, out)
+            out.append(h)
+    return out
+
+
+def forward(
+    weights: Sequence[torch.Tensor], biases: Sequence[torch.Tensor], activations: Sequence[Activation],
+    x: torch.Tensor,
+) -> torch.Tensor:
+    """Outputs of the net for inputs ``x``."""
+    return hidden_activations(weights, biases, activations, x)[-1]

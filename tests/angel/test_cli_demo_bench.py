@@ -1,0 +1,68 @@
+"""The quickstart job and the benchmark command, through the real CLI."""
+
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from angel.cli import app
+from angel.sweep import summarize
+from mammoth_core.train import train
+
+from tests.mammoth_core.helpers import sweep, teacher_data
+
+runner = CliRunner()
+
+
+def test_demo_quick_prints_the_best_net_and_the_table() -> None:
+    result = runner.invoke(app, ["demo", "--quick", "--seeds", "2"])
+    assert result.exit_code == 0, result.output
+    assert "Fitness by hidden units" in result.output
+    assert "Best net: 49-" in result.output
+    assert "weight adjustments to reach it" in result.output
+
+
+def test_demo_json_summary_is_consistent() -> None:
+    result = runner.invoke(app, ["demo", "--quick", "--seeds", "2", "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    nets = summary["nets"]
+    assert len(nets) == 8 and summary["metric_name"] == "classification_error_pct"
+    best = min(nets, key=lambda r: r["best_test_error"])
+    assert summary["best"] == best
+    for row in nets:
+        assert row["weight_adjustments_to_best"] == (49 * row["hidden"] + row["hidden"]) * row["best_epoch"]
+        assert 0 <= row["metric"] <= 100
+    assert summary["weight_adjustments"] == sum(r["weight_adjustments"] for r in nets)
+
+
+def test_summary_prefers_the_consistently_good_size() -> None:
+    """Lowest single error and lowest mean across seeds can differ; both are reported."""
+    data = teacher_data()
+    states = train(sweep(20, 5, [2, 6], seeds=3, max_epochs=40, learning_rate=0.05), data)
+    # make one 2-unit net look best by itself while 6 units are better on average
+    states[0].best_test_error = 0.001
+    s = summarize(states, data, seconds=1.0)
+    assert s.best.hidden == 2
+    by = {r.hidden: r for r in s.by_hidden}
+    assert s.consistent_hidden == min(by, key=lambda h: by[h].mean_best_test_error)
+
+
+def test_bench_sweep_reports_ratios_against_the_same_run() -> None:
+    result = runner.invoke(app, ["bench", "sweep", "--epochs", "3", "--inputs", "900", "--json",
+                                 "--variant", "auto/fp32", "--variant", "primal/bf16"])
+    assert result.exit_code == 0, result.output
+    r = json.loads(result.stdout)
+    for key in ("fused_seconds", "per_net_seconds", "speedup", "weight_adjustments_per_second", "gflops",
+                "gemm_gflops"):
+        assert isinstance(r[key], float) and r[key] > 0, key
+    assert r["nets"] == 12 and r["weight_adjustments"] == sum((900 * h + 11 * h) * 3 for h in range(1, 13))
+    assert abs(r["speedup"] - r["per_net_seconds"] / r["fused_seconds"]) < 1e-9
+    assert [v["precision"] for v in r["variants"]] == ["fp32", "bf16"]
+
+
+def test_bench_rejects_a_bad_variant() -> None:
+    result = runner.invoke(app, ["bench", "sweep", "--variant", "fast/fp8"])
+    assert result.exit_code == 2
+    assert "error: --variant fast/fp8" in result.output and "Traceback" not in result.output
