@@ -170,15 +170,25 @@ class Bundle:
         x_all = torch.cat([data.train_inputs, data.test_inputs]).to(dev, dt)  # (n_all, in)
         self.x_train = x_all[: self.n_train].contiguous()  # (n_train, in)
         self.targets = torch.cat([data.train_targets, data.test_targets]).t().contiguous().to(dev, dt)  # (out, n_all)
-        self.x_all_t = x_all.t().contiguous()  # (in, n_all); the dual engine needs it to form Z0
         if self.engine == "dual":
+            self.x_all_t = x_all.t().contiguous()  # (in, n_all), to form Z0 at packing time
             # (n_train, n_all): Gram matrix plus the bias's constant input of 1
             self.gram = (self.x_train @ x_all.t()).add_(1.0)
             if precision == "bf16":
                 self.gram_g = self.gram.to(torch.bfloat16)
-        elif precision == "bf16":
-            self.x_all_t_g = self.x_all_t.to(torch.bfloat16)
-            self.x_train_g = self.x_train.to(torch.bfloat16)
+        else:
+            # the bias is one more weight on a constant input of 1; the width is padded to a
+            # multiple of 16 (zero inputs) so the GEMMs see aligned rows
+            n_in = data.n_inputs
+            self.k1 = -(-(n_in + 1) // 16) * 16
+            xa = torch.zeros(self.n_all, self.k1, dtype=dt, device=dev)
+            xa[:, :n_in] = x_all
+            xa[:, n_in] = 1.0
+            self.xa_train = xa[: self.n_train].contiguous()  # (n_train, k1)
+            self.xa_t = xa.t().contiguous()  # (k1, n_all)
+            if precision == "bf16":
+                self.xa_t_g = self.xa_t.to(torch.bfloat16)
+                self.xa_train_g = self.xa_train.to(torch.bfloat16)
         self._finished: list[NetState] = []
         self.zc: torch.Tensor | None = None  # bf16 mode: running fp32 layer-1 pre-activations
         self._pack(states)
@@ -261,12 +271,15 @@ class Bundle:
                 torch.addmm(x.origin_b.view(-1, 1).to(dev, dt), x.origin_w.to(dev, dt), self.x_all_t) for x in d
             ])
         else:
-            self.w1 = rows([s.weights[0] for s in states])  # (H, in)
-            self.b1 = rows([s.biases[0].view(-1, 1) for s in states])  # (H, 1)
-            self.v1 = rows([s.weight_velocity[0] for s in states])
-            self.vb1 = rows([s.bias_velocity[0].view(-1, 1) for s in states])
-            self.best_w1 = rows([s.best_weights[0] for s in states])
-            self.best_b1 = rows([s.best_biases[0].view(-1, 1) for s in states])
+            def augmented(w: list[torch.Tensor], b: list[torch.Tensor]) -> torch.Tensor:
+                out = torch.zeros(self.h_total, self.k1, dtype=dt, device=dev)  # (H, k1): [W | b | 0]
+                out[:, : self.data.n_inputs] = rows(w)
+                out[:, self.data.n_inputs] = rows(b)
+                return out
+
+            self.w1 = augmented([s.weights[0] for s in states], [s.biases[0] for s in states])
+            self.v1 = augmented([s.weight_velocity[0] for s in states], [s.bias_velocity[0] for s in states])
+            self.best_w1 = augmented([s.best_weights[0] for s in states], [s.best_biases[0] for s in states])
 
         def stack(attr: str, l: int, bias: bool) -> torch.Tensor:
             shape = (n, self.pad[l + 1], 1 if bias else self.pad[l])
@@ -289,7 +302,7 @@ class Bundle:
         self._load(states)
 
     _ROW_ATTRS = {"dual": ("origin_w", "origin_b", "coeff", "coeff_v", "best_coeff", "z0"),
-                  "primal": ("w1", "b1", "v1", "vb1", "best_w1", "best_b1")}
+                  "primal": ("w1", "v1", "best_w1")}
     _STACK_ATTRS = ("w", "b", "v", "vb", "best_w", "best_b")
 
     def _compact(self, keep: list[int]) -> None:
@@ -335,7 +348,9 @@ class Bundle:
                       torch.addmm(ow, bc, self.x_train), ob + bc.sum(1))
             dual: DualState | None = DualState(self.data_hash, cpu(ow), cpu(ob), cpu(c), cpu(cv), cpu(bc))
         else:
-            layer1 = (self.w1[r], self.b1[r, 0], self.v1[r], self.vb1[r, 0], self.best_w1[r], self.best_b1[r, 0])
+            n_in = self.data.n_inputs
+            layer1 = (self.w1[r, :n_in], self.w1[r, n_in], self.v1[r, :n_in], self.v1[r, n_in],
+                      self.best_w1[r, :n_in], self.best_w1[r, n_in])
             dual = None
         lists: list[list[torch.Tensor]] = [[cpu(t)] for t in layer1]
         for l in range(1, self.depth):
@@ -394,7 +409,7 @@ class Bundle:
         """Layer-1 pre-activations of the first ``nb`` exemplars, in the training dtype."""
         if self.engine == "dual":
             return torch.addmm(self.z0[:, :nb], self.coeff, self.gram[:, :nb], out=out)
-        return torch.addmm(self.b1, self.w1, self.x_all_t[:, :nb], out=out)
+        return torch.mm(self.w1, self.xa_t[:, :nb], out=out)
 
     def _gradients(self, acts: list[torch.Tensor]) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor] | None], torch.Tensor]:
         """Gradients of SSE/2 on the training exemplars. Returns (layer-1 delta, [(gW, gb)], per-net finite)."""
@@ -427,19 +442,18 @@ class Bundle:
             if self.zc is not None:  # bf16: move the running pre-activations by this step
                 self.zc.add_(self.coeff_v.to(self.gemm_dtype) @ self.gram_g)
         else:
+            # the bias column rides along: its gradient is d1 @ 1
             if self.gemm_dtype == self.dtype:
                 if m is not None:
-                    self.v1.addmm_(d1, self.x_train, beta=m)
+                    self.v1.addmm_(d1, self.xa_train, beta=m)
                 else:
-                    self.v1.mul_(self.mom1).addmm_(d1, self.x_train)
+                    self.v1.mul_(self.mom1).addmm_(d1, self.xa_train)
             else:
-                step = d1.to(self.gemm_dtype) @ self.x_train_g
+                step = d1.to(self.gemm_dtype) @ self.xa_train_g
                 (self.v1.mul_(m) if m is not None else self.v1.mul_(self.mom1)).add_(step)
             self.w1.add_(self.v1)
-            (self.vb1.mul_(m) if m is not None else self.vb1.mul_(self.mom1)).add_(d1.sum(1, keepdim=True))
-            self.b1.add_(self.vb1)
             if self.zc is not None:
-                self.zc.add_(self.v1.to(self.gemm_dtype) @ self.x_all_t_g).add_(self.vb1)
+                self.zc.add_(self.v1.to(self.gemm_dtype) @ self.xa_t_g)
         for l in range(1, self.depth):
             gw, gb = grads[l]  # type: ignore[misc]
             self.v[l].mul_(self.mom).addcmul_(gw, self.neg_lr[l])  # type: ignore[arg-type]
@@ -461,7 +475,6 @@ class Bundle:
             self.best_coeff.index_copy_(0, rows, self.coeff.index_select(0, rows))
         else:
             self.best_w1.index_copy_(0, rows, self.w1.index_select(0, rows))
-            self.best_b1.index_copy_(0, rows, self.b1.index_select(0, rows))
         for l in range(1, self.depth):
             self.best_w[l].index_copy_(0, idx, self.w[l].index_select(0, idx))  # type: ignore[union-attr]
             self.best_b[l].index_copy_(0, idx, self.b[l].index_select(0, idx))  # type: ignore[union-attr]
@@ -469,7 +482,7 @@ class Bundle:
     def _best_pairs(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """(live tensor, its best-so-far copy) for every packed tensor the best weights need."""
         pairs = [(self.coeff, self.best_coeff)] if self.engine == "dual" else [
-            (self.w1, self.best_w1), (self.b1, self.best_b1)]
+            (self.w1, self.best_w1)]
         for l in range(1, self.depth):
             pairs += [(self.w[l], self.best_w[l]), (self.b[l], self.best_b[l])]  # type: ignore[list-item]
         return pairs
