@@ -44,8 +44,9 @@ are dropped from the bundle, so it stops costing compute.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 
@@ -89,14 +90,14 @@ def choose_engine(inputs: int, n_train: int, n_test: int, itemsize: int = 4) -> 
 
 BF16_REFRESH = 50  # bf16 mode: epochs between exact fp32 recomputations of layer-1 pre-activations
 
-_ACT_OUT = {
+_ACT_OUT: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {  # out = f(z)
     "sigmoid": lambda z, out: torch.sigmoid(z, out=out),
     "tanh": lambda z, out: torch.tanh(z, out=out),
     "relu": lambda z, out: torch.clamp_min(z, 0.0, out=out),
     "linear": lambda z, out: out.copy_(z),
 }
 
-_ACT = {
+_ACT: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {  # z = f(z) in place
     "sigmoid": torch.sigmoid_,
     "tanh": torch.tanh_,
     "relu": torch.relu_,
@@ -107,9 +108,9 @@ _ACT = {
 def _act_grad(delta: torch.Tensor, y: torch.Tensor, act: str) -> torch.Tensor:
     """delta * f'(z), written in terms of the activation's output y = f(z) (one fused kernel)."""
     if act == "sigmoid":
-        return torch.ops.aten.sigmoid_backward(delta, y)  # delta * y * (1 - y)
+        return cast(torch.Tensor, torch.ops.aten.sigmoid_backward(delta, y))  # delta * y * (1 - y)
     if act == "tanh":
-        return torch.ops.aten.tanh_backward(delta, y)  # delta * (1 - y^2)
+        return cast(torch.Tensor, torch.ops.aten.tanh_backward(delta, y))  # delta * (1 - y^2)
     if act == "relu":
         return delta * (y > 0)
     return delta
@@ -126,6 +127,75 @@ class _Net:
     best_error: float
 
 
+@dataclass
+class _Primal:
+    """Layer 1 in weight coordinates: ``[W1 | b1 | 0]`` rows against inputs ``[x | 1 | 0]``."""
+
+    w: torch.Tensor  # (H, k1)
+    v: torch.Tensor  # momentum buffer, (H, k1)
+    best: torch.Tensor  # (H, k1) at each net's best epoch
+
+    def select(self, rows: torch.Tensor) -> _Primal:
+        return _Primal(*(t.index_select(0, rows) for t in (self.w, self.v, self.best)))
+
+
+@dataclass
+class _Dual:
+    """Layer 1 in exemplar coordinates: ``W1 = origin_w + coeff @ X_train`` (biases likewise)."""
+
+    origin_w: torch.Tensor  # (H, in)
+    origin_b: torch.Tensor  # (H, 1)
+    coeff: torch.Tensor  # (H, n_train)
+    coeff_v: torch.Tensor  # momentum buffer, (H, n_train)
+    best_coeff: torch.Tensor  # (H, n_train)
+    z0: torch.Tensor  # (H, n_all): origin_w @ X_all^T + origin_b
+
+    def select(self, rows: torch.Tensor) -> _Dual:
+        return _Dual(*(t.index_select(0, rows) for t in (
+            self.origin_w, self.origin_b, self.coeff, self.coeff_v, self.best_coeff, self.z0)))
+
+
+@dataclass
+class _Stack:
+    """A weight layer after the first: every net's matrix zero-padded into ``(N, out_pad, in_pad)``."""
+
+    w: torch.Tensor
+    b: torch.Tensor  # (N, out_pad, 1)
+    v: torch.Tensor
+    vb: torch.Tensor
+    best_w: torch.Tensor
+    best_b: torch.Tensor
+
+    def select(self, idx: torch.Tensor, out_pad: int, in_pad: int) -> _Stack:
+        def pick(t: torch.Tensor, cols: int) -> torch.Tensor:
+            return t.index_select(0, idx)[:, :out_pad, :cols].contiguous()
+
+        return _Stack(pick(self.w, in_pad), pick(self.b, 1), pick(self.v, in_pad), pick(self.vb, 1),
+                      pick(self.best_w, in_pad), pick(self.best_b, 1))
+
+
+@dataclass
+class _Layout:
+    """Everything derived from the nets' specs and configs, for the nets in their current order."""
+
+    pad: list[int]  # padded width of each layer
+    h_total: int  # concatenated layer-1 rows
+    offs: list[int]  # net j owns layer-1 rows offs[j]:offs[j+1]
+    net_rows: list[torch.Tensor]
+    gather: torch.Tensor  # concatenated rows -> padded (N * pad[1]); missing slots read a zero row
+    scatter: torch.Tensor  # padded slots -> concatenated rows
+    neg_lr1: torch.Tensor  # (H, 1): -step size of layer 1, per row
+    mom1: torch.Tensor  # (H, 1)
+    uniform_momentum: float | None  # the momentum when every net shares it (faster path)
+    neg_lr: list[torch.Tensor]  # per stacked layer: (N, 1, 1)
+    mom: torch.Tensor  # (N, 1, 1)
+    masks: list[torch.Tensor | None]  # per stacked layer: zero out padded units of unequal hidden layers
+    max_epochs: list[int]
+    patience: list[int | None]
+    checkpoint_every: list[int]
+    h1_buf: torch.Tensor  # (H + 1, n_all): layer-1 activations and a trailing zero row
+
+
 class Bundle:
     """N nets of the same depth, inputs, outputs and activations, trained together on one data set."""
 
@@ -140,8 +210,7 @@ class Bundle:
     ) -> None:
         if not states:
             raise SpecError("a bundle needs at least one net")
-        keys = {bundle_key(s.job) for s in states}
-        if len(keys) > 1:
+        if len({bundle_key(s.job) for s in states}) > 1:
             raise SpecError("nets in one bundle must share inputs, outputs, depth, activations and eval_every")
         if len({s.net_id for s in states}) != len(states):
             raise SpecError("net ids in a bundle must be unique")
@@ -149,49 +218,49 @@ class Bundle:
         self.precision = precision
         self.device = torch.device(device)
         self.dtype = torch.float64 if precision == "fp64" else torch.float32
-        self.gemm_dtype = torch.bfloat16 if precision == "bf16" else self.dtype
         spec0 = states[0].spec
         self.depth = spec0.depth
         self.acts = spec0.activations
         self.eval_every = states[0].job.config.eval_every
+        self.n_inputs = data.n_inputs
         self.n_train, self.n_test = data.n_train, data.n_test
         self.n_all = self.n_train + self.n_test
         self.data_hash = data.content_hash()
 
-        want = engine
+        engine_ = engine
         if engine == "auto":
-            itemsize = torch.finfo(self.dtype).bits // 8
-            want = choose_engine(data.n_inputs, self.n_train, self.n_test, itemsize)  # type: ignore[assignment]
-        if want == "dual" and not all(self._dual_representable(s) for s in states):
-            want = "primal"  # a state resumed from primal training has no exemplar coordinates
-        self.engine = want
+            engine_ = choose_engine(data.n_inputs, self.n_train, self.n_test, self.dtype.itemsize)  # type: ignore[assignment]
+        if engine_ == "dual" and not all(self._dual_representable(s) for s in states):
+            engine_ = "primal"  # a state resumed from primal training has no exemplar coordinates
+        self.engine: str = engine_
 
         dev, dt = self.device, self.dtype
         x_all = torch.cat([data.train_inputs, data.test_inputs]).to(dev, dt)  # (n_all, in)
         self.x_train = x_all[: self.n_train].contiguous()  # (n_train, in)
         self.targets = torch.cat([data.train_targets, data.test_targets]).t().contiguous().to(dev, dt)  # (out, n_all)
+        bf16 = precision == "bf16"
         if self.engine == "dual":
             self.x_all_t = x_all.t().contiguous()  # (in, n_all), to form Z0 at packing time
             # (n_train, n_all): Gram matrix plus the bias's constant input of 1
             self.gram = (self.x_train @ x_all.t()).add_(1.0)
-            if precision == "bf16":
-                self.gram_g = self.gram.to(torch.bfloat16)
+            self.gram_bf16 = self.gram.to(torch.bfloat16) if bf16 else None
         else:
             # the bias is one more weight on a constant input of 1; the width is padded to a
             # multiple of 16 (zero inputs) so the GEMMs see aligned rows
-            n_in = data.n_inputs
-            self.k1 = -(-(n_in + 1) // 16) * 16
+            self.k1 = -(-(self.n_inputs + 1) // 16) * 16
             xa = torch.zeros(self.n_all, self.k1, dtype=dt, device=dev)
-            xa[:, :n_in] = x_all
-            xa[:, n_in] = 1.0
+            xa[:, : self.n_inputs] = x_all
+            xa[:, self.n_inputs] = 1.0
             self.xa_train = xa[: self.n_train].contiguous()  # (n_train, k1)
             self.xa_t = xa.t().contiguous()  # (k1, n_all)
-            if precision == "bf16":
-                self.xa_t_g = self.xa_t.to(torch.bfloat16)
-                self.xa_train_g = self.xa_train.to(torch.bfloat16)
+            self.xa_t_bf16 = self.xa_t.to(torch.bfloat16) if bf16 else None
+            self.xa_train_bf16 = self.xa_train.to(torch.bfloat16) if bf16 else None
         self._finished: list[NetState] = []
         self.zc: torch.Tensor | None = None  # bf16 mode: running fp32 layer-1 pre-activations
-        self._pack(states)
+        self.nets: list[_Net] = []
+        self.lay = self._layout(states)
+        self.l1 = self._load_layer1(states)
+        self.stacks = [self._load_stack(states, l) for l in range(1, self.depth)]
 
     # -------------------------------------------------------------------------------------
     # packing: NetStates <-> packed tensors
@@ -201,109 +270,99 @@ class Bundle:
             return s.dual.data_hash == self.data_hash
         return s.epoch == 0 and s.best_epoch is None  # fresh: exemplar coordinates start at 0
 
-
-    def _layout(self, states: list[NetState], epochs: list[tuple[int, int | None, float]] | None = None) -> None:
+    def _layout(self, states: list[NetState], epochs: list[tuple[int, int | None, float]] | None = None) -> _Layout:
         """Per-net indices, learning rates, momenta and buffers for ``states`` in this order."""
         dev, dt = self.device, self.dtype
         if epochs is None:
             epochs = [(s.epoch, s.best_epoch, s.best_test_error) for s in states]
         self.nets = [_Net(s, s.spec.layers, e, be, err) for s, (e, be, err) in zip(states, epochs)]
-        n, L = len(states), self.depth
+        n, depth = len(states), self.depth
         sizes = [s.spec.layers for s in states]
-        self.pad = [max(sz[l] for sz in sizes) for l in range(L + 1)]  # padded width per layer
+        pad = [max(sz[l] for sz in sizes) for l in range(depth + 1)]
         h1 = [sz[1] for sz in sizes]
-        self.h_total = sum(h1)
-        self.offs = [0]
+        h_total = sum(h1)
+        offs = [0]
         for h in h1:
-            self.offs.append(self.offs[-1] + h)
-        # padded slot (j, k) <- concatenated row offs[j] + k, or the all-zero row h_total
-        gather = torch.full((n, self.pad[1]), self.h_total, dtype=torch.long)
+            offs.append(offs[-1] + h)
+        gather = torch.full((n, pad[1]), h_total, dtype=torch.long)
         for j, h in enumerate(h1):
-            gather[j, :h] = torch.arange(self.offs[j], self.offs[j] + h)
-        self.gather = gather.flatten().to(dev)
-        self.scatter = torch.cat(
-            [torch.arange(j * self.pad[1], j * self.pad[1] + h) for j, h in enumerate(h1)]
-        ).to(dev)
-        self.net_rows = [torch.arange(self.offs[j], self.offs[j + 1], device=dev) for j in range(n)]
+            gather[j, :h] = torch.arange(offs[j], offs[j] + h)
+        scatter = torch.cat([torch.arange(j * pad[1], j * pad[1] + h) for j, h in enumerate(h1)])
         cfgs = [s.job.config for s in states]
-        # step sizes carry the sign of descent: V <- m V + neg_lr * grad
-        self.neg_lr1 = torch.cat(
-            [torch.full((h, 1), -layer_lr(c, s.spec, 0), dtype=dt) for h, c, s in zip(h1, cfgs, states)]
-        ).to(dev)
-        self.neg_lr: list[torch.Tensor | None] = [None] + [
-            torch.tensor([-layer_lr(c, s.spec, l) for c, s in zip(cfgs, states)], dtype=dt).view(n, 1, 1).to(dev)
-            for l in range(1, L)
-        ]
         mom = [c.momentum for c in cfgs]
-        self.uniform_momentum = mom[0] if len(set(mom)) == 1 else None
-        self.mom1 = torch.cat([torch.full((h, 1), m, dtype=dt) for h, m in zip(h1, mom)]).to(dev)
-        self.mom = torch.tensor(mom, dtype=dt).view(n, 1, 1).to(dev)
-        # hidden layers >= 2 of unequal width: padded units would output f(0) != 0, so mask them
-        self.masks: list[torch.Tensor | None] = [None, None]
-        for l in range(2, L):
-            if len({sz[l] for sz in sizes}) > 1:
-                m = torch.zeros(n, self.pad[l], 1, dtype=dt)
+        masks: list[torch.Tensor | None] = []
+        for l in range(2, depth + 1):  # output of stacked layer l-1 is layer l of the sizes
+            if l < depth and len({sz[l] for sz in sizes}) > 1:
+                m = torch.zeros(n, pad[l], 1, dtype=dt)
                 for j, sz in enumerate(sizes):
                     m[j, : sz[l]] = 1
-                self.masks.append(m.to(dev))
+                masks.append(m.to(dev))
             else:
-                self.masks.append(None)
-        self.max_epochs = [s.job.config.max_epochs for s in states]
-        self.patience = [s.job.config.patience for s in states]
-        self.checkpoint_every = [s.job.config.checkpoint_every for s in states]
-        # layer-1 activations of train+test, with a trailing zero row for the padding gather
-        self.h1_buf = torch.zeros(self.h_total + 1, self.n_all, dtype=dt, device=dev)
+                masks.append(None)
+        # step sizes carry the sign of descent: V <- m V + neg_lr * grad
+        return _Layout(
+            pad=pad, h_total=h_total, offs=offs,
+            net_rows=[torch.arange(offs[j], offs[j + 1], device=dev) for j in range(n)],
+            gather=gather.flatten().to(dev), scatter=scatter.to(dev),
+            neg_lr1=torch.cat([torch.full((h, 1), -layer_lr(c, s.spec, 0), dtype=dt)
+                               for h, c, s in zip(h1, cfgs, states)]).to(dev),
+            mom1=torch.cat([torch.full((h, 1), m, dtype=dt) for h, m in zip(h1, mom)]).to(dev),
+            uniform_momentum=mom[0] if len(set(mom)) == 1 else None,
+            neg_lr=[torch.tensor([-layer_lr(c, s.spec, l) for c, s in zip(cfgs, states)], dtype=dt)
+                    .view(n, 1, 1).to(dev) for l in range(1, depth)],
+            mom=torch.tensor(mom, dtype=dt).view(n, 1, 1).to(dev),
+            masks=masks,
+            max_epochs=[c.max_epochs for c in cfgs],
+            patience=[c.patience for c in cfgs],
+            checkpoint_every=[c.checkpoint_every for c in cfgs],
+            h1_buf=torch.zeros(h_total + 1, self.n_all, dtype=dt, device=dev),
+        )
 
-    def _load(self, states: list[NetState]) -> None:
-        """Pack the states' tensors."""
+    def _rows(self, ts: list[torch.Tensor]) -> torch.Tensor:
+        return torch.cat(ts).to(self.device, self.dtype).contiguous()
+
+    def _load_layer1(self, states: list[NetState]) -> _Primal | _Dual:
         dev, dt = self.device, self.dtype
-        n, L = len(states), self.depth
-        rows = lambda ts: torch.cat(ts).to(dev, dt).contiguous()  # noqa: E731
         if self.engine == "dual":
             d = [self._dual_of(s) for s in states]
-            self.origin_w = rows([x.origin_w for x in d])  # (H, in)
-            self.origin_b = rows([x.origin_b.view(-1, 1) for x in d])  # (H, 1)
-            self.coeff = rows([x.coeff for x in d])  # (H, n_train)
-            self.coeff_v = rows([x.velocity for x in d])
-            self.best_coeff = rows([x.best_coeff for x in d])
-            # Z0 = W1_0 X^T + b1_0, computed net by net so its bits never depend on the bundle
-            self.z0 = torch.cat([
-                torch.addmm(x.origin_b.view(-1, 1).to(dev, dt), x.origin_w.to(dev, dt), self.x_all_t) for x in d
-            ])
-        else:
-            def augmented(w: list[torch.Tensor], b: list[torch.Tensor]) -> torch.Tensor:
-                out = torch.zeros(self.h_total, self.k1, dtype=dt, device=dev)  # (H, k1): [W | b | 0]
-                out[:, : self.data.n_inputs] = rows(w)
-                out[:, self.data.n_inputs] = rows(b)
-                return out
+            return _Dual(
+                origin_w=self._rows([x.origin_w for x in d]),
+                origin_b=self._rows([x.origin_b.view(-1, 1) for x in d]),
+                coeff=self._rows([x.coeff for x in d]),
+                coeff_v=self._rows([x.velocity for x in d]),
+                best_coeff=self._rows([x.best_coeff for x in d]),
+                # Z0 = W1_0 X^T + b1_0, computed net by net so its bits never depend on the bundle
+                z0=torch.cat([torch.addmm(x.origin_b.view(-1, 1).to(dev, dt), x.origin_w.to(dev, dt), self.x_all_t)
+                              for x in d]),
+            )
 
-            self.w1 = augmented([s.weights[0] for s in states], [s.biases[0] for s in states])
-            self.v1 = augmented([s.weight_velocity[0] for s in states], [s.bias_velocity[0] for s in states])
-            self.best_w1 = augmented([s.best_weights[0] for s in states], [s.best_biases[0] for s in states])
+        def augmented(w: list[torch.Tensor], b: list[torch.Tensor]) -> torch.Tensor:
+            out = torch.zeros(self.lay.h_total, self.k1, dtype=dt, device=dev)  # (H, k1): [W | b | 0]
+            out[:, : self.n_inputs] = self._rows(w)
+            out[:, self.n_inputs] = self._rows(b)
+            return out
 
-        def stack(attr: str, l: int, bias: bool) -> torch.Tensor:
-            shape = (n, self.pad[l + 1], 1 if bias else self.pad[l])
-            out = torch.zeros(shape, dtype=dt)
+        return _Primal(
+            w=augmented([s.weights[0] for s in states], [s.biases[0] for s in states]),
+            v=augmented([s.weight_velocity[0] for s in states], [s.bias_velocity[0] for s in states]),
+            best=augmented([s.best_weights[0] for s in states], [s.best_biases[0] for s in states]),
+        )
+
+    def _load_stack(self, states: list[NetState], l: int) -> _Stack:
+        n, pad = len(states), self.lay.pad
+
+        def stack(attr: str, bias: bool) -> torch.Tensor:
+            out = torch.zeros((n, pad[l + 1], 1 if bias else pad[l]), dtype=self.dtype)
             for j, s in enumerate(states):
                 t = getattr(s, attr)[l]
                 if bias:
                     out[j, : t.shape[0], 0] = t
                 else:
                     out[j, : t.shape[0], : t.shape[1]] = t
-            return out.to(dev)
+            return out.to(self.device)
 
-        for attr, src, bias in (("w", "weights", False), ("b", "biases", True), ("v", "weight_velocity", False),
-                                ("vb", "bias_velocity", True), ("best_w", "best_weights", False),
-                                ("best_b", "best_biases", True)):
-            setattr(self, attr, [None] + [stack(src, l, bias) for l in range(1, L)])
-
-    def _pack(self, states: list[NetState]) -> None:
-        self._layout(states)
-        self._load(states)
-
-    _ROW_ATTRS = {"dual": ("origin_w", "origin_b", "coeff", "coeff_v", "best_coeff", "z0"),
-                  "primal": ("w1", "v1", "best_w1")}
-    _STACK_ATTRS = ("w", "b", "v", "vb", "best_w", "best_b")
+        return _Stack(stack("weights", False), stack("biases", True), stack("weight_velocity", False),
+                      stack("bias_velocity", True), stack("best_weights", False), stack("best_biases", True))
 
     def _compact(self, keep: list[int]) -> None:
         """Drop every net not in ``keep`` (indices in current order). The rest are exact copies."""
@@ -312,23 +371,15 @@ class Bundle:
         if not keep:
             self.nets = []
             return
-        dev = self.device
-        rows = torch.cat([self.net_rows[j] for j in keep])
-        idx = torch.tensor(keep, dtype=torch.long, device=dev)
-        kept_rows = {a: getattr(self, a).index_select(0, rows) for a in self._ROW_ATTRS[self.engine]}
+        rows = torch.cat([self.lay.net_rows[j] for j in keep])
+        idx = torch.tensor(keep, dtype=torch.long, device=self.device)
+        old = self.nets
+        self.lay = self._layout([old[j].state for j in keep],
+                                [(old[j].epoch, old[j].best_epoch, old[j].best_error) for j in keep])
+        self.l1 = self.l1.select(rows)
+        self.stacks = [st.select(idx, self.lay.pad[l + 1], self.lay.pad[l]) for l, st in enumerate(self.stacks, 1)]
         if self.zc is not None:
             self.zc = self.zc.index_select(0, rows)
-        kept_stacks = {a: [t.index_select(0, idx) for t in getattr(self, a)[1:]] for a in self._STACK_ATTRS}
-        old = self.nets
-        self._layout([old[j].state for j in keep], [(old[j].epoch, old[j].best_epoch, old[j].best_error) for j in keep])
-        for a, t in kept_rows.items():
-            setattr(self, a, t)
-        for a, ts in kept_stacks.items():
-            trimmed: list[torch.Tensor | None] = [None]
-            for l, t in enumerate(ts, start=1):
-                cols = 1 if a in ("b", "vb", "best_b") else self.pad[l]
-                trimmed.append(t[:, : self.pad[l + 1], :cols].contiguous())
-            setattr(self, a, trimmed)
 
     def _dual_of(self, s: NetState) -> DualState:
         if s.dual is not None:
@@ -339,24 +390,27 @@ class Bundle:
     def _extract(self, j: int) -> NetState:
         """The NetState of packed net j, its layer-1 weights formed from the packed tensors."""
         net = self.nets[j]
-        s, sz, r = net.state, net.sizes, slice(self.offs[j], self.offs[j + 1])
-        cpu = lambda t: t.detach().to("cpu").clone()  # noqa: E731
-        if self.engine == "dual":
-            c, cv, bc = self.coeff[r], self.coeff_v[r], self.best_coeff[r]
-            ow, ob = self.origin_w[r], self.origin_b[r, 0]
+        s, sz = net.state, net.sizes
+        r = slice(self.lay.offs[j], self.lay.offs[j + 1])
+
+        def cpu(t: torch.Tensor) -> torch.Tensor:
+            return t.detach().to("cpu").clone()
+
+        dual: DualState | None = None
+        if isinstance(self.l1, _Dual):
+            d = self.l1
+            c, cv, bc, ow, ob = d.coeff[r], d.coeff_v[r], d.best_coeff[r], d.origin_w[r], d.origin_b[r, 0]
             layer1 = (torch.addmm(ow, c, self.x_train), ob + c.sum(1), cv @ self.x_train, cv.sum(1),
                       torch.addmm(ow, bc, self.x_train), ob + bc.sum(1))
-            dual: DualState | None = DualState(self.data_hash, cpu(ow), cpu(ob), cpu(c), cpu(cv), cpu(bc))
+            dual = DualState(self.data_hash, cpu(ow), cpu(ob), cpu(c), cpu(cv), cpu(bc))
         else:
-            n_in = self.data.n_inputs
-            layer1 = (self.w1[r, :n_in], self.w1[r, n_in], self.v1[r, :n_in], self.v1[r, n_in],
-                      self.best_w1[r, :n_in], self.best_w1[r, n_in])
-            dual = None
+            p, n_in = self.l1, self.n_inputs
+            layer1 = (p.w[r, :n_in], p.w[r, n_in], p.v[r, :n_in], p.v[r, n_in], p.best[r, :n_in], p.best[r, n_in])
         lists: list[list[torch.Tensor]] = [[cpu(t)] for t in layer1]
-        for l in range(1, self.depth):
+        for l, st in enumerate(self.stacks, start=1):
             o, i = sz[l + 1], sz[l]
-            for out, t in zip(lists, (self.w[l][j, :o, :i], self.b[l][j, :o, 0], self.v[l][j, :o, :i],
-                                      self.vb[l][j, :o, 0], self.best_w[l][j, :o, :i], self.best_b[l][j, :o, 0])):
+            for out, t in zip(lists, (st.w[j, :o, :i], st.b[j, :o, 0], st.v[j, :o, :i], st.vb[j, :o, 0],
+                                      st.best_w[j, :o, :i], st.best_b[j, :o, 0])):
                 out.append(cpu(t))
         weights, biases, wv, bv, bw, bb = lists
         return NetState(
@@ -374,27 +428,32 @@ class Bundle:
     def running(self) -> int:
         return len(self.nets)
 
+    @property
+    def h_total(self) -> int:
+        """Layer-1 rows in the bundle now: what one epoch's big GEMMs are sized by."""
+        return self.lay.h_total if self.nets else 0
+
     # -------------------------------------------------------------------------------------
     # one epoch
     # -------------------------------------------------------------------------------------
     def _forward(self, with_test: bool) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor | None]:
-        """Activations of every layer for the training (and test) exemplars; per-net SSEs."""
+        """Activations of every layer for the training (and test) exemplars, then the error; per-net SSEs."""
+        lay = self.lay
         if self.precision == "bf16":
             nb = self.n_all  # the running pre-activations cover every column
             if self.zc is None or self.nets[0].epoch % BF16_REFRESH == 0:
                 self.zc = self._exact_z1(nb)
-            _ACT_OUT[self.acts[0]](self.zc, self.h1_buf[: self.h_total, :nb])
+            _ACT_OUT[self.acts[0]](self.zc, lay.h1_buf[: lay.h_total, :nb])
         else:
             nb = self.n_all if with_test else self.n_train
-            z1 = self._exact_z1(nb, out=self.h1_buf[: self.h_total, :nb])
+            z1 = self._exact_z1(nb, out=lay.h1_buf[: lay.h_total, :nb])
             _ACT[self.acts[0]](z1)
         n = len(self.nets)
-        a = self.h1_buf[:, :nb].index_select(0, self.gather).view(n, self.pad[1], nb)  # (N, H1max, nb)
+        a = lay.h1_buf[:, :nb].index_select(0, lay.gather).view(n, lay.pad[1], nb)  # (N, H1max, nb)
         acts = [a]
-        for l in range(1, self.depth):
-            a = torch.baddbmm(self.b[l], self.w[l], a)  # (N, width_l+1, nb)
-            _ACT[self.acts[l]](a)
-            mask = self.masks[l + 1] if l + 1 < len(self.masks) else None
+        for st, act, mask in zip(self.stacks, self.acts[1:], lay.masks):
+            a = torch.baddbmm(st.b, st.w, a)  # (N, width of next layer, nb)
+            _ACT[act](a)
             if mask is not None:
                 a.mul_(mask)
             acts.append(a)
@@ -407,89 +466,86 @@ class Bundle:
 
     def _exact_z1(self, nb: int, out: torch.Tensor | None = None) -> torch.Tensor:
         """Layer-1 pre-activations of the first ``nb`` exemplars, in the training dtype."""
-        if self.engine == "dual":
-            return torch.addmm(self.z0[:, :nb], self.coeff, self.gram[:, :nb], out=out)
-        return torch.mm(self.w1, self.xa_t[:, :nb], out=out)
+        if isinstance(self.l1, _Dual):
+            return torch.addmm(self.l1.z0[:, :nb], self.l1.coeff, self.gram[:, :nb], out=out)
+        return torch.mm(self.l1.w, self.xa_t[:, :nb], out=out)
 
-    def _gradients(self, acts: list[torch.Tensor]) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor] | None], torch.Tensor]:
-        """Gradients of SSE/2 on the training exemplars. Returns (layer-1 delta, [(gW, gb)], per-net finite)."""
+    def _gradients(self, acts: list[torch.Tensor]) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
+        """Gradients of SSE/2 on the training exemplars.
+
+        Returns the layer-1 delta ``dE/dZ1`` as concatenated rows ``(H, n_train)``, ``(dW, db)`` of
+        each stacked layer, and a per-net flag that every gradient is finite.
+        """
         nt = self.n_train
-        err = acts[-1][:, :, :nt]
-        outs = acts[:-1]
+        outs, err = acts[:-1], acts[-1][:, :, :nt]
         delta = _act_grad(err, outs[-1][:, :, :nt], self.acts[-1])  # (N, out, nt)
-        grads: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * self.depth
+        grads: list[tuple[torch.Tensor, torch.Tensor]] = []
         for l in range(self.depth - 1, 0, -1):
-            below = outs[l - 1][:, :, :nt]  # (N, width_l, nt)
-            grads[l] = (torch.bmm(delta, below.transpose(1, 2)), delta.sum(2, keepdim=True))
-            delta = _act_grad(torch.bmm(self.w[l].transpose(1, 2), delta), below, self.acts[l - 1])
+            below = outs[l - 1][:, :, :nt]  # (N, width of layer l, nt)
+            grads.insert(0, (torch.bmm(delta, below.transpose(1, 2)), delta.sum(2, keepdim=True)))
+            delta = _act_grad(torch.bmm(self.stacks[l - 1].w.transpose(1, 2), delta), below, self.acts[l - 1])
         # a NaN or Inf anywhere in a net's gradient shows in its sums (padded entries are exactly 0)
         check = delta.sum((1, 2))
-        for l in range(1, self.depth):
-            gw, gb = grads[l]  # type: ignore[misc]
+        for gw, gb in grads:
             check = check + gw.sum((1, 2)) + gb.sum((1, 2))
-        # back to concatenated layer-1 rows: (H, nt)
-        d1 = delta.reshape(-1, nt).index_select(0, self.scatter)
+        d1 = delta.reshape(-1, nt).index_select(0, self.lay.scatter)  # back to concatenated rows
         return d1, grads, torch.isfinite(check)
 
-    def _apply(self, d1: torch.Tensor, grads: list[tuple[torch.Tensor, torch.Tensor] | None]) -> None:
+    def _apply(self, d1: torch.Tensor, grads: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
         """One momentum step on every packed net."""
-        d1.mul_(self.neg_lr1)  # now -lr * dE/dZ1, row by row
-        m = self.uniform_momentum
-        if self.engine == "dual":
+        lay = self.lay
+        d1.mul_(lay.neg_lr1)  # now -lr * dE/dZ1, row by row
+        m = lay.uniform_momentum
+        if isinstance(self.l1, _Dual):
             # in exemplar coordinates the step of W1 is (step of C) @ X_train
-            (self.coeff_v.mul_(m) if m is not None else self.coeff_v.mul_(self.mom1)).add_(d1)
-            self.coeff.add_(self.coeff_v)
-            if self.zc is not None:  # bf16: move the running pre-activations by this step
-                self.zc.add_(self.coeff_v.to(self.gemm_dtype) @ self.gram_g)
+            d = self.l1
+            (d.coeff_v.mul_(m) if m is not None else d.coeff_v.mul_(lay.mom1)).add_(d1)
+            d.coeff.add_(d.coeff_v)
+            if self.zc is not None and self.gram_bf16 is not None:  # bf16: move the running sum by this step
+                self.zc.add_(d.coeff_v.to(torch.bfloat16) @ self.gram_bf16)
         else:
-            # the bias column rides along: its gradient is d1 @ 1
-            if self.gemm_dtype == self.dtype:
+            p = self.l1  # the bias column rides along: its gradient is d1 @ 1
+            if self.xa_train_bf16 is None:
                 if m is not None:
-                    self.v1.addmm_(d1, self.xa_train, beta=m)
+                    p.v.addmm_(d1, self.xa_train, beta=m)
                 else:
-                    self.v1.mul_(self.mom1).addmm_(d1, self.xa_train)
+                    p.v.mul_(lay.mom1).addmm_(d1, self.xa_train)
             else:
-                step = d1.to(self.gemm_dtype) @ self.xa_train_g
-                (self.v1.mul_(m) if m is not None else self.v1.mul_(self.mom1)).add_(step)
-            self.w1.add_(self.v1)
-            if self.zc is not None:
-                self.zc.add_(self.v1.to(self.gemm_dtype) @ self.xa_t_g)
-        for l in range(1, self.depth):
-            gw, gb = grads[l]  # type: ignore[misc]
-            self.v[l].mul_(self.mom).addcmul_(gw, self.neg_lr[l])  # type: ignore[arg-type]
-            self.w[l].add_(self.v[l])  # type: ignore[arg-type]
-            self.vb[l].mul_(self.mom).addcmul_(gb, self.neg_lr[l])  # type: ignore[arg-type]
-            self.b[l].add_(self.vb[l])  # type: ignore[arg-type]
+                step = d1.to(torch.bfloat16) @ self.xa_train_bf16
+                (p.v.mul_(m) if m is not None else p.v.mul_(lay.mom1)).add_(step)
+            p.w.add_(p.v)
+            if self.zc is not None and self.xa_t_bf16 is not None:
+                self.zc.add_(p.v.to(torch.bfloat16) @ self.xa_t_bf16)
+        for st, (gw, gb), neg_lr in zip(self.stacks, grads, lay.neg_lr):
+            st.v.mul_(lay.mom).addcmul_(gw, neg_lr)
+            st.w.add_(st.v)
+            st.vb.mul_(lay.mom).addcmul_(gb, neg_lr)
+            st.b.add_(st.vb)
+
+    def _best_pairs(self) -> list[tuple[torch.Tensor, torch.Tensor, bool]]:
+        """(live tensor, best-so-far copy, indexed by layer-1 rows?) for everything the best weights need."""
+        pairs = [(self.l1.coeff, self.l1.best_coeff, True)] if isinstance(self.l1, _Dual) else [
+            (self.l1.w, self.l1.best, True)]
+        for st in self.stacks:
+            pairs += [(st.w, st.best_w, False), (st.b, st.best_b, False)]
+        return pairs
 
     def _save_best(self, improved: list[int]) -> None:
         if not improved:
             return
         if len(improved) == len(self.nets):  # common early in training: copy everything
-            for a, b in self._best_pairs():
-                b.copy_(a)
+            for live, best, _ in self._best_pairs():
+                best.copy_(live)
             return
-        dev = self.device
-        rows = torch.cat([self.net_rows[j] for j in improved])
-        idx = torch.tensor(improved, dtype=torch.long, device=dev)
-        if self.engine == "dual":
-            self.best_coeff.index_copy_(0, rows, self.coeff.index_select(0, rows))
-        else:
-            self.best_w1.index_copy_(0, rows, self.w1.index_select(0, rows))
-        for l in range(1, self.depth):
-            self.best_w[l].index_copy_(0, idx, self.w[l].index_select(0, idx))  # type: ignore[union-attr]
-            self.best_b[l].index_copy_(0, idx, self.b[l].index_select(0, idx))  # type: ignore[union-attr]
-
-    def _best_pairs(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        """(live tensor, its best-so-far copy) for every packed tensor the best weights need."""
-        pairs = [(self.coeff, self.best_coeff)] if self.engine == "dual" else [
-            (self.w1, self.best_w1)]
-        for l in range(1, self.depth):
-            pairs += [(self.w[l], self.best_w[l]), (self.b[l], self.best_b[l])]  # type: ignore[list-item]
-        return pairs
+        rows = torch.cat([self.lay.net_rows[j] for j in improved])
+        idx = torch.tensor(improved, dtype=torch.long, device=self.device)
+        for live, best, by_rows in self._best_pairs():
+            sel = rows if by_rows else idx
+            best.index_copy_(0, sel, live.index_select(0, sel))
 
     def _due(self, net: _Net, j: int) -> bool:
         e = net.epoch
-        return e % self.eval_every == 0 or e >= self.max_epochs[j]
+        return e % self.eval_every == 0 or e >= self.lay.max_epochs[j]
 
     def _end(self, j: int, status: NetStatus, ended: list[tuple[str, NetStatus]], gone: set[int]) -> None:
         net = self.nets[j]
@@ -542,8 +598,8 @@ class Bundle:
         for j, net in enumerate(self.nets):
             if j in gone:
                 continue
-            pat = self.patience[j]
-            if net.epoch >= self.max_epochs[j]:
+            pat = self.lay.patience[j]
+            if net.epoch >= self.lay.max_epochs[j]:
                 self._end(j, NetStatus.FINISHED, ended, gone)
             elif pat is not None and due[j] and net.best_epoch is not None and net.epoch - net.best_epoch >= pat:
                 self._end(j, NetStatus.STOPPED, ended, gone)
@@ -574,7 +630,7 @@ class Bundle:
         self._compact([j for j in range(len(self.nets)) if j not in gone])
         if on_checkpoint is not None:
             snap = [j for j, net in enumerate(self.nets)
-                    if self.checkpoint_every[j] and net.epoch % self.checkpoint_every[j] == 0]
+                    if self.lay.checkpoint_every[j] and net.epoch % self.lay.checkpoint_every[j] == 0]
             if snap:
                 on_checkpoint([self._extract(j) for j in snap])
         return report, directive

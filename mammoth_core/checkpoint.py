@@ -131,7 +131,7 @@ def _validate(s: NetState, where: str) -> None:
     layers = s.spec.layers
     for name in _LISTS:
         for l, t in enumerate(getattr(s, name)):
-            want = (layers[l + 1], layers[l]) if "weight" in name else (layers[l + 1],)
+            want: tuple[int, ...] = (layers[l + 1], layers[l]) if "weight" in name else (layers[l + 1],)
             if tuple(t.shape) != want:
                 raise CheckpointError(f"{where}: {name}[{l}] has shape {tuple(t.shape)}, expected {want}")
             if not t.is_floating_point():
@@ -148,7 +148,7 @@ def _validate(s: NetState, where: str) -> None:
     if s.dual is not None:
         h, n_in = layers[1], layers[0]
         d = s.dual
-        shapes = {"origin_w": (h, n_in), "origin_b": (h,)}
+        shapes: dict[str, tuple[int, ...]] = {"origin_w": (h, n_in), "origin_b": (h,)}
         for name, want in shapes.items():
             if tuple(getattr(d, name).shape) != want:
                 raise CheckpointError(f"{where}: dual.{name} has shape {tuple(getattr(d, name).shape)}, expected {want}")

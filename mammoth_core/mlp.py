@@ -5,7 +5,7 @@ Weights are ``(out, in)`` per layer, as :class:`~mammoth_core.train.NetState` ho
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 
@@ -13,7 +13,12 @@ from mammoth_core.spec import Activation
 
 __all__ = ["forward", "hidden_activations"]
 
-_F = {"sigmoid": torch.sigmoid, "tanh": torch.tanh, "relu": torch.relu, "linear": lambda t: t}
+def _linear(t: torch.Tensor) -> torch.Tensor:
+    return t
+
+
+_F: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
+    "sigmoid": torch.sigmoid, "tanh": torch.tanh, "relu": torch.relu, "linear": _linear}
 
 
 def hidden_activations(

@@ -113,7 +113,10 @@ class Dataset:
     def select(self, modalities: list[str] | tuple[str, ...]) -> Dataset:
         """A data set of just these modalities' input columns (same targets)."""
         slices = [self.modality_slice(n) for n in modalities]
-        pick = lambda x: torch.cat([x[:, s] for s in slices], dim=1).contiguous()  # noqa: E731
+
+        def pick(x: torch.Tensor) -> torch.Tensor:
+            return torch.cat([x[:, s] for s in slices], dim=1).contiguous()
+
         return Dataset(
             pick(self.train_inputs), self.train_targets, pick(self.test_inputs), self.test_targets,
             name=f"{self.name}[{'+'.join(modalities)}]", source=self.source,
@@ -138,11 +141,12 @@ class Dataset:
         return digest
 
 
-def _as_matrix(x: Any, source: str, name: str) -> torch.Tensor:
-    if isinstance(x, np.ndarray):
-        x = torch.from_numpy(np.ascontiguousarray(x))
-    if not isinstance(x, torch.Tensor):
-        raise DataError(f"expected an array, got {type(x).__name__}", source=source, array=name)
+def _as_matrix(value: Any, source: str, name: str) -> torch.Tensor:
+    if isinstance(value, np.ndarray):
+        value = torch.from_numpy(np.ascontiguousarray(value))
+    if not isinstance(value, torch.Tensor):
+        raise DataError(f"expected an array, got {type(value).__name__}", source=source, array=name)
+    x: torch.Tensor = value
     if x.ndim == 1:
         x = x[:, None]
     if x.ndim != 2:

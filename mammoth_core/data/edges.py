@@ -203,7 +203,8 @@ def _other_intensity(a: _Floats, u: _Floats) -> _Floats:
     below = np.maximum(a - MIN_CONTRAST, 0.0)  # length of [0, a - m]
     above = np.maximum(1.0 - MIN_CONTRAST - a, 0.0)  # length of [a + m, 1]
     t = u * (below + above)
-    return np.where(t < below, t, a + MIN_CONTRAST + (t - below))
+    out: np.ndarray = np.where(t < below, t, a + MIN_CONTRAST + (t - below))
+    return out
 
 
 def _render(

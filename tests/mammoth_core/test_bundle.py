@@ -133,7 +133,7 @@ def test_gradients_match_finite_differences() -> None:
     d1, grads, finite = bundle._gradients(acts)
     assert bool(finite.all())
     analytic_w1 = d1 @ bundle.x_train  # dE/dW1 for the one net
-    analytic = [analytic_w1] + [grads[l][0][0, : state.spec.layers[l + 1], : state.spec.layers[l]] for l in (1, 2)]
+    analytic = [analytic_w1] + [grads[l - 1][0][0, : state.spec.layers[l + 1], : state.spec.layers[l]] for l in (1, 2)]
 
     def loss(weights: list[torch.Tensor]) -> float:
         h = data.train_inputs.double()
