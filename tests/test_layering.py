@@ -1,0 +1,53 @@
+"""Dependency rules between the packages, checked on the source:
+
+* ``mammoth_core`` is pure maths and data: it never imports ``angel``, ``workers`` or ``zenoh``;
+* ``workers`` imports ``mammoth_core``, ``angel.protocol`` and ``angel.bus`` only (of ours);
+* only ``angel/bus.py`` imports ``zenoh``.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _imports(path: Path) -> set[str]:
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def _files(package: str) -> list[Path]:
+    return sorted((ROOT / package).rglob("*.py"))
+
+
+def test_mammoth_core_is_pure() -> None:
+    for f in _files("mammoth_core"):
+        bad = {n for n in _imports(f) if n.split(".")[0] in ("angel", "workers", "zenoh")}
+        assert not bad, f"{f.relative_to(ROOT)} imports {sorted(bad)}"
+
+
+def test_workers_use_only_protocol_and_bus_of_angel() -> None:
+    for f in _files("workers"):
+        bad = {n for n in _imports(f) if n.split(".")[0] == "angel" and n not in ("angel.protocol", "angel.bus")}
+        assert not bad, f"{f.relative_to(ROOT)} imports {sorted(bad)}"
+
+
+def test_only_the_bus_imports_zenoh() -> None:
+    for package in ("angel", "workers", "mammoth_core"):
+        for f in _files(package):
+            if f == ROOT / "angel" / "bus.py":
+                continue
+            assert not any(n.split(".")[0] == "zenoh" for n in _imports(f)), f"{f.relative_to(ROOT)} imports zenoh"
+
+
+def test_denormals_are_flushed_on_every_thread() -> None:
+    from mammoth_core._numerics import denormals_flushed
+
+    assert denormals_flushed()
