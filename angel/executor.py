@@ -1,0 +1,243 @@
+"""The Executor (thesis B.2.1.2): a queue of jobs to start and the machines, fastest first.
+
+Pure state: :class:`ExecutorState` takes what the coordinator observed (worker status reports,
+workers and Trainers appearing and vanishing, jobs queued, started, refused, finished) and returns
+the commands to carry out. It owns every placement decision:
+
+* start each queued job on the **fastest available** machine with a free slot; the worker
+  double-checks its owner's availability just before starting and may refuse;
+* machines that are unavailable are rechecked at **randomised intervals** (no thundering herd);
+* when a machine faster than one running a job frees up, ask the slow one to **checkpoint and
+  release** the job when the expected gain beats the cost of moving — the job then starts from
+  its checkpoint on the faster machine, which is reserved for it meanwhile;
+* a job whose machine vanished or released it goes back to the queue (its resume point is the
+  Monitor's business).
+
+Time is passed in (``now``), never read, so every decision is reproducible in tests.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass, field
+from typing import Literal
+
+__all__ = ["Machine", "Placement", "StartJob", "ReleaseJob", "ProbeWorker", "Command", "ExecutorState"]
+
+JobState = Literal["queued", "starting", "running", "releasing"]
+
+
+@dataclass
+class Machine:
+    worker_id: str
+    speed: float  # measured weight adjustments per second
+    slots: int
+    available: bool  # may start new work (the owner's policy)
+    jobs: set[str] = field(default_factory=set)
+    seen: float = 0.0
+    next_probe: float | None = None  # when to recheck an unavailable machine
+    reserved_for: str | None = None  # a job moving here
+
+    @property
+    def free(self) -> int:
+        return self.slots - len(self.jobs)
+
+
+@dataclass
+class Placement:
+    job_id: str
+    state: JobState
+    worker_id: str | None
+    since: float
+    work_left: float  # weight adjustments still to do (an estimate: nets x connections x epochs left)
+    prefer: str | None = None  # a faster machine reserved for this job's next start
+    refused_by: set[str] = field(default_factory=set)
+    no_move_before: float = 0.0  # after a move is called off, leave the job alone for a while
+
+
+@dataclass(frozen=True)
+class StartJob:
+    job_id: str
+    worker_id: str
+
+
+@dataclass(frozen=True)
+class ReleaseJob:
+    job_id: str
+    worker_id: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class ProbeWorker:
+    worker_id: str
+
+
+Command = StartJob | ReleaseJob | ProbeWorker
+
+
+@dataclass
+class ExecutorState:
+    """Machines and job placements. ``move_cost`` is the seconds a move costs (checkpoint upload,
+    data fetch, Trainer start); ``min_speedup`` the speed ratio below which moving is not worth it."""
+
+    move_cost: float = 10.0
+    min_speedup: float = 1.25
+    probe_interval: tuple[float, float] = (5.0, 15.0)
+    start_timeout: float = 60.0  # a start not confirmed by then is retried elsewhere
+    release_timeout: float = 120.0  # a move whose release never came is called off
+    seed: int = 0
+    machines: dict[str, Machine] = field(default_factory=dict)
+    jobs: dict[str, Placement] = field(default_factory=dict)
+    queue: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self._rng = random.Random(self.seed)
+
+    # -- observations ----------------------------------------------------------------------
+    def worker_status(self, worker_id: str, speed: float, slots: int, available: bool, now: float) -> None:
+        m = self.machines.get(worker_id)
+        if m is None:
+            m = self.machines[worker_id] = Machine(worker_id, speed, slots, available, seen=now)
+        m.speed, m.slots, m.available, m.seen = speed, slots, available, now
+        m.next_probe = None if available else now + self._rng.uniform(*self.probe_interval)
+
+    def worker_gone(self, worker_id: str) -> list[str]:
+        """A machine vanished: forget it. Returns its jobs (the caller requeues them)."""
+        m = self.machines.pop(worker_id, None)
+        if m is None:
+            return []
+        lost = sorted(m.jobs)
+        for j in lost:
+            p = self.jobs.get(j)
+            if p is not None and p.worker_id == worker_id:
+                p.worker_id, p.state = None, "queued"
+        for p in self.jobs.values():
+            if p.prefer == worker_id:
+                p.prefer = None
+        return lost
+
+    def enqueue(self, job_id: str, work_left: float, now: float, front: bool = False) -> None:
+        p = self.jobs.get(job_id)
+        if p is None:
+            p = self.jobs[job_id] = Placement(job_id, "queued", None, now, work_left)
+        else:
+            if p.worker_id is not None:
+                self._detach(p)
+            p.state, p.since, p.work_left = "queued", now, work_left
+        if job_id in self.queue:
+            self.queue.remove(job_id)
+        self.queue.insert(0, job_id) if front else self.queue.append(job_id)
+
+    def started(self, job_id: str, worker_id: str, now: float) -> None:
+        p = self.jobs.get(job_id)
+        if p is not None and p.worker_id == worker_id and p.state == "starting":
+            p.state, p.since = "running", now
+
+    def refused(self, job_id: str, worker_id: str, now: float) -> None:
+        """The worker turned the job down (busy, owner back): queue it again at the front."""
+        p = self.jobs.get(job_id)
+        if p is None or p.worker_id != worker_id:
+            return
+        p.refused_by.add(worker_id)
+        m = self.machines.get(worker_id)
+        if m is not None:
+            m.available = False
+            m.next_probe = now + self._rng.uniform(*self.probe_interval)
+        self.enqueue(job_id, p.work_left, now, front=True)
+
+    def progress(self, job_id: str, work_left: float) -> None:
+        p = self.jobs.get(job_id)
+        if p is not None:
+            p.work_left = work_left
+
+    def finished(self, job_id: str) -> None:
+        """The job is done (or released and about to be requeued by the caller)."""
+        p = self.jobs.pop(job_id, None)
+        if p is not None and p.worker_id is not None:
+            self._detach(p)
+        if job_id in self.queue:
+            self.queue.remove(job_id)
+        for m in self.machines.values():
+            if m.reserved_for == job_id:
+                m.reserved_for = None
+
+    def _detach(self, p: Placement) -> None:
+        m = self.machines.get(p.worker_id or "")
+        if m is not None:
+            m.jobs.discard(p.job_id)
+        p.worker_id = None
+
+    # -- decisions -------------------------------------------------------------------------
+    def ranked(self) -> list[Machine]:
+        """Machines fastest first (ties by id, for determinism)."""
+        return sorted(self.machines.values(), key=lambda m: (-m.speed, m.worker_id))
+
+    def tick(self, now: float) -> list[Command]:
+        cmds: list[Command] = []
+        for m in self.ranked():
+            if not m.available and m.next_probe is not None and now >= m.next_probe:
+                m.next_probe = now + self._rng.uniform(*self.probe_interval)
+                cmds.append(ProbeWorker(m.worker_id))
+        for p in list(self.jobs.values()):
+            if p.state == "starting" and now - p.since > self.start_timeout and p.worker_id is not None:
+                p.refused_by.add(p.worker_id)  # a start never confirmed: try elsewhere
+                self.enqueue(p.job_id, p.work_left, now, front=True)
+            elif p.state == "releasing" and now - p.since > self.release_timeout:
+                p.state, p.since = "running", now  # the move never happened: call it off
+                p.no_move_before = now + self.release_timeout
+                for m in self.machines.values():
+                    if m.reserved_for == p.job_id:
+                        m.reserved_for = None
+                p.prefer = None
+        for job_id in list(self.queue):
+            p = self.jobs[job_id]
+            m = self._choose(p)
+            if m is None:
+                continue
+            self.queue.remove(job_id)
+            p.state, p.worker_id, p.since = "starting", m.worker_id, now
+            m.jobs.add(job_id)
+            if m.reserved_for == job_id:
+                m.reserved_for = None
+            p.prefer = None
+            cmds.append(StartJob(job_id, m.worker_id))
+        cmds += self._moves(now)
+        return cmds
+
+    def _choose(self, p: Placement) -> Machine | None:
+        free = [m for m in self.ranked() if m.available and m.free > 0
+                and (m.reserved_for is None or m.reserved_for == p.job_id)]
+        if p.prefer is not None:
+            for m in free:
+                if m.worker_id == p.prefer:
+                    return m
+        fresh = [m for m in free if m.worker_id not in p.refused_by]
+        return (fresh or free or [None])[0]
+
+    def _moves(self, now: float) -> list[Command]:
+        """Release work from slow machines when a faster one sits idle and the gain beats the move."""
+        cmds: list[Command] = []
+        if self.queue:
+            return cmds  # queued work takes idle machines first
+        idle = [m for m in self.ranked() if m.available and m.free > 0 and m.reserved_for is None]
+        for fast in idle:
+            best: tuple[float, Placement, Machine] | None = None
+            for p in self.jobs.values():
+                if p.state != "running" or p.worker_id is None or p.prefer is not None or now < p.no_move_before:
+                    continue
+                slow = self.machines.get(p.worker_id)
+                if slow is None or fast.speed < self.min_speedup * slow.speed:
+                    continue
+                gain = p.work_left / slow.speed - (p.work_left / fast.speed + self.move_cost)
+                if gain > 0 and (best is None or gain > best[0]):
+                    best = (gain, p, slow)
+            if best is None:
+                continue
+            gain, p, slow = best
+            p.state, p.prefer, p.since = "releasing", fast.worker_id, now
+            fast.reserved_for = p.job_id
+            cmds.append(ReleaseJob(p.job_id, slow.worker_id,
+                                   f"moving to {fast.worker_id} ({fast.speed / slow.speed:.1f}x faster, "
+                                   f"saves ~{gain:.0f} s)"))
+        return cmds

@@ -1,0 +1,315 @@
+"""The worker daemon: ``angel worker --connect ...`` on a spare machine.
+
+It announces itself (liveliness), measures its speed in weight adjustments per second on a
+reference bundle at start and now and then, reports its availability under the owner's policy,
+and runs each job it is given in a Trainer child process it supervises:
+
+* Trainers start with ``subprocess`` in their own process group (never ``fork`` after zenoh
+  opened); their stdin carries the assignment and control messages, their stdout progress lines.
+* When the policy says the owner is back the Trainers are suspended at once (SIGSTOP: the owner
+  gets the CPU back); if the owner stays, they checkpoint, upload and release their work
+  (``release``), which the coordinator restarts elsewhere; if the owner leaves again in time they
+  continue (SIGCONT).
+* A Trainer that dies is reported to the coordinator as an event with its reason ("Trainer
+  exited with signal 9 after epoch 41"); the daemon outlives it.
+* On SIGTERM/SIGINT the daemon releases its jobs (checkpoint and upload), waits for the Trainers,
+  kills stragglers by PID, and leaves the bus.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from angel import protocol as P
+from angel.bus import Bus, BusConfig, Request
+from angel.exceptions import BusError
+
+__all__ = ["WorkerSettings", "WorkerDaemon", "measure_speed", "default_cache_dir", "state_dir"]
+
+log = logging.getLogger("angel.worker")
+
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "angel"
+
+
+def state_dir(worker_id: str, root: Path | None = None) -> Path:
+    """Where a worker keeps its pause flag and cache; ``angel worker pause`` writes here."""
+    return (root or default_cache_dir()) / "workers" / worker_id
+
+
+@dataclass(frozen=True)
+class WorkerSettings:
+    """Everything a worker daemon is told at start-up (read once, passed down)."""
+
+    connect: tuple[str, ...]
+    worker_id: str
+    slots: int = 1
+    threads: int = 0  # torch threads per Trainer; 0 = cores // slots
+    policy: str = "always"
+    cache_dir: Path = field(default_factory=default_cache_dir)
+    status_every: float = 2.0
+    policy_every: float = 2.0
+    speed_every: float = 900.0  # re-measure speed when idle at most this often
+    speed: float | None = None  # declared speed (simulated fleets, tests) instead of measuring
+    lease_ms: int = 3000
+    release_timeout: float = 60.0
+
+
+def measure_speed(threads: int = 0) -> float:
+    """Weight adjustments per second of the fused engine on a reference bundle (1024-H-11, H=2,4,6,8)."""
+    import mammoth_core  # noqa: F401
+    import torch
+
+    from mammoth_core.data.dataset import Dataset
+    from mammoth_core.spec import MLPSpec
+    from mammoth_core.train import NetJob, TrainConfig, train
+
+    before = torch.get_num_threads()
+    if threads > 0:
+        torch.set_num_threads(threads)
+    try:
+        g = torch.Generator().manual_seed(0)
+        x = torch.rand(1000, 1024, generator=g)
+        t = torch.rand(1000, 11, generator=g)
+        data = Dataset(x[:500], t[:500], x[500:], t[500:], name="speed-probe")
+        cfg = TrainConfig(max_epochs=40)
+        jobs = [NetJob(f"probe{h}", MLPSpec((1024, h, 11)), h, cfg) for h in (2, 4, 6, 8)]
+        train(jobs[:1], data)  # warm-up
+        t0 = time.perf_counter()
+        states = train(jobs, data)
+        seconds = time.perf_counter() - t0
+        return sum(s.weight_adjustments for s in states) / seconds
+    finally:
+        torch.set_num_threads(before)
+
+
+@dataclass
+class _Job:
+    assign: P.Assign
+    proc: subprocess.Popen[str]
+    started: float
+    epoch: int = 0
+    suspended: bool = False
+    released: bool = False
+
+
+class WorkerDaemon:
+    def __init__(self, settings: WorkerSettings, bus: Bus | None = None,
+                 observe: Callable[[list[int], bool], object] | None = None) -> None:
+        self.s = settings
+        self.bus = bus or Bus(BusConfig(connect=settings.connect, lease_ms=settings.lease_ms))
+        self.jobs: dict[str, _Job] = {}
+        self.lock = threading.RLock()
+        self.stopping = threading.Event()
+        self.state_dir = state_dir(settings.worker_id, settings.cache_dir)
+        self.state_dir.mkdir(parents=True, exist_ok=True)
+        self.threads = settings.threads or max(1, (os.cpu_count() or 1) // settings.slots)
+        self.speed = settings.speed if settings.speed is not None else measure_speed(self.threads)
+        self.speed_at = time.monotonic()
+        from workers import idle
+
+        self._idle = idle
+        self.policy = idle.parse_policy(settings.policy)
+        self.policy_state = self.policy.initial(time.time())
+        self._observe = observe
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def run(self) -> None:
+        """Serve until SIGTERM/SIGINT (or :meth:`stop`)."""
+        b = self.bus
+        b.serve(P.worker_rpc(self.s.worker_id), self._rpc)
+        b.announce(P.alive_worker(self.s.worker_id))
+        self._publish_status()
+        next_status = next_policy = time.monotonic()
+        while not self.stopping.wait(0.2):
+            t = time.monotonic()
+            if t >= next_policy:
+                self._apply_policy()
+                next_policy = t + self.s.policy_every
+            if t >= next_status:
+                self._publish_status()
+                next_status = t + self.s.status_every
+            if (not self.jobs and self.s.speed is None and t - self.speed_at > self.s.speed_every):
+                self.speed, self.speed_at = measure_speed(self.threads), t
+        self._shutdown()
+
+    def stop(self) -> None:
+        self.stopping.set()
+
+    def _shutdown(self) -> None:
+        with self.lock:
+            jobs = list(self.jobs.values())
+        for j in jobs:
+            self._control(j, P.Control(job_id=j.assign.job_id, action="release", reason="worker stopping"))
+        deadline = time.monotonic() + self.s.release_timeout
+        for j in jobs:
+            try:
+                j.proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                _kill(j.proc)
+        self.bus.close()
+
+    # -- requests from the coordinator -----------------------------------------------------
+    def _rpc(self, req: Request) -> bytes:
+        msg = P.parse(P.WorkerRequest, req.payload)
+        if isinstance(msg, P.Assign):
+            return self._assign(msg).model_dump_json().encode()
+        if isinstance(msg, P.Control):
+            with self.lock:
+                job = self.jobs.get(msg.job_id)
+            if job is None:
+                return P.ControlReply(ok=False, reason=f"no job {msg.job_id} here").model_dump_json().encode()
+            self._control(job, msg)
+            return P.ControlReply(ok=True).model_dump_json().encode()
+        return self._status().model_dump_json().encode()
+
+    def _assign(self, a: P.Assign) -> P.AssignReply:
+        with self.lock:
+            if a.job_id in self.jobs:
+                return P.AssignReply(accepted=True, reason="already running")
+            if len(self.jobs) >= self.s.slots:
+                return P.AssignReply(accepted=False, reason=f"all {self.s.slots} slots busy")
+            self._apply_policy()  # double-check availability just before starting
+            if not self.policy_state.may_start:
+                return P.AssignReply(accepted=False, reason=f"unavailable: {self.policy_state.reason}")
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "workers.trainer", *sum((["--connect", c] for c in self.s.connect), []),
+                 "--worker", self.s.worker_id, "--cache", str(self.s.cache_dir), "--threads", str(self.threads),
+                 "--lease-ms", str(self.s.lease_ms)],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, start_new_session=True,
+            )
+            assert proc.stdin is not None
+            proc.stdin.write(a.model_dump_json() + "\n")
+            proc.stdin.flush()
+            job = _Job(a, proc, time.time())
+            self.jobs[a.job_id] = job
+        threading.Thread(target=self._supervise, args=(job,), daemon=True, name=f"job {a.job_id}").start()
+        self._publish_status()
+        return P.AssignReply(accepted=True)
+
+    def _control(self, job: _Job, c: P.Control) -> None:
+        if c.action == "kill":
+            _kill(job.proc)
+            return
+        if c.action == "release":
+            job.released = True
+            if job.suspended:  # a stopped process cannot read its stdin
+                _signal(job.proc, signal.SIGCONT)
+                job.suspended = False
+        try:
+            assert job.proc.stdin is not None
+            job.proc.stdin.write(c.model_dump_json() + "\n")
+            job.proc.stdin.flush()
+        except (BrokenPipeError, ValueError, OSError):
+            pass  # the Trainer is gone; supervision reports it
+
+    def _supervise(self, job: _Job) -> None:
+        assert job.proc.stdout is not None
+        for line in job.proc.stdout:
+            try:
+                job.epoch = int(json.loads(line)["epoch"])
+            except (ValueError, KeyError, TypeError):
+                continue
+        code = job.proc.wait()
+        with self.lock:
+            self.jobs.pop(job.assign.job_id, None)
+        if code != 0:
+            how = f"signal {-code}" if code < 0 else f"code {code}"
+            reason = f"Trainer exited with {how} after epoch {job.epoch}"
+            failed = P.JobFailed(run_id=job.assign.run_id, job_id=job.assign.job_id, worker_id=self.s.worker_id,
+                                 reason=reason, last_epoch=job.epoch)
+            self._report(failed)
+        self._publish_status()
+
+    def _report(self, msg: P.JobFailed) -> None:
+        for delay in (0.2, 0.5, 1, 2, 5, 5, 5, 10, 10, 10):
+            try:
+                self.bus.ask(P.K_COORD_REPORT, b"", attachment=msg.model_dump_json().encode(), timeout=10)
+                return
+            except BusError:
+                if self.stopping.wait(delay):
+                    return
+        log.error("could not report %s", msg.reason)
+
+    # -- availability ----------------------------------------------------------------------
+    def _apply_policy(self) -> None:
+        paused = (self.state_dir / "paused").exists()
+        with self.lock:
+            pids = [j.proc.pid for j in self.jobs.values()]
+        if self._observe is not None:
+            obs = self._observe(pids, paused)
+        else:
+            from workers.probes import read_observation
+
+            obs = read_observation(pids, paused)
+        before = self.policy_state.action
+        self.policy_state = self.policy.decide(obs, self.policy_state)  # type: ignore[arg-type]
+        action = self.policy_state.action
+        Action = self._idle.Action
+        with self.lock:
+            for job in self.jobs.values():
+                if action == Action.SUSPEND and not job.suspended and not job.released:
+                    _signal(job.proc, signal.SIGSTOP)
+                    job.suspended = True
+                elif action == Action.RUN and job.suspended:
+                    _signal(job.proc, signal.SIGCONT)
+                    job.suspended = False
+                elif action == Action.RELEASE and not job.released:
+                    self._control(job, P.Control(job_id=job.assign.job_id, action="release",
+                                                 reason=self.policy_state.reason))
+        if action != before:
+            self._publish_status()
+
+    def _status(self) -> P.WorkerStatus:
+        with self.lock:
+            jobs = [P.JobInfo(job_id=j.assign.job_id, run_id=j.assign.run_id, pid=j.proc.pid, epoch=j.epoch,
+                              nets=len(j.assign.nets), suspended=j.suspended, started=j.started)
+                    for j in self.jobs.values()]
+        data_dir = self.s.cache_dir / "data"
+        cached = sorted(p.stem for p in data_dir.glob("*.npz")) if data_dir.exists() else []
+        st = self.policy_state
+        return P.WorkerStatus(worker_id=self.s.worker_id, host=socket.gethostname(), pid=os.getpid(),
+                              slots=self.s.slots, speed=self.speed, available=bool(st.may_start),
+                              action=st.action.value, reason=st.reason, jobs=jobs, cached_data=cached[:1000])
+
+    def _publish_status(self) -> None:
+        try:
+            self.bus.put(P.worker_status(self.s.worker_id), self._status().model_dump_json().encode())
+        except BusError as e:
+            log.warning("status not published: %s", e)
+
+
+def _signal(proc: subprocess.Popen[str], sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)
+    except ProcessLookupError:
+        pass
+
+
+def _kill(proc: subprocess.Popen[str]) -> None:
+    _signal(proc, signal.SIGKILL)
+    try:
+        proc.wait(5)
+    except subprocess.TimeoutExpired:
+        pass
+
+
+def main(settings: WorkerSettings) -> None:
+    """Run a worker daemon in this process until SIGTERM/SIGINT."""
+    daemon = WorkerDaemon(settings)
+    signal.signal(signal.SIGTERM, lambda *_: daemon.stop())
+    signal.signal(signal.SIGINT, lambda *_: daemon.stop())
+    daemon.run()
+

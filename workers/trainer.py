@@ -1,0 +1,238 @@
+"""The Trainer: a child process that trains one job (a bundle of nets) and reports as it goes.
+
+Started by the worker daemon with ``subprocess`` (never ``fork`` after zenoh opened)::
+
+    python -m workers.trainer --connect tcp/127.0.0.1:7447 --worker WID --cache DIR [--threads N]
+
+Its first stdin line is the :class:`~angel.protocol.Assign` message; later stdin lines are
+:class:`~angel.protocol.Control` messages relayed by the daemon (stop some nets, checkpoint, release,
+kill). Its stdout carries one JSON progress line per epoch (``{"epoch": e}``) for the daemon.
+
+It fetches the data set (and the checkpoint to resume from) by content hash from the coordinator,
+checks the hashes, trains with the fused engine, publishes fitness every evaluated epoch, uploads
+snapshots at the configured interval and on request, and the final states at the end. Uploads
+are queries the coordinator acknowledges only once stored; they are retried while the
+coordinator is away. Between epochs it obeys stop / checkpoint / release. SIGTERM ends it cleanly
+after uploading what it has (``release``); its liveliness token vanishes with its session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mammoth_core  # noqa: F401  (flush denormals before torch starts its threads)
+import torch
+
+from angel import protocol as P
+from angel.bus import Bus, BusConfig
+from angel.exceptions import BusError
+from mammoth_core.checkpoint import states_from_bytes, states_to_bytes
+from mammoth_core.data.dataset import Dataset
+from mammoth_core.data.npz import load_npz
+from mammoth_core.exceptions import DataError
+from mammoth_core.spec import MLPSpec
+from mammoth_core.train import Directive, EpochReport, NetJob, NetState, NetStatus, TrainConfig, init_state, train
+
+__all__ = ["job_from_spec", "fetch_blob", "main"]
+
+UPLOAD_PATIENCE_S = 600.0  # keep retrying an upload this long while the coordinator is away
+
+
+def job_from_spec(n: P.NetJobSpec) -> NetJob:
+    return NetJob(n.net_id, MLPSpec(tuple(n.layers), tuple(n.activations)), n.seed,
+                  TrainConfig(**n.config))  # type: ignore[arg-type]
+
+
+def fetch_blob(bus: Bus, key: str, expect_sha: str | None, cache: Path | None, timeout: float = 60.0) -> bytes:
+    """A blob by content hash: from the local cache, else from the coordinator (hash-checked)."""
+    if cache is not None and cache.exists():
+        blob = cache.read_bytes()
+        if expect_sha is None or P.sha256(blob) == expect_sha:
+            return blob
+    replies = bus.query(key, timeout=timeout)
+    for r in replies:
+        if not r.ok:
+            raise BusError(f"{key}: {r.text}")
+        blob = r.payload
+        meta = P.BlobMeta.model_validate_json(r.attachment or b"{}")
+        if P.sha256(blob) != meta.sha256 or (expect_sha is not None and meta.sha256 != expect_sha):
+            raise BusError(f"{key}: blob damaged in transit (sha256 mismatch)")
+        if cache is not None:
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cache.with_name(f".{cache.name}.{os.getpid()}")
+            tmp.write_bytes(blob)
+            tmp.replace(cache)
+        return blob
+    raise BusError(f"{key}: nobody served it within {timeout:g} s")
+
+
+@dataclass
+class _Controls:
+    """Requests from the daemon, read on a thread from stdin, consumed between epochs."""
+
+    stop: set[str] = field(default_factory=set)
+    release: bool = False
+    checkpoint: bool = False
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def take(self) -> tuple[frozenset[str], bool, bool]:
+        with self.lock:
+            out = (frozenset(self.stop), self.release, self.checkpoint)
+            self.stop.clear()
+            self.checkpoint = False
+            return out
+
+
+def _read_controls(controls: _Controls) -> None:
+    for line in sys.stdin:
+        try:
+            c = P.Control.model_validate_json(line)
+        except ValueError:
+            continue
+        with controls.lock:
+            if c.action == "stop_nets":
+                controls.stop.update(c.net_ids)
+            elif c.action == "release":
+                controls.release = True
+            elif c.action == "checkpoint":
+                controls.checkpoint = True
+            elif c.action == "kill":
+                os._exit(3)
+
+
+class _Trainer:
+    def __init__(self, bus: Bus, assign: P.Assign, worker: str, cache: Path) -> None:
+        self.bus, self.a, self.worker, self.cache = bus, assign, worker, cache
+        self.controls = _Controls()
+        self.released = False
+        self.last_epoch = 0
+
+    def upload(self, states: list[NetState], reason: str, epoch: int) -> None:
+        blob = states_to_bytes(states)
+        meta = P.Upload(run_id=self.a.run_id, job_id=self.a.job_id, worker_id=self.worker, reason=reason,  # type: ignore[arg-type]
+                        epoch=epoch, sha256=P.sha256(blob), size=len(blob))
+        deadline = time.monotonic() + UPLOAD_PATIENCE_S
+        delay = 0.2
+        while True:
+            try:
+                reply = P.UploadReply.model_validate_json(
+                    self.bus.ask(P.K_COORD_REPORT, blob, attachment=meta.model_dump_json().encode(), timeout=30))
+                if reply.stored:
+                    return
+                err = reply.reason
+            except (BusError, ValueError) as e:
+                err = str(e)
+            if time.monotonic() > deadline:
+                raise BusError(f"upload of {reason} for {self.a.job_id} never acknowledged: {err}")
+            time.sleep(delay)
+            delay = min(delay * 2, 5.0)
+
+    def fetch_data(self) -> Dataset:
+        """The job's data set by content hash: the worker's cache, else the coordinator (re-fetched if damaged)."""
+        ref = self.a.data
+        path = self.cache / "data" / f"{ref.hash}.npz"
+        for attempt in range(2):
+            fetch_blob(self.bus, P.coord_data(ref.hash), None, path)
+            try:
+                data = load_npz(path)
+                if data.content_hash() == ref.hash:
+                    return data
+            except DataError:
+                pass
+            path.unlink(missing_ok=True)  # a damaged or stale cache entry: fetch again
+        raise BusError(f"data set {ref.hash[:12]} does not match its content hash")
+
+    def on_epoch(self, report: EpochReport) -> Directive | None:
+        self.last_epoch = report.epoch
+        print(json.dumps({"epoch": report.epoch}), flush=True)
+        if report.test_error is not None or report.ended:
+            msg = P.Fitness(
+                run_id=self.a.run_id, job_id=self.a.job_id, worker_id=self.worker, epoch=report.epoch,
+                net_ids=list(report.net_ids), epochs=list(report.epochs),
+                train_error=[_finite(v) for v in report.train_error],
+                test_error=None if report.test_error is None else [_finite(v) for v in report.test_error],
+                ended=[(n, s.value) for n, s in report.ended],
+            )
+            try:
+                self.bus.put(P.job_fitness(self.a.job_id), msg.model_dump_json().encode())
+            except BusError:
+                pass  # live fitness is best effort; results and checkpoints carry the full history
+        stop, release, checkpoint = self.controls.take()
+        if release:
+            self.released = True
+        return Directive(stop=stop, pause=release or checkpoint)
+
+    def on_checkpoint(self, states: list[NetState]) -> None:
+        self.upload(states, "snapshot", states[0].epoch)
+
+    def run(self) -> int:
+        a = self.a
+        data = self.fetch_data()
+        jobs = [job_from_spec(n) for n in a.nets]
+        states: list[NetState]
+        dtype = torch.float64 if a.precision == "fp64" else torch.float32
+        if a.resume:
+            ck = fetch_blob(self.bus, P.coord_ckpt(a.resume), a.resume, None)
+            by_id = {s.net_id: s for s in states_from_bytes(ck, f"checkpoint {a.resume[:12]}")}
+            states = [by_id.get(j.net_id) or init_state(j, dtype) for j in jobs]
+        else:
+            states = [init_state(j, dtype) for j in jobs]
+        threading.Thread(target=_read_controls, args=(self.controls,), daemon=True).start()
+        while True:
+            running = [s for s in states if not s.status.is_finished()]
+            if not running:
+                break
+            out = train(running, data, on_epoch=self.on_epoch, on_checkpoint=self.on_checkpoint,
+                        precision=a.precision, engine=a.engine)
+            by_id = {s.net_id: s for s in out}
+            states = [by_id.get(s.net_id, s) for s in states]
+            if any(s.status is NetStatus.RUNNING for s in states):  # paused: a checkpoint or a release
+                reason = "release" if self.released else "requested"
+                self.upload(states, reason, max(s.epoch for s in states))
+                if self.released:
+                    return 0
+        self.upload(states, "result", max(s.epoch for s in states))
+        return 0
+
+
+def _finite(v: float) -> float | None:
+    return v if v == v and abs(v) != float("inf") else None
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="workers.trainer")
+    ap.add_argument("--connect", action="append", required=True)
+    ap.add_argument("--worker", required=True)
+    ap.add_argument("--cache", required=True)
+    ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--lease-ms", type=int, default=3000)
+    args = ap.parse_args(argv)
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+
+    def _term(*_: object) -> None:
+        raise SystemExit(143)
+
+    signal.signal(signal.SIGTERM, _term)
+    line = sys.stdin.readline()
+    try:
+        assign = P.Assign.model_validate_json(line)
+    except ValueError as e:
+        print(f"trainer: bad assignment: {e}", file=sys.stderr)
+        return 2
+    with Bus(BusConfig(connect=tuple(args.connect), lease_ms=args.lease_ms)) as bus:
+        bus.announce(P.alive_trainer(args.worker, assign.job_id))
+        trainer = _Trainer(bus, assign, args.worker, Path(args.cache))
+        return trainer.run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
