@@ -146,11 +146,12 @@ class AssignReply(Msg):
 
 
 class Control(Msg):
-    """Coordinator → worker, about a running job: stop some nets, checkpoint and release, or kill."""
+    """About a running job (coordinator → worker → Trainer): stop some nets, upload a checkpoint,
+    checkpoint and release, suspend/resume between epochs (the owner is back), or kill."""
 
     kind: Literal["control"] = "control"
     job_id: str
-    action: Literal["stop_nets", "release", "checkpoint", "kill"]
+    action: Literal["stop_nets", "release", "checkpoint", "suspend", "resume", "kill"]
     net_ids: list[str] = []
     reason: str = ""
 

@@ -6,10 +6,11 @@ and runs each job it is given in a Trainer child process it supervises:
 
 * Trainers start with ``subprocess`` in their own process group (never ``fork`` after zenoh
   opened); their stdin carries the assignment and control messages, their stdout progress lines.
-* When the policy says the owner is back the Trainers are suspended at once (SIGSTOP: the owner
-  gets the CPU back); if the owner stays, they checkpoint, upload and release their work
-  (``release``), which the coordinator restarts elsewhere; if the owner leaves again in time they
-  continue (SIGCONT).
+* When the policy says the owner is back the Trainers are suspended between epochs (a fused
+  epoch takes milliseconds, so the owner gets the CPU back at once; unlike SIGSTOP this keeps
+  their bus sessions alive, so they are not taken for dead); if the owner stays, they
+  checkpoint, upload and release their work, which the coordinator restarts elsewhere; if the
+  owner leaves again in time they resume.
 * A Trainer that dies is reported to the coordinator as an event with its reason ("Trainer
   exited with signal 9 after epoch 41"); the daemon outlives it.
 * On SIGTERM/SIGINT the daemon releases its jobs (checkpoint and upload), waits for the Trainers,
@@ -205,9 +206,7 @@ class WorkerDaemon:
             return
         if c.action == "release":
             job.released = True
-            if job.suspended:  # a stopped process cannot read its stdin
-                _signal(job.proc, signal.SIGCONT)
-                job.suspended = False
+            job.suspended = False
         try:
             assert job.proc.stdin is not None
             job.proc.stdin.write(c.model_dump_json() + "\n")
@@ -261,10 +260,11 @@ class WorkerDaemon:
         with self.lock:
             for job in self.jobs.values():
                 if action == Action.SUSPEND and not job.suspended and not job.released:
-                    _signal(job.proc, signal.SIGSTOP)
+                    self._control(job, P.Control(job_id=job.assign.job_id, action="suspend",
+                                                 reason=self.policy_state.reason))
                     job.suspended = True
                 elif action == Action.RUN and job.suspended:
-                    _signal(job.proc, signal.SIGCONT)
+                    self._control(job, P.Control(job_id=job.assign.job_id, action="resume"))
                     job.suspended = False
                 elif action == Action.RELEASE and not job.released:
                     self._control(job, P.Control(job_id=job.assign.job_id, action="release",

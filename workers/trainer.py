@@ -81,7 +81,11 @@ class _Controls:
     stop: set[str] = field(default_factory=set)
     release: bool = False
     checkpoint: bool = False
+    running: threading.Event = field(default_factory=threading.Event)  # cleared while suspended
     lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def __post_init__(self) -> None:
+        self.running.set()
 
     def take(self) -> tuple[frozenset[str], bool, bool]:
         with self.lock:
@@ -102,8 +106,13 @@ def _read_controls(controls: _Controls) -> None:
                 controls.stop.update(c.net_ids)
             elif c.action == "release":
                 controls.release = True
+                controls.running.set()
             elif c.action == "checkpoint":
                 controls.checkpoint = True
+            elif c.action == "suspend":
+                controls.running.clear()
+            elif c.action == "resume":
+                controls.running.set()
             elif c.action == "kill":
                 os._exit(3)
 
@@ -114,6 +123,7 @@ class _Trainer:
         self.controls = _Controls()
         self.released = False
         self.last_epoch = 0
+        self.parent = os.getppid()  # the worker daemon; if it dies we are re-parented
 
     def upload(self, states: list[NetState], reason: str, epoch: int) -> None:
         blob = states_to_bytes(states)
@@ -165,6 +175,11 @@ class _Trainer:
                 self.bus.put(P.job_fitness(self.a.job_id), msg.model_dump_json().encode())
             except BusError:
                 pass  # live fitness is best effort; results and checkpoints carry the full history
+        while not self.controls.running.wait(0.1):  # suspended: the owner is using the machine
+            if os.getppid() != self.parent:
+                break  # the daemon died while we were suspended: carry on and release below
+        if os.getppid() != self.parent and not self.released:
+            self.controls.release = True  # orphaned: our worker daemon is gone, hand the work back
         stop, release, checkpoint = self.controls.take()
         if release:
             self.released = True
