@@ -33,7 +33,7 @@ import zenoh
 
 from angel.exceptions import BusError
 
-__all__ = ["BusConfig", "Bus", "Message", "Request", "Response", "run_router", "open_router"]
+__all__ = ["BusConfig", "Bus", "BusError", "Message", "Request", "Response", "run_router", "open_router"]
 
 log = logging.getLogger("angel.bus")
 

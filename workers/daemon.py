@@ -33,8 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from angel import protocol as P
-from angel.bus import Bus, BusConfig, Request
-from angel.exceptions import BusError
+from angel.bus import Bus, BusConfig, BusError, Request
 
 __all__ = ["WorkerSettings", "WorkerDaemon", "measure_speed", "default_cache_dir", "state_dir"]
 

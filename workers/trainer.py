@@ -32,8 +32,7 @@ import mammoth_core  # noqa: F401  (flush denormals before torch starts its thre
 import torch
 
 from angel import protocol as P
-from angel.bus import Bus, BusConfig
-from angel.exceptions import BusError
+from angel.bus import Bus, BusConfig, BusError
 from mammoth_core.checkpoint import states_from_bytes, states_to_bytes
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.data.npz import load_npz
@@ -149,7 +148,7 @@ class _Trainer:
         """The job's data set by content hash: the worker's cache, else the coordinator (re-fetched if damaged)."""
         ref = self.a.data
         path = self.cache / "data" / f"{ref.hash}.npz"
-        for attempt in range(2):
+        for _ in range(2):
             fetch_blob(self.bus, P.coord_data(ref.hash), None, path)
             try:
                 data = load_npz(path)
