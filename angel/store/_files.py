@@ -1,0 +1,502 @@
+"""The filesystem backend: a directory per run under a runs root.
+
+The event log is the truth; ``nets.jsonl`` and the fitness segments are views derived from it by
+the writer thread, checked against the log (and rebuilt where they fall short) whenever a
+coordinator reopens the run, so a crash between writing an event and its view loses nothing.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import queue
+import re
+import socket
+import threading
+import time
+import weakref
+from collections.abc import Iterator
+from pathlib import Path, PurePosixPath
+from typing import IO, Final
+
+from pydantic import ValidationError
+
+from angel.events import (
+    ChosenNet,
+    Event,
+    Fitness,
+    NetCheckpointed,
+    NetsChosen,
+    RunCreated,
+    RunResumed,
+    SegmentRepair,
+)
+from angel.exceptions import StoreError
+from angel.store._base import RunHandle, RunStore
+from angel.store._fitness import FitnessTable, FitnessWriter, fitness_name, read_fitness, read_fitness_segment
+from angel.store._log import (
+    SegmentReader,
+    SegmentWriter,
+    _atomic_write,
+    _fsync_dir,
+    repair_segment,
+    replay,
+    segments,
+)
+from angel.store._state import RunState
+
+__all__ = ["FileRunStore"]
+
+NETS_FILE: Final = "nets.jsonl"
+LOCK_FILE: Final = "lock"
+CHECKPOINTS: Final = "checkpoints"
+_ID = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$")
+_FITNESS = re.compile(r"^fitness-(\d{4,})\.bin$")
+_RESERVED = re.compile(r"^(events-\d+\.mcap.*|fitness-\d+\.bin|nets\.jsonl|lock|checkpoints)$")
+_PURPOSES = ("snapshot", "best", "pause")
+
+
+def _check_id(what: str, value: str) -> str:
+    if not _ID.match(value):
+        raise StoreError(f"{what} {value!r} must be letters, digits, '_', '.' or '-' (at most 128, not starting with '.')")
+    return value
+
+
+def _fitness_segments(run_dir: Path) -> list[tuple[int, Path]]:
+    found = [(int(m.group(1)), run_dir / n) for n in os.listdir(run_dir) if (m := _FITNESS.match(n))]
+    return sorted(found)
+
+
+# --------------------------------------------------------------------------- the lock
+
+
+class _RunLock:
+    """An exclusive ``flock`` on ``<run>/lock``; the file says who holds it (pid, host)."""
+
+    def __init__(self, run_dir: Path) -> None:
+        path = run_dir / LOCK_FILE
+        self._fd: int | None = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _read_holder(self._fd)
+            os.close(self._fd)
+            self._fd = None
+            raw = holder.get("pid")
+            pid = raw if isinstance(raw, int) else None
+            who = f"pid {pid} on {holder.get('host', '?')}" if pid is not None else "another process (pid unknown)"
+            raise StoreError(f"run is held by another writer: {who}", path=run_dir, holder_pid=pid) from None
+        info = {"pid": os.getpid(), "host": socket.gethostname(), "since_ns": time.time_ns()}
+        os.ftruncate(self._fd, 0)
+        os.pwrite(self._fd, json.dumps(info).encode(), 0)
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.ftruncate(self._fd, 0)
+            os.close(self._fd)  # closing the descriptor releases the flock
+            self._fd = None
+
+
+def _read_holder(fd: int) -> dict[str, object]:
+    try:
+        info = json.loads(os.pread(fd, 4096, 0) or b"{}")
+    except ValueError:
+        return {}
+    return info if isinstance(info, dict) else {}
+
+
+# --------------------------------------------------------------------------- the writer
+
+
+class _Stop:
+    pass
+
+
+_STOP: Final = _Stop()
+_Item = Event | threading.Event | _Stop
+
+
+class _Writer:
+    """The writer thread and the files only it touches (MCAP segment, fitness segment, nets)."""
+
+    def __init__(self, run_dir: Path, run_id: str, segment: int) -> None:
+        host, pid = socket.gethostname(), os.getpid()
+        self.segment = SegmentWriter(run_dir / f"events-{segment:04d}.mcap", run_id=run_id, segment=segment, host=host, pid=pid)
+        try:
+            self.fitness = FitnessWriter(run_dir / fitness_name(segment), segment)
+            self.nets: IO[bytes] = open(run_dir / NETS_FILE, "ab")
+        except OSError as e:
+            self.segment.abandon()
+            raise StoreError(f"cannot open the run's files ({e.strerror})", path=run_dir) from None
+        # unbounded: log() never blocks on the disk (SimpleQueue is C code, several times cheaper)
+        self.queue: queue.SimpleQueue[_Item] = queue.SimpleQueue()
+        self.error: BaseException | None = None
+        self.done = False
+        self.thread = threading.Thread(target=self._run, name=f"angel-store-{run_id}", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        stop = False
+        while not stop:
+            items = [self.queue.get()]
+            while len(items) < 1024:
+                try:
+                    items.append(self.queue.get_nowait())
+                except queue.Empty:
+                    break
+            sync = False
+            waiters = []
+            for item in items:
+                if isinstance(item, threading.Event):
+                    waiters.append(item)
+                elif isinstance(item, _Stop):
+                    stop = True
+                elif self.error is None:
+                    try:
+                        self._write(item)
+                    except Exception as e:  # disk full, I/O error: report it to every caller
+                        self.error = e
+                    sync = sync or type(item).DURABLE
+            if sync and self.error is None:
+                try:
+                    self.segment.sync()
+                except OSError as e:
+                    self.error = e
+            for w in waiters:
+                w.set()
+
+    def _write(self, event: Event) -> None:
+        seq = self.segment.write(event, time.time_ns())
+        if isinstance(event, Fitness):
+            self.fitness.append(
+                seq, event.net_ids, event.epochs, event.train_error, event.test_error, event.weight_adjustments
+            )
+        elif isinstance(event, NetsChosen):
+            self.nets.write(b"".join(c.model_dump_json().encode() + b"\n" for c in event.nets))
+            self.nets.flush()
+
+    def stop(self) -> None:
+        """Write what is queued, finish the files. Idempotent; also run at interpreter exit."""
+        if self.done:
+            return
+        self.done = True
+        self.queue.put(_STOP)
+        self.thread.join()
+        if self.error is None:
+            try:
+                self.segment.finish()
+            except OSError as e:
+                self.error = e
+        else:
+            self.segment.abandon()
+        for close in (self.fitness.close, self.nets.close):
+            try:
+                close()
+            except OSError as e:
+                self.error = self.error or e
+
+
+class _FileRunHandle(RunHandle):
+    def __init__(self, run_dir: Path, run_id: str, segment: int, lock: _RunLock, state: RunState) -> None:
+        self.run_dir = run_dir
+        self.run_id = run_id
+        self.segment = segment
+        self._lock = lock
+        self._state = state
+        self._mutex = threading.Lock()
+        self._closed = False
+        self._writer = _Writer(run_dir, run_id, segment)
+        # a handle dropped without close() still writes what it queued and finishes its segment
+        self._finalizer = weakref.finalize(self, _Writer.stop, self._writer)
+
+    def log(self, event: Event) -> None:
+        if event.run_id != self.run_id:
+            raise StoreError(f"event {event.event_id} is for run {event.run_id!r}, not {self.run_id!r}")
+        with self._mutex:
+            self._check()
+            self._state.apply(event)
+            self._writer.queue.put(event)
+
+    def flush(self, timeout: float | None = None) -> None:
+        done = threading.Event()
+        with self._mutex:
+            self._check()
+            self._writer.queue.put(done)
+        if not done.wait(timeout):
+            raise StoreError(f"the event log did not flush within {timeout} s", path=self.run_dir)
+        self._check()
+
+    def state(self) -> RunState:
+        with self._mutex:
+            return self._state.copy()
+
+    def put_checkpoint(self, blob: bytes, *, bundle_id: str, purpose: str = "snapshot") -> NetCheckpointed:
+        from mammoth_core.checkpoint import states_from_bytes
+        from mammoth_core.exceptions import CheckpointError
+
+        self._check()
+        _check_id("bundle id", bundle_id)
+        if purpose not in _PURPOSES:
+            raise StoreError(f"checkpoint purpose {purpose!r} is not one of {', '.join(_PURPOSES)}")
+        try:
+            states = states_from_bytes(blob, f"checkpoint of bundle {bundle_id}")
+        except CheckpointError as e:
+            raise StoreError(f"refusing a checkpoint that does not load: {e}", path=self.run_dir) from None
+        if not states:
+            raise StoreError(f"checkpoint of bundle {bundle_id} holds no nets", path=self.run_dir)
+        sha = hashlib.sha256(blob).hexdigest()
+        epoch = max(s.epoch for s in states)
+        # content-addressed name: a file, once written, never changes under an event naming it
+        rel = f"{CHECKPOINTS}/{bundle_id}-e{epoch:06d}-{purpose}-{sha[:12]}.safetensors"
+        path = self.run_dir / rel
+        if not path.exists():
+            try:
+                _atomic_write(path, blob)
+            except OSError as e:
+                raise StoreError(f"cannot write checkpoint ({e.strerror})", path=path) from None
+        try:
+            event = NetCheckpointed(
+                run_id=self.run_id,
+                bundle_id=bundle_id,
+                purpose=purpose,  # type: ignore[arg-type]  # checked against _PURPOSES above
+                file=rel,
+                net_ids=[s.net_id for s in states],
+                epochs=[s.epoch for s in states],
+                sha256=sha,
+                size=len(blob),
+            )
+        except ValidationError as e:
+            raise StoreError(f"checkpoint of bundle {bundle_id}: {e.errors()[0]['msg']}") from None
+        self.log(event)
+        return event
+
+    def close(self) -> None:
+        with self._mutex:
+            if self._closed:
+                return
+            self._closed = True
+        try:
+            self._finalizer()  # runs _Writer.stop once
+        finally:
+            self._lock.release()
+        if self._writer.error is not None:
+            raise StoreError(f"the event log writer failed: {self._writer.error}", path=self.run_dir)
+
+    def _check(self) -> None:
+        if self._closed:
+            raise StoreError("the run is closed for writing", path=self.run_dir)
+        if self._writer.error is not None:
+            raise StoreError(f"the event log writer failed: {self._writer.error}", path=self.run_dir)
+
+
+# --------------------------------------------------------------------------- the store
+
+
+class FileRunStore(RunStore):
+    """Runs as directories under ``root``::
+
+        <root>/<run_id>/
+            descriptor.yaml          the descriptor exactly as submitted
+            nets.jsonl               one line per chosen net: id, spec, seed, stage, hyperparameters
+            events-0001.mcap         the event log, one segment per coordinator start
+            fitness-0001.bin         the fitness table, one columnar segment per start
+            checkpoints/<bundle>-e<epoch>-<purpose>-<sha>.safetensors   several nets per file
+            lock                     held (flock) by the one writer; says its pid
+    """
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+
+    def path(self, run_id: str) -> Path:
+        return self.root / _check_id("run id", run_id)
+
+    def create(self, run_id: str, descriptor: str, *, descriptor_file: str = "descriptor.yaml") -> RunHandle:
+        run_dir = self.path(run_id)
+        _check_id("descriptor file name", descriptor_file)
+        if _RESERVED.match(descriptor_file):
+            raise StoreError(f"descriptor file name {descriptor_file!r} is reserved for the store")
+        data = descriptor.encode("utf-8")
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            run_dir.mkdir()
+        except FileExistsError:
+            raise StoreError("run exists already", path=run_dir) from None
+        except OSError as e:
+            raise StoreError(f"cannot create the run ({e.strerror})", path=run_dir) from None
+        lock = _RunLock(run_dir)
+        try:
+            _atomic_write(run_dir / descriptor_file, data)
+            (run_dir / CHECKPOINTS).mkdir()
+            handle = _FileRunHandle(run_dir, run_id, 1, lock, RunState())
+        except BaseException:
+            lock.release()
+            raise
+        handle.log(
+            RunCreated(
+                run_id=run_id,
+                descriptor_file=descriptor_file,
+                descriptor_sha256=hashlib.sha256(data).hexdigest(),
+                host=socket.gethostname(),
+                pid=os.getpid(),
+                segment=1,
+            )
+        )
+        handle.flush()
+        return handle
+
+    def open(self, run_id: str) -> RunHandle:
+        run_dir = self.path(run_id)
+        if not run_dir.is_dir():
+            raise StoreError("no such run", path=run_dir)
+        lock = _RunLock(run_dir)
+        try:
+            state, repairs, segment = _recover(run_dir)
+            (run_dir / CHECKPOINTS).mkdir(exist_ok=True)
+            handle = _FileRunHandle(run_dir, run_id, segment, lock, state)
+        except BaseException:
+            lock.release()
+            raise
+        handle.log(
+            RunResumed(run_id=run_id, host=socket.gethostname(), pid=os.getpid(), segment=segment, repaired=repairs)
+        )
+        handle.flush()
+        return handle
+
+    def runs(self) -> list[str]:
+        if not self.root.is_dir():
+            return []
+        return sorted(d.name for d in self.root.iterdir() if d.is_dir() and _ID.match(d.name) and segments(d))
+
+    def replay(self, run_id: str) -> Iterator[Event]:
+        return replay(self._existing(run_id))
+
+    def descriptor(self, run_id: str) -> str:
+        run_dir = self._existing(run_id)
+        first = next(replay(run_dir), None)
+        if not isinstance(first, RunCreated):
+            raise StoreError("the log does not start with run_created", path=run_dir)
+        try:
+            return (run_dir / first.descriptor_file).read_bytes().decode("utf-8")
+        except OSError as e:
+            raise StoreError(f"cannot read the descriptor ({e.strerror})", path=run_dir / first.descriptor_file) from None
+
+    def nets(self, run_id: str) -> list[ChosenNet]:
+        return _read_nets(self._existing(run_id) / NETS_FILE)
+
+    def fitness(self, run_id: str) -> FitnessTable:
+        return read_fitness([p for _, p in _fitness_segments(self._existing(run_id))])
+
+    def checkpoint_bytes(self, run_id: str, file: str) -> bytes:
+        run_dir = self._existing(run_id)
+        parts = PurePosixPath(file).parts
+        if len(parts) != 2 or parts[0] != CHECKPOINTS or not _ID.match(parts[1]):
+            raise StoreError(f"{file!r} is not a checkpoint of this run", path=run_dir)
+        try:
+            return (run_dir / CHECKPOINTS / parts[1]).read_bytes()
+        except OSError as e:
+            raise StoreError(f"cannot read checkpoint ({e.strerror})", path=run_dir / file) from None
+
+    def rebuild_fitness(self, run_id: str) -> None:
+        """Rewrite every fitness segment from the log's fitness events (takes the run's lock)."""
+        run_dir = self._existing(run_id)
+        lock = _RunLock(run_dir)
+        try:
+            for n, path in segments(run_dir):
+                _rebuild_fitness_segment(run_dir, n, path)
+        finally:
+            lock.release()
+
+    def _existing(self, run_id: str) -> Path:
+        run_dir = self.path(run_id)
+        if not run_dir.is_dir():
+            raise StoreError("no such run", path=run_dir)
+        return run_dir
+
+
+# --------------------------------------------------------------------------- recovery
+
+
+def _recover(run_dir: Path) -> tuple[RunState, list[SegmentRepair], int]:
+    """Under the lock: repair torn segments, fold the log, bring the views up to date."""
+    for d in (run_dir, run_dir / CHECKPOINTS):
+        for name in os.listdir(d) if d.is_dir() else ():
+            if name.startswith(".") and (".tmp-" in name or ".repair-" in name):
+                (d / name).unlink()  # left by a writer killed before its rename
+    segs = segments(run_dir)
+    if not segs:
+        raise StoreError("not a run: it has no event log", path=run_dir)
+    state = RunState()
+    repairs: list[SegmentRepair] = []
+    chosen: list[ChosenNet] = []
+    fitness_seqs: dict[int, list[int]] = {}
+    for n, path in segs:
+        reader = SegmentReader(path, n)
+        seqs = fitness_seqs.setdefault(n, [])
+        for rec in reader:
+            state.apply(rec.event)
+            if isinstance(rec.event, Fitness):
+                seqs.append(rec.sequence)
+            elif isinstance(rec.event, NetsChosen):
+                chosen.extend(rec.event.nets)
+        assert reader.scan is not None
+        if reader.scan.torn:
+            repairs.append(repair_segment(reader.scan))
+    for n, path in segs:
+        fit = run_dir / fitness_name(n)
+        if fit.exists():
+            seg = read_fitness_segment(fit)
+            if seg.problem is None and seg.seqs == fitness_seqs[n]:
+                continue
+        elif not fitness_seqs[n]:
+            continue
+        _rebuild_fitness_segment(run_dir, n, path)
+    nets_path = run_dir / NETS_FILE
+    if not nets_path.exists() or _read_nets(nets_path, strict=False) != chosen or not _ends_cleanly(nets_path):
+        _atomic_write(nets_path, b"".join(c.model_dump_json().encode() + b"\n" for c in chosen))
+    last = max([n for n, _ in segs] + [n for n, _ in _fitness_segments(run_dir)])
+    return state, repairs, last + 1
+
+
+def _rebuild_fitness_segment(run_dir: Path, n: int, events: Path) -> None:
+    final = run_dir / fitness_name(n)
+    tmp = run_dir / f".{final.name}.tmp-{os.getpid()}"
+    tmp.unlink(missing_ok=True)
+    w = FitnessWriter(tmp, n)
+    for rec in SegmentReader(events, n):
+        e = rec.event
+        if isinstance(e, Fitness):
+            w.append(rec.sequence, e.net_ids, e.epochs, e.train_error, e.test_error, e.weight_adjustments)
+    w.sync()
+    w.close()
+    os.replace(tmp, final)
+    _fsync_dir(run_dir)
+
+
+def _read_nets(path: Path, *, strict: bool = True) -> list[ChosenNet]:
+    """The chosen nets, skipping an unfinished last line (a writer mid-append)."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return []
+    except OSError as e:
+        raise StoreError(f"cannot read ({e.strerror})", path=path) from None
+    lines = data.split(b"\n")[:-1]  # the part after the last newline is unfinished
+    out = []
+    for i, line in enumerate(lines, 1):
+        try:
+            out.append(ChosenNet.model_validate_json(line))
+        except ValidationError as e:
+            if not strict:
+                return out
+            raise StoreError(f"line {i}: not a chosen net ({e.errors()[0]['msg']})", path=path) from None
+    return out
+
+
+def _ends_cleanly(path: Path) -> bool:
+    with open(path, "rb") as f:
+        if f.seek(0, os.SEEK_END) == 0:
+            return True
+        f.seek(-1, os.SEEK_END)
+        return f.read(1) == b"\n"

@@ -1,0 +1,328 @@
+"""The fitness table: net x epoch rows (train error, test error, weight adjustments so far).
+
+It is the fast query structure over the log's ``fitness`` events (it can always be rebuilt from
+them: :meth:`angel.store.FileRunStore.rebuild_fitness`). On disk, one append-only binary segment per coordinator
+start, ``fitness-NNNN.bin`` beside ``events-NNNN.mcap``; never a file per net or per epoch.
+
+Segment layout (little-endian)::
+
+    file header  8s magic b"ANGLFIT1" | u32 segment | u32 reserved                      16 bytes
+    block        4s b"AFB1" | u8 kind | 3x | u32 seq | u32 count | u32 length | u32 crc32   24 bytes
+                 payload of `length` bytes (a multiple of 8), crc32 over the payload
+
+    kind 1, NAMES: `count` new net ids, JSON list, padded with spaces; they take the next indexes
+    kind 2, ROWS:  `count` rows, one column after another:
+                   train_error f64 | test_error f64 | weight_adjustments i64 | net i32 | epoch i32
+                   (NaN: not evaluated / not finite); `seq` is the fitness event's MCAP sequence
+
+One ROWS block per fitness event (one bundle epoch), so reading is a few numpy ``frombuffer`` calls
+per bundle epoch and one sort, not a parse per row. A reader stops at the first block that is
+short, has a bad magic or a bad checksum: a torn tail loses only the block being written.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+import numpy.typing as npt
+
+from angel.exceptions import StoreError
+
+__all__ = ["FitnessSegment", "FitnessTable", "FitnessWriter", "NetCurve", "fitness_name", "read_fitness", "read_fitness_segment"]
+
+FILE_MAGIC = b"ANGLFIT1"
+_FILE_HEADER = struct.Struct("<8sII")
+_BLOCK = struct.Struct("<4sB3xIIII")
+_BLOCK_MAGIC = b"AFB1"
+_NAMES, _ROWS = 1, 2
+_ROW_BYTES = 8 + 8 + 8 + 4 + 4
+
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+I32 = npt.NDArray[np.int32]
+
+
+def fitness_name(segment: int) -> str:
+    return f"fitness-{segment:04d}.bin"
+
+
+class FitnessWriter:
+    """Appends blocks to one fitness segment. One thread owns it."""
+
+    def __init__(self, path: Path, segment: int) -> None:
+        self.path = path
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            raise StoreError("fitness segment exists already", path=path) from None
+        self._f: IO[bytes] = os.fdopen(fd, "wb")
+        self._f.write(_FILE_HEADER.pack(FILE_MAGIC, segment, 0))
+        self._f.flush()
+        self._index: dict[str, int] = {}  # net id -> index in this segment
+        self.blocks = 0
+
+    def append(
+        self,
+        seq: int,
+        net_ids: Sequence[str],
+        epochs: Sequence[int] | npt.ArrayLike,
+        train_error: Sequence[float | None] | npt.ArrayLike,
+        test_error: Sequence[float | None] | npt.ArrayLike,
+        weight_adjustments: Sequence[int] | npt.ArrayLike,
+    ) -> None:
+        """Append one bundle epoch (a NAMES block first if it brings new nets) and flush."""
+        index = self._index
+        new = [n for n in net_ids if n not in index]
+        if new:
+            names = list(dict.fromkeys(new))
+            for name in names:
+                index[name] = len(index)
+            self._write(_NAMES, 0, len(names), json.dumps(names).encode())
+        n = len(net_ids)
+        cols = (
+            _floats(train_error, n),
+            _floats(test_error, n),
+            np.asarray(weight_adjustments, dtype="<i8").reshape(n),
+            np.fromiter((index[x] for x in net_ids), dtype="<i4", count=n),
+            np.asarray(epochs, dtype="<i4").reshape(n),
+        )
+        self._write(_ROWS, seq, n, b"".join(c.tobytes() for c in cols))
+        self.blocks += 1
+        self._f.flush()
+
+    def _write(self, kind: int, seq: int, count: int, payload: bytes) -> None:
+        pad = -len(payload) % 8
+        if pad:
+            payload += b" " * pad
+        self._f.write(_BLOCK.pack(_BLOCK_MAGIC, kind, seq, count, len(payload), zlib.crc32(payload)))
+        self._f.write(payload)
+
+    def sync(self) -> None:
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def close(self) -> None:
+        self._f.flush()
+        self._f.close()
+
+
+def _floats(values: Sequence[float | None] | npt.ArrayLike, n: int) -> F64:
+    if isinstance(values, np.ndarray):
+        return values.astype("<f8", copy=False).reshape(n)
+    return np.array([np.nan if v is None else v for v in values], dtype="<f8")  # type: ignore[union-attr]
+
+
+@dataclass(frozen=True)
+class FitnessSegment:
+    """One segment as read: its names, its row columns (segment-local net index), and extent."""
+
+    path: Path
+    names: list[str]
+    seqs: list[int]  # the seq of each ROWS block, in order
+    block_ends: list[int]  # file offset after each ROWS block
+    net: I32
+    epoch: I32
+    train_error: F64
+    test_error: F64
+    weight_adjustments: I64
+    valid_bytes: int
+    size: int
+    problem: str | None
+
+
+def read_fitness_segment(path: Path) -> FitnessSegment:
+    """Read a segment up to its first bad block (no exception for a torn or garbage tail)."""
+    try:
+        blob = path.read_bytes()
+    except OSError as e:
+        raise StoreError(f"cannot read fitness segment ({e.strerror})", path=path) from None
+    names: list[str] = []
+    seqs: list[int] = []
+    ends: list[int] = []
+    cols: list[list[np.ndarray]] = [[], [], [], [], []]
+    problem: str | None = None
+    pos = 0
+    if len(blob) < _FILE_HEADER.size or blob[:8] != FILE_MAGIC:
+        problem = "not a fitness segment (bad or missing file header)"
+    else:
+        pos = _FILE_HEADER.size
+        mv = memoryview(blob)
+        while pos < len(blob):
+            if pos + _BLOCK.size > len(blob):
+                problem = f"torn block header at byte {pos}"
+                break
+            magic, kind, seq, count, length, crc = _BLOCK.unpack_from(blob, pos)
+            start = pos + _BLOCK.size
+            end = start + length
+            if magic != _BLOCK_MAGIC or kind not in (_NAMES, _ROWS):
+                problem = f"bad block at byte {pos}"
+                break
+            if end > len(blob):
+                problem = f"torn block at byte {pos}"
+                break
+            payload = mv[start:end]
+            if zlib.crc32(payload) != crc:
+                problem = f"checksum mismatch in block at byte {pos}"
+                break
+            if kind == _NAMES:
+                try:
+                    new = json.loads(bytes(payload))
+                except ValueError:
+                    problem = f"unreadable names in block at byte {pos}"
+                    break
+                names.extend(new)
+            else:
+                if length < count * _ROW_BYTES:
+                    problem = f"short rows block at byte {pos}"
+                    break
+                o = start
+                for i, dt in enumerate(("<f8", "<f8", "<i8", "<i4", "<i4")):
+                    cols[i].append(np.frombuffer(blob, dtype=dt, count=count, offset=o))
+                    o += count * np.dtype(dt).itemsize
+                seqs.append(seq)
+                ends.append(end)
+            pos = end
+    dtypes = ("<f8", "<f8", "<i8", "<i4", "<i4")
+    train, test, wadj, net, epoch = (np.concatenate(c) if c else np.empty(0, d) for c, d in zip(cols, dtypes))
+    return FitnessSegment(
+        path=path,
+        names=names,
+        seqs=seqs,
+        block_ends=ends,
+        net=net,
+        epoch=epoch,
+        train_error=train,
+        test_error=test,
+        weight_adjustments=wadj,
+        valid_bytes=pos,  # the end of the file, or the start of the first bad block
+        size=len(blob),
+        problem=problem,
+    )
+
+
+@dataclass(frozen=True)
+class NetCurve:
+    """One net's fitness curve, epochs ascending."""
+
+    net_id: str
+    epochs: I32
+    train_error: F64
+    test_error: F64
+    weight_adjustments: I64
+
+    def best(self) -> tuple[int, float] | None:
+        """(epoch, test error) of the lowest test error, or None if never evaluated."""
+        if not len(self.test_error) or np.isnan(self.test_error).all():
+            return None
+        i = int(np.nanargmin(self.test_error))
+        return int(self.epochs[i]), float(self.test_error[i])
+
+
+@dataclass(frozen=True)
+class FitnessTable:
+    """Every net's curve, as flat columns sorted by net then epoch (CSR-style ``offsets``).
+
+    A (net, epoch) reported twice (a net resumed from an earlier checkpoint) keeps the last row.
+    """
+
+    net_ids: tuple[str, ...]  # in order of first report
+    offsets: I64  # rows of net i are offsets[i]:offsets[i + 1]
+    epoch: I32
+    train_error: F64
+    test_error: F64
+    weight_adjustments: I64
+
+    def __len__(self) -> int:
+        return len(self.net_ids)
+
+    @property
+    def rows(self) -> int:
+        return len(self.epoch)
+
+    def index(self, net_id: str) -> int:
+        try:
+            return self._positions()[net_id]
+        except KeyError:
+            raise StoreError(f"no fitness rows for net {net_id!r}") from None
+
+    def _positions(self) -> dict[str, int]:
+        pos: dict[str, int] | None = self.__dict__.get("_pos")
+        if pos is None:
+            pos = {n: i for i, n in enumerate(self.net_ids)}
+            object.__setattr__(self, "_pos", pos)
+        return pos
+
+    def curve(self, net_id: str) -> NetCurve:
+        i = self.index(net_id)
+        s = slice(int(self.offsets[i]), int(self.offsets[i + 1]))
+        return NetCurve(net_id, self.epoch[s], self.train_error[s], self.test_error[s], self.weight_adjustments[s])
+
+    def matrix(self, column: str = "test_error") -> F64:
+        """``(nets, max epoch + 1)`` array of a column, NaN where a net has no row (surfaces)."""
+        values = getattr(self, column)
+        out = np.full((len(self.net_ids), int(self.epoch.max()) + 1 if self.rows else 0), np.nan)
+        rows = np.repeat(np.arange(len(self.net_ids)), np.diff(self.offsets))
+        out[rows, self.epoch] = values
+        return out
+
+    @classmethod
+    def empty(cls) -> FitnessTable:
+        return cls((), np.zeros(1, np.int64), np.empty(0, np.int32), np.empty(0), np.empty(0), np.empty(0, np.int64))
+
+    @classmethod
+    def from_segments(cls, segs: Sequence[FitnessSegment]) -> FitnessTable:
+        names: dict[str, int] = {}
+        nets: list[I64] = [np.empty(0, np.int64)]
+        epochs: list[I32] = [np.empty(0, np.int32)]
+        train: list[F64] = [np.empty(0)]
+        test: list[F64] = [np.empty(0)]
+        wadj: list[I64] = [np.empty(0, np.int64)]
+        for seg in segs:
+            local = np.fromiter((names.setdefault(n, len(names)) for n in seg.names), np.int64, len(seg.names))
+            ok = seg.net < len(local)  # rows beyond the segment's names were cut off by a tear
+            nets.append(local[seg.net[ok]])
+            epochs.append(seg.epoch[ok])
+            train.append(seg.train_error[ok])
+            test.append(seg.test_error[ok])
+            wadj.append(seg.weight_adjustments[ok])
+        return cls._build(
+            list(names), np.concatenate(nets), np.concatenate(epochs), np.concatenate(train),
+            np.concatenate(test), np.concatenate(wadj),
+        )
+
+    @classmethod
+    def _build(cls, names: list[str], net: I64, epoch: I32, train: F64, test: F64, wadj: I64) -> FitnessTable:
+        # stable sort by (net, epoch): among duplicates the later row comes last, and is kept
+        order = np.lexsort((epoch, net))
+        net, epoch = net[order], epoch[order]
+        last = np.ones(len(net), dtype=bool)
+        if len(net) > 1:
+            last[:-1] = (net[1:] != net[:-1]) | (epoch[1:] != epoch[:-1])
+        keep = order[last]
+        net = net[last]
+        counts = np.bincount(net, minlength=len(names)) if len(net) else np.zeros(len(names), np.int64)
+        present = counts > 0
+        # nets with no surviving rows (all cut off) are dropped so every listed net has a curve
+        if not present.all():
+            remap = np.cumsum(present) - 1
+            names = [n for n, p in zip(names, present) if p]
+            net = remap[net]
+            counts = counts[present]
+        offsets = np.zeros(len(names) + 1, np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        return cls(
+            tuple(names), offsets, epoch[last].astype(np.int32), train[keep], test[keep], wadj[keep]
+        )
+
+
+def read_fitness(paths: Sequence[Path]) -> FitnessTable:
+    """The table of a run from its fitness segments (in order)."""
+    return FitnessTable.from_segments([read_fitness_segment(p) for p in paths])
