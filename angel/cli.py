@@ -14,7 +14,7 @@ import typer
 from rich.console import Console
 
 from angel import __version__
-from angel.exceptions import AngelError, UsageError
+from angel.exceptions import AngelError, DescriptorError, UsageError
 from angel.tables import mammoth_cost_table, net_cost_table
 from mammoth_core.accounting import MammothCost, NetCost, mammoth_cost, net_cost, parse_net_epochs
 from mammoth_core.exceptions import MammothError, SpecError
@@ -163,6 +163,81 @@ def count(
 
 
 # ----------------------------------------------------------------------------------------------
+# validate, plan: descriptors
+# ----------------------------------------------------------------------------------------------
+def _print_problems(exc: DescriptorError) -> None:
+    for p in exc.problems:
+        typer.echo(f"error: {p}", err=True)
+    n = len(exc.problems)
+    typer.echo(f"{exc.file or 'descriptor'}: {n} problem{'s' * (n != 1)}", err=True)
+
+
+@app.command()
+def validate(
+    files: Annotated[list[str], typer.Argument(metavar="FILE...", help="Descriptor files (YAML) to check.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the results as JSON.")] = False,
+) -> None:
+    """Check search descriptors and report every problem, each with its file, line and field.
+
+    Exits 0 when every file is valid, 2 otherwise. Data files are checked from their headers only.
+    """
+    from angel.descriptor import load
+    from angel.planning import make_plan
+
+    results: list[dict[str, object]] = []
+    bad = False
+    for file in files:
+        try:
+            loaded = load(file)
+        except DescriptorError as exc:
+            bad = True
+            results.append({"file": file, "ok": False, "problems": [p.to_dict() for p in exc.problems]})
+            if not as_json:
+                _print_problems(exc)
+            continue
+        plan = make_plan(loaded)
+        results.append({"file": file, "ok": True, "problems": [], "name": loaded.name,
+                        "stages": len(plan.stages), "nets": plan.nets})
+        if not as_json:
+            typer.echo(f"ok: {file}: {loaded.name}, {len(plan.stages)} stage{'s' * (len(plan.stages) != 1)}, "
+                       f"{plan.nets:,} nets")
+    if as_json:
+        typer.echo(json.dumps(results[0] if len(results) == 1 else results))
+    if bad:
+        raise typer.Exit(2)
+
+
+@app.command()
+def plan(
+    file: Annotated[str, typer.Argument(metavar="FILE", help="A descriptor file (YAML).")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the plan as JSON.")] = False,
+) -> None:
+    """What a search will train, before anything runs: nets per stage and weight adjustments.
+
+    Counts every stage's nets (architectures x learning parameters x repeats), their weight
+    adjustments at max epochs (total and sequential), and for MAMMOTH against a monolith both
+    costs and their ratio. A Task Net whose FeNN winners are not known yet shows a range.
+    """
+    from angel.descriptor import load
+    from angel.planning import make_plan, render
+
+    try:
+        result = make_plan(load(file))
+    except DescriptorError as exc:
+        if as_json:
+            typer.echo(json.dumps({"file": file, "ok": False, "problems": [p.to_dict() for p in exc.problems]}))
+        else:
+            _print_problems(exc)
+        raise typer.Exit(2) from None
+    if as_json:
+        typer.echo(json.dumps(result.to_dict()))
+        return
+    console = Console()
+    for part in render(result):
+        console.print(part)
+
+
+# ----------------------------------------------------------------------------------------------
 # demo: the built-in default job
 # ----------------------------------------------------------------------------------------------
 @app.command()
@@ -185,9 +260,9 @@ def demo(
     hidden = QUICK_HIDDEN if quick else DEMO_HIDDEN
     config = demo_config(quick)
     console = Console(stderr=as_json)
-    console.print(soft_wrap=True, *[f"Sweeping {len(hidden) * seeds} nets {data.n_inputs}-H-{data.n_outputs}, H in "
+    console.print(*[f"Sweeping {len(hidden) * seeds} nets {data.n_inputs}-H-{data.n_outputs}, H in "
                   f"{list(hidden)}, {seeds} seeds, up to {config.max_epochs} epochs, on {data.name} "
-                  f"({data.n_train} train / {data.n_test} test)"])
+                  f"({data.n_train} train / {data.n_test} test)"], soft_wrap=True)
     with _epoch_progress(console, config.max_epochs, disable=as_json) as advance:
         summary = local_sweep(data, hidden, seeds, config, on_epoch=advance)
     if as_json:
@@ -269,6 +344,6 @@ def bench_sweep(
     out.print(bench_table(result))
     head = result.variants[0]
     speed = "" if result.speedup is None else f", {result.speedup:.1f}x the per-net loop"
-    out.print(soft_wrap=True, *[f"Headline ({result.fused_engine}): {result.fused_seconds:.2f} s{speed}, "
+    out.print(*[f"Headline ({result.fused_engine}): {result.fused_seconds:.2f} s{speed}, "
               f"{result.weight_adjustments_per_second / 1e6:,.1f} M weight adjustments/s, "
-              f"{head.executed_gflops:,.0f} GFLOP/s executed vs {head.gemm_gflops:,.0f} GFLOP/s GEMM rate for its shapes."])
+              f"{head.executed_gflops:,.0f} GFLOP/s executed vs {head.gemm_gflops:,.0f} GFLOP/s GEMM rate for its shapes."], soft_wrap=True)

@@ -182,10 +182,17 @@ def to_bin(
     ``to_bin(-d) == bins - 1 - to_bin(d)`` for an odd number of bins.
     """
     bins = _check_bins(bins)
-    p = _position(_directions(direction, "direction"), bins)
+    d = _directions(direction, "direction")
     middle = (bins - 1) / 2.0
-    # round half towards the middle unit: ceil(p - 1/2) right of it, floor(p + 1/2) left of it
-    nearest = np.where(p >= middle, np.ceil(p - 0.5), np.floor(p + 0.5))
+    # offset from the middle unit, exactly antisymmetric in d (d + 1 would round asymmetrically);
+    # round half towards the middle
+    q = d / 2.0 * (bins - 1)
+    a = np.abs(q)
+    if bins % 2:  # units at middle + 0, +-1, +-2, ...
+        step = np.ceil(a - 0.5)
+        nearest = middle + np.sign(q) * step
+    else:  # units at middle +-0.5, +-1.5, ...; dead ahead is a tie: take the left one
+        nearest = np.where(q == 0, middle - 0.5, middle + np.sign(q) * (np.ceil(a) - 0.5))
     index = np.clip(nearest, 0, bins - 1).astype(np.int64)
     if isinstance(direction, torch.Tensor):
         return _tensor(index, direction)

@@ -1,0 +1,279 @@
+"""Checks across fields: references between stages and data sets, cycles, data files, shapes, sizes.
+
+Each check reports through ``report(path, message)`` and carries on, so a descriptor's every
+problem comes out in one pass. Checks only look at parts that validated on their own; a reference
+to a stage or data set that exists but is itself invalid is not reported again.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+from angel import fitness as fitness_routines
+from angel.descriptor._loaded import DataInfo, generated_info
+from angel.descriptor._models import (
+    MAX_NETS,
+    MAX_NETS_PER_STAGE,
+    MAX_POINTS_PER_STAGE,
+    ChooserSpec,
+    DataSpec,
+    FennStage,
+    FileData,
+    GeneticChooser,
+    RandomChooser,
+    ReuseEntry,
+    Stage,
+    TaskNetStage,
+)
+from angel.descriptor._yaml import Path as DocPath
+from mammoth_core.data.npz import inspect_npz
+from mammoth_core.exceptions import DataError
+
+__all__ = ["Report", "check_data", "check_stages", "chooser_points", "stage_order"]
+
+Report = Callable[[DocPath, str], None]
+
+
+def chooser_points(chooser: ChooserSpec, space: int) -> int:
+    """How many distinct points of a space of ``space`` points the chooser trains (each x repeats)."""
+    if isinstance(chooser, RandomChooser):
+        return min(chooser.samples, space)
+    if isinstance(chooser, GeneticChooser):
+        return min(chooser.population * chooser.generations, space)
+    return space
+
+
+def _names(items: list[str]) -> str:
+    return ", ".join(items) if items else "none"
+
+
+def check_data(data: Mapping[str, DataSpec], base_dir: Path, report: Report) -> dict[str, DataInfo]:
+    """Resolve every data set's shape: generators by definition, files from their NPZ headers."""
+    out: dict[str, DataInfo] = {}
+    for name, spec in data.items():
+        if isinstance(spec, FileData):
+            path = Path(spec.path).expanduser()
+            path = path if path.is_absolute() else base_dir / path
+            try:
+                info = inspect_npz(path)
+            except DataError as e:
+                what = f"{e.array}: {e.problem}" if e.array else e.problem
+                report(("data", name, "path"), f"{path}: {what}")
+                continue
+            except (OSError, ValueError) as e:  # e.g. a path with a NUL byte, or too long
+                report(("data", name, "path"), f"cannot open {spec.path!r}: {e}")
+                continue
+            if info.n_train < 1 or info.n_test < 1:
+                report(("data", name, "path"), f"{path}: needs at least one training and one test exemplar, "
+                       f"has {info.n_train} and {info.n_test}")
+                continue
+            out[name] = DataInfo(name, info.modalities, info.n_outputs, info.n_train, info.n_test, path=path)
+        else:
+            out[name] = generated_info(name, spec.generate)
+    return out
+
+
+def _modalities_in(info: DataInfo, names: list[str], path: DocPath, report: Report) -> bool:
+    ok = True
+    for i, m in enumerate(names):
+        if info.modality(m) is None:
+            report((*path, i), f"data set {info.name!r} has no modality {m!r}; it has "
+                   f"{_names([x.name for x in info.modalities])}")
+            ok = False
+    return ok
+
+
+def check_stages(
+    stages: Mapping[str, Stage],
+    stage_names: list[str],
+    data: Mapping[str, DataInfo],
+    data_names: list[str],
+    default_chooser: ChooserSpec,
+    report: Report,
+    broken: Mapping[str, frozenset[str]] | None = None,
+) -> None:
+    """Every cross-reference and size check.
+
+    ``*_names`` hold all names declared, valid or not; ``broken`` names, per stage that did not
+    validate, the fields that failed (stood in for by defaults): checks that read them are skipped.
+    """
+    broken = broken or {}
+
+    def ok(name: str, *fields: str) -> bool:
+        return not broken.get(name, frozenset()).intersection(fields)
+
+    known_fitness = set(fitness_routines.names())
+    for name, stage in stages.items():
+        here: DocPath = ("stages", name)
+        info = data.get(stage.data) if ok(name, "data") else None
+        if ok(name, "data") and stage.data not in data_names:
+            report((*here, "data"), f"no data set {stage.data!r}; the descriptor defines {_names(data_names)}")
+        outputs = stage.outputs if ok(name, "outputs") else None
+        if info is not None:
+            if not isinstance(stage, TaskNetStage) and stage.inputs is not None and ok(name, "inputs"):
+                _modalities_in(info, stage.inputs, (*here, "inputs"), report)
+            if outputs is not None and outputs != info.n_outputs:
+                report((*here, "outputs"), f"{outputs} outputs, but data set {info.name!r} has "
+                       f"{info.n_outputs} target columns")
+            outputs = info.n_outputs if ok(name, "outputs") else None
+        if ok(name, "fitness"):
+            for i, f in enumerate(stage.fitness):
+                if f not in known_fitness:
+                    report((*here, "fitness", i), f"unknown fitness routine {f!r}; known: "
+                           f"{_names(sorted(known_fitness))}")
+                elif f in fitness_routines.BUILTIN and outputs is not None:
+                    need = fitness_routines.BUILTIN[f].min_outputs
+                    if outputs < need:
+                        report((*here, "fitness", i), f"{f} needs at least {need} outputs, the stage has {outputs}")
+        if (ok(name, "winners", "fitness") and stage.winners.fitness is not None
+                and stage.winners.fitness not in stage.fitness):
+            report((*here, "winners", "fitness"), f"{stage.winners.fitness!r} is not one of the stage's fitness "
+                   f"routines ({_names(stage.fitness)})")
+        if ok(name, "after"):
+            for i, dep in enumerate(stage.after):
+                if dep not in stage_names:
+                    report((*here, "after", i), f"no stage {dep!r}; the descriptor defines {_names(stage_names)}")
+        if ok(name, "winners", "hidden", "extra_layers", "train", "chooser"):
+            points = chooser_points(stage.chooser or default_chooser, stage.points())
+            if stage.winners.count > points:
+                report((*here, "winners", "count"), f"{stage.winners.count} winners, but the stage trains only "
+                       f"{points} architecture/learning-parameter point{'s' * (points != 1)}")
+
+    total = 0
+    sized = True
+    for name, stage in stages.items():
+        combos: int | None = 1
+        if isinstance(stage, TaskNetStage):
+            combos = _check_task_net(name, stage, stages, stage_names, data if ok(name, "data") else {},
+                                     report, ok) if ok(name, "fenns") else None
+        if combos is None or not ok(name, "hidden", "extra_layers", "train", "chooser", "repeats"):
+            sized = False
+            continue
+        space = stage.points() * combos
+        if space > MAX_POINTS_PER_STAGE:
+            report(("stages", name), f"its space has {space:,} points (hidden layers x learning rates x momenta"
+                   f"{' x winner combinations' if combos > 1 else ''}); at most {MAX_POINTS_PER_STAGE:,}")
+        points = chooser_points(stage.chooser or default_chooser, space)
+        nets = points * stage.repeats
+        total += nets
+        if nets > MAX_NETS_PER_STAGE:
+            report(("stages", name), f"{nets:,} nets ({points:,} points x {stage.repeats} repeats) is more "
+                   f"than the {MAX_NETS_PER_STAGE:,} a stage may train")
+    if sized and total > MAX_NETS:
+        report(("stages",), f"{total:,} nets in all is more than the {MAX_NETS:,} a descriptor may train")
+
+    usable = {n: s for n, s in stages.items() if ok(n, "fenns", "after")}
+    for cycle in _cycles(usable, stage_names):
+        first = cycle[0]
+        report(("stages", first), "stages form a cycle: " + " -> ".join([*cycle, first])
+               + "; a stage cannot wait for itself")
+
+
+def _check_task_net(name: str, stage: TaskNetStage, stages: Mapping[str, Stage], stage_names: list[str],
+                    data: Mapping[str, DataInfo], report: Report, ok: Callable[..., bool]) -> int | None:
+    """Check a Task Net's FeNNs and additional inputs; return its number of winner combinations.
+
+    None when that number cannot be known (a FeNN stage's winners did not validate).
+    """
+    here: DocPath = ("stages", name)
+    info = data.get(stage.data)
+    if info is not None and ok(name, "additional_inputs"):
+        _modalities_in(info, stage.additional_inputs, (*here, "additional_inputs"), report)
+    combos: int | None = 1
+    seen: list[str] = []
+    for i, ref in enumerate(stage.fenns):
+        at: DocPath = (*here, "fenns", i)
+        if isinstance(ref, ReuseEntry):
+            reuse = ref.reuse
+            key = f"{reuse.run}:{reuse.net}"
+            if key in seen:
+                report(at, f"FeNN {key} is listed twice")
+            seen.append(key)
+            if info is not None and _modalities_in(info, reuse.inputs, (*at, "reuse", "inputs"), report):
+                width = info.width(reuse.inputs)
+                if width != reuse.layers[0]:
+                    report((*at, "reuse", "inputs"), f"modalities {'+'.join(reuse.inputs)} of data set "
+                           f"{info.name!r} are {width} wide, but FeNN {reuse.net} takes {reuse.layers[0]} inputs")
+            continue
+        if ref in seen:
+            report(at, f"FeNN stage {ref!r} is listed twice")
+        seen.append(ref)
+        if ref not in stage_names:
+            report(at, f"no stage {ref!r}; the descriptor defines {_names(stage_names)}")
+            continue
+        fenn = stages.get(ref)
+        if fenn is None:
+            combos = None
+            continue  # exists but invalid: reported already
+        if not isinstance(fenn, FennStage):
+            report(at, f"stage {ref!r} is a {fenn.kind} stage; a Task Net's inputs come from fenn stages "
+                   "(or reuse: an earlier run's FeNN)")
+            continue
+        if combos is not None and ok(ref, "winners"):
+            combos *= fenn.winners.count
+        else:
+            combos = None
+        fenn_data = data.get(fenn.data) if ok(ref, "data", "inputs") else None
+        if info is None or fenn_data is None:
+            continue
+        # The FeNN runs on the Task Net's raw data to make its inputs: it needs the same modalities.
+        wanted = fenn.inputs if fenn.inputs is not None else [m.name for m in fenn_data.modalities]
+        for m in wanted:
+            theirs = fenn_data.modality(m)
+            ours = info.modality(m)
+            if theirs is None:
+                continue  # reported on the FeNN stage
+            if ours is None:
+                report(at, f"FeNN stage {ref!r} reads modality {m!r}, which the Task Net's data set "
+                       f"{info.name!r} lacks (it has {_names([x.name for x in info.modalities])})")
+            elif ours.width != theirs.width:
+                report(at, f"modality {m!r} is {theirs.width} wide in {fenn_data.name!r} (FeNN stage {ref!r}) "
+                       f"but {ours.width} in {info.name!r} (the Task Net's)")
+    return combos
+
+
+def _edges(stages: Mapping[str, Stage], name: str) -> list[str]:
+    stage = stages[name]
+    deps = [r for r in stage.fenns if isinstance(r, str)] if isinstance(stage, TaskNetStage) else []
+    return [d for d in [*deps, *stage.after] if d in stages]
+
+
+def _cycles(stages: Mapping[str, Stage], order: list[str]) -> list[list[str]]:
+    """Each distinct cycle among the valid stages once, starting from its first-declared stage."""
+    found: list[list[str]] = []
+    seen: set[frozenset[str]] = set()
+    state: dict[str, int] = {}  # 1 on the stack, 2 done
+
+    def visit(n: str, stack: list[str]) -> None:
+        state[n] = 1
+        stack.append(n)
+        for d in _edges(stages, n):
+            if state.get(d) == 1:
+                cycle = stack[stack.index(d):]
+                key = frozenset(cycle)
+                if key not in seen:
+                    seen.add(key)
+                    start = min(cycle, key=order.index)
+                    i = cycle.index(start)
+                    found.append(cycle[i:] + cycle[:i])
+            elif d not in state:
+                visit(d, stack)
+        stack.pop()
+        state[n] = 2
+
+    for n in order:
+        if n in stages and n not in state:
+            visit(n, [])
+    return found
+
+
+def stage_order(stages: Mapping[str, Stage], order: list[str]) -> tuple[str, ...]:
+    """Dependencies first; otherwise in the order written (Kahn's algorithm, stable). No cycles."""
+    placed: list[str] = []
+    left = [n for n in order if n in stages]
+    while left:
+        ready = next(n for n in left if all(d in placed for d in _edges(stages, n)))
+        placed.append(ready)
+        left.remove(ready)
+    return tuple(placed)

@@ -1,0 +1,40 @@
+"""The NetMaker: the Chooser decides which nets to train next, the Maker makes them (appendix B 2.1.1).
+
+::
+
+    history (chosen nets + results) --Chooser.propose(history, n)--> [NetChoice, ...]
+    NetChoice --Maker.make--> MadeNet (net id, MLPSpec, seed, TrainConfig, data reference)
+    [MadeNet, ...] --Maker.bundles--> [Bundle, ...] for the fused engine
+
+Choosers, one per strategy behind the :class:`Chooser` ABC: :class:`GridChooser` (the thesis's
+exhaustive search), :class:`RandomChooser`, :class:`GeneticChooser`; :class:`StagedChooser`
+composes one per stage so a Task Net is chosen only once its FeNN stages have winners. A
+descriptor's ``chooser.kind`` selects the class through the one dict :data:`CHOOSERS`.
+"""
+
+from __future__ import annotations
+
+from angel.netmaker._base import (
+    Chooser,
+    History,
+    Index,
+    NetChoice,
+    NetResult,
+    StageChooser,
+    StageSpace,
+    Winner,
+    derive_seed,
+    select_winners,
+)
+from angel.netmaker._genetic import GeneticChooser
+from angel.netmaker._grid import GridChooser
+from angel.netmaker._random import RandomChooser
+from angel.netmaker._staged import CHOOSERS, StagedChooser, budget_split, make_chooser, stage_space, task_template
+from angel.netmaker.maker import Bundle, DataRef, FennInput, MadeNet, Maker
+
+__all__ = [
+    "Chooser", "StageChooser", "History", "NetChoice", "NetResult", "StageSpace", "Winner", "Index",
+    "GridChooser", "RandomChooser", "GeneticChooser", "StagedChooser", "CHOOSERS", "make_chooser",
+    "stage_space", "task_template", "budget_split", "derive_seed", "select_winners",
+    "Maker", "MadeNet", "DataRef", "FennInput", "Bundle",
+]

@@ -1,0 +1,385 @@
+"""The Chooser interface: what has happened so far -> the next nets to train (appendix B 2.1.1).
+
+A :class:`Chooser` sees an immutable :class:`History` -- every net chosen so far and the results
+that have come back, with their fitness -- and proposes up to ``n`` more :class:`NetChoice`\\ s.
+
+Contract, for every implementation (``tests/angel/test_netmaker_contract.py`` checks it on all):
+
+* **Deterministic.** Proposals are a function of the chooser's construction (its stage's search
+  space, the run's seed, its budget) and of the *set* of results in the history: not of the order
+  results arrived in, nor of how the proposals were split between calls. Randomness comes only
+  from generators seeded by :func:`derive_seed` from the run seed and fixed labels; collections
+  are sorted canonically before anything depends on their order; nothing reads a clock.
+* **No repeats.** Nothing already in ``history.chosen`` is proposed, nor anything twice.
+* **Limits.** At most ``n`` choices per call; the planned cost (weight adjustments at max
+  epochs) of all the stage's chosen nets never exceeds the chooser's budget.
+* **Done.** :meth:`Chooser.done` is true once the chooser will never propose again and every net
+  it chose has a result.
+
+A chooser serves one run, whose history only grows; it may cache what it derived from results it
+has seen (they never change).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Literal
+
+from mammoth_core.accounting import connections
+
+__all__ = [
+    "Index", "Winner", "NetChoice", "NetResult", "History", "StageSpace", "Chooser", "StageChooser",
+    "derive_seed", "select_winners", "fmt_number", "OK_STATUSES",
+]
+
+Index = tuple[int, int, int, int, int]
+"""A point of a stage's space by axis: (winner combination, extra-layer alternative, first-hidden-layer
+size, learning rate, momentum) -- each an index into the space's list for that axis."""
+
+Status = Literal["finished", "stopped", "diverged", "killed", "failed"]
+OK_STATUSES: frozenset[str] = frozenset({"finished", "stopped"})
+
+
+def derive_seed(*parts: object) -> int:
+    """A 63-bit seed from labels (run seed, stage, architecture, repeat, ...): same labels, same seed."""
+    text = "\x1f".join(str(p) for p in parts).encode()
+    return int.from_bytes(hashlib.sha256(text).digest()[:8], "big") & (2**63 - 1)
+
+
+def fmt_number(x: float) -> str:
+    """Short, exact-enough text for a learning rate or momentum in a net id (``0.002``, ``1e-05``)."""
+    return f"{x:.6g}"
+
+
+@dataclass(frozen=True, order=True)
+class Winner:
+    """A trained FeNN a Task Net reads: where it came from, its rank there, its net id and layers.
+
+    ``source`` is the fenn stage's name, or ``run:RUN_ID`` for a FeNN reused from an earlier run.
+    Its last hidden layer's units are the Task Net inputs it gives.
+    """
+
+    source: str
+    rank: int
+    net_id: str
+    layers: tuple[int, ...]
+
+    @property
+    def hidden(self) -> int:
+        return self.layers[-2]
+
+
+@dataclass(frozen=True, order=True)
+class NetChoice:
+    """One net to train: its stage, layers, learning parameters, repeat and (Task Nets) FeNN winners.
+
+    Frozen, hashable and ordered: the field order is the canonical order choices sort in.
+    ``layers`` runs inputs first; a Task Net's inputs are its winners' hidden units plus its
+    additional raw inputs. Repeats of one point differ only in ``repeat`` (their initial weights).
+    """
+
+    stage: str
+    layers: tuple[int, ...]
+    learning_rate: float
+    momentum: float
+    winners: tuple[Winner, ...]
+    repeat: int
+    max_epochs: int = field(compare=False)
+
+    @property
+    def architecture(self) -> str:
+        return "-".join(str(n) for n in self.layers)
+
+    @property
+    def hidden(self) -> tuple[int, ...]:
+        return self.layers[1:-1]
+
+    @property
+    def point(self) -> tuple[object, ...]:
+        """Everything but the repeat: what repeats of one architecture share."""
+        return (self.stage, self.layers, self.learning_rate, self.momentum, self.winners)
+
+    @property
+    def connections(self) -> int:
+        return connections(self.layers)
+
+    @property
+    def cost(self) -> int:
+        """Planned weight adjustments: connections x max epochs (what budgets count)."""
+        return self.connections * self.max_epochs
+
+
+@dataclass(frozen=True)
+class NetResult:
+    """How a chosen net ended: its status and the fitness routines' values at its best epoch."""
+
+    choice: NetChoice
+    status: Status = "finished"
+    fitness: Mapping[str, float] = field(default_factory=dict)
+    best_epoch: int | None = None
+    epochs: int = 0
+    weight_adjustments: int = 0
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "fitness", MappingProxyType(dict(self.fitness)))
+
+    @property
+    def ok(self) -> bool:
+        return self.status in OK_STATUSES
+
+    def value(self, name: str, lower_is_better: bool = True) -> float:
+        """The fitness to rank on, lower better: inf for a failed net or a missing/NaN value."""
+        v = self.fitness.get(name) if self.ok else None
+        if v is None or math.isnan(v):
+            return math.inf
+        return v if lower_is_better else -v
+
+
+class History:
+    """What has happened so far: nets chosen (in the order chosen) and results (a mapping, no order).
+
+    Immutable; ``with_chosen`` / ``with_results`` return new histories. Results are keyed by
+    choice, so two histories holding the same results are equal whatever order they came in.
+    """
+
+    __slots__ = ("_chosen", "_chosen_set", "_results")
+
+    def __init__(self, chosen: Iterable[NetChoice] = (), results: Iterable[NetResult] = ()) -> None:
+        self._chosen = tuple(chosen)
+        self._chosen_set = frozenset(self._chosen)
+        if len(self._chosen_set) != len(self._chosen):
+            raise ValueError("a net was chosen twice")
+        res: dict[NetChoice, NetResult] = {}
+        for r in results:
+            if r.choice in res:
+                raise ValueError(f"two results for {r.choice}")
+            res[r.choice] = r
+        self._results: Mapping[NetChoice, NetResult] = MappingProxyType(res)
+
+    @property
+    def chosen(self) -> tuple[NetChoice, ...]:
+        return self._chosen
+
+    @property
+    def results(self) -> Mapping[NetChoice, NetResult]:
+        return self._results
+
+    def __contains__(self, choice: object) -> bool:
+        return choice in self._chosen_set
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, History):
+            return NotImplemented
+        return self._chosen_set == other._chosen_set and dict(self._results) == dict(other._results)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def result(self, choice: NetChoice) -> NetResult | None:
+        return self._results.get(choice)
+
+    def pending(self, stage: str | None = None) -> tuple[NetChoice, ...]:
+        """Chosen nets without a result (of one stage, or all)."""
+        return tuple(c for c in self._chosen if c not in self._results and (stage is None or c.stage == stage))
+
+    def for_stage(self, stage: str) -> tuple[NetChoice, ...]:
+        return tuple(c for c in self._chosen if c.stage == stage)
+
+    def with_chosen(self, more: Iterable[NetChoice]) -> History:
+        return History((*self._chosen, *more), self._results.values())
+
+    def with_results(self, more: Iterable[NetResult]) -> History:
+        return History(self._chosen, (*self._results.values(), *more))
+
+    def __repr__(self) -> str:
+        return f"History({len(self._chosen)} chosen, {len(self._results)} results)"
+
+
+@dataclass(frozen=True)
+class StageSpace:
+    """One stage's search space, with its shapes resolved: every point a chooser may pick.
+
+    Axes (see :data:`Index`): ``combos`` (a Task Net's FeNN-winner combinations; ``((),)``
+    otherwise), ``extra`` (hidden layers after the first), ``hidden`` (first-hidden-layer sizes,
+    ascending), ``learning_rates``, ``momenta``. Each point trains ``repeats`` times. ``inputs`` are
+    raw inputs; a Task Net adds its combination's FeNN hidden units.
+    """
+
+    stage: str
+    kind: str
+    inputs: int
+    outputs: int
+    hidden: tuple[int, ...]
+    extra: tuple[tuple[int, ...], ...]
+    learning_rates: tuple[float, ...]
+    momenta: tuple[float, ...]
+    repeats: int
+    max_epochs: int
+    winners_by: Literal["best", "consistent"] = "consistent"
+    winners_count: int = 1
+    fitness: str = "sse"
+    lower_is_better: bool = True
+    combos: tuple[tuple[Winner, ...], ...] = ((),)
+
+    @property
+    def dims(self) -> tuple[int, int, int, int, int]:
+        return (len(self.combos), len(self.extra), len(self.hidden), len(self.learning_rates), len(self.momenta))
+
+    @property
+    def size(self) -> int:
+        return math.prod(self.dims)
+
+    def indices(self) -> Iterator[Index]:
+        """Every point in canonical order (combination, extra layers, hidden units, rate, momentum)."""
+        c, e, h, lr, m = self.dims
+        yield from itertools.product(range(c), range(e), range(h), range(lr), range(m))
+
+    def unravel(self, flat: int) -> Index:
+        out = []
+        for d in reversed(self.dims):
+            flat, r = divmod(flat, d)
+            out.append(r)
+        return tuple(reversed(out))  # type: ignore[return-value]
+
+    def layers(self, idx: Index) -> tuple[int, ...]:
+        c, e, h, _, _ = idx
+        fed = sum(w.hidden for w in self.combos[c])
+        return (self.inputs + fed, self.hidden[h], *self.extra[e], self.outputs)
+
+    def choice(self, idx: Index, repeat: int) -> NetChoice:
+        c, _, _, lr, m = idx
+        return NetChoice(self.stage, self.layers(idx), self.learning_rates[lr], self.momenta[m],
+                         self.combos[c], repeat, self.max_epochs)
+
+    def classes(self) -> Iterator[tuple[tuple[int, ...], int]]:
+        """Each distinct architecture (layers) with how many points share it (rates x momenta)."""
+        per = len(self.learning_rates) * len(self.momenta)
+        for c, e, h in itertools.product(range(len(self.combos)), range(len(self.extra)), range(len(self.hidden))):
+            yield self.layers((c, e, h, 0, 0)), per
+
+    def cost(self, idx: Index) -> int:
+        return connections(self.layers(idx)) * self.max_epochs
+
+    def net_id(self, choice: NetChoice) -> str:
+        """Stable, readable: ``range_fenn/1024-9-11/lr0.002/r2``.
+
+        Momentum appears when the stage sweeps it (``/m0.9``); Task Nets whose FeNN stages give
+        more than one winner name the winners' ranks (``/w0.1``, in ``fenns`` order).
+        """
+        parts = [choice.stage]
+        if len(self.combos) > 1:
+            parts.append("w" + ".".join(str(w.rank) for w in choice.winners))
+        parts += [choice.architecture, f"lr{fmt_number(choice.learning_rate)}"]
+        if len(self.momenta) > 1:
+            parts.append(f"m{fmt_number(choice.momentum)}")
+        parts.append(f"r{choice.repeat}")
+        return "/".join(parts)
+
+
+def _point_scores(space: StageSpace, history: History) -> list[tuple[float, float, int, NetChoice]]:
+    """Per point with at least one usable result: (mean, best, connections, best repeat's choice)."""
+    groups: dict[tuple[object, ...], list[NetChoice]] = {}
+    for c in history.for_stage(space.stage):
+        if history.result(c) is not None:
+            groups.setdefault(c.point, []).append(c)
+    out = []
+    for members in groups.values():
+        members.sort()
+        values = []
+        for c in members:
+            r = history.result(c)
+            assert r is not None
+            values.append((r.value(space.fitness, space.lower_is_better), c.repeat, c))
+        best_value, _, best_choice = min(values, key=lambda v: (v[0], v[1]))
+        if not math.isfinite(best_value):
+            continue
+        mean = math.fsum(v for v, _, _ in values) / len(values)
+        out.append((mean, best_value, best_choice.connections, best_choice))
+    return out
+
+
+def select_winners(space: StageSpace, history: History, count: int | None = None) -> tuple[Winner, ...]:
+    """The stage's winning nets, best first (at most ``count``, default the space's).
+
+    ``best``: points ranked by their single best net's fitness; ``consistent``: by the mean over
+    repeats (a failed repeat counts as infinitely bad, so a point with one ranks after every
+    point without). Ties go to fewer connections, then canonical order. A point's winning net is
+    its best repeat (the lowest repeat on a tie).
+    """
+    scores = _point_scores(space, history)
+    if space.winners_by == "best":
+        scores.sort(key=lambda s: (s[1], s[2], s[3]))
+    else:
+        scores.sort(key=lambda s: (s[0], s[1], s[2], s[3]))
+    n = space.winners_count if count is None else count
+    return tuple(Winner(space.stage, rank, space.net_id(s[3]), s[3].layers) for rank, s in enumerate(scores[:n]))
+
+
+class Chooser(ABC):
+    """Decides the next nets to train from what has happened so far. See the module's contract."""
+
+    @abstractmethod
+    def propose(self, history: History, n: int) -> list[NetChoice]:
+        """Up to ``n`` new nets to train, given ``history``; fewer (or none) when waiting or done."""
+
+    def done(self, history: History) -> bool:
+        """True once nothing more will be proposed and every chosen net has a result."""
+        return not self.propose(history, 1) and not self._pending(history)
+
+    def _pending(self, history: History) -> bool:
+        return bool(history.pending())
+
+
+class StageChooser(Chooser):
+    """A chooser for one stage: a deterministic sequence of choices, cut at the budget.
+
+    Subclasses give :meth:`sequence` -- every choice they would make given the results so far,
+    in order, ending early where the next ones depend on results not yet in. ``propose`` skips what
+    was chosen already and stops at the first choice the budget cannot pay for.
+    """
+
+    def __init__(self, space: StageSpace, seed: int, budget: int | None = None) -> None:
+        self.space = space
+        self.seed = seed
+        self.budget = budget
+        self._prefix: list[NetChoice] = []  # leading choices of the sequence known to be chosen
+
+    @abstractmethod
+    def sequence(self, history: History) -> Iterator[NetChoice]:
+        """The choices this chooser makes, in order, as far as the results in ``history`` allow."""
+
+    def planned(self) -> tuple[int, int, int]:
+        """(nets, least cost, most cost) it would choose without a budget, cost in weight adjustments."""
+        seq = list(self.sequence(History()))
+        cost = sum(c.cost for c in seq)
+        return len(seq), cost, cost
+
+    def propose(self, history: History, n: int) -> list[NetChoice]:
+        if n <= 0:
+            return []
+        spent = sum(c.cost for c in history.for_stage(self.space.stage))
+        out: list[NetChoice] = []
+        if self._prefix and self._prefix[-1] not in history:
+            self._prefix = []  # another history than before: start again
+        skip = len(self._prefix)
+        for i, choice in enumerate(itertools.islice(self.sequence(history), skip, None), start=skip):
+            if choice in history:
+                if i == len(self._prefix):
+                    self._prefix.append(choice)  # a history only grows: never look at it again
+                continue
+            if self.budget is not None and spent + choice.cost > self.budget:
+                break
+            out.append(choice)
+            spent += choice.cost
+            if len(out) >= n:
+                break
+        return out
+
+    def _pending(self, history: History) -> bool:
+        return bool(history.pending(self.space.stage))

@@ -1,0 +1,209 @@
+"""The Maker: a Chooser's choice -> a concrete net to train, and nets -> bundles for the fused engine.
+
+"The Maker takes the basic description from the Chooser and turns that description into all of
+the relevant files. One goal is to conserve storage space by using symbolic links to all of the
+large data files" (appendix B 2.1.1). Here, a made net refers to its data -- never copies it --
+by the NPZ file's content hash, or by the descriptor's data name and generator parameters.
+
+* **Net id**: stable and readable, ``range_fenn/1024-9-11/lr0.002/r2`` (:meth:`StageSpace.net_id`).
+* **Spec**: :class:`~mammoth_core.spec.MLPSpec` with the stage's activations; a Task Net's
+  inputs are its FeNN winners' last-hidden-layer units (in ``fenns`` order), then its
+  additional raw inputs.
+* **Seed**: derived from (run seed, stage, architecture, repeat) only, so it never depends on
+  scheduling; nets differing only in learning parameters start from the same weights.
+* **Config**: :class:`~mammoth_core.train.TrainConfig` from the stage's ``train`` block.
+* **Bundles**: nets sharing a data set, FeNN inputs and :func:`~mammoth_core.train.bundle_key`
+  are grouped, at most ``max_bundle`` per bundle, in the order given.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Literal
+
+from angel.descriptor import LoadedDescriptor, StageKind, TaskNetStage
+from angel.exceptions import UsageError
+from angel.netmaker._base import NetChoice, StageSpace, Winner, derive_seed
+from angel.netmaker._staged import stage_space
+from mammoth_core.spec import MLPSpec
+from mammoth_core.train import NetJob, TrainConfig, bundle_key
+
+__all__ = ["DataRef", "FennInput", "MadeNet", "Bundle", "Maker", "file_sha256"]
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class DataRef:
+    """Where a net's exemplars come from, and which raw input columns (modalities) it reads."""
+
+    name: str
+    source: Literal["npz", "generate"]
+    modalities: tuple[str, ...]
+    path: str | None = None
+    sha256: str | None = None  # of the NPZ file's bytes
+    scenario: str | None = None
+    exemplars: int | None = None  # per split
+    seed: int | None = None
+
+    @property
+    def key(self) -> str:
+        """The data's identity: its content hash, or its generator and parameters; plus the columns."""
+        base = f"npz:{self.sha256}" if self.source == "npz" else f"generate:{self.scenario}:{self.exemplars}:{self.seed}"
+        return f"{base}[{'+'.join(self.modalities)}]"
+
+
+@dataclass(frozen=True)
+class FennInput:
+    """A block of a Task Net's inputs: the last hidden layer of a frozen FeNN, run on the raw data."""
+
+    source: str  # the fenn stage, or run:RUN_ID
+    net_id: str
+    layers: tuple[int, ...]
+    modalities: tuple[str, ...]  # what the FeNN reads from the Task Net's data
+
+    @property
+    def units(self) -> int:
+        return self.layers[-2]
+
+
+@dataclass(frozen=True)
+class MadeNet:
+    """A net ready to train."""
+
+    net_id: str
+    stage: str
+    stage_index: int
+    kind: StageKind
+    job: NetJob
+    data: DataRef
+    features: tuple[FennInput, ...]  # a Task Net's FeNN inputs, first; then data.modalities raw
+    fitness: tuple[str, ...]
+    choice: NetChoice
+
+    @property
+    def spec(self) -> MLPSpec:
+        return self.job.spec
+
+
+@dataclass(frozen=True)
+class Bundle:
+    """Nets that train together in one fused computation: same data, same FeNN inputs, same key."""
+
+    bundle_id: str
+    data: DataRef
+    features: tuple[FennInput, ...]
+    nets: tuple[MadeNet, ...]
+
+
+class Maker:
+    """Turns choices into :class:`MadeNet`\\ s for one run of one descriptor."""
+
+    def __init__(self, loaded: LoadedDescriptor, *, seed: int | None = None, max_bundle: int | None = None) -> None:
+        self.loaded = loaded
+        self.seed = loaded.descriptor.seed if seed is None else seed
+        self.max_bundle = max_bundle or loaded.descriptor.max_bundle
+        self._spaces: dict[str, StageSpace] = {}
+        self._hashes: dict[Path, str] = {}
+
+    def _space(self, stage: str, choice: NetChoice) -> StageSpace:
+        # Net ids depend only on which axes vary; a Task Net's combinations count comes from its
+        # FeNN stages' winner counts, known from the descriptor.
+        if stage not in self._spaces:
+            space = stage_space(self.loaded, stage)
+            if isinstance(self.loaded.stage(stage), TaskNetStage):
+                n = 1
+                for src in self.loaded.fenn_sources(stage):
+                    if src.stage is not None:
+                        n *= self.loaded.stage(src.stage).winners.count
+                space = replace(space, combos=((),) * n)
+            self._spaces[stage] = space
+        return self._spaces[stage]
+
+    def net_id(self, choice: NetChoice) -> str:
+        return self._space(choice.stage, choice).net_id(choice)
+
+    def seed_of(self, choice: NetChoice) -> int:
+        """The net's initial-weights seed: (run seed, stage, architecture, repeat) -> 63 bits."""
+        return derive_seed(self.seed, choice.stage, choice.architecture, choice.repeat)
+
+    def data_ref(self, stage: str) -> DataRef:
+        loaded = self.loaded
+        info = loaded.stage_data(stage)
+        mods = tuple(m.name for m in loaded.raw_inputs(stage))
+        if info.path is not None:
+            path = info.path.resolve()
+            if path not in self._hashes:
+                try:
+                    self._hashes[path] = file_sha256(path)
+                except OSError as e:
+                    raise UsageError(f"data set {info.name!r}: cannot read {path}: {e}") from None
+            return DataRef(info.name, "npz", mods, path=str(path), sha256=self._hashes[path])
+        gen = info.generate
+        assert gen is not None
+        return DataRef(info.name, "generate", mods, scenario=gen.scenario, exemplars=gen.exemplars, seed=gen.seed)
+
+    def _features(self, stage: str, winners: tuple[Winner, ...]) -> tuple[FennInput, ...]:
+        sources = self.loaded.fenn_sources(stage)
+        if len(sources) != len(winners):
+            raise UsageError(f"Task Net stage {stage!r} reads {len(sources)} FeNNs, the choice names {len(winners)}")
+        return tuple(FennInput(w.source, w.net_id, w.layers, src.modalities) for src, w in zip(sources, winners))
+
+    def make(self, choice: NetChoice) -> MadeNet:
+        """The concrete net for one choice. Raises :class:`UsageError` for a choice not of this descriptor."""
+        loaded = self.loaded
+        if choice.stage not in loaded.descriptor.stages:
+            raise UsageError(f"no stage {choice.stage!r} in descriptor {loaded.name!r}")
+        stage = loaded.stage(choice.stage)
+        features = self._features(choice.stage, choice.winners) if isinstance(stage, TaskNetStage) else ()
+        raw = sum(m.width for m in loaded.raw_inputs(choice.stage))
+        expected = raw + sum(f.units for f in features)
+        if choice.layers[0] != expected or choice.layers[-1] != loaded.outputs(choice.stage):
+            raise UsageError(f"choice {choice.architecture} does not fit stage {choice.stage!r}: it takes "
+                             f"{expected} inputs and gives {loaded.outputs(choice.stage)} outputs")
+        acts = (stage.activations.hidden,) * (len(choice.layers) - 2) + (stage.activations.output,)
+        t = stage.train
+        config = TrainConfig(
+            max_epochs=t.max_epochs, learning_rate=choice.learning_rate, momentum=choice.momentum,
+            lr_scale=t.lr_scale, eval_every=t.eval_every, checkpoint_every=t.checkpoint_every,
+            patience=t.patience, init_scale=t.init_scale,
+        )
+        net_id = self.net_id(choice)
+        return MadeNet(
+            net_id=net_id,
+            stage=choice.stage,
+            stage_index=loaded.order.index(choice.stage),
+            kind=stage.kind,
+            job=NetJob(net_id, MLPSpec(choice.layers, acts), self.seed_of(choice), config),
+            data=self.data_ref(choice.stage),
+            features=features,
+            fitness=tuple(stage.fitness),
+            choice=choice,
+        )
+
+    def make_all(self, choices: Iterable[NetChoice]) -> list[MadeNet]:
+        return [self.make(c) for c in choices]
+
+    def bundles(self, nets: Sequence[MadeNet]) -> list[Bundle]:
+        """Group nets for the fused engine: same data and FeNN inputs and ``bundle_key``, at most
+        ``max_bundle`` each; groups in order of first appearance, nets in the order given."""
+        groups: dict[tuple[object, ...], list[MadeNet]] = {}
+        for net in nets:
+            key = (net.data.key, tuple((f.net_id, f.modalities) for f in net.features), bundle_key(net.job))
+            groups.setdefault(key, []).append(net)
+        out: list[Bundle] = []
+        for members in groups.values():
+            for i in range(0, len(members), self.max_bundle):
+                chunk = tuple(members[i : i + self.max_bundle])
+                digest = hashlib.sha1("\n".join(n.net_id for n in chunk).encode()).hexdigest()[:12]
+                out.append(Bundle(f"{chunk[0].data.name}-{digest}", chunk[0].data, chunk[0].features, chunk))
+        return out
