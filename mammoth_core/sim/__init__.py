@@ -1,0 +1,89 @@
+"""Malsim-lite: the driving simulator that produces the thesis's Navlab II tasks (7.2.1).
+
+A 2.5D toroidal world (:mod:`.world`: elevation, visual elevation and colour maps built from a
+typed world description), a vehicle with 11 steering choices (:mod:`.vehicle`), a laser range
+finder and a colour camera made by ray marching (:mod:`.sensors`), the IODA teacher
+(:mod:`.ioda`), the thesis's scenarios (:mod:`.scenarios`, names in :mod:`.names`), balanced data
+sets (:mod:`.data`) and closed-loop evaluation (:mod:`.driving`). Pure numpy (torch only to run
+policies); pictures live in ``angel.simviews``.
+
+Typical use::
+
+    from mammoth_core.sim import make_dataset, drive, mlp_policy, IODA
+    data = make_dataset("conflicting_site2", exemplars=1000, seed=0)   # a Dataset, 1924 inputs
+    result = drive(mlp_policy(w, b, acts), "conflicting_site2", cycles=4000, seed=1)
+    result.mean_deviation, result.mean_min_distance, result.collisions
+"""
+
+from __future__ import annotations
+
+from mammoth_core.sim.data import MODALITIES, STRAIGHT_LIMIT, classify, make_dataset, quotas
+from mammoth_core.sim.driving import (
+    IODA,
+    DriveResult,
+    Policy,
+    Teacher,
+    drive,
+    function_policy,
+    mlp_policy,
+    straight_policy,
+)
+from mammoth_core.sim.ioda import IODAConfig, Repulsors, ioda_step, oda_direction
+from mammoth_core.sim.names import SCENARIO_HELP, SCENARIO_NAMES
+from mammoth_core.sim.scenarios import SCENARIOS, Scenario, scenario, start_poses
+from mammoth_core.sim.sensors import CAMERA, INPUTS, LASER, SensorSpec, render, split_inputs
+from mammoth_core.sim.vehicle import NAVLAB, Poses, VehicleSpec, advance, contact, footprint_hits
+from mammoth_core.sim.world import (
+    Block,
+    Mound,
+    Pit,
+    Road,
+    World,
+    WorldSpec,
+    build_world,
+)
+
+__all__ = [
+    "make_dataset",
+    "classify",
+    "quotas",
+    "STRAIGHT_LIMIT",
+    "MODALITIES",
+    "drive",
+    "DriveResult",
+    "Policy",
+    "Teacher",
+    "IODA",
+    "mlp_policy",
+    "straight_policy",
+    "function_policy",
+    "IODAConfig",
+    "Repulsors",
+    "ioda_step",
+    "oda_direction",
+    "SCENARIO_NAMES",
+    "SCENARIO_HELP",
+    "SCENARIOS",
+    "Scenario",
+    "scenario",
+    "start_poses",
+    "SensorSpec",
+    "LASER",
+    "CAMERA",
+    "INPUTS",
+    "render",
+    "split_inputs",
+    "VehicleSpec",
+    "NAVLAB",
+    "Poses",
+    "advance",
+    "contact",
+    "footprint_hits",
+    "World",
+    "WorldSpec",
+    "Mound",
+    "Block",
+    "Pit",
+    "Road",
+    "build_world",
+]
