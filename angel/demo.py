@@ -18,11 +18,11 @@ def demo_data() -> Dataset:
 
 
 def demo_config(quick: bool = False) -> TrainConfig:
-    # The edge task learns slowly at the thesis's 0.002 (see train.py's convention); 0.05 with
-    # momentum 0.5 reaches its best test error within ~2000 epochs.
+    # The edge task learns slowly at the thesis's 0.002 (see train.py's convention); 0.1 with
+    # momentum 0.5 was the best of the rates tried (0.02-0.2, momentum 0.5/0.9) within 2000 epochs.
     return TrainConfig(
         max_epochs=600 if quick else 2000,
-        learning_rate=0.05,
+        learning_rate=0.1,
         momentum=0.5,
         patience=150 if quick else 400,
     )

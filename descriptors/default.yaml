@@ -15,7 +15,7 @@ stages:
     repeats: 3                    # seeds per size: the spread shows the consistently good size
     train:
       max_epochs: 2000            # the thesis trained its edge FeNN 2000 epochs
-      learning_rate: 0.05         # 0.002 learns this task slowly under 1/sqrt(fan_in) steps (angel/demo.py)
+      learning_rate: 0.1          # 0.002 learns this task slowly under 1/sqrt(fan_in) steps (angel/demo.py)
       momentum: 0.5
       patience: 400               # stop when test error has not improved for 400 epochs
     fitness: [sse, classification_error]

@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import cast
 
 import torch
@@ -63,6 +63,7 @@ from mammoth_core.train import (
     OnEpoch,
     Precision,
     bundle_key,
+    input_mean,
     layer_lr,
 )
 
@@ -114,6 +115,30 @@ def _act_grad(delta: torch.Tensor, y: torch.Tensor, act: str) -> torch.Tensor:
     if act == "relu":
         return delta * (y > 0)
     return delta
+
+
+def _recenter(s: NetState, offset: torch.Tensor | None) -> NetState:
+    """The state with its first-layer biases moved to inputs centred on ``offset`` (None: raw).
+
+    ``W (x - a) + b = W (x - c) + b + W (c - a)``: a fresh net, or one already trained on these
+    coordinates, is returned unchanged (no rounding), anything else is converted.
+    """
+    old = s.input_offset
+    if (old is None and offset is None) or (old is not None and offset is not None and torch.equal(old, offset)):
+        return s
+    if s.epoch == 0 and s.best_epoch is None and s.dual is None:
+        return replace(s, input_offset=None if offset is None else offset.clone())  # fresh: start there
+    zero = torch.zeros_like(s.weights[0][0])
+    shift = (zero if offset is None else offset.to(zero.dtype)) - (zero if old is None else old.to(zero.dtype))
+    w, vw, bw = s.weights[0], s.weight_velocity[0], s.best_weights[0]
+    return replace(
+        s,
+        biases=[s.biases[0] + w @ shift, *s.biases[1:]],
+        bias_velocity=[s.bias_velocity[0] + vw @ shift, *s.bias_velocity[1:]],
+        best_biases=[s.best_biases[0] + bw @ shift, *s.best_biases[1:]],
+        input_offset=None if offset is None else offset.clone(),
+        dual=None,  # exemplar coordinates belong to the old centring
+    )
 
 
 @dataclass
@@ -227,6 +252,10 @@ class Bundle:
         self.n_all = self.n_train + self.n_test
         self.data_hash = data.content_hash()
 
+        self.center = states[0].job.config.center_inputs
+        self.offset: torch.Tensor | None = input_mean(data, self.dtype) if self.center else None
+        states = [_recenter(s, self.offset) for s in states]
+
         engine_ = engine
         if engine == "auto":
             engine_ = choose_engine(data.n_inputs, self.n_train, self.n_test, self.dtype.itemsize)  # type: ignore[assignment]
@@ -236,6 +265,8 @@ class Bundle:
 
         dev, dt = self.device, self.dtype
         x_all = torch.cat([data.train_inputs, data.test_inputs]).to(dev, dt)  # (n_all, in)
+        if self.offset is not None:  # train on x - mean(x_train); NetStates record the offset
+            x_all -= self.offset.to(dev)
         self.x_train = x_all[: self.n_train].contiguous()  # (n_train, in)
         self.targets = torch.cat([data.train_targets, data.test_targets]).t().contiguous().to(dev, dt)  # (out, n_all)
         bf16 = precision == "bf16"
@@ -418,6 +449,7 @@ class Bundle:
             best_epoch=net.best_epoch, best_test_error=net.best_error, best_weights=bw, best_biases=bb,
             rng_state=s.rng_state, status=s.status, diverged_epoch=s.diverged_epoch,
             train_error=list(s.train_error), test_error=list(s.test_error), dual=dual,
+            input_offset=None if self.offset is None else self.offset.detach().to("cpu").clone(),
         )
 
     def states(self) -> list[NetState]:

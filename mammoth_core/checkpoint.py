@@ -62,6 +62,8 @@ def states_to_bytes(states: Sequence[NetState]) -> bytes:
         if s.dual is not None:
             for name in _DUAL:
                 tensors[f"{p}dual.{name}"] = getattr(s.dual, name).detach().to("cpu").contiguous()
+        if s.input_offset is not None:
+            tensors[f"{p}input_offset"] = s.input_offset.detach().to("cpu").contiguous()
         nets.append({
             "job": _job_dict(s.job),
             "epoch": s.epoch,
@@ -117,6 +119,7 @@ def _state(i: int, n: dict[str, Any], tensors: dict[str, torch.Tensor], source: 
             train_error=tensors[f"{p}train_error"].tolist(),
             test_error=tensors[f"{p}test_error"].tolist(),
             dual=dual,
+            input_offset=tensors.get(f"{p}input_offset"),
             **lists,
         )
     except KeyError as e:
@@ -143,6 +146,8 @@ def _validate(s: NetState, where: str) -> None:
         raise CheckpointError(f"{where}: train and test histories differ in length")
     if s.epoch < 0 or (s.best_epoch is not None and not 0 <= s.best_epoch <= s.epoch):
         raise CheckpointError(f"{where}: epoch {s.epoch} / best epoch {s.best_epoch} are inconsistent")
+    if s.input_offset is not None and tuple(s.input_offset.shape) != (layers[0],):
+        raise CheckpointError(f"{where}: input_offset has shape {tuple(s.input_offset.shape)}, expected {(layers[0],)}")
     if math.isnan(s.best_test_error):
         raise CheckpointError(f"{where}: best test error is NaN")
     if s.dual is not None:

@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from mammoth_core.data.dataset import Dataset
-from mammoth_core.train import NetJob, NetState, NetStatus, init_state, layer_lr
+from mammoth_core.train import NetJob, NetState, NetStatus, init_state, input_mean, layer_lr
 
 __all__ = ["build_module", "train_reference"]
 
@@ -53,6 +53,9 @@ def train_reference(job: NetJob, data: Dataset, dtype: torch.dtype = torch.float
     opt = torch.optim.SGD(groups, lr=cfg.learning_rate, momentum=cfg.momentum)
     xtr, ttr = data.train_inputs.to(dtype), data.train_targets.to(dtype)
     xte, tte = data.test_inputs.to(dtype), data.test_targets.to(dtype)
+    if cfg.center_inputs:  # the same convention as the engine: train on x - mean(x_train)
+        state.input_offset = input_mean(data, dtype)
+        xtr, xte = xtr - state.input_offset, xte - state.input_offset
     best: list[torch.Tensor] | None = None
     epoch = 0
     while True:

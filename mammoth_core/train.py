@@ -17,6 +17,14 @@ Semantics (thesis section 3.3.3, "Completing Training"):
   1024-7-11, 12-10-11 Task Nets) without saturating. ``lr_scale="none"`` gives the thesis's raw
   rule. Because the error is summed, the effective step grows with the training-set size, as it
   did in the thesis.
+* **Centred inputs.** Sensor images in [0, 1] share a large common component (the ground, the
+  sky): every exemplar's gradient pushes the first layer the same way and batch gradient descent
+  sits at the constant answer for thousands of epochs (measured on the simulator's 1924-input
+  data). So by default (``center_inputs=True``) a net trains on its inputs minus their
+  training-set mean ``mu`` (LeCun et al. again), i.e. its first layer computes ``W (x - mu) + b``.
+  The state keeps those training coordinates and ``input_offset = mu``;
+  :meth:`NetState.model` / :meth:`NetState.best_model` fold the offset into the biases
+  (``W x + (b - W mu)``), so a trained net runs on raw inputs like any other.
 * **Epoch numbering.** Epoch ``e`` means the weights after ``e`` updates; epoch 0 is the initial
   weights. ``train_error[e]`` and ``test_error[e]`` are both measured on those same weights. The
   test set is evaluated at epoch 0, every ``eval_every`` epochs, and at the last epoch.
@@ -56,6 +64,7 @@ __all__ = [
     "EngineMode",
     "init_state",
     "layer_lr",
+    "input_mean",
     "train",
 ]
 
@@ -76,6 +85,7 @@ class TrainConfig:
     checkpoint_every: int = 0  # epochs between weight snapshots; 0 = none
     patience: int | None = None  # epochs without test improvement before stopping; None = never
     init_scale: float = 1.0  # initial weights uniform in +-init_scale / sqrt(fan_in)
+    center_inputs: bool = True  # train on inputs minus their training-set mean (see module docstring)
 
     def __post_init__(self) -> None:
         if self.max_epochs < 0:
@@ -159,6 +169,7 @@ class NetState:
     train_error: list[float] = field(default_factory=list)
     test_error: list[float] = field(default_factory=list)
     dual: DualState | None = None
+    input_offset: torch.Tensor | None = None  # (inputs,): training used x - offset; None = raw inputs
 
     @property
     def net_id(self) -> str:
@@ -178,11 +189,22 @@ class NetState:
         """The thesis's cost to peak: connections x epochs to the best test error."""
         return None if self.best_epoch is None else self.spec.connections * self.best_epoch
 
+    def model(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Current weights and biases, for raw inputs (any input offset folded into the biases)."""
+        return self._raw(self.weights, self.biases)
+
     def best_model(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """Weights and biases at the best test error (the current ones if never evaluated)."""
+        """Weights and biases at the best test error (the current ones if never evaluated), for raw inputs."""
         if self.best_epoch is None:
-            return self.weights, self.biases
-        return self.best_weights, self.best_biases
+            return self.model()
+        return self._raw(self.best_weights, self.best_biases)
+
+    def _raw(self, w: list[torch.Tensor], b: list[torch.Tensor]) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        if self.input_offset is None:
+            return w, b
+        # W (x - mu) + b = W x + (b - W mu)
+        folded = b[0] - w[0] @ self.input_offset.to(w[0].dtype)
+        return list(w), [folded, *b[1:]]
 
 
 @dataclass(frozen=True)
@@ -254,10 +276,16 @@ def init_state(job: NetJob, dtype: torch.dtype = torch.float32) -> NetState:
     )
 
 
+def input_mean(data: Dataset, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """Mean of the training inputs per column (computed in float64, then cast): the input offset."""
+    return data.train_inputs.double().mean(dim=0).to(dtype)
+
+
 def bundle_key(job: NetJob) -> tuple[object, ...]:
     """Nets with equal keys can share one fused bundle."""
     c = job.config
-    return (job.spec.inputs, job.spec.outputs, job.spec.depth, job.spec.activations, c.eval_every)
+    return (job.spec.inputs, job.spec.outputs, job.spec.depth, job.spec.activations, c.eval_every,
+            c.center_inputs)
 
 
 def train(

@@ -136,7 +136,7 @@ def test_gradients_match_finite_differences() -> None:
     analytic = [analytic_w1] + [grads[l - 1][0][0, : state.spec.layers[l + 1], : state.spec.layers[l]] for l in (1, 2)]
 
     def loss(weights: list[torch.Tensor]) -> float:
-        h = data.train_inputs.double()
+        h = data.train_inputs.double() - bundle.offset  # the engine trains on centred inputs
         for w, b in zip(weights, state.biases):
             h = torch.sigmoid(h @ w.t() + b)
         return 0.5 * float((h - data.train_targets.double()).square().sum())

@@ -30,7 +30,7 @@ def _jobs():  # type: ignore[no-untyped-def]
     return jobs
 
 
-def assert_identical(a: NetState, b: NetState) -> None:
+def assert_identical(a: NetState, b: NetState) -> None:  # noqa: C901
     assert a.net_id == b.net_id
     assert (a.epoch, a.status, a.best_epoch, a.diverged_epoch) == (b.epoch, b.status, b.best_epoch, b.diverged_epoch)
     assert a.best_test_error == b.best_test_error
@@ -40,6 +40,9 @@ def assert_identical(a: NetState, b: NetState) -> None:
         for x, y in zip(getattr(a, name), getattr(b, name)):
             assert torch.equal(x, y), name
     assert torch.equal(a.rng_state, b.rng_state)
+    assert (a.input_offset is None) == (b.input_offset is None)
+    if a.input_offset is not None and b.input_offset is not None:
+        assert torch.equal(a.input_offset, b.input_offset)
     assert (a.dual is None) == (b.dual is None)
     if a.dual is not None and b.dual is not None:
         for name in ("origin_w", "origin_b", "coeff", "velocity", "best_coeff"):

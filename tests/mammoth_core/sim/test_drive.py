@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import torch
 
-from mammoth_core.data.dataset import Dataset
 from mammoth_core.exceptions import SpecError
 from mammoth_core.sim.data import make_dataset
 from mammoth_core.sim.driving import IODA, drive, function_policy, mlp_policy, straight_policy
@@ -72,21 +71,15 @@ def test_mlp_policy_checks_its_inputs():
 
 
 def test_a_briefly_trained_net_beats_drive_straight():
-    """1924-6-11 on Site 2 data, trained with the engine. The engine does no input scaling and
-    raw [0, 1] images share a large common component (the ground), which stalls batch gradient
-    descent at the constant answer, so the net trains on centred inputs and the centring is
-    folded back into its first-layer biases: it then drives from the raw images."""
+    """1924-6-11 on Site 2 data, trained with the engine (which centres its inputs by default and
+    folds the centring into the first-layer biases of ``best_model``): it drives from raw images."""
     data = make_dataset("conflicting_site2", exemplars=300, seed=0)
-    mu = data.train_inputs.mean(dim=0)
-    centred = Dataset(data.train_inputs - mu, data.train_targets, data.test_inputs - mu,
-                      data.test_targets, modalities=data.modalities)
     job = NetJob("mono", MLPSpec((1924, 6, 11)), seed=1,
                  config=TrainConfig(max_epochs=600, learning_rate=0.1, eval_every=20))
-    state = train([job], centred)[0]
+    state = train([job], data)[0]
     w, b = state.best_model()
     assert state.best_test_error < 0.8 * state.test_error[0]
-    raw_b = [b[0] - w[0] @ mu, b[1]]  # W (x - mu) + b = W x + (b - W mu)
-    net = drive(mlp_policy(w, raw_b, state.spec.activations), "conflicting_site2", 1600, seed=1)
+    net = drive(mlp_policy(w, b, state.spec.activations), "conflicting_site2", 1600, seed=1)
     straight = drive(straight_policy(), "conflicting_site2", 1600, seed=1)
     assert net.mean_deviation < straight.mean_deviation
     assert net.collisions < straight.collisions
