@@ -213,9 +213,10 @@ class Bus:
         self._keep(_Drain(f"sub {key}", sub, each))
 
     # -- queries ---------------------------------------------------------------------------
-    def serve(self, key: str, handler: Callable[[Request], bytes], capacity: int = 10_000) -> None:
-        """Answer queries on ``key``: the handler's bytes are the ``ok`` reply; an exception's text
-        becomes an ``err`` reply (never a pickle)."""
+    def serve(self, key: str, handler: Callable[[Request], bytes | tuple[bytes, bytes]],
+              capacity: int = 10_000) -> None:
+        """Answer queries on ``key``: the handler's bytes (or ``(payload, attachment)``) are the ``ok``
+        reply; an exception's text becomes an ``err`` reply (never a pickle)."""
         queryable = self._session.declare_queryable(key, zenoh.handlers.FifoChannel(capacity))
 
         def each(query: Any) -> None:
@@ -228,7 +229,10 @@ class Bus:
                 except Exception as e:  # reported to the asker as text
                     query.reply_err(f"{type(e).__name__}: {e}".encode())
                 else:
-                    query.reply(query.key_expr, reply)
+                    if isinstance(reply, tuple):
+                        query.reply(query.key_expr, reply[0], attachment=reply[1])
+                    else:
+                        query.reply(query.key_expr, reply)
 
         self._keep(_Drain(f"serve {key}", queryable, each))
 

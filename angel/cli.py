@@ -8,6 +8,10 @@ they never show a traceback.
 from __future__ import annotations
 
 import json
+import os
+import socket
+import time
+from pathlib import Path
 from typing import Annotated, NoReturn
 
 import typer
@@ -347,3 +351,314 @@ def bench_sweep(
     out.print(*[f"Headline ({result.fused_engine}): {result.fused_seconds:.2f} s{speed}, "
               f"{result.weight_adjustments_per_second / 1e6:,.1f} M weight adjustments/s, "
               f"{head.executed_gflops:,.0f} GFLOP/s executed vs {head.gemm_gflops:,.0f} GFLOP/s GEMM rate for its shapes."], soft_wrap=True)
+
+
+# ----------------------------------------------------------------------------------------------
+# the farm: up, worker, submit, status, top, kill, restart, run
+# ----------------------------------------------------------------------------------------------
+Connect = Annotated[list[str] | None, typer.Option(
+    "--connect", metavar="ENDPOINT", help="The coordinator's router, e.g. tcp/127.0.0.1:7447 (repeat for several).")]
+
+
+def _endpoints(connect: list[str] | None) -> tuple[str, ...]:
+    from angel.client import DEFAULT_ENDPOINT
+
+    return tuple(connect or [DEFAULT_ENDPOINT])
+
+
+def _client(connect: list[str] | None, timeout: float = 10.0):  # type: ignore[no-untyped-def]
+    from angel.client import Client
+
+    try:
+        return Client(_endpoints(connect), timeout=timeout)
+    except AngelError as e:
+        _fail(f"{e} (is `angel up` running there?)")
+
+
+@app.command()
+def up(
+    listen: Annotated[list[str] | None, typer.Option(
+        "--listen", metavar="ENDPOINT", help="Where the router listens (default tcp/127.0.0.1:7447, loopback only).")] = None,
+    connect: Connect = None,
+    runs: Annotated[Path, typer.Option("--runs", help="Run store directory.")] = Path("runs"),
+) -> None:
+    """Start the coordinator: a Zenoh router plus the NetMaker, Executor, Monitor and run store.
+
+    It listens only where told (default loopback). A larger site may instead --connect it to its
+    own zenohd routers. Restarted on the same --runs, it resumes every unfinished run.
+    """
+    import logging
+
+    from angel.client import DEFAULT_ENDPOINT
+    from angel.local import serve
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        serve(tuple(listen or ([] if connect else [DEFAULT_ENDPOINT])), tuple(connect or ()), runs)
+    except AngelError as e:
+        _fail(str(e))
+
+
+worker_app = typer.Typer(help="The worker daemon for a spare machine, and its owner's pause/resume.",
+                         invoke_without_command=True)
+app.add_typer(worker_app, name="worker")
+
+
+@worker_app.callback()
+def worker(
+    ctx: typer.Context,
+    connect: Connect = None,
+    slots: Annotated[int, typer.Option("--slots", min=1, help="Jobs (Trainers) at once.")] = 1,
+    policy: Annotated[str, typer.Option("--policy", help="When this machine may be used: always, desktop, "
+                                        "no-user, idle:15, load:0.5, schedule:mon-fri 19:00-07:00,sat-sun, ...")] = "always",
+    worker_id: Annotated[str | None, typer.Option("--id", help="Worker id (default: host name and pid).")] = None,
+    cache_dir: Annotated[Path | None, typer.Option("--cache-dir", help="Data cache and pause flag directory.")] = None,
+    speed: Annotated[float | None, typer.Option("--speed", hidden=True, help="Declare a speed instead of measuring.")] = None,
+    threads: Annotated[int, typer.Option("--threads", min=0, help="Torch threads per Trainer (0: cores / slots).")] = 0,
+) -> None:
+    """Run the worker daemon: announce this machine, measure its speed, train what it is given."""
+    if ctx.invoked_subcommand is not None:
+        return
+    import logging
+
+    from workers import idle
+    from workers.daemon import WorkerSettings, default_cache_dir, main as run_worker
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        idle.parse_policy(policy)
+    except ValueError as e:
+        _fail(str(e))
+    wid = worker_id or f"{socket.gethostname()}-{os.getpid()}"
+    settings = WorkerSettings(connect=_endpoints(connect), worker_id=wid, slots=slots, policy=policy,
+                              cache_dir=cache_dir or default_cache_dir(), speed=speed, threads=threads)
+    try:
+        run_worker(settings)
+    except AngelError as e:
+        _fail(str(e))
+
+
+def _flag_dirs(worker_id: str | None, cache_dir: Path | None) -> list[Path]:
+    from workers.daemon import default_cache_dir, state_dir
+
+    root = (cache_dir or default_cache_dir()) / "workers"
+    if worker_id:
+        return [state_dir(worker_id, cache_dir or default_cache_dir())]
+    return sorted(p for p in root.glob("*") if p.is_dir()) if root.exists() else []
+
+
+@worker_app.command("pause")
+def worker_pause(
+    worker_id: Annotated[str | None, typer.Option("--id", help="Only this worker (default: all on this machine).")] = None,
+    cache_dir: Annotated[Path | None, typer.Option("--cache-dir")] = None,
+) -> None:
+    """The owner needs the machine: running work is checkpointed and moved, nothing new starts."""
+    dirs = _flag_dirs(worker_id, cache_dir)
+    if not dirs:
+        _fail("no worker has run on this machine (nothing to pause)")
+    for d in dirs:
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "paused").write_text(str(time.time()))
+        typer.echo(f"paused {d.name}")
+
+
+@worker_app.command("resume")
+def worker_resume(
+    worker_id: Annotated[str | None, typer.Option("--id")] = None,
+    cache_dir: Annotated[Path | None, typer.Option("--cache-dir")] = None,
+) -> None:
+    """Lift ``angel worker pause``."""
+    for d in _flag_dirs(worker_id, cache_dir):
+        (d / "paused").unlink(missing_ok=True)
+        typer.echo(f"resumed {d.name}")
+
+
+@app.command()
+def submit(
+    file: Annotated[Path, typer.Argument(help="The search descriptor (YAML).")],
+    connect: Connect = None,
+    wait: Annotated[bool, typer.Option("--wait", help="Follow progress until the run ends.")] = False,
+    as_json: Annotated[bool, typer.Option("--json")] = False,
+) -> None:
+    """Start a search; prints the run id."""
+    from angel.descriptor import load
+
+    try:
+        load(file)  # the same validation the coordinator runs, without a round trip
+    except DescriptorError as e:
+        _print_problems(e)
+        raise typer.Exit(2) from None
+    client = _client(connect, timeout=30)
+    try:
+        reply = client.submit(file)
+        if not reply.ok or reply.run_id is None:
+            for line in reply.errors:
+                typer.echo(f"error: {line}", err=True)
+            raise typer.Exit(2)
+        if as_json and not wait:
+            typer.echo(json.dumps({"run_id": reply.run_id}))
+            return
+        if not as_json:
+            typer.echo(reply.run_id)
+        if wait:
+            final = _follow(client, reply.run_id, quiet=as_json)
+            if as_json:
+                typer.echo(final.model_dump_json())
+    except AngelError as e:
+        _fail(str(e))
+    finally:
+        client.close()
+
+
+def _follow(client, run_id: str, quiet: bool = False):  # type: ignore[no-untyped-def]
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.fields[detail]}"), TimeElapsedColumn(), console=Console(stderr=True),
+                  disable=quiet, transient=False) as progress:
+        task = progress.add_task("nets done", total=None, detail="")
+
+        def update(st) -> None:  # type: ignore[no-untyped-def]
+            for r in st.runs:
+                if r.run_id == run_id:
+                    best = "" if r.best_test_error is None else f"best {r.best_test_error:.4g} ({r.best})"
+                    progress.update(task, total=max(r.nets, 1), completed=r.done,
+                                    detail=f"running {r.running} queued {r.queued} failed {r.failed} {best}")
+
+        return client.wait(run_id, on_update=update)
+
+
+@app.command()
+def status(
+    run: Annotated[str | None, typer.Argument(help="Only this run.")] = None,
+    connect: Connect = None,
+    nets: Annotated[bool, typer.Option("--nets/--no-nets", help="List every net.")] = True,
+    as_json: Annotated[bool, typer.Option("--json")] = False,
+) -> None:
+    """The coordinator, each worker (speed, availability, jobs) and every net (state, epoch, fitness)."""
+    from angel.tables import status_tables
+
+    client = _client(connect)
+    try:
+        st = client.status(run, nets=nets)
+    except AngelError as e:
+        _fail(str(e))
+    finally:
+        client.close()
+    if as_json:
+        typer.echo(st.model_dump_json())
+        return
+    for t in status_tables(st, nets=nets):
+        Console().print(t)
+
+
+@app.command()
+def top(
+    run: Annotated[str | None, typer.Argument(help="Only this run.")] = None,
+    connect: Connect = None,
+    every: Annotated[float, typer.Option("--every", min=0.2, help="Seconds between refreshes.")] = 1.0,
+) -> None:
+    """``angel status``, live (Ctrl-C to leave)."""
+    from rich.console import Group
+    from rich.live import Live
+
+    from angel.tables import status_tables
+
+    client = _client(connect)
+    try:
+        with Live(refresh_per_second=4, screen=False) as live:
+            while True:
+                try:
+                    st = client.status(run, nets=True)
+                    live.update(Group(*status_tables(st, nets=True)))
+                except AngelError as e:
+                    live.update(f"[yellow]{e}[/] (retrying)")
+                time.sleep(every)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        client.close()
+
+
+@app.command()
+def kill(
+    net: Annotated[str, typer.Argument(help="Net id, as `angel status` shows it.")],
+    run: Annotated[str | None, typer.Option("--run", help="The run, if the id is ambiguous.")] = None,
+    connect: Connect = None,
+) -> None:
+    """Stop one net now (its state is kept; `angel restart` continues it)."""
+    client = _client(connect)
+    try:
+        reply = client.kill(net, run)
+    except AngelError as e:
+        _fail(str(e))
+    finally:
+        client.close()
+    if not reply.ok:
+        _fail(reply.message)
+    typer.echo(reply.message)
+
+
+@app.command()
+def restart(
+    net: Annotated[str, typer.Argument(help="Net id.")],
+    run: Annotated[str | None, typer.Option("--run")] = None,
+    connect: Connect = None,
+) -> None:
+    """Queue a killed or failed net again (from its last checkpoint), or a finished one from scratch."""
+    client = _client(connect)
+    try:
+        reply = client.restart(net, run)
+    except AngelError as e:
+        _fail(str(e))
+    finally:
+        client.close()
+    if not reply.ok:
+        _fail(reply.message)
+    typer.echo(reply.message)
+
+
+@app.command("run")
+def run_cmd(
+    file: Annotated[Path, typer.Argument(help="The search descriptor (YAML).")],
+    workers: Annotated[int, typer.Option("--workers", min=1, help="Local worker processes.")] = 2,
+    runs: Annotated[Path, typer.Option("--runs", help="Run store directory.")] = Path("runs"),
+    as_json: Annotated[bool, typer.Option("--json")] = False,
+) -> None:
+    """Everything on this machine: a coordinator and N workers as real processes on loopback;
+    submits FILE, waits, stops them, and prints the result."""
+    from angel.descriptor import load
+    from angel.local import local_farm
+    from angel.tables import status_tables
+
+    try:
+        load(file)
+    except DescriptorError as e:
+        _print_problems(e)
+        raise typer.Exit(2) from None
+    try:
+        with local_farm(runs, workers) as farm:
+            client = farm.client()
+            try:
+                farm.wait_for_workers(client)
+                reply = client.submit(file)
+                if not reply.ok or reply.run_id is None:
+                    for line in reply.errors:
+                        typer.echo(f"error: {line}", err=True)
+                    raise typer.Exit(2)
+                if not as_json:
+                    Console(stderr=True).print(f"run {reply.run_id}: {workers} local workers, store in {runs}")
+                final = _follow(client, reply.run_id, quiet=as_json)
+            finally:
+                client.close()
+    except AngelError as e:
+        _fail(str(e))
+    if as_json:
+        typer.echo(final.model_dump_json())
+        return
+    for t in status_tables(final, nets=True, workers=False):
+        Console().print(t)
+
+
+if __name__ == "__main__":
+    app()

@@ -15,12 +15,13 @@ from rich.table import Table
 from mammoth_core.accounting import MammothCost, NetCost, Role
 
 if TYPE_CHECKING:
+    from angel.protocol import StatusReply
     from angel.sweep import SweepSummary
     from mammoth_core.benchmark import SweepBenchmark
 
 __all__ = [
     "count", "percent", "ROLE_LABELS", "METRIC_LABELS", "net_cost_table", "mammoth_cost_table", "sweep_table",
-    "best_net_lines", "bench_table",
+    "best_net_lines", "bench_table", "status_tables",
 ]
 
 SHORT_METRIC_LABELS = {
@@ -172,3 +173,47 @@ def bench_table(result: SweepBenchmark) -> Table:
 
 def _seconds(s: float | None) -> str:
     return "not run" if s is None else f"{s:.2f} s"
+
+
+def _ago(t: float | None) -> str:
+    import time
+
+    if t is None:
+        return "—"
+    s = max(0.0, time.time() - t)
+    return f"{s:.0f} s" if s < 120 else f"{s / 60:.0f} min"
+
+
+def status_tables(st: StatusReply, nets: bool = True, workers: bool = True) -> list[Table]:
+    """Runs, workers and nets of an ``angel status`` reply."""
+    out = []
+    runs = Table(title="Runs")
+    for col in ("Run", "Name", "State", "Nets", "Done", "Running", "Queued", "Failed", "Best net", "Best test error"):
+        runs.add_column(col, no_wrap=col in ("Run", "Best net"))
+    for r in st.runs:
+        runs.add_row(r.run_id, r.name, r.state, str(r.nets), str(r.done), str(r.running), str(r.queued),
+                     str(r.failed), r.best or "—", _err(r.best_test_error, 4))
+    out.append(runs)
+    if workers:
+        w = Table(title=f"Workers (coordinator pid {st.coordinator.get('pid')}, up {_ago(time_ago(st))})")
+        for col in ("Worker", "Host", "Speed (M w.a./s)", "Available", "Action", "Slots", "Jobs", "Reason", "Seen"):
+            w.add_column(col)
+        for x in sorted(st.workers, key=lambda x: -x.speed):
+            w.add_row(x.worker_id, x.host, f"{x.speed / 1e6:,.1f}", "yes" if x.available else "no", x.action,
+                      str(x.slots), ", ".join(x.jobs) or "—", x.reason, _ago(x.seen))
+        out.append(w)
+    if nets and st.nets:
+        n = Table(title="Nets")
+        for col in ("Net", "Stage", "State", "Epoch", "Test error", "Best", "Best epoch", "Worker", "Moves", "Updated"):
+            n.add_column(col, no_wrap=col == "Net")
+        for x in st.nets:
+            n.add_row(x.net_id, x.stage, x.state, str(x.epoch), _err(x.test_error, 4), _err(x.best_test_error, 4),
+                      "—" if x.best_epoch is None else str(x.best_epoch), x.worker or "—", str(x.moves), _ago(x.updated))
+        out.append(n)
+    return out
+
+
+def time_ago(st: StatusReply) -> float:
+    import time
+
+    return time.time() - float(st.coordinator.get("uptime", 0.0))

@@ -663,6 +663,6 @@ class Bundle:
         if on_checkpoint is not None:
             snap = [j for j, net in enumerate(self.nets)
                     if self.lay.checkpoint_every[j] and net.epoch % self.lay.checkpoint_every[j] == 0]
-            if snap:
-                on_checkpoint([self._extract(j) for j in snap])
+            if snap:  # the due nets, and the final states of those that ended, so nothing is lost
+                on_checkpoint([self._extract(j) for j in snap] + list(self._finished))
         return report, directive

@@ -238,6 +238,8 @@ class Directive:
 
 OnEpoch = Callable[[EpochReport], "Directive | None"]
 OnCheckpoint = Callable[[list[NetState]], None]
+"""Called with the states of the nets due a snapshot (weights w_e, not yet evaluated at e), followed
+by the final states of every net of the bundle that has already ended."""
 
 
 def layer_lr(config: TrainConfig, spec: MLPSpec, layer: int) -> float:

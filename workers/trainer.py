@@ -161,7 +161,10 @@ class _Trainer:
 
     def on_epoch(self, report: EpochReport) -> Directive | None:
         self.last_epoch = report.epoch
-        print(json.dumps({"epoch": report.epoch}), flush=True)
+        try:
+            print(json.dumps({"epoch": report.epoch}), flush=True)
+        except (BrokenPipeError, OSError):
+            pass  # our daemon is gone: the parent check below hands the work back
         if report.test_error is not None or report.ended:
             msg = P.Fitness(
                 run_id=self.a.run_id, job_id=self.a.job_id, worker_id=self.worker, epoch=report.epoch,

@@ -83,7 +83,9 @@ def test_resume_in_process_after_a_checkpoint_callback() -> None:
     snapshots: dict[int, list[NetState]] = {}
 
     def keep(states: list[NetState]) -> None:
-        snapshots.setdefault(states[0].epoch, []).extend(states)
+        running = [s for s in states if not s.status.is_finished()]
+        snapshots.setdefault(running[0].epoch, []).extend(running)
+        assert all(s.status.is_finished() for s in states[len(running):])  # ended nets come last
 
     uninterrupted = train(jobs, data, engine="dual", on_checkpoint=keep)
     assert sorted(snapshots) == [10, 20, 30, 40, 50, 60]
@@ -91,6 +93,7 @@ def test_resume_in_process_after_a_checkpoint_callback() -> None:
     for s in snapshots[30]:
         assert s.epoch == 30 and len(s.train_error) == 30  # weights w_30, not yet evaluated
     resumed = {s.net_id: s for s in train(states_from_bytes(states_to_bytes(snapshots[30])), data, engine="dual")}
+    assert len(resumed) == 6  # every net was still running at epoch 30
     for s in uninterrupted:
         assert_identical(s, resumed[s.net_id])
 

@@ -1,0 +1,84 @@
+"""Talking to a coordinator from the command line (or a notebook): submit, status, kill, restart, wait."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from angel import protocol as P
+from angel.bus import Bus, BusConfig
+from angel.exceptions import BusError, UsageError
+
+__all__ = ["Client", "DEFAULT_ENDPOINT"]
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+class Client:
+    def __init__(self, connect: tuple[str, ...] = (DEFAULT_ENDPOINT,), timeout: float = 30.0,
+                 extra: dict[str, object] | None = None) -> None:
+        # a CLI must not hang forever when nothing listens: give up opening after `timeout`
+        self.bus = Bus(BusConfig(connect=connect, connect_timeout_ms=int(timeout * 1000), lease_ms=3000,
+                                 extra=dict(extra or {})))
+        self.timeout = timeout
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.bus.close()
+
+    def _rpc(self, msg: P.Msg, timeout: float | None = None) -> bytes:
+        return self.bus.ask(P.K_COORD_RPC, msg.model_dump_json().encode(), timeout=timeout or self.timeout)
+
+    def submit(self, path: str | Path) -> P.SubmitReply:
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as e:
+            raise UsageError(f"{path}: cannot read ({e.strerror})") from None
+        msg = P.Submit(descriptor=text, filename=str(path), base_dir=str(path.resolve().parent))
+        return P.SubmitReply.model_validate_json(self._rpc(msg, timeout=max(self.timeout, 120)))
+
+    def status(self, run_id: str | None = None, nets: bool = True) -> P.StatusReply:
+        return P.StatusReply.model_validate_json(self._rpc(P.StatusRequest(run_id=run_id, nets=nets)))
+
+    def kill(self, net_id: str, run_id: str | None = None) -> P.SimpleReply:
+        return P.SimpleReply.model_validate_json(self._rpc(P.Kill(net_id=net_id, run_id=run_id)))
+
+    def restart(self, net_id: str, run_id: str | None = None) -> P.SimpleReply:
+        return P.SimpleReply.model_validate_json(self._rpc(P.Restart(net_id=net_id, run_id=run_id)))
+
+    def shutdown(self) -> P.SimpleReply:
+        return P.SimpleReply.model_validate_json(self._rpc(P.Shutdown()))
+
+    def wait_for_coordinator(self, timeout: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.bus.alive(P.K_ALIVE_COORDINATOR, timeout=1.0):
+                return
+            time.sleep(0.2)
+        raise BusError(f"no coordinator answered within {timeout:g} s")
+
+    def wait(self, run_id: str, on_update: Callable[[P.StatusReply], None] | None = None,
+             every: float = 0.5, timeout: float | None = None) -> P.StatusReply:
+        """Poll until the run has finished; ``on_update`` sees every status on the way."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            try:
+                st = self.status(run_id, nets=True)
+            except BusError:
+                st = None  # the coordinator may be restarting: keep asking
+            if st is not None:
+                if on_update is not None:
+                    on_update(st)
+                runs = [r for r in st.runs if r.run_id == run_id]
+                if runs and runs[0].state == "finished":
+                    return st
+            if deadline is not None and time.monotonic() > deadline:
+                raise BusError(f"run {run_id} did not finish within {timeout:g} s")
+            time.sleep(every)

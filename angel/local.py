@@ -1,0 +1,199 @@
+"""Processes on this machine: ``angel up`` (router + coordinator) and ``angel run`` (everything, embedded).
+
+``angel up`` starts the router as a process of its own (or adopts the one already listening
+there, e.g. after the coordinator was killed), then runs the coordinator in this process. Stopped
+cleanly (SIGINT/SIGTERM), it stops the router it started or adopted, by the pid in
+``<runs>/router.json``.
+
+``angel run FILE --workers N`` starts ``angel up`` and N ``angel worker`` processes on loopback,
+submits, waits, and stops them all by PID — a whole farm on one machine, with the same processes
+and messages as a real one.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from angel import protocol as P
+from angel.client import Client
+from angel.exceptions import BusError, UsageError
+from angel.router import alive, reachable, read_pidfile
+
+__all__ = ["start_router", "stop_router", "serve", "free_endpoint", "LocalFarm", "local_farm"]
+
+
+def free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def start_router(listen: tuple[str, ...], runs: Path, connect: tuple[str, ...] = (), timeout: float = 20.0) -> int:
+    """Make sure a router listens at ``listen``: adopt ours if it is there, else start one. Its pid."""
+    pidfile = runs / "router.json"
+    info = read_pidfile(pidfile)
+    if info is not None and isinstance(info.get("pid"), int) and alive(int(info["pid"])) \
+            and reachable(listen[0]):
+        return int(info["pid"])
+    if reachable(listen[0]):
+        raise UsageError(f"something else already listens at {listen[0]}; choose another --listen")
+    runs.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "angel.router", "--pidfile", str(pidfile)]
+    for ep in listen:
+        cmd += ["--listen", ep]
+    for ep in connect:
+        cmd += ["--connect", ep]
+    with open(runs / "router.log", "ab") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise BusError(f"the router exited with code {proc.returncode}; see {runs / 'router.log'}")
+        if reachable(listen[0]):
+            return proc.pid
+        time.sleep(0.05)
+    raise BusError(f"the router did not start listening at {listen[0]} within {timeout:g} s")
+
+
+def stop_router(runs: Path, pid: int | None) -> None:
+    if pid is None:
+        return
+    try:
+        os.kill(pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return
+    for _ in range(100):
+        if not alive(pid):
+            return
+        time.sleep(0.05)
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_ms: int = 3000) -> None:
+    """``angel up``: router (unless connecting to a site's routers) + coordinator, until SIGINT/SIGTERM."""
+    from angel.coordinator import Coordinator, CoordinatorSettings
+
+    router = None if connect else start_router(listen, runs)
+    endpoints = connect or listen
+    coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms))
+    signal.signal(signal.SIGTERM, lambda *_: coord.stop())
+    signal.signal(signal.SIGINT, lambda *_: coord.stop())
+    try:
+        coord.run()
+    finally:
+        stop_router(runs, router)
+
+
+class LocalFarm:
+    """A coordinator and N workers as real processes on loopback."""
+
+    def __init__(self, runs: Path, workers: int, endpoint: str | None = None, policy: str = "always",
+                 log_dir: Path | None = None, speeds: list[float] | None = None, threads: int | None = None) -> None:
+        self.runs = runs
+        self.endpoint = endpoint or free_endpoint()
+        self.n_workers = workers
+        self.policy = policy
+        self.speeds = speeds
+        # workers sharing one machine must not oversubscribe its cores: OpenMP threads that spin
+        # waiting for each other on a busy core slow tiny-net epochs down by orders of magnitude
+        self.threads = threads if threads is not None else max(1, (os.cpu_count() or 1) // max(1, workers))
+        self.log_dir = log_dir or runs / "logs"
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def _spawn(self, name: str, *args: str) -> subprocess.Popen[bytes]:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        with open(self.log_dir / f"{name}.log", "ab") as log:
+            p = subprocess.Popen([sys.executable, "-m", "angel.cli", *args], stdout=log, stderr=subprocess.STDOUT,
+                                 start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.procs[name] = p
+        return p
+
+    def start(self) -> None:
+        self._spawn("coordinator", "up", "--listen", self.endpoint, "--runs", str(self.runs))
+        for i in range(self.n_workers):
+            args = ["worker", "--connect", self.endpoint, "--id", f"local-{i + 1}", "--policy", self.policy,
+                    "--cache-dir", str(self.runs / "worker-cache" / f"local-{i + 1}"), "--threads", str(self.threads)]
+            if self.speeds is not None:
+                args += ["--speed", str(self.speeds[i])]
+            self._spawn(f"worker-{i + 1}", *args)
+
+    def client(self, timeout: float = 60.0) -> Client:
+        c = Client((self.endpoint,), timeout=timeout)
+        c.wait_for_coordinator(timeout)
+        return c
+
+    def wait_for_workers(self, client: Client, n: int | None = None, timeout: float = 60.0) -> None:
+        want = self.n_workers if n is None else n
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if len(client.bus.alive(P.K_ALIVE_WORKER, timeout=1.0)) >= want:
+                return
+            time.sleep(0.2)
+        raise BusError(f"{want} workers did not come up within {timeout:g} s; logs in {self.log_dir}")
+
+    def stop(self) -> None:
+        """SIGINT everything (workers first, so they hand their work back), then SIGKILL by PID."""
+        order = [n for n in self.procs if n != "coordinator"] + ["coordinator"]
+        for name in order:
+            p = self.procs.get(name)
+            if p is not None and p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        for name in order:
+            p = self.procs.get(name)
+            if p is None:
+                continue
+            try:
+                p.wait(30)
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.wait(5)
+        stop_router(self.runs, _router_pid(self.runs))
+
+
+def _router_pid(runs: Path) -> int | None:
+    info = read_pidfile(runs / "router.json")
+    pid = info.get("pid") if info else None
+    return pid if isinstance(pid, int) else None
+
+
+@contextmanager
+def local_farm(runs: Path, workers: int, **kw: object) -> Iterator[LocalFarm]:
+    farm = LocalFarm(runs, workers, **kw)  # type: ignore[arg-type]
+    farm.start()
+    try:
+        yield farm
+    finally:
+        farm.stop()
+
+
+def run_file(path: Path, workers: int, runs: Path, on_update: Callable[[P.StatusReply], None] | None = None,
+             timeout: float | None = None) -> tuple[str, P.StatusReply]:
+    """``angel run``: a local farm, one submission, waited for. Returns (run id, final status)."""
+    with local_farm(runs, workers) as farm:
+        client = farm.client()
+        try:
+            farm.wait_for_workers(client)
+            reply = client.submit(path)
+            if not reply.ok or reply.run_id is None:
+                raise UsageError("descriptor rejected:\n" + "\n".join(reply.errors))
+            final = client.wait(reply.run_id, on_update=on_update, timeout=timeout)
+            return reply.run_id, final
+        finally:
+            client.close()

@@ -1,0 +1,82 @@
+"""The coordinator's switchboard: a Zenoh router in a process of its own.
+
+``angel up`` starts it (or adopts one already listening, e.g. after the coordinator itself was
+killed) so workers stay connected while the coordinator restarts. It records its pid and
+endpoints in ``<runs>/router.json``; the ``angel up`` that stops cleanly stops it by that pid::
+
+    python -m angel.router --listen tcp/127.0.0.1:7447 [--connect tcp/site-router:7447] --pidfile FILE
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+from angel.bus import run_router
+
+__all__ = ["main", "reachable", "read_pidfile", "alive"]
+
+
+def reachable(endpoint: str, timeout: float = 0.5) -> bool:
+    """Is something accepting TCP connections at ``tcp/HOST:PORT`` (or ``tls/...``)?"""
+    try:
+        proto, addr = endpoint.split("/", 1)
+        host, port = addr.rsplit(":", 1)
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            return True
+    except (ValueError, OSError):
+        return False
+
+
+def read_pidfile(path: Path) -> dict[str, object] | None:
+    try:
+        data = json.loads(path.read_text())
+        return data if isinstance(data, dict) else None
+    except (OSError, ValueError):
+        return None
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="angel.router")
+    ap.add_argument("--listen", action="append", required=True)
+    ap.add_argument("--connect", action="append", default=[])
+    ap.add_argument("--pidfile", type=Path)
+    ap.add_argument("--config-json", default="{}", help="extra zenoh config entries (TLS, ACL) as JSON")
+    args = ap.parse_args(argv)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    if args.pidfile:
+        args.pidfile.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.pidfile.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"pid": os.getpid(), "listen": args.listen, "started": time.time()}))
+        tmp.replace(args.pidfile)
+    try:
+        run_router(tuple(args.listen), stop, tuple(args.connect), json.loads(args.config_json))
+    finally:
+        if args.pidfile:
+            info = read_pidfile(args.pidfile)
+            if info is not None and info.get("pid") == os.getpid():
+                args.pidfile.unlink(missing_ok=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

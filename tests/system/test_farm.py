@@ -1,0 +1,290 @@
+"""The distributed runtime with real processes on 127.0.0.1: a coordinator (router + coordinator
+process) and worker daemons that start real Trainer children, all talking over Zenoh with
+multicast scouting off and explicit endpoints. Faults are real signals sent by PID.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from angel import events as E
+from angel.local import LocalFarm
+from angel.store import FileRunStore
+from tests.system.conftest import REPO, wait_for
+
+pytestmark = [pytest.mark.system, pytest.mark.timeout(300)]
+
+
+def _descriptor(tmp: Path, name: str, *, hidden: str, repeats: int, epochs: int, exemplars: int = 300,
+                checkpoint_every: int = 50, eval_every: int = 1, max_bundle: int = 4) -> Path:
+    p = tmp / f"{name}.yaml"
+    p.write_text(textwrap.dedent(f"""\
+        name: {name}
+        concurrency: 100
+        max_bundle: {max_bundle}
+        data:
+          edges:
+            generate: {{scenario: edges, exemplars: {exemplars}, seed: 3}}
+        stages:
+          edges:
+            kind: plain
+            data: edges
+            hidden: {hidden}
+            repeats: {repeats}
+            train: {{max_epochs: {epochs}, learning_rate: 0.1, checkpoint_every: {checkpoint_every}, eval_every: {eval_every}}}
+        """))
+    return p
+
+
+class Farm:
+    def __init__(self, root: Path, workers: int, **kw: object) -> None:
+        kw.setdefault("threads", 1)  # the same in every farm, so curves can be compared bit for bit
+        self.f = LocalFarm(root, workers, **kw)  # type: ignore[arg-type]
+        self.f.start()
+        self.client = self.f.client(timeout=60)
+        self.f.wait_for_workers(self.client, timeout=90)
+
+    @property
+    def store(self) -> FileRunStore:
+        return FileRunStore(self.f.runs / "runs")
+
+    def submit(self, path: Path) -> str:
+        reply = self.client.submit(path)
+        assert reply.ok, reply.errors
+        assert reply.run_id is not None
+        return reply.run_id
+
+    def wait(self, run_id: str, timeout: float = 240) -> None:
+        self.client.wait(run_id, timeout=timeout)
+
+    def nets(self, run_id: str) -> dict[str, object]:
+        return {n.net_id: n for n in self.client.status(run_id).nets}
+
+    def logs(self) -> str:
+        out = []
+        for p in sorted(self.f.log_dir.glob("*.log")):
+            out.append(f"===== {p.name} =====\n{p.read_text(errors='replace')[-6000:]}")
+        return "\n".join(out)
+
+    def close(self) -> None:
+        try:
+            self.client.close()
+        finally:
+            self.f.stop()
+
+
+@pytest.fixture
+def farms(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[list[Farm]]:
+    made: list[Farm] = []
+    yield made
+    failed = getattr(request.node, "rep_call", None) is not None and request.node.rep_call.failed
+    for farm in made:
+        if failed:
+            sys.stderr.write(farm.logs())
+        farm.close()
+
+
+def _curves(store: FileRunStore, run_id: str) -> dict[str, tuple[list[float], list[float]]]:
+    table = store.fitness(run_id)
+    out = {}
+    for net in store.nets(run_id):
+        c = table.curve(net.net_id)
+        out[net.net_id] = ([float(x) for x in c.train_error], [float(x) for x in c.test_error])
+    return out
+
+
+def _same(a: tuple[list[float], list[float]], b: tuple[list[float], list[float]]) -> bool:
+    """Equal curves, NaN (not evaluated) matching NaN."""
+    return [repr(x) for x in a[0] + a[1]] == [repr(x) for x in b[0] + b[1]]
+
+
+def _finished_once(store: FileRunStore, run_id: str) -> Counter[str]:
+    finished: Counter[str] = Counter()
+    for ev in store.replay(run_id):
+        if isinstance(ev, E.NetFinished):
+            finished.update(r.net_id for r in ev.results)
+    return finished
+
+
+def _assert_complete(store: FileRunStore, run_id: str, n: int) -> None:
+    state = store.state(run_id)
+    assert len(state.nets) == n
+    assert not state.running() and not state.pending(), "nets left running or queued"
+    finished = _finished_once(store, run_id)
+    assert set(finished) == set(state.nets) and max(finished.values()) == 1, finished
+
+
+def _reference(tmp: Path, farms: list[Farm], desc: Path) -> dict[str, tuple[list[float], list[float]]]:
+    ref = Farm(tmp / "ref", 1)
+    farms.append(ref)
+    run = ref.submit(desc)
+    ref.wait(run)
+    return _curves(ref.store, run)
+
+
+def test_24_nets_on_3_workers_equal_one_worker(tmp_path: Path, farms: list[Farm]) -> None:
+    desc = _descriptor(tmp_path, "grid24", hidden="[1, 2, 3, 4, 6, 8]", repeats=4, epochs=200)
+    farm = Farm(tmp_path / "three", 3)
+    farms.append(farm)
+    run = farm.submit(desc)
+    farm.wait(run)
+    _assert_complete(farm.store, run, 24)
+    used = {n.worker for n in farm.nets(run).values()}  # type: ignore[attr-defined]
+    assert len(used) >= 2, f"the work did not spread: {used}"
+    three = _curves(farm.store, run)
+    one = _reference(tmp_path, farms, desc)
+    assert three.keys() == one.keys() and len(three) == 24
+    for net_id in three:
+        assert _same(three[net_id], one[net_id]), f"{net_id}: curves differ between 3 workers and 1"
+
+
+def _running_job(farm: Farm, run_id: str, min_epoch: int) -> str:
+    """The worker running a net of ``run_id`` past ``min_epoch``."""
+    def find() -> str | None:
+        for n in farm.client.status(run_id).nets:
+            if n.state == "running" and n.epoch >= min_epoch and n.worker:
+                return n.worker
+        return None
+
+    return str(wait_for(find, timeout=120, what=f"a net past epoch {min_epoch}"))
+
+
+def _worker_proc(farm: Farm, wid: str) -> subprocess.Popen[bytes]:
+    return farm.f.procs["worker-" + wid.rsplit("-", 1)[-1]]
+
+
+def _trainer_pids(farm: Farm, wid: str) -> list[int]:
+    """PIDs of a worker's Trainer children, from the worker's own status reply."""
+    from angel import protocol as P
+
+    for r in farm.client.bus.query(P.worker_rpc(wid), P.WorkerStatusRequest().model_dump_json().encode(), timeout=5):
+        if r.ok:
+            return [j.pid for j in P.WorkerStatus.model_validate_json(r.payload).jobs if j.pid]
+    return []
+
+
+@pytest.mark.parametrize("whole_machine", [False, True], ids=["daemon-only", "daemon-and-trainer"])
+def test_a_worker_killed_mid_run_loses_nothing(tmp_path: Path, farms: list[Farm], whole_machine: bool) -> None:
+    desc = _descriptor(tmp_path, "kill", hidden="[2, 3, 4, 6]", repeats=2, epochs=6000, exemplars=600,
+                       checkpoint_every=500, eval_every=20, max_bundle=4)
+    farm = Farm(tmp_path / "farm", 3)
+    farms.append(farm)
+    run = farm.submit(desc)
+    victim = _running_job(farm, run, 600)
+    trainers = _trainer_pids(farm, victim)
+    proc = _worker_proc(farm, victim)
+    os.kill(proc.pid, signal.SIGKILL)  # the daemon, by PID
+    proc.wait(10)
+    if whole_machine:
+        for pid in trainers:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    farm.wait(run)
+    _assert_complete(farm.store, run, 8)
+    events = list(farm.store.replay(run))
+    restarted = [e for e in events if isinstance(e, E.NetRestarted)]
+    moved = [e for e in events if isinstance(e, E.NetMoved)]
+    assert restarted or moved, "the killed worker's nets were never restarted or moved"
+    if whole_machine:
+        assert any(e.checkpoint for e in restarted), "restarted from scratch although checkpoints existed"
+    got = _curves(farm.store, run)
+    ref = _reference(tmp_path, farms, desc)
+    for net_id in ref:
+        assert _same(got[net_id], ref[net_id]), f"{net_id}: curve differs from an uninterrupted run"
+
+
+def test_owner_returns_and_the_work_moves(tmp_path: Path, farms: list[Farm]) -> None:
+    desc = _descriptor(tmp_path, "owner", hidden="[2, 3]", repeats=2, epochs=40000, exemplars=600,
+                       checkpoint_every=2000, eval_every=50, max_bundle=4)
+    farm = Farm(tmp_path / "farm", 2)
+    farms.append(farm)
+    run = farm.submit(desc)
+    owner_machine = _running_job(farm, run, 300)
+    cache = farm.f.runs / "worker-cache" / owner_machine
+    out = subprocess.run([sys.executable, "-m", "angel.cli", "worker", "pause", "--id", owner_machine,
+                          "--cache-dir", str(cache)], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    farm.wait(run)
+    _assert_complete(farm.store, run, 4)
+    moved = [e for e in farm.store.replay(run) if isinstance(e, E.NetMoved)]
+    assert moved and all(e.from_worker == owner_machine for e in moved)
+    assert all(e.to_worker != owner_machine for e in moved)
+    nets = farm.nets(run)
+    assert any(n.moves > 0 for n in nets.values())  # type: ignore[attr-defined]
+    st = farm.client.status()
+    paused = [w for w in st.workers if w.worker_id == owner_machine]
+    assert paused and not paused[0].available
+
+
+def test_a_faster_worker_joining_takes_over(tmp_path: Path, farms: list[Farm]) -> None:
+    desc = _descriptor(tmp_path, "faster", hidden="[3]", repeats=4, epochs=8000, exemplars=600,
+                       checkpoint_every=500, eval_every=20, max_bundle=4)
+    farm = Farm(tmp_path / "farm", 1, speeds=[2e4])  # a slow machine (declared speed, w.a./s)
+    farms.append(farm)
+    run = farm.submit(desc)
+    _running_job(farm, run, 200)
+    fast = farm.f._spawn("worker-fast", "worker", "--connect", farm.f.endpoint, "--id", "fast", "--speed", "5e6", "--threads", "1",
+                         "--cache-dir", str(farm.f.runs / "worker-cache" / "fast"))
+    assert fast.poll() is None
+    farm.wait(run)
+    _assert_complete(farm.store, run, 4)
+    moved = [e for e in farm.store.replay(run) if isinstance(e, E.NetMoved)]
+    assert moved and moved[0].to_worker == "fast", moved
+    assert "faster" in moved[0].reason
+
+
+def test_the_coordinator_killed_and_restarted_finishes_the_run(tmp_path: Path, farms: list[Farm]) -> None:
+    desc = _descriptor(tmp_path, "restart", hidden="[2, 3, 4, 6]", repeats=3, epochs=3000, exemplars=600,
+                       checkpoint_every=250, eval_every=20, max_bundle=2)
+    farm = Farm(tmp_path / "farm", 2)
+    farms.append(farm)
+    run = farm.submit(desc)
+    wait_for(lambda: sum(1 for n in farm.nets(run).values() if n.state == "finished") >= 2,  # type: ignore[attr-defined]
+             timeout=120, what="two finished nets")
+    coord = farm.f.procs["coordinator"]
+    os.kill(coord.pid, signal.SIGKILL)
+    coord.wait(10)
+    before = set(_finished_once(farm.store, run))
+    assert before
+    farm.f._spawn("coordinator", "up", "--listen", farm.f.endpoint, "--runs", str(farm.f.runs))
+    farm.client.wait_for_coordinator(60)
+    farm.wait(run)
+    _assert_complete(farm.store, run, 12)
+    started_after: list[str] = []
+    finished: set[str] = set()
+    for ev in farm.store.replay(run):
+        if isinstance(ev, E.NetFinished):
+            finished.update(r.net_id for r in ev.results)
+        if isinstance(ev, E.NetStarted):
+            started_after += [n for n in ev.net_ids if n in finished]
+    assert not started_after, f"finished nets were run again: {started_after}"
+
+
+def test_a_malformed_descriptor_is_refused_and_the_coordinator_keeps_serving(tmp_path: Path, farms: list[Farm]) -> None:
+    farm = Farm(tmp_path / "farm", 1)
+    farms.append(farm)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("data:\n  edges:\n    generate: {scenario: edges}\nstages:\n  s:\n    kind: plain\n    data: edges\n"
+                   "    hidden: {from: 5, to: 3}\n")
+    out = subprocess.run([sys.executable, "-m", "angel.cli", "submit", str(bad), "--connect", farm.f.endpoint],
+                         cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "bad.yaml:8" in out.stderr and "hidden" in out.stderr and "Traceback" not in out.stderr
+    # the coordinator itself refuses it too (bypassing the CLI's own check), and keeps serving
+    reply = farm.client.submit(bad)
+    assert not reply.ok and any("hidden" in e for e in reply.errors)
+    good = _descriptor(tmp_path, "good", hidden="[2]", repeats=1, epochs=50)
+    run = farm.submit(good)
+    farm.wait(run)
+    _assert_complete(farm.store, run, 1)
