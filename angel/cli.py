@@ -660,5 +660,12 @@ def run_cmd(
         Console().print(t)
 
 
+# the simulator's verbs: angel data make/show, angel drive
+from angel.cli_sim import data_app, drive_command  # noqa: E402
+
+app.add_typer(data_app, name="data")
+app.command("drive")(drive_command)
+
+
 if __name__ == "__main__":
     app()

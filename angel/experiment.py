@@ -106,6 +106,8 @@ CYCLES = 12_000  # 7.6.2.3: "4000 cycles ... repeated 3 times"
 #   Task Net 12-H-11 on the harvest (FeNNs 7 + 5 hidden, 12000 epochs):
 #     0.01/0.5  263-300 at 7720-12000    0.02/0.5 261-300 at 4030-12000    0.01/0.9 270-306
 #     0.05/0.5 (5000 epochs) 263-301 at 2330-4880     0.2/0.5 and above: stuck or unstable
+#   Task Net 6-H-11 on the FeNNs the default run picks (3 + 3 hidden), 20000 epochs:
+#     0.01/0.5  300-328, best epochs 9650-20000     0.05/0.5  302-353 at 3530-20000
 # 0.01/0.5 (the same effective step as 0.002/0.9: lr / (1 - momentum) = 0.02) gives every family
 # its lowest errors without the late instability of larger steps, so every net here uses it.
 LEARNING_RATE = 0.01
@@ -323,8 +325,9 @@ def conflicting_experiment(
     (seed + 1, range columns only) for the range FeNN, ``fenn_vegetation`` (seed + 2, colour
     only) for the colour FeNN; ``exemplars`` training and as many distinct test exemplars each.
     Every family sweeps its hidden sizes x ``repeats`` initial weights for ``max_epochs`` epochs
-    (the Task Net for ``task_max_epochs``; test error every ``eval_every``). FeNNs are frozen at their best epoch, picked by
-    ``fenn_choice`` (both picks are reported), and harvested once each on the Site 2 data through
+    (the Task Net for ``task_max_epochs``; test error every ``eval_every``). FeNNs are frozen at
+    their best epoch, picked by ``fenn_choice`` (both picks are reported), and harvested once
+    each on the Site 2 data through
     an :class:`ActivationCache` (on disk under ``cache_dir`` if given). The best monolith and the
     best Task Net (by best test error) each drive every scenario in ``scenarios`` for ``cycles``
     vehicle-cycles (drive seed ``seed``), as do drive-straight and the IODA. With ``out_dir`` the

@@ -124,6 +124,7 @@ class WorkerDaemon:
         self.policy = idle.parse_policy(settings.policy)
         self.policy_state = self.policy.initial(time.time())
         self._observe = observe
+        self._warm: subprocess.Popen[str] | None = None
 
     # -- lifecycle -------------------------------------------------------------------------
     def run(self) -> None:
@@ -131,6 +132,7 @@ class WorkerDaemon:
         b = self.bus
         b.serve(P.worker_rpc(self.s.worker_id), self._rpc)
         b.announce(P.alive_worker(self.s.worker_id))
+        self._keep_warm()
         self._publish_status()
         next_status = next_policy = time.monotonic()
         while not self.stopping.wait(0.2):
@@ -151,6 +153,14 @@ class WorkerDaemon:
     def _shutdown(self) -> None:
         with self.lock:
             jobs = list(self.jobs.values())
+            warm, self._warm = self._warm, None
+        if warm is not None:
+            try:
+                assert warm.stdin is not None
+                warm.stdin.close()  # no work is coming: the waiting Trainer exits
+                warm.wait(5)
+            except (OSError, subprocess.TimeoutExpired):
+                _kill(warm)
         for j in jobs:
             self._control(j, P.Control(job_id=j.assign.job_id, action="release", reason="worker stopping"))
         deadline = time.monotonic() + self.s.release_timeout
@@ -184,20 +194,45 @@ class WorkerDaemon:
             self._apply_policy()  # double-check availability just before starting
             if not self.policy_state.may_start:
                 return P.AssignReply(accepted=False, reason=f"unavailable: {self.policy_state.reason}")
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "workers.trainer", *sum((["--connect", c] for c in self.s.connect), []),
-                 "--worker", self.s.worker_id, "--cache", str(self.s.cache_dir), "--threads", str(self.threads),
-                 "--lease-ms", str(self.s.lease_ms)],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, start_new_session=True,
-            )
-            assert proc.stdin is not None
-            proc.stdin.write(a.model_dump_json() + "\n")
-            proc.stdin.flush()
+            proc = self._take_warm()
+            try:
+                assert proc.stdin is not None
+                proc.stdin.write(a.model_dump_json() + "\n")
+                proc.stdin.flush()
+            except (BrokenPipeError, OSError):  # the waiting Trainer died: start a fresh one
+                proc = self._spawn_trainer()
+                assert proc.stdin is not None
+                proc.stdin.write(a.model_dump_json() + "\n")
+                proc.stdin.flush()
             job = _Job(a, proc, time.time())
             self.jobs[a.job_id] = job
         threading.Thread(target=self._supervise, args=(job,), daemon=True, name=f"job {a.job_id}").start()
+        threading.Thread(target=self._keep_warm, daemon=True).start()
         self._publish_status()
         return P.AssignReply(accepted=True)
+
+    def _spawn_trainer(self) -> subprocess.Popen[str]:
+        return subprocess.Popen(
+            [sys.executable, "-m", "workers.trainer", *sum((["--connect", c] for c in self.s.connect), []),
+             "--worker", self.s.worker_id, "--cache", str(self.s.cache_dir), "--threads", str(self.threads),
+             "--lease-ms", str(self.s.lease_ms)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, start_new_session=True,
+        )
+
+    def _take_warm(self) -> subprocess.Popen[str]:
+        """The Trainer waiting with its imports done and its session open, or a new one."""
+        with self.lock:
+            warm, self._warm = self._warm, None
+        if warm is not None and warm.poll() is None:
+            return warm
+        return self._spawn_trainer()
+
+    def _keep_warm(self) -> None:
+        """Have one Trainer waiting for the next job (started in the background)."""
+        with self.lock:
+            if self._warm is not None and self._warm.poll() is None or self.stopping.is_set():
+                return
+            self._warm = self._spawn_trainer()
 
     def _control(self, job: _Job, c: P.Control) -> None:
         if c.action == "kill":

@@ -43,6 +43,7 @@ from mammoth_core.train import Directive, EpochReport, NetJob, NetState, NetStat
 __all__ = ["job_from_spec", "fetch_blob", "main"]
 
 UPLOAD_PATIENCE_S = 600.0  # keep retrying an upload this long while the coordinator is away
+FITNESS_EVERY_S = 0.1  # live fitness messages at most this often per job
 
 
 def job_from_spec(n: P.NetJobSpec) -> NetJob:
@@ -123,6 +124,7 @@ class _Trainer:
         self.released = False
         self.last_epoch = 0
         self.parent = os.getppid()  # the worker daemon; if it dies we are re-parented
+        self.last_fitness = -1e9
 
     def upload(self, states: list[NetState], reason: str, epoch: int) -> None:
         blob = states_to_bytes(states)
@@ -162,10 +164,16 @@ class _Trainer:
     def on_epoch(self, report: EpochReport) -> Directive | None:
         self.last_epoch = report.epoch
         try:
-            print(json.dumps({"epoch": report.epoch}), flush=True)
+            sys.stdout.write(f'{{"epoch": {report.epoch}}}\n')
+            sys.stdout.flush()
         except (BrokenPipeError, OSError):
             pass  # our daemon is gone: the parent check below hands the work back
-        if report.test_error is not None or report.ended:
+        now = time.monotonic()
+        # live fitness is for people watching: at most every FITNESS_EVERY_S (and whenever nets end);
+        # the complete curves travel with the snapshots and the result
+        due = report.test_error is not None and now - self.last_fitness >= FITNESS_EVERY_S
+        if due or report.ended:
+            self.last_fitness = now
             msg = P.Fitness(
                 run_id=self.a.run_id, job_id=self.a.job_id, worker_id=self.worker, epoch=report.epoch,
                 net_ids=list(report.net_ids), epochs=list(report.epochs),
@@ -239,13 +247,20 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(143)
 
     signal.signal(signal.SIGTERM, _term)
-    line = sys.stdin.readline()
-    try:
-        assign = P.Assign.model_validate_json(line)
-    except ValueError as e:
-        print(f"trainer: bad assignment: {e}", file=sys.stderr)
-        return 2
+    # Start warm: join the bus and wake torch's thread pool before the work arrives, so a job
+    # starts in milliseconds once assigned (the daemon keeps one such Trainer waiting).
     with Bus(BusConfig(connect=tuple(args.connect), lease_ms=args.lease_ms)) as bus:
+        x = torch.rand(256, 256)
+        _ = x @ x
+        print(json.dumps({"ready": True}), flush=True)
+        line = sys.stdin.readline()
+        if not line:
+            return 0  # the daemon went away before giving us work
+        try:
+            assign = P.Assign.model_validate_json(line)
+        except ValueError as e:
+            print(f"trainer: bad assignment: {e}", file=sys.stderr)
+            return 2
         bus.announce(P.alive_trainer(args.worker, assign.job_id))
         trainer = _Trainer(bus, assign, args.worker, Path(args.cache))
         return trainer.run()

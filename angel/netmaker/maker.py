@@ -195,15 +195,27 @@ class Maker:
 
     def bundles(self, nets: Sequence[MadeNet]) -> list[Bundle]:
         """Group nets for the fused engine: same data and FeNN inputs and ``bundle_key``, at most
-        ``max_bundle`` each; groups in order of first appearance, nets in the order given."""
+        ``max_bundle`` each; groups in order of first appearance.
+
+        A group too big for one bundle is split into bundles of balanced cost (connections x max
+        epochs), so bundles running side by side on different machines finish together: nets are
+        dealt, dearest first, in snake order; each bundle keeps the nets in the order given.
+        """
         groups: dict[tuple[object, ...], list[MadeNet]] = {}
         for net in nets:
             key = (net.data.key, tuple((f.net_id, f.modalities) for f in net.features), bundle_key(net.job))
             groups.setdefault(key, []).append(net)
         out: list[Bundle] = []
         for members in groups.values():
-            for i in range(0, len(members), self.max_bundle):
-                chunk = tuple(members[i : i + self.max_bundle])
+            k = -(-len(members) // self.max_bundle)
+            order = sorted(range(len(members)),
+                           key=lambda i: (-members[i].spec.connections * members[i].job.config.max_epochs, i))
+            bins: list[list[int]] = [[] for _ in range(k)]
+            for rank, i in enumerate(order):
+                lap, pos = divmod(rank, k)
+                bins[pos if lap % 2 == 0 else k - 1 - pos].append(i)
+            for b in bins:
+                chunk = tuple(members[i] for i in sorted(b))
                 digest = hashlib.sha1("\n".join(n.net_id for n in chunk).encode()).hexdigest()[:12]
                 out.append(Bundle(f"{chunk[0].data.name}-{digest}", chunk[0].data, chunk[0].features, chunk))
         return out

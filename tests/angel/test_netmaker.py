@@ -341,7 +341,9 @@ def test_bundles_group_same_data_and_key_up_to_max_size():
         assert len({(n.spec.inputs, n.spec.outputs, n.spec.depth) for n in b.nets}) == 1
     assert {b.data.name for b in bundles} == {"site2", "dirt", "vegetation"}
     monolith_bundles = [b for b in bundles if b.nets[0].stage == "monolith"]
-    assert [len(b.nets) for b in monolith_bundles] == [10, 10, 10, 6]
+    assert [len(b.nets) for b in monolith_bundles] == [9, 9, 9, 9]  # 36 nets dealt into 4 bundles
+    costs = [sum(n.spec.connections for n in b.nets) for b in monolith_bundles]
+    assert max(costs) / min(costs) < 1.1, costs  # balanced, so bundles on different machines end together
     assert len({b.bundle_id for b in bundles}) == len(bundles)
     assert maker.bundles(nets) == bundles  # stable
 

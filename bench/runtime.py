@@ -1,0 +1,282 @@
+"""Benchmarks of the distributed runtime, each against a baseline measured in the same run.
+
+    python bench/runtime.py dispatch     # submit -> first epoch, vs spawning a bare Python+torch process
+    python bench/runtime.py fitness      # fitness messages/s the coordinator ingests, vs the bus alone
+    python bench/runtime.py sweep        # Figure 4 through a coordinator and 2 workers, vs fused in-process
+    python bench/runtime.py all [--json]
+
+Real processes on 127.0.0.1 (a router, a coordinator, worker daemons, Trainers). Nothing here
+asserts a speed: it prints the figures and their ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import mammoth_core  # noqa: F401
+from angel import protocol as P
+from angel.bus import Bus, BusConfig, open_router
+from angel.local import LocalFarm, free_endpoint
+
+
+def _descriptor(path: Path, text: str) -> Path:
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def dispatch(repeats: int = 5) -> dict[str, float]:
+    """Seconds from `submit` to the first reported epoch, with one idle worker waiting."""
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        farm = LocalFarm(root / "farm", 1)
+        farm.start()
+        client = farm.client()
+        try:
+            farm.wait_for_workers(client)
+            times = []
+            for i in range(repeats):
+                desc = _descriptor(root / f"d{i}.yaml", f"""\
+                    name: dispatch{i}
+                    data:
+                      edges: {{generate: {{scenario: edges, exemplars: 200, seed: {i}}}}}
+                    stages:
+                      s: {{kind: plain, data: edges, hidden: [3], train: {{max_epochs: 2000, learning_rate: 0.1}}}}
+                    """)
+                got: list[float] = []
+                ev = threading.Event()
+
+                def on_fitness(m, got=got, ev=ev):  # type: ignore[no-untyped-def]
+                    if not got:
+                        got.append(time.perf_counter())
+                        ev.set()
+
+                client.bus.subscribe(P.K_JOB_FITNESS, on_fitness)
+                time.sleep(0.3)  # let the subscription reach the router
+                t0 = time.perf_counter()
+                reply = client.submit(desc)
+                assert reply.ok, reply.errors
+                if not ev.wait(60):
+                    raise RuntimeError(f"no epoch reported within 60 s; logs in {farm.log_dir}: "
+                                       + (farm.log_dir / "coordinator.log").read_text()[-2000:])
+                times.append(got[0] - t0)
+                client.wait(reply.run_id or "", timeout=120)
+        finally:
+            client.close()
+            farm.stop()
+    # baseline: what any scheduler that starts a fresh process per job pays before epoch 0
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import torch; x = torch.rand(200, 49) @ torch.rand(49, 3)"], check=True)
+    bare = time.perf_counter() - t0
+    times.sort()
+    return {"dispatch_median_s": times[len(times) // 2], "dispatch_min_s": times[0], "dispatch_max_s": times[-1],
+            "fresh_process_s": bare, "ratio_vs_fresh_process": times[len(times) // 2] / bare}
+
+
+def fitness_throughput(trainers: int = 4, messages: int = 5000, nets: int = 12) -> dict[str, float]:
+    """Fitness messages/s a coordinator ingests from many simulated Trainers (real processes)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        farm = LocalFarm(root / "farm", 0)
+        farm.start()
+        client = farm.client()
+        try:
+            # a run with queued jobs (no workers) whose nets the simulated Trainers report on
+            desc = _descriptor(root / "d.yaml", f"""\
+                name: throughput
+                concurrency: 1000
+                max_bundle: {nets}
+                data:
+                  edges: {{generate: {{scenario: edges, exemplars: 100, seed: 0}}}}
+                stages:
+                  s: {{kind: plain, data: edges, hidden: [2, 3, 4], repeats: {max(1, trainers * nets // 3)},
+                      train: {{max_epochs: 100000}}}}
+                """)
+            reply = client.submit(desc)
+            assert reply.ok and reply.run_id
+            jobs = _jobs(root / "farm", reply.run_id)
+            before = client.status().coordinator["messages"]
+            script = textwrap.dedent(f"""
+                import json, sys, time
+                from angel import protocol as P
+                from angel.bus import Bus, BusConfig
+                job, nets = sys.argv[1], json.loads(sys.argv[2])
+                with Bus(BusConfig(connect=({farm.endpoint!r},))) as bus:
+                    time.sleep(0.5)
+                    for e in range({messages}):
+                        m = P.Fitness(run_id={reply.run_id!r}, job_id=job, worker_id="sim", epoch=e, net_ids=nets,
+                                      epochs=[e] * len(nets), train_error=[1.0] * len(nets), test_error=[1.0] * len(nets))
+                        bus.put(P.job_fitness(job), m.model_dump_json().encode())
+                    time.sleep(1.0)
+                """)
+            procs = []
+            t0 = time.perf_counter()
+            for job, job_nets in list(jobs.items())[:trainers]:
+                procs.append(subprocess.Popen([sys.executable, "-c", script, job, json.dumps(job_nets)]))
+            sent = messages * len(procs)
+            deadline = time.monotonic() + 300
+            while time.monotonic() < deadline:
+                got = int(client.status().coordinator["messages"]) - int(before)
+                if got >= sent:
+                    break
+                time.sleep(0.05)
+            seconds = time.perf_counter() - t0
+            for p in procs:
+                p.wait(60)
+        finally:
+            client.close()
+            farm.stop()
+    ingest = got / seconds
+    # baseline: the same messages over the same bus into a subscriber that only counts them
+    base = _bus_only(trainers, messages, nets)
+    return {"coordinator_msgs_per_s": ingest, "received": got, "sent": sent, "bus_only_msgs_per_s": base,
+            "ratio_vs_bus_only": ingest / base}
+
+
+def _jobs(farm_root: Path, run_id: str) -> dict[str, list[str]]:
+    from angel.store import FileRunStore
+
+    jobs: dict[str, list[str]] = {}
+    store = FileRunStore(farm_root / "runs")
+    nets = {n.net_id for n in store.nets(run_id)}
+    # bundles are deterministic: rebuild them the way the coordinator did
+    from angel.descriptor import loads
+    from angel.netmaker import History, StagedChooser
+    from angel.netmaker.maker import Maker
+
+    loaded = loads(store.descriptor(run_id))
+    chooser, maker = StagedChooser(loaded), Maker(loaded)
+    made = maker.make_all(chooser.propose(History(), len(nets)))
+    for b in maker.bundles(made):
+        jobs[f"{b.bundle_id}~0"] = [m.net_id for m in b.nets]
+    return jobs
+
+
+def _bus_only(trainers: int, messages: int, nets: int) -> float:
+    ep = free_endpoint()
+    with open_router((ep,)), Bus(BusConfig(connect=(ep,))) as sub:
+        count = [0]
+        done = threading.Event()
+        total = trainers * messages
+
+        def on(m):  # type: ignore[no-untyped-def]
+            count[0] += 1
+            if count[0] >= total:
+                done.set()
+
+        sub.subscribe(P.K_JOB_FITNESS, on)
+        script = textwrap.dedent(f"""
+            import sys, time
+            from angel import protocol as P
+            from angel.bus import Bus, BusConfig
+            with Bus(BusConfig(connect=({ep!r},))) as bus:
+                time.sleep(0.5)
+                nets = [f"n{{i}}" for i in range({nets})]
+                for e in range({messages}):
+                    m = P.Fitness(run_id="r", job_id=sys.argv[1], worker_id="sim", epoch=e, net_ids=nets,
+                                  epochs=[e] * len(nets), train_error=[1.0] * len(nets), test_error=[1.0] * len(nets))
+                    bus.put(P.job_fitness(sys.argv[1]), m.model_dump_json().encode())
+                time.sleep(1.0)
+            """)
+        t0 = time.perf_counter()
+        procs = [subprocess.Popen([sys.executable, "-c", script, f"j{i}~0"]) for i in range(trainers)]
+        done.wait(300)
+        seconds = time.perf_counter() - t0
+        for p in procs:
+            p.wait(60)
+    return count[0] / seconds
+
+
+def sweep(workers: int = 2, max_bundle: int = 12, threads: int | None = None) -> dict[str, float]:
+    """Figure 4 (12 nets 1024-H-11, 800 epochs, test every epoch) through a coordinator and N workers,
+    against the same nets fused in one process on the same data.
+
+    ``max_bundle=12``: the 12 nets are one bundle, trained by one worker with all cores (the other
+    idles); ``max_bundle=6``: two balanced bundles, one per worker, a core each."""
+    from mammoth_core.sim.data import make_dataset
+    from mammoth_core.spec import MLPSpec
+    from mammoth_core.train import NetJob, TrainConfig, train
+
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        desc = _descriptor(root / "fig4.yaml", """\
+            name: figure4
+            max_bundle: MAXB
+            data:
+              range_world: {generate: {scenario: fenn_dirt, exemplars: 1000, seed: 0}}
+            stages:
+              range_fenn:
+                kind: fenn
+                data: range_world
+                inputs: [range]
+                hidden: {from: 1, to: 12}
+                train: {max_epochs: 800, eval_every: 1, checkpoint_every: 800}
+            """.replace("MAXB", str(max_bundle)))
+        t0 = time.perf_counter()
+        data = make_dataset("fenn_dirt", exemplars=1000, seed=0).select(["range"])
+        gen = time.perf_counter() - t0
+        jobs = [NetJob(f"h{h}", MLPSpec((1024, h, 11)), seed=h, config=TrainConfig(max_epochs=800)) for h in range(1, 13)]
+        train(jobs[:1], data)  # warm up
+        t0 = time.perf_counter()
+        train(jobs, data)
+        fused = time.perf_counter() - t0
+        if threads is None:
+            threads = max(1, (os.cpu_count() or 1) // (12 // max_bundle))
+        farm = LocalFarm(root / "farm", workers, threads=threads)
+        farm.start()
+        client = farm.client()
+        try:
+            farm.wait_for_workers(client)
+            t0 = time.perf_counter()
+            reply = client.submit(desc)
+            submitted = time.perf_counter() - t0
+            client.wait(reply.run_id or "", every=0.05, timeout=600)
+            total = time.perf_counter() - t0
+            from angel.store import FileRunStore
+
+            events = list(FileRunStore(root / "farm" / "runs").replay(reply.run_id or ""))
+            first = events[0].time_ns
+            timeline = [(e.kind, (e.time_ns - first) / 1e9) for e in events if e.kind != "fitness"]
+        finally:
+            client.close()
+            farm.stop()
+    for kind, t in timeline:
+        print(f"    {t:7.3f} s  {kind}")
+    return {"bundles": 12 // max_bundle, "threads_per_trainer": threads,
+            "fused_in_process_s": fused, "data_generation_s": gen, "farm_total_s": total,
+            "farm_submit_s": submitted, "farm_minus_data_s": total - gen, "ratio_total": total / fused,
+            "ratio_excluding_data_generation": (total - gen) / fused}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("which", choices=["dispatch", "fitness", "sweep", "all"])
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    out: dict[str, dict[str, float]] = {}
+    if args.which in ("dispatch", "all"):
+        out["dispatch"] = dispatch()
+    if args.which in ("fitness", "all"):
+        out["fitness"] = fitness_throughput()
+    if args.which in ("sweep", "all"):
+        out["sweep_one_bundle"] = sweep(max_bundle=12)
+        out["sweep_two_bundles"] = sweep(max_bundle=6)
+    for name, figures in out.items():
+        print(name)
+        for k, v in figures.items():
+            print(f"  {k:34s} {v:,.3f}" if isinstance(v, float) else f"  {k:34s} {v}")
+    if args.json:
+        print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    main()
