@@ -11,7 +11,10 @@ Key space (``{wid}`` a worker id, ``{job}`` a job id, ``{hash}`` a content hash)
     angel/coord/ckpt/{hash}             query       a checkpoint by content hash (safetensors bytes)
     angel/worker/{wid}/rpc              query       coordinator → worker: Assign, Control, WorkerStatusRequest
     angel/worker/{wid}/status           put         worker → all: WorkerStatus, every few seconds
-    angel/job/{job}/fitness             put         Trainer → coordinator: Fitness, every evaluated epoch
+    angel/fitness/{wid}/{job}           put         Trainer → coordinator: Fitness, live (at most ~10/s a job)
+
+Everything a worker publishes lies under keys that name it (``{wid}``), so a router's access
+control can let each worker write only its own keys.
 
 Messages are JSON (``model_dump_json``); binary blobs (data sets, checkpoints) travel as the raw
 payload with a JSON :class:`BlobMeta` attachment carrying their SHA-256, so a blob lost or
@@ -49,7 +52,7 @@ K_COORD_DATA = "angel/coord/data/*"
 K_COORD_CKPT = "angel/coord/ckpt/*"
 K_WORKER_RPC = "angel/worker/*/rpc"
 K_WORKER_STATUS = "angel/worker/*/status"
-K_JOB_FITNESS = "angel/job/*/fitness"
+K_JOB_FITNESS = "angel/fitness/*/*"
 
 MAX_MESSAGE_BYTES = 4 << 20  # JSON control messages above this are refused (blobs travel as payloads)
 
@@ -70,8 +73,8 @@ def worker_status(wid: str) -> str:
     return f"angel/worker/{wid}/status"
 
 
-def job_fitness(job: str) -> str:
-    return f"angel/job/{job}/fitness"
+def job_fitness(wid: str, job: str) -> str:
+    return f"angel/fitness/{wid}/{job}"
 
 
 def coord_data(h: str) -> str:

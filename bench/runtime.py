@@ -114,7 +114,7 @@ def fitness_throughput(trainers: int = 4, messages: int = 5000, nets: int = 12) 
                     for e in range({messages}):
                         m = P.Fitness(run_id={reply.run_id!r}, job_id=job, worker_id="sim", epoch=e, net_ids=nets,
                                       epochs=[e] * len(nets), train_error=[1.0] * len(nets), test_error=[1.0] * len(nets))
-                        bus.put(P.job_fitness(job), m.model_dump_json().encode())
+                        bus.put(P.job_fitness("sim", job), m.model_dump_json().encode())
                     time.sleep(1.0)
                 """)
             procs = []
@@ -183,7 +183,7 @@ def _bus_only(trainers: int, messages: int, nets: int) -> float:
                 for e in range({messages}):
                     m = P.Fitness(run_id="r", job_id=sys.argv[1], worker_id="sim", epoch=e, net_ids=nets,
                                   epochs=[e] * len(nets), train_error=[1.0] * len(nets), test_error=[1.0] * len(nets))
-                    bus.put(P.job_fitness(sys.argv[1]), m.model_dump_json().encode())
+                    bus.put(P.job_fitness("sim", sys.argv[1]), m.model_dump_json().encode())
                 time.sleep(1.0)
             """)
         t0 = time.perf_counter()

@@ -182,7 +182,7 @@ class _Trainer:
                 ended=[(n, s.value) for n, s in report.ended],
             )
             try:
-                self.bus.put(P.job_fitness(self.a.job_id), msg.model_dump_json().encode())
+                self.bus.put(P.job_fitness(self.worker, self.a.job_id), msg.model_dump_json().encode())
             except BusError:
                 pass  # live fitness is best effort; results and checkpoints carry the full history
         while not self.controls.running.wait(0.1):  # suspended: the owner is using the machine
