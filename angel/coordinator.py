@@ -722,11 +722,11 @@ class Coordinator:
             log.info("run %s finished", ctx.run_id)
 
     def _new_job(self, ctx: RunCtx, nets: list[NetEntry], resume: str | None, bundle: Bundle | None = None,
-                 suffix: str = "") -> None:
+                 suffix: str = "", bundle_id: str | None = None) -> None:
         made0 = nets[0].made
         ds = self._job_data(ctx, made0)
         h = self.data.put(ds)
-        bid = bundle.bundle_id if bundle is not None else f"{made0.data.name}-{os.urandom(4).hex()}{suffix}"
+        bid = bundle_id or (bundle.bundle_id if bundle is not None else f"{made0.data.name}-{os.urandom(4).hex()}{suffix}")
         job = JobEntry(bid, h, ds.n_inputs, ds.n_outputs, [n.made.net_id for n in nets], resume_file=resume)
         ctx.jobs[bid] = job
         self.jobs[bid] = (ctx.run_id, bid)
@@ -810,18 +810,6 @@ class Coordinator:
                           data=P.DataRef(hash=job.data_hash, name=nets[0].made.data.name, n_inputs=job.n_inputs,
                                          n_outputs=job.n_outputs),
                           resume=resume_hash)
-        from_epochs = [n.resume_epoch if job.resume_file else 0 for n in nets]
-        ctx.handle.log(E.NetStarted(run_id=ctx.run_id, net_ids=list(job.nets), bundle_id=job.bundle_id,
-                                    worker_id=cmd.worker_id, from_epoch=from_epochs, checkpoint=job.resume_file))
-        if job.moved_from is not None and job.moved_from != cmd.worker_id:
-            ctx.handle.log(E.NetMoved(run_id=ctx.run_id, net_ids=list(job.nets), bundle_id=job.bundle_id,
-                                      from_worker=job.moved_from, to_worker=cmd.worker_id,
-                                      reason=job.move_reason or "released", checkpoint=job.resume_file))
-            for n in nets:
-                n.moves += 1
-        job.moved_from = None
-        for n in nets:
-            n.worker, n.state = cmd.worker_id, "running"
         self.pool.submit(self._send_assign, cmd.worker_id, assign)
 
     def _config(self, n: NetEntry) -> dict[str, float | int | str | None]:
@@ -848,8 +836,21 @@ class Coordinator:
         ctx, job = found
         if job.job_id != job_id:
             return
-        if ok:
-            return  # running once its Trainer reports
+        if ok:  # the worker took it: now it has started (and perhaps moved)
+            nets = [ctx.nets[n] for n in job.nets]
+            from_epochs = [n.resume_epoch if job.resume_file else 0 for n in nets]
+            ctx.handle.log(E.NetStarted(run_id=ctx.run_id, net_ids=list(job.nets), bundle_id=job.bundle_id,
+                                        worker_id=wid, from_epoch=from_epochs, checkpoint=job.resume_file))
+            if job.moved_from is not None and job.moved_from != wid:
+                ctx.handle.log(E.NetMoved(run_id=ctx.run_id, net_ids=list(job.nets), bundle_id=job.bundle_id,
+                                          from_worker=job.moved_from, to_worker=wid,
+                                          reason=job.move_reason or "released", checkpoint=job.resume_file))
+                for n in nets:
+                    n.moves += 1
+            job.moved_from = None
+            for n in nets:
+                n.worker, n.state = wid, "running"
+            return
         log.info("%s refused %s: %s", wid, job_id, reason)
         job.state, job.worker = "queued", None
         job.attempt += 1
@@ -907,6 +908,15 @@ class Coordinator:
         choices = [choice_from_json(str(c.hyperparameters["choice"])) for c in chosen]
         ctx.history = History(choices)
         made = ctx.maker.make_all(choices)
+        # the bundles as first made: one Maker call per NetsChosen batch, so compositions (and
+        # so every net's trajectory, bit for bit) are exactly those of an uninterrupted run
+        by_id = {m.net_id: m for m in made}
+        original: dict[str, Bundle] = {}
+        for ev in self.store.replay(run_id):
+            if isinstance(ev, E.NetsChosen):
+                for b in ctx.maker.bundles([by_id[c.net_id] for c in ev.nets if c.net_id in by_id]):
+                    for m in b.nets:
+                        original[m.net_id] = b
         results: list[NetResult] = []
         by_bundle: dict[str, list[NetEntry]] = {}
         for m in made:
@@ -932,7 +942,9 @@ class Coordinator:
                     results.append(NetResult(m.choice, status="failed" if n.state == "failed" else "killed",
                                              epochs=rec.epoch))
             else:
-                by_bundle.setdefault(rec.bundle_id or f"{m.data.name}-{os.urandom(4).hex()}", []).append(n)
+                bid = rec.bundle_id or (original[m.net_id].bundle_id if m.net_id in original
+                                        else f"{m.data.name}-{os.urandom(4).hex()}")
+                by_bundle.setdefault(bid, []).append(n)
         ctx.history = ctx.history.with_results(results)
         handle_state = handle.state()
         del handle_state
@@ -965,7 +977,11 @@ class Coordinator:
                     continue
                 ctx.handle.log(E.NetRestarted(run_id=run_id, net_ids=[n.made.net_id for n in nets],
                                               reason="coordinator restarted", checkpoint=resume))
-                self._new_job(ctx, nets, resume, suffix="")
+                first = original.get(nets[0].made.net_id)
+                if first is not None and first.bundle_id == bid:
+                    order = {m.net_id: i for i, m in enumerate(first.nets)}  # the original order too
+                    nets.sort(key=lambda n: order.get(n.made.net_id, len(order)))
+                self._new_job(ctx, nets, resume, bundle_id=bid)
         log.info("resumed run %s: %d nets, %d finished", run_id, len(ctx.nets),
                  sum(1 for n in ctx.nets.values() if n.state not in ("queued", "running")))
         self._advance(ctx)

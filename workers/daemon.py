@@ -103,6 +103,7 @@ class _Job:
     epoch: int = 0
     suspended: bool = False
     released: bool = False
+    done: bool = False
 
 
 class WorkerDaemon:
@@ -189,7 +190,7 @@ class WorkerDaemon:
         with self.lock:
             if a.job_id in self.jobs:
                 return P.AssignReply(accepted=True, reason="already running")
-            if len(self.jobs) >= self.s.slots:
+            if sum(1 for j in self.jobs.values() if not j.done) >= self.s.slots:
                 return P.AssignReply(accepted=False, reason=f"all {self.s.slots} slots busy")
             self._apply_policy()  # double-check availability just before starting
             if not self.policy_state.may_start:
@@ -252,8 +253,12 @@ class WorkerDaemon:
         assert job.proc.stdout is not None
         for line in job.proc.stdout:
             try:
-                job.epoch = int(json.loads(line)["epoch"])
-            except (ValueError, KeyError, TypeError):
+                msg = json.loads(line)
+                if msg.get("done"):
+                    job.done = True  # its result is stored: the slot is free while it exits
+                else:
+                    job.epoch = int(msg["epoch"])
+            except (ValueError, KeyError, TypeError, AttributeError):
                 continue
         code = job.proc.wait()
         with self.lock:

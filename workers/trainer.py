@@ -223,8 +223,18 @@ class _Trainer:
                 reason = "release" if self.released else "requested"
                 self.upload(states, reason, max(s.epoch for s in states))
                 if self.released:
+                    try:
+                        sys.stdout.write('{"done": true}\n')
+                        sys.stdout.flush()
+                    except (BrokenPipeError, OSError):
+                        pass
                     return 0
         self.upload(states, "result", max(s.epoch for s in states))
+        try:
+            sys.stdout.write('{"done": true}\n')  # the daemon may give our slot away now
+            sys.stdout.flush()
+        except (BrokenPipeError, OSError):
+            pass
         return 0
 
 
