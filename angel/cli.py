@@ -381,6 +381,8 @@ def up(
         "--listen", metavar="ENDPOINT", help="Where the router listens (default tcp/127.0.0.1:7447, loopback only).")] = None,
     connect: Connect = None,
     runs: Annotated[Path, typer.Option("--runs", help="Run store directory.")] = Path("runs"),
+    data_root: Annotated[list[Path] | None, typer.Option(
+        "--data-root", metavar="DIR", help="Folders submitted descriptors may read NPZ files from (default: here).")] = None,
 ) -> None:
     """Start the coordinator: a Zenoh router plus the NetMaker, Executor, Monitor and run store.
 
@@ -394,7 +396,8 @@ def up(
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
-        serve(tuple(listen or ([] if connect else [DEFAULT_ENDPOINT])), tuple(connect or ()), runs)
+        serve(tuple(listen or ([] if connect else [DEFAULT_ENDPOINT])), tuple(connect or ()), runs,
+              data_roots=tuple(p.resolve() for p in data_root or [Path.cwd()]))
     except AngelError as e:
         _fail(str(e))
 
@@ -637,7 +640,7 @@ def run_cmd(
         _print_problems(e)
         raise typer.Exit(2) from None
     try:
-        with local_farm(runs, workers) as farm:
+        with local_farm(runs, workers, data_roots=(file.resolve().parent, Path.cwd())) as farm:
             client = farm.client()
             try:
                 farm.wait_for_workers(client)

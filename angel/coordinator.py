@@ -78,6 +78,7 @@ class CoordinatorSettings:
     snapshot_every: int = 25  # default upload interval (epochs) when a stage asks for none
     move_cost: float = 10.0
     worker_silence: float = 30.0  # a worker with no status for this long is treated as gone
+    data_roots: tuple[Path, ...] = ()  # folders submitted descriptors may read NPZ files from
 
 
 # ----------------------------------------------------------------------------------------------
@@ -325,7 +326,7 @@ class Coordinator:
     def _submit(self, msg: P.Submit) -> P.SubmitReply:
         base = Path(msg.base_dir) if msg.base_dir else None
         try:
-            loaded = loads(msg.descriptor, file=msg.filename, base_dir=base)
+            loaded = loads(msg.descriptor, file=msg.filename, base_dir=base, data_roots=self._data_roots())
         except DescriptorError as e:
             return P.SubmitReply(ok=False, errors=[str(p) for p in e.problems] or [str(e)])
         stem = "".join(c if c.isalnum() or c in "-_" else "-" for c in loaded.name)[:40] or "run"
@@ -338,6 +339,9 @@ class Coordinator:
         self._advance(self.runs[run_id])
         handle.flush()
         return P.SubmitReply(ok=True, run_id=run_id)
+
+    def _data_roots(self) -> tuple[Path, ...]:
+        return self.s.data_roots or (Path.cwd(),)
 
     def _find_net(self, net_id: str, run_id: str | None) -> tuple[RunCtx, NetEntry] | None:
         for ctx in self.runs.values():
@@ -900,7 +904,7 @@ class Coordinator:
         meta_path = self.s.runs / "runs" / run_id / "submit.json"
         meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
         text = self.store.descriptor(run_id)
-        loaded = loads(text, file=meta.get("filename"), base_dir=meta.get("base_dir"))
+        loaded = loads(text, file=meta.get("filename"), base_dir=meta.get("base_dir"), data_roots=self._data_roots())
         handle = self.store.open(run_id)
         ctx = RunCtx(run_id, loaded, handle)
         self.runs[run_id] = ctx

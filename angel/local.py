@@ -80,13 +80,14 @@ def stop_router(runs: Path, pid: int | None) -> None:
         pass
 
 
-def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_ms: int = 3000) -> None:
+def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_ms: int = 3000,
+          data_roots: tuple[Path, ...] = ()) -> None:
     """``angel up``: router (unless connecting to a site's routers) + coordinator, until SIGINT/SIGTERM."""
     from angel.coordinator import Coordinator, CoordinatorSettings
 
     router = None if connect else start_router(listen, runs)
     endpoints = connect or listen
-    coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms))
+    coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms, data_roots=data_roots))
     signal.signal(signal.SIGTERM, lambda *_: coord.stop())
     signal.signal(signal.SIGINT, lambda *_: coord.stop())
     try:
@@ -99,12 +100,14 @@ class LocalFarm:
     """A coordinator and N workers as real processes on loopback."""
 
     def __init__(self, runs: Path, workers: int, endpoint: str | None = None, policy: str = "always",
-                 log_dir: Path | None = None, speeds: list[float] | None = None, threads: int | None = None) -> None:
+                 log_dir: Path | None = None, speeds: list[float] | None = None, threads: int | None = None,
+                 data_roots: tuple[Path, ...] = ()) -> None:
         self.runs = runs
         self.endpoint = endpoint or free_endpoint()
         self.n_workers = workers
         self.policy = policy
         self.speeds = speeds
+        self.data_roots = data_roots
         # workers sharing one machine must not oversubscribe its cores: OpenMP threads that spin
         # waiting for each other on a busy core slow tiny-net epochs down by orders of magnitude
         self.threads = threads if threads is not None else max(1, (os.cpu_count() or 1) // max(1, workers))
@@ -120,7 +123,8 @@ class LocalFarm:
         return p
 
     def start(self) -> None:
-        self._spawn("coordinator", "up", "--listen", self.endpoint, "--runs", str(self.runs))
+        roots = sum((["--data-root", str(r)] for r in self.data_roots), [])
+        self._spawn("coordinator", "up", "--listen", self.endpoint, "--runs", str(self.runs), *roots)
         for i in range(self.n_workers):
             args = ["worker", "--connect", self.endpoint, "--id", f"local-{i + 1}", "--policy", self.policy,
                     "--cache-dir", str(self.runs / "worker-cache" / f"local-{i + 1}"), "--threads", str(self.threads)]

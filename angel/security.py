@@ -105,11 +105,13 @@ __all__ = [
     "issue_worker",
     "lab_roster",
     "load_settings",
+    "local_endpoint",
     "open_endpoints_warning",
     "read_roster",
     "revoke",
     "router_config",
     "secure_endpoints",
+    "worker_id_from",
 ]
 
 Role = Literal["router", "coordinator", "worker", "operator"]
@@ -295,7 +297,7 @@ def _lab_dir(settings: SecuritySettings) -> Path | None:
     """The lab directory (the one with the roster), if ``tls`` is it or a bundle directly in it."""
     if settings.tls is None:
         return None
-    for d in (settings.tls, settings.tls.parent, settings.tls.parent.parent):
+    for d in (settings.tls, settings.tls.parent):
         if (d / ROSTER).is_file():
             return d
     return None
@@ -347,6 +349,29 @@ def secure_endpoints(endpoints: Iterable[str], settings: SecuritySettings) -> tu
             raise SecurityError(f"{ep} needs certificates: add --tls DIR (made by `angel certs init`)")
         out.append(ep)
     return tuple(out)
+
+
+def local_endpoint(listen: str) -> str:
+    """Where a process on the router's own machine connects to reach ``listen``.
+
+    A wildcard listener (``tls/0.0.0.0:7447``, ``tls/[::]:7447``) is reached as ``localhost``,
+    which every router certificate names (``0.0.0.0`` is no name a certificate can hold).
+    """
+    scheme, host, port = _split(listen)
+    if _is_wildcard(host):
+        return f"{scheme}/localhost:{port}"
+    return listen
+
+
+def worker_id_from(settings: SecuritySettings) -> str | None:
+    """The worker id a bundle's certificate was issued for (``worker-<wid>``), or None.
+
+    Lets ``angel worker --tls BUNDLE`` run without ``--id``: with certificates the id is not a choice.
+    """
+    if settings.tls is None or not settings.mtls or not (settings.tls / CERT).is_file():
+        return None
+    cn = certificate_identity(settings.tls / CERT)
+    return cn[len(WORKER_PREFIX):] if cn.startswith(WORKER_PREFIX) else None
 
 
 def _is_loopback(host: str) -> bool:
@@ -447,7 +472,7 @@ def worker_keys(wid: str) -> list[str]:
     return [f"angel/worker/{wid}/**", P.alive_worker(wid), f"angel/alive/trainer/{wid}/**", f"angel/fitness/{wid}/**"]
 
 
-def acl_config(roster: Roster, by: Literal["cert", "username", "both"]) -> dict[str, object]:
+def acl_config(roster: Roster, by: Literal["cert", "username", "both"]) -> dict[str, Any]:
     """zenoh's ``access_control`` block for ``roster``, default deny.
 
     ``by`` is how the router knows a client: its certificate CN, its user name, or both (a
@@ -806,6 +831,8 @@ def init_lab(lab: Path, hosts: Sequence[str], days: int = 825, ca_days: int = 36
                             "it issued then stops working), or issue more with `angel certs worker/user`", path=lab)
     if days < 1 or ca_days < days:
         raise SecurityError("certificates must be valid at least 1 day, and the CA at least as long")
+    if lab.exists() and (not lab.is_dir() or any(lab.iterdir())):
+        raise SecurityError("init makes a new lab in a new or empty folder; this one has other files", path=lab)
     lab.mkdir(parents=True, exist_ok=True)
     os.chmod(lab, 0o700)
     key = _new_key()

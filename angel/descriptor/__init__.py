@@ -118,8 +118,10 @@ def load(path: str | os.PathLike[str]) -> LoadedDescriptor:
     return loads(text, file=file, base_dir=p.parent)
 
 
-def loads(text: str, *, file: str | None = None, base_dir: str | os.PathLike[str] | None = None) -> LoadedDescriptor:
-    """Validate descriptor text. ``base_dir`` is where relative data paths resolve (default: cwd)."""
+def loads(text: str, *, file: str | None = None, base_dir: str | os.PathLike[str] | None = None,
+          data_roots: tuple[str | os.PathLike[str], ...] | None = None) -> LoadedDescriptor:
+    """Validate descriptor text. ``base_dir`` is where relative data paths resolve (default: cwd);
+    ``data_roots``, when given, are the only folders data files may come from."""
     base = Path(base_dir) if base_dir is not None else Path.cwd()
     if len(text) > MAX_FILE_BYTES:
         raise DescriptorError([DescriptorProblem(file, None, "", f"{len(text):,} characters; a descriptor may be "
@@ -138,7 +140,8 @@ def loads(text: str, *, file: str | None = None, base_dir: str | os.PathLike[str
     data_specs, data_names, _ = _validate_section(doc, "data", _DATA, MAX_DATA_SETS, problems, salvage=False)
     stages, stage_names, broken = _validate_section(doc, "stages", _STAGE, MAX_STAGES, problems, salvage=True)
 
-    infos = check_data(data_specs, base, problems.add)
+    roots = None if data_roots is None else tuple(Path(r) for r in data_roots)
+    infos = check_data(data_specs, base, problems.add, roots)
     check_stages(stages, stage_names, infos, data_names, header.chooser if header else GridChooser(),
                  problems.add, broken)
     if problems:

@@ -7,6 +7,8 @@ to a stage or data set that exists but is itself invalid is not reported again.
 
 from __future__ import annotations
 
+import os
+
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -48,13 +50,26 @@ def _names(items: list[str]) -> str:
     return ", ".join(items) if items else "none"
 
 
-def check_data(data: Mapping[str, DataSpec], base_dir: Path, report: Report) -> dict[str, DataInfo]:
-    """Resolve every data set's shape: generators by definition, files from their NPZ headers."""
+def check_data(data: Mapping[str, DataSpec], base_dir: Path, report: Report,
+               roots: tuple[Path, ...] | None = None) -> dict[str, DataInfo]:
+    """Resolve every data set's shape: generators by definition, files from their NPZ headers.
+
+    ``roots``: when given (a coordinator reading files for a remote submitter), a data file must
+    lie inside one of these folders (after resolving symbolic links and ``..``); anything else is
+    refused *before it is opened*, so a descriptor cannot make the coordinator read, or even
+    reveal the existence of, files outside them.
+    """
     out: dict[str, DataInfo] = {}
     for name, spec in data.items():
         if isinstance(spec, FileData):
             path = Path(spec.path).expanduser()
             path = path if path.is_absolute() else base_dir / path
+            if roots is not None:
+                real = Path(os.path.realpath(path))
+                if not any(real.is_relative_to(Path(os.path.realpath(r))) for r in roots):
+                    report(("data", name, "path"), f"{spec.path}: outside the folders this coordinator may read "
+                           f"data from ({', '.join(str(r) for r in roots)}); start `angel up --data-root DIR`")
+                    continue
             try:
                 info = inspect_npz(path)
             except DataError as e:

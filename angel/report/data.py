@@ -74,7 +74,7 @@ __all__ = [
     "NetPick", "PointRow", "StageBest", "CostRow", "CostTable", "MeasuredWork", "Throughput", "DriveRow",
     "ZRow", "ClosedLoop", "Report", "describe_stages", "read_run", "net_views", "fitness_surfaces",
     "best_nets", "cost_tables", "measure_throughput", "resolve_throughput", "closed_loop", "build_report",
-    "Savings", "time_savings", "NETWORKS",
+    "Savings", "time_savings", "NETWORKS", "StageRow", "find_run", "submitted_base_dir", "pick_inputs",
 ]
 
 F64 = npt.NDArray[np.float64]
@@ -144,22 +144,22 @@ def _from_yaml(text: str, problem: str) -> RunInfo:
         doc = None
     if not isinstance(doc, dict):
         return RunInfo(None, {}, problem)
-    data = doc.get("data") if isinstance(doc.get("data"), dict) else {}
+    data: dict[str, Any] = doc["data"] if isinstance(doc.get("data"), dict) else {}
     stages: dict[str, StageInfo] = {}
-    raw = doc.get("stages") if isinstance(doc.get("stages"), dict) else {}
+    raw: dict[str, Any] = doc["stages"] if isinstance(doc.get("stages"), dict) else {}
     for i, (name, s) in enumerate(raw.items()):
         if not isinstance(s, dict):
             continue
         d = str(s.get("data", "?"))
         gen = data.get(d, {}).get("generate") if isinstance(data.get(d), dict) else None
         n_test = gen.get("exemplars", 1000) if isinstance(gen, dict) else None
-        winners = s.get("winners") if isinstance(s.get("winners"), dict) else {}
+        winners: dict[str, Any] = s["winners"] if isinstance(s.get("winners"), dict) else {}
         fenns = tuple(f for f in s.get("fenns", []) if isinstance(f, str)) if isinstance(s.get("fenns"), list) else ()
         stages[str(name)] = StageInfo(str(name), str(s.get("kind", "?")), d,
                                       n_test if isinstance(n_test, int) else None,
                                       str(winners.get("by", "consistent")), fenns, None, i)
-    name = doc.get("name")
-    return RunInfo(name if isinstance(name, str) else None, stages, problem)
+    title = doc.get("name")
+    return RunInfo(title if isinstance(title, str) else None, stages, problem)
 
 
 @dataclass(frozen=True)
@@ -407,7 +407,8 @@ def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[st
     first = nets[0]
     outputs = first.layers[-1]
     divisor = float(si.n_test * outputs) if si.n_test else 1.0
-    relative_to: Literal["test exemplars x output units", "none"] = RELATIVE_TO if si.n_test else "none"
+    relative_to: Literal["test exemplars x output units", "none"] = (
+        "test exemplars x output units" if si.n_test else "none")
     slug, label = stage, f"{stage} ({si.kind} on {si.data})"
     if several["parents"]:
         slug += f"-w{parent_no}"
@@ -455,7 +456,7 @@ def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[st
     full = count == np.asarray(repeats, np.int64)[:, None]
     candidates = np.where(full & np.isfinite(mean_test), mean_test, np.inf)
     if candidates.size and np.isfinite(candidates).any():
-        i, j = np.unravel_index(int(np.argmin(candidates)), candidates.shape)
+        i, j = (int(x) for x in np.unravel_index(int(np.argmin(candidates)), candidates.shape))
         best_mean = MeanCell(hidden=hidden[i], epoch=int(epochs[j]), mean_test=float(mean_test[i, j]),
                              std_test=None if not math.isfinite(std_test[i, j]) else float(std_test[i, j]),
                              mean_train=None if not math.isfinite(mean_train[i, j]) else float(mean_train[i, j]),
@@ -659,9 +660,10 @@ class _WorkMeter:
                 self.base[n] = self.conns.get(n, 0) * ep
         elif isinstance(e, Fitness):
             for n, wa in zip(e.net_ids, e.weight_adjustments):
-                a = self.current.get(n)
-                if a is None:
+                cur = self.current.get(n)
+                if cur is None:
                     continue  # work with no recorded start cannot be timed
+                a = cur
                 self.performed += max(0, wa - self.base.get(n, 0))
                 self.base[n] = max(self.base.get(n, 0), wa)
                 a.end = max(a.end, t)
@@ -805,9 +807,9 @@ def cost_tables(best: Sequence[StageBest], views: Sequence[NetView], info: RunIn
             extra = pick_inputs(pick) - hidden_in
         fenn_epochs = []
         for _, v in fenns:
-            b = v.best()
-            assert b is not None
-            fenn_epochs.append((MLPSpec(v.layers), b[0]))
+            peak = v.best()
+            assert peak is not None
+            fenn_epochs.append((MLPSpec(v.layers), peak[0]))
         try:
             cost = mammoth_cost(fenn_epochs, (MLPSpec(tuple(int(x) for x in pick.net.split("-"))), pick.best_epoch),
                                 (MLPSpec(tuple(int(x) for x in mono.chosen.net.split("-"))), mono.chosen.best_epoch),
@@ -993,3 +995,45 @@ def build_report(run: RunData, *, throughput: float | None = None, thesis_throug
         stages=stages, surfaces=surfaces, best=best, work=run.work, throughput=rate, overhead_hours=overhead_hours,
         networks=networks, costs=costs, thesis=thesis_experiment(info.name), closed_loop=loop, notes=notes,
     )
+
+
+# ================================================================================================
+# finding a run
+# ================================================================================================
+def find_run(runs: str | Path, run: str) -> tuple[Path, str]:
+    """The run store root and run id for ``run``: a run id under ``runs/runs/`` (what ``angel up
+    --runs`` writes) or under ``runs/`` itself, a unique prefix of one, or a run directory's
+    path. Raises :class:`~angel.exceptions.StoreError` naming what was looked for."""
+    from angel.exceptions import StoreError
+
+    direct = Path(run)
+    if (direct / "nets.jsonl").is_file() or any(direct.glob("events-*.mcap")):
+        return direct.resolve().parent, direct.resolve().name
+    root = Path(runs)
+    roots = [r for r in (root / "runs", root) if r.is_dir()]
+    if not roots:
+        raise StoreError("no such runs directory", path=root)
+    for r in roots:
+        if (r / run).is_dir():
+            return r, run
+    found = sorted({(r, d.name) for r in roots for d in r.iterdir()
+                    if d.is_dir() and d.name.startswith(run) and any(d.glob("events-*.mcap"))})
+    if len(found) == 1:
+        return found[0]
+    if found:
+        names = ", ".join(name for _, name in found[:8])
+        raise StoreError(f"run {run!r} is ambiguous: {names}{' ...' if len(found) > 8 else ''}", path=root)
+    have = sorted(d.name for r in roots for d in r.iterdir() if d.is_dir() and any(d.glob("events-*.mcap")))
+    hint = f"; runs there: {', '.join(have[-5:])}" if have else "; it holds no runs"
+    raise StoreError(f"no run {run!r}{hint}", path=root)
+
+
+def submitted_base_dir(run_dir: str | Path) -> Path | None:
+    """The folder the descriptor was submitted from (``submit.json``), where its relative data
+    paths resolve; None when the run does not say."""
+    try:
+        info = json.loads((Path(run_dir) / "submit.json").read_text())
+    except (OSError, ValueError):
+        return None
+    base = info.get("base_dir") if isinstance(info, dict) else None
+    return Path(base) if isinstance(base, str) else None

@@ -55,6 +55,16 @@ def _hold(a: F64) -> F64:
     return out
 
 
+def _colour_range(*arrays: F64) -> tuple[float, float]:
+    """Colour scale: the lowest value to the 90th percentile, so the first epochs' large errors
+    do not flatten the region where the nets differ (higher values saturate)."""
+    values = np.concatenate([a[np.isfinite(a)] for a in arrays]) if arrays else np.empty(0)
+    if not values.size:
+        return 0.0, 1.0
+    lo, hi = float(values.min()), float(np.percentile(values, 90))
+    return (lo, hi) if hi > lo else (lo, float(values.max()) if values.max() > lo else lo + 1.0)
+
+
 def _short(label: str) -> str:
     return label.split(" (")[0] if "(SSE /" in label else label
 
@@ -71,7 +81,7 @@ def _figure(w: float, h: float) -> Any:
 def surface_png(s: FitnessSurface, path: str | Path) -> Path:
     """Figure 4 for one surface: the mean test error in 3-D (hidden units x epochs), heat maps of
     the mean test and training errors, and the curves of the best sizes, best cells marked."""
-    import mpl_toolkits.mplot3d  # noqa: F401  (registers the 3-D projection)
+    import mpl_toolkits.mplot3d  # type: ignore[import-untyped,unused-ignore]  # noqa: F401  (the 3-D projection)
 
     path = Path(path)
     fig = _figure(13, 9.5)
@@ -84,8 +94,7 @@ def surface_png(s: FitnessSurface, path: str | Path) -> Path:
         fig.text(0.5, 0.5, "no evaluated epochs", ha="center")
         fig.savefig(path)
         return path
-    finite = test[np.isfinite(test)]
-    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    lo, hi = _colour_range(test, train)
 
     ax = fig.add_subplot(2, 2, 1, projection="3d")
     cols = _stride(len(epochs), MAX_SURFACE_EPOCHS)
@@ -98,11 +107,13 @@ def surface_png(s: FitnessSurface, path: str | Path) -> Path:
         for i, h in enumerate(hidden):
             ok = np.isfinite(test[i])
             ax.plot(epochs[ok], np.full(ok.sum(), h), test[i][ok], color="C0")
-    for cell, colour, marker in ((s.best_cell, _BEST, "o"), (s.best_mean_cell, _MEAN, "*")):
-        if cell is None:
-            continue
-        zval = cell.relative_test_error if hasattr(cell, "relative_test_error") else cell.mean_test
-        ax.scatter([cell.epoch], [cell.hidden], [zval], color=colour, s=50, marker=marker, depthshade=False)
+    marks = []
+    if s.best_cell is not None:
+        marks.append((s.best_cell.epoch, s.best_cell.hidden, s.best_cell.relative_test_error, _BEST, "o"))
+    if s.best_mean_cell is not None:
+        marks.append((s.best_mean_cell.epoch, s.best_mean_cell.hidden, s.best_mean_cell.mean_test, _MEAN, "*"))
+    for e, h, zval, colour, marker in marks:
+        ax.scatter([e], [h], [zval], color=colour, s=50, marker=marker, depthshade=False)
     ax.set_xlabel("epochs")
     ax.set_ylabel("hidden units")
     ax.set_zlabel("relative summed error" if s.relative_to != "none" else "SSE")
@@ -123,7 +134,7 @@ def surface_png(s: FitnessSurface, path: str | Path) -> Path:
         hax.set_yticks(hidden)
         hax.set_title(title, fontsize=9)
         _mark(hax, s)
-        fig.colorbar(mesh, ax=hax, shrink=0.85)
+        fig.colorbar(mesh, ax=hax, shrink=0.85, extend="max", label="clipped at the 90th percentile")
 
     cax = fig.add_subplot(2, 2, 4)
     shown = []
@@ -188,7 +199,8 @@ def best_png(b: StageBest, path: str | Path) -> Path:
         x = [p.hidden for p in pts]
         y = [p.relative_mean_best_test_error for p in pts]
         e = [(p.std_best_test_error or 0.0) / b.divisor for p in pts]
-        label = f"lr {key[1]}, m {key[2]}" + (f", extra {list(key[0])}" if key[0] else "")  # type: ignore[arg-type]
+        extra = key[0]
+        label = f"lr {key[1]}, m {key[2]}" + (f", extra {extra}" if extra else "")
         ax.errorbar(x, y, yerr=e, marker="o", capsize=3, color=f"C{k}", label=label)
         ax.scatter(x, [(p.min_best_test_error or math.nan) / b.divisor for p in pts], marker="v", color=f"C{k}",
                    alpha=0.5, s=18)
@@ -201,8 +213,8 @@ def best_png(b: StageBest, path: str | Path) -> Path:
                    label=f"consistent: {cp.hidden} hidden (mean of {cp.nets})")
     ax.set_xlabel("hidden units")
     ax.set_ylabel("best test error, relative" if b.divisor != 1.0 else "best test error (SSE)")
-    ax.set_title(f"{b.stage} ({b.kind} on {b.data}): best test error per net, mean +/- std across repeats "
-                 "(triangles: best repeat)", fontsize=9)
+    ax.set_title(f"{b.stage} ({b.kind} on {b.data}): best test error, mean +/- std across repeats\n"
+                 "(triangles: each architecture's best repeat)", fontsize=9)
     ax.legend(fontsize=7)
     fig.savefig(path)
     return path
@@ -276,8 +288,10 @@ def surface_figure(s: FitnessSurface) -> Any:
     test, train = _array(s.mean_test), _array(s.mean_train)
     cols = _stride(len(s.epochs), MAX_SURFACE_EPOCHS)
     x = [s.epochs[i] for i in cols]
+    lo, hi = _colour_range(test, train)
     fig = go.Figure()
     fig.add_trace(go.Surface(x=x, y=s.hidden, z=_json_cells(test[:, cols]), colorscale="Viridis", name="test (mean)",
+                             cmin=lo, cmax=hi,
                              showlegend=True, colorbar={"title": {"text": "test"}, "len": 0.7},
                              hovertemplate="%{y} hidden, epoch %{x}: %{z:.4g}<extra>test</extra>"))
     fig.add_trace(go.Surface(x=x, y=s.hidden, z=_json_cells(train[:, cols]), colorscale="Greys", opacity=0.6,
@@ -314,8 +328,7 @@ def heatmap_figure(s: FitnessSurface) -> Any:
     x = [s.epochs[i] for i in cols]
     n = np.asarray(s.n, dtype=float).reshape(test.shape)[:, cols]
     custom = np.dstack([np.nan_to_num(std[:, cols], nan=-1.0), n]).tolist()
-    finite = test[np.isfinite(test)]
-    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    lo, hi = _colour_range(test, train)
     fig = make_subplots(rows=1, cols=2, shared_yaxes=True, horizontal_spacing=0.04,
                         subplot_titles=("test error, mean over repeats", "training error, mean over repeats"))
     fig.add_trace(go.Heatmap(x=x, y=s.hidden, z=_json_cells(test[:, cols]), customdata=custom, coloraxis="coloraxis",
@@ -336,7 +349,8 @@ def heatmap_figure(s: FitnessSurface) -> Any:
                                      name=f"lowest mean: {s.best_mean_cell.hidden} hidden @ {s.best_mean_cell.epoch}",
                                      showlegend=col == 1, legendgroup="mean"), row=1, col=col)
     fig.update_layout(height=380, margin={"l": 50, "r": 10, "t": 40, "b": 40},
-                      coloraxis={"colorscale": "Viridis", "cmin": lo, "cmax": hi},
+                      coloraxis={"colorscale": "Viridis", "cmin": lo, "cmax": hi,
+                                 "colorbar": {"title": {"text": "clipped at<br>90th pct"}}},
                       legend={"orientation": "h", "y": -0.2})
     fig.update_xaxes(title_text="epochs")
     fig.update_yaxes(title_text="hidden units", dtick=1, row=1, col=1)

@@ -8,6 +8,7 @@ import json
 import re
 import stat
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -17,7 +18,7 @@ import typer
 from cryptography import x509
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
-from pydantic import ValidationError
+from pydantic import SecretStr, ValidationError
 from typer.testing import CliRunner
 
 from angel import protocol as P
@@ -76,7 +77,7 @@ def _includes(pattern: str, key: str) -> bool:
     return match(pattern.split("/"), key.split("/"))
 
 
-def allowed(acl: dict, ident: str, flow: str, message: str, key: str, by: str = "cert_common_names") -> bool:
+def allowed(acl: dict[str, Any], ident: str, flow: str, message: str, key: str, by: str = "cert_common_names") -> bool:
     assert acl["default_permission"] == "deny"
     subjects = {s["id"] for s in acl["subjects"] if ident in s.get(by, [])}
     rules = {r["id"]: r for r in acl["rules"]}
@@ -279,6 +280,16 @@ def test_client_config_worker_from_lab_and_from_a_bundle(lab: Path) -> None:
     assert coord["transport/link/tls/connect_certificate"] == str((lab / "coordinator" / "cert.pem").resolve())
 
 
+def test_local_endpoint_and_worker_id_from_a_bundle(lab: Path) -> None:
+    assert S.local_endpoint("tls/0.0.0.0:7447") == "tls/localhost:7447"
+    assert S.local_endpoint("tls/[::]:7447") == "tls/localhost:7447"
+    assert S.local_endpoint("tls/10.1.2.3:7447") == "tls/10.1.2.3:7447"
+    assert S.worker_id_from(S.SecuritySettings(tls=lab / "workers" / "w2")) == "w2"
+    assert S.worker_id_from(S.SecuritySettings(tls=lab / "users" / "alice")) is None
+    assert S.worker_id_from(S.SecuritySettings(tls=lab)) is None  # the lab: which worker? say --id
+    assert S.worker_id_from(S.SecuritySettings()) is None
+
+
 def test_client_config_catches_the_wrong_identity(lab: Path) -> None:
     with pytest.raises(S.SecurityError, match="is for worker-w1, but this worker is worker-w2"):
         S.client_config(S.SecuritySettings(tls=lab / "workers" / "w1"), "worker", "w2")
@@ -303,7 +314,7 @@ def test_client_config_operator_and_passwords(pwlab: Path, tmp_path: Path) -> No
     pw.write_text("s3cret\n")
     plain = S.client_config(S.SecuritySettings(username="user-bob", password_file=pw), "operator")
     assert plain == {"transport/auth/usrpwd/user": "user-bob", "transport/auth/usrpwd/password": "s3cret"}
-    assert S.client_config(S.SecuritySettings(password=pw.read_text().strip()), "worker", "w3") == {
+    assert S.client_config(S.SecuritySettings(password=SecretStr(pw.read_text().strip())), "worker", "w3") == {
         "transport/auth/usrpwd/user": "worker-w3", "transport/auth/usrpwd/password": "s3cret"}
     with pytest.raises(S.SecurityError, match="known to the router as user-<name>"):
         S.client_config(S.SecuritySettings(username="bob", password_file=pw), "operator")
@@ -333,7 +344,7 @@ def test_load_settings_toml_yaml_and_overrides(tmp_path: Path) -> None:
     assert y.tls == tmp_path / "certs" and y.operators == ("alice",) and y.users_file == tmp_path / "users.txt"
     assert S.load_settings(None, tls="x") == S.SecuritySettings(tls=Path("x"))
     with pytest.raises(ValidationError, match="frozen"):
-        s.tls = None  # type: ignore[misc]
+        s.tls = None
 
 
 def test_load_settings_errors_name_file_and_field(tmp_path: Path) -> None:
@@ -362,7 +373,7 @@ def test_load_settings_errors_name_file_and_field(tmp_path: Path) -> None:
 
 
 def test_password_is_not_printed() -> None:
-    s = S.SecuritySettings(username="user-a", password="hunter2")
+    s = S.SecuritySettings(username="user-a", password=SecretStr("hunter2"))
     assert "hunter2" not in repr(s) and "hunter2" not in str(s)
 
 
@@ -441,6 +452,10 @@ def test_issue_refusals_and_revoke(tmp_path: Path) -> None:
     S.init_lab(d, ["h.example"], days=30)
     with pytest.raises(S.SecurityError, match="exists here already"):
         S.init_lab(d, ["h.example"])
+    (tmp_path / "home").mkdir()
+    (tmp_path / "home" / "notes.txt").write_text("mine")
+    with pytest.raises(S.SecurityError, match="new or empty folder"):
+        S.init_lab(tmp_path / "home", ["h.example"])
     with pytest.raises(S.SecurityError, match="neither a host name"):
         S.init_lab(tmp_path / "x", ["bad host!"])
     with pytest.raises(S.SecurityError, match="must be 1-56 letters"):

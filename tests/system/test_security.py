@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from pydantic import SecretStr
 
 pytest.importorskip("cryptography", reason="angel certs needs the cryptography package")
 
@@ -197,7 +198,8 @@ def test_acl_confines_a_valid_worker_to_its_own_keys(tls_farm: Farm, lab: Path) 
     assert P.alive_worker("w2") not in coord.alive and P.alive_trainer("w1", "fake-job") not in coord.alive
     assert coord.alive.get(P.alive_worker("w1")) is True
     assert set(heard) <= {b"evil", b"evil-own"}  # the intruder heard nothing of the farm (only itself)
-    assert evil.alive("angel/alive/**") == []
+    # it sees no one alive but (sometimes: same-session, racy) its own tokens
+    assert set(evil.alive("angel/alive/**")) <= {P.alive_trainer("w1", "fake-job"), P.alive_worker("w2")}
 
 
 def test_acl_gives_a_revoked_or_unknown_identity_nothing(tls_farm: Farm, lab: Path) -> None:
@@ -220,7 +222,7 @@ def test_passwords_wrong_one_refused_at_open_and_acl_by_user_name(tmp_path: Path
     router = S.SecuritySettings(users_file=users, workers=("w1",), operators=("alice",))  # bob: no operator
 
     def extra(role: S.Role, password: str, wid: str | None = None, user: str | None = None) -> dict[str, object]:
-        return S.client_config(S.SecuritySettings(username=user, password=password), role, wid)
+        return S.client_config(S.SecuritySettings(username=user, password=SecretStr(password)), role, wid)
 
     for farm in _farm(router):
         Coordinator(farm.client(extra("coordinator", "c-pass")))
