@@ -360,17 +360,48 @@ Connect = Annotated[list[str] | None, typer.Option(
     "--connect", metavar="ENDPOINT", help="The coordinator's router, e.g. tcp/127.0.0.1:7447 (repeat for several).")]
 
 
-def _endpoints(connect: list[str] | None) -> tuple[str, ...]:
-    from angel.client import DEFAULT_ENDPOINT
+Tls = Annotated[Path | None, typer.Option(
+    "--tls", metavar="DIR", envvar="ANGEL_TLS", help="Certificates from `angel certs` (turns on TLS).")]
+SecurityFile = Annotated[Path | None, typer.Option(
+    "--security", metavar="FILE", envvar="ANGEL_SECURITY", help="Security settings file (TOML or YAML).")]
+User = Annotated[str | None, typer.Option("--user", help="User name for user/password authentication.")]
+PasswordFile = Annotated[Path | None, typer.Option(
+    "--password-file", metavar="FILE", help="File holding the password (never on the command line).")]
 
-    return tuple(connect or [DEFAULT_ENDPOINT])
 
-
-def _client(connect: list[str] | None, timeout: float = 10.0):  # type: ignore[no-untyped-def]
-    from angel.client import Client
+def _security(tls: Path | None, security: Path | None, user: str | None, password_file: Path | None):  # type: ignore[no-untyped-def]
+    """The process's security settings, or None for plain loopback."""
+    if tls is None and security is None and user is None and password_file is None:
+        return None
+    from angel.security import load_settings
 
     try:
-        return Client(_endpoints(connect), timeout=timeout)
+        return load_settings(security, tls=tls, username=user, password_file=password_file)
+    except AngelError as e:
+        _fail(str(e))
+
+
+def _endpoints(connect: list[str] | None, sec=None) -> tuple[str, ...]:  # type: ignore[no-untyped-def]
+    from angel.client import DEFAULT_ENDPOINT
+
+    eps = tuple(connect or [DEFAULT_ENDPOINT])
+    if sec is None:
+        return eps
+    from angel.security import secure_endpoints
+
+    return secure_endpoints(eps, sec)
+
+
+def _client(connect: list[str] | None, timeout: float = 10.0, sec=None):  # type: ignore[no-untyped-def]
+    from angel.client import Client
+
+    extra: dict[str, object] = {}
+    if sec is not None:
+        from angel.security import client_config
+
+        extra = client_config(sec, "operator")
+    try:
+        return Client(_endpoints(connect, sec), timeout=timeout, extra=extra)
     except AngelError as e:
         _fail(f"{e} (is `angel up` running there?)")
 
@@ -383,6 +414,8 @@ def up(
     runs: Annotated[Path, typer.Option("--runs", help="Run store directory.")] = Path("runs"),
     data_root: Annotated[list[Path] | None, typer.Option(
         "--data-root", metavar="DIR", help="Folders submitted descriptors may read NPZ files from (default: here).")] = None,
+    tls: Tls = None,
+    security: SecurityFile = None,
 ) -> None:
     """Start the coordinator: a Zenoh router plus the NetMaker, Executor, Monitor and run store.
 
@@ -395,9 +428,19 @@ def up(
     from angel.local import serve
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    from angel.security import client_config, open_endpoints_warning, router_config, secure_endpoints
+
+    sec = _security(tls, security, None, None)
+    eps = tuple(listen or ([] if connect else [DEFAULT_ENDPOINT]))
+    if sec is not None:
+        eps = secure_endpoints(eps, sec)
+    warning = open_endpoints_warning(eps, tls=sec is not None and sec.tls is not None)
+    if warning:
+        typer.echo(f"warning: {warning}", err=True)
     try:
-        serve(tuple(listen or ([] if connect else [DEFAULT_ENDPOINT])), tuple(connect or ()), runs,
-              data_roots=tuple(p.resolve() for p in data_root or [Path.cwd()]))
+        serve(eps, tuple(connect or ()), runs, data_roots=tuple(p.resolve() for p in data_root or [Path.cwd()]),
+              router_extra=router_config(sec, eps) if sec is not None else None,
+              coord_extra=client_config(sec, "coordinator") if sec is not None else None)
     except AngelError as e:
         _fail(str(e))
 
@@ -418,6 +461,10 @@ def worker(
     cache_dir: Annotated[Path | None, typer.Option("--cache-dir", help="Data cache and pause flag directory.")] = None,
     speed: Annotated[float | None, typer.Option("--speed", hidden=True, help="Declare a speed instead of measuring.")] = None,
     threads: Annotated[int, typer.Option("--threads", min=0, help="Torch threads per Trainer (0: cores / slots).")] = 0,
+    tls: Tls = None,
+    security: SecurityFile = None,
+    user: User = None,
+    password_file: PasswordFile = None,
 ) -> None:
     """Run the worker daemon: announce this machine, measure its speed, train what it is given."""
     if ctx.invoked_subcommand is not None:
@@ -432,9 +479,22 @@ def worker(
         idle.parse_policy(policy)
     except ValueError as e:
         _fail(str(e))
-    wid = worker_id or f"{socket.gethostname()}-{os.getpid()}"
-    settings = WorkerSettings(connect=_endpoints(connect), worker_id=wid, slots=slots, policy=policy,
-                              cache_dir=cache_dir or default_cache_dir(), speed=speed, threads=threads)
+    sec = _security(tls, security, user, password_file)
+    extra: dict[str, object] = {}
+    wid = worker_id
+    if sec is not None:
+        from angel.security import client_config, worker_id_from
+
+        wid = wid or worker_id_from(sec)
+    wid = wid or f"{socket.gethostname()}-{os.getpid()}"
+    if sec is not None:
+        try:
+            extra = client_config(sec, "worker", wid)
+        except AngelError as e:
+            _fail(str(e))
+    settings = WorkerSettings(connect=_endpoints(connect, sec), worker_id=wid, slots=slots, policy=policy,
+                              cache_dir=cache_dir or default_cache_dir(), speed=speed, threads=threads,
+                              bus_extra=extra)
     try:
         run_worker(settings)
     except AngelError as e:
@@ -482,6 +542,10 @@ def submit(
     connect: Connect = None,
     wait: Annotated[bool, typer.Option("--wait", help="Follow progress until the run ends.")] = False,
     as_json: Annotated[bool, typer.Option("--json")] = False,
+    tls: Tls = None,
+    security: SecurityFile = None,
+    user: User = None,
+    password_file: PasswordFile = None,
 ) -> None:
     """Start a search; prints the run id."""
     from angel.descriptor import load
@@ -491,7 +555,7 @@ def submit(
     except DescriptorError as e:
         _print_problems(e)
         raise typer.Exit(2) from None
-    client = _client(connect, timeout=30)
+    client = _client(connect, timeout=30, sec=_security(tls, security, user, password_file))
     try:
         reply = client.submit(file)
         if not reply.ok or reply.run_id is None:
@@ -537,11 +601,15 @@ def status(
     connect: Connect = None,
     nets: Annotated[bool, typer.Option("--nets/--no-nets", help="List every net.")] = True,
     as_json: Annotated[bool, typer.Option("--json")] = False,
+    tls: Tls = None,
+    security: SecurityFile = None,
+    user: User = None,
+    password_file: PasswordFile = None,
 ) -> None:
     """The coordinator, each worker (speed, availability, jobs) and every net (state, epoch, fitness)."""
     from angel.tables import status_tables
 
-    client = _client(connect)
+    client = _client(connect, sec=_security(tls, security, user, password_file))
     try:
         st = client.status(run, nets=nets)
     except AngelError as e:
@@ -560,6 +628,10 @@ def top(
     run: Annotated[str | None, typer.Argument(help="Only this run.")] = None,
     connect: Connect = None,
     every: Annotated[float, typer.Option("--every", min=0.2, help="Seconds between refreshes.")] = 1.0,
+    tls: Tls = None,
+    security: SecurityFile = None,
+    user: User = None,
+    password_file: PasswordFile = None,
 ) -> None:
     """``angel status``, live (Ctrl-C to leave)."""
     from rich.console import Group
@@ -567,7 +639,7 @@ def top(
 
     from angel.tables import status_tables
 
-    client = _client(connect)
+    client = _client(connect, sec=_security(tls, security, user, password_file))
     try:
         with Live(refresh_per_second=4, screen=False) as live:
             while True:
@@ -588,9 +660,13 @@ def kill(
     net: Annotated[str, typer.Argument(help="Net id, as `angel status` shows it.")],
     run: Annotated[str | None, typer.Option("--run", help="The run, if the id is ambiguous.")] = None,
     connect: Connect = None,
+    tls: Tls = None,
+    security: SecurityFile = None,
+    user: User = None,
+    password_file: PasswordFile = None,
 ) -> None:
     """Stop one net now (its state is kept; `angel restart` continues it)."""
-    client = _client(connect)
+    client = _client(connect, sec=_security(tls, security, user, password_file))
     try:
         reply = client.kill(net, run)
     except AngelError as e:
@@ -607,9 +683,13 @@ def restart(
     net: Annotated[str, typer.Argument(help="Net id.")],
     run: Annotated[str | None, typer.Option("--run")] = None,
     connect: Connect = None,
+    tls: Tls = None,
+    security: SecurityFile = None,
+    user: User = None,
+    password_file: PasswordFile = None,
 ) -> None:
     """Queue a killed or failed net again (from its last checkpoint), or a finished one from scratch."""
-    client = _client(connect)
+    client = _client(connect, sec=_security(tls, security, user, password_file))
     try:
         reply = client.restart(net, run)
     except AngelError as e:
@@ -663,8 +743,11 @@ def run_cmd(
         Console().print(t)
 
 
-# the simulator's verbs: angel data make/show, angel drive
+# the simulator's verbs: angel data make/show, angel drive; and angel certs
+from angel.cli_security import certs_command  # noqa: E402
 from angel.cli_sim import data_app, drive_command  # noqa: E402
+
+app.command("certs")(certs_command)
 
 app.add_typer(data_app, name="data")
 app.command("drive")(drive_command)

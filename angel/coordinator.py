@@ -36,7 +36,7 @@ import queue
 import socket
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -79,6 +79,7 @@ class CoordinatorSettings:
     move_cost: float = 10.0
     worker_silence: float = 30.0  # a worker with no status for this long is treated as gone
     data_roots: tuple[Path, ...] = ()  # folders submitted descriptors may read NPZ files from
+    bus_extra: dict[str, object] = field(default_factory=dict)  # zenoh config: TLS, credentials
 
 
 # ----------------------------------------------------------------------------------------------
@@ -219,7 +220,8 @@ class Coordinator:
         self.s.runs.mkdir(parents=True, exist_ok=True)
         self.store = FileRunStore(self.s.runs / "runs")
         self.data = DataService(self.s.runs)
-        self.bus = bus or Bus(BusConfig(connect=settings.connect, lease_ms=settings.lease_ms))
+        self.bus = bus or Bus(BusConfig(connect=settings.connect, lease_ms=settings.lease_ms,
+                                        extra=dict(settings.bus_extra)))
         self.inbox: queue.Queue[_Ev] = queue.Queue()
         self.runs: dict[str, RunCtx] = {}
         self.ex = ExecutorState(move_cost=settings.move_cost)
@@ -481,6 +483,10 @@ class Coordinator:
         if found is None or found[1].job_id != f.job_id:
             return
         ctx, job = found
+        sender = m.key.split("/")[-2]  # angel/fitness/{wid}/{job}: only that worker may publish there
+        if f.worker_id != sender or (job.worker is not None and job.worker != sender):
+            log.warning("dropped fitness for %s from %s (the job runs on %s)", f.job_id, sender, job.worker)
+            return
         now = time.time()
         for i, net_id in enumerate(f.net_ids):
             n = ctx.nets.get(net_id)
@@ -503,6 +509,9 @@ class Coordinator:
     # -- uploads ---------------------------------------------------------------------------
     def _on_report(self, req: Request) -> bytes:
         msg = P.parse(P.ReportRequest, req.attachment or b"")
+        sender = req.key.rsplit("/", 1)[-1]  # the key names the worker; with access control only it may ask there
+        if msg.worker_id != sender:  # type: ignore[union-attr]
+            raise ValueError(f"a report from {sender!r} about worker {msg.worker_id!r}")  # type: ignore[union-attr]
         if isinstance(msg, P.JobFailed):
             found = self._job(msg.job_id.rpartition("~")[0])
             if found is not None and found[1].job_id == msg.job_id:
@@ -528,6 +537,8 @@ class Coordinator:
             return P.UploadReply(stored=True, reason="unknown job: ignored")
         ctx, job = found
         current = job.job_id == u.job_id
+        if current and job.worker is not None and job.worker != u.worker_id:
+            return P.UploadReply(stored=False, reason=f"job {u.job_id} runs on {job.worker}, not {u.worker_id}")
         if not current and u.reason != "result":
             return P.UploadReply(stored=True, reason="stale attempt: ignored")
         try:

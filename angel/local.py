@@ -12,6 +12,8 @@ and messages as a real one.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import signal
 import socket
@@ -36,17 +38,23 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-def start_router(listen: tuple[str, ...], runs: Path, connect: tuple[str, ...] = (), timeout: float = 20.0) -> int:
-    """Make sure a router listens at ``listen``: adopt ours if it is there, else start one. Its pid."""
+def start_router(listen: tuple[str, ...], runs: Path, connect: tuple[str, ...] = (), timeout: float = 20.0,
+                 extra: dict[str, object] | None = None) -> int:
+    """Make sure a router listens at ``listen``: adopt ours if it is there (with the same
+    configuration: a changed roster or TLS setup needs a new router), else start one. Its pid."""
     pidfile = runs / "router.json"
     info = read_pidfile(pidfile)
+    config = json.dumps(extra or {}, sort_keys=True)
+    digest = hashlib.sha256(config.encode()).hexdigest()
     if info is not None and isinstance(info.get("pid"), int) and alive(int(info["pid"])) \
             and reachable(listen[0]):
-        return int(info["pid"])
+        if info.get("config_sha256", hashlib.sha256(b"{}").hexdigest()) == digest:
+            return int(info["pid"])
+        stop_router(runs, int(info["pid"]))  # ours, but configured differently: replace it
     if reachable(listen[0]):
         raise UsageError(f"something else already listens at {listen[0]}; choose another --listen")
     runs.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "angel.router", "--pidfile", str(pidfile)]
+    cmd = [sys.executable, "-m", "angel.router", "--pidfile", str(pidfile), "--config-json", config]
     for ep in listen:
         cmd += ["--listen", ep]
     for ep in connect:
@@ -81,13 +89,21 @@ def stop_router(runs: Path, pid: int | None) -> None:
 
 
 def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_ms: int = 3000,
-          data_roots: tuple[Path, ...] = ()) -> None:
-    """``angel up``: router (unless connecting to a site's routers) + coordinator, until SIGINT/SIGTERM."""
+          data_roots: tuple[Path, ...] = (), router_extra: dict[str, object] | None = None,
+          coord_extra: dict[str, object] | None = None) -> None:
+    """``angel up``: router (unless connecting to a site's routers) + coordinator, until SIGINT/SIGTERM.
+
+    ``router_extra`` / ``coord_extra``: zenoh config entries (TLS, users, access control) for the
+    router and for the coordinator's own client session (``angel.security`` builds them).
+    """
     from angel.coordinator import Coordinator, CoordinatorSettings
 
-    router = None if connect else start_router(listen, runs)
-    endpoints = connect or listen
-    coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms, data_roots=data_roots))
+    router = None if connect else start_router(listen, runs, extra=router_extra)
+    # the coordinator reaches its own router over loopback (0.0.0.0 is no address to dial, nor a
+    # name a certificate can carry)
+    endpoints = connect or tuple(_local(ep) for ep in listen[:1])
+    coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms, data_roots=data_roots,
+                                            bus_extra=dict(coord_extra or {})))
     signal.signal(signal.SIGTERM, lambda *_: coord.stop())
     signal.signal(signal.SIGINT, lambda *_: coord.stop())
     try:
@@ -169,6 +185,15 @@ class LocalFarm:
                     pass
                 p.wait(5)
         stop_router(self.runs, _router_pid(self.runs))
+
+
+def _local(endpoint: str) -> str:
+    """``tcp/0.0.0.0:P`` -> ``tcp/127.0.0.1:P``; ``tls/0.0.0.0:P`` -> ``tls/localhost:P``; others unchanged."""
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if host.strip("[]") in ("0.0.0.0", "::", ""):
+        return f"{proto}/{'localhost' if proto == 'tls' else '127.0.0.1'}:{port}"
+    return endpoint
 
 
 def _router_pid(runs: Path) -> int | None:

@@ -6,7 +6,7 @@ Key space (``{wid}`` a worker id, ``{job}`` a job id, ``{hash}`` a content hash)
     angel/alive/worker/{wid}            liveliness  a worker daemon is up
     angel/alive/trainer/{wid}/{job}     liveliness  a Trainer child is running a job
     angel/coord/rpc                     query       CLI → coordinator: Submit, Status, Kill, Restart, Runs, Shutdown
-    angel/coord/report                  query       Trainer/worker → coordinator, acknowledged: Upload, JobFailed
+    angel/coord/report/{wid}            query       Trainer/worker → coordinator, acknowledged: Upload, JobFailed
     angel/coord/data/{hash}             query       a data set by content hash (NPZ bytes)
     angel/coord/ckpt/{hash}             query       a checkpoint by content hash (safetensors bytes)
     angel/worker/{wid}/rpc              query       coordinator → worker: Assign, Control, WorkerStatusRequest
@@ -35,7 +35,8 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 __all__ = [
     "K_ALIVE_COORDINATOR", "K_ALIVE_WORKER", "K_ALIVE_TRAINER", "K_COORD_RPC", "K_COORD_REPORT",
     "K_COORD_DATA", "K_COORD_CKPT", "K_WORKER_RPC", "K_WORKER_STATUS", "K_JOB_FITNESS",
-    "alive_worker", "alive_trainer", "worker_rpc", "worker_status", "job_fitness", "coord_data", "coord_ckpt",
+    "alive_worker", "alive_trainer", "worker_rpc", "worker_status", "job_fitness", "coord_report", "coord_data",
+    "coord_ckpt",
     "MAX_MESSAGE_BYTES", "Msg", "NetJobSpec", "DataRef", "Assign", "AssignReply", "Control", "ControlReply",
     "WorkerStatusRequest", "JobInfo", "WorkerStatus", "Fitness", "BlobMeta", "Upload", "UploadReply", "JobFailed",
     "Submit", "SubmitReply", "StatusRequest", "NetRow", "RunRow", "WorkerRow", "StatusReply", "Kill", "Restart",
@@ -47,7 +48,7 @@ K_ALIVE_COORDINATOR = "angel/alive/coordinator"
 K_ALIVE_WORKER = "angel/alive/worker/*"
 K_ALIVE_TRAINER = "angel/alive/trainer/**"
 K_COORD_RPC = "angel/coord/rpc"
-K_COORD_REPORT = "angel/coord/report"
+K_COORD_REPORT = "angel/coord/report/*"
 K_COORD_DATA = "angel/coord/data/*"
 K_COORD_CKPT = "angel/coord/ckpt/*"
 K_WORKER_RPC = "angel/worker/*/rpc"
@@ -75,6 +76,10 @@ def worker_status(wid: str) -> str:
 
 def job_fitness(wid: str, job: str) -> str:
     return f"angel/fitness/{wid}/{job}"
+
+
+def coord_report(wid: str) -> str:
+    return f"angel/coord/report/{wid}"
 
 
 def coord_data(h: str) -> str:

@@ -10,6 +10,7 @@ endpoints in ``<runs>/router.json``; the ``angel up`` that stops cleanly stops i
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import signal
@@ -66,7 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.pidfile:
         args.pidfile.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.pidfile.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"pid": os.getpid(), "listen": args.listen, "started": time.time()}))
+        digest = hashlib.sha256(json.dumps(json.loads(args.config_json), sort_keys=True).encode()).hexdigest()
+        tmp.write_text(json.dumps({"pid": os.getpid(), "listen": args.listen, "started": time.time(),
+                                   "config_sha256": digest}))
         tmp.replace(args.pidfile)
     try:
         run_router(tuple(args.listen), stop, tuple(args.connect), json.loads(args.config_json))

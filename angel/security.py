@@ -460,7 +460,7 @@ def read_roster(settings: SecuritySettings) -> Roster:
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                 "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
 # what workers and Trainers ask the coordinator (protocol.py): acknowledged reports, blobs by hash
-WORKER_QUERIES = [P.K_COORD_REPORT, P.K_COORD_DATA, P.K_COORD_CKPT]
+WORKER_QUERIES = [P.K_COORD_DATA, P.K_COORD_CKPT]
 
 
 def _rule(rid: str, flow: str, messages: list[str], keys: list[str]) -> dict[str, object]:
@@ -482,7 +482,8 @@ def acl_config(roster: Roster, by: Literal["cert", "username", "both"]) -> dict[
     * coordinator: everything under ``angel/**``, both ways;
     * worker ``w``: ingress put/delete/liveliness token on :func:`worker_keys`; ingress
       declare_queryable and reply on ``angel/worker/w/rpc``, egress query there; ingress query on
-      the coordinator's report/data/ckpt keys, egress reply there;
+      its own report key ``angel/coord/report/w`` and the coordinator's data/ckpt keys, egress
+      reply there;
     * operators: ingress query on ``angel/coord/rpc``, egress reply there; presence
       (liveliness query/subscriber in, tokens and replies out) under ``angel/alive/**``;
     * anyone else: nothing (no subject matches, so the default ``deny`` applies).
@@ -514,10 +515,13 @@ def acl_config(roster: Roster, by: Literal["cert", "username", "both"]) -> dict[
             _rule(f"{me}-own", "ingress", ["put", "delete", "liveliness_token"], worker_keys(wid)),
             _rule(f"{me}-serves", "ingress", ["declare_queryable", "reply"], [P.worker_rpc(wid)]),
             _rule(f"{me}-asked", "egress", ["query"], [P.worker_rpc(wid)]),
+            _rule(f"{me}-reports", "ingress", ["query"], [P.coord_report(wid)]),
+            _rule(f"{me}-acked", "egress", ["reply"], [P.coord_report(wid)]),
         ]
         subjects.append(subject(me, [me]))
         policies.append({"id": me, "subjects": [me],
-                         "rules": [f"{me}-own", f"{me}-serves", f"{me}-asked", "worker-asks", "worker-hears"]})
+                         "rules": [f"{me}-own", f"{me}-serves", f"{me}-asked", f"{me}-reports", f"{me}-acked",
+                                   "worker-asks", "worker-hears"]})
     users = [identity("operator", u) for u in roster.active_users()]
     if users:
         subjects.append(subject("operators", users))

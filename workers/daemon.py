@@ -65,6 +65,7 @@ class WorkerSettings:
     speed: float | None = None  # declared speed (simulated fleets, tests) instead of measuring
     lease_ms: int = 3000
     release_timeout: float = 60.0
+    bus_extra: dict[str, object] = field(default_factory=dict)  # zenoh config: TLS, credentials (passed to Trainers)
 
 
 def measure_speed(threads: int = 0) -> float:
@@ -110,7 +111,8 @@ class WorkerDaemon:
     def __init__(self, settings: WorkerSettings, bus: Bus | None = None,
                  observe: Callable[[list[int], bool], object] | None = None) -> None:
         self.s = settings
-        self.bus = bus or Bus(BusConfig(connect=settings.connect, lease_ms=settings.lease_ms))
+        self.bus = bus or Bus(BusConfig(connect=settings.connect, lease_ms=settings.lease_ms,
+                                        extra=dict(settings.bus_extra)))
         self.jobs: dict[str, _Job] = {}
         self.lock = threading.RLock()
         self.stopping = threading.Event()
@@ -218,6 +220,8 @@ class WorkerDaemon:
              "--worker", self.s.worker_id, "--cache", str(self.s.cache_dir), "--threads", str(self.threads),
              "--lease-ms", str(self.s.lease_ms)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, start_new_session=True,
+            # credentials go through the environment, not argv (which every user can read in ps)
+            env={**os.environ, "ANGEL_BUS_EXTRA": json.dumps(self.s.bus_extra)},
         )
 
     def _take_warm(self) -> subprocess.Popen[str]:
@@ -274,7 +278,7 @@ class WorkerDaemon:
     def _report(self, msg: P.JobFailed) -> None:
         for delay in (0.2, 0.5, 1, 2, 5, 5, 5, 10, 10, 10):
             try:
-                self.bus.ask(P.K_COORD_REPORT, b"", attachment=msg.model_dump_json().encode(), timeout=10)
+                self.bus.ask(P.coord_report(self.s.worker_id), b"", attachment=msg.model_dump_json().encode(), timeout=10)
                 return
             except BusError:
                 if self.stopping.wait(delay):

@@ -135,7 +135,7 @@ class _Trainer:
         while True:
             try:
                 reply = P.UploadReply.model_validate_json(
-                    self.bus.ask(P.K_COORD_REPORT, blob, attachment=meta.model_dump_json().encode(), timeout=30))
+                    self.bus.ask(P.coord_report(self.worker), blob, attachment=meta.model_dump_json().encode(), timeout=30))
                 if reply.stored:
                     return
                 err = reply.reason
@@ -259,7 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _term)
     # Start warm: join the bus and wake torch's thread pool before the work arrives, so a job
     # starts in milliseconds once assigned (the daemon keeps one such Trainer waiting).
-    with Bus(BusConfig(connect=tuple(args.connect), lease_ms=args.lease_ms)) as bus:
+    extra = json.loads(os.environ.pop("ANGEL_BUS_EXTRA", "{}") or "{}")  # TLS, credentials (see daemon)
+    with Bus(BusConfig(connect=tuple(args.connect), lease_ms=args.lease_ms, extra=extra)) as bus:
         x = torch.rand(256, 256)
         _ = x @ x
         print(json.dumps({"ready": True}), flush=True)

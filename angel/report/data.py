@@ -314,7 +314,7 @@ class FitnessSurface(ReportModel):
     """Relative summed test (and training) error over hidden units x epochs for one stage and one
     combination of extra hidden layers, learning rate, momentum and FeNN inputs.
 
-    ``mean_*``/``std_*``/``n`` are ``[hidden index][epoch index]``; ``None`` where no net of that
+    ``mean_test``/``std_test``/``mean_train``/``n`` are ``[hidden index][epoch index]``; ``None`` where no net of that
     size was evaluated at that epoch (``std``: fewer than two). Epochs are those at which some
     net's test error was evaluated.
     """
@@ -339,7 +339,6 @@ class FitnessSurface(ReportModel):
     mean_test: list[list[float | None]]
     std_test: list[list[float | None]]
     mean_train: list[list[float | None]]
-    std_train: list[list[float | None]]
     n: list[list[int]]
     best_cell: BestCell | None
     best_mean_cell: MeanCell | None
@@ -426,7 +425,7 @@ def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[st
     evaluated = [v.curve.epochs[np.isfinite(v.curve.test_error)] for v in nets if v.curve is not None]
     epochs = np.unique(np.concatenate(evaluated)) if evaluated else np.empty(0, np.int32)
     shape = (len(hidden), len(epochs))
-    mean_test, std_test, mean_train, std_train = (np.full(shape, np.nan) for _ in range(4))
+    mean_test, std_test, mean_train = (np.full(shape, np.nan) for _ in range(3))
     count = np.zeros(shape, np.int64)
     repeats = []
     for i, h in enumerate(hidden):
@@ -441,7 +440,7 @@ def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[st
             test[k, pos[hit]] = v.curve.test_error[hit] / divisor
             train[k, pos[hit]] = v.curve.train_error[hit] / divisor
         mean_test[i], std_test[i], count[i] = _stats(test)
-        mean_train[i], std_train[i], _ = _stats(train)
+        mean_train[i] = _stats(train)[0]
 
     best_cell = None
     ranked = [(v.best(), v) for v in nets]
@@ -468,7 +467,7 @@ def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[st
         learning_rate=first.learning_rate, momentum=first.momentum, inputs=first.layers[0], outputs=outputs,
         parents=list(first.parents), relative_to=relative_to, divisor=divisor, z_label=z_label, hidden=hidden,
         epochs=[int(e) for e in epochs], repeats=repeats, mean_test=_cells(mean_test), std_test=_cells(std_test),
-        mean_train=_cells(mean_train), std_train=_cells(std_train), n=count.tolist(),
+        mean_train=_cells(mean_train), n=count.tolist(),
         best_cell=best_cell, best_mean_cell=best_mean,
     )
 
@@ -1009,6 +1008,8 @@ def find_run(runs: str | Path, run: str) -> tuple[Path, str]:
     direct = Path(run)
     if (direct / "nets.jsonl").is_file() or any(direct.glob("events-*.mcap")):
         return direct.resolve().parent, direct.resolve().name
+    if "/" in run or run in (".", ".."):
+        raise StoreError("not a run directory (no nets.jsonl or events-*.mcap)", path=direct)
     root = Path(runs)
     roots = [r for r in (root / "runs", root) if r.is_dir()]
     if not roots:

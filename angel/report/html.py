@@ -136,7 +136,7 @@ def _best(r: Report) -> str:
                      count(b.best.weight_adjustments_to_peak) if b.best else "—", fmt.consistent_text(b),
                      fmt.net_at(b.consistent), count(b.consistent.weight_adjustments_to_peak) if b.consistent else "—",
                      f"{b.chosen.net_id if b.chosen else '—'} ({b.winners_by})",
-                     f"{b.thesis.text} ({b.thesis.section})" if b.thesis else ""))
+                     b.thesis.text if b.thesis else ""))
     return _table(heads, rows, numeric=(2, 4, 7), caption=(
         "Best net: the lowest best test error of any net. Consistent: the architecture with the lowest mean best "
         "test error across repeats (a failed repeat counts as infinitely bad), and that architecture's best "

@@ -116,6 +116,7 @@ def surface_png(s: FitnessSurface, path: str | Path) -> Path:
         ax.scatter([e], [h], [zval], color=colour, s=50, marker=marker, depthshade=False)
     ax.set_xlabel("epochs")
     ax.set_ylabel("hidden units")
+    ax.set_yticks(hidden if len(hidden) <= 12 else hidden[:: math.ceil(len(hidden) / 12)])
     ax.set_zlabel("relative summed error" if s.relative_to != "none" else "SSE")
     ax.set_title("mean test error over repeats", fontsize=9)
     ax.view_init(elev=28, azim=-125)
@@ -153,9 +154,17 @@ def surface_png(s: FitnessSurface, path: str | Path) -> Path:
         okt = np.isfinite(train[i])
         cax.plot(epochs[okt], train[i][okt], color=colour, linestyle="--", label=f"{h} hidden: training")
     _mark(cax, s, curves=True)
+    # zoom to where the nets differ: the first epochs' large errors would flatten the rest
+    plotted = np.concatenate([a[np.isfinite(a)] for a in (test[[s.hidden.index(h) for h in shown]],
+                                                          train[[s.hidden.index(h) for h in shown]])]) if shown \
+        else np.empty(0)
+    if plotted.size:
+        bottom, top = float(plotted.min()), max(hi, float(np.percentile(plotted, 75)))
+        if top > bottom:
+            cax.set_ylim(bottom - 0.05 * (top - bottom), top + 0.05 * (top - bottom))
     cax.set_xlabel("epochs")
     cax.set_ylabel(_short(s.z_label))
-    cax.set_title("test vs training error (band: +/- 1 std across repeats)", fontsize=9)
+    cax.set_title("test vs training error (band: +/- 1 std across repeats; zoomed)", fontsize=9)
     cax.legend(fontsize=7, loc="upper right")
     fig.savefig(path)
     return path
@@ -211,6 +220,9 @@ def best_png(b: StageBest, path: str | Path) -> Path:
         cp = b.consistent_point
         ax.scatter([cp.hidden], [cp.relative_mean_best_test_error], color=_MEAN, marker="*", s=120, zorder=6,
                    label=f"consistent: {cp.hidden} hidden (mean of {cp.nets})")
+    sizes = sorted({p.hidden for p in b.points})
+    if sizes and len(sizes) <= 24:
+        ax.set_xticks(sizes)
     ax.set_xlabel("hidden units")
     ax.set_ylabel("best test error, relative" if b.divisor != 1.0 else "best test error (SSE)")
     ax.set_title(f"{b.stage} ({b.kind} on {b.data}): best test error, mean +/- std across repeats\n"

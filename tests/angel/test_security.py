@@ -118,7 +118,7 @@ ROSTER = S.Roster(workers=("w1", "w2", "gone"), users=("alice",), revoked=("work
     ("worker-w1", "ingress", "liveliness_token", P.K_ALIVE_COORDINATOR, False),
     ("worker-w1", "ingress", "put", P.K_COORD_RPC, False),
     # ... asks only the coordinator's report/data/ckpt, hears only those replies
-    ("worker-w1", "ingress", "query", P.K_COORD_REPORT, True),
+    ("worker-w1", "ingress", "query", P.coord_report("w1"), True),
     ("worker-w1", "ingress", "query", P.coord_data("ab" * 32), True),
     ("worker-w1", "ingress", "query", P.coord_ckpt("ab" * 32), True),
     ("worker-w1", "egress", "reply", P.coord_ckpt("ab" * 32), True),

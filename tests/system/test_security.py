@@ -138,7 +138,7 @@ def test_mtls_lets_a_certified_worker_in_and_refuses_others(tls_farm: Farm, lab:
     # also by IP address: 127.0.0.1 is in the router certificate
     w1b = tls_farm.client(worker_extra(lab / "workers" / "w1", "w1"), endpoint=tls_farm.endpoint.replace(
         "localhost", "127.0.0.1"))
-    assert ok_payloads(w1b.query(P.K_COORD_REPORT, timeout=5)) == [b"from-coordinator"]
+    assert ok_payloads(w1b.query(P.coord_report("w1"), timeout=5)) == [b"from-coordinator"]
 
     ca_only = S.client_config(S.SecuritySettings(tls=lab / "workers" / "w1", mtls=False), "worker", "w1")
     assert "transport/link/tls/connect_certificate" not in ca_only
@@ -208,7 +208,7 @@ def test_acl_gives_a_revoked_or_unknown_identity_nothing(tls_farm: Farm, lab: Pa
     assert mallory.query(P.K_COORD_RPC, timeout=DENIED_WAIT) == []  # revoked
     assert mallory.alive(P.K_ALIVE_COORDINATOR) == []
     w9 = tls_farm.client(worker_extra(lab.parent / "copy" / "workers" / "w9", "w9"))  # not on the roster
-    assert w9.query(P.K_COORD_REPORT, timeout=DENIED_WAIT) == []
+    assert w9.query(P.coord_report("w9"), timeout=DENIED_WAIT) == []
     alice = tls_farm.client(S.client_config(S.SecuritySettings(tls=lab / "users" / "alice"), "operator"))
     assert ok_payloads(alice.query(P.K_COORD_RPC, timeout=5)) == [b"from-coordinator"]
 
@@ -233,7 +233,7 @@ def test_passwords_wrong_one_refused_at_open_and_acl_by_user_name(tmp_path: Path
         with pytest.raises(BusError, match="cannot open"):
             farm.client({})  # no user at all
         w1 = farm.client(extra("worker", "w1-pass", "w1"))
-        assert ok_payloads(w1.query(P.K_COORD_REPORT, timeout=5)) == [b"from-coordinator"]
+        assert ok_payloads(w1.query(P.coord_report("w1"), timeout=5)) == [b"from-coordinator"]
         alice = farm.client(extra("operator", "a-pass", user="user-alice"))
         assert ok_payloads(alice.query(P.K_COORD_RPC, timeout=5)) == [b"from-coordinator"]
         bob = farm.client(extra("operator", "b-pass", user="user-bob"))  # authenticated, not an operator

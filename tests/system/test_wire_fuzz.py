@@ -55,7 +55,7 @@ def test_garbage_on_every_key_crashes_nothing(tmp_path: Path) -> None:
             evil.announce("angel/alive/trainer/local-1/nojob~1")
             put_keys = ["angel/worker/ghost/status", "angel/worker/local-1/status", "angel/fitness/ghost/j~0",
                         "angel/fitness/local-1/nojob~0", "angel/alive/coordinator"]
-            query_keys = [P.K_COORD_RPC, P.K_COORD_REPORT, "angel/coord/data/" + "0" * 64, "angel/coord/data/zz",
+            query_keys = [P.K_COORD_RPC, P.coord_report("local-1"), P.coord_report("ghost"), "angel/coord/data/" + "0" * 64, "angel/coord/data/zz",
                           "angel/coord/ckpt/" + "f" * 64, P.worker_rpc("local-1"), P.worker_rpc("ghost")]
             for _ in range(150):
                 evil.put(rng.choice(put_keys), _garbage(rng), attachment=_garbage(rng) if rng.random() < 0.3 else None)

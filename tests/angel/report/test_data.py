@@ -266,6 +266,8 @@ def test_find_run(runs_dir, tmp_path) -> None:  # type: ignore[no-untyped-def]
     assert find_run(tmp_path, str(runs_dir / "runs" / RUN))[1] == RUN  # a run directory
     with pytest.raises(StoreError, match="no run 'nope'; runs there: hand-1"):
         find_run(runs_dir, "nope")
+    with pytest.raises(StoreError, match="not a run directory"):
+        find_run(runs_dir, str(tmp_path))
     with pytest.raises(StoreError, match="no such runs directory"):
         find_run(tmp_path / "missing", RUN)
     write_run(FileRunStore(runs_dir / "runs"), run_id="hand-2")

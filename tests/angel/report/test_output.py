@@ -108,7 +108,7 @@ def test_terminal_summary(written) -> None:  # type: ignore[no-untyped-def]
     print_report(report, console)
     text = console.export_text()
     for needle in ("Best nets per stage", "Fitness surfaces", "Cost to peak: task (MAMMOTH) vs monolith",
-                   "Time savings with MAMMOTH", "23,220,000", "two digits swapped", "3 @ 4", "2 @ 3",
+                   "Time savings with MAMMOTH", "23,220,000", "22,320,000", "3 @ 4", "2 @ 3",
                    "[recomputed from its architectures"):
         assert needle in text, needle
     assert hours(16.25) == "16.25 h" and hours(0.5) == "30 min" and hours(1 / 3600) == "1 s"
