@@ -265,11 +265,26 @@ def test_machine_path_pattern() -> None:
     assert not _MACHINE_PATH.search("angel/worker/w1/rpc") and not _MACHINE_PATH.search("a/tmpfile")
 
 
+def _anchors(path: Path) -> set[str]:
+    """GitHub's heading anchors of a Markdown file (and explicit ``<a id=...>`` ones)."""
+    text = re.sub(r"^```.*?^```", "", _text(path), flags=re.MULTILINE | re.DOTALL)
+    out = set(re.findall(r'<a id="([^"]+)"', text))
+    for heading in re.findall(r"^#{1,6} (.+)$", text, flags=re.MULTILINE):
+        slug = re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+        out.add(slug)
+    return out
+
+
 @pytest.mark.parametrize("path", OWN_DOCS, ids=lambda p: str(p.relative_to(ROOT)))
 def test_relative_links_resolve(path: Path) -> None:
-    text = _text(path)
+    text = re.sub(r"^```.*?^```", "", _text(path), flags=re.MULTILINE | re.DOTALL)
     for target in re.findall(r"\]\(([^)\s]+)\)", text):
-        if re.match(r"[a-z]+:", target) or target.startswith("#"):
+        if re.match(r"[a-z]+:", target):
             continue
-        file = target.split("#", 1)[0]
-        assert (path.parent / file).exists(), f"{path.relative_to(ROOT)} links to missing {target}"
+        file, _, anchor = target.partition("#")
+        dest = path.parent / file if file else path
+        assert dest.exists(), f"{path.relative_to(ROOT)} links to missing {target}"
+        if anchor and dest.suffix == ".md":
+            assert anchor in _anchors(dest), (
+                f"{path.relative_to(ROOT)} links to missing anchor {target}"
+            )
