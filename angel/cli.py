@@ -487,6 +487,10 @@ def worker(
 
         wid = wid or worker_id_from(sec)
     wid = wid or f"{socket.gethostname()}-{os.getpid()}"
+    import re
+
+    if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}", wid):
+        _fail(f"--id {wid!r}: use letters, digits, '_', '.' and '-' (it becomes part of bus keys)")
     if sec is not None:
         try:
             extra = client_config(sec, "worker", wid)

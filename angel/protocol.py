@@ -119,7 +119,7 @@ class NetJobSpec(BaseModel):
     layers: list[Annotated[int, Field(ge=1, le=1_000_000)]] = Field(min_length=2, max_length=64)
     activations: list[Literal["sigmoid", "tanh", "relu", "linear"]]
     seed: int
-    config: dict[str, float | int | str | None]
+    config: dict[str, bool | int | float | str | None]
 
 
 class DataRef(BaseModel):

@@ -12,8 +12,9 @@ It fetches the data set (and the checkpoint to resume from) by content hash from
 checks the hashes, trains with the fused engine, publishes fitness every evaluated epoch, uploads
 snapshots at the configured interval and on request, and the final states at the end. Uploads
 are queries the coordinator acknowledges only once stored; they are retried while the
-coordinator is away. Between epochs it obeys stop / checkpoint / release. SIGTERM ends it cleanly
-after uploading what it has (``release``); its liveliness token vanishes with its session.
+coordinator is away. Between epochs it obeys stop / checkpoint / release. SIGTERM ends it cleanly: at the next
+epoch it uploads what it has and releases the job; its liveliness token vanishes with its session.
+It runs at a lower priority (nice 10), so the owner's programs come first.
 """
 
 from __future__ import annotations
@@ -253,10 +254,23 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads > 0:
         torch.set_num_threads(args.threads)
 
+    state: dict[str, _Trainer] = {}
+
     def _term(*_: object) -> None:
-        raise SystemExit(143)
+        # asked to stop: hand the work back (checkpoint, upload, exit) at the next epoch; before
+        # any work arrived there is nothing to hand back
+        t = state.get("trainer")
+        if t is None:
+            raise SystemExit(0)
+        with t.controls.lock:
+            t.controls.release = True
+            t.controls.running.set()
 
     signal.signal(signal.SIGTERM, _term)
+    try:
+        os.nice(10)  # the machine's owner comes first: Trainers yield the CPU to anything interactive
+    except OSError:
+        pass
     # Start warm: join the bus and wake torch's thread pool before the work arrives, so a job
     # starts in milliseconds once assigned (the daemon keeps one such Trainer waiting).
     extra = json.loads(os.environ.pop("ANGEL_BUS_EXTRA", "{}") or "{}")  # TLS, credentials (see daemon)
@@ -274,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         bus.announce(P.alive_trainer(args.worker, assign.job_id))
         trainer = _Trainer(bus, assign, args.worker, Path(args.cache))
+        state["trainer"] = trainer
         return trainer.run()
 
 
