@@ -246,35 +246,52 @@ def plan(
 # ----------------------------------------------------------------------------------------------
 @app.command()
 def demo(
-    quick: Annotated[bool, typer.Option("--quick", help="Fewer nets and epochs: a few seconds.")] = False,
-    seeds: Annotated[int, typer.Option("--seeds", min=1, help="Repeats per architecture (initial weights).")] = 3,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    quick: Annotated[bool, typer.Option("--quick", help="The edge-detector FeNN on built-in edge images: under a minute.")] = False,
+    workers: Annotated[int, typer.Option("--workers", min=1, help="Local worker processes.")] = 2,
+    runs: Annotated[Path, typer.Option("--runs", help="Run store directory.")] = Path("runs"),
+    out: Annotated[Path | None, typer.Option("--out", help="Report directory (default RUNS/report).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the headline as JSON.")] = False,
 ) -> None:
-    """The built-in default job: sweep hidden units x seeds for the thesis's edge-detector FeNN.
+    """The built-in default job: MAMMOTH against a monolith, farmed to local workers, with a report.
 
-    Data: the thesis's artificial 7x7 edge images (section 6.4.1.3), 900 training and 900 test
-    exemplars, built in. Each net 49-H-1 trains with batch backprop, test error every epoch,
-    stopping when it stops improving; prints the fitness table and the best net.
+    Starts a coordinator and two workers on loopback as real processes, searches the simulator's
+    conflicting-obstacle task (FeNN sweeps in parallel, the Task Net sweep on their cached hidden
+    activations, the monolith sweep), writes report.html and prints the best nets, the weight
+    adjustments each needed to reach its best test error, and the MAMMOTH/monolith ratio.
     """
-    from angel.demo import DEMO_HIDDEN, QUICK_HIDDEN, demo_config, demo_data
-    from angel.sweep import local_sweep
-    from angel.tables import best_net_lines, sweep_table
+    from angel.demo import run_demo
 
-    data = demo_data()
-    hidden = QUICK_HIDDEN if quick else DEMO_HIDDEN
-    config = demo_config(quick)
-    console = Console(stderr=as_json)
-    console.print(*[f"Sweeping {len(hidden) * seeds} nets {data.n_inputs}-H-{data.n_outputs}, H in "
-                  f"{list(hidden)}, {seeds} seeds, up to {config.max_epochs} epochs, on {data.name} "
-                  f"({data.n_train} train / {data.n_test} test)"], soft_wrap=True)
-    with _epoch_progress(console, config.max_epochs, disable=as_json) as advance:
-        summary = local_sweep(data, hidden, seeds, config, on_epoch=advance)
+    err = Console(stderr=True)
+    if not as_json:
+        err.print(f"ANGEL demo: a coordinator and {workers} workers on loopback; run store in {runs}", soft_wrap=True)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.fields[detail]}"), TimeElapsedColumn(), console=err, disable=as_json) as progress:
+        task = progress.add_task("nets done", total=None, detail="starting the farm")
+
+        def update(st) -> None:  # type: ignore[no-untyped-def]
+            for r in st.runs:
+                best = "" if r.best_test_error is None else f"best {r.best_test_error:.4g}"
+                progress.update(task, total=max(r.nets, 1), completed=r.done,
+                                detail=f"running {r.running} queued {r.queued} {best}")
+
+        try:
+            h = run_demo(quick, runs, out, workers, on_update=update,
+                         on_started=lambda rid: progress.update(task, detail=f"run {rid}"))
+        except AngelError as e:
+            _fail(str(e))
     if as_json:
-        typer.echo(json.dumps(summary.to_dict()))
+        typer.echo(json.dumps({"run_id": h.run_id, "report_html": str(h.report_html), "seconds": h.seconds,
+                               "monolith_weight_adjustments": h.monolith_weight_adjustments,
+                               "mammoth_weight_adjustments": h.mammoth_weight_adjustments, "ratio": h.ratio,
+                               "best": h.best}))
         return
-    console.print(sweep_table(summary))
-    for line in best_net_lines(summary):
-        console.print(line, soft_wrap=True)
+    con = Console()
+    con.print(f"run {h.run_id} finished in {h.seconds:.0f} s", soft_wrap=True)
+    for line in h.lines:
+        con.print(line, soft_wrap=True)
+    con.print(f"report: {h.report_html}", soft_wrap=True)
 
 
 def _epoch_progress(console: Console, total: int, disable: bool):  # type: ignore[no-untyped-def]
@@ -752,6 +769,10 @@ from angel.cli_security import certs_command  # noqa: E402
 from angel.cli_sim import data_app, drive_command  # noqa: E402
 
 app.command("certs")(certs_command)
+
+from angel.cli_report import report_command  # noqa: E402
+
+app.command("report")(report_command)
 
 app.add_typer(data_app, name="data")
 app.command("drive")(drive_command)

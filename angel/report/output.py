@@ -46,7 +46,7 @@ def write_report(report: Report, out: str | Path, *, pngs: bool = True, html: bo
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
     path = out / "report.json"
-    _atomic(path, report.model_dump_json(indent=1).encode())
+    _atomic(path, report.model_dump_json().encode())
     files[path.name] = path
     for s in report.surfaces:
         p = write_csv(s, out / f"surface-{s.slug}.csv")

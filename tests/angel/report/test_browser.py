@@ -102,6 +102,7 @@ def _check_dom(dom: str, plots: int) -> list[str]:
 
 
 def test_report_renders_in_headless_chromium_without_network(tmp_path: Path) -> None:
+    pytest.importorskip("plotly", reason="the interactive plots need plotly (pip install plotly)")
     browser = _chromium()
     store = FileRunStore(tmp_path / "runs" / "runs")
     write_run(store)

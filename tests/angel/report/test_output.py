@@ -14,6 +14,8 @@ from typer.testing import CliRunner
 
 from angel.cli_report import report_command
 from angel.report import Report, build_report, make_report, read_run, write_report
+from angel.report.html import render_html
+from angel.report.plots import plotly_available
 from angel.report.tables import hours, print_report
 from angel.store import FileRunStore
 
@@ -78,9 +80,9 @@ def test_the_page_is_self_contained(written) -> None:  # type: ignore[no-untyped
     assert parser.scripts_with_src == []
     assert parser.refs and all(r.startswith("data:image/png;base64,") or r.startswith("#") for r in parser.refs)
     assert "<link" not in page.split("<script>")[0]
-    assert page.count('data-plot="plot-surface-') == len(report.surfaces)
-    assert page.count('data-plot="plot-heatmap-') == len(report.surfaces)
-    assert "Plotly.newPlot" in page and "plotly.js" in page.lower()
+    if plotly_available():
+        assert page.count('data-plot="plot-surface-') == len(report.surfaces)
+        assert page.count('data-plot="plot-heatmap-') == len(report.surfaces)
     for text in ("23,220,000", "22,320,000", "does not follow", "Time to train 25 monolithic networks",
                  "consistent", "task (MAMMOTH) against monolith"):
         assert text in page, text
@@ -160,3 +162,13 @@ def test_without_pngs_or_html(hand_store, tmp_path) -> None:  # type: ignore[no-
     files = write_report(report, tmp_path / "plain", pngs=False, html=False)
     assert sorted(files) == ["report.json", "surface-colour_fenn.csv", "surface-monolith.csv",
                              "surface-range_fenn.csv", "surface-task.csv"]
+
+
+def test_the_page_without_plotly_keeps_its_tables(written, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    import angel.report.plots
+
+    report, files = written
+    monkeypatch.setattr(angel.report.plots, "plotly_available", lambda: False)
+    page = render_html(report, {k: v for k, v in files.items() if k.endswith(".png")})
+    assert "plotly is not installed" in page and 'data-plot="' not in page
+    assert "23,220,000" in page and page.count("data:image/png;base64,") == sum(1 for f in files if f.endswith(".png"))
