@@ -218,7 +218,7 @@ class WorkerDaemon:
         return subprocess.Popen(
             [sys.executable, "-m", "workers.trainer", *sum((["--connect", c] for c in self.s.connect), []),
              "--worker", self.s.worker_id, "--cache", str(self.s.cache_dir), "--threads", str(self.threads),
-             "--lease-ms", str(self.s.lease_ms)],
+             "--lease-ms", str(self.s.lease_ms), "--parent", str(os.getpid())],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, start_new_session=True,
             # credentials go through the environment, not argv (which every user can read in ps)
             env={**os.environ, "ANGEL_BUS_EXTRA": json.dumps(self.s.bus_extra)},

@@ -119,12 +119,12 @@ def _read_controls(controls: _Controls) -> None:
 
 
 class _Trainer:
-    def __init__(self, bus: Bus, assign: P.Assign, worker: str, cache: Path) -> None:
+    def __init__(self, bus: Bus, assign: P.Assign, worker: str, cache: Path, parent: int) -> None:
         self.bus, self.a, self.worker, self.cache = bus, assign, worker, cache
         self.controls = _Controls()
         self.released = False
         self.last_epoch = 0
-        self.parent = os.getppid()  # the worker daemon; if it dies we are re-parented
+        self.parent = parent  # the worker daemon's PID; if it dies we are re-parented
         self.last_fitness = -1e9
 
     def upload(self, states: list[NetState], reason: str, epoch: int) -> None:
@@ -250,23 +250,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", required=True)
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--lease-ms", type=int, default=3000)
+    ap.add_argument("--parent", type=int, default=0, help="the worker daemon's PID (default: our parent now)")
     args = ap.parse_args(argv)
+    parent = args.parent or os.getppid()  # given by the daemon: it may die before we get here
     if args.threads > 0:
         torch.set_num_threads(args.threads)
 
-    state: dict[str, _Trainer] = {}
-
-    def _term(*_: object) -> None:
-        # asked to stop: hand the work back (checkpoint, upload, exit) at the next epoch; before
-        # any work arrived there is nothing to hand back
-        t = state.get("trainer")
-        if t is None:
-            raise SystemExit(0)
-        with t.controls.lock:
-            t.controls.release = True
-            t.controls.running.set()
-
-    signal.signal(signal.SIGTERM, _term)
+    # Until work arrives SIGTERM keeps its default (end now): there is nothing to hand back, and
+    # the main thread may sit inside zenoh's session open, where no Python handler would run.
+    # A watchdog ends a waiting Trainer whose daemon died (its router may be gone for good).
+    waiting = threading.Event()
+    waiting.set()
+    threading.Thread(target=_follow_parent, args=(parent, waiting), daemon=True).start()
     try:
         os.nice(10)  # the machine's owner comes first: Trainers yield the CPU to anything interactive
     except OSError:
@@ -286,10 +281,26 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             print(f"trainer: bad assignment: {e}", file=sys.stderr)
             return 2
+        trainer = _Trainer(bus, assign, args.worker, Path(args.cache), parent)
+
+        def _term(*_: object) -> None:
+            # asked to stop: hand the work back (checkpoint, upload, exit) at the next epoch
+            with trainer.controls.lock:
+                trainer.controls.release = True
+                trainer.controls.running.set()
+
+        signal.signal(signal.SIGTERM, _term)
+        waiting.clear()  # from here an orphaned Trainer releases its job at the next epoch
         bus.announce(P.alive_trainer(args.worker, assign.job_id))
-        trainer = _Trainer(bus, assign, args.worker, Path(args.cache))
-        state["trainer"] = trainer
         return trainer.run()
+
+
+def _follow_parent(parent: int, waiting: threading.Event) -> None:
+    """End a Trainer still waiting for work once its daemon is gone."""
+    while waiting.is_set():
+        if os.getppid() != parent:
+            os._exit(0)
+        time.sleep(0.5)
 
 
 if __name__ == "__main__":

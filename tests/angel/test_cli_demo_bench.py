@@ -1,4 +1,4 @@
-"""The quickstart job and the benchmark command, through the real CLI."""
+"""Sweep summaries and the benchmark command, through the real CLI (``angel demo`` is in tests/system)."""
 
 from __future__ import annotations
 
@@ -13,28 +13,6 @@ from mammoth_core.train import train
 from tests.mammoth_core.helpers import sweep, teacher_data
 
 runner = CliRunner()
-
-
-def test_demo_quick_prints_the_best_net_and_the_table() -> None:
-    result = runner.invoke(app, ["demo", "--quick", "--seeds", "2"])
-    assert result.exit_code == 0, result.output
-    assert "Fitness by hidden units" in result.output
-    assert "Best net: 49-" in result.output
-    assert "weight adjustments to reach it" in result.output
-
-
-def test_demo_json_summary_is_consistent() -> None:
-    result = runner.invoke(app, ["demo", "--quick", "--seeds", "2", "--json"])
-    assert result.exit_code == 0, result.output
-    summary = json.loads(result.stdout)
-    nets = summary["nets"]
-    assert len(nets) == 8 and summary["metric_name"] == "classification_error_pct"
-    best = min(nets, key=lambda r: r["best_test_error"])
-    assert summary["best"] == best
-    for row in nets:
-        assert row["weight_adjustments_to_best"] == (49 * row["hidden"] + row["hidden"]) * row["best_epoch"]
-        assert 0 <= row["metric"] <= 100
-    assert summary["weight_adjustments"] == sum(r["weight_adjustments"] for r in nets)
 
 
 def test_summary_prefers_the_consistently_good_size() -> None:

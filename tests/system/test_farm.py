@@ -147,15 +147,27 @@ def test_24_nets_on_3_workers_equal_one_worker(tmp_path: Path, farms: list[Farm]
         assert _same(three[net_id], one[net_id]), f"{net_id}: curves differ between 3 workers and 1"
 
 
-def _running_job(farm: Farm, run_id: str, min_epoch: int) -> str:
-    """The worker running a net of ``run_id`` past ``min_epoch``."""
-    def find() -> str | None:
+def _running_net(farm: Farm, run_id: str, min_epoch: int, max_epoch: int = 10**9) -> tuple[str, str]:
+    """(worker, net id) of a net of ``run_id`` running between ``min_epoch`` and ``max_epoch``."""
+    def find() -> tuple[str, str] | None:
         for n in farm.client.status(run_id).nets:
-            if n.state == "running" and n.epoch >= min_epoch and n.worker:
-                return n.worker
+            if n.state == "running" and min_epoch <= n.epoch <= max_epoch and n.worker:
+                return n.worker, n.net_id
         return None
 
-    return str(wait_for(find, timeout=120, what=f"a net past epoch {min_epoch}"))
+    return wait_for(find, timeout=120, what=f"a net past epoch {min_epoch}")  # type: ignore[no-any-return]
+
+
+def _signal(pid: int, sig: int) -> None:
+    try:
+        os.kill(pid, sig)
+    except ProcessLookupError:
+        pass
+
+
+def _running_job(farm: Farm, run_id: str, min_epoch: int) -> str:
+    """The worker running a net of ``run_id`` past ``min_epoch``."""
+    return _running_net(farm, run_id, min_epoch)[0]
 
 
 def _worker_proc(farm: Farm, wid: str) -> subprocess.Popen[bytes]:
@@ -179,17 +191,19 @@ def test_a_worker_killed_mid_run_loses_nothing(tmp_path: Path, farms: list[Farm]
     farm = Farm(tmp_path / "farm", 3)
     farms.append(farm)
     run = farm.submit(desc)
-    victim = _running_job(farm, run, 600)
-    trainers = _trainer_pids(farm, victim)
+    # a net well past its first checkpoint (epoch 500) and far from its end, so it is still on
+    # the victim when the kill lands
+    victim, net_id = _running_net(farm, run, 600, 3000)
+    trainers = _trainer_pids(farm, victim) if whole_machine else []
     proc = _worker_proc(farm, victim)
+    # the machine dies at one instant: freeze its processes first, so that neither the daemon sees
+    # its Trainers die nor an orphaned Trainer hands its work back before it is gone
+    for pid in trainers:
+        _signal(pid, signal.SIGSTOP)
     os.kill(proc.pid, signal.SIGKILL)  # the daemon, by PID
+    for pid in trainers:
+        _signal(pid, signal.SIGKILL)
     proc.wait(10)
-    if whole_machine:
-        for pid in trainers:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
     farm.wait(run)
     _assert_complete(farm.store, run, 8)
     events = list(farm.store.replay(run))
@@ -197,7 +211,9 @@ def test_a_worker_killed_mid_run_loses_nothing(tmp_path: Path, farms: list[Farm]
     moved = [e for e in events if isinstance(e, E.NetMoved)]
     assert restarted or moved, "the killed worker's nets were never restarted or moved"
     if whole_machine:
-        assert any(e.checkpoint for e in restarted), "restarted from scratch although checkpoints existed"
+        mine = [e for e in restarted if net_id in e.net_ids]
+        assert mine, f"{net_id} was on the killed machine but never restarted"
+        assert all(e.checkpoint for e in mine), f"{net_id} restarted from scratch although it had a checkpoint"
     got = _curves(farm.store, run)
     ref = _reference(tmp_path, farms, desc)
     for net_id in ref:
