@@ -433,6 +433,14 @@ def up(
         "--data-root", metavar="DIR", help="Folders submitted descriptors may read NPZ files from (default: here).")] = None,
     tls: Tls = None,
     security: SecurityFile = None,
+    start_timeout: Annotated[float, typer.Option(
+        "--start-timeout", min=1, help="Seconds a worker has to confirm a start before the job goes elsewhere.")] = 60.0,
+    worker_silence: Annotated[float, typer.Option(
+        "--worker-silence", min=1, help="Seconds without a status report after which a worker counts as gone.")] = 30.0,
+    max_crashes: Annotated[int, typer.Option(
+        "--max-crashes", min=1, help="Trainer crashes (error exits, not signals) after which a job's nets fail.")] = 3,
+    max_restarts: Annotated[int, typer.Option(
+        "--max-restarts", min=0, help="Restarts of a job whose Trainer vanished before its nets fail.")] = 10,
 ) -> None:
     """Start the coordinator: a Zenoh router plus the NetMaker, Executor, Monitor and run store.
 
@@ -457,7 +465,9 @@ def up(
     try:
         serve(eps, tuple(connect or ()), runs, data_roots=tuple(p.resolve() for p in data_root or [Path.cwd()]),
               router_extra=router_config(sec, eps) if sec is not None else None,
-              coord_extra=client_config(sec, "coordinator") if sec is not None else None)
+              coord_extra=client_config(sec, "coordinator") if sec is not None else None,
+              start_timeout=start_timeout, worker_silence=worker_silence, max_crashes=max_crashes,
+              max_restarts=max_restarts)
     except AngelError as e:
         _fail(str(e))
 

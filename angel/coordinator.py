@@ -65,6 +65,7 @@ __all__ = ["CoordinatorSettings", "Coordinator", "choice_to_json", "choice_from_
 log = logging.getLogger("angel.coordinator")
 
 SUCCESS = {"finished", "stopped"}
+ATTEMPTS_PER_SEGMENT = 1000  # a job's attempt numbers in the n-th coordinator start begin at 1000 (n - 1)
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,7 @@ class CoordinatorSettings:
     snapshot_every: int = 25  # default upload interval (epochs) when a stage asks for none
     move_cost: float = 10.0
     worker_silence: float = 30.0  # a worker with no status for this long is treated as gone
+    start_timeout: float = 60.0  # a start neither confirmed by fitness nor refused by then is retried elsewhere
     data_roots: tuple[Path, ...] = ()  # folders submitted descriptors may read NPZ files from
     bus_extra: dict[str, object] = field(default_factory=dict)  # zenoh config: TLS, credentials
 
@@ -98,6 +100,12 @@ def choice_from_json(text: str) -> NetChoice:
     return NetChoice(d["stage"], tuple(d["layers"]), float(d["lr"]), float(d["m"]),
                      tuple(Winner(s, int(r), n, tuple(ls)) for s, r, n, ls in d["winners"]),
                      int(d["repeat"]), int(d["max_epochs"]))
+
+
+def _attempt(job_id: str) -> int:
+    """The attempt number of a job id ``<run>.<bundle>~<attempt>`` (-1 when it has none)."""
+    tail = job_id.rpartition("~")[2]
+    return int(tail) if tail.isdigit() else -1
 
 
 # ----------------------------------------------------------------------------------------------
@@ -169,6 +177,7 @@ class NetEntry:
 
 @dataclass
 class JobEntry:
+    run_id: str
     bundle_id: str
     data_hash: str
     n_inputs: int
@@ -183,10 +192,20 @@ class JobEntry:
     crashes: int = 0
     moved_from: str | None = None
     move_reason: str = ""
+    crashed: set[str] = field(default_factory=set)  # attempts whose Trainer exited with an error code
+    floor: int = 0  # this coordinator's first attempt number: never reuse one an earlier start handed out
+
+    def next_attempt(self) -> None:
+        self.attempt = max(self.attempt + 1, self.floor)
+
+    @property
+    def key(self) -> str:
+        """Unique across runs (two runs of one descriptor make the same bundle ids)."""
+        return f"{self.run_id}.{self.bundle_id}"
 
     @property
     def job_id(self) -> str:
-        return f"{self.bundle_id}~{self.attempt}"
+        return f"{self.key}~{self.attempt}"
 
 
 class RunCtx:
@@ -224,9 +243,11 @@ class Coordinator:
                                         extra=dict(settings.bus_extra)))
         self.inbox: queue.Queue[_Ev] = queue.Queue()
         self.runs: dict[str, RunCtx] = {}
-        self.ex = ExecutorState(move_cost=settings.move_cost)
-        self.jobs: dict[str, tuple[str, str]] = {}  # bundle id -> (run id, bundle id)
+        self.ex = ExecutorState(move_cost=settings.move_cost, start_timeout=settings.start_timeout)
+        self.jobs: dict[str, tuple[str, str]] = {}  # job key -> (run id, bundle id)
         self.workers: dict[str, P.WorkerStatus] = {}
+        self.heard: dict[str, float] = {}  # worker -> when its last status arrived (our clock, not its)
+        self._killed: dict[str, float] = {}  # superseded attempt -> when we last told its worker to kill it
         self.trainers: set[tuple[str, str]] = set()  # (worker, job id) alive
         self.pool = concurrent.futures.ThreadPoolExecutor(8, thread_name_prefix="coord-io")
         self.stopping = threading.Event()
@@ -384,6 +405,7 @@ class Coordinator:
         ctx.handle.log(E.NetRestarted(run_id=ctx.run_id, net_ids=[msg.net_id], reason="restarted by user",
                                       by="user", checkpoint=resume))
         net.state, net.final = "queued", None
+        ctx.history = ctx.history.without_results([net.made.choice])
         if resume is None:
             net.epoch = 0
         self._new_job(ctx, [net], resume, suffix="r")
@@ -413,7 +435,7 @@ class Coordinator:
                                  best=best[1] if best else None, best_test_error=best[0] if best else None,
                                  created=ctx.created))
         workers = [P.WorkerRow(worker_id=w.worker_id, host=w.host, speed=w.speed, available=w.available, action=w.action,
-                               reason=w.reason, slots=w.slots, jobs=[j.job_id for j in w.jobs], seen=w.sent)
+                               reason=w.reason, slots=w.slots, jobs=[j.job_id for j in w.jobs], seen=self.heard.get(w.worker_id, w.sent))
                    for w in self.workers.values()]
         coord = {"pid": os.getpid(), "host": socket.gethostname(), "uptime": time.time() - self.started,
                  "runs_dir": str(self.s.runs), "queued_jobs": len(self.ex.queue), "messages": self.messages}
@@ -426,8 +448,19 @@ class Coordinator:
         except ValueError:
             log.warning("dropped a malformed worker status on %s", m.key)
             return
+        if m.key.split("/")[-2:-1] != [st.worker_id]:  # angel/worker/{wid}/status: only about itself
+            log.warning("dropped a status about %s sent on %s", st.worker_id, m.key)
+            return
+        now = time.time()
         self.workers[st.worker_id] = st
-        self.ex.worker_status(st.worker_id, st.speed, st.slots, st.available, time.time())
+        self.heard[st.worker_id] = now
+        self.ex.worker_status(st.worker_id, st.speed, st.slots, st.available, now)
+        for j in st.jobs:  # attempts superseded while this worker was out of touch (hung, cut off)
+            found = self._job(j.job_id.rpartition("~")[0])
+            if found is None or _attempt(j.job_id) >= found[1].attempt or now - self._killed.get(j.job_id, 0) < 10:
+                continue
+            self._killed[j.job_id] = now
+            self._send_control(st.worker_id, P.Control(job_id=j.job_id, action="kill", reason="superseded"))
 
     def _on_worker_alive(self, data: tuple[str, bool]) -> None:
         key, alive = data
@@ -435,6 +468,7 @@ class Coordinator:
         if alive:
             return
         self.workers.pop(wid, None)
+        self.heard.pop(wid, None)
         for bundle in self.ex.worker_gone(wid):
             found = self._job(bundle)
             if found is None:
@@ -454,6 +488,10 @@ class Coordinator:
             self.trainers.add((wid, job_id))
             if found is not None and found[1].job_id == job_id:
                 found[1].trainer_seen = True
+            elif found is not None and _attempt(job_id) < found[1].attempt:
+                # an attempt given up on (its machine hung, its start timed out) that is alive after
+                # all: it holds a slot and would train nets that run elsewhere now
+                self._send_control(wid, P.Control(job_id=job_id, action="kill", reason="superseded"))
             return
         self.trainers.discard((wid, job_id))
         if found is None:
@@ -462,14 +500,14 @@ class Coordinator:
         if job.job_id == job_id and job.state in ("starting", "running", "releasing"):
             self._lost(ctx, job, f"Trainer of {job_id} on {wid} vanished without handing back its work")
 
-    def _job(self, bundle: str) -> tuple[RunCtx, JobEntry] | None:
-        ref = self.jobs.get(bundle)
+    def _job(self, key: str) -> tuple[RunCtx, JobEntry] | None:
+        """The job of a key ``<run id>.<bundle id>`` (a job id without its ``~attempt``)."""
+        ref = self.jobs.get(key)
         if ref is None:
             return None
         ctx = self.runs.get(ref[0])
-        if ctx is None or bundle not in ctx.jobs:
-            return None
-        return ctx, ctx.jobs[bundle]
+        job = ctx.jobs.get(ref[1]) if ctx is not None else None
+        return None if ctx is None or job is None else (ctx, job)
 
     # -- fitness stream --------------------------------------------------------------------
     def _on_fitness(self, m: Message) -> None:
@@ -503,8 +541,8 @@ class Coordinator:
                     n.best_test_error, n.best_epoch = te, n.epoch
         if job.state == "starting":
             job.state = "running"
-            self.ex.started(job.bundle_id, job.worker or f.worker_id, now)
-        self.ex.progress(job.bundle_id, self._work_left(ctx, job))
+            self.ex.started(job.key, job.worker or f.worker_id, now)
+        self.ex.progress(job.key, self._work_left(ctx, job))
 
     # -- uploads ---------------------------------------------------------------------------
     def _on_report(self, req: Request) -> bytes:
@@ -514,12 +552,17 @@ class Coordinator:
             raise ValueError(f"a report from {sender!r} about worker {msg.worker_id!r}")  # type: ignore[union-attr]
         if isinstance(msg, P.JobFailed):
             found = self._job(msg.job_id.rpartition("~")[0])
-            if found is not None and found[1].job_id == msg.job_id:
+            if found is not None:
                 ctx, job = found
-                crash = "with code" in msg.reason
-                if crash:
+                if "with code" in msg.reason and msg.job_id not in job.crashed:
+                    # counted whichever attempt it was: the Trainer's liveliness token often vanishes
+                    # (and the job is requeued as the next attempt) before the daemon's report arrives
+                    job.crashed.add(msg.job_id)
                     job.crashes += 1
-                self._lost(ctx, job, f"{msg.reason} on {msg.worker_id}")
+                if job.job_id == msg.job_id:
+                    self._lost(ctx, job, f"{msg.reason} on {msg.worker_id}")
+                elif job.crashes >= self.s.max_crashes and job.state == "queued":
+                    self._give_up(ctx, job, f"{msg.reason} on {msg.worker_id}: {job.crashes} crashes")
             return P.SimpleReply(ok=True).model_dump_json().encode()
         reply = self._upload(msg, req.payload)
         if reply.stored:  # acknowledge only what is durable: a crash after this loses nothing
@@ -546,7 +589,7 @@ class Coordinator:
         except MammothError as e:
             return P.UploadReply(stored=False, reason=str(e))
         purpose = {"snapshot": "snapshot", "release": "pause", "requested": "pause", "result": "best"}[u.reason]
-        ev = ctx.handle.put_checkpoint(blob, bundle_id=bundle, purpose=purpose)
+        ev = ctx.handle.put_checkpoint(blob, bundle_id=job.bundle_id, purpose=purpose)
         ctx.files[u.sha256] = ev.file
         for s in states:
             n = ctx.nets.get(s.net_id)
@@ -567,11 +610,11 @@ class Coordinator:
             job.moved_from = u.worker_id
             job.nets = [s.net_id for s in states if not s.status.is_finished() and s.net_id in job.nets]
             self._finish_ended(ctx, job, states, ev.file)
-            job.attempt += 1
+            job.next_attempt()
             if job.nets:
                 for nid in job.nets:
                     ctx.nets[nid].state = "queued"
-                self.ex.enqueue(job.bundle_id, self._work_left(ctx, job), time.time(), front=True)
+                self.ex.enqueue(job.key, self._work_left(ctx, job), time.time(), front=True)
             else:
                 self._job_done(ctx, job)
         return P.UploadReply(stored=True)
@@ -647,9 +690,9 @@ class Coordinator:
         if job.state in ("queued", "done"):
             return
         old = job.worker
-        self.ex.finished(job.bundle_id)
+        self.ex.finished(job.key)
         job.restarts += 1
-        job.attempt += 1
+        job.next_attempt()
         job.worker, job.state, job.trainer_seen = None, "queued", False
         nets = [ctx.nets[n] for n in job.nets]
         resume = self._common_resume(nets)
@@ -657,10 +700,7 @@ class Coordinator:
         ctx.handle.log(E.NetFailed(run_id=ctx.run_id, net_ids=list(job.nets), reason=reason, epoch=epoch,
                                    worker_id=old or "", bundle_id=job.bundle_id))
         if job.crashes >= self.s.max_crashes or job.restarts > self.s.max_restarts:
-            for n in nets:
-                n.state = "failed"
-            self._job_done(ctx, job)
-            self._advance(ctx)
+            self._give_up(ctx, job, reason, logged=True)
             return
         if resume is None and len({n.resume_file for n in nets}) > 1:
             # the nets' latest checkpoints differ: each group continues from its own
@@ -681,7 +721,21 @@ class Coordinator:
         job.move_reason = reason
         for n in nets:
             n.state, n.worker = "queued", None
-        self.ex.enqueue(job.bundle_id, self._work_left(ctx, job), time.time(), front=True)
+        self.ex.enqueue(job.key, self._work_left(ctx, job), time.time(), front=True)
+
+    def _give_up(self, ctx: RunCtx, job: JobEntry, reason: str, logged: bool = False) -> None:
+        """Too many crashes or restarts: the job's nets fail (``angel restart`` can try them again)."""
+        log.warning("giving up on %s after %d restarts, %d crashes: %s", job.key, job.restarts, job.crashes, reason)
+        if not logged:
+            ctx.handle.log(E.NetFailed(run_id=ctx.run_id, net_ids=list(job.nets), reason=f"gave up: {reason}",
+                                       worker_id="", bundle_id=job.bundle_id))
+        for nid in job.nets:
+            ctx.nets[nid].state = "failed"
+        ctx.history = ctx.history.with_results([NetResult(ctx.nets[nid].made.choice, status="failed",
+                                                          epochs=ctx.nets[nid].epoch, reason=reason)
+                                                for nid in job.nets])
+        self._job_done(ctx, job)
+        self._advance(ctx)
 
     @staticmethod
     def _common_resume(nets: list[NetEntry]) -> str | None:
@@ -699,7 +753,7 @@ class Coordinator:
 
     def _job_done(self, ctx: RunCtx, job: JobEntry) -> None:
         job.state = "done"
-        self.ex.finished(job.bundle_id)
+        self.ex.finished(job.key)
 
     def _kill_attempt(self, job: JobEntry) -> None:
         if job.worker:
@@ -742,13 +796,19 @@ class Coordinator:
         ds = self._job_data(ctx, made0)
         h = self.data.put(ds)
         bid = bundle_id or (bundle.bundle_id if bundle is not None else f"{made0.data.name}-{os.urandom(4).hex()}{suffix}")
-        job = JobEntry(bid, h, ds.n_inputs, ds.n_outputs, [n.made.net_id for n in nets], resume_file=resume)
+        # attempts of a resumed run start above any a previous coordinator handed out
+        job = JobEntry(ctx.run_id, bid, h, ds.n_inputs, ds.n_outputs, [n.made.net_id for n in nets],
+                       attempt=self._floor(ctx), floor=self._floor(ctx), resume_file=resume)
         ctx.jobs[bid] = job
-        self.jobs[bid] = (ctx.run_id, bid)
+        self.jobs[job.key] = (ctx.run_id, bid)
         for n in nets:
             n.job, n.state = bid, "queued"
         ctx.handle.log(E.NetQueued(run_id=ctx.run_id, net_ids=list(job.nets), reason="chosen"))
-        self.ex.enqueue(bid, self._work_left(ctx, job), time.time())
+        self.ex.enqueue(job.key, self._work_left(ctx, job), time.time())
+
+    @staticmethod
+    def _floor(ctx: RunCtx) -> int:
+        return ATTEMPTS_PER_SEGMENT * (ctx.handle.segment - 1)
 
     def _job_data(self, ctx: RunCtx, made: MadeNet) -> Dataset:
         raw = self.data.raw(made.data)
@@ -788,8 +848,8 @@ class Coordinator:
             self._advanced = now
             for ctx in list(self.runs.values()):
                 self._advance(ctx)
-        for wid, st in list(self.workers.items()):
-            if now - st.sent > self.s.worker_silence:
+        for wid in list(self.workers):
+            if now - self.heard.get(wid, now) > self.s.worker_silence:
                 self._on_worker_alive((P.alive_worker(wid), False))
         for cmd in self.ex.tick(now):
             if isinstance(cmd, StartJob):
@@ -809,6 +869,9 @@ class Coordinator:
             self.ex.finished(cmd.job_id)
             return
         ctx, job = found
+        if job.state == "starting" and job.worker is not None:  # the last start was never confirmed
+            self._send_control(job.worker, P.Control(job_id=job.job_id, action="kill", reason="start timed out"))
+            job.next_attempt()
         job.state, job.worker = "starting", cmd.worker_id
         nets = [ctx.nets[n] for n in job.nets]
         resume_hash = None
@@ -868,11 +931,11 @@ class Coordinator:
             return
         log.info("%s refused %s: %s", wid, job_id, reason)
         job.state, job.worker = "queued", None
-        job.attempt += 1
+        job.next_attempt()
         for nid in job.nets:
             ctx.nets[nid].state = "queued"
         ctx.handle.log(E.NetQueued(run_id=ctx.run_id, net_ids=list(job.nets), reason=f"{wid} refused: {reason}"))
-        self.ex.refused(job.bundle_id, wid, time.time())
+        self.ex.refused(job.key, wid, time.time())
 
     def _send_control(self, wid: str, c: P.Control) -> None:
         def send() -> None:
@@ -918,6 +981,8 @@ class Coordinator:
         loaded = loads(text, file=meta.get("filename"), base_dir=meta.get("base_dir"), data_roots=self._data_roots())
         handle = self.store.open(run_id)
         ctx = RunCtx(run_id, loaded, handle)
+        if state.created_ns:
+            ctx.created = state.created_ns / 1e9
         self.runs[run_id] = ctx
         chosen = self.store.nets(run_id)
         choices = [choice_from_json(str(c.hyperparameters["choice"])) for c in chosen]
@@ -949,8 +1014,8 @@ class Coordinator:
                            NetPhase.DIVERGED: "diverged", NetPhase.FAILED: "failed"}.get(rec.phase, "finished")
                 best = [c.file for c in rec.checkpoints if c.purpose == "best"]
                 if best:
-                    by_id = {s.net_id: s for s in self.store.load_checkpoint(run_id, best[-1])}
-                    n.final = by_id.get(m.net_id)
+                    finals = {s.net_id: s for s in self.store.load_checkpoint(run_id, best[-1])}
+                    n.final = finals.get(m.net_id)
                 if n.final is not None:
                     results.append(self._net_result(ctx, n.final))
                 else:
@@ -961,28 +1026,29 @@ class Coordinator:
                                         else f"{m.data.name}-{os.urandom(4).hex()}")
                 by_bundle.setdefault(bid, []).append(n)
         ctx.history = ctx.history.with_results(results)
-        handle_state = handle.state()
-        del handle_state
         for bid, nets in by_bundle.items():
-            running_here = [(w, j) for (w, j) in self.trainers if j.rpartition("~")[0] == bid]
+            key = f"{run_id}.{bid}"
+            running_here = sorted(((_attempt(j), w) for (w, j) in self.trainers if j.rpartition("~")[0] == key),
+                                  reverse=True)
             resume = self._common_resume(nets)
-            if running_here:  # its Trainer is still at work: adopt it
-                w, j = running_here[0]
+            if running_here:  # its Trainer is still at work: adopt the latest (older ones are killed when seen)
+                attempt, w = running_here[0]
                 made0 = nets[0].made
                 ds = self._job_data(ctx, made0)
-                job = JobEntry(bid, self.data.put(ds), ds.n_inputs, ds.n_outputs, [n.made.net_id for n in nets],
-                               attempt=int(j.rpartition("~")[2]), state="running", worker=w, resume_file=resume,
-                               trainer_seen=True)
+                job = JobEntry(run_id, bid, self.data.put(ds), ds.n_inputs, ds.n_outputs,
+                               [n.made.net_id for n in nets], attempt=attempt, floor=self._floor(ctx), state="running", worker=w,
+                               resume_file=resume, trainer_seen=True)
                 ctx.jobs[bid] = job
-                self.jobs[bid] = (run_id, bid)
+                self.jobs[key] = (run_id, bid)
                 for n in nets:
                     n.job, n.state, n.worker = bid, "running", w
-                self.ex.enqueue(bid, self._work_left(ctx, job), time.time())
-                self.ex.queue.remove(bid)
-                p = self.ex.jobs[bid]
+                self.ex.enqueue(key, self._work_left(ctx, job), time.time())
+                self.ex.queue.remove(key)
+                p = self.ex.jobs[key]
                 p.state, p.worker_id = "running", w
-                self.ex.worker_status(w, 1.0, 1, True, time.time())
-                self.ex.machines[w].jobs.add(bid)
+                if w not in self.ex.machines:  # until its first status report says otherwise
+                    self.ex.worker_status(w, 1.0, 1, True, time.time())
+                self.ex.machines[w].jobs.add(key)
             else:
                 for n in nets:
                     n.state = "queued"

@@ -90,8 +90,11 @@ def stop_router(runs: Path, pid: int | None) -> None:
 
 def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_ms: int = 3000,
           data_roots: tuple[Path, ...] = (), router_extra: dict[str, object] | None = None,
-          coord_extra: dict[str, object] | None = None) -> None:
+          coord_extra: dict[str, object] | None = None, **limits: float) -> None:
     """``angel up``: router (unless connecting to a site's routers) + coordinator, until SIGINT/SIGTERM.
+
+    ``limits``: :class:`~angel.coordinator.CoordinatorSettings` fields (``start_timeout``,
+    ``worker_silence``, ``max_crashes``, ``max_restarts``).
 
     ``router_extra`` / ``coord_extra``: zenoh config entries (TLS, users, access control) for the
     router and for the coordinator's own client session (``angel.security`` builds them).
@@ -103,7 +106,7 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
     # name a certificate can carry)
     endpoints = connect or tuple(_local(ep) for ep in listen[:1])
     coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms, data_roots=data_roots,
-                                            bus_extra=dict(coord_extra or {})))
+                                            bus_extra=dict(coord_extra or {}), **limits))  # type: ignore[arg-type]
     signal.signal(signal.SIGTERM, lambda *_: coord.stop())
     signal.signal(signal.SIGINT, lambda *_: coord.stop())
     try:
@@ -117,8 +120,9 @@ class LocalFarm:
 
     def __init__(self, runs: Path, workers: int, endpoint: str | None = None, policy: str = "always",
                  log_dir: Path | None = None, speeds: list[float] | None = None, threads: int | None = None,
-                 data_roots: tuple[Path, ...] = ()) -> None:
+                 data_roots: tuple[Path, ...] = (), coordinator_args: tuple[str, ...] = ()) -> None:
         self.runs = runs
+        self.coordinator_args = coordinator_args  # extra ``angel up`` options
         self.endpoint = endpoint or free_endpoint()
         self.n_workers = workers
         self.policy = policy
@@ -140,7 +144,8 @@ class LocalFarm:
 
     def start(self) -> None:
         roots = sum((["--data-root", str(r)] for r in self.data_roots), [])
-        self._spawn("coordinator", "up", "--listen", self.endpoint, "--runs", str(self.runs), *roots)
+        self._spawn("coordinator", "up", "--listen", self.endpoint, "--runs", str(self.runs), *roots,
+                    *self.coordinator_args)
         for i in range(self.n_workers):
             args = ["worker", "--connect", self.endpoint, "--id", f"local-{i + 1}", "--policy", self.policy,
                     "--cache-dir", str(self.runs / "worker-cache" / f"local-{i + 1}"), "--threads", str(self.threads)]

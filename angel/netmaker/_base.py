@@ -197,6 +197,11 @@ class History:
     def with_results(self, more: Iterable[NetResult]) -> History:
         return History(self._chosen, (*self._results.values(), *more))
 
+    def without_results(self, choices: Iterable[NetChoice]) -> History:
+        """The same nets chosen, these ones' results forgotten (a user restarted them)."""
+        drop = set(choices)
+        return History(self._chosen, (r for c, r in self._results.items() if c not in drop))
+
     def __repr__(self) -> str:
         return f"History({len(self._chosen)} chosen, {len(self._results)} results)"
 

@@ -287,6 +287,56 @@ def test_the_coordinator_killed_and_restarted_finishes_the_run(tmp_path: Path, f
     assert not started_after, f"finished nets were run again: {started_after}"
 
 
+def test_two_runs_of_one_descriptor_both_finish(tmp_path: Path, farms: list[Farm]) -> None:
+    """The same descriptor submitted twice makes the same bundle ids: jobs are keyed by run, so the
+    two runs neither collide nor wait for each other, and their curves are the same."""
+    desc = _descriptor(tmp_path, "twice", hidden="[2, 3]", repeats=2, epochs=300, max_bundle=2)
+    farm = Farm(tmp_path / "farm", 2)
+    farms.append(farm)
+    r1, r2 = farm.submit(desc), farm.submit(desc)
+    farm.wait(r1)
+    farm.wait(r2)
+    _assert_complete(farm.store, r1, 4)
+    _assert_complete(farm.store, r2, 4)
+    c1, c2 = _curves(farm.store, r1), _curves(farm.store, r2)
+    assert c1.keys() == c2.keys() and all(_same(c1[n], c2[n]) for n in c1)
+
+
+def _cli(farm: Farm, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "angel.cli", *args, "--connect", farm.f.endpoint], cwd=REPO,
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_angel_kill_and_restart_a_net(tmp_path: Path, farms: list[Farm]) -> None:
+    """``angel kill`` stops a running net and one still queued; ``angel restart`` continues the
+    running one from its checkpoint and starts the queued one; the run then finishes with both."""
+    desc = _descriptor(tmp_path, "steer", hidden="[2, 3]", repeats=1, epochs=24000, exemplars=600,
+                       checkpoint_every=1000, eval_every=50, max_bundle=1)
+    farm = Farm(tmp_path / "farm", 1)  # one slot: one net runs, the other waits
+    farms.append(farm)
+    run = farm.submit(desc)
+    _, running = _running_net(farm, run, 1500, 12000)
+    (queued,) = [n.net_id for n in farm.client.status(run).nets if n.net_id != running]
+    reply = farm.client.kill(queued, run)  # at once, while it surely still waits
+    assert reply.ok and "killed before it started" in reply.message, reply
+    out = _cli(farm, "kill", running, "--run", run)
+    assert out.returncode == 0 and "stopping" in out.stdout, out.stdout + out.stderr
+    wait_for(lambda: farm.nets(run)[running].state == "killed", timeout=60,  # type: ignore[attr-defined]
+             what=f"{running} killed")
+    killed_at = farm.nets(run)[running].epoch  # type: ignore[attr-defined]
+    assert killed_at < 24000
+    for net in (running, queued):
+        out = _cli(farm, "restart", net, "--run", run)
+        assert out.returncode == 0 and "queued again" in out.stdout, out.stdout + out.stderr
+    farm.wait(run)
+    nets = farm.nets(run)
+    assert all(n.state == "finished" and n.epoch == 24000 for n in nets.values()), nets  # type: ignore[attr-defined]
+    restarts = [e for e in farm.store.replay(run) if isinstance(e, E.NetRestarted) and e.by == "user"]
+    by_net = {e.net_ids[0]: e for e in restarts}
+    assert by_net[running].checkpoint, "the killed net restarted from scratch although it had a checkpoint"
+    assert by_net[queued].checkpoint is None
+
+
 def test_a_malformed_descriptor_is_refused_and_the_coordinator_keeps_serving(tmp_path: Path, farms: list[Farm]) -> None:
     farm = Farm(tmp_path / "farm", 1)
     farms.append(farm)

@@ -1,0 +1,244 @@
+"""The coordinator (a real ``angel up`` process) against a scripted worker: a real Zenoh client that
+speaks the worker protocol but misbehaves exactly as a test needs — its Trainers crash after their
+liveliness token is gone, it hangs and comes back with a stale Trainer, it accepts a job and never
+starts it. Each case is one the real daemon can produce but only by luck of timing.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import textwrap
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from angel import protocol as P
+from angel.bus import Bus, BusConfig, Request
+from angel.local import LocalFarm
+from tests.system.conftest import wait_for
+
+pytestmark = [pytest.mark.system, pytest.mark.timeout(180)]
+
+
+def _descriptor(tmp: Path, name: str, hidden: str = "[2]") -> Path:
+    p = tmp / f"{name}.yaml"
+    p.write_text(textwrap.dedent(f"""\
+        name: {name}
+        data:
+          edges:
+            generate: {{scenario: edges, exemplars: 100, seed: 3}}
+        stages:
+          edges:
+            kind: plain
+            data: edges
+            hidden: {hidden}
+            train: {{max_epochs: 20, learning_rate: 0.1}}
+        """))
+    return p
+
+
+class ScriptedWorker:
+    """A worker id on its own Zenoh session: status every 0.3 s, RPCs recorded and answered by ``on_rpc``."""
+
+    def __init__(self, endpoint: str, wid: str, on_assign: Callable[[ScriptedWorker, P.Assign], bool]) -> None:
+        self.endpoint, self.wid, self.on_assign = endpoint, wid, on_assign
+        self.assigns: list[P.Assign] = []
+        self.controls: list[P.Control] = []
+        self.jobs: list[P.JobInfo] = []  # what its status claims to run
+        self.trainers: dict[str, Bus] = {}
+        self.bus: Bus | None = None
+        self.stop = threading.Event()
+        self.lock = threading.Lock()
+        self.connect()
+        threading.Thread(target=self._beat, daemon=True).start()
+
+    def _session(self) -> Bus:
+        return Bus(BusConfig(connect=(self.endpoint,), lease_ms=1000))
+
+    def connect(self) -> None:
+        bus = self._session()
+        bus.serve(P.worker_rpc(self.wid), self._rpc)
+        bus.announce(P.alive_worker(self.wid))
+        self.bus = bus
+        self.publish()
+
+    def vanish(self) -> None:
+        """The machine hangs: its sessions (worker and Trainers) drop off the network."""
+        with self.lock:
+            bus, self.bus = self.bus, None
+        assert bus is not None
+        bus.close()
+        for t in self.trainers.values():
+            t.close()
+
+    def publish(self) -> None:
+        with self.lock:
+            bus = self.bus
+            st = P.WorkerStatus(worker_id=self.wid, host=socket.gethostname(), pid=os.getpid(), slots=1,
+                                speed=1e6, available=True, jobs=list(self.jobs))
+        if bus is not None:
+            bus.put(P.worker_status(self.wid), st.model_dump_json().encode())
+
+    def _beat(self) -> None:
+        while not self.stop.wait(0.3):
+            try:
+                self.publish()
+            except Exception:  # a session closing under us
+                pass
+
+    def _rpc(self, req: Request) -> bytes:
+        msg = P.parse(P.WorkerRequest, req.payload)
+        if isinstance(msg, P.Assign):
+            self.assigns.append(msg)
+            ok = self.on_assign(self, msg)
+            return P.AssignReply(accepted=ok, reason="" if ok else "scripted refusal").model_dump_json().encode()
+        if isinstance(msg, P.Control):
+            self.controls.append(msg)
+            if msg.action == "kill" and msg.job_id in self.trainers:
+                self.trainers.pop(msg.job_id).close()
+                self.jobs = [j for j in self.jobs if j.job_id != msg.job_id]
+            return P.ControlReply(ok=True).model_dump_json().encode()
+        return P.WorkerStatus(worker_id=self.wid, host="h", pid=os.getpid(), slots=1, speed=1e6,
+                              available=True, jobs=list(self.jobs)).model_dump_json().encode()
+
+    def script(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` in the background; errors once the test has closed this worker are expected."""
+
+        def run() -> None:
+            try:
+                fn()
+            except Exception:
+                if not self.stop.is_set():
+                    raise
+
+        threading.Thread(target=run, daemon=True).start()
+
+    def start_trainer(self, a: P.Assign) -> Bus:
+        t = self._session()
+        t.announce(P.alive_trainer(self.wid, a.job_id))
+        self.trainers[a.job_id] = t
+        self.jobs.append(P.JobInfo(job_id=a.job_id, run_id=a.run_id, pid=os.getpid(), epoch=0, nets=len(a.nets),
+                                   started=time.time()))
+        return t
+
+    def report_failure(self, a: P.Assign, reason: str) -> None:
+        assert self.bus is not None
+        msg = P.JobFailed(run_id=a.run_id, job_id=a.job_id, worker_id=self.wid, reason=reason, last_epoch=0)
+        self.bus.ask(P.coord_report(self.wid), b"", attachment=msg.model_dump_json().encode(), timeout=10)
+
+    def close(self) -> None:
+        self.stop.set()
+        for t in self.trainers.values():
+            t.close()
+        if self.bus is not None:
+            self.bus.close()
+
+
+@pytest.fixture
+def coordinator(tmp_path: Path) -> Iterator[LocalFarm]:
+    farm = LocalFarm(tmp_path / "farm", 0, coordinator_args=("--start-timeout", "3", "--max-crashes", "3",
+                                                                "--max-restarts", "20"))
+    farm.start()
+    yield farm
+    farm.stop()
+
+
+def test_crashes_are_counted_when_the_report_comes_after_the_trainer_vanished(tmp_path: Path,
+                                                                              coordinator: LocalFarm) -> None:
+    """The daemon's JobFailed arrives after the Trainer's token is gone (and the job already requeued
+    as the next attempt): the crash still counts, so a net that crashes every Trainer fails after
+    --max-crashes attempts instead of being retried for ever."""
+
+    def crash(w: ScriptedWorker, a: P.Assign) -> bool:
+        def later() -> None:
+            t = w.start_trainer(a)
+            time.sleep(0.3)
+            w.trainers.pop(a.job_id, None)
+            w.jobs = []
+            t.close()  # the token vanishes first ...
+            time.sleep(0.8)
+            w.report_failure(a, "Trainer exited with code 1 after epoch 0")  # ... the report follows
+
+        w.script(later)
+        return True
+
+    client = coordinator.client()
+    w = ScriptedWorker(coordinator.endpoint, "crashy", crash)
+    try:
+        run = client.submit(_descriptor(tmp_path, "crashy"))
+        assert run.ok and run.run_id
+        client.wait(run.run_id, timeout=90)
+        # the third report ends it; attempts started while reports were on their way add a few,
+        # but far fewer than --max-restarts (20) allows a Trainer that merely vanishes
+        assert 3 <= len(w.assigns) <= 10, [a.job_id for a in w.assigns]
+        assert len({a.job_id for a in w.assigns}) == len(w.assigns)  # every attempt its own id ...
+        assert all(a.job_id.startswith(f"{run.run_id}.") for a in w.assigns)  # ... unique across runs
+        (net,) = client.status(run.run_id).nets
+        assert net.state == "failed"
+    finally:
+        w.close()
+        client.close()
+
+
+def test_a_stale_trainer_of_a_hung_machine_is_killed_when_it_comes_back(tmp_path: Path,
+                                                                        coordinator: LocalFarm) -> None:
+    """A machine hangs (its sessions drop), its job is requeued; when it comes back its old Trainer
+    still holds the slot. The coordinator tells it to kill the superseded attempt."""
+    hung = threading.Event()
+
+    def hang_once(w: ScriptedWorker, a: P.Assign) -> bool:
+        if hung.is_set():
+            return True  # later attempts: accept and sit on them (the test ends first)
+        hung.set()
+
+        def later() -> None:
+            w.start_trainer(a)
+            time.sleep(0.5)
+            w.vanish()
+            time.sleep(4)  # well past the 1 s lease: the coordinator requeues the job
+            w.connect()
+            w.start_trainer(a)  # the old Trainer's session is back too
+
+        w.script(later)
+        return True
+
+    client = coordinator.client()
+    w = ScriptedWorker(coordinator.endpoint, "hangs", hang_once)
+    try:
+        run = client.submit(_descriptor(tmp_path, "hangs"))
+        assert run.ok and run.run_id
+        wait_for(lambda: bool(w.assigns) and any(c.action == "kill" and c.job_id == w.assigns[0].job_id
+                                                 for c in w.controls),
+                 timeout=60, what="a kill for the superseded attempt")
+        wait_for(lambda: len(w.assigns) >= 2, timeout=60, what="the job offered again")
+        assert w.assigns[1].job_id != w.assigns[0].job_id
+    finally:
+        w.close()
+        client.close()
+
+
+def test_a_start_never_confirmed_is_retried_as_a_new_attempt(tmp_path: Path, coordinator: LocalFarm) -> None:
+    """A worker accepts a job and then neither trains nor refuses it: after --start-timeout the job
+    goes to the next machine under a new attempt id, and the silent one is told to drop the old."""
+    client = coordinator.client()
+    mute = ScriptedWorker(coordinator.endpoint, "mute", lambda w, a: True)
+    wait_for(lambda: any(r.worker_id == "mute" for r in client.status().workers), timeout=30, what="mute seen")
+    run = client.submit(_descriptor(tmp_path, "mute"))
+    assert run.ok and run.run_id
+    wait_for(lambda: bool(mute.assigns), timeout=30, what="the first start")
+    other = ScriptedWorker(coordinator.endpoint, "other", lambda w, a: True)
+    try:
+        wait_for(lambda: bool(other.assigns) or len(mute.assigns) > 1, timeout=30, what="a second start")
+        first = mute.assigns[0].job_id
+        second = (other.assigns or mute.assigns[1:])[0].job_id
+        assert second != first and second.rpartition("~")[0] == first.rpartition("~")[0]
+        wait_for(lambda: any(c.action == "kill" and c.job_id == first for c in mute.controls), timeout=30,
+                 what="the unconfirmed attempt dropped")
+    finally:
+        mute.close()
+        other.close()
+        client.close()
