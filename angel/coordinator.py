@@ -80,6 +80,7 @@ class CoordinatorSettings:
     move_cost: float = 10.0
     worker_silence: float = 30.0  # a worker with no status for this long is treated as gone
     start_timeout: float = 60.0  # a start neither confirmed by fitness nor refused by then is retried elsewhere
+    store_retry: float = 5.0  # seconds between attempts to reopen a run whose store failed
     data_roots: tuple[Path, ...] = ()  # folders submitted descriptors may read NPZ files from
     bus_extra: dict[str, object] = field(default_factory=dict)  # zenoh config: TLS, credentials
 
@@ -233,6 +234,13 @@ class _Ev:
     reply: concurrent.futures.Future[bytes] | None = None
 
 
+@dataclass
+class _Paused:
+    ctx: RunCtx  # as it was when paused (for status)
+    why: str
+    retry_at: float
+
+
 class Coordinator:
     def __init__(self, settings: CoordinatorSettings, bus: Bus | None = None) -> None:
         self.s = settings
@@ -248,6 +256,7 @@ class Coordinator:
         self.workers: dict[str, P.WorkerStatus] = {}
         self.heard: dict[str, float] = {}  # worker -> when its last status arrived (our clock, not its)
         self._killed: dict[str, float] = {}  # superseded attempt -> when we last told its worker to kill it
+        self.paused: dict[str, _Paused] = {}  # runs whose store failed, until it can be written again
         self.trainers: set[tuple[str, str]] = set()  # (worker, job id) alive
         self.pool = concurrent.futures.ThreadPoolExecutor(8, thread_name_prefix="coord-io")
         self.stopping = threading.Event()
@@ -305,8 +314,50 @@ class Coordinator:
         except Exception as e:  # one bad message must not stop the coordinator
             if ev.reply is not None:
                 ev.reply.set_exception(e)
-            else:
+            elif not isinstance(e, StoreError):
                 log.exception("while handling %s", ev.kind)
+            if isinstance(e, StoreError):
+                self._check_stores()
+
+    # -- a run whose store cannot be written (disk full, I/O error) ------------------------
+    def _check_stores(self) -> None:
+        for ctx in list(self.runs.values()):
+            why = ctx.handle.failure
+            if why is not None:
+                self._pause_run(ctx, why)
+
+    def _pause_run(self, ctx: RunCtx, why: str) -> None:
+        """Stop deciding anything for the run; its Trainers go on, their uploads are refused (they
+        retry); every few seconds the run is reopened from what is on disk, as after a restart."""
+        log.error("run %s paused: its store cannot be written: %s (retrying every %g s)", ctx.run_id, why,
+                  self.s.store_retry)
+        self.runs.pop(ctx.run_id, None)
+        for job in ctx.jobs.values():
+            self.jobs.pop(job.key, None)
+            self.ex.finished(job.key)
+        try:
+            ctx.handle.close()
+        except AngelError:
+            pass
+        self.paused[ctx.run_id] = _Paused(ctx, why, time.time() + self.s.store_retry)
+
+    def _retry_paused(self, now: float) -> None:
+        for run_id, p in list(self.paused.items()):
+            if now < p.retry_at:
+                continue
+            try:
+                self._resume_run(run_id, self.store.state(run_id))
+            except (AngelError, MammothError, OSError) as e:
+                ctx = self.runs.pop(run_id, None)
+                if ctx is not None:
+                    try:
+                        ctx.handle.close()
+                    except AngelError:
+                        pass
+                p.why, p.retry_at = str(e), now + self.s.store_retry
+                continue
+            del self.paused[run_id]
+            log.info("run %s resumed: its store can be written again", run_id)
 
     def _ask(self, kind: str, req: Request, timeout: float = 60) -> bytes:
         """Handle a query on the loop thread and answer with its result."""
@@ -415,7 +466,8 @@ class Coordinator:
 
     def _status(self, msg: P.StatusRequest) -> P.StatusReply:
         runs, nets = [], []
-        for ctx in self.runs.values():
+        shown = [(ctx, None) for ctx in self.runs.values()] + [(p.ctx, p.why) for p in self.paused.values()]
+        for ctx, why in shown:
             if msg.run_id is not None and ctx.run_id != msg.run_id:
                 continue
             counts = {k: 0 for k in ("done", "running", "queued", "failed")}
@@ -429,7 +481,8 @@ class Coordinator:
                     nets.append(P.NetRow(net_id=n.made.net_id, run_id=ctx.run_id, stage=n.made.stage, state=n.state,
                                          epoch=n.epoch, best_test_error=n.best_test_error, best_epoch=n.best_epoch,
                                          test_error=n.test_error, worker=n.worker, updated=n.updated, moves=n.moves))
-            runs.append(P.RunRow(run_id=ctx.run_id, name=ctx.loaded.name, state="finished" if ctx.finished else "running",
+            state = "paused" if why is not None else "finished" if ctx.finished else "running"
+            runs.append(P.RunRow(run_id=ctx.run_id, name=ctx.loaded.name, state=state, message=why or "",
                                  nets=len(ctx.nets), done=counts["done"], running=counts["running"],
                                  queued=counts["queued"], failed=counts["failed"],
                                  best=best[1] if best else None, best_test_error=best[0] if best else None,
@@ -576,6 +629,8 @@ class Coordinator:
             return P.UploadReply(stored=False, reason="checkpoint damaged in transit (sha256 mismatch); send it again")
         bundle = u.job_id.rpartition("~")[0]
         found = self._job(bundle)
+        if found is None and u.run_id in self.paused:  # keep it: it is stored once the run resumes
+            return P.UploadReply(stored=False, reason=f"run {u.run_id} is paused: {self.paused[u.run_id].why}")
         if found is None:
             return P.UploadReply(stored=True, reason="unknown job: ignored")
         ctx, job = found
@@ -589,7 +644,11 @@ class Coordinator:
         except MammothError as e:
             return P.UploadReply(stored=False, reason=str(e))
         purpose = {"snapshot": "snapshot", "release": "pause", "requested": "pause", "result": "best"}[u.reason]
-        ev = ctx.handle.put_checkpoint(blob, bundle_id=job.bundle_id, purpose=purpose)
+        try:
+            ev = ctx.handle.put_checkpoint(blob, bundle_id=job.bundle_id, purpose=purpose)
+        except StoreError as e:  # disk full: the run pauses, the Trainer keeps its states and tries again
+            self._pause_run(ctx, str(e))
+            return P.UploadReply(stored=False, reason=f"cannot store the checkpoint: {e}")
         ctx.files[u.sha256] = ev.file
         for s in states:
             n = ctx.nets.get(s.net_id)
@@ -844,6 +903,9 @@ class Coordinator:
     # -- placing work ----------------------------------------------------------------------
     def _on_tick(self, _: object) -> None:
         now = time.time()
+        self._check_stores()
+        if self.paused:
+            self._retry_paused(now)
         if now - self._advanced > 1.0:
             self._advanced = now
             for ctx in list(self.runs.values()):

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from angel import protocol as P
 from angel.client import Client
-from angel.exceptions import BusError, UsageError
+from angel.exceptions import BusError, StoreError, UsageError
 from angel.router import alive, reachable, read_pidfile
 
 __all__ = ["start_router", "stop_router", "serve", "free_endpoint", "LocalFarm", "local_farm"]
@@ -101,6 +101,15 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
     """
     from angel.coordinator import Coordinator, CoordinatorSettings
 
+    if runs.exists() and not runs.is_dir():
+        raise StoreError("cannot use this as the run store: it is not a directory", path=runs)
+    try:  # a clear error now rather than a traceback from deep inside
+        runs.mkdir(parents=True, exist_ok=True)
+        probe = runs / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise StoreError(f"cannot use this as the run store ({e.strerror})", path=runs) from None
     router = None if connect else start_router(listen, runs, extra=router_extra)
     # the coordinator reaches its own router over loopback (0.0.0.0 is no address to dial, nor a
     # name a certificate can carry)

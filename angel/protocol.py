@@ -308,6 +308,7 @@ class RunRow(BaseModel):
     best: str | None
     best_test_error: float | None
     created: float
+    message: str = ""  # why a run is paused (its store cannot be written)
 
 
 class WorkerRow(BaseModel):

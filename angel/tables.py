@@ -191,7 +191,8 @@ def status_tables(st: StatusReply, nets: bool = True, workers: bool = True) -> l
     for col in ("Run", "Name", "State", "Nets", "Done", "Running", "Queued", "Failed", "Best net", "Best test error"):
         runs.add_column(col, no_wrap=col in ("Run", "Best net"))
     for r in st.runs:
-        runs.add_row(r.run_id, r.name, r.state, str(r.nets), str(r.done), str(r.running), str(r.queued),
+        state = f"{r.state}: {r.message}" if r.message else r.state
+        runs.add_row(r.run_id, r.name, state, str(r.nets), str(r.done), str(r.running), str(r.queued),
                      str(r.failed), r.best or "—", _err(r.best_test_error, 4))
     out.append(runs)
     if workers:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import signal
 import sys
@@ -42,6 +43,8 @@ from mammoth_core.spec import MLPSpec
 from mammoth_core.train import Directive, EpochReport, NetJob, NetState, NetStatus, TrainConfig, init_state, train
 
 __all__ = ["job_from_spec", "fetch_blob", "main"]
+
+log = logging.getLogger("workers.trainer")
 
 UPLOAD_PATIENCE_S = 600.0  # keep retrying an upload this long while the coordinator is away
 FITNESS_EVERY_S = 0.1  # live fitness messages at most this often per job
@@ -140,6 +143,11 @@ class _Trainer:
                 if reply.stored:
                     return
                 err = reply.reason
+                if reason == "snapshot" and "damaged in transit" not in err:
+                    # refused (the run is paused, the disk full): training goes on, the next
+                    # snapshot tries again; a release or a result is kept until it is stored
+                    log.warning("snapshot at epoch %d not stored: %s", epoch, err)
+                    return
             except (BusError, ValueError) as e:
                 err = str(e)
             if time.monotonic() > deadline:

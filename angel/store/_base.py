@@ -45,6 +45,12 @@ class RunHandle(ABC):
     def state(self) -> RunState:
         """A copy of the live state (every event logged so far applied)."""
 
+    @property
+    def failure(self) -> str | None:
+        """Why writing failed (disk full, I/O error), or None while the log is healthy. A failed
+        handle accepts nothing more: close it and ``open`` the run again once the cause is gone."""
+        return None
+
     @abstractmethod
     def put_checkpoint(self, blob: bytes, *, bundle_id: str, purpose: str = "snapshot") -> NetCheckpointed:
         """Store a checkpoint (bytes of :func:`mammoth_core.checkpoint.states_to_bytes`, several

@@ -284,6 +284,13 @@ class _FileRunHandle(RunHandle):
         if self._writer.error is not None:
             raise StoreError(f"the event log writer failed: {self._writer.error}", path=self.run_dir)
 
+    @property
+    def failure(self) -> str | None:
+        e = self._writer.error
+        if e is None:
+            return None
+        return f"{e.strerror} ({self.run_dir})" if isinstance(e, OSError) and e.strerror else str(e)
+
     def _check(self) -> None:
         if self._closed:
             raise StoreError("the run is closed for writing", path=self.run_dir)
@@ -358,10 +365,17 @@ class FileRunStore(RunStore):
         except BaseException:
             lock.release()
             raise
-        handle.log(
-            RunResumed(run_id=run_id, host=socket.gethostname(), pid=os.getpid(), segment=segment, repaired=repairs)
-        )
-        handle.flush()
+        try:
+            handle.log(
+                RunResumed(run_id=run_id, host=socket.gethostname(), pid=os.getpid(), segment=segment, repaired=repairs)
+            )
+            handle.flush()
+        except StoreError:  # e.g. the disk still full: give the run back, try again later
+            try:
+                handle.close()
+            except StoreError:
+                pass
+            raise
         return handle
 
     def runs(self) -> list[str]:

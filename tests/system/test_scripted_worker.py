@@ -242,3 +242,59 @@ def test_a_start_never_confirmed_is_retried_as_a_new_attempt(tmp_path: Path, coo
         mute.close()
         other.close()
         client.close()
+
+
+def test_a_checkpoint_damaged_in_transit_is_refused_and_the_last_good_one_used(tmp_path: Path,
+                                                                               coordinator: LocalFarm) -> None:
+    """Uploads are checked: a blob whose SHA-256 does not match its header, or one that does not load
+    as a checkpoint, is refused (``stored: false``); after the Trainer dies the job resumes from the
+    last checkpoint that was stored."""
+    from mammoth_core.checkpoint import states_to_bytes
+    from mammoth_core.train import init_state
+    from workers.trainer import job_from_spec
+
+    replies: list[P.UploadReply] = []
+    good: list[str] = []
+
+    def upload(w: ScriptedWorker, a: P.Assign, blob: bytes, sha: str) -> P.UploadReply:
+        assert w.bus is not None
+        meta = P.Upload(run_id=a.run_id, job_id=a.job_id, worker_id=w.wid, reason="snapshot", epoch=0,
+                        sha256=sha, size=len(blob))
+        r = P.UploadReply.model_validate_json(w.bus.ask(P.coord_report(w.wid), blob,
+                                                        attachment=meta.model_dump_json().encode(), timeout=10))
+        replies.append(r)
+        return r
+
+    def first(w: ScriptedWorker, a: P.Assign) -> bool:
+        if good:  # the restart: the test reads its resume hash
+            return True
+
+        def later() -> None:
+            t = w.start_trainer(a)
+            blob = states_to_bytes([init_state(job_from_spec(n)) for n in a.nets])
+            upload(w, a, blob[: len(blob) // 2], P.sha256(blob))  # truncated on the way
+            upload(w, a, blob[: len(blob) // 2], P.sha256(blob[: len(blob) // 2]))  # consistent, but no checkpoint
+            if upload(w, a, blob, P.sha256(blob)).stored:
+                good.append(P.sha256(blob))
+            damaged = bytearray(blob)
+            damaged[-1] ^= 0xFF
+            upload(w, a, bytes(damaged), P.sha256(blob))  # a later snapshot, damaged: refused
+            w.trainers.pop(a.job_id, None)
+            w.jobs = []
+            t.close()  # the Trainer dies
+
+        w.script(later)
+        return True
+
+    client = coordinator.client()
+    w = ScriptedWorker(coordinator.endpoint, "uploader", first)
+    try:
+        run = client.submit(_descriptor(tmp_path, "uploads"))
+        assert run.ok and run.run_id
+        wait_for(lambda: len(w.assigns) >= 2, timeout=60, what="the job started again")
+        assert [r.stored for r in replies] == [False, False, True, False], replies
+        assert "damaged in transit" in replies[0].reason and "damaged in transit" in replies[3].reason
+        assert w.assigns[0].resume is None and w.assigns[1].resume == good[0]
+    finally:
+        w.close()
+        client.close()
