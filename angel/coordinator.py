@@ -822,7 +822,7 @@ class Coordinator:
     def _advance(self, ctx: RunCtx) -> None:
         if ctx.finished:
             return
-        live = sum(1 for n in ctx.nets.values() if n.state in ("queued", "running"))
+        live = ctx.history.pending_count()  # nets queued or running: chosen, no result yet
         room = ctx.loaded.descriptor.concurrency - live
         if room > 0:
             choices = ctx.chooser.propose(ctx.history, room)
@@ -843,7 +843,7 @@ class Coordinator:
                         ctx.nets[m.net_id] = NetEntry(m)
                         entries.append(ctx.nets[m.net_id])
                     self._new_job(ctx, entries, None, bundle=bundle)
-        if not any(n.state in ("queued", "running") for n in ctx.nets.values()) and ctx.chooser.done(ctx.history):
+        if not ctx.history.has_pending() and ctx.chooser.done(ctx.history):
             ctx.finished = True
             ctx.handle.log(E.RunFinished(run_id=ctx.run_id, reason="every chosen net has a result"))
             ctx.handle.flush()
@@ -1104,13 +1104,7 @@ class Coordinator:
                 self.jobs[key] = (run_id, bid)
                 for n in nets:
                     n.job, n.state, n.worker = bid, "running", w
-                self.ex.enqueue(key, self._work_left(ctx, job), time.time())
-                self.ex.queue.remove(key)
-                p = self.ex.jobs[key]
-                p.state, p.worker_id = "running", w
-                if w not in self.ex.machines:  # until its first status report says otherwise
-                    self.ex.worker_status(w, 1.0, 1, True, time.time())
-                self.ex.machines[w].jobs.add(key)
+                self.ex.adopt(key, w, self._work_left(ctx, job), time.time())
             else:
                 for n in nets:
                     n.state = "queued"

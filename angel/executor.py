@@ -93,6 +93,7 @@ class ExecutorState:
 
     def __post_init__(self) -> None:
         self._rng = random.Random(self.seed)
+        self._queued: set[str] = set(self.queue)  # membership of ``queue``, in O(1)
 
     # -- observations ----------------------------------------------------------------------
     def worker_status(self, worker_id: str, speed: float, slots: int, available: bool, now: float) -> None:
@@ -125,9 +126,17 @@ class ExecutorState:
             if p.worker_id is not None:
                 self._detach(p)
             p.state, p.since, p.work_left = "queued", now, work_left
-        if job_id in self.queue:
+        if job_id in self._queued:
             self.queue.remove(job_id)
         self.queue.insert(0, job_id) if front else self.queue.append(job_id)
+        self._queued.add(job_id)
+
+    def adopt(self, job_id: str, worker_id: str, work_left: float, now: float) -> None:
+        """A job found running (a restarted coordinator adopting a live Trainer)."""
+        if worker_id not in self.machines:  # until its first status report says otherwise
+            self.worker_status(worker_id, 1.0, 1, True, now)
+        p = self.jobs[job_id] = Placement(job_id, "running", worker_id, now, work_left)
+        self.machines[worker_id].jobs.add(p.job_id)
 
     def started(self, job_id: str, worker_id: str, now: float) -> None:
         p = self.jobs.get(job_id)
@@ -156,10 +165,12 @@ class ExecutorState:
         p = self.jobs.pop(job_id, None)
         if p is not None and p.worker_id is not None:
             self._detach(p)
-        if job_id in self.queue:
+        if job_id in self._queued:
             self.queue.remove(job_id)
-        for m in self.machines.values():
-            if m.reserved_for == job_id:
+            self._queued.discard(job_id)
+        if p is not None and p.prefer is not None:
+            m = self.machines.get(p.prefer)
+            if m is not None and m.reserved_for == job_id:
                 m.reserved_for = None
 
     def _detach(self, p: Placement) -> None:
@@ -175,7 +186,8 @@ class ExecutorState:
 
     def tick(self, now: float) -> list[Command]:
         cmds: list[Command] = []
-        for m in self.ranked():
+        ranked = self.ranked()
+        for m in ranked:
             if not m.available and m.next_probe is not None and now >= m.next_probe:
                 m.next_probe = now + self._rng.uniform(*self.probe_interval)
                 cmds.append(ProbeWorker(m.worker_id))
@@ -190,24 +202,35 @@ class ExecutorState:
                     if m.reserved_for == p.job_id:
                         m.reserved_for = None
                 p.prefer = None
-        for job_id in list(self.queue):
+        # one pass over the queue against the machines free now (fastest first), ending when none
+        # is left: O(queue + machines) a tick, however long the queue
+        free = [m for m in ranked if m.available and m.free > 0]
+        placed: set[str] = set()
+        for job_id in self.queue:
+            if not free:
+                break
             p = self.jobs[job_id]
-            m = self._choose(p)
+            m = self._choose(p, free)
             if m is None:
                 continue
-            self.queue.remove(job_id)
+            placed.add(job_id)
             p.state, p.worker_id, p.since = "starting", m.worker_id, now
             m.jobs.add(job_id)
-            if m.reserved_for == job_id:
-                m.reserved_for = None
+            if m.free <= 0:
+                free.remove(m)
+            for r in (m, self.machines.get(p.prefer or "")):  # a reservation ends when the job starts
+                if r is not None and r.reserved_for == job_id:
+                    r.reserved_for = None
             p.prefer = None
             cmds.append(StartJob(job_id, m.worker_id))
+        if placed:
+            self.queue = [j for j in self.queue if j not in placed]
+            self._queued -= placed
         cmds += self._moves(now)
         return cmds
 
-    def _choose(self, p: Placement) -> Machine | None:
-        free = [m for m in self.ranked() if m.available and m.free > 0
-                and (m.reserved_for is None or m.reserved_for == p.job_id)]
+    def _choose(self, p: Placement, candidates: list[Machine]) -> Machine | None:
+        free = [m for m in candidates if m.reserved_for is None or m.reserved_for == p.job_id]
         if p.prefer is not None:
             for m in free:
                 if m.worker_id == p.prefer:

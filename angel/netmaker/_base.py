@@ -142,68 +142,204 @@ class NetResult:
         return v if lower_is_better else -v
 
 
+class _Core:
+    """The shared, append-only record behind every :class:`History` of one lineage.
+
+    ``chosen`` and ``log`` only ever grow, so a history is a prefix of them (its two lengths).
+    The aggregates (``current`` results, ``pending`` and planned ``cost`` per stage) describe the
+    *head*, the longest history, so that the history a coordinator keeps extending answers in
+    constant time however many nets it holds; an older history computes the same from its prefix.
+    """
+
+    __slots__ = ("chosen", "pos", "by_stage", "log", "at", "current", "pending", "cost")
+
+    def __init__(self) -> None:
+        self.chosen: list[NetChoice] = []
+        self.pos: dict[NetChoice, int] = {}
+        self.by_stage: dict[str, list[NetChoice]] = {}
+        self.log: list[tuple[NetChoice, NetResult | None]] = []  # results in order; None: forgotten
+        self.at: dict[NetChoice, list[int]] = {}  # choice -> its entries in ``log``
+        self.current: dict[NetChoice, NetResult] = {}
+        self.pending: dict[str, set[NetChoice]] = {}
+        self.cost: dict[str, int] = {}
+
+    def choose(self, more: list[NetChoice]) -> None:
+        seen = set()
+        for c in more:
+            if c in self.pos or c in seen:
+                raise ValueError("a net was chosen twice")
+            seen.add(c)
+        for c in more:
+            self.pos[c] = len(self.chosen)
+            self.chosen.append(c)
+            self.by_stage.setdefault(c.stage, []).append(c)
+            self.cost[c.stage] = self.cost.get(c.stage, 0) + c.cost
+            if c not in self.current:
+                self.pending.setdefault(c.stage, set()).add(c)
+
+    def record(self, more: list[NetResult]) -> None:
+        seen = set()
+        for r in more:
+            if r.choice in self.current or r.choice in seen:
+                raise ValueError(f"two results for {r.choice}")
+            seen.add(r.choice)
+        for r in more:
+            self._entry(r.choice, r)
+            self.current[r.choice] = r
+            self.pending.get(r.choice.stage, set()).discard(r.choice)
+
+    def forget(self, choices: Iterable[NetChoice]) -> None:
+        for c in dict.fromkeys(choices):
+            if c in self.current:
+                self._entry(c, None)
+                del self.current[c]
+                if c in self.pos:
+                    self.pending.setdefault(c.stage, set()).add(c)
+
+    def _entry(self, c: NetChoice, r: NetResult | None) -> None:
+        self.at.setdefault(c, []).append(len(self.log))
+        self.log.append((c, r))
+
+
 class History:
     """What has happened so far: nets chosen (in the order chosen) and results (a mapping, no order).
 
-    Immutable; ``with_chosen`` / ``with_results`` return new histories. Results are keyed by
-    choice, so two histories holding the same results are equal whatever order they came in.
+    Immutable; ``with_chosen`` / ``with_results`` / ``without_results`` return new histories.
+    Results are keyed by choice, so two histories holding the same results are equal whatever
+    order they came in. Extending the newest history of a lineage costs O(added), not O(held):
+    histories share one append-only record (an older one is a prefix of it), and extending an
+    older one copies its prefix first.
     """
 
-    __slots__ = ("_chosen", "_chosen_set", "_results")
+    __slots__ = ("_core", "_n", "_m", "_cache")
 
     def __init__(self, chosen: Iterable[NetChoice] = (), results: Iterable[NetResult] = ()) -> None:
-        self._chosen = tuple(chosen)
-        self._chosen_set = frozenset(self._chosen)
-        if len(self._chosen_set) != len(self._chosen):
-            raise ValueError("a net was chosen twice")
-        res: dict[NetChoice, NetResult] = {}
-        for r in results:
-            if r.choice in res:
-                raise ValueError(f"two results for {r.choice}")
-            res[r.choice] = r
-        self._results: Mapping[NetChoice, NetResult] = MappingProxyType(res)
+        core = _Core()
+        core.choose(list(chosen))
+        core.record(list(results))
+        self._core, self._n, self._m = core, len(core.chosen), len(core.log)
+        self._cache: dict[str, object] = {}
+
+    @classmethod
+    def _view(cls, core: _Core, n: int, m: int) -> History:
+        h = cls.__new__(cls)
+        h._core, h._n, h._m, h._cache = core, n, m, {}
+        return h
+
+    @property
+    def _head(self) -> bool:
+        return self._n == len(self._core.chosen) and self._m == len(self._core.log)
+
+    def _fork(self) -> History:
+        return History(self.chosen, self.results.values())
 
     @property
     def chosen(self) -> tuple[NetChoice, ...]:
-        return self._chosen
+        if "chosen" not in self._cache:
+            self._cache["chosen"] = tuple(self._core.chosen[: self._n])
+        return self._cache["chosen"]  # type: ignore[return-value]
 
     @property
     def results(self) -> Mapping[NetChoice, NetResult]:
-        return self._results
+        if "results" not in self._cache:
+            if self._head:
+                res = dict(self._core.current)
+            else:
+                res = {}
+                for c, r in self._core.log[: self._m]:
+                    if r is None:
+                        res.pop(c, None)
+                    else:
+                        res[c] = r
+            self._cache["results"] = MappingProxyType(res)
+        return self._cache["results"]  # type: ignore[return-value]
+
+    def __len__(self) -> int:
+        return self._n
 
     def __contains__(self, choice: object) -> bool:
-        return choice in self._chosen_set
+        i = self._core.pos.get(choice)  # type: ignore[call-overload]
+        return i is not None and i < self._n
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, History):
             return NotImplemented
-        return self._chosen_set == other._chosen_set and dict(self._results) == dict(other._results)
+        return set(self.chosen) == set(other.chosen) and dict(self.results) == dict(other.results)
 
     __hash__ = None  # type: ignore[assignment]
 
     def result(self, choice: NetChoice) -> NetResult | None:
-        return self._results.get(choice)
+        if self._head:
+            return self._core.current.get(choice)
+        for i in reversed(self._core.at.get(choice, ())):
+            if i < self._m:
+                return self._core.log[i][1]
+        return None
 
     def pending(self, stage: str | None = None) -> tuple[NetChoice, ...]:
-        """Chosen nets without a result (of one stage, or all)."""
-        return tuple(c for c in self._chosen if c not in self._results and (stage is None or c.stage == stage))
+        """Chosen nets without a result (of one stage, or all), in the order chosen."""
+        pool = self.chosen if stage is None else self.for_stage(stage)
+        return tuple(c for c in pool if self.result(c) is None)
+
+    def has_pending(self, stage: str | None = None) -> bool:
+        """Whether any chosen net (of one stage, or any) still waits for its result."""
+        if not self._head:
+            return bool(self.pending(stage))
+        p = self._core.pending
+        return any(p.values()) if stage is None else bool(p.get(stage))
+
+    def pending_count(self) -> int:
+        """How many chosen nets still wait for their result."""
+        if not self._head:
+            return len(self.pending())
+        return sum(len(p) for p in self._core.pending.values())
 
     def for_stage(self, stage: str) -> tuple[NetChoice, ...]:
-        return tuple(c for c in self._chosen if c.stage == stage)
+        key = f"stage:{stage}"
+        if key not in self._cache:
+            members = self._core.by_stage.get(stage, [])
+            if self._n < len(self._core.chosen):
+                members = [c for c in members if self._core.pos[c] < self._n]
+            self._cache[key] = tuple(members)
+        return self._cache[key]  # type: ignore[return-value]
+
+    def stage_cost(self, stage: str) -> int:
+        """Planned weight adjustments of the stage's chosen nets."""
+        if self._n == len(self._core.chosen):
+            return self._core.cost.get(stage, 0)
+        return sum(c.cost for c in self.for_stage(stage))
 
     def with_chosen(self, more: Iterable[NetChoice]) -> History:
-        return History((*self._chosen, *more), self._results.values())
+        more = list(more)
+        if not more:
+            return self
+        core = self._core
+        if self._m == len(core.log) and core.chosen[self._n: self._n + len(more)] == more:
+            return History._view(core, self._n + len(more), self._m)  # already there (a sibling made it)
+        if not self._head:
+            return self._fork().with_chosen(more)
+        core.choose(more)
+        return History._view(core, len(core.chosen), self._m)
 
     def with_results(self, more: Iterable[NetResult]) -> History:
-        return History(self._chosen, (*self._results.values(), *more))
+        more = list(more)
+        if not more:
+            return self
+        if not self._head:
+            return self._fork().with_results(more)
+        self._core.record(more)
+        return History._view(self._core, self._n, len(self._core.log))
 
     def without_results(self, choices: Iterable[NetChoice]) -> History:
         """The same nets chosen, these ones' results forgotten (a user restarted them)."""
-        drop = set(choices)
-        return History(self._chosen, (r for c, r in self._results.items() if c not in drop))
+        if not self._head:
+            return self._fork().without_results(choices)
+        before = len(self._core.log)
+        self._core.forget(choices)
+        return self if len(self._core.log) == before else History._view(self._core, self._n, len(self._core.log))
 
     def __repr__(self) -> str:
-        return f"History({len(self._chosen)} chosen, {len(self._results)} results)"
+        return f"History({self._n} chosen, {len(self.results)} results)"
 
 
 @dataclass(frozen=True)
@@ -338,7 +474,7 @@ class Chooser(ABC):
         return not self.propose(history, 1) and not self._pending(history)
 
     def _pending(self, history: History) -> bool:
-        return bool(history.pending())
+        return history.has_pending()
 
 
 class StageChooser(Chooser):
@@ -368,7 +504,7 @@ class StageChooser(Chooser):
     def propose(self, history: History, n: int) -> list[NetChoice]:
         if n <= 0:
             return []
-        spent = sum(c.cost for c in history.for_stage(self.space.stage))
+        spent = history.stage_cost(self.space.stage)
         out: list[NetChoice] = []
         if self._prefix and self._prefix[-1] not in history:
             self._prefix = []  # another history than before: start again
@@ -387,4 +523,4 @@ class StageChooser(Chooser):
         return out
 
     def _pending(self, history: History) -> bool:
-        return bool(history.pending(self.space.stage))
+        return history.has_pending(self.space.stage)
