@@ -184,7 +184,7 @@ class Bus:
             except zenoh.ZError:
                 pass
         try:
-            self._session.close()
+            self._session.close()  # type: ignore[no-untyped-call]
         except zenoh.ZError:
             pass
 
@@ -248,7 +248,8 @@ class Bus:
                     out.append(Response(str(s.key_expr), True, _bytes(s.payload),
                                         _bytes(s.attachment) if s.attachment is not None else None))
                 else:
-                    out.append(Response(key, False, _bytes(r.err.payload)))
+                    err = r.err
+                    out.append(Response(key, False, _bytes(err.payload) if err is not None else b""))
             return out
         except zenoh.ZError as e:
             raise BusError(f"query {key}: {e}") from None

@@ -66,11 +66,13 @@ class Client:
 
     def wait(self, run_id: str, on_update: Callable[[P.StatusReply], None] | None = None,
              every: float = 0.5, timeout: float | None = None) -> P.StatusReply:
-        """Poll until the run has finished; ``on_update`` sees every status on the way."""
+        """Poll until the run has finished; ``on_update`` sees every status on the way (run and
+        worker rows: a poll is cheap however many nets the run has). Returns the final status,
+        with every net's row."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             try:
-                st = self.status(run_id, nets=True)
+                st = self.status(run_id, nets=False)
             except BusError:
                 st = None  # the coordinator may be restarting: keep asking
             if st is not None:
@@ -78,7 +80,7 @@ class Client:
                     on_update(st)
                 runs = [r for r in st.runs if r.run_id == run_id]
                 if runs and runs[0].state == "finished":
-                    return st
+                    return self.status(run_id, nets=True)
             if deadline is not None and time.monotonic() > deadline:
                 raise BusError(f"run {run_id} did not finish within {timeout:g} s")
             time.sleep(every)

@@ -490,7 +490,7 @@ class Coordinator:
         workers = [P.WorkerRow(worker_id=w.worker_id, host=w.host, speed=w.speed, available=w.available, action=w.action,
                                reason=w.reason, slots=w.slots, jobs=[j.job_id for j in w.jobs], seen=self.heard.get(w.worker_id, w.sent))
                    for w in self.workers.values()]
-        coord = {"pid": os.getpid(), "host": socket.gethostname(), "uptime": time.time() - self.started,
+        coord: dict[str, float | int | str] = {"pid": os.getpid(), "host": socket.gethostname(), "uptime": time.time() - self.started,
                  "runs_dir": str(self.s.runs), "queued_jobs": len(self.ex.queue), "messages": self.messages}
         return P.StatusReply(coordinator=coord, runs=runs, workers=workers, nets=nets)
 
@@ -600,9 +600,10 @@ class Coordinator:
     # -- uploads ---------------------------------------------------------------------------
     def _on_report(self, req: Request) -> bytes:
         msg = P.parse(P.ReportRequest, req.attachment or b"")
+        assert isinstance(msg, (P.JobFailed, P.Upload))
         sender = req.key.rsplit("/", 1)[-1]  # the key names the worker; with access control only it may ask there
-        if msg.worker_id != sender:  # type: ignore[union-attr]
-            raise ValueError(f"a report from {sender!r} about worker {msg.worker_id!r}")  # type: ignore[union-attr]
+        if msg.worker_id != sender:
+            raise ValueError(f"a report from {sender!r} about worker {msg.worker_id!r}")
         if isinstance(msg, P.JobFailed):
             found = self._job(msg.job_id.rpartition("~")[0])
             if found is not None:
@@ -639,13 +640,15 @@ class Coordinator:
             return P.UploadReply(stored=False, reason=f"job {u.job_id} runs on {job.worker}, not {u.worker_id}")
         if not current and u.reason != "result":
             return P.UploadReply(stored=True, reason="stale attempt: ignored")
+        if current and job.state == "done":  # a retry of an upload whose reply was lost or late
+            return P.UploadReply(stored=True, reason="already stored")
         try:
             states = states_from_bytes(blob, f"upload from {u.worker_id}")
         except MammothError as e:
             return P.UploadReply(stored=False, reason=str(e))
         purpose = {"snapshot": "snapshot", "release": "pause", "requested": "pause", "result": "best"}[u.reason]
         try:
-            ev = ctx.handle.put_checkpoint(blob, bundle_id=job.bundle_id, purpose=purpose)
+            ev = ctx.handle.put_checkpoint(blob, bundle_id=job.bundle_id, purpose=purpose, states=states)
         except StoreError as e:  # disk full: the run pauses, the Trainer keeps its states and tries again
             self._pause_run(ctx, str(e))
             return P.UploadReply(stored=False, reason=f"cannot store the checkpoint: {e}")
@@ -997,7 +1000,7 @@ class Coordinator:
         for nid in job.nets:
             ctx.nets[nid].state = "queued"
         ctx.handle.log(E.NetQueued(run_id=ctx.run_id, net_ids=list(job.nets), reason=f"{wid} refused: {reason}"))
-        self.ex.refused(job.key, wid, time.time())
+        self.ex.refused(job.key, wid, time.time(), busy="slots busy" in reason)
 
     def _send_control(self, wid: str, c: P.Control) -> None:
         def send() -> None:

@@ -13,7 +13,7 @@ The descriptors are kept here as text so an installed package can run them; the 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -138,7 +138,7 @@ class Headline:
     monolith_weight_adjustments: int | None
     mammoth_weight_adjustments: int | None
     ratio: float | None
-    best: dict[str, dict[str, object]]
+    best: Mapping[str, Mapping[str, object]]
 
 
 def headline(report: object, run_id: str, html: Path, seconds: float) -> Headline:

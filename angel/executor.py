@@ -37,6 +37,7 @@ class Machine:
     seen: float = 0.0
     next_probe: float | None = None  # when to recheck an unavailable machine
     reserved_for: str | None = None  # a job moving here
+    hold_until: float = 0.0  # said its slots were full: no new start before then
 
     @property
     def free(self) -> int:
@@ -86,6 +87,7 @@ class ExecutorState:
     probe_interval: tuple[float, float] = (5.0, 15.0)
     start_timeout: float = 60.0  # a start not confirmed by then is retried elsewhere
     release_timeout: float = 120.0  # a move whose release never came is called off
+    busy_hold: float = 1.0  # a machine that said "all slots busy" gets no new start this long
     seed: int = 0
     machines: dict[str, Machine] = field(default_factory=dict)
     jobs: dict[str, Placement] = field(default_factory=dict)
@@ -143,16 +145,23 @@ class ExecutorState:
         if p is not None and p.worker_id == worker_id and p.state == "starting":
             p.state, p.since = "running", now
 
-    def refused(self, job_id: str, worker_id: str, now: float) -> None:
-        """The worker turned the job down (busy, owner back): queue it again at the front."""
+    def refused(self, job_id: str, worker_id: str, now: float, busy: bool = False) -> None:
+        """The worker turned the job down: queue it again at the front. ``busy``: its slots were
+        full (a result just acknowledged frees its slot a moment later on the worker): leave the
+        machine alone for ``busy_hold`` seconds; otherwise (its owner is back) it is unavailable
+        until its next status or probe."""
         p = self.jobs.get(job_id)
         if p is None or p.worker_id != worker_id:
             return
-        p.refused_by.add(worker_id)
         m = self.machines.get(worker_id)
-        if m is not None:
-            m.available = False
-            m.next_probe = now + self._rng.uniform(*self.probe_interval)
+        if busy:
+            if m is not None:
+                m.hold_until = now + self.busy_hold
+        else:
+            p.refused_by.add(worker_id)
+            if m is not None:
+                m.available = False
+                m.next_probe = now + self._rng.uniform(*self.probe_interval)
         self.enqueue(job_id, p.work_left, now, front=True)
 
     def progress(self, job_id: str, work_left: float) -> None:
@@ -204,15 +213,16 @@ class ExecutorState:
                 p.prefer = None
         # one pass over the queue against the machines free now (fastest first), ending when none
         # is left: O(queue + machines) a tick, however long the queue
-        free = [m for m in ranked if m.available and m.free > 0]
+        free = [m for m in ranked if m.available and m.free > 0 and m.hold_until <= now]
         placed: set[str] = set()
         for job_id in self.queue:
             if not free:
                 break
             p = self.jobs[job_id]
-            m = self._choose(p, free)
-            if m is None:
+            chosen = self._choose(p, free)
+            if chosen is None:
                 continue
+            m = chosen
             placed.add(job_id)
             p.state, p.worker_id, p.since = "starting", m.worker_id, now
             m.jobs.add(job_id)
@@ -236,7 +246,8 @@ class ExecutorState:
                 if m.worker_id == p.prefer:
                     return m
         fresh = [m for m in free if m.worker_id not in p.refused_by]
-        return (fresh or free or [None])[0]
+        pool = fresh or free
+        return pool[0] if pool else None
 
     def _moves(self, now: float) -> list[Command]:
         """Release work from slow machines when a faster one sits idle and the gain beats the move."""

@@ -46,11 +46,11 @@ def start_router(listen: tuple[str, ...], runs: Path, connect: tuple[str, ...] =
     info = read_pidfile(pidfile)
     config = json.dumps(extra or {}, sort_keys=True)
     digest = hashlib.sha256(config.encode()).hexdigest()
-    if info is not None and isinstance(info.get("pid"), int) and alive(int(info["pid"])) \
-            and reachable(listen[0]):
+    pid = info.get("pid") if info is not None else None
+    if info is not None and isinstance(pid, int) and alive(pid) and reachable(listen[0]):
         if info.get("config_sha256", hashlib.sha256(b"{}").hexdigest()) == digest:
-            return int(info["pid"])
-        stop_router(runs, int(info["pid"]))  # ours, but configured differently: replace it
+            return pid
+        stop_router(runs, pid)  # ours, but configured differently: replace it
     if reachable(listen[0]):
         raise UsageError(f"something else already listens at {listen[0]}; choose another --listen")
     runs.mkdir(parents=True, exist_ok=True)

@@ -376,5 +376,5 @@ def parse(kind: object, payload: bytes) -> object:
         raise ValueError(f"message of {len(payload)} bytes exceeds the {MAX_MESSAGE_BYTES}-byte limit")
     adapter = _ADAPTERS.get(kind)
     if adapter is None:
-        adapter = _ADAPTERS[kind] = TypeAdapter(kind)
+        adapter = _ADAPTERS[kind] = TypeAdapter(kind)  # type: ignore[arg-type]
     return adapter.validate_json(payload)

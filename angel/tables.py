@@ -207,9 +207,10 @@ def status_tables(st: StatusReply, nets: bool = True, workers: bool = True) -> l
         n = Table(title="Nets")
         for col in ("Net", "Stage", "State", "Epoch", "Test error", "Best", "Best epoch", "Worker", "Moves", "Updated"):
             n.add_column(col, no_wrap=col == "Net")
-        for x in st.nets:
-            n.add_row(x.net_id, x.stage, x.state, str(x.epoch), _err(x.test_error, 4), _err(x.best_test_error, 4),
-                      "—" if x.best_epoch is None else str(x.best_epoch), x.worker or "—", str(x.moves), _ago(x.updated))
+        for row in st.nets:
+            n.add_row(row.net_id, row.stage, row.state, str(row.epoch), _err(row.test_error, 4),
+                      _err(row.best_test_error, 4), "—" if row.best_epoch is None else str(row.best_epoch),
+                      row.worker or "—", str(row.moves), _ago(row.updated))
         out.append(n)
     return out
 

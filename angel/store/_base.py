@@ -52,9 +52,11 @@ class RunHandle(ABC):
         return None
 
     @abstractmethod
-    def put_checkpoint(self, blob: bytes, *, bundle_id: str, purpose: str = "snapshot") -> NetCheckpointed:
+    def put_checkpoint(self, blob: bytes, *, bundle_id: str, purpose: str = "snapshot",
+                       states: Sequence[NetState] | None = None) -> NetCheckpointed:
         """Store a checkpoint (bytes of :func:`mammoth_core.checkpoint.states_to_bytes`, several
-        nets), validated and durable before its ``net_checkpointed`` event is logged; return it."""
+        nets), validated and durable before its ``net_checkpointed`` event is logged; return it.
+        ``states``: what ``blob`` loads as, when the caller has loaded it already (not re-parsed)."""
 
     def save_checkpoint(
         self, states: Sequence[NetState], *, bundle_id: str, purpose: str = "snapshot"

@@ -17,9 +17,9 @@ import socket
 import threading
 import time
 import weakref
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path, PurePosixPath
-from typing import IO, Final
+from typing import IO, TYPE_CHECKING, Final
 
 from pydantic import ValidationError
 
@@ -45,6 +45,9 @@ from angel.store._log import (
     replay,
     segments,
 )
+
+if TYPE_CHECKING:
+    from mammoth_core.train import NetState
 from angel.store._state import RunState
 
 __all__ = ["FileRunStore"]
@@ -232,7 +235,8 @@ class _FileRunHandle(RunHandle):
         with self._mutex:
             return self._state.copy()
 
-    def put_checkpoint(self, blob: bytes, *, bundle_id: str, purpose: str = "snapshot") -> NetCheckpointed:
+    def put_checkpoint(self, blob: bytes, *, bundle_id: str, purpose: str = "snapshot",
+                       states: Sequence[NetState] | None = None) -> NetCheckpointed:
         from mammoth_core.checkpoint import states_from_bytes
         from mammoth_core.exceptions import CheckpointError
 
@@ -240,10 +244,11 @@ class _FileRunHandle(RunHandle):
         _check_id("bundle id", bundle_id)
         if purpose not in _PURPOSES:
             raise StoreError(f"checkpoint purpose {purpose!r} is not one of {', '.join(_PURPOSES)}")
-        try:
-            states = states_from_bytes(blob, f"checkpoint of bundle {bundle_id}")
-        except CheckpointError as e:
-            raise StoreError(f"refusing a checkpoint that does not load: {e}", path=self.run_dir) from None
+        if states is None:  # a caller that has just loaded ``blob`` itself passes what it got
+            try:
+                states = states_from_bytes(blob, f"checkpoint of bundle {bundle_id}")
+            except CheckpointError as e:
+                raise StoreError(f"refusing a checkpoint that does not load: {e}", path=self.run_dir) from None
         if not states:
             raise StoreError(f"checkpoint of bundle {bundle_id} holds no nets", path=self.run_dir)
         sha = hashlib.sha256(blob).hexdigest()
