@@ -65,6 +65,7 @@ __all__ = ["CoordinatorSettings", "Coordinator", "choice_to_json", "choice_from_
 log = logging.getLogger("angel.coordinator")
 
 SUCCESS = {"finished", "stopped"}
+FITNESS_ROWS_PER_EVENT = 4096  # a finished bundle's curves: (net, epoch) rows per fitness event
 ATTEMPTS_PER_SEGMENT = 1000  # a job's attempt numbers in the n-th coordinator start begin at 1000 (n - 1)
 
 
@@ -222,6 +223,8 @@ class RunCtx:
         self.finished = False
         self.created = time.time()
         self.files: dict[str, str] = {}  # checkpoint sha256 -> run-relative file
+        # stages whose trained nets later stages read (FeNNs): only their final states stay in memory
+        self.feeds = {src.stage for name in loaded.order for src in loaded.fenn_sources(name) if src.stage}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -692,15 +695,18 @@ class Coordinator:
                  and (final or s.status.is_finished())]
         if not ended:
             return
-        # the complete fitness curves, from the states themselves (exactly once per net)
-        longest = max(len(s.train_error) for s in ended)
-        for e in range(longest):
-            have = [s for s in ended if e < len(s.train_error)]
-            ctx.handle.log(E.Fitness(
-                run_id=ctx.run_id, net_ids=[s.net_id for s in have], bundle_id=job.bundle_id, epochs=[e] * len(have),
-                train_error=[s.train_error[e] for s in have],
-                test_error=[None if math.isnan(s.test_error[e]) else s.test_error[e] for s in have],
-                weight_adjustments=[s.spec.connections * e for s in have]))
+        # the complete fitness curves, from the states themselves (exactly once per net): rows of
+        # (net, epoch), net by net, a few thousand to an event
+        rows: list[tuple[str, int, float, float | None, int]] = []
+        for s in ended:
+            c = s.spec.connections
+            rows += [(s.net_id, e, tr, None if math.isnan(te) else te, c * e)
+                     for e, (tr, te) in enumerate(zip(s.train_error, s.test_error))]
+        for i in range(0, len(rows), FITNESS_ROWS_PER_EVENT):
+            net_ids, epochs, train, test, wa = zip(*rows[i:i + FITNESS_ROWS_PER_EVENT])
+            ctx.handle.log(E.Fitness(run_id=ctx.run_id, net_ids=list(net_ids), bundle_id=job.bundle_id,
+                                     epochs=list(epochs), train_error=list(train), test_error=list(test),
+                                     weight_adjustments=list(wa)))
         results, stopped, diverged = [], [], []
         for s in ended:
             n = ctx.nets[s.net_id]
@@ -714,7 +720,8 @@ class Coordinator:
                 stopped.append(s)
             if status == "diverged":
                 diverged.append(s)
-            n.state, n.final, n.epoch = status, s, s.epoch
+            n.state, n.epoch = status, s.epoch
+            n.final = s if n.made.stage in ctx.feeds else None
             n.best_test_error = s.best_test_error if math.isfinite(s.best_test_error) else None
             n.best_epoch = s.best_epoch
             if s.net_id in job.nets:
@@ -1064,6 +1071,7 @@ class Coordinator:
                         original[m.net_id] = b
         results: list[NetResult] = []
         by_bundle: dict[str, list[NetEntry]] = {}
+        loaded_files: dict[str, dict[str, NetState]] = {}  # a bundle's result file, read once
         for m in made:
             rec = state.nets.get(m.net_id)
             n = NetEntry(m)
@@ -1079,10 +1087,15 @@ class Coordinator:
                            NetPhase.DIVERGED: "diverged", NetPhase.FAILED: "failed"}.get(rec.phase, "finished")
                 best = [c.file for c in rec.checkpoints if c.purpose == "best"]
                 if best:
-                    finals = {s.net_id: s for s in self.store.load_checkpoint(run_id, best[-1])}
-                    n.final = finals.get(m.net_id)
+                    if best[-1] not in loaded_files:
+                        if len(loaded_files) >= 16:
+                            loaded_files.pop(next(iter(loaded_files)))
+                        loaded_files[best[-1]] = {s.net_id: s for s in self.store.load_checkpoint(run_id, best[-1])}
+                    n.final = loaded_files[best[-1]].get(m.net_id)
                 if n.final is not None:
                     results.append(self._net_result(ctx, n.final))
+                    if m.stage not in ctx.feeds:
+                        n.final = None
                 else:
                     results.append(NetResult(m.choice, status="failed" if n.state == "failed" else "killed",
                                              epochs=rec.epoch))

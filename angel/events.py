@@ -35,7 +35,6 @@ net_diverged        nets' error became NaN or Inf                               
 from __future__ import annotations
 
 import math
-import secrets
 import time
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -50,6 +49,7 @@ from pydantic import (
     model_validator,
 )
 
+from angel._ids import random_id
 from angel.exceptions import StoreError
 
 __all__ = [
@@ -93,7 +93,7 @@ CheckpointPurpose = Literal["snapshot", "best", "pause"]
 
 def new_event_id() -> str:
     """A fresh random event id (64 bits, hex)."""
-    return secrets.token_hex(8)
+    return random_id()
 
 
 class _Model(BaseModel):
@@ -218,7 +218,8 @@ class NetStarted(_NetsEvent):
 
 
 class Fitness(_NetsEvent):
-    """One bundle epoch. ``None`` in an error list: not evaluated that epoch, or not finite."""
+    """Fitness rows (net, epoch) of a bundle: one evaluated epoch of its nets as it trains, or a
+    finished net's whole curve. ``None`` in an error list: not evaluated that epoch, or not finite."""
 
     kind: Literal["fitness"] = "fitness"
     bundle_id: Id

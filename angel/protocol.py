@@ -27,10 +27,11 @@ from __future__ import annotations
 
 import hashlib
 import time
-import uuid
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+
+from angel._ids import random_id
 
 __all__ = [
     "K_ALIVE_COORDINATOR", "K_ALIVE_WORKER", "K_ALIVE_TRAINER", "K_COORD_RPC", "K_COORD_REPORT",
@@ -91,7 +92,7 @@ def coord_ckpt(h: str) -> str:
 
 
 def new_id() -> str:
-    return uuid.uuid4().hex[:16]
+    return random_id()
 
 
 def now() -> float:
