@@ -630,7 +630,9 @@ def _follow(client, run_id: str, quiet: bool = False):  # type: ignore[no-untype
 def status(
     run: Annotated[str | None, typer.Argument(help="Only this run.")] = None,
     connect: Connect = None,
-    nets: Annotated[bool, typer.Option("--nets/--no-nets", help="List every net.")] = True,
+    nets: Annotated[bool, typer.Option("--nets/--no-nets", help="List nets.")] = True,
+    limit: Annotated[int, typer.Option("--limit", min=0, help="At most this many nets: running first, then the "
+                                       "most recently updated (0: all).")] = 100,
     as_json: Annotated[bool, typer.Option("--json")] = False,
     tls: Tls = None,
     security: SecurityFile = None,
@@ -642,7 +644,7 @@ def status(
 
     client = _client(connect, sec=_security(tls, security, user, password_file))
     try:
-        st = client.status(run, nets=nets)
+        st = client.status(run, nets=nets, limit=limit or None)
     except AngelError as e:
         _fail(str(e))
     finally:
@@ -659,6 +661,8 @@ def top(
     run: Annotated[str | None, typer.Argument(help="Only this run.")] = None,
     connect: Connect = None,
     every: Annotated[float, typer.Option("--every", min=0.2, help="Seconds between refreshes.")] = 1.0,
+    limit: Annotated[int, typer.Option("--limit", min=1, help="Nets shown: running first, then the most "
+                                       "recently updated.")] = 30,
     tls: Tls = None,
     security: SecurityFile = None,
     user: User = None,
@@ -675,7 +679,7 @@ def top(
         with Live(refresh_per_second=4, screen=False) as live:
             while True:
                 try:
-                    st = client.status(run, nets=True)
+                    st = client.status(run, nets=True, limit=limit)
                     live.update(Group(*status_tables(st, nets=True)))
                 except AngelError as e:
                     live.update(f"[yellow]{e}[/] (retrying)")

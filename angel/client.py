@@ -44,8 +44,10 @@ class Client:
         msg = P.Submit(descriptor=text, filename=str(path), base_dir=str(path.resolve().parent))
         return P.SubmitReply.model_validate_json(self._rpc(msg, timeout=max(self.timeout, 120)))
 
-    def status(self, run_id: str | None = None, nets: bool = True) -> P.StatusReply:
-        return P.StatusReply.model_validate_json(self._rpc(P.StatusRequest(run_id=run_id, nets=nets)))
+    def status(self, run_id: str | None = None, nets: bool = True, limit: int | None = None) -> P.StatusReply:
+        """``limit``: at most this many net rows (running first, then the most recently updated)."""
+        return P.StatusReply.model_validate_json(
+            self._rpc(P.StatusRequest(run_id=run_id, nets=nets, limit=limit)))
 
     def kill(self, net_id: str, run_id: str | None = None) -> P.SimpleReply:
         return P.SimpleReply.model_validate_json(self._rpc(P.Kill(net_id=net_id, run_id=run_id)))

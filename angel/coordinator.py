@@ -28,6 +28,7 @@ Per run (:class:`RunCtx`):
 from __future__ import annotations
 
 import concurrent.futures
+import heapq
 import json
 import logging
 import math
@@ -468,7 +469,8 @@ class Coordinator:
                              + (f" from {resume}" if resume else " from scratch"))
 
     def _status(self, msg: P.StatusRequest) -> P.StatusReply:
-        runs, nets = [], []
+        runs: list[P.RunRow] = []
+        rows: list[tuple[RunCtx, NetEntry]] = []
         shown = [(ctx, None) for ctx in self.runs.values()] + [(p.ctx, p.why) for p in self.paused.values()]
         for ctx, why in shown:
             if msg.run_id is not None and ctx.run_id != msg.run_id:
@@ -481,21 +483,25 @@ class Coordinator:
                 if n.best_test_error is not None and (best is None or n.best_test_error < best[0]):
                     best = (n.best_test_error, n.made.net_id)
                 if msg.nets:
-                    nets.append(P.NetRow(net_id=n.made.net_id, run_id=ctx.run_id, stage=n.made.stage, state=n.state,
-                                         epoch=n.epoch, best_test_error=n.best_test_error, best_epoch=n.best_epoch,
-                                         test_error=n.test_error, worker=n.worker, updated=n.updated, moves=n.moves))
+                    rows.append((ctx, n))
             state = "paused" if why is not None else "finished" if ctx.finished else "running"
             runs.append(P.RunRow(run_id=ctx.run_id, name=ctx.loaded.name, state=state, message=why or "",
                                  nets=len(ctx.nets), done=counts["done"], running=counts["running"],
                                  queued=counts["queued"], failed=counts["failed"],
                                  best=best[1] if best else None, best_test_error=best[0] if best else None,
                                  created=ctx.created))
+        total = len(rows)
+        if msg.limit is not None and total > msg.limit:  # the rows worth a look, in O(nets log limit)
+            rows = heapq.nsmallest(msg.limit, rows, key=lambda r: (r[1].state != "running", -(r[1].updated or 0.0)))
+        nets = [P.NetRow(net_id=n.made.net_id, run_id=c.run_id, stage=n.made.stage, state=n.state, epoch=n.epoch,
+                         best_test_error=n.best_test_error, best_epoch=n.best_epoch, test_error=n.test_error,
+                         worker=n.worker, updated=n.updated, moves=n.moves) for c, n in rows]
         workers = [P.WorkerRow(worker_id=w.worker_id, host=w.host, speed=w.speed, available=w.available, action=w.action,
                                reason=w.reason, slots=w.slots, jobs=[j.job_id for j in w.jobs], seen=self.heard.get(w.worker_id, w.sent))
                    for w in self.workers.values()]
         coord: dict[str, float | int | str] = {"pid": os.getpid(), "host": socket.gethostname(), "uptime": time.time() - self.started,
                  "runs_dir": str(self.s.runs), "queued_jobs": len(self.ex.queue), "messages": self.messages}
-        return P.StatusReply(coordinator=coord, runs=runs, workers=workers, nets=nets)
+        return P.StatusReply(coordinator=coord, runs=runs, workers=workers, nets=nets, nets_total=total)
 
     # -- workers and Trainers --------------------------------------------------------------
     def _on_status(self, m: Message) -> None:

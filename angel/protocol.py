@@ -277,6 +277,8 @@ class StatusRequest(Msg):
     kind: Literal["status_request"] = "status_request"
     run_id: str | None = None
     nets: bool = True
+    # at most this many net rows (None: all): running nets first, then the most recently updated
+    limit: int | None = Field(default=None, ge=0)
 
 
 class NetRow(BaseModel):
@@ -332,6 +334,7 @@ class StatusReply(Msg):
     runs: list[RunRow]
     workers: list[WorkerRow]
     nets: list[NetRow]
+    nets_total: int = 0  # net rows there were before ``limit`` cut them
 
 
 class Kill(Msg):

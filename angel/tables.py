@@ -204,7 +204,10 @@ def status_tables(st: StatusReply, nets: bool = True, workers: bool = True) -> l
                       str(x.slots), ", ".join(x.jobs) or "—", x.reason, _ago(x.seen))
         out.append(w)
     if nets and st.nets:
-        n = Table(title="Nets")
+        shown = len(st.nets)
+        title = "Nets" if st.nets_total <= shown else f"Nets ({shown} of {st.nets_total:,}: running first, then the " \
+                                                      f"most recently updated; --limit 0 for all)"
+        n = Table(title=title)
         for col in ("Net", "Stage", "State", "Epoch", "Test error", "Best", "Best epoch", "Worker", "Moves", "Updated"):
             n.add_column(col, no_wrap=col == "Net")
         for row in st.nets:

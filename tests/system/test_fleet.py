@@ -73,6 +73,10 @@ def test_twenty_simulated_workers_finish_500_nets_exactly_once(tmp_path: Path, p
             rows = client.status(run_id).nets
             assert len(rows) == 500 and all(r.state in ("finished", "stopped") for r in rows)
             assert all(r.worker is not None and r.worker.startswith("sim-") for r in rows)
+            page = client.status(run_id, limit=25)  # what `angel status` shows by default on a big run
+            assert len(page.nets) == 25 and page.nets_total == 500
+            newest = sorted((r.updated or 0.0 for r in rows), reverse=True)[:25]
+            assert [r.updated for r in page.nets] == newest  # nothing runs now: the latest updates first
             # every simulated Trainer dropped its token once its result was stored
             wait_for(lambda: not client.bus.alive(P.K_ALIVE_TRAINER, timeout=1.0), 10, what="no Trainer tokens")
         finally:
