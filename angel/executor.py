@@ -240,14 +240,20 @@ class ExecutorState:
         return cmds
 
     def _choose(self, p: Placement, candidates: list[Machine]) -> Machine | None:
-        free = [m for m in candidates if m.reserved_for is None or m.reserved_for == p.job_id]
+        """The machine reserved for ``p`` if free, else the fastest free one that has not refused
+        it, else the fastest free one; stops at the first fit (candidates are fastest first)."""
         if p.prefer is not None:
-            for m in free:
-                if m.worker_id == p.prefer:
-                    return m
-        fresh = [m for m in free if m.worker_id not in p.refused_by]
-        pool = fresh or free
-        return pool[0] if pool else None
+            m = self.machines.get(p.prefer)
+            if m is not None and m in candidates and m.reserved_for in (None, p.job_id):
+                return m
+        fallback = None
+        for m in candidates:
+            if m.reserved_for is not None and m.reserved_for != p.job_id:
+                continue
+            if m.worker_id not in p.refused_by:
+                return m
+            fallback = fallback or m
+        return fallback
 
     def _moves(self, now: float) -> list[Command]:
         """Release work from slow machines when a faster one sits idle and the gain beats the move."""
