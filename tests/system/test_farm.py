@@ -244,8 +244,9 @@ def test_owner_returns_and_the_work_moves(tmp_path: Path, farms: list[Farm]) -> 
 
 
 def test_a_faster_worker_joining_takes_over(tmp_path: Path, farms: list[Farm]) -> None:
-    desc = _descriptor(tmp_path, "faster", hidden="[3]", repeats=4, epochs=8000, exemplars=600,
-                       checkpoint_every=500, eval_every=20, max_bundle=4)
+    # long enough (~20 s on an idle 2-core machine) that the fast worker is up before it ends
+    desc = _descriptor(tmp_path, "faster", hidden="[3]", repeats=4, epochs=60000, exemplars=600,
+                       checkpoint_every=2000, eval_every=100, max_bundle=4)
     farm = Farm(tmp_path / "farm", 1, speeds=[2e4])  # a slow machine (declared speed, w.a./s)
     farms.append(farm)
     run = farm.submit(desc)
