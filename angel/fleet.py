@@ -561,22 +561,9 @@ class Fleet:
 
     def stop(self, timeout: float = 30.0) -> None:
         """SIGINT every fleet process (their jobs hand back their work), then SIGKILL by PID."""
-        for p in self.procs:
-            if p.poll() is None:
-                try:
-                    os.killpg(p.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + timeout
-        for p in self.procs:
-            try:
-                p.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                p.wait(5)
+        from angel.local import stop_processes
+
+        stop_processes(self.procs, timeout)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -124,6 +124,26 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
         stop_router(runs, router)
 
 
+def stop_processes(procs: list[subprocess.Popen[bytes]], timeout: float = 30.0) -> None:
+    """SIGINT each process group (in order), wait up to ``timeout`` in all, then SIGKILL by PID."""
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+    deadline = time.monotonic() + timeout
+    for p in procs:
+        try:
+            p.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait(5)
+
+
 class LocalFarm:
     """A coordinator and N workers as real processes on loopback."""
 
@@ -179,25 +199,7 @@ class LocalFarm:
     def stop(self) -> None:
         """SIGINT everything (workers first, so they hand their work back), then SIGKILL by PID."""
         order = [n for n in self.procs if n != "coordinator"] + ["coordinator"]
-        for name in order:
-            p = self.procs.get(name)
-            if p is not None and p.poll() is None:
-                try:
-                    os.killpg(p.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-        for name in order:
-            p = self.procs.get(name)
-            if p is None:
-                continue
-            try:
-                p.wait(30)
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                p.wait(5)
+        stop_processes([self.procs[n] for n in order if n in self.procs], timeout=30.0)
         stop_router(self.runs, _router_pid(self.runs))
 
 
