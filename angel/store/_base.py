@@ -29,6 +29,9 @@ class RunHandle(ABC):
       it is on disk (state transitions fsynced). ``close`` flushes, finishes the segment and
       releases the run; after it ``log`` raises StoreError.
     * A write that fails makes every later call raise StoreError (nothing is silently dropped).
+    * A bundle's snapshot checkpoints beyond the newest few may be deleted once newer ones are
+      durable, never one that is still a net's resume point; ``pause`` and ``best`` checkpoints
+      are kept. Their ``net_checkpointed`` events stay in the log.
     * ``state()`` is the live :class:`RunState`: equal to folding ``replay`` of the same run.
     """
 

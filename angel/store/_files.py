@@ -117,8 +117,16 @@ class _Stop:
     pass
 
 
+class _Prune:
+    """Files to delete once every event queued before this is on disk (superseded snapshots)."""
+
+    def __init__(self, paths: list[Path]) -> None:
+        self.paths = paths
+
+
 _STOP: Final = _Stop()
-_Item = Event | threading.Event | _Stop
+_Item = Event | threading.Event | _Stop | _Prune
+KEEP_SNAPSHOTS = 3  # newest snapshot files kept per bundle (best and pause checkpoints are all kept)
 
 
 class _Writer:
@@ -151,9 +159,12 @@ class _Writer:
                     break
             sync = False
             waiters = []
+            prune: list[Path] = []
             for item in items:
                 if isinstance(item, threading.Event):
                     waiters.append(item)
+                elif isinstance(item, _Prune):
+                    prune += item.paths
                 elif isinstance(item, _Stop):
                     stop = True
                 elif self.error is None:
@@ -167,6 +178,12 @@ class _Writer:
                     self.segment.sync()
                 except OSError as e:
                     self.error = e
+            if prune and self.error is None:  # the newer snapshots' events are durable now
+                for path in prune:
+                    try:
+                        path.unlink()
+                    except OSError:
+                        pass  # already gone, or cannot: a stale file costs only space
             for w in waiters:
                 w.set()
 
@@ -211,6 +228,7 @@ class _FileRunHandle(RunHandle):
         self._mutex = threading.Lock()
         self._closed = False
         self._writer = _Writer(run_dir, run_id, segment)
+        self._snapshots: dict[str, list[NetCheckpointed]] = {}  # bundle -> its snapshots this segment
         # a handle dropped without close() still writes what it queued and finishes its segment
         self._finalizer = weakref.finalize(self, _Writer.stop, self._writer)
 
@@ -275,7 +293,26 @@ class _FileRunHandle(RunHandle):
         except ValidationError as e:
             raise StoreError(f"checkpoint of bundle {bundle_id}: {e.errors()[0]['msg']}") from None
         self.log(event)
+        if purpose == "snapshot":
+            self._prune(bundle_id, event)
         return event
+
+    def _prune(self, bundle_id: str, event: NetCheckpointed) -> None:
+        """Delete a bundle's snapshots beyond the newest KEEP_SNAPSHOTS, once the newer ones are
+        durable, and only those no net would resume from (each of its nets has a later one)."""
+        kept = self._snapshots.setdefault(bundle_id, [])
+        kept.append(event)
+        if len(kept) <= KEEP_SNAPSHOTS:
+            return
+        old, kept[:] = kept[:-KEEP_SNAPSHOTS], kept[-KEEP_SNAPSHOTS:]
+        with self._mutex:
+            nets = self._state.nets
+            resume = {r.resume_point().file for n in {x for e in old for x in e.net_ids}  # type: ignore[union-attr]
+                      if (r := nets.get(n)) is not None and r.resume_point() is not None}
+        keep = resume | {e.file for e in kept}
+        gone = [self.run_dir / f for f in dict.fromkeys(e.file for e in old) if f not in keep]
+        if gone:
+            self._writer.queue.put(_Prune(gone))
 
     def close(self) -> None:
         with self._mutex:

@@ -168,6 +168,34 @@ class RunStoreContract:
         with pytest.raises(StoreError):
             store.checkpoint_bytes("r1", "../descriptor.yaml")
 
+    def test_superseded_snapshots_are_pruned_and_resume_points_kept(self, store: RunStore) -> None:
+        """A bundle's snapshots beyond the newest three go once newer ones are durable; best and
+        pause checkpoints stay, and so does any file that is still some net's resume point."""
+        with store.create("r1", "x") as run:
+            run.log(NetsChosen(run_id="r1", chooser="grid", nets=[
+                ChosenNet(net_id=n, spec=NetSpec(layers=[3, 1, 2]), seed=0, stage=0) for n in ("a", "b")]))
+            files = [run.save_checkpoint(tiny_states(["a", "b"], ep), bundle_id="b0").file for ep in (1, 2)]
+            files.append(run.save_checkpoint(tiny_states(["a", "b"], 3), bundle_id="b0", purpose="pause").file)
+            only_b = run.save_checkpoint(tiny_states(["b"], 4), bundle_id="b0").file  # "a" left the bundle
+            files += [run.save_checkpoint(tiny_states(["b"], ep), bundle_id="b0").file for ep in (5, 6, 7)]
+            best = run.save_checkpoint(tiny_states(["b"], 7), bundle_id="b0", purpose="best").file
+            run.flush()
+        def present(f: str) -> bool:
+            try:
+                store.checkpoint_bytes("r1", f)
+                return True
+            except StoreError:
+                return False
+
+        exists = {f: present(f) for f in [*files, only_b, best]}
+        assert not exists[files[0]] and not exists[files[1]], "superseded snapshots of a and b kept"
+        assert exists[files[2]] and exists[best], "pause and best checkpoints are never pruned"
+        assert not exists[only_b]  # b has later snapshots and a never was in it
+        assert all(exists[f] for f in files[3:]), "the newest three snapshots are kept"
+        for n in store.state("r1").nets.values():  # every net can still resume
+            point = n.resume_point()
+            assert point is not None and present(point.file)
+
     def test_bad_checkpoints_are_refused(self, store: RunStore) -> None:
         with store.create("r1", "x") as run:
             with pytest.raises(StoreError, match="does not load"):
