@@ -2,7 +2,8 @@
 
 It is a client of its router (``angel.router``), so workers stay connected while it restarts.
 Everything that arrives — CLI requests, worker status, fitness, uploads, workers and Trainers
-appearing and vanishing — is turned into an event on one queue and handled on one thread, in
+appearing and vanishing — is turned into an event on a queue (CLI requests on a second one,
+served first) and handled on one thread, in
 order; decisions about placement are :class:`~angel.executor.ExecutorState`'s, the record of
 every net is the run store's event log (:class:`~angel.store.RunState` is its fold), and a
 restarted coordinator rebuilds everything from that log.
@@ -254,6 +255,9 @@ class Coordinator:
         self.bus = bus or Bus(BusConfig(connect=settings.connect, lease_ms=settings.lease_ms,
                                         extra=dict(settings.bus_extra)))
         self.inbox: queue.Queue[_Ev] = queue.Queue()
+        # CLI requests (status, submit, kill) jump the queue: a farm's backlog of uploads and
+        # fitness must not make `angel status` wait; worker events keep their order among themselves
+        self.urgent: queue.SimpleQueue[_Ev] = queue.SimpleQueue()
         self.runs: dict[str, RunCtx] = {}
         self.ex = ExecutorState(move_cost=settings.move_cost, start_timeout=settings.start_timeout)
         self.jobs: dict[str, tuple[str, str]] = {}  # job key -> (run id, bundle id)
@@ -291,7 +295,12 @@ class Coordinator:
                 ev = self.inbox.get(timeout=timeout)
             except queue.Empty:
                 ev = None
-            if ev is not None:
+            while True:
+                try:
+                    self._dispatch(self.urgent.get_nowait())
+                except queue.Empty:
+                    break
+            if ev is not None and ev.kind != "wake":
                 self._dispatch(ev)
             if time.monotonic() >= next_tick:
                 self._dispatch(_Ev("tick"))
@@ -366,7 +375,11 @@ class Coordinator:
     def _ask(self, kind: str, req: Request, timeout: float = 60) -> bytes:
         """Handle a query on the loop thread and answer with its result."""
         fut: concurrent.futures.Future[bytes] = concurrent.futures.Future()
-        self.inbox.put(_Ev(kind, req, fut))
+        if kind == "rpc":
+            self.urgent.put(_Ev(kind, req, fut))
+            self.inbox.put(_Ev("wake"))  # the loop may be waiting on the main queue
+        else:
+            self.inbox.put(_Ev(kind, req, fut))
         return fut.result(timeout)
 
     # -- blobs -----------------------------------------------------------------------------
