@@ -562,7 +562,11 @@ class Coordinator:
         if alive:
             self.trainers.add((wid, job_id))
             if found is not None and found[1].job_id == job_id:
-                found[1].trainer_seen = True
+                job = found[1]
+                job.trainer_seen = True
+                if job.state == "starting" and job.worker == wid:  # its Trainer has the job: started
+                    job.state = "running"
+                    self.ex.started(job.key, wid, time.time())
             elif found is not None and _attempt(job_id) < found[1].attempt:
                 # an attempt given up on (its machine hung, its start timed out) that is alive after
                 # all: it holds a slot and would train nets that run elsewhere now
