@@ -6,7 +6,8 @@
 * every CLI verb (walked from the Typer app) appears as ``angel VERB`` in at least one doc;
 * docker/compose.yaml parses and has the coordinator and worker services as documented, and the
   Dockerfile installs the project the documented way;
-* relative links between the docs resolve, and no doc mentions paths under /work or /tmp.
+* relative links between the docs resolve, and no doc mentions a path on the machine that wrote it
+  (its work or temporary folders, ``_MACHINE_ROOTS``).
 """
 
 from __future__ import annotations
@@ -245,7 +246,8 @@ def test_dockerfile_installs_the_documented_way() -> None:
 # ----------------------------------------------------------------------------------------------
 # all docs
 # ----------------------------------------------------------------------------------------------
-_MACHINE_PATH = re.compile(r"(?<![\w.~-])/(?:work|tmp)(?![\w-])")
+_MACHINE_ROOTS = ("work", "tmp")  # top-level folders of the machine the project is written on
+_MACHINE_PATH = re.compile(r"(?<![\w.~-])/(?:" + "|".join(_MACHINE_ROOTS) + r")(?![\w-])")
 
 
 @pytest.mark.parametrize(
@@ -257,11 +259,11 @@ def test_no_doc_mentions_machine_paths(path: Path) -> None:
     if not path.exists():
         pytest.skip(f"{path.name} does not exist")
     hits = [ln for ln in _text(path).splitlines() if _MACHINE_PATH.search(ln)]
-    assert not hits, f"{path.relative_to(ROOT)} mentions /work or /tmp: {hits[:3]}"
+    assert not hits, f"{path.relative_to(ROOT)} mentions a machine path: {hits[:3]}"
 
 
 def test_machine_path_pattern() -> None:
-    assert _MACHINE_PATH.search("see /tmp/x") and _MACHINE_PATH.search("cd /work/main")
+    assert all(_MACHINE_PATH.search(f"cd /{root}/x") for root in _MACHINE_ROOTS)
     assert not _MACHINE_PATH.search("angel/worker/w1/rpc") and not _MACHINE_PATH.search("a/tmpfile")
 
 
