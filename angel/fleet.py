@@ -64,6 +64,7 @@ from angel.bus import Bus, BusConfig, BusError, Request
 from mammoth_core.checkpoint import states_from_bytes, states_to_bytes
 from mammoth_core.spec import MLPSpec
 from mammoth_core.train import NetJob, NetState, NetStatus, TrainConfig, init_state
+from workers.trainer import Controls
 
 __all__ = ["Fleet", "FleetSettings", "SimFleet", "SimWorker", "main", "synthetic_errors", "worker_ids"]
 
@@ -208,35 +209,17 @@ class _SimJob:
         self.started = time.time()
         self.epoch = 0
         self.done = False  # its result is stored: the slot is free
-        self.suspended = False
-        self.stop: set[str] = set()
-        self.release = False
-        self.checkpoint = False
+        self.controls = Controls()  # the Trainer's own: the same controls, the same epoch rules
         self.killed = False
         self.wake = threading.Event()  # set by controls, so a sleeping Trainer looks at once
-        self.running = threading.Event()
-        self.running.set()
-        self.lock = threading.Lock()
         self.thread = threading.Thread(target=self._run, name=f"sim {assign.job_id}", daemon=True)
 
     def control(self, c: P.Control) -> None:
-        with self.lock:
-            if c.action == "stop_nets":
-                self.stop.update(c.net_ids)
-            elif c.action == "release":
-                self.release = True
-                self.running.set()
-            elif c.action == "checkpoint":
-                self.checkpoint = True
-            elif c.action == "suspend":
-                self.suspended = True
-                self.running.clear()
-            elif c.action == "resume":
-                self.suspended = False
-                self.running.set()
-            elif c.action == "kill":
-                self.killed = True
-                self.running.set()
+        if c.action == "kill":
+            self.killed = True
+            self.controls.running.set()
+        else:
+            self.controls.apply(c)
         self.wake.set()
 
     # -- the Trainer's life ----------------------------------------------------------------
@@ -301,10 +284,7 @@ class _SimJob:
                         bus.put(P.job_fitness(w.wid, self.a.job_id), msg.model_dump_json().encode())
                     except BusError:
                         pass  # live fitness is best effort, as the Trainer's
-            with self.lock:
-                stop, release, checkpoint = set(self.stop), self.release, self.checkpoint
-                self.stop.clear()
-                self.checkpoint = False
+            stop, release, checkpoint = self.controls.take()
             for n in running:
                 if n.status == "running" and n.net_id in stop:
                     n.status = "killed"
@@ -326,8 +306,8 @@ class _SimJob:
         while True:
             if self.killed:
                 raise _Killed
-            if not self.running.is_set():  # suspended between epochs: the owner is back
-                self.running.wait(0.1)
+            if self.controls.suspended:  # suspended between epochs: the owner is back
+                self.controls.running.wait(0.1)
                 t = max(t, time.monotonic())
                 continue
             left = t - time.monotonic()
@@ -335,7 +315,7 @@ class _SimJob:
                 return
             self.wake.wait(left)
             self.wake.clear()
-            if self.release or self.stop or self.checkpoint:
+            if self.controls.pending:
                 return  # take the controls at this epoch boundary
 
     def _fetch(self, bus: Bus, key: str, expect: str | None) -> bytes:
@@ -440,7 +420,7 @@ class SimWorker:
     def status(self) -> P.WorkerStatus:
         with self.lock:
             jobs = [P.JobInfo(job_id=j.a.job_id, run_id=j.a.run_id, pid=os.getpid(), epoch=j.epoch, nets=len(j.a.nets),
-                              suspended=j.suspended, started=j.started) for j in self.jobs.values()]
+                              suspended=j.controls.suspended, started=j.started) for j in self.jobs.values()]
         if self.observed:
             available, action, reason = True, "run", "available: always available"
         else:

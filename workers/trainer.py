@@ -42,7 +42,7 @@ from mammoth_core.exceptions import DataError
 from mammoth_core.spec import MLPSpec
 from mammoth_core.train import Directive, EpochReport, NetJob, NetState, NetStatus, TrainConfig, init_state, train
 
-__all__ = ["job_from_spec", "fetch_blob", "main"]
+__all__ = ["Controls", "job_from_spec", "fetch_blob", "main"]
 
 log = logging.getLogger("workers.trainer")
 
@@ -79,7 +79,7 @@ def fetch_blob(bus: Bus, key: str, expect_sha: str | None, cache: Path | None, t
 
 
 @dataclass
-class _Controls:
+class Controls:
     """Requests from the daemon, read on a thread from stdin, consumed between epochs."""
 
     stop: set[str] = field(default_factory=set)
@@ -91,6 +91,30 @@ class _Controls:
     def __post_init__(self) -> None:
         self.running.set()
 
+    def apply(self, c: P.Control) -> None:
+        """Note a control (all but ``kill``, which its receiver carries out itself)."""
+        with self.lock:
+            if c.action == "stop_nets":
+                self.stop.update(c.net_ids)
+            elif c.action == "release":
+                self.release = True
+                self.running.set()
+            elif c.action == "checkpoint":
+                self.checkpoint = True
+            elif c.action == "suspend":
+                self.running.clear()
+            elif c.action == "resume":
+                self.running.set()
+
+    @property
+    def suspended(self) -> bool:
+        return not self.running.is_set()
+
+    @property
+    def pending(self) -> bool:
+        """A control waits to be taken at the next epoch boundary."""
+        return bool(self.stop) or self.release or self.checkpoint
+
     def take(self) -> tuple[frozenset[str], bool, bool]:
         with self.lock:
             out = (frozenset(self.stop), self.release, self.checkpoint)
@@ -99,32 +123,21 @@ class _Controls:
             return out
 
 
-def _read_controls(controls: _Controls) -> None:
+def _read_controls(controls: Controls) -> None:
     for line in sys.stdin:
         try:
             c = P.Control.model_validate_json(line)
         except ValueError:
             continue
-        with controls.lock:
-            if c.action == "stop_nets":
-                controls.stop.update(c.net_ids)
-            elif c.action == "release":
-                controls.release = True
-                controls.running.set()
-            elif c.action == "checkpoint":
-                controls.checkpoint = True
-            elif c.action == "suspend":
-                controls.running.clear()
-            elif c.action == "resume":
-                controls.running.set()
-            elif c.action == "kill":
-                os._exit(3)
+        if c.action == "kill":
+            os._exit(3)
+        controls.apply(c)
 
 
 class _Trainer:
     def __init__(self, bus: Bus, assign: P.Assign, worker: str, cache: Path, parent: int) -> None:
         self.bus, self.a, self.worker, self.cache = bus, assign, worker, cache
-        self.controls = _Controls()
+        self.controls = Controls()
         self.released = False
         self.last_epoch = 0
         self.parent = parent  # the worker daemon's PID; if it dies we are re-parented
