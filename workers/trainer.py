@@ -305,10 +305,11 @@ def main(argv: list[str] | None = None) -> int:
         trainer = _Trainer(bus, assign, args.worker, Path(args.cache), parent)
 
         def _term(*_: object) -> None:
-            # asked to stop: hand the work back (checkpoint, upload, exit) at the next epoch
-            with trainer.controls.lock:
-                trainer.controls.release = True
-                trainer.controls.running.set()
+            # asked to stop: hand the work back (checkpoint, upload, exit) at the next epoch. No
+            # lock: this runs on the main thread, which may hold it in Controls.take() right now;
+            # a flag store and an Event.set() are safe without it
+            trainer.controls.release = True
+            trainer.controls.running.set()
 
         signal.signal(signal.SIGTERM, _term)
         waiting.clear()  # from here an orphaned Trainer releases its job at the next epoch
