@@ -220,6 +220,27 @@ def test_a_worker_killed_mid_run_loses_nothing(tmp_path: Path, farms: list[Farm]
         assert _same(got[net_id], ref[net_id]), f"{net_id}: curve differs from an uninterrupted run"
 
 
+def test_a_trainer_sent_sigterm_hands_its_work_back(tmp_path: Path, farms: list[Farm]) -> None:
+    """SIGTERM (a machine shutting down, a scheduler's polite kill) makes a Trainer checkpoint and
+    release at the next epoch: the job continues from that exact state, nothing is counted as lost."""
+    desc = _descriptor(tmp_path, "term", hidden="[2, 3]", repeats=1, epochs=24000, exemplars=600,
+                       checkpoint_every=24000, eval_every=50, max_bundle=2)  # no snapshot: only the release
+    farm = Farm(tmp_path / "farm", 1)
+    farms.append(farm)
+    run = farm.submit(desc)
+    worker, net_id = _running_net(farm, run, 1500, 12000)
+    (trainer,) = _trainer_pids(farm, worker)
+    os.kill(trainer, signal.SIGTERM)
+    farm.wait(run)
+    _assert_complete(farm.store, run, 2)
+    events = list(farm.store.replay(run))
+    pauses = [e for e in events if isinstance(e, E.NetCheckpointed) and e.purpose == "pause" and net_id in e.net_ids]
+    assert pauses, "the Trainer did not hand back a checkpoint"
+    assert not [e for e in events if isinstance(e, E.NetFailed)], "a polite stop was counted as a failure"
+    resumed = [e for e in events if isinstance(e, E.NetStarted) and net_id in e.net_ids and e.checkpoint]
+    assert resumed and resumed[-1].checkpoint == pauses[0].file
+
+
 def test_owner_returns_and_the_work_moves(tmp_path: Path, farms: list[Farm]) -> None:
     desc = _descriptor(tmp_path, "owner", hidden="[2, 3]", repeats=2, epochs=40000, exemplars=600,
                        checkpoint_every=2000, eval_every=50, max_bundle=4)
