@@ -701,16 +701,7 @@ def kill(
     password_file: PasswordFile = None,
 ) -> None:
     """Stop one net now (its state is kept; `angel restart` continues it)."""
-    client = _client(connect, sec=_security(tls, security, user, password_file))
-    try:
-        reply = client.kill(net, run)
-    except AngelError as e:
-        _fail(str(e))
-    finally:
-        client.close()
-    if not reply.ok:
-        _fail(reply.message)
-    typer.echo(reply.message)
+    _steer(lambda c: c.kill(net, run), connect, _security(tls, security, user, password_file))
 
 
 @app.command()
@@ -724,9 +715,14 @@ def restart(
     password_file: PasswordFile = None,
 ) -> None:
     """Queue a killed or failed net again (from its last checkpoint), or a finished one from scratch."""
-    client = _client(connect, sec=_security(tls, security, user, password_file))
+    _steer(lambda c: c.restart(net, run), connect, _security(tls, security, user, password_file))
+
+
+def _steer(ask, connect, sec) -> None:  # type: ignore[no-untyped-def]
+    """Send one kill/restart request and print the coordinator's answer (exit 2 when refused)."""
+    client = _client(connect, sec=sec)
     try:
-        reply = client.restart(net, run)
+        reply = ask(client)
     except AngelError as e:
         _fail(str(e))
     finally:
