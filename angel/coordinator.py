@@ -193,11 +193,14 @@ class JobEntry:
     resume_file: str | None = None
     trainer_seen: bool = False
     restarts: int = 0
-    crashes: int = 0
     moved_from: str | None = None
     move_reason: str = ""
     crashed: set[str] = field(default_factory=set)  # attempts whose Trainer exited with an error code
     floor: int = 0  # this coordinator's first attempt number: never reuse one an earlier start handed out
+
+    @property
+    def crashes(self) -> int:
+        return len(self.crashed)
 
     def next_attempt(self) -> None:
         self.attempt = max(self.attempt + 1, self.floor)
@@ -531,11 +534,17 @@ class Coordinator:
         self.heard[st.worker_id] = now
         self.ex.worker_status(st.worker_id, st.speed, st.slots, st.available, now)
         for j in st.jobs:  # attempts superseded while this worker was out of touch (hung, cut off)
-            found = self._job(j.job_id.rpartition("~")[0])
-            if found is None or _attempt(j.job_id) >= found[1].attempt or now - self._killed.get(j.job_id, 0) < 10:
-                continue
-            self._killed[j.job_id] = now
-            self._send_control(st.worker_id, P.Control(job_id=j.job_id, action="kill", reason="superseded"))
+            self._kill_if_superseded(st.worker_id, j.job_id, now)
+
+    def _kill_if_superseded(self, wid: str, job_id: str, now: float) -> None:
+        """An attempt given up on (its machine hung, its start timed out) that is alive after all
+        holds a slot and would train nets that run elsewhere now: tell its worker to kill it (at
+        most every 10 s, as statuses keep listing it until it is gone)."""
+        found = self._job(job_id.rpartition("~")[0])
+        if found is None or _attempt(job_id) >= found[1].attempt or now - self._killed.get(job_id, 0.0) < 10:
+            return
+        self._killed[job_id] = now
+        self._send_control(wid, P.Control(job_id=job_id, action="kill", reason="superseded"))
 
     def _on_worker_alive(self, data: tuple[str, bool]) -> None:
         key, alive = data
@@ -567,10 +576,8 @@ class Coordinator:
                 if job.state == "starting" and job.worker == wid:  # its Trainer has the job: started
                     job.state = "running"
                     self.ex.started(job.key, wid, time.time())
-            elif found is not None and _attempt(job_id) < found[1].attempt:
-                # an attempt given up on (its machine hung, its start timed out) that is alive after
-                # all: it holds a slot and would train nets that run elsewhere now
-                self._send_control(wid, P.Control(job_id=job_id, action="kill", reason="superseded"))
+            else:
+                self._kill_if_superseded(wid, job_id, time.time())
             return
         self.trainers.discard((wid, job_id))
         if found is None:
@@ -634,11 +641,10 @@ class Coordinator:
             found = self._job(msg.job_id.rpartition("~")[0])
             if found is not None:
                 ctx, job = found
-                if "with code" in msg.reason and msg.job_id not in job.crashed:
+                if "with code" in msg.reason:
                     # counted whichever attempt it was: the Trainer's liveliness token often vanishes
                     # (and the job is requeued as the next attempt) before the daemon's report arrives
                     job.crashed.add(msg.job_id)
-                    job.crashes += 1
                 if job.job_id == msg.job_id:
                     self._lost(ctx, job, f"{msg.reason} on {msg.worker_id}")
                 elif job.crashes >= self.s.max_crashes and job.state == "queued":
@@ -847,9 +853,10 @@ class Coordinator:
         job.state = "done"
         self.ex.finished(job.key)
 
-    def _kill_attempt(self, job: JobEntry) -> None:
+    def _kill_attempt(self, job: JobEntry, reason: str = "superseded") -> None:
+        """Tell the worker running the job's current attempt to kill it."""
         if job.worker:
-            self._send_control(job.worker, P.Control(job_id=job.job_id, action="kill", reason="superseded"))
+            self._send_control(job.worker, P.Control(job_id=job.job_id, action="kill", reason=reason))
 
     # -- the NetMaker: choose, make, bundle, queue -----------------------------------------
     def _advance(self, ctx: RunCtx) -> None:
@@ -965,7 +972,7 @@ class Coordinator:
             return
         ctx, job = found
         if job.state == "starting" and job.worker is not None:  # the last start was never confirmed
-            self._send_control(job.worker, P.Control(job_id=job.job_id, action="kill", reason="start timed out"))
+            self._kill_attempt(job, "start timed out")
             job.next_attempt()
         job.state, job.worker = "starting", cmd.worker_id
         nets = [ctx.nets[n] for n in job.nets]
