@@ -106,6 +106,11 @@ def choice_from_json(text: str) -> NetChoice:
                      int(d["repeat"]), int(d["max_epochs"]))
 
 
+def _job_key(run_id: str, bundle_id: str) -> str:
+    """A job's key, unique across runs (two runs of one descriptor make the same bundle ids)."""
+    return f"{run_id}.{bundle_id}"
+
+
 def _attempt(job_id: str) -> int:
     """The attempt number of a job id ``<run>.<bundle>~<attempt>`` (-1 when it has none)."""
     tail = job_id.rpartition("~")[2]
@@ -207,8 +212,7 @@ class JobEntry:
 
     @property
     def key(self) -> str:
-        """Unique across runs (two runs of one descriptor make the same bundle ids)."""
-        return f"{self.run_id}.{self.bundle_id}"
+        return _job_key(self.run_id, self.bundle_id)
 
     @property
     def job_id(self) -> str:
@@ -330,10 +334,8 @@ class Coordinator:
         except Exception as e:  # one bad message must not stop the coordinator
             if ev.reply is not None:
                 ev.reply.set_exception(e)
-            elif not isinstance(e, StoreError):
+            elif not isinstance(e, StoreError):  # a failed store pauses its run at the next tick
                 log.exception("while handling %s", ev.kind)
-            if isinstance(e, StoreError):
-                self._check_stores()
 
     # -- a run whose store cannot be written (disk full, I/O error) ------------------------
     def _check_stores(self) -> None:
@@ -1135,7 +1137,7 @@ class Coordinator:
                 by_bundle.setdefault(bid, []).append(n)
         ctx.history = ctx.history.with_results(results)
         for bid, nets in by_bundle.items():
-            key = f"{run_id}.{bid}"
+            key = _job_key(run_id, bid)
             running_here = sorted(((_attempt(j), w) for (w, j) in self.trainers if j.rpartition("~")[0] == key),
                                   reverse=True)
             resume = self._common_resume(nets)
