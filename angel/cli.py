@@ -335,6 +335,9 @@ def bench_sweep(
         help="Fused runs to time, e.g. auto/fp32, primal/fp32, dual/bf16 (repeat). The first is the headline.",
     )] = None,
     baseline: Annotated[bool, typer.Option("--baseline/--no-baseline", help="Time the per-net PyTorch loop.")] = True,
+    repeat: Annotated[int, typer.Option(
+        "--repeat", min=1, help="Timed runs of each fused variant, interleaved; the best is reported (for shared machines).",
+    )] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
 ) -> None:
     """The thesis's Figure 4 workload: fused bundle engine vs a plain per-net PyTorch loop.
@@ -355,9 +358,11 @@ def bench_sweep(
         variants.append((engine, precision))
     console = Console(stderr=True)
     if not as_json:
-        console.print(f"Timing {len(variants)} fused run(s){' and the per-net loop' if baseline else ''}: "
+        runs = f"{len(variants)} fused run(s)" + (f" x {repeat}" if repeat > 1 else "")
+        console.print(f"Timing {runs}{' and the per-net loop' if baseline else ''}: "
                       f"{12 * seeds} nets x {epochs} epochs at {inputs} inputs ...")
-    result = run_sweep_benchmark(inputs=inputs, seeds=seeds, epochs=epochs, variants=variants, baseline=baseline)
+    result = run_sweep_benchmark(inputs=inputs, seeds=seeds, epochs=epochs, variants=variants, baseline=baseline,
+                                 repeat=repeat)
     if as_json:
         typer.echo(json.dumps(result.to_dict()))
         return

@@ -151,9 +151,10 @@ def best_net_lines(summary: SweepSummary) -> list[str]:
 
 
 def bench_table(result: SweepBenchmark) -> Table:
+    best_of = f", best of {result.repeat} runs" if result.repeat > 1 else ""
     table = Table(
         title=f"Figure 4 sweep: {result.nets} nets {result.inputs}-H-11, {result.epochs} epochs, "
-              f"{result.n_train}+{result.n_test} exemplars, {result.threads} threads",
+              f"{result.n_train}+{result.n_test} exemplars, {result.threads} threads{best_of}",
         caption=(f"Per-net PyTorch loop: {_seconds(result.per_net_seconds)}. FP32 floor: "
                  f"{result.flops / 1e12:.2f} TFLOP at the measured FP32 GEMM rate of {result.gemm_gflops:,.0f} "
                  f"GFLOP/s for these shapes = {result.floor_seconds:.2f} s. 'dual' trains layer 1 in exemplar "

@@ -44,7 +44,7 @@ class Variant:
 
     engine: str
     precision: str
-    seconds: float
+    seconds: float  # the best of the timed runs
     speedup: float | None  # per-net loop seconds / these seconds
     executed_gflops: float  # layer-1 GEMM FLOPs this engine executed, per second
     gemm_gflops: float  # this machine's rate for this engine's GEMM shapes, timed alone
@@ -53,6 +53,7 @@ class Variant:
     weight_adjustments_per_second: float
     best_test_errors: list[float]
     max_best_error_rel_diff_vs_fp32: float | None = None  # against fp32 with the same engine
+    runs_seconds: list[float] = field(default_factory=list)  # every timed run, in order
 
 
 @dataclass
@@ -65,6 +66,7 @@ class SweepBenchmark:
     n_train: int
     n_test: int
     threads: int
+    repeat: int  # timed runs of each fused variant (interleaved); the best is reported
     flops: float  # FP32 FLOPs of the workload in the textbook (primal) formulation
     weight_adjustments: int
     gemm_gflops: float  # FP32 GEMM rate for the primal shapes
@@ -172,8 +174,14 @@ def run_sweep_benchmark(
     variants: Sequence[tuple[str, str]] = (("auto", "fp32"), ("primal", "fp32"), ("auto", "bf16")),
     baseline: bool = True,
     data: Dataset | None = None,
+    repeat: int = 1,
 ) -> SweepBenchmark:
-    """Run the workload with each fused variant and (optionally) the per-net loop; measure GEMMs."""
+    """Run the workload with each fused variant and (optionally) the per-net loop; measure GEMMs.
+
+    With ``repeat`` > 1 the fused variants run round after round (so a noisy moment of a shared
+    machine hits every variant alike) and each reports its best run; the GEMM rate, timed before
+    every round, reports its best too.
+    """
     data = data or steering_blobs(n_train, n_test, inputs=inputs, seed=0)
     jobs = sweep_jobs(data.n_inputs, hidden, seeds, epochs)
     h_total = sum(j.spec.layers[1] for j in jobs)
@@ -183,30 +191,37 @@ def run_sweep_benchmark(
 
     train(jobs[:2], data, engine="auto")  # warm up the GEMM library and allocator
 
-    primal_gemm = gemm_seconds("primal", h_total, data.n_inputs, n_train, n_test)
+    resolved = [choose_engine(data.n_inputs, n_train, n_test) if e == "auto" else e for e, _ in variants]
+    gemm_dtypes = [torch.bfloat16 if p == "bf16" else torch.float32 for _, p in variants]
+    primal_gemm = math.inf
+    shape_gemm = [math.inf] * len(variants)
+    times: list[list[float]] = [[] for _ in variants]
+    best_errors: list[list[float]] = [[] for _ in variants]
+    for _ in range(repeat):
+        primal_gemm = min(primal_gemm, gemm_seconds("primal", h_total, data.n_inputs, n_train, n_test))
+        for i, ((_, precision), engine) in enumerate(zip(variants, resolved)):
+            shape_gemm[i] = min(shape_gemm[i], gemm_seconds(engine, h_total, data.n_inputs, n_train, n_test, gemm_dtypes[i]))
+            t0 = time.perf_counter()
+            states = train(jobs, data, engine=engine, precision=precision)  # type: ignore[arg-type]
+            times[i].append(time.perf_counter() - t0)
+            best_errors[i] = [s.best_test_error for s in states]
     gemm_gflops = epoch_flops(h_total, data.n_inputs, n_train, n_test, "primal") / primal_gemm / 1e9
     floor = flops / (gemm_gflops * 1e9)
 
     runs: list[Variant] = []
     fp32_best: dict[str, list[float]] = {}
-    for engine, precision in variants:
-        resolved = choose_engine(data.n_inputs, n_train, n_test) if engine == "auto" else engine
-        t0 = time.perf_counter()
-        states = train(jobs, data, engine=resolved, precision=precision)  # type: ignore[arg-type]
-        seconds = time.perf_counter() - t0
-        best = [s.best_test_error for s in states]
-        executed = epoch_flops(h_total, data.n_inputs, n_train, n_test, resolved) * epochs
-        gemm_dtype = torch.bfloat16 if precision == "bf16" else torch.float32
-        shape_rate = epoch_flops(h_total, data.n_inputs, n_train, n_test, resolved) / gemm_seconds(
-            resolved, h_total, data.n_inputs, n_train, n_test, gemm_dtype) / 1e9
+    for i, ((_, precision), engine) in enumerate(zip(variants, resolved)):
+        seconds, best = min(times[i]), best_errors[i]
+        executed = epoch_flops(h_total, data.n_inputs, n_train, n_test, engine) * epochs
+        shape_rate = epoch_flops(h_total, data.n_inputs, n_train, n_test, engine) / shape_gemm[i] / 1e9
         v = Variant(
-            engine=resolved, precision=precision, seconds=seconds, speedup=None,
+            engine=engine, precision=precision, seconds=seconds, speedup=None,
             executed_gflops=executed / seconds / 1e9, gemm_gflops=shape_rate,
             fraction_of_gemm=executed / seconds / 1e9 / shape_rate, vs_fp32_floor=seconds / floor,
-            weight_adjustments_per_second=wa / seconds, best_test_errors=best,
+            weight_adjustments_per_second=wa / seconds, best_test_errors=best, runs_seconds=times[i],
         )
         if precision == "fp32":
-            fp32_best[resolved] = best
+            fp32_best.setdefault(engine, best)
         runs.append(v)
     for v in runs:
         ref = fp32_best.get(v.engine)
@@ -221,7 +236,7 @@ def run_sweep_benchmark(
     head = runs[0]
     return SweepBenchmark(
         inputs=data.n_inputs, hidden=list(hidden), seeds=seeds, nets=nets, epochs=epochs,
-        n_train=n_train, n_test=n_test, threads=torch.get_num_threads(), flops=flops,
+        n_train=n_train, n_test=n_test, threads=torch.get_num_threads(), repeat=repeat, flops=flops,
         weight_adjustments=wa, gemm_gflops=gemm_gflops, floor_seconds=floor,
         per_net_seconds=per_net_seconds, per_net_best_test_errors=per_net_best,
         fused_seconds=head.seconds, fused_engine=f"{head.engine}/{head.precision}", speedup=head.speedup,

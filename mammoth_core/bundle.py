@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import cast
 
 import torch
@@ -106,15 +106,15 @@ _ACT: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {  # z = f(z) in place
 }
 
 
-def _act_grad(delta: torch.Tensor, y: torch.Tensor, act: str) -> torch.Tensor:
-    """delta * f'(z), written in terms of the activation's output y = f(z) (one fused kernel)."""
-    if act == "sigmoid":
-        return cast(torch.Tensor, torch.ops.aten.sigmoid_backward(delta, y))  # delta * y * (1 - y)
-    if act == "tanh":
-        return cast(torch.Tensor, torch.ops.aten.tanh_backward(delta, y))  # delta * (1 - y^2)
+def _act_grad(delta: torch.Tensor, y: torch.Tensor, act: str, out: torch.Tensor) -> torch.Tensor:
+    """delta * f'(z) into ``out`` (which may be ``delta``), from the activation's output y = f(z)."""
+    if act == "sigmoid":  # delta * y * (1 - y), one fused kernel
+        return cast(torch.Tensor, torch.ops.aten.sigmoid_backward.grad_input(delta, y, grad_input=out))
+    if act == "tanh":  # delta * (1 - y^2)
+        return cast(torch.Tensor, torch.ops.aten.tanh_backward.grad_input(delta, y, grad_input=out))
     if act == "relu":
-        return delta * (y > 0)
-    return delta
+        return torch.mul(delta, y > 0, out=out)
+    return out if out is delta else out.copy_(delta)
 
 
 def _recenter(s: NetState, offset: torch.Tensor | None) -> NetState:
@@ -200,6 +200,24 @@ class _Stack:
 
 
 @dataclass
+class _Work:
+    """Buffers one epoch writes into, reused epoch after epoch (no allocation in the hot loop)."""
+
+    a1: torch.Tensor  # (N, pad[1] + 1, nb): gathered layer-1 activations; the last row is all ones
+    outs: list[torch.Tensor]  # per stacked layer: (N, pad[l + 1], nb)
+    err: torch.Tensor  # (N, outputs, nb)
+
+
+@dataclass
+class _GradWork:
+    """Buffers of the backward pass (training columns only)."""
+
+    delta_out: torch.Tensor  # (N, outputs, n_train)
+    back: list[torch.Tensor]  # per stacked layer l: (N, pad[l], n_train), the delta passed down
+    d1: torch.Tensor  # (H, n_train): layer 1's delta in concatenated rows
+
+
+@dataclass
 class _Layout:
     """Everything derived from the nets' specs and configs, for the nets in their current order."""
 
@@ -207,9 +225,11 @@ class _Layout:
     h_total: int  # concatenated layer-1 rows
     offs: list[int]  # net j owns layer-1 rows offs[j]:offs[j+1]
     net_rows: list[torch.Tensor]
-    gather: torch.Tensor  # concatenated rows -> padded (N * pad[1]); missing slots read a zero row
+    gather: torch.Tensor  # concatenated rows -> padded (N * (pad[1] + 1)); missing slots read a zero
+    # row, the extra last slot of each net reads a row of ones (the next layer's bias rides on it)
     scatter: torch.Tensor  # padded slots -> concatenated rows
     neg_lr1: torch.Tensor  # (H, 1): -step size of layer 1, per row
+    uniform_neg_lr1: float | None  # the layer-1 step when every net shares it (folded into the GEMM)
     mom1: torch.Tensor  # (H, 1)
     uniform_momentum: float | None  # the momentum when every net shares it (faster path)
     neg_lr: list[torch.Tensor]  # per stacked layer: (N, 1, 1)
@@ -218,7 +238,9 @@ class _Layout:
     max_epochs: list[int]
     patience: list[int | None]
     checkpoint_every: list[int]
-    h1_buf: torch.Tensor  # (H + 1, n_all): layer-1 activations and a trailing zero row
+    h1_buf: torch.Tensor  # (H + 2, n_all): layer-1 activations, then a row of zeros and a row of ones
+    work: dict[int, _Work] = field(default_factory=dict)  # by the number of columns evaluated
+    grad_work: _GradWork | None = None
 
 
 class Bundle:
@@ -287,6 +309,7 @@ class Bundle:
             self.xa_t_bf16 = self.xa_t.to(torch.bfloat16) if bf16 else None
             self.xa_train_bf16 = self.xa_train.to(torch.bfloat16) if bf16 else None
         self._finished: list[NetState] = []
+        self._best_is_live = False  # layer 1's best weights are the live ones (until the next step)
         self.zc: torch.Tensor | None = None  # bf16 mode: running fp32 layer-1 pre-activations
         self.nets: list[_Net] = []
         self.lay = self._layout(states)
@@ -315,12 +338,14 @@ class Bundle:
         offs = [0]
         for h in h1:
             offs.append(offs[-1] + h)
-        gather = torch.full((n, pad[1]), h_total, dtype=torch.long)
+        gather = torch.full((n, pad[1] + 1), h_total, dtype=torch.long)
         for j, h in enumerate(h1):
             gather[j, :h] = torch.arange(offs[j], offs[j] + h)
+        gather[:, pad[1]] = h_total + 1
         scatter = torch.cat([torch.arange(j * pad[1], j * pad[1] + h) for j, h in enumerate(h1)])
         cfgs = [s.job.config for s in states]
         mom = [c.momentum for c in cfgs]
+        lr1 = [-layer_lr(c, s.spec, 0) for c, s in zip(cfgs, states)]
         masks: list[torch.Tensor | None] = []
         for l in range(2, depth + 1):  # output of stacked layer l-1 is layer l of the sizes
             if l < depth and len({sz[l] for sz in sizes}) > 1:
@@ -335,8 +360,8 @@ class Bundle:
             pad=pad, h_total=h_total, offs=offs,
             net_rows=[torch.arange(offs[j], offs[j + 1], device=dev) for j in range(n)],
             gather=gather.flatten().to(dev), scatter=scatter.to(dev),
-            neg_lr1=torch.cat([torch.full((h, 1), -layer_lr(c, s.spec, 0), dtype=dt)
-                               for h, c, s in zip(h1, cfgs, states)]).to(dev),
+            neg_lr1=torch.cat([torch.full((h, 1), lr, dtype=dt) for h, lr in zip(h1, lr1)]).to(dev),
+            uniform_neg_lr1=lr1[0] if len(set(lr1)) == 1 else None,
             mom1=torch.cat([torch.full((h, 1), m, dtype=dt) for h, m in zip(h1, mom)]).to(dev),
             uniform_momentum=mom[0] if len(set(mom)) == 1 else None,
             neg_lr=[torch.tensor([-layer_lr(c, s.spec, l) for c, s in zip(cfgs, states)], dtype=dt)
@@ -346,7 +371,8 @@ class Bundle:
             max_epochs=[c.max_epochs for c in cfgs],
             patience=[c.patience for c in cfgs],
             checkpoint_every=[c.checkpoint_every for c in cfgs],
-            h1_buf=torch.zeros(h_total + 1, self.n_all, dtype=dt, device=dev),
+            h1_buf=torch.cat([torch.zeros(h_total + 1, self.n_all, dtype=dt),
+                              torch.ones(1, self.n_all, dtype=dt)]).to(dev),
         )
 
     def _rows(self, ts: list[torch.Tensor]) -> torch.Tensor:
@@ -397,6 +423,7 @@ class Bundle:
 
     def _compact(self, keep: list[int]) -> None:
         """Drop every net not in ``keep`` (indices in current order). The rest are exact copies."""
+        self._settle_best()
         if len(keep) == len(self.nets):
             return
         if not keep:
@@ -430,13 +457,13 @@ class Bundle:
         dual: DualState | None = None
         if isinstance(self.l1, _Dual):
             d = self.l1
-            c, cv, bc, ow, ob = d.coeff[r], d.coeff_v[r], d.best_coeff[r], d.origin_w[r], d.origin_b[r, 0]
+            c, cv, bc, ow, ob = d.coeff[r], d.coeff_v[r], self._l1_best()[r], d.origin_w[r], d.origin_b[r, 0]
             layer1 = (torch.addmm(ow, c, self.x_train), ob + c.sum(1), cv @ self.x_train, cv.sum(1),
                       torch.addmm(ow, bc, self.x_train), ob + bc.sum(1))
             dual = DualState(self.data_hash, cpu(ow), cpu(ob), cpu(c), cpu(cv), cpu(bc))
         else:
-            p, n_in = self.l1, self.n_inputs
-            layer1 = (p.w[r, :n_in], p.w[r, n_in], p.v[r, :n_in], p.v[r, n_in], p.best[r, :n_in], p.best[r, n_in])
+            p, n_in, best = self.l1, self.n_inputs, self._l1_best()
+            layer1 = (p.w[r, :n_in], p.w[r, n_in], p.v[r, :n_in], p.v[r, n_in], best[r, :n_in], best[r, n_in])
         lists: list[list[torch.Tensor]] = [[cpu(t)] for t in layer1]
         for l, st in enumerate(self.stacks, start=1):
             o, i = sz[l + 1], sz[l]
@@ -480,21 +507,59 @@ class Bundle:
             nb = self.n_all if with_test else self.n_train
             z1 = self._exact_z1(nb, out=lay.h1_buf[: lay.h_total, :nb])
             _ACT[self.acts[0]](z1)
-        n = len(self.nets)
-        a = lay.h1_buf[:, :nb].index_select(0, lay.gather).view(n, lay.pad[1], nb)  # (N, H1max, nb)
+        n, ws = len(self.nets), self._work(nb)
+        a = ws.a1  # (N, H1max + 1, nb), its last row all ones
+        torch.index_select(lay.h1_buf[:, :nb], 0, lay.gather, out=a.view(-1, nb))
         acts = [a]
-        for st, act, mask in zip(self.stacks, self.acts[1:], lay.masks):
-            a = torch.baddbmm(st.b, st.w, a)  # (N, width of next layer, nb)
-            _ACT[act](a)
+        for l, (st, act, mask, out) in enumerate(zip(self.stacks, self.acts[1:], lay.masks, ws.outs)):
+            if l == 0:  # the bias is one more weight, on the gathered row of ones
+                torch.bmm(torch.cat([st.w, st.b], 2), a, out=out)  # (N, width of next layer, nb)
+            else:
+                torch.baddbmm(st.b, st.w, a, out=out)
+            _ACT[act](out)
             if mask is not None:
-                a.mul_(mask)
-            acts.append(a)
-        err = acts[-1] - self.targets[:, :nb]  # (N, out, nb)
-        sq = err.square()
-        sse_train = sq[:, :, : self.n_train].sum((1, 2))
-        sse_test = sq[:, :, self.n_train :].sum((1, 2)) if with_test else None
+                out.mul_(mask)
+            acts.append(out)
+            a = out
+        err = torch.sub(a, self.targets[:, :nb], out=ws.err)  # (N, out, nb)
+        # each net's squared error, training and test columns apart: a dot product per output row
+        rows = err.view(-1, 1, nb)
+        nt = self.n_train
+
+        def sse(cols: slice) -> torch.Tensor:
+            r = rows[:, :, cols]
+            return torch.bmm(r, r.transpose(1, 2)).view(n, -1).sum(1)
+
+        sse_train = sse(slice(0, nt))
+        sse_test = sse(slice(nt, nb)) if with_test else None
         acts.append(err)
         return acts, sse_train, sse_test
+
+    def _work(self, nb: int) -> _Work:
+        """This layout's forward buffers for ``nb`` columns, made on first use."""
+        ws = self.lay.work.get(nb)
+        if ws is None:
+            n, pad, kw = len(self.nets), self.lay.pad, {"dtype": self.dtype, "device": self.device}
+            ws = _Work(
+                a1=torch.empty(n, pad[1] + 1, nb, **kw),  # type: ignore[arg-type]
+                outs=[torch.empty(n, pad[l + 1], nb, **kw) for l in range(1, self.depth)],  # type: ignore[arg-type]
+                err=torch.empty(n, pad[-1], nb, **kw),  # type: ignore[arg-type]
+            )
+            self.lay.work[nb] = ws
+        return ws
+
+    def _grad_work(self) -> _GradWork:
+        gw = self.lay.grad_work
+        if gw is None:
+            n, pad, nt = len(self.nets), self.lay.pad, self.n_train
+            kw = {"dtype": self.dtype, "device": self.device}
+            gw = _GradWork(
+                delta_out=torch.empty(n, pad[-1], nt, **kw),  # type: ignore[arg-type]
+                back=[torch.empty(n, pad[l], nt, **kw) for l in range(1, self.depth)],  # type: ignore[arg-type]
+                d1=torch.empty(self.lay.h_total, nt, **kw),  # type: ignore[arg-type]
+            )
+            self.lay.grad_work = gw
+        return gw
 
     def _exact_z1(self, nb: int, out: torch.Tensor | None = None) -> torch.Tensor:
         """Layer-1 pre-activations of the first ``nb`` exemplars, in the training dtype."""
@@ -508,44 +573,55 @@ class Bundle:
         Returns the layer-1 delta ``dE/dZ1`` as concatenated rows ``(H, n_train)``, ``(dW, db)`` of
         each stacked layer, and a per-net flag that every gradient is finite.
         """
-        nt = self.n_train
+        nt, gw, pad = self.n_train, self._grad_work(), self.lay.pad
         outs, err = acts[:-1], acts[-1][:, :, :nt]
-        delta = _act_grad(err, outs[-1][:, :, :nt], self.acts[-1])  # (N, out, nt)
+        delta = _act_grad(err, outs[-1][:, :, :nt], self.acts[-1], gw.delta_out)  # (N, out, nt)
         grads: list[tuple[torch.Tensor, torch.Tensor]] = []
-        for l in range(self.depth - 1, 0, -1):
-            below = outs[l - 1][:, :, :nt]  # (N, width of layer l, nt)
-            grads.insert(0, (torch.bmm(delta, below.transpose(1, 2)), delta.sum(2, keepdim=True)))
-            delta = _act_grad(torch.bmm(self.stacks[l - 1].w.transpose(1, 2), delta), below, self.acts[l - 1])
-        # a NaN or Inf anywhere in a net's gradient shows in its sums (padded entries are exactly 0)
         check = delta.sum((1, 2))
-        for gw, gb in grads:
-            check = check + gw.sum((1, 2)) + gb.sum((1, 2))
-        d1 = delta.reshape(-1, nt).index_select(0, self.lay.scatter)  # back to concatenated rows
+        for l in range(self.depth - 1, 0, -1):
+            below = outs[l - 1][:, :, :nt]  # (N, width of layer l, nt); for l = 1 with the row of ones
+            g = torch.bmm(delta, below.transpose(1, 2))
+            if l == 1:  # the bias gradient is the column of the row of ones
+                grads.insert(0, (g[:, :, : pad[1]], g[:, :, pad[1] :]))
+                below = below[:, : pad[1]]
+                check = check + g.sum((1, 2))
+            else:
+                gb = delta.sum(2, keepdim=True)
+                grads.insert(0, (g, gb))
+                check = check + g.sum((1, 2)) + gb.sum((1, 2))
+            back = torch.bmm(self.stacks[l - 1].w.transpose(1, 2), delta, out=gw.back[l - 1])
+            delta = _act_grad(back, below, self.acts[l - 1], back)
+        # a NaN or Inf anywhere in a net's gradient shows in its sums (padded entries are exactly 0)
+        check = check + delta.sum((1, 2))
+        d1 = torch.index_select(delta.view(-1, nt), 0, self.lay.scatter, out=gw.d1)  # concatenated rows
         return d1, grads, torch.isfinite(check)
 
     def _apply(self, d1: torch.Tensor, grads: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
         """One momentum step on every packed net."""
         lay = self.lay
-        d1.mul_(lay.neg_lr1)  # now -lr * dE/dZ1, row by row
+        lr = lay.uniform_neg_lr1  # folded into the step below when every net shares it
+        if lr is None:
+            d1.mul_(lay.neg_lr1)  # now -lr * dE/dZ1, row by row
+            lr = 1.0
         m = lay.uniform_momentum
         if isinstance(self.l1, _Dual):
             # in exemplar coordinates the step of W1 is (step of C) @ X_train
             d = self.l1
-            (d.coeff_v.mul_(m) if m is not None else d.coeff_v.mul_(lay.mom1)).add_(d1)
-            d.coeff.add_(d.coeff_v)
+            (d.coeff_v.mul_(m) if m is not None else d.coeff_v.mul_(lay.mom1)).add_(d1, alpha=lr)
+            d.coeff, d.best_coeff = self._step(d.coeff, d.coeff_v, d.best_coeff)
             if self.zc is not None and self.gram_bf16 is not None:  # bf16: move the running sum by this step
                 self.zc.add_(d.coeff_v.to(torch.bfloat16) @ self.gram_bf16)
         else:
             p = self.l1  # the bias column rides along: its gradient is d1 @ 1
             if self.xa_train_bf16 is None:
                 if m is not None:
-                    p.v.addmm_(d1, self.xa_train, beta=m)
+                    p.v.addmm_(d1, self.xa_train, beta=m, alpha=lr)
                 else:
-                    p.v.mul_(lay.mom1).addmm_(d1, self.xa_train)
+                    p.v.mul_(lay.mom1).addmm_(d1, self.xa_train, alpha=lr)
             else:
                 step = d1.to(torch.bfloat16) @ self.xa_train_bf16
-                (p.v.mul_(m) if m is not None else p.v.mul_(lay.mom1)).add_(step)
-            p.w.add_(p.v)
+                (p.v.mul_(m) if m is not None else p.v.mul_(lay.mom1)).add_(step, alpha=lr)
+            p.w, p.best = self._step(p.w, p.v, p.best)
             if self.zc is not None and self.xa_t_bf16 is not None:
                 self.zc.add_(p.v.to(torch.bfloat16) @ self.xa_t_bf16)
         for st, (gw, gb), neg_lr in zip(self.stacks, grads, lay.neg_lr):
@@ -553,6 +629,28 @@ class Bundle:
             st.w.add_(st.v)
             st.vb.mul_(lay.mom).addcmul_(gb, neg_lr)
             st.b.add_(st.vb)
+
+    def _step(self, live: torch.Tensor, v: torch.Tensor, best: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(live + v, best) for layer 1. When every net has just improved, the best weights *are*
+        the live ones: the step is written into the old best's memory and the two swap, which
+        saves copying layer 1 (the bundle's largest tensor) on every improving epoch."""
+        if not self._best_is_live:
+            return live.add_(v), best
+        self._best_is_live = False
+        return torch.add(live, v, out=best), live
+
+    def _l1_best(self) -> torch.Tensor:
+        """Layer 1's best-so-far weights (coefficients in exemplar coordinates)."""
+        if self._best_is_live:
+            return self.l1.coeff if isinstance(self.l1, _Dual) else self.l1.w
+        return self.l1.best_coeff if isinstance(self.l1, _Dual) else self.l1.best
+
+    def _settle_best(self) -> None:
+        """Make layer 1's best-so-far tensor its own copy again (before repacking)."""
+        if self._best_is_live:
+            self._best_is_live = False
+            live, best = (self.l1.coeff, self.l1.best_coeff) if isinstance(self.l1, _Dual) else (self.l1.w, self.l1.best)
+            best.copy_(live)
 
     def _best_pairs(self) -> list[tuple[torch.Tensor, torch.Tensor, bool]]:
         """(live tensor, best-so-far copy, indexed by layer-1 rows?) for everything the best weights need."""
@@ -565,10 +663,12 @@ class Bundle:
     def _save_best(self, improved: list[int]) -> None:
         if not improved:
             return
-        if len(improved) == len(self.nets):  # common early in training: copy everything
-            for live, best, _ in self._best_pairs():
+        if len(improved) == len(self.nets):  # common early in training: layer 1 by a swap, the rest copied
+            self._best_is_live = True
+            for live, best, _ in self._best_pairs()[1:]:
                 best.copy_(live)
             return
+        self._settle_best()
         rows = torch.cat([self.lay.net_rows[j] for j in improved])
         idx = torch.tensor(improved, dtype=torch.long, device=self.device)
         for live, best, by_rows in self._best_pairs():

@@ -40,6 +40,17 @@ def test_bench_sweep_reports_ratios_against_the_same_run() -> None:
     assert [v["precision"] for v in r["variants"]] == ["fp32", "bf16"]
 
 
+def test_bench_repeat_reports_the_best_of_interleaved_runs() -> None:
+    result = runner.invoke(app, ["bench", "sweep", "--epochs", "2", "--inputs", "900", "--json", "--no-baseline",
+                                 "--repeat", "3", "--variant", "primal/fp32", "--variant", "dual/fp32"])
+    assert result.exit_code == 0, result.output
+    r = json.loads(result.stdout)
+    assert r["repeat"] == 3 and r["per_net_seconds"] is None
+    for v in r["variants"]:
+        assert len(v["runs_seconds"]) == 3 and v["seconds"] == min(v["runs_seconds"])
+    assert r["fused_seconds"] == r["variants"][0]["seconds"]
+
+
 def test_bench_rejects_a_bad_variant() -> None:
     result = runner.invoke(app, ["bench", "sweep", "--variant", "fast/fp8"])
     assert result.exit_code == 2
