@@ -643,7 +643,7 @@ class Coordinator:
             found = self._job(msg.job_id.rpartition("~")[0])
             if found is not None:
                 ctx, job = found
-                if "with code" in msg.reason:
+                if msg.exit_code is not None and msg.exit_code > 0:
                     # counted whichever attempt it was: the Trainer's liveliness token often vanishes
                     # (and the job is requeued as the next attempt) before the daemon's report arrives
                     job.crashed.add(msg.job_id)
@@ -1005,13 +1005,13 @@ class Coordinator:
         try:
             reply = P.AssignReply.model_validate_json(
                 self.bus.ask(P.worker_rpc(wid), assign.model_dump_json().encode(), timeout=15))
-            ok, reason = reply.accepted, reply.reason
+            ok, reason, busy = reply.accepted, reply.reason, reply.busy
         except (BusError, ValueError) as e:
-            ok, reason = False, str(e)
-        self.inbox.put(_Ev("assigned", (assign.job_id, wid, ok, reason)))
+            ok, reason, busy = False, str(e), False
+        self.inbox.put(_Ev("assigned", (assign.job_id, wid, ok, reason, busy)))
 
-    def _on_assigned(self, data: tuple[str, str, bool, str]) -> None:
-        job_id, wid, ok, reason = data
+    def _on_assigned(self, data: tuple[str, str, bool, str, bool]) -> None:
+        job_id, wid, ok, reason, busy = data
         found = self._job(job_id.rpartition("~")[0])
         if found is None:
             return
@@ -1039,7 +1039,7 @@ class Coordinator:
         for nid in job.nets:
             ctx.nets[nid].state = "queued"
         ctx.handle.log(E.NetQueued(run_id=ctx.run_id, net_ids=list(job.nets), reason=f"{wid} refused: {reason}"))
-        self.ex.refused(job.key, wid, time.time(), busy="slots busy" in reason)
+        self.ex.refused(job.key, wid, time.time(), busy=busy)
 
     def _send_control(self, wid: str, c: P.Control) -> None:
         def send() -> None:

@@ -396,7 +396,7 @@ class SimWorker:
             if a.job_id in self.jobs:
                 return P.AssignReply(accepted=True, reason="already running")
             if sum(1 for j in self.jobs.values() if not j.done) >= self.s.slots:
-                return P.AssignReply(accepted=False, reason=f"all {self.s.slots} slots busy")
+                return P.AssignReply(accepted=False, reason=f"all {self.s.slots} slots busy", busy=True)
             if not self.observed:
                 return P.AssignReply(accepted=False, reason="unavailable: no observation yet")
             job = self.jobs[a.job_id] = _SimJob(self, a)
@@ -410,7 +410,8 @@ class SimWorker:
         if code != 0:
             how = f"signal {-code}" if code < 0 else f"code {code}"
             failed = P.JobFailed(run_id=job.a.run_id, job_id=job.a.job_id, worker_id=self.wid,
-                                 reason=f"Trainer exited with {how} after epoch {job.epoch}", last_epoch=job.epoch)
+                                 reason=f"Trainer exited with {how} after epoch {job.epoch}", last_epoch=job.epoch,
+                                 exit_code=code)
             try:
                 self.bus.ask(P.coord_report(self.wid), b"", attachment=failed.model_dump_json().encode(), timeout=10)
             except BusError as e:

@@ -152,6 +152,7 @@ class AssignReply(Msg):
     kind: Literal["assign_reply"] = "assign_reply"
     accepted: bool
     reason: str = ""
+    busy: bool = False  # refused only because every slot is taken: offer again soon, not later
 
 
 class Control(Msg):
@@ -256,6 +257,8 @@ class JobFailed(Msg):
     worker_id: str
     reason: str
     last_epoch: int | None = None
+    exit_code: int | None = None  # the Trainer's exit status: > 0 it failed by itself (counts as a
+    # crash), < 0 the signal that killed it (from outside: not the job's fault); None not known
 
 
 # -- CLI ------------------------------------------------------------------------------------

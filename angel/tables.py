@@ -156,19 +156,20 @@ def bench_table(result: SweepBenchmark) -> Table:
         title=f"Figure 4 sweep: {result.nets} nets {result.inputs}-H-11, {result.epochs} epochs, "
               f"{result.n_train}+{result.n_test} exemplars, {result.threads} threads{best_of}",
         caption=(f"Per-net PyTorch loop: {_seconds(result.per_net_seconds)}. FP32 floor: "
-                 f"{result.flops / 1e12:.2f} TFLOP at the measured FP32 GEMM rate of {result.gemm_gflops:,.0f} "
-                 f"GFLOP/s for these shapes = {result.floor_seconds:.2f} s. 'dual' trains layer 1 in exemplar "
-                 "coordinates: the same trajectory with fewer FLOPs."),
+                 f"{result.flops / 1e12:.2f} TFLOP at the measured FP32 GEMM rate for these shapes, "
+                 f"{result.gemm_gflops:,.0f} GFLOP/s sustained over the workload = {result.floor_seconds:.2f} s "
+                 f"({result.gemm_gflops_burst:,.0f} GFLOP/s in short bursts = {result.floor_seconds_burst:.2f} s). "
+                 "'dual' trains layer 1 in exemplar coordinates: the same trajectory with fewer FLOPs."),
         caption_justify="left")
-    for col in ("Engine", "Seconds", "Speed-up", "Weight adj./s", "GFLOP/s run", "% of GEMM rate", "× floor",
-                "Best-error Δ vs fp32"):
+    for col in ("Engine", "Seconds", "Speed-up", "Weight adj./s", "GFLOP/s run", "% of GEMM rate",
+                "% of burst rate", "× floor", "Best-error Δ vs fp32"):
         table.add_column(col, justify="right", no_wrap=True)
     for v in result.variants:
         delta = "—" if v.max_best_error_rel_diff_vs_fp32 is None else f"{v.max_best_error_rel_diff_vs_fp32:.2%}"
         table.add_row(f"{v.engine}/{v.precision}", f"{v.seconds:.2f}",
                       "—" if v.speedup is None else f"{v.speedup:.1f}×",
                       f"{v.weight_adjustments_per_second / 1e6:,.1f} M", f"{v.executed_gflops:,.0f}",
-                      f"{v.fraction_of_gemm:.0%}", f"{v.vs_fp32_floor:.2f}", delta)
+                      f"{v.fraction_of_gemm:.0%}", f"{v.fraction_of_gemm_burst:.0%}", f"{v.vs_fp32_floor:.2f}", delta)
     return table
 
 

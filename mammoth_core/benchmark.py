@@ -11,7 +11,10 @@ Measured in the same run, on the same data, from the same initial weights:
   another, test error every epoch and a copy of the best weights — the way a user would write it;
 * the machine's **GEMM rate for the same shapes**: the first layer's two GEMMs (forward over
   train+test, weight gradient over train) timed alone, which gives the FP32 *floor* — the
-  workload's FLOPs at that rate — and the same for the dual engine's single GEMM.
+  workload's FLOPs at that rate — and the same for the dual engine's single GEMM. Two rates: the
+  *sustained* one runs the GEMMs alone for as many epochs as the workload, right before the
+  engine run, so a shared machine's slow and quiet spells weigh on both alike (the headline); the
+  *burst* one is the best of three short timings (what a quiet machine can reach).
 
 Nothing here asserts a speed; it measures and reports (``--json`` for machines).
 """
@@ -47,9 +50,11 @@ class Variant:
     seconds: float  # the best of the timed runs
     speedup: float | None  # per-net loop seconds / these seconds
     executed_gflops: float  # layer-1 GEMM FLOPs this engine executed, per second
-    gemm_gflops: float  # this machine's rate for this engine's GEMM shapes, timed alone
+    gemm_gflops: float  # this machine's sustained rate for this engine's GEMM shapes, timed alone
+    gemm_gflops_burst: float  # the same, best of three short timings
     fraction_of_gemm: float  # executed_gflops / gemm_gflops
-    vs_fp32_floor: float  # seconds / (primal FLOPs at the primal FP32 GEMM rate)
+    fraction_of_gemm_burst: float  # executed_gflops / gemm_gflops_burst
+    vs_fp32_floor: float  # seconds / (primal FLOPs at the sustained primal FP32 GEMM rate)
     weight_adjustments_per_second: float
     best_test_errors: list[float]
     max_best_error_rel_diff_vs_fp32: float | None = None  # against fp32 with the same engine
@@ -69,8 +74,10 @@ class SweepBenchmark:
     repeat: int  # timed runs of each fused variant (interleaved); the best is reported
     flops: float  # FP32 FLOPs of the workload in the textbook (primal) formulation
     weight_adjustments: int
-    gemm_gflops: float  # FP32 GEMM rate for the primal shapes
-    floor_seconds: float  # flops / gemm rate
+    gemm_gflops: float  # sustained FP32 GEMM rate for the primal shapes
+    gemm_gflops_burst: float  # the same, best of three short timings
+    floor_seconds: float  # flops / sustained gemm rate
+    floor_seconds_burst: float  # flops / burst gemm rate
     per_net_seconds: float | None
     per_net_best_test_errors: list[float] | None
     fused_seconds: float  # the headline: the default engine (auto) in fp32
@@ -122,8 +129,9 @@ def per_net_loop(jobs: Sequence[NetJob], data: Dataset) -> tuple[float, list[flo
 
 
 def gemm_seconds(engine: str, h_total: int, inputs: int, n_train: int, n_test: int,
-                 dtype: torch.dtype = torch.float32, reps: int = 30) -> float:
-    """Seconds per epoch of layer 1's GEMMs alone, for these shapes (best of three timings)."""
+                 dtype: torch.dtype = torch.float32, reps: int = 30, rounds: int = 3) -> float:
+    """Seconds per epoch of layer 1's GEMMs alone, for these shapes: ``reps`` epochs' worth timed
+    ``rounds`` times, the best round (``reps=epochs, rounds=1`` is the sustained rate)."""
     n_all = n_train + n_test
     g = torch.Generator().manual_seed(0)
     if engine == "dual":
@@ -156,7 +164,7 @@ def gemm_seconds(engine: str, h_total: int, inputs: int, n_train: int, n_test: i
     for _ in range(3):
         once()
     best = math.inf
-    for _ in range(3):
+    for _ in range(rounds):
         t0 = time.perf_counter()
         for _ in range(reps):
             once()
@@ -193,31 +201,46 @@ def run_sweep_benchmark(
 
     resolved = [choose_engine(data.n_inputs, n_train, n_test) if e == "auto" else e for e, _ in variants]
     gemm_dtypes = [torch.bfloat16 if p == "bf16" else torch.float32 for _, p in variants]
-    primal_gemm = math.inf
-    shape_gemm = [math.inf] * len(variants)
+    keys = [(engine, dtype) for engine, dtype in zip(resolved, gemm_dtypes)]
+    floor_key = ("primal", torch.float32)
+    sustained: dict[tuple[str, torch.dtype], float] = {}
+    burst: dict[tuple[str, torch.dtype], float] = {}
+
+    def measure(key: tuple[str, torch.dtype]) -> None:
+        """The GEMM rates of ``key``'s shapes now, keeping the best of the rounds."""
+        engine, dtype = key
+        shape = (engine, h_total, data.n_inputs, n_train, n_test, dtype)
+        burst[key] = min(burst.get(key, math.inf), gemm_seconds(*shape))
+        sustained[key] = min(sustained.get(key, math.inf), gemm_seconds(*shape, reps=epochs, rounds=1))
+
     times: list[list[float]] = [[] for _ in variants]
     best_errors: list[list[float]] = [[] for _ in variants]
     for _ in range(repeat):
-        primal_gemm = min(primal_gemm, gemm_seconds("primal", h_total, data.n_inputs, n_train, n_test))
+        if floor_key not in keys:
+            measure(floor_key)
         for i, ((_, precision), engine) in enumerate(zip(variants, resolved)):
-            shape_gemm[i] = min(shape_gemm[i], gemm_seconds(engine, h_total, data.n_inputs, n_train, n_test, gemm_dtypes[i]))
+            if keys[i] not in keys[:i]:
+                measure(keys[i])  # right before the run it is compared with
             t0 = time.perf_counter()
             states = train(jobs, data, engine=engine, precision=precision)  # type: ignore[arg-type]
             times[i].append(time.perf_counter() - t0)
             best_errors[i] = [s.best_test_error for s in states]
-    gemm_gflops = epoch_flops(h_total, data.n_inputs, n_train, n_test, "primal") / primal_gemm / 1e9
+    primal_epoch = epoch_flops(h_total, data.n_inputs, n_train, n_test, "primal")
+    gemm_gflops = primal_epoch / sustained[floor_key] / 1e9
     floor = flops / (gemm_gflops * 1e9)
 
     runs: list[Variant] = []
     fp32_best: dict[str, list[float]] = {}
     for i, ((_, precision), engine) in enumerate(zip(variants, resolved)):
         seconds, best = min(times[i]), best_errors[i]
-        executed = epoch_flops(h_total, data.n_inputs, n_train, n_test, engine) * epochs
-        shape_rate = epoch_flops(h_total, data.n_inputs, n_train, n_test, engine) / shape_gemm[i] / 1e9
+        per_epoch = epoch_flops(h_total, data.n_inputs, n_train, n_test, engine)
+        executed = per_epoch * epochs / seconds / 1e9
+        rate, rate_burst = per_epoch / sustained[keys[i]] / 1e9, per_epoch / burst[keys[i]] / 1e9
         v = Variant(
             engine=engine, precision=precision, seconds=seconds, speedup=None,
-            executed_gflops=executed / seconds / 1e9, gemm_gflops=shape_rate,
-            fraction_of_gemm=executed / seconds / 1e9 / shape_rate, vs_fp32_floor=seconds / floor,
+            executed_gflops=executed, gemm_gflops=rate, gemm_gflops_burst=rate_burst,
+            fraction_of_gemm=executed / rate, fraction_of_gemm_burst=executed / rate_burst,
+            vs_fp32_floor=seconds / floor,
             weight_adjustments_per_second=wa / seconds, best_test_errors=best, runs_seconds=times[i],
         )
         if precision == "fp32":
@@ -237,7 +260,8 @@ def run_sweep_benchmark(
     return SweepBenchmark(
         inputs=data.n_inputs, hidden=list(hidden), seeds=seeds, nets=nets, epochs=epochs,
         n_train=n_train, n_test=n_test, threads=torch.get_num_threads(), repeat=repeat, flops=flops,
-        weight_adjustments=wa, gemm_gflops=gemm_gflops, floor_seconds=floor,
+        weight_adjustments=wa, gemm_gflops=gemm_gflops, gemm_gflops_burst=primal_epoch / burst[floor_key] / 1e9,
+        floor_seconds=floor, floor_seconds_burst=flops * burst[floor_key] / primal_epoch,
         per_net_seconds=per_net_seconds, per_net_best_test_errors=per_net_best,
         fused_seconds=head.seconds, fused_engine=f"{head.engine}/{head.precision}", speedup=head.speedup,
         weight_adjustments_per_second=head.weight_adjustments_per_second, gflops=head.executed_gflops,

@@ -193,7 +193,7 @@ class WorkerDaemon:
             if a.job_id in self.jobs:
                 return P.AssignReply(accepted=True, reason="already running")
             if sum(1 for j in self.jobs.values() if not j.done) >= self.s.slots:
-                return P.AssignReply(accepted=False, reason=f"all {self.s.slots} slots busy")
+                return P.AssignReply(accepted=False, reason=f"all {self.s.slots} slots busy", busy=True)
             self._apply_policy()  # double-check availability just before starting
             if not self.policy_state.may_start:
                 return P.AssignReply(accepted=False, reason=f"unavailable: {self.policy_state.reason}")
@@ -271,7 +271,7 @@ class WorkerDaemon:
             how = f"signal {-code}" if code < 0 else f"code {code}"
             reason = f"Trainer exited with {how} after epoch {job.epoch}"
             failed = P.JobFailed(run_id=job.assign.run_id, job_id=job.assign.job_id, worker_id=self.s.worker_id,
-                                 reason=reason, last_epoch=job.epoch)
+                                 reason=reason, last_epoch=job.epoch, exit_code=code)
             self._report(failed)
         self._publish_status()
 

@@ -125,9 +125,10 @@ class ScriptedWorker:
                                    started=time.time()))
         return t
 
-    def report_failure(self, a: P.Assign, reason: str) -> None:
+    def report_failure(self, a: P.Assign, reason: str, exit_code: int | None) -> None:
         assert self.bus is not None
-        msg = P.JobFailed(run_id=a.run_id, job_id=a.job_id, worker_id=self.wid, reason=reason, last_epoch=0)
+        msg = P.JobFailed(run_id=a.run_id, job_id=a.job_id, worker_id=self.wid, reason=reason, last_epoch=0,
+                          exit_code=exit_code)
         self.bus.ask(P.coord_report(self.wid), b"", attachment=msg.model_dump_json().encode(), timeout=10)
 
     def close(self) -> None:
@@ -161,7 +162,7 @@ def test_crashes_are_counted_when_the_report_comes_after_the_trainer_vanished(tm
             w.jobs = []
             t.close()  # the token vanishes first ...
             time.sleep(0.8)
-            w.report_failure(a, "Trainer exited with code 1 after epoch 0")  # ... the report follows
+            w.report_failure(a, "Trainer exited with code 1 after epoch 0", exit_code=1)  # ... the report follows
 
         w.script(later)
         return True
