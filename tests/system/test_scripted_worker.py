@@ -42,11 +42,13 @@ def _descriptor(tmp: Path, name: str, hidden: str = "[2]") -> Path:
 
 
 class ScriptedWorker:
-    """A worker id on its own Zenoh session: status every 0.3 s, RPCs recorded and answered by ``on_rpc``."""
+    """A worker id on its own Zenoh session: status every ``beat`` s, RPCs recorded and answered by ``on_assign``."""
 
-    def __init__(self, endpoint: str, wid: str, on_assign: Callable[[ScriptedWorker, P.Assign], bool]) -> None:
-        self.endpoint, self.wid, self.on_assign = endpoint, wid, on_assign
+    def __init__(self, endpoint: str, wid: str,
+                 on_assign: Callable[[ScriptedWorker, P.Assign], bool | P.AssignReply], beat: float = 0.3) -> None:
+        self.endpoint, self.wid, self.on_assign, self.beat = endpoint, wid, on_assign, beat
         self.assigns: list[P.Assign] = []
+        self.assign_times: list[float] = []
         self.controls: list[P.Control] = []
         self.jobs: list[P.JobInfo] = []  # what its status claims to run
         self.trainers: dict[str, Bus] = {}
@@ -84,7 +86,7 @@ class ScriptedWorker:
             bus.put(P.worker_status(self.wid), st.model_dump_json().encode())
 
     def _beat(self) -> None:
-        while not self.stop.wait(0.3):
+        while not self.stop.wait(self.beat):
             try:
                 self.publish()
             except Exception:  # a session closing under us
@@ -94,8 +96,10 @@ class ScriptedWorker:
         msg = P.parse(P.WorkerRequest, req.payload)
         if isinstance(msg, P.Assign):
             self.assigns.append(msg)
+            self.assign_times.append(time.monotonic())
             ok = self.on_assign(self, msg)
-            return P.AssignReply(accepted=ok, reason="" if ok else "scripted refusal").model_dump_json().encode()
+            reply = ok if isinstance(ok, P.AssignReply) else P.AssignReply(accepted=ok, reason="" if ok else "scripted refusal")
+            return reply.model_dump_json().encode()
         if isinstance(msg, P.Control):
             self.controls.append(msg)
             if msg.action == "kill" and msg.job_id in self.trainers:
@@ -296,6 +300,64 @@ def test_a_checkpoint_damaged_in_transit_is_refused_and_the_last_good_one_used(t
         assert [r.stored for r in replies] == [False, False, True, False], replies
         assert "damaged in transit" in replies[0].reason and "damaged in transit" in replies[3].reason
         assert w.assigns[0].resume is None and w.assigns[1].resume == good[0]
+    finally:
+        w.close()
+        client.close()
+
+
+def test_a_trainer_killed_by_a_signal_is_not_counted_as_a_crash(tmp_path: Path, coordinator: LocalFarm) -> None:
+    """Trainers that die by a signal (an OOM kill, an operator) are the machine's bad luck, not the
+    job's: reports with a negative ``exit_code`` do not count towards --max-crashes (3)."""
+
+    def killed(w: ScriptedWorker, a: P.Assign) -> bool:
+        def later() -> None:
+            t = w.start_trainer(a)
+            time.sleep(0.3)
+            w.trainers.pop(a.job_id, None)
+            w.jobs = []
+            t.close()
+            time.sleep(0.3)
+            w.report_failure(a, "Trainer exited with signal 9 after epoch 0", exit_code=-9)
+
+        w.script(later)
+        return True
+
+    client = coordinator.client()
+    w = ScriptedWorker(coordinator.endpoint, "oom", killed)
+    try:
+        run = client.submit(_descriptor(tmp_path, "oom"))
+        assert run.ok and run.run_id
+        wait_for(lambda: len(w.assigns) >= 7, timeout=90, what="attempts beyond --max-crashes")
+        (net,) = client.status(run.run_id).nets
+        assert net.state != "failed"
+    finally:
+        w.close()
+        client.close()
+
+
+@pytest.mark.parametrize("busy", [True, False])
+def test_a_busy_refusal_is_offered_again_at_once(tmp_path: Path, coordinator: LocalFarm, busy: bool) -> None:
+    """A worker that refuses with ``busy`` (its slot frees a moment later) is held back a second and
+    offered the job again; any other refusal (its owner is back) keeps that job off it for longer.
+    The reason's words are the same in both cases: only the field decides. (The worker reports its
+    status only every 20 s here, so nothing but the refusal decides when it is offered work again.)"""
+
+    def refuse_first(w: ScriptedWorker, a: P.Assign) -> bool | P.AssignReply:
+        if len(w.assigns) == 1:
+            return P.AssignReply(accepted=False, reason="all 1 slots busy", busy=busy)
+        return True
+
+    client = coordinator.client()
+    w = ScriptedWorker(coordinator.endpoint, "full", refuse_first, beat=20)
+    try:
+        run = client.submit(_descriptor(tmp_path, "full"))
+        assert run.ok and run.run_id
+        wait_for(lambda: bool(w.assigns), timeout=30, what="the first offer")
+        time.sleep(3.5)
+        if busy:
+            assert len(w.assigns) >= 2 and w.assign_times[1] - w.assign_times[0] < 3.5
+        else:
+            assert len(w.assigns) == 1  # unavailable until its next status or probe (5-15 s)
     finally:
         w.close()
         client.close()
