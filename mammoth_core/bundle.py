@@ -89,7 +89,10 @@ def choose_engine(inputs: int, n_train: int, n_test: int, itemsize: int = 4) -> 
     return "dual" if cheaper and gram_bytes <= GRAM_MEMORY_LIMIT else "primal"
 
 
-BF16_REFRESH = 50  # bf16 mode: epochs between exact fp32 recomputations of layer-1 pre-activations
+# bf16 mode: epochs between exact fp32 recomputations of layer-1 pre-activations. On the Figure 4
+# sweep at 1924 inputs (60 nets), the worst net's best test error moved 0.36% from fp32's at 50,
+# 0.11% at 20 and 0.06% at 10, for 0%, 3-8% and 16% more time.
+BF16_REFRESH = 20
 
 _ACT_OUT: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {  # out = f(z)
     "sigmoid": lambda z, out: torch.sigmoid(z, out=out),
