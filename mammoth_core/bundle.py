@@ -11,7 +11,11 @@ operations, and each net still follows exactly the trajectory it would follow al
   those of the net alone.
 * **Layers 2.. (hidden -> ... -> outputs)** — tiny and different in shape per net; they run as
   batched matmuls over a zero-padded ``(N, out, in)`` stack. Padding rows and columns stay exactly
-  zero, and nets never share a matmul, so a diverging net cannot pollute another.
+  zero, and nets never share a matmul, so a diverging net cannot pollute another. The second
+  layer's biases ride on a row of ones gathered under each net's activations, so its forward pass
+  and its weight gradient are one batched matmul each.
+* **No allocation in the loop.** Every epoch writes into the same buffers; layer 1's best-so-far
+  weights, while every net keeps improving, are kept by swapping tensors rather than copying.
 * **Train and test in one pass.** The training and test inputs are one matrix. The forward pass
   at epoch ``e`` gives the training error (and the gradient) and the test error of the same
   weights at once.
