@@ -219,7 +219,8 @@ class _Writer:
 
 
 class _FileRunHandle(RunHandle):
-    def __init__(self, run_dir: Path, run_id: str, segment: int, lock: _RunLock, state: RunState) -> None:
+    def __init__(self, run_dir: Path, run_id: str, segment: int, lock: _RunLock, state: RunState,
+                 snapshots: dict[str, list[NetCheckpointed]] | None = None) -> None:
         self.run_dir = run_dir
         self.run_id = run_id
         self.segment = segment
@@ -228,7 +229,8 @@ class _FileRunHandle(RunHandle):
         self._mutex = threading.Lock()
         self._closed = False
         self._writer = _Writer(run_dir, run_id, segment)
-        self._snapshots: dict[str, list[NetCheckpointed]] = {}  # bundle -> its snapshots this segment
+        # bundle -> its snapshot files still on disk, oldest first (earlier segments' included)
+        self._snapshots: dict[str, list[NetCheckpointed]] = snapshots or {}
         # a handle dropped without close() still writes what it queued and finishes its segment
         self._finalizer = weakref.finalize(self, _Writer.stop, self._writer)
 
@@ -401,9 +403,9 @@ class FileRunStore(RunStore):
             raise StoreError("no such run", path=run_dir)
         lock = _RunLock(run_dir)
         try:
-            state, repairs, segment = _recover(run_dir)
+            state, repairs, segment, snapshots = _recover(run_dir)
             (run_dir / CHECKPOINTS).mkdir(exist_ok=True)
-            handle = _FileRunHandle(run_dir, run_id, segment, lock, state)
+            handle = _FileRunHandle(run_dir, run_id, segment, lock, state, snapshots)
         except BaseException:
             lock.release()
             raise
@@ -474,8 +476,10 @@ class FileRunStore(RunStore):
 # --------------------------------------------------------------------------- recovery
 
 
-def _recover(run_dir: Path) -> tuple[RunState, list[SegmentRepair], int]:
-    """Under the lock: repair torn segments, fold the log, bring the views up to date."""
+def _recover(run_dir: Path) -> tuple[RunState, list[SegmentRepair], int, dict[str, list[NetCheckpointed]]]:
+    """Under the lock: repair torn segments, fold the log, bring the views up to date. Also returns
+    each bundle's snapshots whose files are still there, oldest first, so that pruning goes on
+    across coordinator restarts."""
     for d in (run_dir, run_dir / CHECKPOINTS):
         for name in os.listdir(d) if d.is_dir() else ():
             if name.startswith(".") and (".tmp-" in name or ".repair-" in name):
@@ -486,6 +490,7 @@ def _recover(run_dir: Path) -> tuple[RunState, list[SegmentRepair], int]:
     state = RunState()
     repairs: list[SegmentRepair] = []
     chosen: list[ChosenNet] = []
+    snapshots: dict[str, list[NetCheckpointed]] = {}
     fitness_seqs: dict[int, list[int]] = {}
     for n, path in segs:
         reader = SegmentReader(path, n)
@@ -496,6 +501,8 @@ def _recover(run_dir: Path) -> tuple[RunState, list[SegmentRepair], int]:
                 seqs.append(rec.sequence)
             elif isinstance(rec.event, NetsChosen):
                 chosen.extend(rec.event.nets)
+            elif isinstance(rec.event, NetCheckpointed) and rec.event.purpose == "snapshot":
+                snapshots.setdefault(rec.event.bundle_id, []).append(rec.event)
         assert reader.scan is not None
         if reader.scan.torn:
             repairs.append(repair_segment(reader.scan))
@@ -512,7 +519,9 @@ def _recover(run_dir: Path) -> tuple[RunState, list[SegmentRepair], int]:
     if not nets_path.exists() or _read_nets(nets_path, strict=False) != chosen or not _ends_cleanly(nets_path):
         _atomic_write(nets_path, b"".join(c.model_dump_json().encode() + b"\n" for c in chosen))
     last = max([n for n, _ in segs] + [n for n, _ in _fitness_segments(run_dir)])
-    return state, repairs, last + 1
+    on_disk = {b: kept for b, events in snapshots.items()
+               if (kept := [e for e in events if (run_dir / e.file).exists()])}
+    return state, repairs, last + 1, on_disk
 
 
 def _rebuild_fitness_segment(run_dir: Path, n: int, events: Path) -> None:

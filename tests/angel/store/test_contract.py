@@ -196,6 +196,28 @@ class RunStoreContract:
             point = n.resume_point()
             assert point is not None and present(point.file)
 
+    def test_snapshots_from_before_a_reopen_are_pruned_after_it(self, store: RunStore) -> None:
+        """A coordinator restart reopens the run: the snapshots its last segment wrote still count
+        towards the newest three, so a run restarted many times does not keep them all."""
+        with store.create("r1", "x") as run:
+            run.log(NetsChosen(run_id="r1", chooser="grid", nets=[
+                ChosenNet(net_id="a", spec=NetSpec(layers=[3, 1, 2]), seed=0, stage=0)]))
+            before = [run.save_checkpoint(tiny_states(["a"], ep), bundle_id="b0").file for ep in (1, 2, 3)]
+        with store.open("r1") as run:
+            after = [run.save_checkpoint(tiny_states(["a"], ep), bundle_id="b0").file for ep in (4, 5)]
+            run.flush()
+
+        def present(f: str) -> bool:
+            try:
+                store.checkpoint_bytes("r1", f)
+                return True
+            except StoreError:
+                return False
+
+        assert [present(f) for f in before + after] == [False, False, True, True, True]
+        point = store.state("r1").nets["a"].resume_point()
+        assert point is not None and point.file == after[-1]
+
     def test_bad_checkpoints_are_refused(self, store: RunStore) -> None:
         with store.create("r1", "x") as run:
             with pytest.raises(StoreError, match="does not load"):
