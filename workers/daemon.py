@@ -146,6 +146,8 @@ class WorkerDaemon:
             if t >= next_status:
                 self._publish_status()
                 next_status = t + self.s.status_every
+            if self._spare_wanted():
+                self._keep_warm()
             if (not self.jobs and self.s.speed is None and t - self.speed_at > self.s.speed_every):
                 self.speed, self.speed_at = measure_speed(self.threads), t
         self._shutdown()
@@ -210,7 +212,6 @@ class WorkerDaemon:
             job = _Job(a, proc, time.time())
             self.jobs[a.job_id] = job
         threading.Thread(target=self._supervise, args=(job,), daemon=True, name=f"job {a.job_id}").start()
-        threading.Thread(target=self._keep_warm, daemon=True).start()
         self._publish_status()
         return P.AssignReply(accepted=True)
 
@@ -231,6 +232,18 @@ class WorkerDaemon:
         if warm is not None and warm.poll() is None:
             return warm
         return self._spawn_trainer()
+
+    def _spare_wanted(self) -> bool:
+        """Whether a Trainer should be waiting now: only while a slot is free.
+
+        Starting one costs about 1.2 CPU-seconds (Python, torch, a Zenoh session). Started while
+        every slot trains, it takes them from the running jobs: a 12-net Figure 4 bundle took
+        0.8 s longer on 2 cores. Started when a slot frees, the same work delays the next job's
+        first epoch instead, which costs no more machine time and nothing at all when no job
+        follows (a run's last bundle).
+        """
+        with self.lock:
+            return sum(1 for j in self.jobs.values() if not j.done) < self.s.slots
 
     def _keep_warm(self) -> None:
         """Have one Trainer waiting for the next job (started in the background)."""

@@ -142,6 +142,7 @@ class _Trainer:
         self.last_epoch = 0
         self.parent = parent  # the worker daemon's PID; if it dies we are re-parented
         self.last_fitness = -1e9
+        self.last_progress = -1e9
 
     def upload(self, states: list[NetState], reason: str, epoch: int) -> None:
         blob = states_to_bytes(states)
@@ -185,12 +186,16 @@ class _Trainer:
 
     def on_epoch(self, report: EpochReport) -> Directive | None:
         self.last_epoch = report.epoch
-        try:
-            sys.stdout.write(f'{{"epoch": {report.epoch}}}\n')
-            sys.stdout.flush()
-        except (BrokenPipeError, OSError):
-            pass  # our daemon is gone: the parent check below hands the work back
         now = time.monotonic()
+        if now - self.last_progress >= FITNESS_EVERY_S or report.ended:
+            # the daemon's view of our epoch (its status, a failure report): a few times a second
+            # is plenty, and every line wakes it up, taking a core from this epoch's threads
+            self.last_progress = now
+            try:
+                sys.stdout.write(f'{{"epoch": {report.epoch}}}\n')
+                sys.stdout.flush()
+            except (BrokenPipeError, OSError):
+                pass  # our daemon is gone: the parent check below hands the work back
         # live fitness is for people watching: at most every FITNESS_EVERY_S (and whenever nets end);
         # the complete curves travel with the snapshots and the result
         due = report.test_error is not None and now - self.last_fitness >= FITNESS_EVERY_S
