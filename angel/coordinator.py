@@ -991,7 +991,7 @@ class Coordinator:
         assign = P.Assign(run_id=ctx.run_id, job_id=job.job_id, nets=specs,
                           data=P.DataRef(hash=job.data_hash, name=nets[0].made.data.name, n_inputs=job.n_inputs,
                                          n_outputs=job.n_outputs),
-                          resume=resume_hash)
+                          resume=resume_hash, queued=len(self.ex.queue))
         self.pool.submit(self._send_assign, cmd.worker_id, assign)
 
     def _config(self, n: NetEntry) -> dict[str, float | int | str | None]:

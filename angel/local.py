@@ -197,9 +197,14 @@ class LocalFarm:
         raise BusError(f"{want} workers did not come up within {timeout:g} s; logs in {self.log_dir}")
 
     def stop(self) -> None:
-        """SIGINT everything (workers first, so they hand their work back), then SIGKILL by PID."""
-        order = [n for n in self.procs if n != "coordinator"] + ["coordinator"]
-        stop_processes([self.procs[n] for n in order if n in self.procs], timeout=30.0)
+        """SIGINT the workers and wait for them (their Trainers hand their work back to a coordinator
+        still there to take it), then the coordinator; SIGKILL by PID whatever outlasts 30 s. A
+        coordinator stopped at the same time would leave each Trainer retrying its release, and
+        its daemon killed before it could end it."""
+        workers = [p for n, p in self.procs.items() if n != "coordinator"]
+        stop_processes(workers, timeout=30.0)
+        if "coordinator" in self.procs:
+            stop_processes([self.procs["coordinator"]], timeout=30.0)
         stop_router(self.runs, _router_pid(self.runs))
 
 

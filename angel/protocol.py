@@ -146,6 +146,8 @@ class Assign(Msg):
     precision: Literal["fp32", "bf16", "fp64"] = "fp32"
     engine: Literal["auto", "primal", "dual"] = "auto"
     checkpoint_every: int = 0  # epochs between uploaded snapshots (0: the nets' own config)
+    queued: int = Field(default=0, ge=0)  # jobs still waiting for a machine when this one was sent:
+    # more work may follow, so the worker starts its next Trainer now rather than when a slot frees
 
 
 class AssignReply(Msg):

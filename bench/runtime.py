@@ -3,6 +3,7 @@
     python bench/runtime.py dispatch     # submit -> first epoch, vs spawning a bare Python+torch process
     python bench/runtime.py fitness      # fitness messages/s the coordinator ingests, vs the bus alone
     python bench/runtime.py sweep        # Figure 4 through a coordinator and 2 workers, vs fused in-process
+    python bench/runtime.py sweep --repeat 3   # three rounds of each, the best of each
     python bench/runtime.py all [--json]
 
 Real processes on 127.0.0.1 (a router, a coordinator, worker daemons, Trainers). Nothing here
@@ -34,7 +35,8 @@ def _descriptor(path: Path, text: str) -> Path:
 
 
 def dispatch(repeats: int = 5) -> dict[str, float]:
-    """Seconds from `submit` to the first reported epoch, with one idle worker waiting."""
+    """Seconds from `submit` to the first reported epoch, with one idle worker waiting (each run
+    submitted a few seconds after the last one ended)."""
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         farm = LocalFarm(root / "farm", 1)
@@ -60,7 +62,9 @@ def dispatch(repeats: int = 5) -> dict[str, float]:
                         ev.set()
 
                 client.bus.subscribe(P.K_JOB_FITNESS, on_fitness)
-                time.sleep(0.3)  # let the subscription reach the router
+                # let the subscription reach the router, and the worker, idle again after the last
+                # run, start the Trainer it keeps waiting (it starts one only while a slot is free)
+                time.sleep(0.3 if i == 0 else 2.5)
                 t0 = time.perf_counter()
                 reply = client.submit(desc)
                 assert reply.ok, reply.errors
@@ -195,12 +199,14 @@ def _bus_only(trainers: int, messages: int, nets: int) -> float:
     return count[0] / seconds
 
 
-def sweep(workers: int = 2, max_bundle: int = 12, threads: int | None = None) -> dict[str, float]:
+def sweep(workers: int = 2, max_bundle: int = 12, threads: int | None = None, repeat: int = 1) -> dict[str, float]:
     """Figure 4 (12 nets 1024-H-11, 800 epochs, test every epoch) through a coordinator and N workers,
     against the same nets fused in one process on the same data.
 
     ``max_bundle=12``: the 12 nets are one bundle, trained by one worker with all cores (the other
-    idles); ``max_bundle=6``: two balanced bundles, one per worker, a core each."""
+    idles); ``max_bundle=6``: two balanced bundles, one per worker, a core each. ``repeat``: that
+    many rounds of both, one after the other, each reporting its best (a shared machine's slow
+    spells last seconds)."""
     from mammoth_core.sim.data import make_dataset
     from mammoth_core.spec import MLPSpec
     from mammoth_core.train import NetJob, TrainConfig, train
@@ -225,29 +231,32 @@ def sweep(workers: int = 2, max_bundle: int = 12, threads: int | None = None) ->
         gen = time.perf_counter() - t0
         jobs = [NetJob(f"h{h}", MLPSpec((1024, h, 11)), seed=h, config=TrainConfig(max_epochs=800)) for h in range(1, 13)]
         train(jobs[:1], data)  # warm up
-        t0 = time.perf_counter()
-        train(jobs, data)
-        fused = time.perf_counter() - t0
         if threads is None:
             threads = max(1, (os.cpu_count() or 1) // (12 // max_bundle))
-        farm = LocalFarm(root / "farm", workers, threads=threads)
-        farm.start()
-        client = farm.client()
-        try:
-            farm.wait_for_workers(client)
+        fused = total = submitted = float("inf")
+        for r in range(repeat):
             t0 = time.perf_counter()
-            reply = client.submit(desc)
-            submitted = time.perf_counter() - t0
-            client.wait(reply.run_id or "", every=0.05, timeout=600)
-            total = time.perf_counter() - t0
-            from angel.store import FileRunStore
+            train(jobs, data)
+            fused = min(fused, time.perf_counter() - t0)
+            farm = LocalFarm(root / f"farm{r}", workers, threads=threads)
+            farm.start()
+            client = farm.client()
+            try:
+                farm.wait_for_workers(client)
+                t0 = time.perf_counter()
+                reply = client.submit(desc)
+                sub = time.perf_counter() - t0
+                client.wait(reply.run_id or "", every=0.05, timeout=600)
+                if time.perf_counter() - t0 < total:
+                    total, submitted = time.perf_counter() - t0, sub
+                    from angel.store import FileRunStore
 
-            events = list(FileRunStore(root / "farm" / "runs").replay(reply.run_id or ""))
-            first = events[0].time_ns
-            timeline = [(e.kind, (e.time_ns - first) / 1e9) for e in events if e.kind != "fitness"]
-        finally:
-            client.close()
-            farm.stop()
+                    events = list(FileRunStore(root / f"farm{r}" / "runs").replay(reply.run_id or ""))
+                    first = events[0].time_ns
+                    timeline = [(e.kind, (e.time_ns - first) / 1e9) for e in events if e.kind != "fitness"]
+            finally:
+                client.close()
+                farm.stop()
     for kind, t in timeline:
         print(f"    {t:7.3f} s  {kind}")
     return {"bundles": 12 // max_bundle, "threads_per_trainer": threads,
@@ -260,6 +269,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("which", choices=["dispatch", "fitness", "sweep", "all"])
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--repeat", type=int, default=1, help="sweep: rounds of fused and farm runs, best of each")
     args = ap.parse_args()
     out: dict[str, dict[str, float]] = {}
     if args.which in ("dispatch", "all"):
@@ -267,8 +277,8 @@ def main() -> None:
     if args.which in ("fitness", "all"):
         out["fitness"] = fitness_throughput()
     if args.which in ("sweep", "all"):
-        out["sweep_one_bundle"] = sweep(max_bundle=12)
-        out["sweep_two_bundles"] = sweep(max_bundle=6)
+        out["sweep_one_bundle"] = sweep(max_bundle=12, repeat=args.repeat)
+        out["sweep_two_bundles"] = sweep(max_bundle=6, repeat=args.repeat)
     for name, figures in out.items():
         print(name)
         for k, v in figures.items():

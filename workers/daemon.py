@@ -212,6 +212,8 @@ class WorkerDaemon:
             job = _Job(a, proc, time.time())
             self.jobs[a.job_id] = job
         threading.Thread(target=self._supervise, args=(job,), daemon=True, name=f"job {a.job_id}").start()
+        if a.queued:  # more work waits: have the next Trainer ready when this job ends
+            threading.Thread(target=self._keep_warm, daemon=True).start()
         self._publish_status()
         return P.AssignReply(accepted=True)
 
@@ -234,13 +236,13 @@ class WorkerDaemon:
         return self._spawn_trainer()
 
     def _spare_wanted(self) -> bool:
-        """Whether a Trainer should be waiting now: only while a slot is free.
+        """Whether a Trainer should be waiting now: while a slot is free.
 
         Starting one costs about 1.2 CPU-seconds (Python, torch, a Zenoh session). Started while
         every slot trains, it takes them from the running jobs: a 12-net Figure 4 bundle took
-        0.8 s longer on 2 cores. Started when a slot frees, the same work delays the next job's
-        first epoch instead, which costs no more machine time and nothing at all when no job
-        follows (a run's last bundle).
+        0.8 s longer on 2 cores. So a busy worker starts it only when the coordinator said more
+        work was queued (``Assign.queued``: the next job then starts at once); otherwise when a
+        slot frees, which costs nothing when no job follows (a run's last bundles).
         """
         with self.lock:
             return sum(1 for j in self.jobs.values() if not j.done) < self.s.slots

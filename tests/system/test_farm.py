@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
@@ -376,3 +377,47 @@ def test_a_malformed_descriptor_is_refused_and_the_coordinator_keeps_serving(tmp
     run = farm.submit(good)
     farm.wait(run)
     _assert_complete(farm.store, run, 1)
+
+
+def _trainer_processes(farm: Farm, wid: str) -> list[int]:
+    """PIDs of every Trainer process of ``farm``'s worker ``wid`` (running a job or waiting for
+    one), from /proc: by their command line, which names the worker and the farm's endpoint."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                argv = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"workers.trainer" in argv and wid.encode() in argv and farm.f.endpoint.encode() in argv:
+                out.append(int(d.name))
+    return out
+
+
+def test_a_busy_worker_starts_its_next_trainer_only_when_more_work_waits(tmp_path: Path, farms: list[Farm]) -> None:
+    """A waiting Trainer costs a core-second to start: while the only slot trains, the worker starts
+    one only if the coordinator said more jobs were queued (``Assign.queued``)."""
+    farm = Farm(tmp_path / "farm", 1)
+    farms.append(farm)
+    wid = farm.client.status().workers[0].worker_id
+
+    def job_running(run: str) -> None:
+        wait_for(lambda: any(n.state == "running" and n.epoch >= 200 for n in farm.client.status(run).nets),
+                 timeout=120, what="a job under way")
+
+    alone = farm.submit(_descriptor(tmp_path, "alone", hidden="[2]", repeats=1, epochs=200000, eval_every=50,
+                                    checkpoint_every=200000))
+    job_running(alone)
+    (first,) = _trainer_processes(farm, wid)
+    deadline = time.monotonic() + 3
+    while time.monotonic() < deadline:  # the last job: no Trainer starts beside it
+        assert _trainer_processes(farm, wid) == [first]
+        time.sleep(0.2)
+    (net,) = farm.client.status(alone).nets
+    assert farm.client.kill(net.net_id, run_id=alone).ok
+    farm.wait(alone)
+    two = farm.submit(_descriptor(tmp_path, "two", hidden="[2, 3]", repeats=1, epochs=200000, eval_every=50,
+                                  checkpoint_every=200000, max_bundle=1))
+    job_running(two)  # the other bundle is queued: the next Trainer is started now
+    wait_for(lambda: len([p for p in _trainer_processes(farm, wid) if p != first]) == 2, timeout=30,
+             what="a Trainer waiting beside the job")
