@@ -661,7 +661,8 @@ class Coordinator:
 
     def _upload(self, u: P.Upload, blob: bytes) -> P.UploadReply:
         if P.sha256(blob) != u.sha256 or len(blob) != u.size:
-            return P.UploadReply(stored=False, reason="checkpoint damaged in transit (sha256 mismatch); send it again")
+            return P.UploadReply(stored=False, reason="checkpoint damaged in transit (sha256 mismatch); send it again",
+                                 resend=True)
         bundle = u.job_id.rpartition("~")[0]
         found = self._job(bundle)
         if found is None and u.run_id in self.paused:  # keep it: it is stored once the run resumes

@@ -345,7 +345,7 @@ class _SimJob:
                 if reply.stored:
                     break
                 err = reply.reason
-                if reason == "snapshot" and "damaged in transit" not in err:
+                if reason == "snapshot" and not reply.resend:
                     return  # refused (run paused, disk full): as the Trainer, go on; the next snapshot tries again
             except (BusError, ValueError) as e:
                 err = str(e)

@@ -248,6 +248,7 @@ class UploadReply(Msg):
     kind: Literal["upload_reply"] = "upload_reply"
     stored: bool
     reason: str = ""
+    resend: bool = False  # not stored because it arrived damaged: send the same upload again now
 
 
 class JobFailed(Msg):

@@ -157,7 +157,7 @@ class _Trainer:
                 if reply.stored:
                     return
                 err = reply.reason
-                if reason == "snapshot" and "damaged in transit" not in err:
+                if reason == "snapshot" and not reply.resend:
                     # refused (the run is paused, the disk full): training goes on, the next
                     # snapshot tries again; a release or a result is kept until it is stored
                     log.warning("snapshot at epoch %d not stored: %s", epoch, err)
