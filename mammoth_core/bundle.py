@@ -546,27 +546,23 @@ class Bundle:
         """This layout's forward buffers for ``nb`` columns, made on first use."""
         ws = self.lay.work.get(nb)
         if ws is None:
-            n, pad, kw = len(self.nets), self.lay.pad, {"dtype": self.dtype, "device": self.device}
-            ws = _Work(
-                a1=torch.empty(n, pad[1] + 1, nb, **kw),  # type: ignore[arg-type]
-                outs=[torch.empty(n, pad[l + 1], nb, **kw) for l in range(1, self.depth)],  # type: ignore[arg-type]
-                err=torch.empty(n, pad[-1], nb, **kw),  # type: ignore[arg-type]
-            )
+            n, pad, empty = len(self.nets), self.lay.pad, self._empty
+            ws = _Work(a1=empty(n, pad[1] + 1, nb), outs=[empty(n, pad[l + 1], nb) for l in range(1, self.depth)],
+                       err=empty(n, pad[-1], nb))
             self.lay.work[nb] = ws
         return ws
 
     def _grad_work(self) -> _GradWork:
         gw = self.lay.grad_work
         if gw is None:
-            n, pad, nt = len(self.nets), self.lay.pad, self.n_train
-            kw = {"dtype": self.dtype, "device": self.device}
-            gw = _GradWork(
-                delta_out=torch.empty(n, pad[-1], nt, **kw),  # type: ignore[arg-type]
-                back=[torch.empty(n, pad[l], nt, **kw) for l in range(1, self.depth)],  # type: ignore[arg-type]
-                d1=torch.empty(self.lay.h_total, nt, **kw),  # type: ignore[arg-type]
-            )
+            n, pad, nt, empty = len(self.nets), self.lay.pad, self.n_train, self._empty
+            gw = _GradWork(delta_out=empty(n, pad[-1], nt), back=[empty(n, pad[l], nt) for l in range(1, self.depth)],
+                           d1=empty(self.lay.h_total, nt))
             self.lay.grad_work = gw
         return gw
+
+    def _empty(self, *shape: int) -> torch.Tensor:
+        return torch.empty(shape, dtype=self.dtype, device=self.device)
 
     def _exact_z1(self, nb: int, out: torch.Tensor | None = None) -> torch.Tensor:
         """Layer-1 pre-activations of the first ``nb`` exemplars, in the training dtype."""
@@ -646,23 +642,25 @@ class Bundle:
         self._best_is_live = False
         return torch.add(live, v, out=best), live
 
+    def _l1_pair(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Layer 1's (live, best-so-far) weights (coefficients in exemplar coordinates)."""
+        return (self.l1.coeff, self.l1.best_coeff) if isinstance(self.l1, _Dual) else (self.l1.w, self.l1.best)
+
     def _l1_best(self) -> torch.Tensor:
-        """Layer 1's best-so-far weights (coefficients in exemplar coordinates)."""
-        if self._best_is_live:
-            return self.l1.coeff if isinstance(self.l1, _Dual) else self.l1.w
-        return self.l1.best_coeff if isinstance(self.l1, _Dual) else self.l1.best
+        """Layer 1's best-so-far weights, wherever they are now."""
+        live, best = self._l1_pair()
+        return live if self._best_is_live else best
 
     def _settle_best(self) -> None:
         """Make layer 1's best-so-far tensor its own copy again (before repacking)."""
         if self._best_is_live:
             self._best_is_live = False
-            live, best = (self.l1.coeff, self.l1.best_coeff) if isinstance(self.l1, _Dual) else (self.l1.w, self.l1.best)
+            live, best = self._l1_pair()
             best.copy_(live)
 
     def _best_pairs(self) -> list[tuple[torch.Tensor, torch.Tensor, bool]]:
         """(live tensor, best-so-far copy, indexed by layer-1 rows?) for everything the best weights need."""
-        pairs = [(self.l1.coeff, self.l1.best_coeff, True)] if isinstance(self.l1, _Dual) else [
-            (self.l1.w, self.l1.best, True)]
+        pairs = [(*self._l1_pair(), True)]
         for st in self.stacks:
             pairs += [(st.w, st.best_w, False), (st.b, st.best_b, False)]
         return pairs

@@ -194,7 +194,7 @@ class WorkerDaemon:
         with self.lock:
             if a.job_id in self.jobs:
                 return P.AssignReply(accepted=True, reason="already running")
-            if sum(1 for j in self.jobs.values() if not j.done) >= self.s.slots:
+            if self._slots_busy() >= self.s.slots:
                 return P.AssignReply(accepted=False, reason=f"all {self.s.slots} slots busy", busy=True)
             self._apply_policy()  # double-check availability just before starting
             if not self.policy_state.may_start:
@@ -245,7 +245,11 @@ class WorkerDaemon:
         slot frees, which costs nothing when no job follows (a run's last bundles).
         """
         with self.lock:
-            return sum(1 for j in self.jobs.values() if not j.done) < self.s.slots
+            return self._slots_busy() < self.s.slots
+
+    def _slots_busy(self) -> int:
+        """Slots held by Trainers that have not handed in their result (call with the lock held)."""
+        return sum(1 for j in self.jobs.values() if not j.done)
 
     def _keep_warm(self) -> None:
         """Have one Trainer waiting for the next job (started in the background)."""

@@ -129,6 +129,12 @@ class ScriptedWorker:
                                    started=time.time()))
         return t
 
+    def end_trainer(self, a: P.Assign, t: Bus) -> None:
+        """The job's Trainer exits: it leaves the status and its session (and token) closes."""
+        self.trainers.pop(a.job_id, None)
+        self.jobs = []
+        t.close()
+
     def report_failure(self, a: P.Assign, reason: str, exit_code: int | None) -> None:
         assert self.bus is not None
         msg = P.JobFailed(run_id=a.run_id, job_id=a.job_id, worker_id=self.wid, reason=reason, last_epoch=0,
@@ -162,9 +168,7 @@ def test_crashes_are_counted_when_the_report_comes_after_the_trainer_vanished(tm
         def later() -> None:
             t = w.start_trainer(a)
             time.sleep(0.3)
-            w.trainers.pop(a.job_id, None)
-            w.jobs = []
-            t.close()  # the token vanishes first ...
+            w.end_trainer(a, t)  # the token vanishes first ...
             time.sleep(0.8)
             w.report_failure(a, "Trainer exited with code 1 after epoch 0", exit_code=1)  # ... the report follows
 
@@ -284,9 +288,7 @@ def test_a_checkpoint_damaged_in_transit_is_refused_and_the_last_good_one_used(t
             damaged = bytearray(blob)
             damaged[-1] ^= 0xFF
             upload(w, a, bytes(damaged), P.sha256(blob))  # a later snapshot, damaged: refused
-            w.trainers.pop(a.job_id, None)
-            w.jobs = []
-            t.close()  # the Trainer dies
+            w.end_trainer(a, t)  # the Trainer dies
 
         w.script(later)
         return True
@@ -299,6 +301,7 @@ def test_a_checkpoint_damaged_in_transit_is_refused_and_the_last_good_one_used(t
         wait_for(lambda: len(w.assigns) >= 2, timeout=60, what="the job started again")
         assert [r.stored for r in replies] == [False, False, True, False], replies
         assert "damaged in transit" in replies[0].reason and "damaged in transit" in replies[3].reason
+        assert [r.resend for r in replies] == [True, False, False, True]
         assert w.assigns[0].resume is None and w.assigns[1].resume == good[0]
     finally:
         w.close()
@@ -313,9 +316,7 @@ def test_a_trainer_killed_by_a_signal_is_not_counted_as_a_crash(tmp_path: Path, 
         def later() -> None:
             t = w.start_trainer(a)
             time.sleep(0.3)
-            w.trainers.pop(a.job_id, None)
-            w.jobs = []
-            t.close()
+            w.end_trainer(a, t)
             time.sleep(0.3)
             w.report_failure(a, "Trainer exited with signal 9 after epoch 0", exit_code=-9)
 

@@ -34,6 +34,15 @@ DESCRIPTOR = "# sweep\r\nhidden: [1, 2, 3]   # thesis Fig. 4\n\tseeds: 3\nname: 
 DESCRIPTOR += "end: true"
 
 
+def _present(store: RunStore, file: str) -> bool:
+    """Whether checkpoint ``file`` of run r1 is still on disk."""
+    try:
+        store.checkpoint_bytes("r1", file)
+        return True
+    except StoreError:
+        return False
+
+
 class RunStoreContract:
     def test_create_keeps_the_descriptor_exactly(self, store: RunStore) -> None:
         with store.create("r1", DESCRIPTOR) as run:
@@ -180,21 +189,15 @@ class RunStoreContract:
             files += [run.save_checkpoint(tiny_states(["b"], ep), bundle_id="b0").file for ep in (5, 6, 7)]
             best = run.save_checkpoint(tiny_states(["b"], 7), bundle_id="b0", purpose="best").file
             run.flush()
-        def present(f: str) -> bool:
-            try:
-                store.checkpoint_bytes("r1", f)
-                return True
-            except StoreError:
-                return False
 
-        exists = {f: present(f) for f in [*files, only_b, best]}
+        exists = {f: _present(store, f) for f in [*files, only_b, best]}
         assert not exists[files[0]] and not exists[files[1]], "superseded snapshots of a and b kept"
         assert exists[files[2]] and exists[best], "pause and best checkpoints are never pruned"
         assert not exists[only_b]  # b has later snapshots and a never was in it
         assert all(exists[f] for f in files[3:]), "the newest three snapshots are kept"
         for n in store.state("r1").nets.values():  # every net can still resume
             point = n.resume_point()
-            assert point is not None and present(point.file)
+            assert point is not None and _present(store, point.file)
 
     def test_snapshots_from_before_a_reopen_are_pruned_after_it(self, store: RunStore) -> None:
         """A coordinator restart reopens the run: the snapshots its last segment wrote still count
@@ -207,14 +210,7 @@ class RunStoreContract:
             after = [run.save_checkpoint(tiny_states(["a"], ep), bundle_id="b0").file for ep in (4, 5)]
             run.flush()
 
-        def present(f: str) -> bool:
-            try:
-                store.checkpoint_bytes("r1", f)
-                return True
-            except StoreError:
-                return False
-
-        assert [present(f) for f in before + after] == [False, False, True, True, True]
+        assert [_present(store, f) for f in before + after] == [False, False, True, True, True]
         point = store.state("r1").nets["a"].resume_point()
         assert point is not None and point.file == after[-1]
 
