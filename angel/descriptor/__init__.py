@@ -18,7 +18,8 @@ How: the YAML is composed with the safe loader keeping each node's line (:mod:`.
 top-level fields, each data set and each stage are validated by pydantic separately (so a broken
 stage does not hide problems elsewhere) and pydantic's error locations are mapped back to lines;
 then cross-field checks run on whatever validated (:mod:`._check`): references, cycles, data files
-(their headers only), modalities and outputs, fitness routine names, sizes.
+(their headers; with ``verify_data`` every value too), modalities and outputs, fitness routine
+names, sizes.
 """
 
 from __future__ import annotations
@@ -94,8 +95,12 @@ _STAGE_KINDS = "fenn, tasknet, monolith or plain"
 _CHOOSER_KINDS = "grid, random or genetic"
 
 
-def load(path: str | os.PathLike[str]) -> LoadedDescriptor:
-    """Read, validate and resolve a descriptor file; relative data paths resolve against its folder."""
+def load(path: str | os.PathLike[str], *, verify_data: bool = True) -> LoadedDescriptor:
+    """Read, validate and resolve a descriptor file; relative data paths resolve against its folder.
+
+    ``verify_data``: read every value of its data files too (NaN, Inf, a file cut short), not just
+    their headers; see :func:`loads`.
+    """
     p = Path(path)
     file = str(path)
     try:
@@ -115,13 +120,18 @@ def load(path: str | os.PathLike[str]) -> LoadedDescriptor:
     except UnicodeDecodeError as e:
         raise DescriptorError([DescriptorProblem(file, None, "", f"not UTF-8 text ({e.reason} at byte {e.start})")]
                               ) from None
-    return loads(text, file=file, base_dir=p.parent)
+    return loads(text, file=file, base_dir=p.parent, verify_data=verify_data)
 
 
 def loads(text: str, *, file: str | None = None, base_dir: str | os.PathLike[str] | None = None,
-          data_roots: tuple[str | os.PathLike[str], ...] | None = None) -> LoadedDescriptor:
+          data_roots: tuple[str | os.PathLike[str], ...] | None = None,
+          verify_data: bool = False) -> LoadedDescriptor:
     """Validate descriptor text. ``base_dir`` is where relative data paths resolve (default: cwd);
-    ``data_roots``, when given, are the only folders data files may come from."""
+    ``data_roots``, when given, are the only folders data files may come from.
+
+    Data files are checked from their headers (shapes, sizes, limits), or with ``verify_data``
+    value by value as well: seconds per GiB, so off by default here and on in :func:`load`.
+    """
     base = Path(base_dir) if base_dir is not None else Path.cwd()
     if len(text) > MAX_FILE_BYTES:
         raise DescriptorError([DescriptorProblem(file, None, "", f"{len(text):,} characters; a descriptor may be "
@@ -141,7 +151,7 @@ def loads(text: str, *, file: str | None = None, base_dir: str | os.PathLike[str
     stages, stage_names, broken = _validate_section(doc, "stages", _STAGE, MAX_STAGES, problems, salvage=True)
 
     roots = None if data_roots is None else tuple(Path(r) for r in data_roots)
-    infos = check_data(data_specs, base, problems.add, roots)
+    infos = check_data(data_specs, base, problems.add, roots, verify=verify_data)
     check_stages(stages, stage_names, infos, data_names, header.chooser if header else GridChooser(),
                  problems.add, broken)
     if problems:

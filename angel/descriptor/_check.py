@@ -8,7 +8,6 @@ to a stage or data set that exists but is itself invalid is not reported again.
 from __future__ import annotations
 
 import os
-
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -29,7 +28,7 @@ from angel.descriptor._models import (
     TaskNetStage,
 )
 from angel.descriptor._yaml import Path as DocPath
-from mammoth_core.data.npz import inspect_npz
+from mammoth_core.data.npz import inspect_npz, verify_npz
 from mammoth_core.exceptions import DataError
 
 __all__ = ["Report", "check_data", "check_stages", "chooser_points", "stage_order"]
@@ -51,14 +50,19 @@ def _names(items: list[str]) -> str:
 
 
 def check_data(data: Mapping[str, DataSpec], base_dir: Path, report: Report,
-               roots: tuple[Path, ...] | None = None) -> dict[str, DataInfo]:
+               roots: tuple[Path, ...] | None = None, verify: bool = False) -> dict[str, DataInfo]:
     """Resolve every data set's shape: generators by definition, files from their NPZ headers.
+
+    ``verify``: also read every value of every data file (bounded memory; see
+    :func:`~mammoth_core.data.npz.verify_npz`), so NaN, Inf or a file cut short is found now, not
+    after a search has started. Every problem with a file is reported at ``data.<name>.path``.
 
     ``roots``: when given (a coordinator reading files for a remote submitter), a data file must
     lie inside one of these folders (after resolving symbolic links and ``..``); anything else is
     refused *before it is opened*, so a descriptor cannot make the coordinator read, or even
     reveal the existence of, files outside them.
     """
+    read = verify_npz if verify else inspect_npz
     out: dict[str, DataInfo] = {}
     for name, spec in data.items():
         if isinstance(spec, FileData):
@@ -71,13 +75,16 @@ def check_data(data: Mapping[str, DataSpec], base_dir: Path, report: Report,
                            f"data from ({', '.join(str(r) for r in roots)}); start `angel up --data-root DIR`")
                     continue
             try:
-                info = inspect_npz(path)
+                info = read(path)
             except DataError as e:
                 what = f"{e.array}: {e.problem}" if e.array else e.problem
                 report(("data", name, "path"), f"{path}: {what}")
                 continue
             except (OSError, ValueError) as e:  # e.g. a path with a NUL byte, or too long
                 report(("data", name, "path"), f"cannot open {spec.path!r}: {e}")
+                continue
+            except MemoryError:  # reading is bounded: a machine short of memory, still a problem
+                report(("data", name, "path"), f"{path}: ran out of memory reading it")
                 continue
             if info.n_train < 1 or info.n_test < 1:
                 report(("data", name, "path"), f"{path}: needs at least one training and one test exemplar, "
