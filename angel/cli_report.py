@@ -5,7 +5,9 @@ registers it::
     app.command("report")(report_command)
 
 Bad input (no such run, a bad --drive file, contradictory options) prints one ``error:`` line on
-stderr and exits 2, never a traceback.
+stderr and exits 2, never a traceback. A run whose record is cut or inconsistent still reports
+(exit 0), with its warnings first: in a panel above the tables, or with ``--json`` in the JSON's
+``warnings`` and one ``warning:`` line each on stderr.
 """
 
 from __future__ import annotations
@@ -66,6 +68,8 @@ def report_command(
     except OSError as e:
         _fail(f"{e.filename or ''}: cannot write ({e.strerror or e})")
     if as_json:
+        for w in report.warnings:
+            typer.echo(f"warning: {w.text}", err=True)
         typer.echo(report.model_dump_json())
         return
     console = Console()

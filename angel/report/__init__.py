@@ -5,6 +5,9 @@
   with the spread across repeats, the best and the consistently good net per stage, the
   MAMMOTH-vs-monolith cost table with Figure 46's time savings, the throughput the log shows,
   closed-loop results;
+* :mod:`angel.report.integrity` -- whether the run's record is whole: a cut log segment, a
+  ``nets.jsonl`` or fitness segment that disagrees with the log, a run that stopped without
+  ``run_finished`` -- as the report's ``warnings`` (the report uses the log's version throughout);
 * :mod:`angel.report.thesis` -- the thesis's own figures for its experiments, recomputed from its
   architectures, with every printed figure that does not follow flagged;
 * :mod:`angel.report.plots` -- matplotlib PNGs and plotly figures (both imported lazily);
@@ -34,6 +37,8 @@ from angel.report.data import (
     NetPick,
     NetView,
     PointRow,
+    RecordCheck,
+    RecordWarning,
     Report,
     RunData,
     RunInfo,
@@ -74,7 +79,8 @@ from angel.report.thesis import (
 __all__ = [
     "NETWORKS", "RELATIVE_TO", "THESIS_OVERHEAD_HOURS", "THESIS_THROUGHPUT",
     "BestCell", "ClosedLoop", "CostRow", "CostTable", "DriveRow", "Figure46Row", "FitnessSurface", "MeanCell",
-    "MeasuredWork", "NetPick", "NetView", "PointRow", "Report", "RunData", "RunInfo", "Savings", "StageBest",
+    "MeasuredWork", "NetPick", "NetView", "PointRow", "RecordCheck", "RecordWarning", "Report", "RunData",
+    "RunInfo", "Savings", "StageBest",
     "StageInfo", "StageRow", "ThesisCheck", "ThesisDrive", "ThesisExperiment", "ThesisNet", "ThesisStage",
     "Throughput", "ZRow",
     "best_nets", "build_report", "closed_loop", "cost_tables", "describe_stages", "find_run", "fitness_surfaces",

@@ -19,6 +19,13 @@ tested on its own:
   event log's timestamps;
 * :func:`closed_loop` -- the closed-loop driving table (7.6.2.9.2) from an experiment's JSON.
 
+**The record as read.** The event log is the truth; ``nets.jsonl`` and the fitness segments are
+views of it. :func:`read_run` takes the chosen nets from the log's ``nets_chosen`` events, and a
+fitness segment's curves from the log's ``fitness`` events wherever that segment is damaged or
+disagrees with the log; it checks every file (:mod:`angel.report.integrity`), and the report
+carries what it found as ``warnings`` and a ``status`` the record supports: ``finished`` only with
+``run_finished`` logged, ``active`` only while a writer holds the run, else ``incomplete``.
+
 **Relative error.** Test error is the summed squared output error over the test set (SSE, as
 the Trainer reports it). The surfaces show ``SSE / (test exemplars x output units)``: the mean
 squared error of one output unit on one exemplar. That divisor is one constant per stage, so the
@@ -40,7 +47,7 @@ from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from angel.events import (
     ChosenNet,
@@ -51,10 +58,23 @@ from angel.events import (
     NetFailed,
     NetFinished,
     NetMoved,
+    NetsChosen,
     NetStarted,
     NetStopped,
+    RunResumed,
+    SegmentRepair,
 )
+from angel.exceptions import StoreError
 from angel.report._common import NETWORKS, ReportModel, Savings, time_savings
+from angel.report.integrity import (
+    RecordCheck,
+    RecordWarning,
+    check_fitness,
+    check_log,
+    check_nets,
+    repair_notes,
+    run_status,
+)
 from angel.report.thesis import (
     THESIS_THROUGHPUT,
     ThesisDrive,
@@ -64,7 +84,15 @@ from angel.report.thesis import (
     thesis_experiment,
     thesis_stages,
 )
-from angel.store import FitnessTable, NetCurve, RunState, RunStore
+from angel.store import FileRunStore, FitnessTable, NetCurve, RunState, RunStore, SegmentScan
+from angel.store._files import NetsView
+from angel.store._fitness import (
+    FitnessSegment,
+    FitnessSegmentBuilder,
+    fitness_name,
+    read_fitness_segment,
+)
+from angel.store._log import SegmentReader
 from mammoth_core.accounting import connections, mammoth_cost, weight_adjustments
 from mammoth_core.exceptions import SpecError
 from mammoth_core.spec import MLPSpec
@@ -75,6 +103,7 @@ __all__ = [
     "ZRow", "ClosedLoop", "Report", "describe_stages", "read_run", "net_views", "fitness_surfaces",
     "best_nets", "cost_tables", "measure_throughput", "resolve_throughput", "closed_loop", "build_report",
     "Savings", "time_savings", "NETWORKS", "StageRow", "find_run", "submitted_base_dir", "pick_inputs",
+    "RecordCheck", "RecordWarning",
 ]
 
 F64 = npt.NDArray[np.float64]
@@ -164,7 +193,8 @@ def _from_yaml(text: str, problem: str) -> RunInfo:
 
 @dataclass(frozen=True)
 class RunData:
-    """Everything the report reads from a run, read once."""
+    """Everything the report reads from a run, read once. ``nets``: as the log chose them;
+    ``check``: the status the record supports and what is wrong with it."""
 
     run_id: str
     descriptor: str
@@ -173,19 +203,102 @@ class RunData:
     state: RunState
     work: MeasuredWork
     base_dir: Path | None = None
+    check: RecordCheck | None = None
+
+
+class _LogPass:
+    """One pass over the log: folds the state, meters the work, collects what the views derive."""
+
+    def __init__(self) -> None:
+        self.state = RunState()
+        self.meter = _WorkMeter({})
+        self.chosen: list[ChosenNet] = []
+        self.repairs: list[SegmentRepair] = []
+        self.fitness_seqs: dict[int, list[int]] = {}
+
+    def feed(self, event: Event, segment: int = 0, sequence: int = 0) -> None:
+        self.state.apply(event)
+        self.meter.feed(event)
+        if isinstance(event, Fitness):
+            self.fitness_seqs.setdefault(segment, []).append(sequence)
+        elif isinstance(event, NetsChosen):
+            self.chosen.extend(event.nets)
+        elif isinstance(event, RunResumed):
+            self.repairs.extend(event.repaired)
+
+    def unfinished(self) -> int:
+        return len(self.state.pending()) + len(self.state.running())
 
 
 def read_run(store: RunStore, run_id: str, base_dir: str | Path | None = None) -> RunData:
-    """Read a run: one pass over its log folds the state and meters the work done."""
-    nets = store.nets(run_id)
-    conns = {c.net_id: c.spec.connections for c in nets}
-    state = RunState()
-    meter = _WorkMeter(conns)
+    """Read a run: one pass over its log folds the state, meters the work done and takes the
+    chosen nets; the views are checked against it (see :mod:`angel.report.integrity`)."""
+    base = None if base_dir is None else Path(base_dir)
+    if isinstance(store, FileRunStore):
+        return _read_files(store, run_id, base)
+    try:  # any other store: its views as it gives them, its log through replay
+        nets = store.nets(run_id)
+        view = NetsView(True, nets, len(nets))
+    except StoreError as e:
+        view = NetsView(True, [], 0, problem=e.reason)
+    fitness = store.fitness(run_id)
+    log = _LogPass()
     for event in store.replay(run_id):
-        state.apply(event)
-        meter.feed(event)
-    return RunData(run_id, store.descriptor(run_id), nets, store.fitness(run_id), state, meter.result(),
-                   None if base_dir is None else Path(base_dir))
+        log.feed(event)
+    status, detail, warnings = run_status(log.state.status, None, checked=False)
+    warnings = check_nets(view, log.chosen) + warnings
+    check = RecordCheck(status, detail, tuple(warnings), tuple(repair_notes(log.repairs)))
+    return RunData(run_id, store.descriptor(run_id), log.chosen, fitness, log.state, log.meter.result(), base, check)
+
+
+def _read_files(store: FileRunStore, run_id: str, base_dir: Path | None) -> RunData:
+    writer = store.writer(run_id)
+    live = writer is not None and writer.alive is not False
+    # the views first, then the log: the writer writes each event before the views derived from
+    # it, so views read before the log are never ahead of it (a live run's only lag behind)
+    view = store.nets_view(run_id)
+    fit_views = {n: read_fitness_segment(p) for n, p in store.fitness_files(run_id)}
+    log = _LogPass()
+    scans: list[SegmentScan] = []
+    files = store.log_files(run_id)
+    for n, path in files:
+        log.fitness_seqs.setdefault(n, [])
+        reader = SegmentReader(path, n)
+        for rec in reader:
+            log.feed(rec.event, n, rec.sequence)
+        assert reader.scan is not None
+        scans.append(reader.scan)
+    live_segment = files[-1][0] if live and files else None
+    warnings, notes = check_log(scans, live_segment, writer)
+    warnings += check_nets(view, log.chosen, live=live)
+    fit_warnings, from_log = check_fitness(fit_views, log.fitness_seqs, live_segment)
+    warnings += fit_warnings
+    segs: list[FitnessSegment] = []
+    for n, path in files:
+        if n in from_log:
+            segs.append(_fitness_from_log(path, n, log.fitness_seqs[n]))
+        elif n in fit_views:
+            segs.append(fit_views[n])
+    status, detail, status_warnings = run_status(log.state.status, writer, unfinished=log.unfinished(),
+                                                 nets=len(log.state.nets))
+    check = RecordCheck(status, detail, tuple(warnings + status_warnings), tuple(notes + repair_notes(log.repairs)))
+    return RunData(run_id, store.descriptor(run_id), log.chosen, FitnessTable.from_segments(segs), log.state,
+                   log.meter.result(), base_dir, check)
+
+
+def _fitness_from_log(path: Path, segment: int, seqs: Sequence[int]) -> FitnessSegment:
+    """A fitness segment rebuilt from the log's fitness events (those of the first pass: a live
+    writer may have logged more since)."""
+    wanted = set(seqs)
+    last = max(seqs, default=0)
+    out = FitnessSegmentBuilder(path.with_name(fitness_name(segment)))
+    for rec in SegmentReader(path, segment):
+        if rec.sequence > last:
+            break
+        e = rec.event
+        if isinstance(e, Fitness) and rec.sequence in wanted:
+            out.append(rec.sequence, e.net_ids, e.epochs, e.train_error, e.test_error, e.weight_adjustments)
+    return out.segment()
 
 
 # ================================================================================================
@@ -643,7 +756,7 @@ class _Attempt:
 
 class _WorkMeter:
     def __init__(self, conns: Mapping[str, int]) -> None:
-        self.conns = conns
+        self.conns = dict(conns)  # net id -> connections; nets_chosen events add theirs
         self.current: dict[str, _Attempt] = {}
         self.base: dict[str, int] = {}
         self.attempts: list[_Attempt] = []
@@ -651,7 +764,10 @@ class _WorkMeter:
 
     def feed(self, e: Event) -> None:
         t = e.time_ns
-        if isinstance(e, NetStarted):
+        if isinstance(e, NetsChosen):
+            for c in e.nets:
+                self.conns.setdefault(c.net_id, c.spec.connections)
+        elif isinstance(e, NetStarted):
             a = _Attempt(e.worker_id, t, t)
             self.attempts.append(a)
             for n, ep in zip(e.net_ids, e.from_epoch):
@@ -941,7 +1057,10 @@ class Report(ReportModel):
 
     run_id: str
     name: str | None  # the descriptor's name
-    status: str
+    status: str  # finished or failed (run_finished logged), active (a writer holds the run), incomplete
+    status_detail: str = ""
+    # what the report could not read, or found inconsistent: shown before everything else
+    warnings: list[RecordWarning] = Field(default_factory=list)
     nets: int
     phases: dict[str, int]
     anomalies: int
@@ -979,6 +1098,8 @@ def build_report(run: RunData, *, throughput: float | None = None, thesis_throug
         notes.append(f"the descriptor did not load fully ({info.problem}); stage kinds and test-set sizes are "
                      "read from its YAML where it says them")
     loop = closed_loop(drive, drive_source, info.name) if drive is not None else None
+    check = run.check or RecordCheck.unchecked(run.state.status.value)
+    notes[:0] = check.notes
     phases: dict[str, int] = {}
     for v in views:
         phases[v.phase] = phases.get(v.phase, 0) + 1
@@ -988,7 +1109,8 @@ def build_report(run: RunData, *, throughput: float | None = None, thesis_throug
                        evaluated=sum(1 for v in views if v.stage == s and v.curve is not None))
               for s in stage_names]
     return Report(
-        run_id=run.run_id, name=info.name, status=run.state.status.value, nets=len(views), phases=phases,
+        run_id=run.run_id, name=info.name, status=check.status, status_detail=check.status_detail,
+        warnings=list(check.warnings), nets=len(views), phases=phases,
         anomalies=len(run.state.anomalies), descriptor_problem=info.problem,
         relative_to=RELATIVE_TO if all(s.n_test for s in info.stages.values()) and info.stages else "none",
         stages=stages, surfaces=surfaces, best=best, work=run.work, throughput=rate, overhead_hours=overhead_hours,

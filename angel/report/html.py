@@ -37,6 +37,8 @@ tr.total td { font-weight: 600; } tr.bad td { background: #fff1f0; } .ok { color
 .caption { color: #555; font-size: 12px; max-width: 1100px; } .plot { width: 100%; }
 img.png { max-width: 100%; border: 1px solid #eee; } details { margin: 6px 0; }
 .note { color: #8a5a00; } pre#report-errors { color: #c62828; white-space: pre-wrap; }
+.warnings { border: 2px solid #c62828; background: #fff1f0; padding: 4px 14px; margin: 10px 0; }
+.warnings h2 { border: 0; color: #c62828; margin: 6px 0; } .warnings li { margin: 3px 0; }
 .grid { display: grid; grid-template-columns: 1fr; gap: 4px; }
 .pngs { display: flex; flex-wrap: wrap; gap: 8px; } .pngs img.png { width: calc(50% - 8px); }
 """
@@ -112,7 +114,7 @@ def _fig_block(fig: Any, div: str) -> str:
 def _summary(r: Report) -> str:
     phases = ", ".join(f"{v} {k}" for k, v in sorted(r.phases.items())) or "none"
     rows = [
-        ("Run", r.run_id), ("Descriptor", r.name or "(no name)"), ("Status", r.status),
+        ("Run", r.run_id), ("Descriptor", r.name or "(no name)"), ("Status", fmt.status_text(r)),
         ("Nets", f"{r.nets} ({phases})"),
         ("Stages", "; ".join(f"{s.name}: {s.kind} on {s.data}, {s.nets} nets"
                              + (f", {s.n_test} test exemplars" if s.n_test else "") for s in r.stages)),
@@ -271,6 +273,16 @@ def _surface(s: FitnessSurface, k: int, pngs: Mapping[str, Path], interactive: b
     return "".join(out)
 
 
+def _warnings(r: Report) -> str:
+    if not r.warnings:
+        return ""
+    n = len(r.warnings)
+    items = "".join(f"<li>{f'<b>{_e(w.file)}</b>: ' if w.file else ''}{_e(w.detail)}</li>" for w in r.warnings)
+    return (f'<div class="warnings" id="record-warnings" role="alert" data-warnings="{n}">'
+            f"<h2>The run's record is incomplete or inconsistent ({n} warning{'s' if n != 1 else ''})</h2>"
+            f"<ul>{items}</ul></div>")
+
+
 def render_html(report: Report, pngs: Mapping[str, str | Path] | None = None) -> str:
     """The page for ``report``; ``pngs`` maps file names (``surface-<slug>.png``, ``best-<stage>.png``,
     ``cost-<experiment>.png``) to files to inline."""
@@ -279,7 +291,7 @@ def render_html(report: Report, pngs: Mapping[str, str | Path] | None = None) ->
     files = {k: Path(v) for k, v in (pngs or {}).items()}
     interactive = plotly_available() and bool(report.surfaces)
     title = f"ANGEL report: {report.name or report.run_id}"
-    body = [f"<h1>{_e(title)}</h1>", _summary(report)]
+    body = [f"<h1>{_e(title)}</h1>", _warnings(report), _summary(report)]
     if report.notes:
         body.append("".join(f'<p class="note">note: {_e(n)}</p>' for n in report.notes))
     if not plotly_available() and report.surfaces:

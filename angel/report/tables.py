@@ -8,6 +8,7 @@ from collections.abc import Iterable
 
 from rich.console import Console, Group, RenderableType
 from rich.markup import escape
+from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
 
@@ -16,7 +17,7 @@ from angel.report.thesis import ThesisCheck, ThesisDrive, ThesisExperiment
 from angel.tables import count
 
 __all__ = ["err", "hours", "pct", "rate", "net_at", "consistent_text", "figure46_rows", "cost_rows",
-           "report_renderables", "print_report"]
+           "report_renderables", "print_report", "status_text", "warnings_panel"]
 
 
 def err(x: float | None, digits: int = 4) -> str:
@@ -220,12 +221,33 @@ def drive_tables(loop: ClosedLoop) -> list[RenderableType]:
     return out
 
 
+def status_text(report: Report) -> str:
+    """``finished``; otherwise the status with why (``active (being written by pid 7 on h)``)."""
+    if report.status == "finished" or not report.status_detail:
+        return report.status
+    return f"{report.status} ({report.status_detail})"
+
+
+def warnings_panel(report: Report) -> Panel | None:
+    """What the report could not read or found inconsistent, for the top of the page; None if nothing."""
+    if not report.warnings:
+        return None
+    n = len(report.warnings)
+    body = Text("\n").join(Text.assemble("• ", (f"{w.file}: ", "bold") if w.file else "", w.detail)
+                           for w in report.warnings)
+    return Panel(body, title=f"The run's record is incomplete or inconsistent ({n} warning{'s' if n != 1 else ''})",
+                 title_align="left", border_style="red")
+
+
 def report_renderables(report: Report) -> list[RenderableType]:
-    """Everything ``angel report`` prints, in order."""
+    """Everything ``angel report`` prints, in order: the warnings first."""
     phases = ", ".join(f"{v} {k}" for k, v in sorted(report.phases.items()))
     head = Text.assemble((f"Run {report.run_id}", "bold"), f" ({report.name or 'unnamed descriptor'}): "
-                         f"{report.status}, {report.nets} nets ({phases or 'none'})")
+                         f"{status_text(report)}, {report.nets} nets ({phases or 'none'})")
     out: list[RenderableType] = [head]
+    panel = warnings_panel(report)
+    if panel is not None:
+        out.insert(0, panel)
     if report.best:
         out.append(best_table(report))
     if report.surfaces:

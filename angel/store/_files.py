@@ -18,6 +18,7 @@ import threading
 import time
 import weakref
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import IO, TYPE_CHECKING, Final
 
@@ -50,7 +51,7 @@ if TYPE_CHECKING:
     from mammoth_core.train import NetState
 from angel.store._state import RunState
 
-__all__ = ["FileRunStore"]
+__all__ = ["FileRunStore", "NetsView", "RunWriter", "read_nets_view", "run_writer"]
 
 NETS_FILE: Final = "nets.jsonl"
 LOCK_FILE: Final = "lock"
@@ -108,6 +109,123 @@ def _read_holder(fd: int) -> dict[str, object]:
     except ValueError:
         return {}
     return info if isinstance(info, dict) else {}
+
+
+# --------------------------------------------------------------------------- reading the lock
+
+
+@dataclass(frozen=True)
+class RunWriter:
+    """The writer a run's lock file names, as a reader sees it (without taking the lock).
+
+    ``alive``: True when that process exists on this host (and started before it took the lock),
+    False when it is gone (killed: a writer that closes empties the file), None when this host
+    cannot tell (the writer's host is another one, or the file names no pid).
+    """
+
+    pid: int | None
+    host: str | None
+    since_ns: int | None
+    alive: bool | None
+
+
+def run_writer(run_dir: Path) -> RunWriter | None:
+    """Who holds ``run_dir``, read from its lock file; None when no writer has it (no lock file,
+    or an empty one: every writer that closes empties it).
+
+    Only reads: taking the lock, even shared and for a moment, could make a coordinator that
+    starts at that moment fail to open the run. So a writer killed with SIGKILL (its flock died
+    with it, its pid stayed in the file) is told apart by its pid: gone, or a process that
+    started after the writer took the lock (the pid was reused; Linux ``/proc`` only). A pid
+    reused where ``/proc`` cannot say reads as alive.
+    """
+    try:
+        data = (run_dir / LOCK_FILE).read_bytes()
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        raise StoreError(f"cannot read the lock file ({e.strerror})", path=run_dir / LOCK_FILE) from None
+    if not data.strip():
+        return None
+    try:
+        info = json.loads(data)
+    except ValueError:
+        info = None
+    if not isinstance(info, dict):
+        return RunWriter(None, None, None, None)
+    pid, host, since = info.get("pid"), info.get("host"), info.get("since_ns")
+    pid = pid if isinstance(pid, int) and not isinstance(pid, bool) and pid > 0 else None
+    host = host if isinstance(host, str) else None
+    since = since if isinstance(since, int) and not isinstance(since, bool) else None
+    alive: bool | None = None
+    if pid is not None and host == socket.gethostname():
+        alive = _process_exists(pid) and not _started_after(pid, since)
+    return RunWriter(pid, host, since, alive)
+
+
+def _process_exists(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's process: it exists
+    return True
+
+
+_CLOCK_SLACK_NS = 5 * 10**9  # /proc/stat's boot time is in whole seconds; the clock may be stepped
+
+
+def _started_after(pid: int, since_ns: int | None) -> bool:
+    """The process ``pid`` started after ``since_ns`` (so it cannot have taken the lock then);
+    False when /proc cannot tell."""
+    if since_ns is None:
+        return False
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        boot = next(int(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines()
+                    if line.startswith("btime "))
+        ticks = int(stat.rsplit(")", 1)[1].split()[19])  # field 22, starttime, after "pid (comm)"
+        hz = os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, StopIteration):
+        return False
+    started_ns = boot * 10**9 + ticks * 10**9 // hz
+    return started_ns > since_ns + _CLOCK_SLACK_NS
+
+
+# --------------------------------------------------------------------------- reading nets.jsonl
+
+
+@dataclass(frozen=True)
+class NetsView:
+    """``nets.jsonl`` as read, however it ends. ``nets``: the lines that parse, up to the first
+    that does not (``bad_line``, 1-based, with ``problem``); ``lines``: complete lines;
+    ``partial_bytes``: bytes after the last newline (a line being written, or a cut file)."""
+
+    exists: bool
+    nets: list[ChosenNet]
+    lines: int
+    partial_bytes: int = 0
+    bad_line: int | None = None
+    problem: str | None = None
+
+
+def read_nets_view(path: Path) -> NetsView:
+    """Read ``nets.jsonl`` without raising on a bad or unfinished line (see :class:`NetsView`)."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return NetsView(False, [], 0)
+    except OSError as e:
+        raise StoreError(f"cannot read ({e.strerror})", path=path) from None
+    *lines, tail = data.split(b"\n")
+    nets: list[ChosenNet] = []
+    for i, line in enumerate(lines, 1):
+        try:
+            nets.append(ChosenNet.model_validate_json(line))
+        except ValidationError as e:
+            return NetsView(True, nets, len(lines), len(tail), i, e.errors()[0]["msg"])
+    return NetsView(True, nets, len(lines), len(tail))
 
 
 # --------------------------------------------------------------------------- the writer
@@ -455,6 +573,22 @@ class FileRunStore(RunStore):
             return (run_dir / CHECKPOINTS / parts[1]).read_bytes()
         except OSError as e:
             raise StoreError(f"cannot read checkpoint ({e.strerror})", path=run_dir / file) from None
+
+    def writer(self, run_id: str) -> RunWriter | None:
+        """Who holds the run for writing, as its lock file says (see :func:`run_writer`)."""
+        return run_writer(self._existing(run_id))
+
+    def nets_view(self, run_id: str) -> NetsView:
+        """``nets.jsonl`` however it ends (``nets`` raises on a bad line; this says where it is)."""
+        return read_nets_view(self._existing(run_id) / NETS_FILE)
+
+    def log_files(self, run_id: str) -> list[tuple[int, Path]]:
+        """The run's event-log segments, ``(number, path)`` in order."""
+        return segments(self._existing(run_id))
+
+    def fitness_files(self, run_id: str) -> list[tuple[int, Path]]:
+        """The run's fitness segments, ``(number, path)`` in order."""
+        return _fitness_segments(self._existing(run_id))
 
     def rebuild_fitness(self, run_id: str) -> None:
         """Rewrite every fitness segment from the log's fitness events (takes the run's lock)."""

@@ -36,7 +36,8 @@ import numpy.typing as npt
 
 from angel.exceptions import StoreError
 
-__all__ = ["FitnessSegment", "FitnessTable", "FitnessWriter", "NetCurve", "fitness_name", "read_fitness", "read_fitness_segment"]
+__all__ = ["FitnessSegment", "FitnessSegmentBuilder", "FitnessTable", "FitnessWriter", "NetCurve", "fitness_name",
+           "read_fitness", "read_fitness_segment"]
 
 FILE_MAGIC = b"ANGLFIT1"
 _FILE_HEADER = struct.Struct("<8sII")
@@ -206,6 +207,50 @@ def read_fitness_segment(path: Path) -> FitnessSegment:
         size=len(blob),
         problem=problem,
     )
+
+
+class FitnessSegmentBuilder:
+    """A :class:`FitnessSegment` built in memory from fitness events, equal to what
+    :class:`FitnessWriter` would write and :func:`read_fitness_segment` read back, with no file:
+    for a reader whose segment on disk is damaged or disagrees with the log."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path  # the segment it stands for
+        self._index: dict[str, int] = {}
+        self._seqs: list[int] = []
+        self._cols: list[list[np.ndarray]] = [[], [], [], [], []]
+
+    def append(
+        self,
+        seq: int,
+        net_ids: Sequence[str],
+        epochs: Sequence[int] | npt.ArrayLike,
+        train_error: Sequence[float | None] | npt.ArrayLike,
+        test_error: Sequence[float | None] | npt.ArrayLike,
+        weight_adjustments: Sequence[int] | npt.ArrayLike,
+    ) -> None:
+        """One bundle epoch, as :meth:`FitnessWriter.append`."""
+        n = len(net_ids)
+        for name in net_ids:
+            self._index.setdefault(name, len(self._index))
+        cols = (
+            _floats(train_error, n),
+            _floats(test_error, n),
+            np.asarray(weight_adjustments, dtype="<i8").reshape(n),
+            np.fromiter((self._index[x] for x in net_ids), dtype="<i4", count=n),
+            np.asarray(epochs, dtype="<i4").reshape(n),
+        )
+        for col, c in zip(self._cols, cols):
+            col.append(c)
+        self._seqs.append(seq)
+
+    def segment(self) -> FitnessSegment:
+        dtypes = ("<f8", "<f8", "<i8", "<i4", "<i4")
+        train, test, wadj, net, epoch = (np.concatenate(c) if c else np.empty(0, d) for c, d in zip(self._cols, dtypes))
+        return FitnessSegment(
+            path=self.path, names=list(self._index), seqs=list(self._seqs), block_ends=[], net=net, epoch=epoch,
+            train_error=train, test_error=test, weight_adjustments=wadj, valid_bytes=0, size=0, problem=None,
+        )
 
 
 @dataclass(frozen=True)

@@ -95,6 +95,9 @@ class SegmentScan:
     valid_bytes: int
     size: int
     problem: str | None  # why reading stopped early; None if complete
+    # the data-end record was read: every message the writer wrote is in ``messages``, whatever
+    # became of the summary after it (a file cut in its index has lost no event)
+    data_end: bool = False
 
     @property
     def torn(self) -> bool:
@@ -235,7 +238,7 @@ class SegmentReader:
             problem = None
         elif problem is None:
             problem = "the writer did not finish the segment"
-        self.scan = SegmentScan(self.path, self.segment, messages, complete, valid, size, problem)
+        self.scan = SegmentScan(self.path, self.segment, messages, complete, valid, size, problem, in_summary)
 
 
 def _describe(e: Exception, valid: int, size: int) -> str:

@@ -37,7 +37,16 @@ from pathlib import Path
 
 import pytest
 
-from angel.events import ChosenNet, Fitness, NetFinished, NetResult, NetsChosen, NetSpec, NetStarted
+from angel.events import (
+    ChosenNet,
+    Fitness,
+    NetFinished,
+    NetResult,
+    NetsChosen,
+    NetSpec,
+    NetStarted,
+    RunFinished,
+)
 from angel.store import FileRunStore
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -121,9 +130,9 @@ def conns(layers: Sequence[int]) -> int:
 def write_run(store: FileRunStore, run_id: str = RUN, descriptor: str = DESCRIPTOR,
               nets: Sequence[HandNet] = HAND_NETS,
               bundles: Sequence[tuple[str, str, int, int, tuple[str, ...]]] = BUNDLES,
-              timed: bool = True, outcomes: dict[str, str] | None = None) -> None:
+              timed: bool = True, outcomes: dict[str, str] | None = None, finished: bool = True) -> None:
     """Log the nets' whole lives: chosen, started per bundle, a fitness event per bundle epoch
-    (spread evenly over the bundle's time), finished."""
+    (spread evenly over the bundle's time), finished; then ``run_finished`` (unless not ``finished``)."""
     by_id = {n.net_id: n for n in nets}
     with store.create(run_id, descriptor) as run:
         run.log(NetsChosen(run_id=run_id, nets=[chosen(n) for n in nets], time_ns=T0))
@@ -152,6 +161,9 @@ def write_run(store: FileRunStore, run_id: str = RUN, descriptor: str = DESCRIPT
                                          epochs=epochs, best_epoch=best_e, best_test_error=best_v,
                                          weight_adjustments=conns(m.layers) * epochs))
             run.log(NetFinished(run_id=run_id, results=results, time_ns=T0 + end * S))
+        if finished:
+            run.log(RunFinished(run_id=run_id, reason="every chosen net has a result",
+                                time_ns=T0 + max((b[3] for b in bundles), default=0) * S))
 
 
 @pytest.fixture
