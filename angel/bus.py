@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import logging
+import queue
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -214,12 +215,16 @@ class Bus:
 
     # -- queries ---------------------------------------------------------------------------
     def serve(self, key: str, handler: Callable[[Request], bytes | tuple[bytes, bytes]],
-              capacity: int = 10_000) -> None:
+              capacity: int = 10_000, threads: int = 1) -> None:
         """Answer queries on ``key``: the handler's bytes (or ``(payload, attachment)``) are the ``ok``
-        reply; an exception's text becomes an ``err`` reply (never a pickle)."""
+        reply; an exception's text becomes an ``err`` reply (never a pickle).
+
+        ``threads`` > 1 answers that many queries at once (each on a daemon thread of a small pool),
+        so one slow request does not hold up the quick ones behind it; with 1 they are answered in
+        arrival order on the drain thread."""
         queryable = self._session.declare_queryable(key, zenoh.handlers.FifoChannel(capacity))
 
-        def each(query: Any) -> None:
+        def answer(query: Any) -> None:
             with query:
                 req = Request(str(query.key_expr), _bytes(query.payload),
                               _bytes(query.attachment) if query.attachment is not None else None,
@@ -234,7 +239,22 @@ class Bus:
                     else:
                         query.reply(query.key_expr, reply)
 
-        self._keep(_Drain(f"serve {key}", queryable, each))
+        if threads <= 1:
+            self._keep(_Drain(f"serve {key}", queryable, answer))
+            return
+        work: queue.SimpleQueue[Any] = queue.SimpleQueue()
+
+        def pool_worker() -> None:
+            while True:
+                query = work.get()
+                try:
+                    answer(query)
+                except Exception:  # a handler's bug must not stop the pool
+                    log.exception("bus handler failed")
+
+        for i in range(threads):
+            threading.Thread(target=pool_worker, name=f"serve {key} #{i}", daemon=True).start()
+        self._keep(_Drain(f"serve {key}", queryable, work.put))
 
     def query(self, key: str, payload: bytes | None = None, *, timeout: float = 10.0,
               attachment: bytes | None = None) -> list[Response]:

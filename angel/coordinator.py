@@ -35,10 +35,12 @@ import logging
 import math
 import os
 import queue
+import re
 import socket
 import threading
 import time
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +55,7 @@ from angel.executor import ExecutorState, ProbeWorker, ReleaseJob, StartJob
 from angel.fitness import evaluate
 from angel.netmaker import History, NetChoice, NetResult, StagedChooser, Winner
 from angel.netmaker.maker import Bundle, DataRef, MadeNet, Maker
-from angel.store import FileRunStore, NetPhase, RunHandle, RunStatus
+from angel.store import FileRunStore, NetPhase, RunHandle
 from mammoth_core.checkpoint import states_from_bytes
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.data.npz import load_npz, save_npz
@@ -111,6 +113,12 @@ def _job_key(run_id: str, bundle_id: str) -> str:
     return f"{run_id}.{bundle_id}"
 
 
+def _descriptor_file(filename: str) -> str:
+    """The descriptor's file name in its run directory: the submitted name made safe, or ``descriptor.yaml``."""
+    name = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(filename).name).lstrip("._-")[:100]
+    return name if name.endswith((".yaml", ".yml")) else "descriptor.yaml"
+
+
 def _attempt(job_id: str) -> int:
     """The attempt number of a job id ``<run>.<bundle>~<attempt>`` (-1 when it has none)."""
     tail = job_id.rpartition("~")[2]
@@ -121,47 +129,71 @@ def _attempt(job_id: str) -> int:
 # data: materialised once, stored by content hash, served to workers
 # ----------------------------------------------------------------------------------------------
 class DataService:
+    """Data sets by content hash. Safe to call from several threads: the coordinator materialises
+    data (reads files, generates, harvests) on its data threads, never on its event loop, and
+    serves blobs from its bus threads."""
+
     def __init__(self, root: Path) -> None:
         self.root = root / "data"
         self.root.mkdir(parents=True, exist_ok=True)
         self._raw: dict[str, Dataset] = {}  # generator/file key -> all modalities
         self._blobs: dict[str, bytes] = {}
         self.harvests = ActivationCache(root / "harvests")
+        self._lock = threading.Lock()  # guards the dicts and the per-key locks
+        self._making: dict[str, threading.Lock] = {}  # one materialisation of a key at a time
+        self.harvesting = threading.Lock()  # the activation cache is not thread-safe
+
+    def _key_lock(self, key: str) -> threading.Lock:
+        with self._lock:
+            return self._making.setdefault(key, threading.Lock())
 
     def raw(self, ref: DataRef) -> Dataset:
         base = ref.key.split("[")[0]
-        if base not in self._raw:
+        with self._key_lock(base):
+            with self._lock:
+                found = self._raw.get(base)
+            if found is not None:
+                return found
             if ref.source == "npz":
                 assert ref.path is not None
-                self._raw[base] = load_npz(ref.path)
+                ds = load_npz(ref.path)
             elif ref.scenario == "edges":
                 from mammoth_core.data.edges import make_edges
 
                 n = ref.exemplars or 900
-                self._raw[base] = make_edges(n, n, seed=ref.seed or 0)
+                ds = make_edges(n, n, seed=ref.seed or 0)
             else:
                 from mammoth_core.sim.data import make_dataset
 
                 assert ref.scenario is not None
-                self._raw[base] = make_dataset(ref.scenario, exemplars=ref.exemplars or 1000, seed=ref.seed or 0)
-        return self._raw[base]
+                ds = make_dataset(ref.scenario, exemplars=ref.exemplars or 1000, seed=ref.seed or 0)
+            with self._lock:
+                self._raw[base] = ds
+            return ds
 
     def put(self, ds: Dataset) -> str:
         h = ds.content_hash()
         path = self.root / f"{h}.npz"
-        if not path.exists():
-            save_npz(ds, path)
+        with self._key_lock(h):
+            if not path.exists():
+                save_npz(ds, path)
         return h
 
     def blob(self, h: str) -> bytes:
-        if h not in self._blobs:
-            path = self.root / f"{h}.npz"
-            if not path.exists():
-                raise StoreError(f"no data set {h[:12]}")
-            self._blobs[h] = path.read_bytes()
-            if len(self._blobs) > 32:  # keep a few recent ones in memory
+        with self._lock:
+            found = self._blobs.get(h)
+        if found is not None:
+            return found
+        path = self.root / f"{h}.npz"
+        try:
+            blob = path.read_bytes()
+        except OSError:
+            raise StoreError(f"no data set {h[:12]}") from None
+        with self._lock:
+            self._blobs[h] = blob
+            while len(self._blobs) > 32:  # keep a few recent ones in memory
                 self._blobs.pop(next(iter(self._blobs)))
-        return self._blobs[h]
+        return blob
 
 
 # ----------------------------------------------------------------------------------------------
@@ -184,16 +216,34 @@ class NetEntry:
     final: NetState | None = None
 
 
+class Voice(Enum):
+    """Who a message about a job comes from, as the coordinator's own record has it."""
+
+    CURRENT = "current"  # the worker the job's current attempt was given to, about that attempt
+    STALE = "stale"  # the worker an earlier attempt was given to, about that attempt
+    STRANGER = "stranger"  # anyone else, or an attempt never given to that worker: refused
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One start of a job: the worker it was given to and the nets it was given (``adopted``: found
+    running by a restarted coordinator, which knows only which nets its bundle may hold)."""
+
+    worker: str
+    nets: frozenset[str]
+    adopted: bool = False
+
+
 @dataclass
 class JobEntry:
     run_id: str
     bundle_id: str
-    data_hash: str
+    data_hash: str | None  # None while its data is being prepared (then it is in no queue yet)
     n_inputs: int
     n_outputs: int
     nets: list[str]  # net ids still to train in this job
     attempt: int = 0
-    state: str = "queued"  # queued | starting | running | releasing | done
+    state: str = "queued"  # queued | starting | running | done
     worker: str | None = None
     resume_file: str | None = None
     trainer_seen: bool = False
@@ -202,6 +252,24 @@ class JobEntry:
     move_reason: str = ""
     crashed: set[str] = field(default_factory=set)  # attempts whose Trainer exited with an error code
     floor: int = 0  # this coordinator's first attempt number: never reuse one an earlier start handed out
+    attempts: dict[str, Attempt] = field(default_factory=dict)  # job id -> whom it was given, with what
+
+    def voice(self, job_id: str, sender: str) -> Voice:
+        """Whether ``sender`` may speak about attempt ``job_id``: only the worker it was given to;
+        about the current attempt (it changes the job) or an earlier one (it is ignored)."""
+        given = self.attempts.get(job_id)
+        if given is None or given.worker != sender:
+            return Voice.STRANGER
+        return Voice.CURRENT if job_id == self.job_id else Voice.STALE
+
+    def give(self, worker: str) -> None:
+        """The current attempt goes to ``worker`` with the nets the job has now."""
+        self.worker = worker
+        self.attempts[self.job_id] = Attempt(worker, frozenset(self.nets))
+
+    @property
+    def preparing(self) -> bool:
+        return self.data_hash is None
 
     @property
     def crashes(self) -> int:
@@ -230,10 +298,19 @@ class RunCtx:
         self.nets: dict[str, NetEntry] = {}
         self.jobs: dict[str, JobEntry] = {}
         self.finished = False
+        self.failed: str | None = None  # why the run failed (it is finished then too)
         self.created = time.time()
-        self.files: dict[str, str] = {}  # checkpoint sha256 -> run-relative file
+        self.blobs: dict[str, list[str]] = {}  # checkpoint sha256 -> run-relative files holding it
+        self.sha: dict[str, str] = {}  # checkpoint file -> its sha256
         # stages whose trained nets later stages read (FeNNs): only their final states stay in memory
         self.feeds = {src.stage for name in loaded.order for src in loaded.fenn_sources(name) if src.stage}
+
+    def remember(self, sha: str, file: str) -> None:
+        """A checkpoint file of this run and its content hash (served to Trainers by that hash)."""
+        self.sha[file] = sha
+        files = self.blobs.setdefault(sha, [])
+        if file not in files:
+            files.append(file)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -270,10 +347,16 @@ class Coordinator:
         self.jobs: dict[str, tuple[str, str]] = {}  # job key -> (run id, bundle id)
         self.workers: dict[str, P.WorkerStatus] = {}
         self.heard: dict[str, float] = {}  # worker -> when its last status arrived (our clock, not its)
-        self._killed: dict[str, float] = {}  # superseded attempt -> when we last told its worker to kill it
+        # (worker, superseded attempt) -> when we last told that worker to kill it
+        self._killed: dict[tuple[str, str], float] = {}
         self.paused: dict[str, _Paused] = {}  # runs whose store failed, until it can be written again
+        self.unresumable: dict[str, str] = {}  # runs this start could not resume -> why (shown as failed)
         self.trainers: set[tuple[str, str]] = set()  # (worker, job id) alive
         self.pool = concurrent.futures.ThreadPoolExecutor(8, thread_name_prefix="coord-io")
+        # data is read, generated and harvested here, never on the event loop
+        self.prep = concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="coord-data")
+        self._checking = threading.BoundedSemaphore(2)  # submitted descriptors checked at once
+        self._refused: dict[tuple[str, str], float] = {}  # (what, sender) -> last logged refusal
         self.stopping = threading.Event()
         self.started = time.time()
         self.messages = 0
@@ -282,7 +365,9 @@ class Coordinator:
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
         b = self.bus
-        b.serve(P.K_COORD_RPC, lambda r: self._ask("rpc", r))
+        # several at once: a descriptor being checked (seconds, for a large data file) must not
+        # hold up `angel status` behind it
+        b.serve(P.K_COORD_RPC, self._serve_rpc, threads=4)
         b.serve(P.K_COORD_REPORT, lambda r: self._ask("report", r, timeout=120))
         b.serve(P.K_COORD_DATA, self._serve_data)
         b.serve(P.K_COORD_CKPT, self._serve_ckpt)
@@ -324,6 +409,7 @@ class Coordinator:
             except AngelError:
                 pass
         self.pool.shutdown(wait=False, cancel_futures=True)
+        self.prep.shutdown(wait=False, cancel_futures=True)
         self.bus.close()
 
     def _dispatch(self, ev: _Ev) -> None:
@@ -349,14 +435,7 @@ class Coordinator:
         retry); every few seconds the run is reopened from what is on disk, as after a restart."""
         log.error("run %s paused: its store cannot be written: %s (retrying every %g s)", ctx.run_id, why,
                   self.s.store_retry)
-        self.runs.pop(ctx.run_id, None)
-        for job in ctx.jobs.values():
-            self.jobs.pop(job.key, None)
-            self.ex.finished(job.key)
-        try:
-            ctx.handle.close()
-        except AngelError:
-            pass
+        self._forget(ctx)
         self.paused[ctx.run_id] = _Paused(ctx, why, time.time() + self.s.store_retry)
 
     def _retry_paused(self, now: float) -> None:
@@ -365,49 +444,77 @@ class Coordinator:
                 continue
             try:
                 self._resume_run(run_id, self.store.state(run_id))
-            except (AngelError, MammothError, OSError) as e:
-                ctx = self.runs.pop(run_id, None)
+            except (AngelError, MammothError, OSError, MemoryError) as e:
+                ctx = self.runs.get(run_id)
                 if ctx is not None:
-                    try:
-                        ctx.handle.close()
-                    except AngelError:
-                        pass
-                p.why, p.retry_at = str(e), now + self.s.store_retry
+                    self._forget(ctx)
+                p.why, p.retry_at = str(e) or type(e).__name__, now + self.s.store_retry
                 continue
             del self.paused[run_id]
             log.info("run %s resumed: its store can be written again", run_id)
 
-    def _ask(self, kind: str, req: Request, timeout: float = 60) -> bytes:
-        """Handle a query on the loop thread and answer with its result."""
+    def _ask(self, kind: str, data: object, timeout: float = 60, urgent: bool = False) -> bytes:
+        """Handle ``data`` on the loop thread (``_on_<kind>``) and answer with its result."""
         fut: concurrent.futures.Future[bytes] = concurrent.futures.Future()
-        if kind == "rpc":
-            self.urgent.put(_Ev(kind, req, fut))
+        if urgent:
+            self.urgent.put(_Ev(kind, data, fut))
             self.inbox.put(_Ev("wake"))  # the loop may be waiting on the main queue
         else:
-            self.inbox.put(_Ev(kind, req, fut))
+            self.inbox.put(_Ev(kind, data, fut))
         return fut.result(timeout)
+
+    def _refuse(self, what: str, sender: str, detail: str) -> None:
+        """Log a message refused from ``sender`` (at most every 10 s per kind and sender: an
+        intruder must not be able to fill the log)."""
+        now = time.monotonic()
+        key = (what, sender)
+        if now - self._refused.get(key, -1e9) < 10:
+            return
+        if len(self._refused) > 10_000:
+            self._refused.clear()
+        self._refused[key] = now
+        log.warning("refused %s from %s: %s", what, sender, detail)
 
     # -- blobs -----------------------------------------------------------------------------
     def _serve_data(self, req: Request) -> tuple[bytes, bytes]:
-        h = req.key.rsplit("/", 1)[-1]
+        h = P.key_hash(req.key, "angel/coord/data")
+        if h is None:
+            raise StoreError("not a data set key: angel/coord/data/<sha256>")
         blob = self.data.blob(h)
         return blob, P.BlobMeta(sha256=P.sha256(blob), size=len(blob), kind="dataset").model_dump_json().encode()
 
     def _serve_ckpt(self, req: Request) -> tuple[bytes, bytes]:
-        h = req.key.rsplit("/", 1)[-1]
-        for ctx in list(self.runs.values()):
-            f = ctx.files.get(h)
-            if f is not None:
-                blob = self.store.checkpoint_bytes(ctx.run_id, f)
-                meta = P.BlobMeta(sha256=P.sha256(blob), size=len(blob), kind="checkpoint")
-                return blob, meta.model_dump_json().encode()
-        raise StoreError(f"no checkpoint {h[:12]}")
+        """A checkpoint by (run, hash), read from that run's own files (two runs of one descriptor
+        make identical checkpoints, and each run prunes its own)."""
+        found = P.key_ckpt(req.key)
+        if found is None:
+            raise StoreError("not a checkpoint key: angel/coord/ckpt/<run>/<sha256>")
+        run_id, h = found
+        ctx = self.runs.get(run_id)
+        for f in reversed(list(ctx.blobs.get(h, ())) if ctx is not None else []):
+            try:
+                blob = self.store.checkpoint_bytes(run_id, f)
+            except StoreError:
+                continue  # that file was pruned: another may hold the same bytes
+            if P.sha256(blob) == h:
+                return blob, P.BlobMeta(sha256=h, size=len(blob), kind="checkpoint").model_dump_json().encode()
+        raise StoreError(f"run {run_id} has no checkpoint {h[:12]}")
 
     # -- CLI requests ----------------------------------------------------------------------
-    def _on_rpc(self, req: Request) -> bytes:
+    def _serve_rpc(self, req: Request) -> bytes:
+        """A CLI request, on one of the RPC threads. A submitted descriptor is checked here (YAML,
+        every data file read in full, reused FeNNs looked up), off the event loop; only the run's
+        creation happens on it."""
         msg = P.parse(P.CoordRequest, req.payload)
         if isinstance(msg, P.Submit):
-            return self._submit(msg).model_dump_json().encode()
+            with self._checking:
+                checked = self._check_submit(msg)
+            if isinstance(checked, P.SubmitReply):
+                return checked.model_dump_json().encode()
+            return self._ask("submit", (msg, checked), urgent=True)
+        return self._ask("rpc", msg, urgent=True)
+
+    def _on_rpc(self, msg: object) -> bytes:
         if isinstance(msg, P.StatusRequest):
             return self._status(msg).model_dump_json().encode()
         if isinstance(msg, P.Kill):
@@ -419,22 +526,43 @@ class Coordinator:
             return P.SimpleReply(ok=True, message="coordinator stopping").model_dump_json().encode()
         return self._status(P.StatusRequest(nets=False)).model_dump_json().encode()
 
-    def _submit(self, msg: P.Submit) -> P.SubmitReply:
+    def _check_submit(self, msg: P.Submit) -> LoadedDescriptor | P.SubmitReply:
+        """Everything about a submission that can be checked before a run exists (off the loop)."""
         base = Path(msg.base_dir) if msg.base_dir else None
         try:
-            loaded = loads(msg.descriptor, file=msg.filename, base_dir=base, data_roots=self._data_roots())
+            loaded = loads(msg.descriptor, file=msg.filename, base_dir=base, data_roots=self._data_roots(),
+                           verify_data=True)
         except DescriptorError as e:
             return P.SubmitReply(ok=False, errors=[str(p) for p in e.problems] or [str(e)])
-        stem = "".join(c if c.isalnum() or c in "-_" else "-" for c in loaded.name)[:40] or "run"
+        errors = []
+        for name in loaded.order:
+            for src in loaded.fenn_sources(name):
+                if src.reuse is not None:
+                    try:
+                        state = self._reused_fenn(src.reuse.run, src.reuse.net)
+                    except (AngelError, MammothError) as e:
+                        errors.append(f"stages.{name}: reused FeNN {src.reuse.net}: {e}")
+                        continue
+                    if tuple(state.spec.layers) != tuple(src.reuse.layers):
+                        errors.append(f"stages.{name}: reused FeNN {src.reuse.net} of run {src.reuse.run} is "
+                                      f"{state.spec}, not {'-'.join(map(str, src.reuse.layers))}")
+        if errors:
+            return P.SubmitReply(ok=False, errors=errors)
+        return loaded
+
+    def _on_submit(self, data: tuple[P.Submit, LoadedDescriptor]) -> bytes:
+        msg, loaded = data
+        base = Path(msg.base_dir) if msg.base_dir else None
+        stem = re.sub(r"[^A-Za-z0-9_-]", "-", loaded.name)[:40].strip("-") or "run"
         run_id = f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}-{os.urandom(2).hex()}"
-        handle = self.store.create(run_id, msg.descriptor, descriptor_file=Path(msg.filename).name)
+        handle = self.store.create(run_id, msg.descriptor, descriptor_file=_descriptor_file(msg.filename))
         meta = {"base_dir": str(base) if base else None, "filename": msg.filename}
         (self.s.runs / "runs" / run_id / "submit.json").write_text(json.dumps(meta))
         self.runs[run_id] = RunCtx(run_id, loaded, handle)
         log.info("run %s submitted (%s)", run_id, loaded.name)
         self._advance(self.runs[run_id])
         handle.flush()
-        return P.SubmitReply(ok=True, run_id=run_id)
+        return P.SubmitReply(ok=True, run_id=run_id).model_dump_json().encode()
 
     def _data_roots(self) -> tuple[Path, ...]:
         return self.s.data_roots or (Path.cwd(),)
@@ -502,12 +630,17 @@ class Coordinator:
                     best = (n.best_test_error, n.made.net_id)
                 if msg.nets:
                     rows.append((ctx, n))
-            state = "paused" if why is not None else "finished" if ctx.finished else "running"
-            runs.append(P.RunRow(run_id=ctx.run_id, name=ctx.loaded.name, state=state, message=why or "",
+            state = ("paused" if why is not None else "failed" if ctx.failed is not None
+                     else "finished" if ctx.finished else "running")
+            runs.append(P.RunRow(run_id=ctx.run_id, name=ctx.loaded.name, state=state, message=why or ctx.failed or "",
                                  nets=len(ctx.nets), done=counts["done"], running=counts["running"],
                                  queued=counts["queued"], failed=counts["failed"],
                                  best=best[1] if best else None, best_test_error=best[0] if best else None,
                                  created=ctx.created))
+        for run_id, why in self.unresumable.items():
+            if msg.run_id is None or msg.run_id == run_id:
+                runs.append(P.RunRow(run_id=run_id, name="", state="failed", message=why, nets=0, done=0, running=0,
+                                     queued=0, failed=0, best=None, best_test_error=None, created=0.0))
         total = len(rows)
         if msg.limit is not None and total > msg.limit:  # the rows worth a look, in O(nets log limit)
             rows = heapq.nsmallest(msg.limit, rows, key=lambda r: (r[1].state != "running", -(r[1].updated or 0.0)))
@@ -518,18 +651,21 @@ class Coordinator:
                                reason=w.reason, slots=w.slots, jobs=[j.job_id for j in w.jobs], seen=self.heard.get(w.worker_id, w.sent))
                    for w in self.workers.values()]
         coord: dict[str, float | int | str] = {"pid": os.getpid(), "host": socket.gethostname(), "uptime": time.time() - self.started,
-                 "runs_dir": str(self.s.runs), "queued_jobs": len(self.ex.queue), "messages": self.messages}
+                 "runs_dir": str(self.s.runs), "queued_jobs": len(self.ex.queue), "messages": self.messages,
+                 "preparing_jobs": sum(1 for c in self.runs.values() for j in c.jobs.values()
+                                       if j.preparing and j.state != "done")}
         return P.StatusReply(coordinator=coord, runs=runs, workers=workers, nets=nets, nets_total=total)
 
     # -- workers and Trainers --------------------------------------------------------------
     def _on_status(self, m: Message) -> None:
+        wid = P.key_worker(m.key, "angel/worker", "/status")
         try:
             st = P.WorkerStatus.model_validate_json(m.payload)
         except ValueError:
-            log.warning("dropped a malformed worker status on %s", m.key)
+            log.warning("dropped a malformed worker status on %s", m.key[:200])
             return
-        if m.key.split("/")[-2:-1] != [st.worker_id]:  # angel/worker/{wid}/status: only about itself
-            log.warning("dropped a status about %s sent on %s", st.worker_id, m.key)
+        if st.worker_id != wid:  # angel/worker/{wid}/status: only about itself
+            self._refuse("a worker status", wid or m.key[:200], f"it is about {st.worker_id}")
             return
         now = time.time()
         self.workers[st.worker_id] = st
@@ -543,15 +679,17 @@ class Coordinator:
         holds a slot and would train nets that run elsewhere now: tell its worker to kill it (at
         most every 10 s, as statuses keep listing it until it is gone)."""
         found = self._job(job_id.rpartition("~")[0])
-        if found is None or _attempt(job_id) >= found[1].attempt or now - self._killed.get(job_id, 0.0) < 10:
+        if found is None or _attempt(job_id) >= found[1].attempt or now - self._killed.get((wid, job_id), 0.0) < 10:
             return
-        self._killed[job_id] = now
+        if len(self._killed) > 10_000:
+            self._killed.clear()
+        self._killed[(wid, job_id)] = now
         self._send_control(wid, P.Control(job_id=job_id, action="kill", reason="superseded"))
 
     def _on_worker_alive(self, data: tuple[str, bool]) -> None:
         key, alive = data
-        wid = key.rsplit("/", 1)[-1]
-        if alive:
+        wid = P.key_worker(key, "angel/alive/worker")
+        if alive or wid is None:
             return
         self.workers.pop(wid, None)
         self.heard.pop(wid, None)
@@ -566,26 +704,28 @@ class Coordinator:
 
     def _on_trainer_alive(self, data: tuple[str, bool]) -> None:
         key, alive = data
-        parts = key.split("/")
-        wid, job_id = parts[-2], parts[-1]
-        bundle, _, attempt = job_id.rpartition("~")
-        found = self._job(bundle)
+        parsed = P.key_trainer(key, "angel/alive/trainer")
+        if parsed is None:
+            return
+        wid, job_id = parsed
+        found = self._job(job_id.rpartition("~")[0])
+        voice = found[1].voice(job_id, wid) if found is not None else Voice.STRANGER
         if alive:
             self.trainers.add((wid, job_id))
-            if found is not None and found[1].job_id == job_id:
+            if found is not None and voice is Voice.CURRENT:
                 job = found[1]
                 job.trainer_seen = True
-                if job.state == "starting" and job.worker == wid:  # its Trainer has the job: started
+                if job.state == "starting":  # its Trainer has the job: started
                     job.state = "running"
                     self.ex.started(job.key, wid, time.time())
             else:
                 self._kill_if_superseded(wid, job_id, time.time())
             return
         self.trainers.discard((wid, job_id))
-        if found is None:
-            return
+        if found is None or voice is not Voice.CURRENT:
+            return  # a stale attempt's Trainer, or a token nobody was given the job for
         ctx, job = found
-        if job.job_id == job_id and job.state in ("starting", "running", "releasing"):
+        if job.state in ("starting", "running"):
             self._lost(ctx, job, f"Trainer of {job_id} on {wid} vanished without handing back its work")
 
     def _job(self, key: str) -> tuple[RunCtx, JobEntry] | None:
@@ -600,28 +740,33 @@ class Coordinator:
     # -- fitness stream --------------------------------------------------------------------
     def _on_fitness(self, m: Message) -> None:
         self.messages += 1
+        parsed = P.key_trainer(m.key, "angel/fitness")
         try:
             f = P.Fitness.model_validate_json(m.payload)
         except ValueError:
-            log.warning("dropped a malformed fitness message on %s", m.key)
+            log.warning("dropped a malformed fitness message on %s", m.key[:200])
+            return
+        if parsed is None or parsed != (f.worker_id, f.job_id):  # angel/fitness/{wid}/{job}: about itself
+            self._refuse("fitness", parsed[0] if parsed else m.key[:200], f"it is about {f.job_id} of {f.worker_id}")
             return
         found = self._job(f.job_id.rpartition("~")[0])
-        if found is None or found[1].job_id != f.job_id:
+        if found is None:
             return
         ctx, job = found
-        sender = m.key.split("/")[-2]  # angel/fitness/{wid}/{job}: only that worker may publish there
-        if f.worker_id != sender or (job.worker is not None and job.worker != sender):
-            log.warning("dropped fitness for %s from %s (the job runs on %s)", f.job_id, sender, job.worker)
+        voice = job.voice(f.job_id, f.worker_id)
+        if voice is not Voice.CURRENT:
+            if voice is Voice.STRANGER:
+                self._refuse("fitness", f.worker_id, f"{f.job_id} was not given to it")
             return
+        given = job.attempts[f.job_id].nets
         now = time.time()
         for i, net_id in enumerate(f.net_ids):
-            n = ctx.nets.get(net_id)
-            if n is None:
+            n = ctx.nets.get(net_id) if net_id in given else None
+            if n is None or n.state not in ("queued", "running"):
                 continue
-            n.epoch = f.epochs[i] if i < len(f.epochs) else f.epoch
+            n.epoch = f.epochs[i]
             n.updated, n.worker = now, f.worker_id
-            if n.state == "queued":
-                n.state = "running"
+            n.state = "running"
             te = f.test_error[i] if f.test_error is not None else None
             if te is not None:
                 n.test_error = te
@@ -629,35 +774,47 @@ class Coordinator:
                     n.best_test_error, n.best_epoch = te, n.epoch
         if job.state == "starting":
             job.state = "running"
-            self.ex.started(job.key, job.worker or f.worker_id, now)
+            self.ex.started(job.key, f.worker_id, now)
         self.ex.progress(job.key, self._work_left(ctx, job))
 
     # -- uploads ---------------------------------------------------------------------------
     def _on_report(self, req: Request) -> bytes:
         msg = P.parse(P.ReportRequest, req.attachment or b"")
         assert isinstance(msg, (P.JobFailed, P.Upload))
-        sender = req.key.rsplit("/", 1)[-1]  # the key names the worker; with access control only it may ask there
-        if msg.worker_id != sender:
-            raise ValueError(f"a report from {sender!r} about worker {msg.worker_id!r}")
+        sender = P.key_worker(req.key, "angel/coord/report")  # with access control only it may ask there
+        if sender is None or msg.worker_id != sender:
+            self._refuse(msg.kind, sender or req.key[:200], f"it is about worker {msg.worker_id}")
+            refusal = f"a report on {req.key[:200]} may only be about that worker"
+            if isinstance(msg, P.JobFailed):
+                return P.SimpleReply(ok=False, message=refusal).model_dump_json().encode()
+            return P.UploadReply(stored=False, reason=refusal).model_dump_json().encode()
         if isinstance(msg, P.JobFailed):
-            found = self._job(msg.job_id.rpartition("~")[0])
-            if found is not None:
-                ctx, job = found
-                if msg.exit_code is not None and msg.exit_code > 0:
-                    # counted whichever attempt it was: the Trainer's liveliness token often vanishes
-                    # (and the job is requeued as the next attempt) before the daemon's report arrives
-                    job.crashed.add(msg.job_id)
-                if job.job_id == msg.job_id:
-                    self._lost(ctx, job, f"{msg.reason} on {msg.worker_id}")
-                elif job.crashes >= self.s.max_crashes and job.state == "queued":
-                    self._give_up(ctx, job, f"{msg.reason} on {msg.worker_id}: {job.crashes} crashes")
-            return P.SimpleReply(ok=True).model_dump_json().encode()
+            return self._job_failed(msg).model_dump_json().encode()
         reply = self._upload(msg, req.payload)
         if reply.stored:  # acknowledge only what is durable: a crash after this loses nothing
             found = self._job(msg.job_id.rpartition("~")[0])
             if found is not None:
                 found[0].handle.flush()
         return reply.model_dump_json().encode()
+
+    def _job_failed(self, msg: P.JobFailed) -> P.SimpleReply:
+        found = self._job(msg.job_id.rpartition("~")[0])
+        if found is None:
+            return P.SimpleReply(ok=True, message="unknown job: ignored")
+        ctx, job = found
+        voice = job.voice(msg.job_id, msg.worker_id)
+        if voice is Voice.STRANGER:
+            self._refuse("a job failure", msg.worker_id, f"{msg.job_id} was not given to it")
+            return P.SimpleReply(ok=False, message=f"{msg.job_id} was not given to {msg.worker_id}")
+        if msg.exit_code is not None and msg.exit_code > 0:
+            # counted whichever of its attempts it was: the Trainer's liveliness token often
+            # vanishes (and the job is requeued as the next attempt) before the daemon's report arrives
+            job.crashed.add(msg.job_id)
+        if voice is Voice.CURRENT:
+            self._lost(ctx, job, f"{msg.reason} on {msg.worker_id}")
+        elif job.crashes >= self.s.max_crashes and job.state == "queued":
+            self._give_up(ctx, job, f"{msg.reason} on {msg.worker_id}: {job.crashes} crashes")
+        return P.SimpleReply(ok=True)
 
     def _upload(self, u: P.Upload, blob: bytes) -> P.UploadReply:
         if P.sha256(blob) != u.sha256 or len(blob) != u.size:
@@ -670,24 +827,29 @@ class Coordinator:
         if found is None:
             return P.UploadReply(stored=True, reason="unknown job: ignored")
         ctx, job = found
-        current = job.job_id == u.job_id
-        if current and job.worker is not None and job.worker != u.worker_id:
-            return P.UploadReply(stored=False, reason=f"job {u.job_id} runs on {job.worker}, not {u.worker_id}")
-        if not current and u.reason != "result":
+        voice = job.voice(u.job_id, u.worker_id)
+        if voice is Voice.STRANGER:
+            self._refuse("an upload", u.worker_id, f"{u.job_id} was not given to it")
+            return P.UploadReply(stored=False, reason=f"refused: {u.job_id} was not given to {u.worker_id}")
+        if voice is Voice.STALE:  # its Trainer may stop: the job runs on as a newer attempt
             return P.UploadReply(stored=True, reason="stale attempt: ignored")
-        if current and job.state == "done":  # a retry of an upload whose reply was lost or late
+        if job.state == "done":  # a retry of an upload whose reply was lost or late
             return P.UploadReply(stored=True, reason="already stored")
         try:
             states = states_from_bytes(blob, f"upload from {u.worker_id}")
         except MammothError as e:
             return P.UploadReply(stored=False, reason=str(e))
+        wrong = self._not_given(ctx, job.attempts[u.job_id], states, complete=u.reason in ("result", "release"))
+        if wrong:
+            self._refuse("an upload", u.worker_id, wrong)
+            return P.UploadReply(stored=False, reason=f"refused: {wrong}")
         purpose = {"snapshot": "snapshot", "release": "pause", "requested": "pause", "result": "best"}[u.reason]
         try:
             ev = ctx.handle.put_checkpoint(blob, bundle_id=job.bundle_id, purpose=purpose, states=states)
         except StoreError as e:  # disk full: the run pauses, the Trainer keeps its states and tries again
             self._pause_run(ctx, str(e))
             return P.UploadReply(stored=False, reason=f"cannot store the checkpoint: {e}")
-        ctx.files[u.sha256] = ev.file
+        ctx.remember(u.sha256, ev.file)
         for s in states:
             n = ctx.nets.get(s.net_id)
             if n is not None and purpose != "best" and not s.status.is_finished():
@@ -695,11 +857,6 @@ class Coordinator:
         if u.reason == "snapshot":
             self._finish_ended(ctx, job, states, ev.file)  # nets that ended since the last upload
         if u.reason == "result":
-            if not current:
-                if all(ctx.nets[s.net_id].state in ("queued", "running") for s in states if s.net_id in ctx.nets):
-                    self._kill_attempt(job)  # an old attempt finished after all: keep its result
-                else:
-                    return P.UploadReply(stored=True, reason="stale result: ignored")
             self._results(ctx, job, states, ev.file, u.worker_id)
         elif u.reason == "release":
             job.state = "queued"
@@ -716,9 +873,33 @@ class Coordinator:
                 self._job_done(ctx, job)
         return P.UploadReply(stored=True)
 
+    @staticmethod
+    def _not_given(ctx: RunCtx, given: Attempt, states: list[NetState], complete: bool) -> str:
+        """Why these uploaded states are not the attempt's to give (empty when they are): every
+        net must be one the attempt was given, with its architecture; a result or a release
+        must hold every net the attempt was given."""
+        ids = [s.net_id for s in states]
+        if len(set(ids)) != len(ids):
+            return "the checkpoint holds a net twice"
+        for s in states:
+            n = ctx.nets.get(s.net_id)
+            if s.net_id not in given.nets or n is None:
+                return f"net {s.net_id} is not one of this attempt's"
+            if tuple(s.spec.layers) != tuple(n.made.spec.layers):
+                return f"net {s.net_id} is {s.spec}, not {n.made.spec}"
+        if complete and not given.adopted and set(ids) != given.nets:
+            return f"the checkpoint holds {len(ids)} of the attempt's {len(given.nets)} nets"
+        return ""
+
     def _results(self, ctx: RunCtx, job: JobEntry, states: list[NetState], file: str, worker: str) -> None:
         self._finish_ended(ctx, job, states, file, final=True)
+        left = [ctx.nets[n] for n in job.nets if ctx.nets[n].state in ("queued", "running")]
         self._job_done(ctx, job)
+        if left:  # an adopted attempt's result without them: each trains on as a job of its own
+            ctx.handle.log(E.NetRestarted(run_id=ctx.run_id, net_ids=[n.made.net_id for n in left],
+                                          reason=f"not in the result of {job.job_id}"))
+            for n in left:
+                self._new_job(ctx, [n], n.resume_file, suffix="x")
         self._advance(ctx)
 
     def _finish_ended(self, ctx: RunCtx, job: JobEntry, states: list[NetState], file: str, final: bool = False) -> None:
@@ -777,7 +958,7 @@ class Coordinator:
             others = [f for f in n.made.fitness if f != "sse"]
             if others:
                 try:
-                    data = self._job_data(ctx, n.made)
+                    data = self._job_data(n.made, self._fenn_finals(ctx, n.made))
                     w, b = s.best_model()
                     y = forward(w, b, s.spec.activations, data.test_inputs).numpy()
                     values.update(evaluate(others, y, data.test_targets.numpy()))
@@ -822,7 +1003,7 @@ class Coordinator:
         job.move_reason = reason
         for n in nets:
             n.state, n.worker = "queued", None
-        self.ex.enqueue(job.key, self._work_left(ctx, job), time.time(), front=True)
+        self._queue(ctx, job)
 
     def _give_up(self, ctx: RunCtx, job: JobEntry, reason: str, logged: bool = False) -> None:
         """Too many crashes or restarts: the job's nets fail (``angel restart`` can try them again)."""
@@ -893,48 +1074,130 @@ class Coordinator:
             log.info("run %s finished", ctx.run_id)
 
     def _new_job(self, ctx: RunCtx, nets: list[NetEntry], resume: str | None, bundle: Bundle | None = None,
-                 suffix: str = "", bundle_id: str | None = None) -> None:
+                 suffix: str = "", bundle_id: str | None = None, adopt: tuple[int, str] | None = None) -> JobEntry:
+        """A job for ``nets``: queued once its data is ready (prepared on a data thread). ``adopt``:
+        (attempt, worker) of a Trainer found running it (a restarted coordinator)."""
         made0 = nets[0].made
-        ds = self._job_data(ctx, made0)
-        h = self.data.put(ds)
         bid = bundle_id or (bundle.bundle_id if bundle is not None else f"{made0.data.name}-{os.urandom(4).hex()}{suffix}")
         # attempts of a resumed run start above any a previous coordinator handed out
-        job = JobEntry(ctx.run_id, bid, h, ds.n_inputs, ds.n_outputs, [n.made.net_id for n in nets],
+        job = JobEntry(ctx.run_id, bid, None, 0, 0, [n.made.net_id for n in nets],
                        attempt=self._floor(ctx), floor=self._floor(ctx), resume_file=resume)
         ctx.jobs[bid] = job
         self.jobs[job.key] = (ctx.run_id, bid)
-        for n in nets:
-            n.job, n.state = bid, "queued"
-        ctx.handle.log(E.NetQueued(run_id=ctx.run_id, net_ids=list(job.nets), reason="chosen"))
-        self.ex.enqueue(job.key, self._work_left(ctx, job), time.time())
+        if adopt is not None:  # its Trainer is at work: it holds the nets of its bundle it was given
+            job.attempt, job.state, job.trainer_seen = adopt[0], "running", True
+            given = {n for n, r in ctx.handle.state().nets.items() if r.bundle_id == bid} | set(job.nets)
+            job.worker = adopt[1]
+            job.attempts[job.job_id] = Attempt(adopt[1], frozenset(given), adopted=True)
+            for n in nets:
+                n.job, n.state, n.worker = bid, "running", adopt[1]
+            self.ex.adopt(job.key, adopt[1], self._work_left(ctx, job), time.time())
+        else:
+            for n in nets:
+                n.job, n.state = bid, "queued"
+            ctx.handle.log(E.NetQueued(run_id=ctx.run_id, net_ids=list(job.nets), reason="chosen"))
+        fenns = self._fenn_finals(ctx, made0)
+        self.prep.submit(self._prepare, ctx.run_id, bid, made0, fenns)
+        return job
+
+    def _fenn_finals(self, ctx: RunCtx, made: MadeNet) -> dict[str, NetState]:
+        """The final states of this run's FeNNs a Task Net reads (looked up on the loop; the data
+        thread reads earlier runs' from their stores)."""
+        out = {}
+        for f in made.features:
+            if not f.source.startswith("run:"):
+                n = ctx.nets.get(f.net_id)
+                if n is not None and n.final is not None:
+                    out[f.net_id] = n.final
+        return out
+
+    def _prepare(self, run_id: str, bundle_id: str, made: MadeNet, fenns: dict[str, NetState]) -> None:
+        """On a data thread: materialise a job's data set (read, generate or harvest; stored by
+        content hash), then hand the result, or why it failed, to the loop."""
+        try:
+            ds = self._job_data(made, fenns)
+            h = self.data.put(ds)
+            result: tuple[str, int, int] | str = (h, ds.n_inputs, ds.n_outputs)
+        except (AngelError, MammothError) as e:
+            result = str(e)
+        except MemoryError:
+            result = "not enough memory to prepare its data"
+        except Exception as e:  # a bug must fail the run with its reason, not leave it waiting
+            log.exception("preparing data for %s", bundle_id)
+            result = f"{type(e).__name__}: {e}"
+        self.inbox.put(_Ev("prepared", (run_id, bundle_id, result)))
+
+    def _on_prepared(self, data: tuple[str, str, tuple[str, int, int] | str]) -> None:
+        run_id, bundle_id, result = data
+        found = self._job(_job_key(run_id, bundle_id))
+        if found is None:
+            return  # the run was paused or has ended meanwhile
+        ctx, job = found
+        if isinstance(result, str):
+            self._fail_run(ctx, f"the data of {bundle_id} cannot be prepared: {result}")
+            return
+        job.data_hash, job.n_inputs, job.n_outputs = result
+        if job.state == "queued" and job.nets:
+            self.ex.enqueue(job.key, self._work_left(ctx, job), time.time())
+
+    def _queue(self, ctx: RunCtx, job: JobEntry) -> None:
+        """Back to the front of the Executor's queue (once its data is ready: see _on_prepared)."""
+        if not job.preparing:
+            self.ex.enqueue(job.key, self._work_left(ctx, job), time.time(), front=True)
+
+    def _fail_run(self, ctx: RunCtx, reason: str) -> None:
+        """The run cannot go on (its data is bad): its work stops, its unfinished nets fail, and
+        the run ends as failed with ``reason``. Other runs go on."""
+        log.error("run %s failed: %s", ctx.run_id, reason)
+        for job in ctx.jobs.values():
+            if job.state in ("starting", "running"):
+                self._kill_attempt(job, "its run failed")
+            if job.state != "done":
+                left = [n for n in job.nets if ctx.nets[n].state in ("queued", "running")]
+                if left:
+                    ctx.handle.log(E.NetFailed(run_id=ctx.run_id, net_ids=left, reason=reason, worker_id="",
+                                               bundle_id=job.bundle_id))
+                    for n in left:
+                        ctx.nets[n].state = "failed"
+                self._job_done(ctx, job)
+        ctx.failed, ctx.finished = reason, True
+        ctx.handle.log(E.RunFinished(run_id=ctx.run_id, reason=reason, outcome="failed"))
+        ctx.handle.flush()
 
     @staticmethod
     def _floor(ctx: RunCtx) -> int:
         return ATTEMPTS_PER_SEGMENT * (ctx.handle.segment - 1)
 
-    def _job_data(self, ctx: RunCtx, made: MadeNet) -> Dataset:
+    def _job_data(self, made: MadeNet, fenns: dict[str, NetState]) -> Dataset:
+        """A net's data set: its data's modalities, or (a Task Net) its FeNNs' hidden activations
+        and additional inputs. ``fenns``: final states of this run's FeNNs by net id."""
         raw = self.data.raw(made.data)
         if not made.features:
             return raw.select(list(made.data.modalities)) if made.data.modalities else raw
-        fenns = []
+        frozen = []
         for f in made.features:
-            state = self._fenn_state(ctx, f.source, f.net_id)
-            fenns.append(FrozenNet.from_state(state, f.modalities, name=f.net_id.replace("/", ":")))
-        return task_dataset(fenns, raw, additional=list(made.data.modalities), cache=self.data.harvests)
+            if f.source.startswith("run:"):
+                state = self._reused_fenn(f.source[4:], f.net_id)
+            elif f.net_id in fenns:
+                state = fenns[f.net_id]
+            else:
+                raise StoreError(f"FeNN {f.net_id} has no final state yet")
+            frozen.append(FrozenNet.from_state(state, f.modalities, name=f.net_id.replace("/", ":")))
+        with self.data.harvesting:
+            return task_dataset(frozen, raw, additional=list(made.data.modalities), cache=self.data.harvests)
 
-    def _fenn_state(self, ctx: RunCtx, source: str, net_id: str) -> NetState:
-        if source.startswith("run:"):
-            run_id = source[4:]
-            rec = self.store.state(run_id).nets.get(net_id)
-            files = [c.file for c in (rec.checkpoints if rec else []) if c.purpose == "best"]
-            if not files:
-                raise StoreError(f"run {run_id} has no finished net {net_id} to reuse")
-            states = {s.net_id: s for s in self.store.load_checkpoint(run_id, files[-1])}
-            return states[net_id]
-        n = ctx.nets.get(net_id)
-        if n is None or n.final is None:
-            raise StoreError(f"FeNN {net_id} has no final state yet")
-        return n.final
+    def _reused_fenn(self, run_id: str, net_id: str) -> NetState:
+        """The final state of net ``net_id`` of an earlier run (a reused FeNN)."""
+        if run_id not in self.store.runs():
+            raise StoreError(f"there is no run {run_id} in this coordinator's store")
+        rec = self.store.state(run_id).nets.get(net_id)
+        files = [c.file for c in (rec.checkpoints if rec else []) if c.purpose == "best"]
+        if not files:
+            raise StoreError(f"run {run_id} has no finished net {net_id} to reuse")
+        states = {s.net_id: s for s in self.store.load_checkpoint(run_id, files[-1])}
+        if net_id not in states:
+            raise StoreError(f"the best checkpoint of run {run_id} does not hold net {net_id}")
+        return states[net_id]
 
     def _work_left(self, ctx: RunCtx, job: JobEntry) -> float:
         total = 0.0
@@ -977,15 +1240,18 @@ class Coordinator:
         if job.state == "starting" and job.worker is not None:  # the last start was never confirmed
             self._kill_attempt(job, "start timed out")
             job.next_attempt()
-        job.state, job.worker = "starting", cmd.worker_id
+        if job.data_hash is None:  # never placed before its data is ready (see _on_prepared)
+            self.ex.finished(cmd.job_id)
+            return
+        job.state = "starting"
+        job.give(cmd.worker_id)
         nets = [ctx.nets[n] for n in job.nets]
         resume_hash = None
         if job.resume_file is not None:
-            resume_hash = next((h for h, f in ctx.files.items() if f == job.resume_file), None)
+            resume_hash = ctx.sha.get(job.resume_file)
             if resume_hash is None:  # after a restart: hash the stored file
-                blob = self.store.checkpoint_bytes(ctx.run_id, job.resume_file)
-                resume_hash = P.sha256(blob)
-                ctx.files[resume_hash] = job.resume_file
+                resume_hash = P.sha256(self.store.checkpoint_bytes(ctx.run_id, job.resume_file))
+                ctx.remember(resume_hash, job.resume_file)
         specs = [P.NetJobSpec(net_id=n.made.net_id, layers=list(n.made.spec.layers),
                               activations=list(n.made.spec.activations), seed=n.made.job.seed,
                               config=self._config(n)) for n in nets]
@@ -1036,6 +1302,7 @@ class Coordinator:
             return
         log.info("%s refused %s: %s", wid, job_id, reason)
         job.state, job.worker = "queued", None
+        job.attempts.pop(job_id, None)  # it never ran there: nothing about it may come from anyone
         job.next_attempt()
         for nid in job.nets:
             ctx.nets[nid].state = "queued"
@@ -1061,23 +1328,45 @@ class Coordinator:
 
     # -- recovery --------------------------------------------------------------------------
     def _recover(self) -> None:
-        """Reopen every unfinished run from the store and re-derive its nets, jobs and history."""
+        """Reopen every unfinished run from the store and re-derive its nets, jobs and history.
+        A run that cannot be resumed is shown as failed with its reason (and tried again at the
+        next start); it never stops the others, nor the coordinator."""
         alive = set()
         try:
             for key in self.bus.alive(P.K_ALIVE_TRAINER, timeout=2):
-                parts = key.split("/")
-                alive.add((parts[-2], parts[-1]))
+                parsed = P.key_trainer(key, "angel/alive/trainer")
+                if parsed is not None:
+                    alive.add(parsed)
         except BusError:
             pass
         self.trainers = alive
         for run_id in self.store.runs():
             try:
                 state = self.store.state(run_id)
-                if state.status is RunStatus.FINISHED:
+                if state.status.is_over():
                     continue
                 self._resume_run(run_id, state)
-            except (AngelError, MammothError, OSError) as e:
-                log.error("cannot resume run %s: %s", run_id, e)
+            except Exception as e:  # whatever one run's record holds, the others resume
+                why = "not enough memory" if isinstance(e, MemoryError) else str(e) or type(e).__name__
+                if not isinstance(e, (AngelError, MammothError, OSError, MemoryError)):
+                    log.exception("cannot resume run %s", run_id)
+                log.error("cannot resume run %s: %s", run_id, why)
+                ctx = self.runs.get(run_id)
+                if ctx is not None:
+                    self._forget(ctx)
+                self.unresumable[run_id] = (f"cannot resume: {why}; once the cause is fixed, restart "
+                                            "the coordinator to try again")
+
+    def _forget(self, ctx: RunCtx) -> None:
+        """Stop tracking a run in this coordinator (paused, or it cannot be resumed)."""
+        self.runs.pop(ctx.run_id, None)
+        for job in ctx.jobs.values():
+            self.jobs.pop(job.key, None)
+            self.ex.finished(job.key)
+        try:
+            ctx.handle.close()
+        except AngelError:
+            pass
 
     def _resume_run(self, run_id: str, state: Any) -> None:
         meta_path = self.s.runs / "runs" / run_id / "submit.json"
@@ -1143,17 +1432,7 @@ class Coordinator:
                                   reverse=True)
             resume = self._common_resume(nets)
             if running_here:  # its Trainer is still at work: adopt the latest (older ones are killed when seen)
-                attempt, w = running_here[0]
-                made0 = nets[0].made
-                ds = self._job_data(ctx, made0)
-                job = JobEntry(run_id, bid, self.data.put(ds), ds.n_inputs, ds.n_outputs,
-                               [n.made.net_id for n in nets], attempt=attempt, floor=self._floor(ctx), state="running", worker=w,
-                               resume_file=resume, trainer_seen=True)
-                ctx.jobs[bid] = job
-                self.jobs[key] = (run_id, bid)
-                for n in nets:
-                    n.job, n.state, n.worker = bid, "running", w
-                self.ex.adopt(key, w, self._work_left(ctx, job), time.time())
+                self._new_job(ctx, nets, resume, bundle_id=bid, adopt=running_here[0])
             else:
                 for n in nets:
                     n.state = "queued"

@@ -14,7 +14,7 @@ kind                meaning                                                     
 ==================  ============================================================  =======
 run_created         a run directory was made from a descriptor                     yes
 run_resumed         a coordinator reopened the run (one MCAP segment per start)    yes
-run_finished        the search is over                                             yes
+run_finished        the search is over (finished, or failed with its reason)       yes
 nets_chosen         the NetMaker chose nets: id, spec, seed, stage, parameters     yes
 net_queued          nets wait for a machine                                        no
 net_started         a bundle of nets started on a worker, from some epoch          yes
@@ -152,9 +152,13 @@ class RunResumed(_EventBase):
 
 
 class RunFinished(_EventBase):
+    """The search is over: every chosen net has a result (``finished``), or the run cannot go on
+    (``failed``: its data turned out bad, say) and ``reason`` says why."""
+
     kind: Literal["run_finished"] = "run_finished"
     reason: str = ""
     by: str = "coordinator"
+    outcome: Literal["finished", "failed"] = "finished"
 
 
 # --------------------------------------------------------------------------- nets

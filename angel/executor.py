@@ -267,8 +267,8 @@ class ExecutorState:
                 if p.state != "running" or p.worker_id is None or p.prefer is not None or now < p.no_move_before:
                     continue
                 slow = self.machines.get(p.worker_id)
-                if slow is None or fast.speed < self.min_speedup * slow.speed:
-                    continue
+                if slow is None or slow.speed <= 0 or fast.speed < self.min_speedup * slow.speed:
+                    continue  # (a speed is positive on the wire; one never divides by zero here)
                 gain = p.work_left / slow.speed - (p.work_left / fast.speed + self.move_cost)
                 if gain > 0 and (best is None or gain > best[0]):
                     best = (gain, p, slow)

@@ -246,7 +246,7 @@ class _SimJob:
         nets = [_SimNet(spec) for spec in self.a.nets]
         bases = {n.net_id: _base_state(n.spec) for n in nets}
         if self.a.resume:
-            blob = self._fetch(bus, P.coord_ckpt(self.a.resume), self.a.resume)
+            blob = self._fetch(bus, P.coord_ckpt(self.a.run_id, self.a.resume), self.a.resume)
             for s in states_from_bytes(blob, f"checkpoint {self.a.resume[:12]}"):
                 for n in nets:
                     if n.net_id == s.net_id:

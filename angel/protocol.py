@@ -8,13 +8,20 @@ Key space (``{wid}`` a worker id, ``{job}`` a job id, ``{hash}`` a content hash)
     angel/coord/rpc                     query       CLI → coordinator: Submit, Status, Kill, Restart, Runs, Shutdown
     angel/coord/report/{wid}            query       Trainer/worker → coordinator, acknowledged: Upload, JobFailed
     angel/coord/data/{hash}             query       a data set by content hash (NPZ bytes)
-    angel/coord/ckpt/{hash}             query       a checkpoint by content hash (safetensors bytes)
+    angel/coord/ckpt/{run}/{hash}       query       a checkpoint of a run by content hash (safetensors bytes)
     angel/worker/{wid}/rpc              query       coordinator → worker: Assign, Control, WorkerStatusRequest
     angel/worker/{wid}/status           put         worker → all: WorkerStatus, every few seconds
     angel/fitness/{wid}/{job}           put         Trainer → coordinator: Fitness, live (at most ~10/s a job)
 
 Everything a worker publishes lies under keys that name it (``{wid}``), so a router's access
-control can let each worker write only its own keys.
+control can let each worker write only its own keys: with TLS on, the ``{wid}`` of a key *is* the
+sender's certificate name, and the coordinator believes a message about a job only when that
+name is the worker the job's current attempt runs on.
+
+Every message is checked for internal consistency on receipt, before anything is applied: ids
+come from a safe alphabet (``{wid}``, run and job ids become parts of keys and file names), lists
+that go together have the same length, numbers are finite and in range (a speed is positive),
+and free text is cut to :data:`MAX_TEXT` characters.
 
 Messages are JSON (``model_dump_json``); binary blobs (data sets, checkpoints) travel as the raw
 payload with a JSON :class:`BlobMeta` attachment carrying their SHA-256, so a blob lost or
@@ -26,10 +33,11 @@ text, never pickles.
 from __future__ import annotations
 
 import hashlib
+import re
 import time
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StringConstraints, TypeAdapter, model_validator
 
 from angel._ids import random_id
 
@@ -37,8 +45,8 @@ __all__ = [
     "K_ALIVE_COORDINATOR", "K_ALIVE_WORKER", "K_ALIVE_TRAINER", "K_COORD_RPC", "K_COORD_REPORT",
     "K_COORD_DATA", "K_COORD_CKPT", "K_WORKER_RPC", "K_WORKER_STATUS", "K_JOB_FITNESS",
     "alive_worker", "alive_trainer", "worker_rpc", "worker_status", "job_fitness", "coord_report", "coord_data",
-    "coord_ckpt",
-    "MAX_MESSAGE_BYTES", "Msg", "NetJobSpec", "DataRef", "Assign", "AssignReply", "Control", "ControlReply",
+    "coord_ckpt", "key_worker", "key_trainer", "key_hash", "key_ckpt", "is_id", "is_job_id",
+    "MAX_MESSAGE_BYTES", "MAX_TEXT", "Id", "JobId", "NetId", "Sha256", "Text", "Msg", "NetJobSpec", "DataRef", "Assign", "AssignReply", "Control", "ControlReply",
     "WorkerStatusRequest", "JobInfo", "WorkerStatus", "Fitness", "BlobMeta", "Upload", "UploadReply", "JobFailed",
     "Submit", "SubmitReply", "StatusRequest", "NetRow", "RunRow", "WorkerRow", "StatusReply", "Kill", "Restart",
     "SimpleReply", "Runs", "Shutdown", "CoordRequest", "WorkerRequest", "ReportRequest", "parse", "new_id",
@@ -51,12 +59,44 @@ K_ALIVE_TRAINER = "angel/alive/trainer/**"
 K_COORD_RPC = "angel/coord/rpc"
 K_COORD_REPORT = "angel/coord/report/*"
 K_COORD_DATA = "angel/coord/data/*"
-K_COORD_CKPT = "angel/coord/ckpt/*"
+K_COORD_CKPT = "angel/coord/ckpt/*/*"
 K_WORKER_RPC = "angel/worker/*/rpc"
 K_WORKER_STATUS = "angel/worker/*/status"
 K_JOB_FITNESS = "angel/fitness/*/*"
 
 MAX_MESSAGE_BYTES = 4 << 20  # JSON control messages above this are refused (blobs travel as payloads)
+MAX_TEXT = 1000  # free text (reasons, host names) is cut to this many characters on receipt
+
+_ID = r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}"  # a worker, run or bundle id: part of keys and file names
+_ID_RE = re.compile(_ID)
+_JOB_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,260}~[0-9]{1,9}")  # <run>.<bundle>~<attempt>
+_SHA_RE = re.compile(r"[0-9a-f]{64}")
+
+
+def _clip(v: object) -> object:
+    if isinstance(v, str) and len(v) > MAX_TEXT:
+        return v[: MAX_TEXT - 1] + "…"
+    return v
+
+
+Id = Annotated[str, StringConstraints(pattern=rf"^{_ID}$")]
+JobId = Annotated[str, StringConstraints(max_length=300, pattern=rf"^(?:{_JOB_RE.pattern})$")]
+NetId = Annotated[str, StringConstraints(min_length=1, max_length=256, pattern=r"^\S+$")]
+Sha256 = Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{64}$")]
+Text = Annotated[str, BeforeValidator(_clip)]  # free text: never refused for its length, cut instead
+Error = Annotated[float, Field(ge=0, allow_inf_nan=False)]  # a summed squared error
+Epoch = Annotated[int, Field(ge=0, le=1_000_000_000)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+def is_id(text: str) -> bool:
+    """A worker, run or bundle id: letters, digits, '_', '.', '-' (at most 128, not starting with '.' or '-')."""
+    return _ID_RE.fullmatch(text) is not None
+
+
+def is_job_id(text: str) -> bool:
+    """A job (attempt) id: ``<run>.<bundle>~<attempt>``."""
+    return _JOB_RE.fullmatch(text) is not None
 
 
 def alive_worker(wid: str) -> str:
@@ -87,8 +127,41 @@ def coord_data(h: str) -> str:
     return f"angel/coord/data/{h}"
 
 
-def coord_ckpt(h: str) -> str:
-    return f"angel/coord/ckpt/{h}"
+def coord_ckpt(run_id: str, h: str) -> str:
+    return f"angel/coord/ckpt/{run_id}/{h}"
+
+
+# -- reading keys: the parts that name a sender or a blob, or None when a part is not well formed
+def key_worker(key: str, prefix: str, suffix: str = "") -> str | None:
+    """The ``{wid}`` of ``<prefix>/{wid}<suffix>`` (e.g. ``key_worker(k, "angel/worker", "/status")``)."""
+    if not key.startswith(prefix + "/") or not key.endswith(suffix):
+        return None
+    wid = key[len(prefix) + 1: len(key) - len(suffix)]
+    return wid if is_id(wid) else None
+
+
+def key_trainer(key: str, prefix: str) -> tuple[str, str] | None:
+    """``({wid}, {job})`` of ``<prefix>/{wid}/{job}`` (a Trainer's token or fitness key)."""
+    if not key.startswith(prefix + "/"):
+        return None
+    parts = key[len(prefix) + 1:].split("/")
+    if len(parts) != 2 or not is_id(parts[0]) or not is_job_id(parts[1]):
+        return None
+    return parts[0], parts[1]
+
+
+def key_hash(key: str, prefix: str) -> str | None:
+    """The ``{hash}`` of ``<prefix>/{hash}`` when it is a SHA-256 in hex."""
+    h = key.rpartition("/")[2]
+    return h if key == f"{prefix}/{h}" and _SHA_RE.fullmatch(h) else None
+
+
+def key_ckpt(key: str) -> tuple[str, str] | None:
+    """``({run}, {hash})`` of ``angel/coord/ckpt/{run}/{hash}``."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[:3] != ["angel", "coord", "ckpt"] or not is_id(parts[3]):
+        return None
+    return (parts[3], parts[4]) if _SHA_RE.fullmatch(parts[4]) else None
 
 
 def new_id() -> str:
@@ -106,8 +179,8 @@ def sha256(blob: bytes) -> str:
 class Msg(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    event_id: str = Field(default_factory=new_id)
-    sent: float = Field(default_factory=now)
+    event_id: str = Field(default_factory=new_id, min_length=1, max_length=128)
+    sent: Finite = Field(default_factory=now)
 
 
 # -- jobs ----------------------------------------------------------------------------------
@@ -116,11 +189,12 @@ class NetJobSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    net_id: str = Field(min_length=1, max_length=300)
+    net_id: NetId
     layers: list[Annotated[int, Field(ge=1, le=1_000_000)]] = Field(min_length=2, max_length=64)
-    activations: list[Literal["sigmoid", "tanh", "relu", "linear"]]
+    activations: list[Literal["sigmoid", "tanh", "relu", "linear"]] = Field(max_length=64)
     seed: int
-    config: dict[str, bool | int | float | str | None]
+    config: dict[Annotated[str, Field(max_length=64)], bool | int | float | Annotated[str, Field(max_length=64)] | None] = (
+        Field(max_length=64))
 
 
 class DataRef(BaseModel):
@@ -128,21 +202,21 @@ class DataRef(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    hash: str = Field(pattern=r"^[0-9a-f]{64}$")
-    name: str = ""
-    n_inputs: int
-    n_outputs: int
+    hash: Sha256
+    name: Text = ""
+    n_inputs: int = Field(ge=1)
+    n_outputs: int = Field(ge=1)
 
 
 class Assign(Msg):
     """Coordinator → worker: train this bundle (resume from a checkpoint when ``resume`` is set)."""
 
     kind: Literal["assign"] = "assign"
-    run_id: str
-    job_id: str
+    run_id: Id
+    job_id: JobId
     nets: list[NetJobSpec] = Field(min_length=1, max_length=100_000)
     data: DataRef
-    resume: str | None = None  # content hash of a checkpoint holding these nets' states
+    resume: Sha256 | None = None  # content hash of a checkpoint of this run holding these nets' states
     precision: Literal["fp32", "bf16", "fp64"] = "fp32"
     engine: Literal["auto", "primal", "dual"] = "auto"
     checkpoint_every: int = 0  # epochs between uploaded snapshots (0: the nets' own config)
@@ -153,7 +227,7 @@ class Assign(Msg):
 class AssignReply(Msg):
     kind: Literal["assign_reply"] = "assign_reply"
     accepted: bool
-    reason: str = ""
+    reason: Text = ""
     busy: bool = False  # refused only because every slot is taken: offer again soon, not later
 
 
@@ -162,16 +236,16 @@ class Control(Msg):
     checkpoint and release, suspend/resume between epochs (the owner is back), or kill."""
 
     kind: Literal["control"] = "control"
-    job_id: str
+    job_id: JobId
     action: Literal["stop_nets", "release", "checkpoint", "suspend", "resume", "kill"]
-    net_ids: list[str] = []
-    reason: str = ""
+    net_ids: list[NetId] = Field(default=[], max_length=100_000)
+    reason: Text = ""
 
 
 class ControlReply(Msg):
     kind: Literal["control_reply"] = "control_reply"
     ok: bool
-    reason: str = ""
+    reason: Text = ""
 
 
 class WorkerStatusRequest(Msg):
@@ -181,44 +255,59 @@ class WorkerStatusRequest(Msg):
 class JobInfo(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    job_id: str
-    run_id: str
-    pid: int | None
-    epoch: int
-    nets: int
+    job_id: JobId
+    run_id: Id
+    pid: int | None = Field(ge=0)
+    epoch: Epoch
+    nets: int = Field(ge=0)
     suspended: bool = False
-    started: float
+    started: Finite
 
 
 class WorkerStatus(Msg):
     """Worker → all, every few seconds and on change."""
 
     kind: Literal["worker_status"] = "worker_status"
-    worker_id: str
-    host: str
-    pid: int
-    slots: int
-    speed: float  # weight adjustments per second on the reference net (fused engine)
+    worker_id: Id
+    host: Text
+    pid: int = Field(ge=0)
+    slots: int = Field(ge=1, le=1024)
+    # weight adjustments per second on the reference net (fused engine): the Executor divides by it
+    speed: float = Field(gt=0, allow_inf_nan=False)
     available: bool  # may start new work
     action: Literal["run", "suspend", "release"] = "run"
-    reason: str = ""
-    jobs: list[JobInfo] = []
-    cached_data: list[str] = []
+    reason: Text = ""
+    jobs: list[JobInfo] = Field(default=[], max_length=1024)
+    cached_data: list[Sha256] = Field(default=[], max_length=1000)
 
 
 class Fitness(Msg):
     """Trainer → coordinator: one evaluated epoch of a job's nets (lists in ``net_ids`` order)."""
 
     kind: Literal["fitness"] = "fitness"
-    run_id: str
-    job_id: str
-    worker_id: str
-    epoch: int
-    net_ids: list[str]
-    epochs: list[int]
-    train_error: list[float | None]
-    test_error: list[float | None] | None
-    ended: list[tuple[str, str]] = []  # (net id, status)
+    run_id: Id
+    job_id: JobId
+    worker_id: Id
+    epoch: Epoch
+    net_ids: list[NetId] = Field(min_length=1, max_length=100_000)
+    epochs: list[Epoch]
+    train_error: list[Error | None]
+    test_error: list[Error | None] | None
+    ended: list[tuple[NetId, Annotated[str, Field(max_length=16)]]] = []  # (net id, status)
+
+    @model_validator(mode="after")
+    def _aligned(self) -> Fitness:
+        n = len(self.net_ids)
+        lists: dict[str, list[object]] = {"epochs": list(self.epochs), "train_error": list(self.train_error),
+                                          "test_error": list(self.test_error or [None] * n)}
+        for name, values in lists.items():
+            if len(values) != n:
+                raise ValueError(f"{name} has {len(values)} entries for {n} net_ids")
+        if len(set(self.net_ids)) != n:
+            raise ValueError("net_ids repeat a net")
+        if not {e[0] for e in self.ended} <= set(self.net_ids):
+            raise ValueError("ended names a net not in net_ids")
+        return self
 
 
 class BlobMeta(BaseModel):
@@ -226,28 +315,28 @@ class BlobMeta(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
-    size: int
-    kind: str = ""
+    sha256: Sha256
+    size: int = Field(ge=0)
+    kind: Text = ""
 
 
 class Upload(Msg):
     """Trainer → coordinator (payload: a checkpoint blob): a snapshot, a release, or the final result."""
 
     kind: Literal["upload"] = "upload"
-    run_id: str
-    job_id: str
-    worker_id: str
+    run_id: Id
+    job_id: JobId
+    worker_id: Id
     reason: Literal["snapshot", "release", "result", "requested"]
-    epoch: int
-    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
-    size: int
+    epoch: Epoch
+    sha256: Sha256
+    size: int = Field(ge=0)
 
 
 class UploadReply(Msg):
     kind: Literal["upload_reply"] = "upload_reply"
     stored: bool
-    reason: str = ""
+    reason: Text = ""
     resend: bool = False  # not stored because it arrived damaged: send the same upload again now
 
 
@@ -255,12 +344,12 @@ class JobFailed(Msg):
     """Worker → coordinator: a Trainer died (signal, exception) — the job must be restarted elsewhere."""
 
     kind: Literal["job_failed"] = "job_failed"
-    run_id: str
-    job_id: str
-    worker_id: str
-    reason: str
-    last_epoch: int | None = None
-    exit_code: int | None = None  # the Trainer's exit status: > 0 it failed by itself (counts as a
+    run_id: Id
+    job_id: JobId
+    worker_id: Id
+    reason: Text
+    last_epoch: Epoch | None = None
+    exit_code: int | None = Field(default=None, ge=-255, le=255)  # the Trainer's exit status: > 0 it failed by itself (counts as a
     # crash), < 0 the signal that killed it (from outside: not the job's fault); None not known
 
 
@@ -268,8 +357,8 @@ class JobFailed(Msg):
 class Submit(Msg):
     kind: Literal["submit"] = "submit"
     descriptor: str = Field(max_length=1_000_000)
-    filename: str = "descriptor.yaml"
-    base_dir: str | None = None  # where relative data paths resolve (the submitter's folder)
+    filename: str = Field(default="descriptor.yaml", min_length=1, max_length=4096)
+    base_dir: str | None = Field(default=None, max_length=4096)  # where relative data paths resolve (the submitter's folder)
 
 
 class SubmitReply(Msg):
@@ -281,7 +370,7 @@ class SubmitReply(Msg):
 
 class StatusRequest(Msg):
     kind: Literal["status_request"] = "status_request"
-    run_id: str | None = None
+    run_id: Id | None = None
     nets: bool = True
     # at most this many net rows (None: all): running nets first, then the most recently updated
     limit: int | None = Field(default=None, ge=0)
@@ -345,14 +434,14 @@ class StatusReply(Msg):
 
 class Kill(Msg):
     kind: Literal["kill"] = "kill"
-    net_id: str
-    run_id: str | None = None
+    net_id: NetId
+    run_id: Id | None = None
 
 
 class Restart(Msg):
     kind: Literal["restart"] = "restart"
-    net_id: str
-    run_id: str | None = None
+    net_id: NetId
+    run_id: Id | None = None
 
 
 class Runs(Msg):

@@ -232,7 +232,7 @@ class _Trainer:
         states: list[NetState]
         dtype = torch.float64 if a.precision == "fp64" else torch.float32
         if a.resume:
-            ck = fetch_blob(self.bus, P.coord_ckpt(a.resume), a.resume, None)
+            ck = fetch_blob(self.bus, P.coord_ckpt(a.run_id, a.resume), a.resume, None)
             by_id = {s.net_id: s for s in states_from_bytes(ck, f"checkpoint {a.resume[:12]}")}
             states = [by_id.get(j.net_id) or init_state(j, dtype) for j in jobs]
         else:

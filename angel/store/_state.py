@@ -41,6 +41,11 @@ class RunStatus(StrEnum):
     NEW = "new"  # no event yet
     ACTIVE = "active"  # created or resumed, not finished
     FINISHED = "finished"
+    FAILED = "failed"  # ended without finishing: its reason is RunState.reason
+
+    def is_over(self) -> bool:
+        """The run ended (finished or failed): a recovering coordinator does not resume it."""
+        return self in (RunStatus.FINISHED, RunStatus.FAILED)
 
 
 class NetPhase(StrEnum):
@@ -124,6 +129,7 @@ class RunState:
 
     run_id: str | None = None
     status: RunStatus = RunStatus.NEW
+    reason: str = ""  # why the run ended (run_finished's reason)
     created_ns: int | None = None
     descriptor_sha256: str | None = None
     segments: int = 0  # coordinator starts seen (created + resumed)
@@ -186,7 +192,8 @@ class RunState:
                     self.status = RunStatus.ACTIVE
                 self.segments += 1
             case RunFinished():
-                self.status = RunStatus.FINISHED
+                self.status = RunStatus.FAILED if event.outcome == "failed" else RunStatus.FINISHED
+                self.reason = event.reason
             case NetsChosen():
                 for c in event.nets:
                     self._choose(event.event_id, c)

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+from angel.local import LocalFarm
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -99,3 +101,12 @@ def wait_for(predicate, timeout: float = 30.0, every: float = 0.1, what: str = "
             return value
         time.sleep(every)
     raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+@pytest.fixture
+def coordinator(tmp_path: Path) -> Iterator[LocalFarm]:
+    farm = LocalFarm(tmp_path / "farm", 0, coordinator_args=("--start-timeout", "3", "--max-crashes", "3",
+                                                                "--max-restarts", "20"))
+    farm.start()
+    yield farm
+    farm.stop()

@@ -6,20 +6,17 @@ starts it. Each case is one the real daemon can produce but only by luck of timi
 
 from __future__ import annotations
 
-import os
-import socket
 import textwrap
 import threading
 import time
-from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
 
 from angel import protocol as P
-from angel.bus import Bus, BusConfig, Request
 from angel.local import LocalFarm
 from tests.system.conftest import wait_for
+from tests.system.scripted import ScriptedWorker
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(180)]
 
@@ -39,123 +36,6 @@ def _descriptor(tmp: Path, name: str, hidden: str = "[2]") -> Path:
             train: {{max_epochs: 20, learning_rate: 0.1}}
         """))
     return p
-
-
-class ScriptedWorker:
-    """A worker id on its own Zenoh session: status every ``beat`` s, RPCs recorded and answered by ``on_assign``."""
-
-    def __init__(self, endpoint: str, wid: str,
-                 on_assign: Callable[[ScriptedWorker, P.Assign], bool | P.AssignReply], beat: float = 0.3) -> None:
-        self.endpoint, self.wid, self.on_assign, self.beat = endpoint, wid, on_assign, beat
-        self.assigns: list[P.Assign] = []
-        self.assign_times: list[float] = []
-        self.controls: list[P.Control] = []
-        self.jobs: list[P.JobInfo] = []  # what its status claims to run
-        self.trainers: dict[str, Bus] = {}
-        self.bus: Bus | None = None
-        self.stop = threading.Event()
-        self.lock = threading.Lock()
-        self.connect()
-        threading.Thread(target=self._beat, daemon=True).start()
-
-    def _session(self) -> Bus:
-        return Bus(BusConfig(connect=(self.endpoint,), lease_ms=1000))
-
-    def connect(self) -> None:
-        bus = self._session()
-        bus.serve(P.worker_rpc(self.wid), self._rpc)
-        bus.announce(P.alive_worker(self.wid))
-        self.bus = bus
-        self.publish()
-
-    def vanish(self) -> None:
-        """The machine hangs: its sessions (worker and Trainers) drop off the network."""
-        with self.lock:
-            bus, self.bus = self.bus, None
-        assert bus is not None
-        bus.close()
-        for t in self.trainers.values():
-            t.close()
-
-    def publish(self) -> None:
-        with self.lock:
-            bus = self.bus
-            st = P.WorkerStatus(worker_id=self.wid, host=socket.gethostname(), pid=os.getpid(), slots=1,
-                                speed=1e6, available=True, jobs=list(self.jobs))
-        if bus is not None:
-            bus.put(P.worker_status(self.wid), st.model_dump_json().encode())
-
-    def _beat(self) -> None:
-        while not self.stop.wait(self.beat):
-            try:
-                self.publish()
-            except Exception:  # a session closing under us
-                pass
-
-    def _rpc(self, req: Request) -> bytes:
-        msg = P.parse(P.WorkerRequest, req.payload)
-        if isinstance(msg, P.Assign):
-            self.assigns.append(msg)
-            self.assign_times.append(time.monotonic())
-            ok = self.on_assign(self, msg)
-            reply = ok if isinstance(ok, P.AssignReply) else P.AssignReply(accepted=ok, reason="" if ok else "scripted refusal")
-            return reply.model_dump_json().encode()
-        if isinstance(msg, P.Control):
-            self.controls.append(msg)
-            if msg.action == "kill" and msg.job_id in self.trainers:
-                self.trainers.pop(msg.job_id).close()
-                self.jobs = [j for j in self.jobs if j.job_id != msg.job_id]
-            return P.ControlReply(ok=True).model_dump_json().encode()
-        return P.WorkerStatus(worker_id=self.wid, host="h", pid=os.getpid(), slots=1, speed=1e6,
-                              available=True, jobs=list(self.jobs)).model_dump_json().encode()
-
-    def script(self, fn: Callable[[], None]) -> None:
-        """Run ``fn`` in the background; errors once the test has closed this worker are expected."""
-
-        def run() -> None:
-            try:
-                fn()
-            except Exception:
-                if not self.stop.is_set():
-                    raise
-
-        threading.Thread(target=run, daemon=True).start()
-
-    def start_trainer(self, a: P.Assign) -> Bus:
-        t = self._session()
-        t.announce(P.alive_trainer(self.wid, a.job_id))
-        self.trainers[a.job_id] = t
-        self.jobs.append(P.JobInfo(job_id=a.job_id, run_id=a.run_id, pid=os.getpid(), epoch=0, nets=len(a.nets),
-                                   started=time.time()))
-        return t
-
-    def end_trainer(self, a: P.Assign, t: Bus) -> None:
-        """The job's Trainer exits: it leaves the status and its session (and token) closes."""
-        self.trainers.pop(a.job_id, None)
-        self.jobs = []
-        t.close()
-
-    def report_failure(self, a: P.Assign, reason: str, exit_code: int | None) -> None:
-        assert self.bus is not None
-        msg = P.JobFailed(run_id=a.run_id, job_id=a.job_id, worker_id=self.wid, reason=reason, last_epoch=0,
-                          exit_code=exit_code)
-        self.bus.ask(P.coord_report(self.wid), b"", attachment=msg.model_dump_json().encode(), timeout=10)
-
-    def close(self) -> None:
-        self.stop.set()
-        for t in self.trainers.values():
-            t.close()
-        if self.bus is not None:
-            self.bus.close()
-
-
-@pytest.fixture
-def coordinator(tmp_path: Path) -> Iterator[LocalFarm]:
-    farm = LocalFarm(tmp_path / "farm", 0, coordinator_args=("--start-timeout", "3", "--max-crashes", "3",
-                                                                "--max-restarts", "20"))
-    farm.start()
-    yield farm
-    farm.stop()
 
 
 def test_crashes_are_counted_when_the_report_comes_after_the_trainer_vanished(tmp_path: Path,

@@ -191,7 +191,7 @@ def test_acl_confines_a_valid_worker_to_its_own_keys(tls_farm: Farm, lab: Path) 
     alice = tls_farm.client(S.client_config(S.SecuritySettings(tls=lab / "users" / "alice"), "operator"))
     assert ok_payloads(alice.query(P.K_COORD_RPC, timeout=5)) == [b"from-coordinator"]
     assert alice.alive("angel/alive/**") == [P.K_ALIVE_COORDINATOR, P.alive_worker("w1")]
-    assert alice.query(P.coord_ckpt("ab" * 32), timeout=DENIED_WAIT) == []  # checkpoints are for workers
+    assert alice.query(P.coord_ckpt("run-1", "ab" * 32), timeout=DENIED_WAIT) == []  # checkpoints are for workers
 
     time.sleep(0.3)
     assert coord.received(b"evil") == []
