@@ -183,7 +183,7 @@ def validate(
 ) -> None:
     """Check search descriptors and report every problem, each with its file, line and field.
 
-    Exits 0 when every file is valid, 2 otherwise. Data files are checked from their headers only.
+    Exits 0 when every file is valid, 2 otherwise. Data files are read in full: shapes as their headers say, every value finite.
     """
     from angel.descriptor import load
     from angel.planning import make_plan
