@@ -18,7 +18,7 @@ import pytest
 
 from angel import protocol as P
 from angel.local import LocalFarm
-from angel.store import FileRunStore, RunStatus
+from angel.store import FileRunStore
 from mammoth_core.data.edges import make_edges
 from mammoth_core.data.npz import save_npz
 from tests.system.conftest import wait_for
@@ -156,7 +156,7 @@ def test_a_restart_never_dies_on_one_run(tmp_path: Path) -> None:
         log = (farm.log_dir / "coordinator.log").read_text()
         assert "Traceback" not in log
     state = FileRunStore(runs / "runs").state(ids["nan"])
-    assert state.status is RunStatus.FAILED and "non-finite" in state.reason
+    assert state.status.value == "failed" and "non-finite" in state.reason
     assert all(r.phase.value == "failed" for r in state.nets.values())
 
 
