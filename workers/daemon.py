@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -38,6 +39,8 @@ from angel.bus import Bus, BusConfig, BusError, Request
 __all__ = ["WorkerSettings", "WorkerDaemon", "measure_speed", "default_cache_dir", "state_dir"]
 
 log = logging.getLogger("angel.worker")
+
+_HASH = re.compile(r"[0-9a-f]{64}")
 
 
 def default_cache_dir() -> Path:
@@ -340,7 +343,8 @@ class WorkerDaemon:
                               nets=len(j.assign.nets), suspended=j.suspended, started=j.started)
                     for j in self.jobs.values()]
         data_dir = self.s.cache_dir / "data"
-        cached = sorted(p.stem for p in data_dir.glob("*.npz")) if data_dir.exists() else []
+        # data sets are cached by content hash: anything else in the folder is not ours to list
+        cached = sorted(p.stem for p in data_dir.glob("*.npz") if _HASH.fullmatch(p.stem)) if data_dir.exists() else []
         st = self.policy_state
         return P.WorkerStatus(worker_id=self.s.worker_id, host=socket.gethostname(), pid=os.getpid(),
                               slots=self.s.slots, speed=self.speed, available=bool(st.may_start),

@@ -270,11 +270,12 @@ def test_blob_keys_that_are_not_hashes_get_a_plain_refusal(coordinator: LocalFar
     """A 300-character 'hash' made the data service report an OSError with the run store's path."""
     client = coordinator.client()
     try:
-        for key in ("angel/coord/data/" + "a" * 300, "angel/coord/data/../../etc", "angel/coord/ckpt/x/" + "b" * 300,
-                    "angel/coord/ckpt/" + "c" * 64, "angel/coord/data/" + "d" * 64):
-            replies = client.bus.query(key, timeout=5)
-            assert replies and not any(r.ok for r in replies), key
+        for key in ("angel/coord/data/" + "a" * 300, "angel/coord/data/..", "angel/coord/ckpt/x/" + "b" * 300,
+                    "angel/coord/ckpt/../" + "c" * 64, "angel/coord/data/" + "d" * 64):
+            replies = client.bus.query(key, timeout=5)  # (a key no queryable matches gets no reply at all)
+            assert not any(r.ok for r in replies), key
             for r in replies:
                 assert str(coordinator.runs) not in r.text and "Errno" not in r.text, r.text
+        assert client.bus.query("angel/coord/data/" + "a" * 300, timeout=5)  # refused, with a reply
     finally:
         client.close()
