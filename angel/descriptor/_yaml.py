@@ -40,10 +40,10 @@ _MERGE_TAG = "tag:yaml.org,2002:merge"
 
 # libyaml's parser when PyYAML has it (about ten times faster: a 1 MB descriptor is composed in
 # about a second, not twenty); the pure-Python one otherwise. Both give the same nodes and marks.
-_Safe = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_Safe: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
-class _Loader(_Safe):  # type: ignore[misc]
+class _Loader(_Safe):  # type: ignore[misc]  # (untyped PyYAML)
     """The safe loader, with YAML 1.2 exponent floats (``1e9``, ``2e-3``)."""
 
 
