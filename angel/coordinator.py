@@ -749,15 +749,10 @@ class Coordinator:
         if parsed is None or parsed != (f.worker_id, f.job_id):  # angel/fitness/{wid}/{job}: about itself
             self._refuse("fitness", parsed[0] if parsed else m.key[:200], f"it is about {f.job_id} of {f.worker_id}")
             return
-        found = self._job(f.job_id.rpartition("~")[0])
-        if found is None:
+        heard = self._hear("fitness", f.job_id, f.worker_id)
+        if heard is None or heard[2] is not Voice.CURRENT:
             return
-        ctx, job = found
-        voice = job.voice(f.job_id, f.worker_id)
-        if voice is not Voice.CURRENT:
-            if voice is Voice.STRANGER:
-                self._refuse("fitness", f.worker_id, f"{f.job_id} was not given to it")
-            return
+        ctx, job, _ = heard
         given = job.attempts[f.job_id].nets
         now = time.time()
         for i, net_id in enumerate(f.net_ids):
@@ -797,14 +792,24 @@ class Coordinator:
                 found[0].handle.flush()
         return reply.model_dump_json().encode()
 
-    def _job_failed(self, msg: P.JobFailed) -> P.SimpleReply:
-        found = self._job(msg.job_id.rpartition("~")[0])
+    def _hear(self, what: str, job_id: str, sender: str) -> tuple[RunCtx, JobEntry, Voice] | None:
+        """The job a message is about and who speaks about it (a stranger is logged as refused);
+        None when the job is not one of this coordinator's."""
+        found = self._job(job_id.rpartition("~")[0])
         if found is None:
-            return P.SimpleReply(ok=True, message="unknown job: ignored")
+            return None
         ctx, job = found
-        voice = job.voice(msg.job_id, msg.worker_id)
+        voice = job.voice(job_id, sender)
         if voice is Voice.STRANGER:
-            self._refuse("a job failure", msg.worker_id, f"{msg.job_id} was not given to it")
+            self._refuse(what, sender, f"{job_id} was not given to it")
+        return ctx, job, voice
+
+    def _job_failed(self, msg: P.JobFailed) -> P.SimpleReply:
+        heard = self._hear("a job failure", msg.job_id, msg.worker_id)
+        if heard is None:
+            return P.SimpleReply(ok=True, message="unknown job: ignored")
+        ctx, job, voice = heard
+        if voice is Voice.STRANGER:
             return P.SimpleReply(ok=False, message=f"{msg.job_id} was not given to {msg.worker_id}")
         if msg.exit_code is not None and msg.exit_code > 0:
             # counted whichever of its attempts it was: the Trainer's liveliness token often
@@ -820,16 +825,13 @@ class Coordinator:
         if P.sha256(blob) != u.sha256 or len(blob) != u.size:
             return P.UploadReply(stored=False, reason="checkpoint damaged in transit (sha256 mismatch); send it again",
                                  resend=True)
-        bundle = u.job_id.rpartition("~")[0]
-        found = self._job(bundle)
-        if found is None and u.run_id in self.paused:  # keep it: it is stored once the run resumes
+        heard = self._hear("an upload", u.job_id, u.worker_id)
+        if heard is None and u.run_id in self.paused:  # keep it: it is stored once the run resumes
             return P.UploadReply(stored=False, reason=f"run {u.run_id} is paused: {self.paused[u.run_id].why}")
-        if found is None:
+        if heard is None:
             return P.UploadReply(stored=True, reason="unknown job: ignored")
-        ctx, job = found
-        voice = job.voice(u.job_id, u.worker_id)
+        ctx, job, voice = heard
         if voice is Voice.STRANGER:
-            self._refuse("an upload", u.worker_id, f"{u.job_id} was not given to it")
             return P.UploadReply(stored=False, reason=f"refused: {u.job_id} was not given to {u.worker_id}")
         if voice is Voice.STALE:  # its Trainer may stop: the job runs on as a newer attempt
             return P.UploadReply(stored=True, reason="stale attempt: ignored")
