@@ -247,6 +247,7 @@ class JobEntry:
     worker: str | None = None
     resume_file: str | None = None
     trainer_seen: bool = False
+    accepted: bool = False  # the worker said it took the current attempt (its NetStarted is logged)
     restarts: int = 0
     moved_from: str | None = None
     move_reason: str = ""
@@ -264,7 +265,7 @@ class JobEntry:
 
     def give(self, worker: str) -> None:
         """The current attempt goes to ``worker`` with the nets the job has now."""
-        self.worker = worker
+        self.worker, self.accepted = worker, False
         self.attempts[self.job_id] = Attempt(worker, frozenset(self.nets))
 
     @property
@@ -700,6 +701,10 @@ class Coordinator:
             ctx, job = found
             if (wid, job.job_id) in self.trainers:
                 continue  # its Trainer lives on (orphaned): it will hand the work back itself
+            if job.state == "starting" and not job.accepted:  # offered, never taken: nothing ran there
+                self._not_taken(ctx, job, f"worker {wid} vanished before it took the job")
+                self._queue(ctx, job)
+                continue
             self._lost(ctx, job, f"worker {wid} vanished")
 
     def _on_trainer_alive(self, data: tuple[str, bool]) -> None:
@@ -1288,6 +1293,7 @@ class Coordinator:
         if job.job_id != job_id:
             return
         if ok:  # the worker took it: now it has started (and perhaps moved)
+            job.accepted = True
             nets = [ctx.nets[n] for n in job.nets]
             from_epochs = [n.resume_epoch if job.resume_file else 0 for n in nets]
             ctx.handle.log(E.NetStarted(run_id=ctx.run_id, net_ids=list(job.nets), bundle_id=job.bundle_id,
@@ -1303,13 +1309,19 @@ class Coordinator:
                 n.worker, n.state = wid, "running"
             return
         log.info("%s refused %s: %s", wid, job_id, reason)
+        self._not_taken(ctx, job, f"{wid} refused: {reason}")
+        self.ex.refused(job.key, wid, time.time(), busy=busy)
+
+    def _not_taken(self, ctx: RunCtx, job: JobEntry, reason: str) -> None:
+        """The worker offered the current attempt never took it (it refused, or vanished before
+        it answered): nothing ran there, so it is no restart. The job waits for its next attempt
+        (the caller puts it back in the Executor's queue)."""
+        job.attempts.pop(job.job_id, None)  # nothing about it may come from anyone now
         job.state, job.worker = "queued", None
-        job.attempts.pop(job_id, None)  # it never ran there: nothing about it may come from anyone
         job.next_attempt()
         for nid in job.nets:
             ctx.nets[nid].state = "queued"
-        ctx.handle.log(E.NetQueued(run_id=ctx.run_id, net_ids=list(job.nets), reason=f"{wid} refused: {reason}"))
-        self.ex.refused(job.key, wid, time.time(), busy=busy)
+        ctx.handle.log(E.NetQueued(run_id=ctx.run_id, net_ids=list(job.nets), reason=reason))
 
     def _send_control(self, wid: str, c: P.Control) -> None:
         def send() -> None:

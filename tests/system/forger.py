@@ -174,7 +174,9 @@ class Forger:
                 for j, r in self.rng.sample(sorted(self.known.jobs.items()), min(2, len(self.known.jobs)))]
         st = {"kind": "worker_status", "event_id": P.new_id(), "sent": time.time(), "worker_id": about,
               "host": "h" * self.rng.choice([1, 5000]), "pid": 1, "slots": self.rng.choice([1, 2, 0, 100000]),
-              "speed": self.rng.choice([0, -1.0, 1e-300, 1e12, 5e6]), "available": self.rng.random() < 0.5,
+              # never available: a worker given jobs is trusted for them (it could fail them, which is
+              # denial of service, not forgery); the lies here are all about others' work
+              "speed": self.rng.choice([0, -1.0, 1e-300, 1e12, 5e6]), "available": False,
               "reason": "r" * self.rng.choice([0, 100_000]), "jobs": jobs}
         self._put(P.worker_status(wid), json.dumps(st).encode())
 

@@ -242,3 +242,63 @@ def test_a_busy_refusal_is_offered_again_at_once(tmp_path: Path, coordinator: Lo
     finally:
         w.close()
         client.close()
+
+
+def test_a_worker_that_vanishes_before_taking_a_job_costs_it_no_restart(tmp_path: Path,
+                                                                         coordinator: LocalFarm) -> None:
+    """A machine offered a job drops off the bus before it answers: nothing ran there, so the job is
+    offered again without a restart counted and without a net_failed in its record (a valid worker
+    could otherwise exhaust a job's restarts, or fill its record with failures, by coming and going)."""
+    import os
+    import socket
+
+    from angel import events as E
+    from angel.bus import Bus, BusConfig, Request
+    from angel.store import FileRunStore
+
+    offered = threading.Event()
+    presence = Bus(BusConfig(connect=(coordinator.endpoint,), lease_ms=1000))
+    rpc = Bus(BusConfig(connect=(coordinator.endpoint,), lease_ms=1000))
+
+    def answer(req: Request) -> bytes:
+        if isinstance(P.parse(P.WorkerRequest, req.payload), P.Assign) and not offered.is_set():
+            offered.set()
+            presence.close()  # its token vanishes while the coordinator waits for the answer
+            time.sleep(1.5)
+        return P.AssignReply(accepted=True).model_dump_json().encode()
+
+    rpc.serve(P.worker_rpc("flaky"), answer)
+    presence.announce(P.alive_worker("flaky"))
+    presence.put(P.worker_status("flaky"), P.WorkerStatus(worker_id="flaky", host=socket.gethostname(),
+                                                          pid=os.getpid(), slots=1, speed=1e9,
+                                                          available=True).model_dump_json().encode())
+    client = coordinator.client()
+    wait_for(lambda: any(r.worker_id == "flaky" for r in client.status().workers), timeout=30, what="flaky seen")
+
+    def finish(w: ScriptedWorker, a: P.Assign) -> bool:
+        def later() -> None:
+            from tests.system.test_intruder import GENUINE, finished_states, upload
+
+            t = w.start_trainer(a)
+            assert w.bus is not None
+            upload(w.bus, w.wid, a, a.job_id, finished_states(a, GENUINE))
+            w.end_trainer(a, t)
+
+        w.script(later)
+        return True
+
+    try:
+        run = client.submit(_descriptor(tmp_path, "flaky"))
+        assert run.ok and run.run_id
+        wait_for(offered.is_set, timeout=30, what="the job offered to the flaky worker")
+        w1 = ScriptedWorker(coordinator.endpoint, "w1", finish)
+        try:
+            client.wait(run.run_id, timeout=60)
+        finally:
+            w1.close()
+        events = list(FileRunStore(coordinator.runs / "runs").replay(run.run_id))
+        assert not any(isinstance(e, E.NetFailed) for e in events), [e for e in events if isinstance(e, E.NetFailed)]
+        assert any(isinstance(e, E.NetQueued) and "vanished before it took the job" in e.reason for e in events)
+    finally:
+        rpc.close()
+        client.close()

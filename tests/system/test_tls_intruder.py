@@ -6,7 +6,7 @@ nothing evil says about w1's work. First the tester's own forgeries (a result fo
 seeded fuzzer of well-formed lies on every key while runs train: their results must equal a clean
 run's, and no log may hold a traceback.
 
-``ANGEL_FUZZ_SECONDS=600 pytest tests/system/test_tls_intruder.py -k fuzz`` fuzzes for 10 minutes
+``ANGEL_FUZZ_SECONDS=600 pytest tests/system/test_tls_intruder.py -k forged`` fuzzes for 10 minutes
 (submitting runs back to back); CI fuzzes for 20 s.
 """
 
