@@ -196,6 +196,7 @@ def test_worker_statuses_that_lie_about_speed_or_name_are_dropped_whole(
         assert run.ok and run.run_id
         client.wait(run.run_id, timeout=60)
         reply = client.bus.ask(P.K_COORD_RPC, P.StatusRequest().model_dump_json().encode(), timeout=10)
+        print(f"\nstatus reply with 20 workers with 3 MB reasons: {len(reply):,} bytes")
         assert len(reply) < 200_000, f"a status reply of {len(reply):,} bytes"
         st = P.StatusReply.model_validate_json(reply)
         ids = {w.worker_id for w in st.workers}
