@@ -10,8 +10,15 @@ import threading
 import time
 from collections.abc import Callable
 
+from dataclasses import replace
+
 from angel import protocol as P
 from angel.bus import Bus, BusConfig, Request
+from mammoth_core.checkpoint import states_to_bytes
+from mammoth_core.train import NetState, NetStatus, init_state
+from workers.trainer import job_from_spec
+
+GENUINE = 0.25  # the test error a scripted worker's results claim
 
 
 class ScriptedWorker:
@@ -121,3 +128,34 @@ class ScriptedWorker:
             t.close()
         if self.bus is not None:
             self.bus.close()
+
+
+def finished_states(a: P.Assign, error: float, nets: list[P.NetJobSpec] | None = None) -> list[NetState]:
+    """Well-formed final states for an assignment's nets, claiming ``error`` as their best."""
+    out = []
+    for n in nets if nets is not None else a.nets:
+        s = init_state(job_from_spec(n))
+        out.append(replace(s, epoch=20, status=NetStatus.FINISHED, best_epoch=10, best_test_error=error,
+                           train_error=[1.0] * 20, test_error=[error] * 20))
+    return out
+
+
+def upload(bus: Bus, sender: str, a: P.Assign, job_id: str, states: list[NetState],
+           reason: str = "result") -> P.UploadReply:
+    blob = states_to_bytes(states)
+    meta = P.Upload(run_id=a.run_id, job_id=job_id, worker_id=sender, reason=reason,  # type: ignore[arg-type]
+                    epoch=20, sha256=P.sha256(blob), size=len(blob))
+    return P.UploadReply.model_validate_json(bus.ask(P.coord_report(sender), blob,
+                                                     attachment=meta.model_dump_json().encode(), timeout=10))
+
+
+def finish_at_once(w: ScriptedWorker, a: P.Assign) -> bool:
+    """An ``on_assign`` that accepts the job, starts its Trainer and hands in its result at once."""
+    def later() -> None:
+        t = w.start_trainer(a)
+        assert w.bus is not None
+        upload(w.bus, w.wid, a, a.job_id, finished_states(a, GENUINE))
+        w.end_trainer(a, t)
+
+    w.script(later)
+    return True

@@ -26,16 +26,13 @@ from angel import protocol as P
 from angel.bus import Bus, BusConfig
 from angel.local import LocalFarm
 from angel.store import FileRunStore
-from mammoth_core.checkpoint import states_to_bytes
-from mammoth_core.train import NetState, NetStatus, init_state
+from mammoth_core.train import NetStatus
 from tests.system.conftest import wait_for
-from tests.system.scripted import ScriptedWorker
-from workers.trainer import job_from_spec
+from tests.system.scripted import GENUINE, ScriptedWorker, finish_at_once, finished_states, upload
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(180)]
 
 FORGED = 0.000123  # the test error an intruder claims
-GENUINE = 0.25  # the one w1 reports
 
 
 def _descriptor(tmp: Path, name: str) -> Path:
@@ -51,25 +48,6 @@ def _descriptor(tmp: Path, name: str) -> Path:
           sb: {{kind: plain, data: b, hidden: [2], train: {{max_epochs: 20, learning_rate: 0.1}}}}
         """))
     return p
-
-
-def finished_states(a: P.Assign, error: float, nets: list[P.NetJobSpec] | None = None) -> list[NetState]:
-    """Well-formed final states for an assignment's nets, claiming ``error`` as their best."""
-    out = []
-    for n in nets if nets is not None else a.nets:
-        s = init_state(job_from_spec(n))
-        out.append(replace(s, epoch=20, status=NetStatus.FINISHED, best_epoch=10, best_test_error=error,
-                           train_error=[1.0] * 20, test_error=[error] * 20))
-    return out
-
-
-def upload(bus: Bus, sender: str, a: P.Assign, job_id: str, states: list[NetState],
-           reason: str = "result") -> P.UploadReply:
-    blob = states_to_bytes(states)
-    meta = P.Upload(run_id=a.run_id, job_id=job_id, worker_id=sender, reason=reason,  # type: ignore[arg-type]
-                    epoch=20, sha256=P.sha256(blob), size=len(blob))
-    return P.UploadReply.model_validate_json(bus.ask(P.coord_report(sender), blob,
-                                                     attachment=meta.model_dump_json().encode(), timeout=10))
 
 
 def fail(bus: Bus, sender: str, a: P.Assign, job_id: str) -> P.SimpleReply:
@@ -179,17 +157,7 @@ def test_worker_statuses_that_lie_about_speed_or_name_are_dropped_whole(
             intruder.put(P.worker_status(f"ghost{i}"), status(f"ghost{i}", reason="x" * 3_000_000, available=False,
                                                               speed=1.0))
 
-        def finish(w: ScriptedWorker, a: P.Assign) -> bool:
-            def later() -> None:
-                t = w.start_trainer(a)
-                assert w.bus is not None
-                upload(w.bus, w.wid, a, a.job_id, finished_states(a, GENUINE))
-                w.end_trainer(a, t)
-
-            w.script(later)
-            return True
-
-        w1 = ScriptedWorker(coordinator.endpoint, "w1", finish, slots=2)
+        w1 = ScriptedWorker(coordinator.endpoint, "w1", finish_at_once, slots=2)
         wait_for(lambda: any(r.worker_id == "ghost19" for r in client.status().workers), timeout=30,
                  what="the invented workers' statuses handled")
         run = client.submit(_descriptor(tmp_path, "statuses"))

@@ -16,7 +16,7 @@ import pytest
 from angel import protocol as P
 from angel.local import LocalFarm
 from tests.system.conftest import wait_for
-from tests.system.scripted import ScriptedWorker
+from tests.system.scripted import ScriptedWorker, finish_at_once
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(180)]
 
@@ -275,23 +275,11 @@ def test_a_worker_that_vanishes_before_taking_a_job_costs_it_no_restart(tmp_path
     client = coordinator.client()
     wait_for(lambda: any(r.worker_id == "flaky" for r in client.status().workers), timeout=30, what="flaky seen")
 
-    def finish(w: ScriptedWorker, a: P.Assign) -> bool:
-        def later() -> None:
-            from tests.system.test_intruder import GENUINE, finished_states, upload
-
-            t = w.start_trainer(a)
-            assert w.bus is not None
-            upload(w.bus, w.wid, a, a.job_id, finished_states(a, GENUINE))
-            w.end_trainer(a, t)
-
-        w.script(later)
-        return True
-
     try:
         run = client.submit(_descriptor(tmp_path, "flaky"))
         assert run.ok and run.run_id
         wait_for(offered.is_set, timeout=30, what="the job offered to the flaky worker")
-        w1 = ScriptedWorker(coordinator.endpoint, "w1", finish)
+        w1 = ScriptedWorker(coordinator.endpoint, "w1", finish_at_once)
         try:
             client.wait(run.run_id, timeout=60)
         finally:

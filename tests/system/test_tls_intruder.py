@@ -29,7 +29,7 @@ from angel.client import Client
 from angel.store import FileRunStore
 from tests.system.conftest import Procs, free_port, wait_for
 from tests.system.forger import Forger, Known, spec_from_id
-from tests.system.test_intruder import finished_states, upload
+from tests.system.scripted import finished_states, upload
 
 FUZZ_SECONDS = float(os.environ.get("ANGEL_FUZZ_SECONDS", "20"))
 pytestmark = [pytest.mark.system, pytest.mark.timeout(int(FUZZ_SECONDS) + 420)]
