@@ -23,11 +23,12 @@ from __future__ import annotations
 import json
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated, NoReturn
+from typing import TYPE_CHECKING, Annotated, NoReturn
 
 import typer
 
-from angel import security as S
+if TYPE_CHECKING:  # imported where used: `angel --help` should not pay for it
+    from angel import security as S
 
 __all__ = ["CertsAction", "certs_command"]
 
@@ -53,6 +54,8 @@ def _rel(p: Path) -> str:
 
 
 def _connect_hint(lab: Path, port: int) -> str:
+    from angel import security as S
+
     try:
         hosts = S.lab_roster(lab).hosts
     except S.SecurityError:
@@ -62,6 +65,8 @@ def _connect_hint(lab: Path, port: int) -> str:
 
 
 def _say_init(lab: Path, router: S.Issued, coord: S.Issued, port: int) -> None:
+    from angel import security as S
+
     names = S.certificate_names(router.bundle / S.CERT)
     d = _rel(lab)
     typer.echo(f"Made a lab certificate authority in {d}/ (certificates valid until {router.not_after:%Y-%m-%d}).\n")
@@ -79,6 +84,8 @@ def _say_init(lab: Path, router: S.Issued, coord: S.Issued, port: int) -> None:
 
 
 def _say_member(lab: Path, issued: S.Issued, kind: str, name: str, port: int) -> None:
+    from angel import security as S
+
     b = _rel(issued.bundle)
     connect = _connect_hint(lab, port)
     what = "worker" if kind == "worker" else "operator"
@@ -114,13 +121,17 @@ def certs_command(
     password: Annotated[bool, typer.Option("--password", help="init: also issue a random password with every "
                                            "certificate of this lab (user/password on top of certificates).")] = False,
     force: Annotated[bool, typer.Option("--force", help="worker/user: issue again though one exists.")] = False,
-    port: Annotated[int, typer.Option("--port", help="The router's port, for the printed commands.")] = S.DEFAULT_PORT,
+    port: Annotated[int | None, typer.Option("--port", help="The router's port, for the printed commands "
+                                              "(default: angel up's).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print what was made as JSON.")] = False,
 ) -> None:
     """Make certificates for a lab farm: a CA and router certificate (init), one per worker, one per operator.
 
     Everything lives in DIR on the machine that runs `angel up`; each command says which folder to copy to which machine. No openssl needed.
     """
+    from angel import security as S
+
+    port = port or S.DEFAULT_PORT
     try:
         if action is CertsAction.init:
             hosts = [h for arg in (host or []) for h in arg.split(",") if h.strip()]
@@ -170,6 +181,8 @@ def _j(issued: S.Issued) -> dict[str, object]:
 
 
 def _list(lab: Path, as_json: bool) -> None:
+    from angel import security as S
+
     if not (lab / S.CA_CERT).is_file():
         _fail(f"{lab}: no lab here (run `angel certs init {lab} --host HOST`)")
     roster = S.lab_roster(lab)

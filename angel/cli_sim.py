@@ -15,14 +15,16 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Annotated, Any, NoReturn
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
 import typer
 from rich.console import Console
 
-from mammoth_core.data.dataset import Dataset
 from mammoth_core.exceptions import MammothError
 from mammoth_core.sim.names import SCENARIO_HELP
+
+if TYPE_CHECKING:
+    from mammoth_core.data.dataset import Dataset
 
 __all__ = ["data_app", "data_make", "data_show", "drive_command", "KNOWN_DATA"]
 

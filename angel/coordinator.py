@@ -44,7 +44,7 @@ from enum import Enum
 from pathlib import Path
 from typing import Any
 
-import mammoth_core  # noqa: F401  (flush denormals before torch starts its threads)
+import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
 
 from angel import events as E
 from angel import protocol as P

@@ -56,7 +56,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import mammoth_core  # noqa: F401  (flush denormals before torch starts its threads)
+import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
 import torch
 
 from angel import protocol as P

@@ -25,7 +25,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.markup import escape
 
-import mammoth_core  # noqa: F401  (flush denormals before torch starts its threads)
+import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
 from angel.experiment import (
     CYCLES,
     HIDDEN,

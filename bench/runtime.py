@@ -23,7 +23,7 @@ import threading
 import time
 from pathlib import Path
 
-import mammoth_core  # noqa: F401
+import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
 from angel import protocol as P
 from angel.bus import Bus, BusConfig, open_router
 from angel.local import LocalFarm, free_endpoint

@@ -27,7 +27,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-import mammoth_core  # noqa: F401  (flush denormals before torch starts its threads)
+import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
 from mammoth_core.sim.data import make_dataset
 from mammoth_core.sim.driving import drive, mlp_policy
 from mammoth_core.sim.fleet import world_of

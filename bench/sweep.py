@@ -13,7 +13,7 @@ import sys
 
 from typer.testing import CliRunner
 
-import mammoth_core  # noqa: F401  (flush denormals before torch starts its threads)
+import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
 from angel.cli import app
 
 if __name__ == "__main__":

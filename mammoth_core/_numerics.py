@@ -9,8 +9,12 @@ nothing in accuracy that matters for these nets.
 The catch: FTZ/DAZ live in each thread's MXCSR register. ``torch.set_flush_denormal`` sets it on
 the calling thread only, and the OpenMP worker threads that run torch's GEMMs inherit it only if
 they are created afterwards. So it must happen before the first parallel torch operation of the
-process: importing :mod:`mammoth_core` does it, and :func:`denormals_flushed` checks that the
-worker threads really flush (it is what the training engine consults before it trusts timings).
+process: importing this module does it, and every module of :mod:`mammoth_core` that uses torch
+imports it (so does any other module that runs torch work before it imports one of them:
+``import mammoth_core._numerics``). The package itself does not, so that what needs no torch
+(specs, accounting, the command line's ``--help``) starts without it. :func:`denormals_flushed`
+checks that the worker threads really flush (the training engine consults it before it trusts
+timings).
 """
 
 from __future__ import annotations
@@ -43,3 +47,6 @@ def denormals_flushed() -> bool:
         # compare bit patterns as integers: a float comparison would itself treat denormals as 0
         _checked = bool(torch.count_nonzero(y.view(torch.int32)).item() == 0)
     return _checked
+
+
+flush_denormals()  # at import: before any torch work in this process starts its threads

@@ -31,6 +31,7 @@ from typing import Any
 import torch
 from torch import nn
 
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.bundle import choose_engine, epoch_flops
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.data.synthetic import steering_blobs

@@ -54,6 +54,7 @@ from typing import cast
 
 import torch
 
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.exceptions import SpecError
 from mammoth_core.train import (

@@ -26,6 +26,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.exceptions import CheckpointError, SpecError
 from mammoth_core.spec import MLPSpec
 from mammoth_core.train import DualState, NetJob, NetState, NetStatus, TrainConfig

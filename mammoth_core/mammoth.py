@@ -30,6 +30,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset, Modality
 from mammoth_core.exceptions import DataError, SpecError
 from mammoth_core.mlp import hidden_activations

@@ -9,6 +9,7 @@ from collections.abc import Callable, Sequence
 
 import torch
 
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.spec import Activation
 
 __all__ = ["forward", "hidden_activations"]

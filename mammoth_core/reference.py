@@ -17,6 +17,7 @@ import math
 import torch
 from torch import nn
 
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.train import NetJob, NetState, NetStatus, init_state, input_mean, layer_lr
 

@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.exceptions import DataError, SpecError
 
 __all__ = ["ZTest", "z_value", "two_sided_p", "z_test"]

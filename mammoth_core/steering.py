@@ -42,6 +42,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.exceptions import DataError, SpecError
 
 __all__ = [

@@ -7,4 +7,4 @@ therefore pass ``allow_subnormal=False``.
 
 from __future__ import annotations
 
-import mammoth_core  # noqa: F401  (must come before any torch work)
+import mammoth_core._numerics  # noqa: F401  (must come before any torch work)

@@ -54,3 +54,26 @@ def test_denormals_are_flushed_on_every_thread() -> None:
     from mammoth_core._numerics import denormals_flushed
 
     assert denormals_flushed()
+
+
+def _top_level_imports(path: Path) -> set[str]:
+    """Modules imported at module level (not inside functions): what importing the file costs."""
+    names: set[str] = set()
+    for node in ast.parse(path.read_text(), str(path)).body:
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+    return names
+
+
+def test_every_mammoth_module_that_imports_torch_flushes_denormals_first() -> None:
+    """The package no longer imports torch (so `angel --help` starts without it): each module
+    that does imports ``mammoth_core._numerics``, which turns flush-to-zero on before torch's
+    worker threads exist."""
+    for f in _files("mammoth_core"):
+        top = _top_level_imports(f)
+        if f.name != "_numerics.py" and ("torch" in top or any(n.startswith("torch.") for n in top)):
+            assert "mammoth_core._numerics" in top, f"{f.relative_to(ROOT)} imports torch without _numerics"
+    init = _top_level_imports(ROOT / "mammoth_core" / "__init__.py")
+    assert not {n for n in init if n.split(".")[0] == "torch" or n == "mammoth_core._numerics"}

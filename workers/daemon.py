@@ -73,7 +73,7 @@ class WorkerSettings:
 
 def measure_speed(threads: int = 0) -> float:
     """Weight adjustments per second of the fused engine on a reference bundle (1024-H-11, H=2,4,6,8)."""
-    import mammoth_core  # noqa: F401
+    import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
     import torch
 
     from mammoth_core.data.dataset import Dataset

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.exceptions import DataError
 
 __all__ = ["Modality", "Dataset"]

@@ -40,6 +40,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset, Modality
 from mammoth_core.exceptions import DataError
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset, Modality
 from mammoth_core.exceptions import DataError
 from mammoth_core.steering import encode

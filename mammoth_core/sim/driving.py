@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core import steering
 from mammoth_core.exceptions import SpecError
 from mammoth_core.mlp import forward
