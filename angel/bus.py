@@ -25,6 +25,8 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import re
+import socket
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -34,7 +36,7 @@ import zenoh
 
 from angel.exceptions import BusError
 
-__all__ = ["BusConfig", "Bus", "BusError", "Message", "Request", "Response", "run_router", "open_router"]
+__all__ = ["BusConfig", "Bus", "BusError", "Message", "Request", "Response", "run_router", "open_router", "reachable"]
 
 log = logging.getLogger("angel.bus")
 
@@ -84,6 +86,27 @@ class BusConfig:
         for key, value in self.extra.items():
             put(key, value)
         return c
+
+
+def reachable(endpoint: str, timeout: float = 0.5) -> bool:
+    """Is something accepting TCP connections at ``tcp/HOST:PORT`` (or ``tls/...``)?"""
+    try:
+        proto, addr = endpoint.split("/", 1)
+        host, port = addr.rsplit(":", 1)
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            return True
+    except (ValueError, OSError):
+        return False
+
+
+def _open_error(config: BusConfig, e: Exception) -> str:
+    """Why a session did not open, in words: no source paths of zenoh's, and "nothing answers"
+    when nothing accepts connections at any endpoint (rather than a refused handshake)."""
+    where = ", ".join(config.connect or config.listen) or "(no endpoint)"
+    text = re.sub(r"\s*\bat \S+\.rs:\d+\.?", "", str(e)).strip().rstrip("!.")
+    if config.connect and not any(reachable(ep) for ep in config.connect):
+        return f"nothing answers at {where}"
+    return f"cannot open a {config.mode} session at {where}: {text}"
 
 
 @dataclass(frozen=True)
@@ -157,8 +180,7 @@ class Bus:
         try:
             self._session = zenoh.open(config.to_zenoh())
         except zenoh.ZError as e:
-            where = ", ".join(config.connect or config.listen) or "(no endpoint)"
-            raise BusError(f"cannot open a {config.mode} session at {where}: {e}") from None
+            raise BusError(_open_error(config, e)) from None
         self._entities: list[_Drain | Any] = []
         self._lock = threading.Lock()
         self._closed = False

@@ -39,11 +39,19 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
+# options given before the verb (`angel --connect-timeout 5 status`), set by main() on every invocation
+_GLOBAL: dict[str, float] = {"connect_timeout": 2.0}
+
+
 @app.callback()
 def main(
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+    connect_timeout: float = typer.Option(
+        2.0, "--connect-timeout", envvar="ANGEL_CONNECT_TIMEOUT", min=0.1, metavar="SECONDS",
+        help="How long a command waits for a coordinator's router to answer before it gives up."),
 ) -> None:
     """ANGEL command line."""
+    _GLOBAL["connect_timeout"] = connect_timeout
 
 
 def _fail(message: str) -> NoReturn:
@@ -423,9 +431,9 @@ def _client(connect: list[str] | None, timeout: float = 10.0, sec=None):  # type
 
         extra = client_config(sec, "operator")
     try:
-        return Client(_endpoints(connect, sec), timeout=timeout, extra=extra)
+        return Client(_endpoints(connect, sec), timeout=timeout, extra=extra, connect_timeout=_GLOBAL["connect_timeout"])
     except AngelError as e:
-        _fail(f"{e} (is `angel up` running there?)")
+        _fail(f"{e} — is `angel up` running there?" if str(e).startswith("nothing answers") else str(e))
 
 
 @app.command()

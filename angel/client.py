@@ -17,9 +17,11 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 class Client:
     def __init__(self, connect: tuple[str, ...] = (DEFAULT_ENDPOINT,), timeout: float = 30.0,
-                 extra: dict[str, object] | None = None) -> None:
-        # a CLI must not hang forever when nothing listens: give up opening after `timeout`
-        self.bus = Bus(BusConfig(connect=connect, connect_timeout_ms=int(timeout * 1000), lease_ms=3000,
+                 extra: dict[str, object] | None = None, connect_timeout: float | None = None) -> None:
+        """``timeout``: for each request; ``connect_timeout`` (default ``timeout``): how long to
+        wait for a router to answer at all (the command line gives up after a couple of seconds)."""
+        wait = timeout if connect_timeout is None else connect_timeout
+        self.bus = Bus(BusConfig(connect=connect, connect_timeout_ms=max(1, int(wait * 1000)), lease_ms=3000,
                                  extra=dict(extra or {})))
         self.timeout = timeout
 

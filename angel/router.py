@@ -20,20 +20,9 @@ import threading
 import time
 from pathlib import Path
 
-from angel.bus import run_router
+from angel.bus import reachable, run_router
 
 __all__ = ["main", "reachable", "read_pidfile", "alive"]
-
-
-def reachable(endpoint: str, timeout: float = 0.5) -> bool:
-    """Is something accepting TCP connections at ``tcp/HOST:PORT`` (or ``tls/...``)?"""
-    try:
-        proto, addr = endpoint.split("/", 1)
-        host, port = addr.rsplit(":", 1)
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
-            return True
-    except (ValueError, OSError):
-        return False
 
 
 def read_pidfile(path: Path) -> dict[str, object] | None:

@@ -34,3 +34,23 @@ def test_help_imports_nothing_heavy() -> None:
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["paths"] > 15 and got["failed"] == []
     assert got["loaded"] == [], f"--help imported {got['loaded']}"
+
+
+def test_a_command_pointed_at_nothing_says_so_in_one_line() -> None:
+    """Contract: exit 2 and one `error:` line, naming the endpoint, without zenoh's internals
+    (it waited 22-39 s once and then printed a Rust source path)."""
+    import socket
+
+    from typer.testing import CliRunner
+
+    from angel.cli import app
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    where = ["--connect", f"tcp/127.0.0.1:{port}"]
+    for args in (["status", *where], ["--connect-timeout", "0.5", "status", *where], ["kill", "some-net", *where]):
+        r = CliRunner().invoke(app, args)
+        assert r.exit_code == 2, r.output
+        lines = [line for line in r.output.splitlines() if line.strip()]
+        assert lines == [f"error: nothing answers at tcp/127.0.0.1:{port} — is `angel up` running there?"], lines
