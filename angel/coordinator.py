@@ -246,7 +246,6 @@ class JobEntry:
     state: str = "queued"  # queued | starting | running | done
     worker: str | None = None
     resume_file: str | None = None
-    trainer_seen: bool = False
     accepted: bool = False  # the worker said it took the current attempt (its NetStarted is logged)
     restarts: int = 0
     moved_from: str | None = None
@@ -719,7 +718,6 @@ class Coordinator:
             self.trainers.add((wid, job_id))
             if found is not None and voice is Voice.CURRENT:
                 job = found[1]
-                job.trainer_seen = True
                 if job.state == "starting":  # its Trainer has the job: started
                     job.state = "running"
                     self.ex.started(job.key, wid, time.time())
@@ -982,7 +980,7 @@ class Coordinator:
         self.ex.finished(job.key)
         job.restarts += 1
         job.next_attempt()
-        job.worker, job.state, job.trainer_seen = None, "queued", False
+        job.worker, job.state = None, "queued"
         nets = [ctx.nets[n] for n in job.nets]
         resume = self._common_resume(nets)
         epoch = ctx.nets[job.nets[0]].resume_epoch if job.nets and resume else None
@@ -1081,9 +1079,9 @@ class Coordinator:
             log.info("run %s finished", ctx.run_id)
 
     def _new_job(self, ctx: RunCtx, nets: list[NetEntry], resume: str | None, bundle: Bundle | None = None,
-                 suffix: str = "", bundle_id: str | None = None, adopt: tuple[int, str] | None = None) -> JobEntry:
+                 suffix: str = "", bundle_id: str | None = None, adopt: tuple[int, Attempt] | None = None) -> JobEntry:
         """A job for ``nets``: queued once its data is ready (prepared on a data thread). ``adopt``:
-        (attempt, worker) of a Trainer found running it (a restarted coordinator)."""
+        the attempt number and record of a Trainer found running it (a restarted coordinator)."""
         made0 = nets[0].made
         bid = bundle_id or (bundle.bundle_id if bundle is not None else f"{made0.data.name}-{os.urandom(4).hex()}{suffix}")
         # attempts of a resumed run start above any a previous coordinator handed out
@@ -1091,14 +1089,12 @@ class Coordinator:
                        attempt=self._floor(ctx), floor=self._floor(ctx), resume_file=resume)
         ctx.jobs[bid] = job
         self.jobs[job.key] = (ctx.run_id, bid)
-        if adopt is not None:  # its Trainer is at work: it holds the nets of its bundle it was given
-            job.attempt, job.state, job.trainer_seen = adopt[0], "running", True
-            given = {n for n, r in ctx.handle.state().nets.items() if r.bundle_id == bid} | set(job.nets)
-            job.worker = adopt[1]
-            job.attempts[job.job_id] = Attempt(adopt[1], frozenset(given), adopted=True)
+        if adopt is not None:  # its Trainer is at work
+            job.attempt, job.state, job.worker = adopt[0], "running", adopt[1].worker
+            job.attempts[job.job_id] = adopt[1]
             for n in nets:
-                n.job, n.state, n.worker = bid, "running", adopt[1]
-            self.ex.adopt(job.key, adopt[1], self._work_left(ctx, job), time.time())
+                n.job, n.state, n.worker = bid, "running", job.worker
+            self.ex.adopt(job.key, job.worker, self._work_left(ctx, job), time.time())
         else:
             for n in nets:
                 n.job, n.state = bid, "queued"
@@ -1440,13 +1436,19 @@ class Coordinator:
                                         else f"{m.data.name}-{os.urandom(4).hex()}")
                 by_bundle.setdefault(bid, []).append(n)
         ctx.history = ctx.history.with_results(results)
+        in_bundle: dict[str, set[str]] = {}  # every net the log says each bundle has held
+        for net_id, rec in state.nets.items():
+            if rec.bundle_id is not None:
+                in_bundle.setdefault(rec.bundle_id, set()).add(net_id)
         for bid, nets in by_bundle.items():
             key = _job_key(run_id, bid)
             running_here = sorted(((_attempt(j), w) for (w, j) in self.trainers if j.rpartition("~")[0] == key),
                                   reverse=True)
             resume = self._common_resume(nets)
             if running_here:  # its Trainer is still at work: adopt the latest (older ones are killed when seen)
-                self._new_job(ctx, nets, resume, bundle_id=bid, adopt=running_here[0])
+                attempt, w = running_here[0]  # it holds whichever nets of its bundle it was given
+                given = frozenset(in_bundle.get(bid, set()) | {n.made.net_id for n in nets})
+                self._new_job(ctx, nets, resume, bundle_id=bid, adopt=(attempt, Attempt(w, given, adopted=True)))
             else:
                 for n in nets:
                     n.state = "queued"
