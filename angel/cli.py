@@ -21,6 +21,7 @@ from angel import __version__
 from angel.exceptions import AngelError, DescriptorError, UsageError
 from angel.tables import mammoth_cost_table, net_cost_table
 from mammoth_core.accounting import MammothCost, NetCost, mammoth_cost, net_cost, parse_net_epochs
+from mammoth_core.atomic import atomic_write
 from mammoth_core.exceptions import MammothError, SpecError
 from mammoth_core.spec import MLPSpec
 
@@ -565,7 +566,7 @@ def worker_pause(
         _fail("no worker has run on this machine (nothing to pause)")
     for d in dirs:
         d.mkdir(parents=True, exist_ok=True)
-        (d / "paused").write_text(str(time.time()))
+        atomic_write(d / "paused", str(time.time()))  # the daemon tests only that it exists
         typer.echo(f"paused {d.name}")
 
 

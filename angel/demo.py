@@ -21,7 +21,7 @@ from angel import protocol as P
 from angel.exceptions import UsageError
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.data.edges import make_edges
-from mammoth_core.train import TrainConfig
+from mammoth_core.state import TrainConfig
 
 __all__ = ["DEMO_DESCRIPTOR", "QUICK_DESCRIPTOR", "Headline", "run_demo", "headline",
            "DEMO_HIDDEN", "QUICK_HIDDEN", "demo_config", "demo_data"]

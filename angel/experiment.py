@@ -57,6 +57,7 @@ from safetensors.torch import save as st_save
 from angel.sweep import NetRow, SweepSummary, summarize
 from angel.tables import count
 from mammoth_core.accounting import MammothCost, mammoth_cost
+from mammoth_core.atomic import atomic_write
 from mammoth_core.checkpoint import save_states, states_from_bytes, states_to_bytes
 from mammoth_core.data.dataset import Dataset, Modality
 from mammoth_core.exceptions import CheckpointError, SpecError
@@ -65,9 +66,10 @@ from mammoth_core.sim.data import MODALITIES, make_dataset
 from mammoth_core.sim.driving import IODA, DriveResult, Policy, Teacher, drive, mlp_policy, straight_policy
 from mammoth_core.sim.sensors import INPUTS
 from mammoth_core.spec import MLPSpec
+from mammoth_core.state import NetJob, NetState, TrainConfig
 from mammoth_core.stats import ZTest
 from mammoth_core.steering import BINS
-from mammoth_core.train import NetJob, NetState, TrainConfig, train
+from mammoth_core.train import train
 
 __all__ = [
     "BUNDLE_FORMAT", "HIDDEN", "MAX_EPOCHS", "TASK_MAX_EPOCHS", "NEAR_BEST", "LEARNING_RATE", "MOMENTUM", "EVAL_EVERY", "CYCLES",
@@ -268,8 +270,7 @@ def _jobs(role: str, data: Dataset, hidden: Sequence[int], repeats: int, config:
 def _family(role: str, states: list[NetState], data: Dataset, seconds: float, choice: FennChoice,
             modalities: Sequence[str]) -> tuple[Family, NetState]:
     summary = summarize(states, data, seconds)
-    same = [r for r in summary.nets if r.hidden == summary.consistent_hidden]
-    consistent = min(same, key=lambda r: r.best_test_error)
+    consistent = summary.consistent  # one ranking rule: angel.ranking, as the NetMaker ranks winners
     chosen = summary.best if choice == "best" else consistent
     state = next(s for s in states if s.net_id == chosen.net_id)
     return Family(role, data.name, tuple(modalities), summary, summary.best, consistent, chosen, choice), state
@@ -488,16 +489,6 @@ def baseline_policy(name: str) -> Policy | Teacher:
     raise SpecError(f"unknown baseline {name!r}; choose straight or ioda")
 
 
-def _atomic_write(path: Path, blob: bytes) -> Path:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(blob)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
-
-
 def _header_metadata(blob: bytes, source: str) -> dict[str, str]:
     try:
         n = int.from_bytes(blob[:8], "little")
@@ -532,7 +523,7 @@ def save_mammoth(path: str | os.PathLike[str], fenns: Sequence[tuple[str, NetSta
         "format": BUNDLE_FORMAT,
         "fenns": [{"net_id": s.net_id, "name": n, "modalities": list(m)} for n, s, m in fenns],
         "task": task.net_id, "layout": [[m.name, m.width] for m in layout], "additional": list(additional)})
-    return _atomic_write(Path(path), bytes(st_save(st_load(blob), metadata=meta)))
+    return atomic_write(path, bytes(st_save(st_load(blob), metadata=meta)))
 
 
 @dataclass(frozen=True, eq=False)

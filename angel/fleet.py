@@ -21,7 +21,7 @@ the bus, like ``angel worker`` (:mod:`workers.daemon`) with one Trainer child pe
   ``checkpoint_every`` epochs, obeys ``stop_nets``, ``release``, ``checkpoint``, ``suspend``,
   ``resume`` and ``kill``, and at the end uploads the final states (``reason: "result"``) as a
   real checkpoint blob (:func:`mammoth_core.checkpoint.states_to_bytes`) of
-  :class:`~mammoth_core.train.NetState` with initial weights and synthetic error histories.
+  :class:`~mammoth_core.state.NetState` with initial weights and synthetic error histories.
   Its slot is free once the result is acknowledged; then its session closes and its token
   vanishes. A killed one vanishes without uploading, and its worker reports ``JobFailed``
   ("Trainer exited with signal 9 after epoch N"), as the daemon does.
@@ -63,7 +63,7 @@ from angel import protocol as P
 from angel.bus import Bus, BusConfig, BusError, Request
 from mammoth_core.checkpoint import states_from_bytes, states_to_bytes
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import NetJob, NetState, NetStatus, TrainConfig, init_state
+from mammoth_core.state import NetJob, NetState, NetStatus, TrainConfig, init_state
 from workers.trainer import Controls
 
 __all__ = ["Fleet", "FleetSettings", "SimFleet", "SimWorker", "main", "synthetic_errors", "worker_ids"]
@@ -178,7 +178,7 @@ class _SimNet:
 
 
 def _to_state(n: _SimNet, base: NetState) -> NetState:
-    """A :class:`~mammoth_core.train.NetState` holding ``n``'s history, with ``base``'s weights."""
+    """A :class:`~mammoth_core.state.NetState` holding ``n``'s history, with ``base``'s weights."""
     return replace(base, epoch=n.epoch, train_error=list(n.train_error), test_error=list(n.test_error),
                    best_epoch=n.best_epoch, best_test_error=n.best_error, status=NetStatus(n.status))
 

@@ -12,13 +12,16 @@ and messages as a real one.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
+import logging
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -28,8 +31,11 @@ from angel import protocol as P
 from angel.client import Client
 from angel.exceptions import BusError, StoreError, UsageError
 from angel.router import alive, reachable, read_pidfile
+from mammoth_core.atomic import atomic_write
 
-__all__ = ["start_router", "stop_router", "serve", "free_endpoint", "LocalFarm", "local_farm"]
+__all__ = ["start_router", "stop_router", "serve", "free_endpoint", "StoreLease", "RouterWatch", "LocalFarm", "local_farm"]
+
+log = logging.getLogger("angel.up")
 
 
 def free_endpoint() -> str:
@@ -110,18 +116,112 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
         probe.unlink()
     except OSError as e:
         raise StoreError(f"cannot use this as the run store ({e.strerror})", path=runs) from None
-    router = None if connect else start_router(listen, runs, extra=router_extra)
-    # the coordinator reaches its own router over loopback (0.0.0.0 is no address to dial, nor a
-    # name a certificate can carry)
-    endpoints = connect or tuple(_local(ep) for ep in listen[:1])
-    coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms, data_roots=data_roots,
-                                            bus_extra=dict(coord_extra or {}), **limits))  # type: ignore[arg-type]
-    signal.signal(signal.SIGTERM, lambda *_: coord.stop())
-    signal.signal(signal.SIGINT, lambda *_: coord.stop())
+    stopping = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stopping.set())
+    signal.signal(signal.SIGINT, lambda *_: stopping.set())
+    lease = StoreLease.take(runs, stopping)  # one `angel up` serves a run store; another stands by
+    if lease is None:
+        return  # stopped while standing by: it touched nothing, not even the router
     try:
-        coord.run()
+        router = None if connect else start_router(listen, runs, extra=router_extra)
+        # the coordinator reaches its own router over loopback (0.0.0.0 is no address to dial, nor a
+        # name a certificate can carry)
+        endpoints = connect or tuple(_local(ep) for ep in listen[:1])
+        coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms, data_roots=data_roots,
+                                                bus_extra=dict(coord_extra or {}), **limits))  # type: ignore[arg-type]
+        def stop_when_told() -> None:
+            stopping.wait()
+            coord.stop()
+
+        threading.Thread(target=stop_when_told, daemon=True, name="up-stop").start()
+        watch = RouterWatch(listen, runs, router, router_extra, coord.stopping) if router is not None else None
+        if watch is not None:
+            watch.start()
+        try:
+            coord.run()
+        finally:
+            coord.stop()
+            if watch is not None:
+                watch.join()
+                router = watch.pid
+            stop_router(runs, router)
     finally:
-        stop_router(runs, router)
+        lease.release()
+
+
+class StoreLease:
+    """The right to serve a run store: an exclusive ``flock`` on ``<runs>/coordinator.lock``, plus
+    ``<runs>/coordinator.json`` saying who holds it (pid, host, since, a fencing token that grows
+    with each holder). A second ``angel up`` on the same store stands by, touching nothing, and
+    takes over when the first stops or dies; ``angel status`` never answers from two."""
+
+    def __init__(self, runs: Path, fd: int, token: int) -> None:
+        self.runs, self.fd, self.token = runs, fd, token
+
+    @classmethod
+    def take(cls, runs: Path, stopping: threading.Event, poll: float = 0.5) -> StoreLease | None:
+        """Wait for the lease (None if ``stopping`` is set first)."""
+        fd = os.open(runs / "coordinator.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        said = False
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if not said:
+                    held = cls.holder(runs) or {}
+                    log.warning("another `angel up` (pid %s on %s) serves the run store %s; standing by until it "
+                                "stops", held.get("pid", "?"), held.get("host", "?"), runs)
+                    said = True
+            if stopping.wait(poll):
+                os.close(fd)
+                return None
+        last = (cls.holder(runs) or {}).get("token", 0)
+        token = (last if isinstance(last, int) else 0) + 1
+        atomic_write(runs / "coordinator.json", json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                                            "since": time.time(), "token": token}))
+        if said:
+            log.info("the run store %s is free: taking over (lease %d)", runs, token)
+        return cls(runs, fd, token)
+
+    @staticmethod
+    def holder(runs: Path) -> dict[str, object] | None:
+        try:
+            info = json.loads((runs / "coordinator.json").read_text())
+        except (OSError, ValueError):
+            return None
+        return info if isinstance(info, dict) else None
+
+    def release(self) -> None:
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_UN)
+        finally:
+            os.close(self.fd)
+
+
+class RouterWatch(threading.Thread):
+    """Restarts the router ``angel up`` started (or adopted) when it dies, at the same endpoint;
+    clients reconnect to it by themselves."""
+
+    def __init__(self, listen: tuple[str, ...], runs: Path, pid: int, extra: dict[str, object] | None,
+                 stopping: threading.Event, every: float = 1.0) -> None:
+        super().__init__(daemon=True, name="router-watch")
+        self.listen, self.runs, self.pid, self.extra, self.stopping, self.every = listen, runs, pid, extra, stopping, every
+
+    def run(self) -> None:
+        wait = self.every
+        while not self.stopping.wait(wait):
+            if alive(self.pid):
+                wait = self.every
+                continue
+            log.error("the router (pid %d) is gone; starting a new one at %s", self.pid, self.listen[0])
+            try:
+                self.pid = start_router(self.listen, self.runs, extra=self.extra)
+                log.info("router restarted: pid %d", self.pid)
+                wait = self.every
+            except (BusError, UsageError, OSError) as e:
+                log.error("cannot restart the router: %s (trying again)", e)
+                wait = min(30.0, wait * 2)
 
 
 def stop_processes(procs: list[subprocess.Popen[bytes]], timeout: float = 30.0) -> None:

@@ -48,7 +48,7 @@ __all__ = [
     "coord_ckpt", "key_worker", "key_trainer", "key_hash", "key_ckpt", "is_id", "is_job_id",
     "MAX_MESSAGE_BYTES", "MAX_TEXT", "Id", "JobId", "NetId", "Sha256", "Text", "Msg", "NetJobSpec", "DataRef", "Assign", "AssignReply", "Control", "ControlReply",
     "WorkerStatusRequest", "JobInfo", "WorkerStatus", "Fitness", "BlobMeta", "Upload", "UploadReply", "JobFailed",
-    "Submit", "SubmitReply", "StatusRequest", "NetRow", "RunRow", "WorkerRow", "StatusReply", "Kill", "Restart",
+    "Submit", "SubmitReply", "StatusRequest", "NetRow", "RunRow", "WorkerRow", "ModuleRow", "StatusReply", "Kill", "Restart",
     "SimpleReply", "Runs", "Shutdown", "CoordRequest", "WorkerRequest", "ReportRequest", "parse", "new_id",
     "sha256", "now",
 ]
@@ -185,7 +185,7 @@ class Msg(BaseModel):
 
 # -- jobs ----------------------------------------------------------------------------------
 class NetJobSpec(BaseModel):
-    """One net of a job, as mammoth_core.train.NetJob (spec, seed, config) in JSON."""
+    """One net of a job, as mammoth_core.state.NetJob (spec, seed, config) in JSON."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -423,6 +423,20 @@ class WorkerRow(BaseModel):
     seen: float
 
 
+class ModuleRow(BaseModel):
+    """One of ANGEL's modules (thesis B 2.1.5: the user sees each module's status)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: Literal["netmaker", "executor", "monitor"]
+    host: str
+    pid: int
+    uptime: float  # seconds
+    heartbeat_age: float  # seconds since the module last handled an event (a stalled module shows here)
+    queues: dict[str, int] = {}  # the lengths of what it holds: runs, jobs waiting, machines, ...
+    doing: str = ""  # what it is busy with, in words
+
+
 class StatusReply(Msg):
     kind: Literal["status_reply"] = "status_reply"
     coordinator: dict[str, float | int | str]
@@ -430,6 +444,7 @@ class StatusReply(Msg):
     workers: list[WorkerRow]
     nets: list[NetRow]
     nets_total: int = 0  # net rows there were before ``limit`` cut them
+    modules: list[ModuleRow] = []  # netmaker, executor, monitor
 
 
 class Kill(Msg):

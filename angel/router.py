@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from angel.bus import reachable, run_router
+from mammoth_core.atomic import atomic_write
 
 __all__ = ["main", "reachable", "read_pidfile", "alive"]
 
@@ -34,6 +35,12 @@ def read_pidfile(path: Path) -> dict[str, object] | None:
 
 
 def alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a child of ours that has exited is reaped, not taken for alive)."""
+    try:
+        if os.waitpid(pid, os.WNOHANG)[0] == pid:
+            return False
+    except ChildProcessError:
+        pass  # not our child: ask the kernel
     try:
         os.kill(pid, 0)
         return True
@@ -55,11 +62,9 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     if args.pidfile:
         args.pidfile.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.pidfile.with_suffix(".tmp")
         digest = hashlib.sha256(json.dumps(json.loads(args.config_json), sort_keys=True).encode()).hexdigest()
-        tmp.write_text(json.dumps({"pid": os.getpid(), "listen": args.listen, "started": time.time(),
-                                   "config_sha256": digest}))
-        tmp.replace(args.pidfile)
+        atomic_write(args.pidfile, json.dumps({"pid": os.getpid(), "listen": args.listen, "started": time.time(),
+                                               "config_sha256": digest}))
     try:
         run_router(tuple(args.listen), stop, tuple(args.connect), json.loads(args.config_json))
     finally:

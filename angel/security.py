@@ -73,6 +73,7 @@ from pydantic import (
 
 from angel import protocol as P
 from angel.exceptions import AngelError
+from mammoth_core.atomic import atomic_write
 
 if TYPE_CHECKING:
     from cryptography import x509
@@ -698,16 +699,7 @@ class Issued:
 def _write(path: Path, data: bytes, private: bool) -> None:
     """Write atomically; private files are created 0600 (never readable by others, not even briefly)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(4)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600 if private else 0o644)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o600 if private else 0o644)  # umask may have removed bits we want, never added
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    atomic_write(path, data, mode=0o600 if private else 0o644)
 
 
 def _private_key_pem(key: ec.EllipticCurvePrivateKey) -> bytes:

@@ -3,13 +3,14 @@
 ``local_sweep`` trains hidden-unit counts x seeds on one data set with the fused engine and
 returns a :class:`SweepSummary`: a row per net (best test error, its epoch, what it cost to get
 there in weight adjustments), a row per hidden-unit count across seeds (mean and spread, so the
-*consistently* good size stands out, as the thesis chose 9 hidden units over 12), and the best net.
-The distributed runtime reports the same summary for a farmed search.
+*consistently* good size stands out, as the thesis chose 9 hidden units over 12), the best net and
+the consistent size's best net. Both are ranked by :mod:`angel.ranking`, the rule the NetMaker's
+winners and the report follow.
 """
 
 from __future__ import annotations
 
-import math
+import re
 import statistics
 import time
 from collections.abc import Callable, Sequence
@@ -18,11 +19,13 @@ from typing import Any
 
 import torch
 
+from angel.ranking import Point, Repeat, rank, score, status_value
 from mammoth_core import steering
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.mlp import forward
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import EpochReport, NetJob, NetState, Precision, TrainConfig, train
+from mammoth_core.state import EpochReport, NetJob, NetState, Precision, TrainConfig
+from mammoth_core.train import train
 
 __all__ = ["NetRow", "HiddenRow", "SweepSummary", "sweep_jobs", "summarize", "local_sweep", "task_metric"]
 
@@ -41,16 +44,26 @@ class NetRow:
     weight_adjustments_to_best: int | None
     weight_adjustments: int
     metric: float | None  # the task's own measure at the best epoch (see task_metric)
+    learning_rate: float
+    momentum: float
+    repeat: int  # the net id's trailing /rN or /sN, else its place among its point's nets
 
 
 @dataclass(frozen=True)
 class HiddenRow:
+    """One point (layers, learning rate, momentum) across its repeats: in a sweep of one hidden
+    layer at one learning rate, one hidden-unit count. Only points with a finite test error."""
+
     hidden: int
+    net: str
+    learning_rate: float
+    momentum: float
     nets: int
-    mean_best_test_error: float
-    std_best_test_error: float
+    failed: int  # repeats that failed, diverged, were killed or never evaluated: infinitely bad
+    mean_best_test_error: float | None  # None when a repeat failed (an infinite mean)
+    std_best_test_error: float | None  # sample std (0 for one repeat); None when a repeat failed
     min_best_test_error: float
-    mean_best_epoch: float
+    mean_best_epoch: float  # of the repeats with a finite test error
     mean_metric: float | None
 
 
@@ -63,8 +76,9 @@ class SweepSummary:
     metric_name: str | None
     nets: list[NetRow]
     by_hidden: list[HiddenRow]
-    best: NetRow
-    consistent_hidden: int  # hidden units with the lowest mean best test error across seeds
+    best: NetRow  # the best single net (angel.ranking, winners by best)
+    consistent: NetRow  # the consistent point's best net (angel.ranking, winners by consistent)
+    consistent_hidden: int  # the consistent point's hidden units: lowest mean best test error across seeds
     weight_adjustments: int  # performed in total
     seconds: float
     engine: str = "auto"
@@ -105,10 +119,50 @@ def _hidden_of(s: NetState) -> int:
     return s.spec.layers[1]
 
 
+_REPEAT = re.compile(r"/[rs](\d+)$")
+
+
+def _repeats(states: Sequence[NetState]) -> list[int]:
+    """Each net's repeat number: its id's trailing ``/rN`` (angel.experiment) or ``/sN`` (sweep_jobs),
+    else its place among the nets of its point in the order given."""
+    seen: dict[tuple[object, ...], int] = {}
+    out = []
+    for s in states:
+        key = _point_of(s)
+        m = _REPEAT.search(s.net_id)
+        out.append(int(m.group(1)) if m else seen.get(key, 0))
+        seen[key] = seen.get(key, 0) + 1
+    return out
+
+
+def _point_of(s: NetState) -> tuple[object, ...]:
+    """What the repeats of one point share, in canonical order (angel.ranking): layers, learning rate, momentum."""
+    return (s.spec.layers, s.job.config.learning_rate, s.job.config.momentum)
+
+
+def _hidden_row(p: Point[NetRow]) -> HiddenRow:
+    rows = [r.net for r in p.repeats]
+    ok = [r.net for r in p.finite]
+    errs = [r.best_test_error for r in ok]
+    failed = p.failed
+    metrics = [r.metric for r in ok if r.metric is not None]
+    first = rows[0]
+    return HiddenRow(
+        hidden=first.hidden, net=first.net, learning_rate=first.learning_rate, momentum=first.momentum,
+        nets=len(rows), failed=failed, mean_best_test_error=None if failed else p.mean,
+        std_best_test_error=None if failed else statistics.stdev(errs) if len(errs) > 1 else 0.0,
+        min_best_test_error=p.best, mean_best_epoch=statistics.fmean(r.best_epoch or 0 for r in ok),
+        mean_metric=statistics.fmean(metrics) if metrics else None,
+    )
+
+
 def summarize(states: Sequence[NetState], data: Dataset, seconds: float, **extra: Any) -> SweepSummary:
+    """Rows per net and per point, and the winners as :mod:`angel.ranking` ranks them on the best
+    test error (SSE): a failed, diverged or killed net counts as infinitely bad, a net still
+    running with its best so far. Raises ValueError when no net has a finite test error."""
     metric = task_metric(data)
     rows = []
-    for s in states:
+    for s, repeat in zip(states, _repeats(states)):
         w, b = s.best_model()
         value = None
         if metric is not None:
@@ -118,28 +172,26 @@ def summarize(states: Sequence[NetState], data: Dataset, seconds: float, **extra
             net_id=s.net_id, net=str(s.spec), hidden=_hidden_of(s), seed=s.job.seed, status=s.status.value,
             epochs=s.epoch, best_epoch=s.best_epoch, best_test_error=s.best_test_error, best_train_error=best_train,
             weight_adjustments_to_best=s.weight_adjustments_to_best, weight_adjustments=s.weight_adjustments,
-            metric=value,
+            metric=value, learning_rate=s.job.config.learning_rate, momentum=s.job.config.momentum, repeat=repeat,
         ))
-    by_hidden = []
-    for h in sorted({r.hidden for r in rows}):
-        group = [r for r in rows if r.hidden == h and math.isfinite(r.best_test_error)]
-        if not group:
-            continue
-        errs = [r.best_test_error for r in group]
-        metrics = [r.metric for r in group if r.metric is not None]
-        by_hidden.append(HiddenRow(
-            hidden=h, nets=len(group), mean_best_test_error=statistics.fmean(errs),
-            std_best_test_error=statistics.stdev(errs) if len(errs) > 1 else 0.0, min_best_test_error=min(errs),
-            mean_best_epoch=statistics.fmean(r.best_epoch or 0 for r in group),
-            mean_metric=statistics.fmean(metrics) if metrics else None,
-        ))
-    best = min(rows, key=lambda r: r.best_test_error)
-    consistent = min(by_hidden, key=lambda r: r.mean_best_test_error).hidden
+    groups: dict[tuple[object, ...], list[tuple[NetRow, NetState]]] = {}
+    for r, s in zip(rows, states):
+        groups.setdefault(_point_of(s), []).append((r, s))
+    points = []
+    for key, members in groups.items():
+        counted = [Repeat(r.repeat, v, r) for r, _ in members
+                   if (v := status_value(r.best_test_error, r.status)) is not None]
+        points.append(score(key, members[0][1].spec.connections, counted))
+    by_best, by_mean = rank(points, "best"), rank(points, "consistent")
+    if not by_best:
+        raise ValueError(f"no net of the sweep on {data.name} has a finite test error")
+    consistent = by_mean[0].top.net
     return SweepSummary(
         data=data.name, data_hash=data.content_hash(), n_train=data.n_train, n_test=data.n_test,
-        metric_name=metric[0] if metric else None, nets=rows, by_hidden=by_hidden, best=best,
-        consistent_hidden=consistent, weight_adjustments=sum(r.weight_adjustments for r in rows),
-        seconds=seconds, **extra,
+        metric_name=metric[0] if metric else None, nets=rows,
+        by_hidden=[_hidden_row(p) for p in sorted(by_best, key=lambda p: p.order)], best=by_best[0].top.net,
+        consistent=consistent, consistent_hidden=consistent.hidden,
+        weight_adjustments=sum(r.weight_adjustments for r in rows), seconds=seconds, **extra,
     )
 
 

@@ -177,6 +177,10 @@ def _seconds(s: float | None) -> str:
     return "not run" if s is None else f"{s:.2f} s"
 
 
+def _age(s: float) -> str:
+    return f"{s:.1f} s" if s < 10 else f"{s:.0f} s" if s < 120 else f"{s / 60:.0f} min"
+
+
 def _ago(t: float | None) -> str:
     import time
 
@@ -205,6 +209,14 @@ def status_tables(st: StatusReply, nets: bool = True, workers: bool = True) -> l
             w.add_row(x.worker_id, x.host, f"{x.speed / 1e6:,.1f}", "yes" if x.available else "no", x.action,
                       str(x.slots), ", ".join(x.jobs) or "—", x.reason, _ago(x.seen))
         out.append(w)
+    if workers and st.modules:
+        m = Table(title="Modules")
+        for col in ("Module", "Host", "PID", "Up", "Heartbeat", "Holds", "Doing"):
+            m.add_column(col)
+        for mod in st.modules:
+            m.add_row(mod.name, mod.host, str(mod.pid), _age(mod.uptime), _age(mod.heartbeat_age),
+                      ", ".join(f"{k} {v:,}" for k, v in mod.queues.items()), mod.doing)
+        out.append(m)
     if nets and st.nets:
         shown = len(st.nets)
         title = "Nets" if st.nets_total <= shown else f"Nets ({shown} of {st.nets_total:,}: running first, then the " \

@@ -209,7 +209,8 @@ def sweep(workers: int = 2, max_bundle: int = 12, threads: int | None = None, re
     spells last seconds)."""
     from mammoth_core.sim.data import make_dataset
     from mammoth_core.spec import MLPSpec
-    from mammoth_core.train import NetJob, TrainConfig, train
+    from mammoth_core.state import NetJob, TrainConfig
+    from mammoth_core.train import train
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)

@@ -37,7 +37,8 @@ from mammoth_core.data.dataset import Dataset
 from mammoth_core.data.synthetic import steering_blobs
 from mammoth_core.reference import build_module
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import NetJob, TrainConfig, init_state, layer_lr, train
+from mammoth_core.state import NetJob, TrainConfig, init_state, layer_lr
+from mammoth_core.train import train
 
 __all__ = ["Variant", "SweepBenchmark", "sweep_jobs", "run_sweep_benchmark", "per_net_loop", "gemm_seconds"]
 

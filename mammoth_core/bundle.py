@@ -57,7 +57,7 @@ import torch
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.exceptions import SpecError
-from mammoth_core.train import (
+from mammoth_core.state import (
     Directive,
     DualState,
     EngineMode,

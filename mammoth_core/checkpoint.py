@@ -1,6 +1,6 @@
 """Checkpoints: a net's full training state as tensors and JSON text, never as code.
 
-A checkpoint holds everything :class:`~mammoth_core.train.NetState` holds — weights, momentum
+A checkpoint holds everything :class:`~mammoth_core.state.NetState` holds — weights, momentum
 buffers, the generator state, best-so-far weights and error, the fitness history and (for the
 dual engine) the exemplar coordinates — so a net resumed from it, in any process, continues
 exactly as if never interrupted. The format is `safetensors <https://huggingface.co/docs/safetensors>`_:
@@ -27,9 +27,10 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
+from mammoth_core.atomic import atomic_write
 from mammoth_core.exceptions import CheckpointError, SpecError
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import DualState, NetJob, NetState, NetStatus, TrainConfig
+from mammoth_core.state import DualState, NetJob, NetState, NetStatus, TrainConfig
 
 __all__ = ["FORMAT", "save_states", "load_states", "states_to_bytes", "states_from_bytes"]
 
@@ -165,16 +166,8 @@ def _validate(s: NetState, where: str) -> None:
 
 
 def save_states(path: str | os.PathLike[str], states: Sequence[NetState]) -> Path:
-    """Write states atomically (temporary file, fsync, rename): a reader never sees half a file."""
-    path = Path(path)
-    blob = states_to_bytes(states)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(blob)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    return path
+    """Write states atomically (:func:`mammoth_core.atomic.atomic_write`): a reader never sees half a file."""
+    return atomic_write(path, states_to_bytes(states))
 
 
 def load_states(path: str | os.PathLike[str]) -> list[NetState]:

@@ -28,14 +28,16 @@ from pathlib import Path
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
+from safetensors.torch import save as st_save
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
+from mammoth_core.atomic import atomic_write
 from mammoth_core.data.dataset import Dataset, Modality
 from mammoth_core.exceptions import DataError, SpecError
 from mammoth_core.mlp import hidden_activations
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import NetState
+from mammoth_core.state import NetState
 
 __all__ = ["FrozenNet", "ActivationCache", "HarvestStats", "harvest", "task_dataset", "MammothNet",
            "forward_passes_avoided"]
@@ -157,9 +159,7 @@ class ActivationCache:
         self._mem[key] = pair
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(".tmp")
-            save_file({"train": pair[0].contiguous(), "test": pair[1].contiguous()}, str(tmp))
-            tmp.replace(path)
+            atomic_write(path, st_save({"train": pair[0].contiguous(), "test": pair[1].contiguous()}))
         return pair
 
 

@@ -1,6 +1,6 @@
 """Running a trained MLP: the forward pass from raw inputs, and its hidden activations.
 
-Weights are ``(out, in)`` per layer, as :class:`~mammoth_core.train.NetState` holds them.
+Weights are ``(out, in)`` per layer, as :class:`~mammoth_core.state.NetState` holds them.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ from torch import nn
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset
-from mammoth_core.train import NetJob, NetState, NetStatus, init_state, input_mean, layer_lr
+from mammoth_core.state import NetJob, NetState, NetStatus, init_state, input_mean, layer_lr
 
 __all__ = ["build_module", "train_reference"]
 

@@ -78,7 +78,8 @@ def measure_speed(threads: int = 0) -> float:
 
     from mammoth_core.data.dataset import Dataset
     from mammoth_core.spec import MLPSpec
-    from mammoth_core.train import NetJob, TrainConfig, train
+    from mammoth_core.state import NetJob, TrainConfig
+    from mammoth_core.train import train
 
     before = torch.get_num_threads()
     if threads > 0:

@@ -35,12 +35,14 @@ import torch
 
 from angel import protocol as P
 from angel.bus import Bus, BusConfig, BusError
+from mammoth_core.atomic import atomic_write
 from mammoth_core.checkpoint import states_from_bytes, states_to_bytes
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.data.npz import load_npz
 from mammoth_core.exceptions import DataError
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import Directive, EpochReport, NetJob, NetState, NetStatus, TrainConfig, init_state, train
+from mammoth_core.state import Directive, EpochReport, NetJob, NetState, NetStatus, TrainConfig, init_state
+from mammoth_core.train import train
 
 __all__ = ["Controls", "job_from_spec", "fetch_blob", "main"]
 
@@ -71,9 +73,7 @@ def fetch_blob(bus: Bus, key: str, expect_sha: str | None, cache: Path | None, t
             raise BusError(f"{key}: blob damaged in transit (sha256 mismatch)")
         if cache is not None:
             cache.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cache.with_name(f".{cache.name}.{os.getpid()}")
-            tmp.write_bytes(blob)
-            tmp.replace(cache)
+            atomic_write(cache, blob)
         return blob
     raise BusError(f"{key}: nobody served it within {timeout:g} s")
 

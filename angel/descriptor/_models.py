@@ -222,7 +222,7 @@ class Activations(_Model):
 
 
 class Train(_Model):
-    """How each net trains (mammoth_core.train.TrainConfig); lists of rates and momenta are swept."""
+    """How each net trains (mammoth_core.state.TrainConfig); lists of rates and momenta are swept."""
 
     max_epochs: Annotated[Whole, Field(ge=1, le=MAX_EPOCHS)] = 1000
     learning_rate: Annotated[list[LearningRate], BeforeValidator(_one_or_many),

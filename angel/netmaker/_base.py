@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Literal
 
+from angel.ranking import OK_STATUSES, Point, Repeat, rank, repeat_value, score
 from mammoth_core.accounting import connections
 
 __all__ = [
@@ -43,7 +44,6 @@ Index = tuple[int, int, int, int, int]
 size, learning rate, momentum) -- each an index into the space's list for that axis."""
 
 Status = Literal["finished", "stopped", "diverged", "killed", "failed"]
-OK_STATUSES: frozenset[str] = frozenset({"finished", "stopped"})
 
 
 def derive_seed(*parts: object) -> int:
@@ -135,11 +135,9 @@ class NetResult:
         return self.status in OK_STATUSES
 
     def value(self, name: str, lower_is_better: bool = True) -> float:
-        """The fitness to rank on, lower better: inf for a failed net or a missing/NaN value."""
-        v = self.fitness.get(name) if self.ok else None
-        if v is None or math.isnan(v):
-            return math.inf
-        return v if lower_is_better else -v
+        """The fitness to rank on, lower better: inf for a failed net or a missing/NaN value
+        (:mod:`angel.ranking`, rule 1)."""
+        return repeat_value(self.fitness.get(name), self.ok, lower_is_better)
 
 
 class _Core:
@@ -423,43 +421,36 @@ class StageSpace:
         return "/".join(parts)
 
 
-def _point_scores(space: StageSpace, history: History) -> list[tuple[float, float, int, NetChoice]]:
-    """Per point with at least one usable result: (mean, best, connections, best repeat's choice)."""
+def _point_scores(space: StageSpace, history: History) -> list[Point[NetChoice]]:
+    """The stage's points with a result, scored by :mod:`angel.ranking` (unranked ones left out)."""
     groups: dict[tuple[object, ...], list[NetChoice]] = {}
     for c in history.for_stage(space.stage):
         if history.result(c) is not None:
             groups.setdefault(c.point, []).append(c)
     out = []
-    for members in groups.values():
-        members.sort()
-        values = []
+    for point, members in groups.items():
+        repeats = []
         for c in members:
             r = history.result(c)
             assert r is not None
-            values.append((r.value(space.fitness, space.lower_is_better), c.repeat, c))
-        best_value, _, best_choice = min(values, key=lambda v: (v[0], v[1]))
-        if not math.isfinite(best_value):
-            continue
-        mean = math.fsum(v for v, _, _ in values) / len(values)
-        out.append((mean, best_value, best_choice.connections, best_choice))
+            repeats.append(Repeat(c.repeat, r.value(space.fitness, space.lower_is_better), c))
+        scored = score(point, members[0].connections, repeats)
+        if scored is not None:
+            out.append(scored)
     return out
 
 
 def select_winners(space: StageSpace, history: History, count: int | None = None) -> tuple[Winner, ...]:
     """The stage's winning nets, best first (at most ``count``, default the space's).
 
-    ``best``: points ranked by their single best net's fitness; ``consistent``: by the mean over
-    repeats (a failed repeat counts as infinitely bad, so a point with one ranks after every
-    point without). Ties go to fewer connections, then canonical order. A point's winning net is
-    its best repeat (the lowest repeat on a tie).
+    Ranked by :mod:`angel.ranking` on the stage's ``winners_by`` (``best``: the point's best
+    repeat; ``consistent``: the mean over its repeats, a failed repeat counting as infinitely bad;
+    ties to the better best repeat (``consistent``), fewer connections, then canonical order). A
+    point's winning net is its best repeat (the lowest repeat on a tie).
     """
-    scores = _point_scores(space, history)
-    if space.winners_by == "best":
-        scores.sort(key=lambda s: (s[1], s[2], s[3]))
-    else:
-        scores.sort(key=lambda s: (s[0], s[1], s[2], s[3]))
+    ranked = rank(_point_scores(space, history), space.winners_by)
     n = space.winners_count if count is None else count
-    return tuple(Winner(space.stage, rank, space.net_id(s[3]), s[3].layers) for rank, s in enumerate(scores[:n]))
+    return tuple(Winner(space.stage, i, space.net_id(p.top.net), p.top.net.layers) for i, p in enumerate(ranked[:n]))
 
 
 class Chooser(ABC):

@@ -11,8 +11,8 @@ by the NPZ file's content hash, or by the descriptor's data name and generator p
   additional raw inputs.
 * **Seed**: derived from (run seed, stage, architecture, repeat) only, so it never depends on
   scheduling; nets differing only in learning parameters start from the same weights.
-* **Config**: :class:`~mammoth_core.train.TrainConfig` from the stage's ``train`` block.
-* **Bundles**: nets sharing a data set, FeNN inputs and :func:`~mammoth_core.train.bundle_key`
+* **Config**: :class:`~mammoth_core.state.TrainConfig` from the stage's ``train`` block.
+* **Bundles**: nets sharing a data set, FeNN inputs and :func:`~mammoth_core.state.bundle_key`
   are grouped, at most ``max_bundle`` per bundle, in the order given.
 """
 
@@ -29,7 +29,7 @@ from angel.exceptions import UsageError
 from angel.netmaker._base import NetChoice, StageSpace, Winner, derive_seed
 from angel.netmaker._staged import stage_space
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import NetJob, TrainConfig, bundle_key
+from mammoth_core.state import NetJob, TrainConfig, bundle_key
 
 __all__ = ["DataRef", "FennInput", "MadeNet", "Bundle", "Maker", "file_sha256"]
 

@@ -65,6 +65,7 @@ from angel.events import (
     SegmentRepair,
 )
 from angel.exceptions import StoreError
+from angel.ranking import Point, Repeat, rank, score, status_value
 from angel.report._common import NETWORKS, ReportModel, Savings, time_savings
 from angel.report.integrity import (
     RecordCheck,
@@ -108,7 +109,6 @@ __all__ = [
 
 F64 = npt.NDArray[np.float64]
 RELATIVE_TO = "test exemplars x output units"
-_OK_OUTCOMES = frozenset({"finished", "stopped"})
 _REPEAT = re.compile(r"/r(\d+)$")
 
 
@@ -320,6 +320,8 @@ class NetView:
     outcome: str | None
     epochs: int
     curve: NetCurve | None = field(default=None, repr=False)
+    # a Task Net's FeNN winners as its choice names them: (source, rank, net id, layers)
+    winners: tuple[tuple[str, int, str, tuple[int, ...]], ...] = ()
 
     @property
     def hidden(self) -> int:
@@ -335,21 +337,21 @@ class NetView:
     def connections(self) -> int:
         return connections(self.layers)
 
-    @property
-    def usable(self) -> bool:
-        """Counts in rankings: finished or stopped (or still training); not failed, killed, diverged."""
-        if self.outcome is not None:
-            return self.outcome in _OK_OUTCOMES
-        return self.phase in ("stopped", "running", "queued", "chosen")
-
     def best(self) -> tuple[int, float] | None:
         """(epoch, test error) of its lowest test error."""
         return self.curve.best() if self.curve is not None else None
 
+    def rank_value(self) -> float | None:
+        """What it ranks on (:mod:`angel.ranking`, rule 1): its best test error; infinite when it
+        failed, diverged, was killed or ended never evaluated; None (not counted) while it waits
+        or trains without a test error yet (one training counts with its best so far)."""
+        b = self.best()
+        return status_value(None if b is None else b[1], self.outcome or self.phase)
+
     def score(self) -> float:
         """Its best test error, infinite when it failed or was never evaluated (as the NetMaker ranks)."""
-        b = self.best()
-        return b[1] if b is not None and self.usable and math.isfinite(b[1]) else math.inf
+        v = self.rank_value()
+        return math.inf if v is None else v
 
     def train_at(self, epoch: int) -> float | None:
         if self.curve is None:
@@ -384,6 +386,7 @@ def net_views(nets: Sequence[ChosenNet], fitness: FitnessTable, state: RunState)
             m = _REPEAT.search(c.net_id)
             repeat = int(m.group(1)) if m else None
         rec = state.nets.get(c.net_id)
+        winners = choice.get("winners")
         out.append(NetView(
             net_id=c.net_id, stage=name, layers=tuple(c.spec.layers), seed=c.seed, repeat=repeat,
             learning_rate=_float(hp.get("learning_rate", choice.get("lr"))),
@@ -391,8 +394,20 @@ def net_views(nets: Sequence[ChosenNet], fitness: FitnessTable, state: RunState)
             phase=rec.phase.value if rec is not None else "chosen",
             outcome=rec.outcome if rec is not None else None, epochs=rec.epoch if rec is not None else 0,
             curve=fitness.curve(c.net_id) if c.net_id in have else None,
+            winners=_winners(winners) if isinstance(winners, list) else (),
         ))
     return out
+
+
+def _winners(raw: list[Any]) -> tuple[tuple[str, int, str, tuple[int, ...]], ...]:
+    """A choice's ``winners`` (``[[source, rank, net id, layers], ...]``); () where it is not that."""
+    out = []
+    for w in raw:
+        if not (isinstance(w, list) and len(w) == 4 and isinstance(w[0], str) and isinstance(w[1], int)
+                and isinstance(w[2], str) and isinstance(w[3], list) and all(isinstance(n, int) for n in w[3])):
+            return ()
+        out.append((w[0], w[1], w[2], tuple(w[3])))
+    return tuple(out)
 
 
 # ================================================================================================
@@ -619,7 +634,7 @@ class PointRow(ReportModel):
     learning_rate: float | None
     momentum: float | None
     parents: list[str]
-    nets: int
+    nets: int  # repeats counted: every one with a result or a test error so far (angel.ranking)
     failed: int  # repeats that failed, diverged, were killed or never evaluated: they count as infinite
     mean_best_test_error: float | None  # None when a repeat failed (infinite mean)
     std_best_test_error: float | None
@@ -660,16 +675,51 @@ def _pick(v: NetView, divisor: float) -> NetPick:
     )
 
 
-def _net_order(v: NetView) -> tuple[float, int, int, str]:
-    return (v.score(), v.connections, v.repeat or 0, v.net_id)
+def _num(x: float | None) -> float:
+    return math.inf if x is None else x
+
+
+def _point_order(v: NetView) -> tuple[object, ...]:
+    """The canonical order of a net's point, as the NetMaker's (:class:`~angel.netmaker.NetChoice`):
+    layers, learning rate, momentum, FeNN winners (by source, rank, net id, layers)."""
+    winners = v.winners or tuple(("", 0, p, ()) for p in v.parents)
+    return (v.layers, _num(v.learning_rate), _num(v.momentum), winners)
+
+
+def _score_point(members: Sequence[NetView]) -> Point[NetView] | None:
+    repeats = []
+    for i, v in enumerate(members):
+        value = v.rank_value()
+        if value is not None:
+            repeats.append(Repeat(v.repeat if v.repeat is not None else i, value, v))
+    return score(_point_order(members[0]), members[0].connections, repeats)
+
+
+def _point_row(p: Point[NetView], divisor: float) -> PointRow:
+    m0 = p.repeats[0].net
+    finite = [r.value for r in p.finite]
+    failed = p.failed
+    mean = None if failed else p.mean
+    epochs = [b[0] for r in p.finite if (b := r.net.best()) is not None]
+    return PointRow(
+        net="-".join(map(str, m0.layers)), hidden=m0.hidden, extra_layers=list(m0.extra),
+        learning_rate=m0.learning_rate, momentum=m0.momentum, parents=list(m0.parents), nets=len(p.repeats),
+        failed=failed, mean_best_test_error=mean,
+        std_best_test_error=float(np.std(finite, ddof=1)) if len(finite) > 1 and not failed else None,
+        min_best_test_error=p.best, mean_best_epoch=math.fsum(epochs) / len(epochs) if epochs else None,
+        relative_mean_best_test_error=None if mean is None else mean / divisor, connections=m0.connections,
+    )
 
 
 def best_nets(views: Sequence[NetView], info: RunInfo, descriptor_name: str | None = None) -> list[StageBest]:
     """Per stage (descriptor order): the best net, the consistent point and its best repeat.
 
-    Ranking follows the NetMaker's winners: ``consistent`` ranks points by their mean best test
-    error over repeats, a failed repeat counting as infinitely bad; ties go to fewer connections.
-    A point's net is its best repeat.
+    Ranked by :mod:`angel.ranking`, as the NetMaker ranks its winners, on each net's best test
+    error: ``best`` by a point's best repeat, ``consistent`` by the mean over its repeats (a
+    failed, diverged or killed repeat, or one that ended never evaluated, counting as infinitely
+    bad; one not evaluated yet left out); ties to the better best repeat (``consistent``), fewer
+    connections, then canonical order. A point's net is its best repeat. ``points`` lists every
+    ranked point by hidden units.
     """
     refs = thesis_stages(descriptor_name)
     by_stage: dict[str, list[NetView]] = {}
@@ -681,39 +731,19 @@ def best_nets(views: Sequence[NetView], info: RunInfo, descriptor_name: str | No
         nets = by_stage[stage]
         first = nets[0]
         divisor = float(si.n_test * first.layers[-1]) if si.n_test else 1.0
-        points: dict[tuple[object, ...], list[NetView]] = {}
+        groups: dict[tuple[object, ...], list[NetView]] = {}
         for v in nets:
-            points.setdefault((v.layers, v.learning_rate, v.momentum, v.parents), []).append(v)
-        rows: list[tuple[tuple[float, float, int, str], PointRow, NetView]] = []
-        for members in points.values():
-            scores = [m.score() for m in members]
-            finite = [s for s in scores if math.isfinite(s)]
-            if not finite:
-                continue
-            mean = math.fsum(scores) / len(scores) if len(finite) == len(scores) else math.inf
-            std = float(np.std(finite, ddof=1)) if len(finite) > 1 and mean < math.inf else None
-            epochs = [b[0] for m in members if (b := m.best()) is not None and m.usable]
-            top = min(members, key=_net_order)
-            m0 = members[0]
-            row = PointRow(
-                net="-".join(map(str, m0.layers)), hidden=m0.hidden, extra_layers=list(m0.extra),
-                learning_rate=m0.learning_rate, momentum=m0.momentum, parents=list(m0.parents), nets=len(members),
-                failed=len(scores) - len(finite), mean_best_test_error=mean if math.isfinite(mean) else None,
-                std_best_test_error=std, min_best_test_error=min(finite),
-                mean_best_epoch=math.fsum(epochs) / len(epochs) if epochs else None,
-                relative_mean_best_test_error=mean / divisor if math.isfinite(mean) else None,
-                connections=m0.connections,
-            )
-            rows.append(((mean, min(finite), m0.connections, row.net), row, top))
-        rows.sort(key=lambda r: (r[1].hidden, r[1].net, r[1].learning_rate or 0, r[1].momentum or 0))
-        ranked = sorted(rows, key=lambda r: r[0])
-        scored = [v for v in nets if math.isfinite(v.score())]
-        best = _pick(min(scored, key=_net_order), divisor) if scored else None
-        consistent = _pick(ranked[0][2], divisor) if ranked else None
+            groups.setdefault((v.layers, v.learning_rate, v.momentum, v.parents), []).append(v)
+        points = [_score_point(members) for members in groups.values()]
+        by_best, by_mean = rank(points, "best"), rank(points, "consistent")
+        rows = {id(p): _point_row(p, divisor) for p in by_best}
+        shown = sorted(rows.values(), key=lambda r: (r.hidden, r.net, r.learning_rate or 0, r.momentum or 0))
+        best = _pick(by_best[0].top.net, divisor) if by_best else None
+        consistent = _pick(by_mean[0].top.net, divisor) if by_mean else None
         out.append(StageBest(
             stage=stage, kind=si.kind, data=si.data, winners_by=si.winners_by, nets=len(nets), divisor=divisor,
-            best=best, consistent=consistent, consistent_point=ranked[0][1] if ranked else None,
-            chosen=best if si.winners_by == "best" else consistent, points=[r[1] for r in rows],
+            best=best, consistent=consistent, consistent_point=rows[id(by_mean[0])] if by_mean else None,
+            chosen=best if si.winners_by == "best" else consistent, points=shown,
             thesis=refs.get(stage),
         ))
     return out

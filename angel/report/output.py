@@ -3,41 +3,27 @@
 from __future__ import annotations
 
 import csv
-import os
-import tempfile
+import io
 from pathlib import Path
 
 from angel.report.data import FitnessSurface, Report
+from mammoth_core.atomic import atomic_write
 
 __all__ = ["CSV_COLUMNS", "make_report", "write_report", "write_csv"]
 
 CSV_COLUMNS = ("hidden", "epoch", "mean_test", "std_test", "mean_train", "n")
 
 
-def _atomic(path: Path, data: bytes) -> None:
-    """Write ``path`` whole or not at all (a reader never sees half a report)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private; a report is for reading
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
 def write_csv(s: FitnessSurface, path: str | Path) -> Path:
     """The surface's cells: hidden, epoch, mean_test, std_test, mean_train, n (relative errors;
     empty where undefined)."""
-    path = Path(path)
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(CSV_COLUMNS)
-        for h, e, mt, st, mtr, n in s.csv_rows():
-            w.writerow([h, e, "" if mt is None else repr(mt), "" if st is None else repr(st),
-                        "" if mtr is None else repr(mtr), n])
-    return path
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(CSV_COLUMNS)
+    for h, e, mt, st, mtr, n in s.csv_rows():
+        w.writerow([h, e, "" if mt is None else repr(mt), "" if st is None else repr(st),
+                    "" if mtr is None else repr(mtr), n])
+    return atomic_write(path, buf.getvalue())  # whole or not at all, like every file of a report
 
 
 def write_report(report: Report, out: str | Path, *, pngs: bool = True, html: bool = True) -> dict[str, Path]:
@@ -46,7 +32,7 @@ def write_report(report: Report, out: str | Path, *, pngs: bool = True, html: bo
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
     path = out / "report.json"
-    _atomic(path, report.model_dump_json().encode())
+    atomic_write(path, report.model_dump_json())
     files[path.name] = path
     for s in report.surfaces:
         p = write_csv(s, out / f"surface-{s.slug}.csv")
@@ -69,7 +55,7 @@ def write_report(report: Report, out: str | Path, *, pngs: bool = True, html: bo
 
         page = render_html(report, {k: v for k, v in files.items() if k.endswith(".png")})
         path = out / "report.html"
-        _atomic(path, page.encode("utf-8"))
+        atomic_write(path, page)
         files[path.name] = path
     return files
 

@@ -13,7 +13,7 @@ from angel.store._fitness import FitnessTable
 from angel.store._state import RunState
 
 if TYPE_CHECKING:
-    from mammoth_core.train import NetState
+    from mammoth_core.state import NetState
 
 __all__ = ["RunHandle", "RunStore"]
 

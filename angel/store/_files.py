@@ -40,16 +40,15 @@ from angel.store._fitness import FitnessTable, FitnessWriter, fitness_name, read
 from angel.store._log import (
     SegmentReader,
     SegmentWriter,
-    _atomic_write,
-    _fsync_dir,
     repair_segment,
     replay,
     segments,
 )
 
 if TYPE_CHECKING:
-    from mammoth_core.train import NetState
+    from mammoth_core.state import NetState
 from angel.store._state import RunState
+from mammoth_core.atomic import atomic_write, is_temp_name
 
 __all__ = ["FileRunStore", "NetsView", "RunWriter", "read_nets_view", "run_writer"]
 
@@ -396,7 +395,7 @@ class _FileRunHandle(RunHandle):
         path = self.run_dir / rel
         if not path.exists():
             try:
-                _atomic_write(path, blob)
+                atomic_write(path, blob)
             except OSError as e:
                 raise StoreError(f"cannot write checkpoint ({e.strerror})", path=path) from None
         try:
@@ -496,7 +495,7 @@ class FileRunStore(RunStore):
             raise StoreError(f"cannot create the run ({e.strerror})", path=run_dir) from None
         lock = _RunLock(run_dir)
         try:
-            _atomic_write(run_dir / descriptor_file, data)
+            atomic_write(run_dir / descriptor_file, data)
             (run_dir / CHECKPOINTS).mkdir()
             handle = _FileRunHandle(run_dir, run_id, 1, lock, RunState())
         except BaseException:
@@ -616,8 +615,9 @@ def _recover(run_dir: Path) -> tuple[RunState, list[SegmentRepair], int, dict[st
     across coordinator restarts."""
     for d in (run_dir, run_dir / CHECKPOINTS):
         for name in os.listdir(d) if d.is_dir() else ():
-            if name.startswith(".") and (".tmp-" in name or ".repair-" in name):
-                (d / name).unlink()  # left by a writer killed before its rename
+            # left by a writer killed before its rename (".repair-": by versions before mammoth_core.atomic)
+            if is_temp_name(name) or (name.startswith(".") and ".repair-" in name):
+                (d / name).unlink()
     segs = segments(run_dir)
     if not segs:
         raise StoreError("not a run: it has no event log", path=run_dir)
@@ -651,7 +651,7 @@ def _recover(run_dir: Path) -> tuple[RunState, list[SegmentRepair], int, dict[st
         _rebuild_fitness_segment(run_dir, n, path)
     nets_path = run_dir / NETS_FILE
     if not nets_path.exists() or _read_nets(nets_path, strict=False) != chosen or not _ends_cleanly(nets_path):
-        _atomic_write(nets_path, b"".join(c.model_dump_json().encode() + b"\n" for c in chosen))
+        atomic_write(nets_path, b"".join(c.model_dump_json().encode() + b"\n" for c in chosen))
     last = max([n for n, _ in segs] + [n for n, _ in _fitness_segments(run_dir)])
     on_disk = {b: kept for b, events in snapshots.items()
                if (kept := [e for e in events if (run_dir / e.file).exists()])}
@@ -660,17 +660,16 @@ def _recover(run_dir: Path) -> tuple[RunState, list[SegmentRepair], int, dict[st
 
 def _rebuild_fitness_segment(run_dir: Path, n: int, events: Path) -> None:
     final = run_dir / fitness_name(n)
-    tmp = run_dir / f".{final.name}.tmp-{os.getpid()}"
-    tmp.unlink(missing_ok=True)
-    w = FitnessWriter(tmp, n)
-    for rec in SegmentReader(events, n):
-        e = rec.event
-        if isinstance(e, Fitness):
-            w.append(rec.sequence, e.net_ids, e.epochs, e.train_error, e.test_error, e.weight_adjustments)
-    w.sync()
-    w.close()
-    os.replace(tmp, final)
-    _fsync_dir(run_dir)
+
+    def rebuild(f: IO[bytes]) -> None:
+        w = FitnessWriter(final, n, file=f)
+        for rec in SegmentReader(events, n):
+            e = rec.event
+            if isinstance(e, Fitness):
+                w.append(rec.sequence, e.net_ids, e.epochs, e.train_error, e.test_error, e.weight_adjustments)
+        w.close()
+
+    atomic_write(final, rebuild)
 
 
 def _read_nets(path: Path, *, strict: bool = True) -> list[ChosenNet]:

@@ -56,15 +56,23 @@ def fitness_name(segment: int) -> str:
 
 
 class FitnessWriter:
-    """Appends blocks to one fitness segment. One thread owns it."""
+    """Appends blocks to one fitness segment. One thread owns it.
 
-    def __init__(self, path: Path, segment: int) -> None:
+    It creates ``path``, or writes into ``file`` where given (an open binary file that
+    :meth:`close` leaves open, e.g. :func:`mammoth_core.atomic.atomic_write`'s; ``path`` then only
+    names it).
+    """
+
+    def __init__(self, path: Path, segment: int, *, file: IO[bytes] | None = None) -> None:
         self.path = path
-        try:
-            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        except FileExistsError:
-            raise StoreError("fitness segment exists already", path=path) from None
-        self._f: IO[bytes] = os.fdopen(fd, "wb")
+        self._owned = file is None
+        if file is None:
+            try:
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            except FileExistsError:
+                raise StoreError("fitness segment exists already", path=path) from None
+            file = os.fdopen(fd, "wb")
+        self._f: IO[bytes] = file
         self._f.write(_FILE_HEADER.pack(FILE_MAGIC, segment, 0))
         self._f.flush()
         self._index: dict[str, int] = {}  # net id -> index in this segment
@@ -112,7 +120,8 @@ class FitnessWriter:
 
     def close(self) -> None:
         self._f.flush()
-        self._f.close()
+        if self._owned:
+            self._f.close()
 
 
 def _floats(values: Sequence[float | None] | npt.ArrayLike, n: int) -> F64:

@@ -23,7 +23,6 @@ import io
 import json
 import os
 import re
-import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +35,7 @@ from mcap.writer import CompressionType, Writer
 from angel import __version__
 from angel.events import EVENT_TYPES, Event, SegmentRepair, event_schema, kind_of, parse_event
 from angel.exceptions import StoreError
+from mammoth_core.atomic import atomic_write, fsync_dir
 
 __all__ = [
     "LogRecord",
@@ -133,7 +133,7 @@ class SegmentWriter:
         self.sequence = 0
         self._f.flush()
         self.sync()
-        _fsync_dir(path.parent)
+        fsync_dir(path.parent)
 
     def write(self, event: Event, log_time: int) -> int:
         """Write one event and flush it to the OS; return its sequence number."""
@@ -286,10 +286,11 @@ def repair_segment(scan: SegmentScan) -> SegmentRepair:
     blob = path.read_bytes()
     good, tail = blob[: scan.valid_bytes], blob[scan.valid_bytes :]
     if tail:
-        _atomic_write(path.with_name(path.name + ".torn-tail"), tail)
-    tmp = path.with_name(f".{path.name}.repair-{os.getpid()}")
+        atomic_write(path.with_name(path.name + ".torn-tail"), tail)
     kept = 0
-    with open(tmp, "wb") as out:
+
+    def rewrite(out: IO[bytes]) -> None:
+        nonlocal kept
         w: Writer | None = None
         schemas: dict[int, int] = {}
         channels: dict[int, int] = {}
@@ -318,29 +319,9 @@ def repair_segment(scan: SegmentScan) -> SegmentRepair:
             w = Writer(out, use_chunking=False, compression=CompressionType.NONE)
             w.start(profile="", library=f"angel {__version__}")
         w.finish()  # type: ignore[no-untyped-call]
-        out.flush()
-        os.fsync(out.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
+
+    atomic_write(path, rewrite)
     return SegmentRepair(
         file=path.name, kept_messages=kept, dropped_bytes=len(tail), reason=scan.problem or "torn"
     )
 
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    # unique per process and thread: two threads may store the same checkpoint at once
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{threading.get_ident()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

@@ -47,6 +47,7 @@ import numpy as np
 import torch
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
+from mammoth_core.atomic import atomic_write
 from mammoth_core.data.dataset import Dataset, Modality
 from mammoth_core.exceptions import DataError
 
@@ -81,7 +82,7 @@ class NpzInfo:
 
 
 def save_npz(dataset: Dataset, path: str | os.PathLike[str], compress: bool = False) -> Path:
-    """Write a data set in the documented format (atomically: temporary file, then rename)."""
+    """Write a data set in the documented format (atomically: :func:`mammoth_core.atomic.atomic_write`)."""
     path = Path(path)
     arrays: dict[str, np.ndarray] = {}
     for split, x, t in (("train", dataset.train_inputs, dataset.train_targets),
@@ -94,11 +95,8 @@ def save_npz(dataset: Dataset, path: str | os.PathLike[str], compress: bool = Fa
     meta = {"format": FORMAT, "name": dataset.name, "modalities": [[m.name, m.width] for m in dataset.modalities],
             "metadata": dataset.metadata}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as f:
-        (np.savez_compressed if compress else np.savez)(f, **arrays)  # type: ignore[arg-type]
-    os.replace(tmp, path)
-    return path
+    save = np.savez_compressed if compress else np.savez
+    return atomic_write(path, lambda f: save(f, **arrays))  # type: ignore[arg-type]
 
 
 def _meta(raw: bytes, source: str) -> dict[str, Any]:

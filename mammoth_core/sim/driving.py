@@ -81,7 +81,7 @@ IODA = Teacher()
 def mlp_policy(weights: Sequence[torch.Tensor], biases: Sequence[torch.Tensor],
                activations: Sequence[Activation],
                modalities: Sequence[str] = ("range", "colour")) -> Policy:
-    """A trained MLP (weights ``(out, in)`` per layer, as :class:`~mammoth_core.train.NetState`
+    """A trained MLP (weights ``(out, in)`` per layer, as :class:`~mammoth_core.state.NetState`
     holds them) as a policy. ``modalities`` picks the input columns the net takes, in its
     order: ``("range",)`` for a 1024-input range FeNN, ``("colour",)`` for a 900-input colour
     FeNN."""

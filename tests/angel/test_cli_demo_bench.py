@@ -22,9 +22,13 @@ def test_summary_prefers_the_consistently_good_size() -> None:
     # make one 2-unit net look best by itself while 6 units are better on average
     states[0].best_test_error = 0.001
     s = summarize(states, data, seconds=1.0)
-    assert s.best.hidden == 2
-    by = {r.hidden: r for r in s.by_hidden}
-    assert s.consistent_hidden == min(by, key=lambda h: by[h].mean_best_test_error)
+    assert s.best.hidden == 2 and s.best.net_id == states[0].net_id
+    by = {r.hidden: r.mean_best_test_error for r in s.by_hidden}
+    assert all(m is not None for m in by.values())  # no net failed
+    assert s.consistent_hidden == min(by, key=lambda h: by[h] or 0.0)
+    # the consistent point's net is its best repeat (angel.ranking, as the NetMaker's winners)
+    assert s.consistent.hidden == s.consistent_hidden
+    assert s.consistent.best_test_error == min(r.best_test_error for r in s.nets if r.hidden == s.consistent_hidden)
 
 
 def test_bench_sweep_reports_ratios_against_the_same_run() -> None:

@@ -16,7 +16,7 @@ from mammoth_core.checkpoint import save_states
 from mammoth_core.data.npz import load_npz
 from mammoth_core.sim.driving import drive
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import NetJob, NetState, init_state
+from mammoth_core.state import NetJob, NetState, init_state
 
 app = typer.Typer()
 

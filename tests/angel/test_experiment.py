@@ -28,7 +28,7 @@ from mammoth_core.mammoth import FrozenNet, MammothNet
 from mammoth_core.sim.data import MODALITIES
 from mammoth_core.sim.driving import drive
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import NetJob, NetState, init_state
+from mammoth_core.state import NetJob, NetState, init_state
 
 N, EPOCHS, CYCLES, EVAL = 150, 60, 200, 10
 SIZES = (2, 3)

@@ -28,7 +28,7 @@ from angel.netmaker import (
 )
 from mammoth_core.accounting import weight_adjustments
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import TrainConfig
+from mammoth_core.state import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 FIGURE4 = ROOT / "descriptors" / "thesis" / "figure4_range_fenn.yaml"

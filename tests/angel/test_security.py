@@ -430,7 +430,7 @@ def test_file_permissions(lab: Path, pwlab: Path) -> None:
         assert mode(lab / b / "cert.pem") == 0o644
     assert mode(pwlab / "users.txt") == 0o600
     assert mode(pwlab / "workers" / "w1" / "password") == 0o600
-    assert not list(lab.rglob("*.tmp"))
+    assert not list(lab.rglob(".*.tmp-*"))
 
 
 def test_roster_and_passwords(lab: Path, pwlab: Path) -> None:

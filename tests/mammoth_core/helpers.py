@@ -6,7 +6,7 @@ import torch
 
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import NetJob, TrainConfig
+from mammoth_core.state import NetJob, TrainConfig
 
 
 def teacher_data(n_in: int = 20, n_out: int = 5, n_train: int = 120, n_test: int = 100, seed: int = 0,

@@ -18,7 +18,8 @@ import torch
 from mammoth_core.bundle import Bundle, choose_engine, epoch_flops
 from mammoth_core.reference import train_reference
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import Directive, NetJob, NetStatus, TrainConfig, init_state, train
+from mammoth_core.state import Directive, NetJob, NetStatus, TrainConfig, init_state
+from mammoth_core.train import train
 
 from tests.mammoth_core.helpers import sweep, teacher_data
 

@@ -11,7 +11,8 @@ from mammoth_core.data.dataset import Dataset, Modality
 from mammoth_core.exceptions import DataError, SpecError
 from mammoth_core.mammoth import ActivationCache, FrozenNet, MammothNet, forward_passes_avoided, task_dataset
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import NetJob, TrainConfig, train
+from mammoth_core.state import NetJob, TrainConfig
+from mammoth_core.train import train
 
 
 def _two_modality_task(seed: int = 0) -> Dataset:

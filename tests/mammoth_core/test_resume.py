@@ -16,7 +16,8 @@ import torch
 from mammoth_core.bundle import Bundle
 from mammoth_core.checkpoint import load_states, save_states, states_from_bytes, states_to_bytes
 from mammoth_core.exceptions import CheckpointError
-from mammoth_core.train import Directive, NetState, init_state, train
+from mammoth_core.state import Directive, NetState, init_state
+from mammoth_core.train import train
 
 from tests.mammoth_core.helpers import sweep, teacher_data
 

@@ -29,7 +29,7 @@ from typing import Any
 from angel import protocol as P
 from angel.bus import Bus, BusConfig, BusError
 from mammoth_core.checkpoint import states_to_bytes
-from mammoth_core.train import NetState, NetStatus, init_state
+from mammoth_core.state import NetState, NetStatus, init_state
 from workers.trainer import job_from_spec
 
 FORGED_ERRORS = (0.000123, 0.000321, 0.0)

@@ -15,7 +15,7 @@ from dataclasses import replace
 from angel import protocol as P
 from angel.bus import Bus, BusConfig, Request
 from mammoth_core.checkpoint import states_to_bytes
-from mammoth_core.train import NetState, NetStatus, init_state
+from mammoth_core.state import NetState, NetStatus, init_state
 from workers.trainer import job_from_spec
 
 GENUINE = 0.25  # the test error a scripted worker's results claim

@@ -26,7 +26,7 @@ from angel import protocol as P
 from angel.bus import Bus, BusConfig
 from angel.local import LocalFarm
 from angel.store import FileRunStore
-from mammoth_core.train import NetStatus
+from mammoth_core.state import NetStatus
 from tests.system.conftest import wait_for
 from tests.system.scripted import GENUINE, ScriptedWorker, finish_at_once, finished_states, upload
 

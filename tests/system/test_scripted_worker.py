@@ -139,7 +139,7 @@ def test_a_checkpoint_damaged_in_transit_is_refused_and_the_last_good_one_used(t
     as a checkpoint, is refused (``stored: false``); after the Trainer dies the job resumes from the
     last checkpoint that was stored."""
     from mammoth_core.checkpoint import states_to_bytes
-    from mammoth_core.train import init_state
+    from mammoth_core.state import init_state
     from workers.trainer import job_from_spec
 
     replies: list[P.UploadReply] = []

@@ -47,7 +47,7 @@ def fs_store(tmp_path: Path) -> FileRunStore:
 def tiny_states(ids: list[str], epoch: int):  # type: ignore[no-untyped-def]
     """Real NetStates (mammoth_core) of tiny nets, as a Trainer would checkpoint them."""
     from mammoth_core.spec import MLPSpec
-    from mammoth_core.train import NetJob, init_state
+    from mammoth_core.state import NetJob, init_state
 
     states = []
     for i, n in enumerate(ids):

@@ -12,7 +12,8 @@ from mammoth_core.exceptions import SpecError
 from mammoth_core.sim.data import make_dataset
 from mammoth_core.sim.driving import IODA, drive, function_policy, mlp_policy, straight_policy
 from mammoth_core.spec import MLPSpec
-from mammoth_core.train import NetJob, TrainConfig, train
+from mammoth_core.state import NetJob, TrainConfig
+from mammoth_core.train import train
 
 
 def test_ioda_as_policy_is_the_reference():

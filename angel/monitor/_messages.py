@@ -1,0 +1,359 @@
+"""What the Monitor hears (events) and what it asks the server to do (commands).
+
+Every event and command is a frozen dataclass: the server builds events from Zenoh messages,
+store results and the other modules' commands, and carries the commands out. Wire messages
+(:mod:`angel.protocol`) ride inside them unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from pydantic import BaseModel
+
+from angel import events as E
+from angel import protocol as P
+from angel.descriptor import LoadedDescriptor
+from angel.netmaker.maker import Bundle, MadeNet
+from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets
+from angel.store import NetRecord
+from mammoth_core.state import NetState
+
+__all__ = [
+    "RunOpened", "RunRecovered", "DataPrepared", "WorkerListed", "WorkerGone", "TrainerSeen", "FitnessHeard",
+    "JobFailedHeard", "UploadHeard", "UploadDecoded", "CheckpointStored", "Placed", "ReleaseAsked",
+    "AssignAnswered", "KillAsked", "RestartAsked", "RunPaused", "ResumeFailed", "Unresumable", "Advance",
+    "MonitorEvent",
+    "Log", "Flush", "Note", "Refused", "Reply", "SendControl", "SendAssign", "Enqueue", "Unplace", "Started",
+    "Progress", "Refusal", "Adopt", "Prepare", "Ended", "EndedNet", "DecodeUpload", "StoreCheckpoint",
+    "ForgetRun", "Command",
+]
+
+
+# ----------------------------------------------------------------------------------------------
+# events
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RunOpened:
+    run_id: str
+    loaded: LoadedDescriptor
+    created: float
+    segment: int = 1
+
+
+@dataclass(frozen=True)
+class RunRecovered:
+    """A run reopened from its record: the nets re-made by the NetMaker, each net's record, the
+    final states of those finished nets whose states are needed (FeNNs that later stages read,
+    nets ranked by fitness routines other than sse), and the Trainers found alive (worker, job id)."""
+
+    run_id: str
+    loaded: LoadedDescriptor
+    created: float
+    segment: int
+    made: tuple[MadeNet, ...]
+    original: dict[str, Bundle]
+    records: dict[str, NetRecord]
+    finals: dict[str, NetState]
+    trainers: frozenset[tuple[str, str]]
+
+
+@dataclass(frozen=True)
+class DataPrepared:
+    """A job's data set is ready (its hash, inputs, outputs), or why it cannot be made."""
+
+    run_id: str
+    bundle_id: str
+    result: tuple[str, int, int] | str
+
+
+@dataclass(frozen=True)
+class WorkerListed:
+    """A worker's status lists these attempts as running there."""
+
+    worker_id: str
+    job_ids: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class WorkerGone:
+    """A worker vanished; ``jobs``: the job keys the Executor had placed there."""
+
+    worker_id: str
+    jobs: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class TrainerSeen:
+    worker_id: str
+    job_id: str
+    alive: bool
+
+
+@dataclass(frozen=True)
+class FitnessHeard:
+    msg: P.Fitness  # its key named its worker and job (checked by the server)
+
+
+@dataclass(frozen=True)
+class JobFailedHeard:
+    msg: P.JobFailed
+
+
+@dataclass(frozen=True)
+class UploadHeard:
+    """An upload whose bytes matched its hash; answered, or to be decoded (:class:`DecodeUpload`)."""
+
+    upload: P.Upload
+    blob: bytes = field(default=b"", repr=False)
+
+
+@dataclass(frozen=True)
+class UploadDecoded:
+    upload: P.Upload
+    blob: bytes = field(repr=False)
+    states: tuple[NetState, ...]
+    error: str = ""  # the checkpoint could not be decoded
+
+
+@dataclass(frozen=True)
+class CheckpointStored:
+    upload: P.Upload
+    states: tuple[NetState, ...]
+    file: str
+
+
+@dataclass(frozen=True)
+class Placed:
+    """The Executor starts ``job`` on ``worker_id``."""
+
+    job: str
+    worker_id: str
+
+
+@dataclass(frozen=True)
+class ReleaseAsked:
+    """The Executor moves ``job`` off ``worker_id``."""
+
+    job: str
+    worker_id: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class AssignAnswered:
+    job_id: str
+    worker_id: str
+    ok: bool
+    reason: str = ""
+    busy: bool = False
+
+
+@dataclass(frozen=True)
+class KillAsked:
+    msg: P.Kill
+
+
+@dataclass(frozen=True)
+class RestartAsked:
+    msg: P.Restart
+
+
+@dataclass(frozen=True)
+class RunPaused:
+    """The run's store cannot be written: stop deciding anything for it until it reopens."""
+
+    run_id: str
+    why: str
+    retry_at: float
+
+
+@dataclass(frozen=True)
+class ResumeFailed:
+    """A paused run could not be reopened yet."""
+
+    run_id: str
+    why: str
+    retry_at: float
+
+
+@dataclass(frozen=True)
+class Unresumable:
+    """A run this start cannot resume (shown as failed; tried again at the next start)."""
+
+    run_id: str
+    why: str
+
+
+@dataclass(frozen=True)
+class Advance:
+    """Ask the NetMaker for nets wherever there is room (after results, and about once a second)."""
+
+
+MonitorEvent = (RunOpened | RunRecovered | NetsMade | RunDone | DataPrepared | WorkerListed | WorkerGone | TrainerSeen
+                | FitnessHeard | JobFailedHeard | UploadHeard | UploadDecoded | CheckpointStored | Placed
+                | ReleaseAsked | AssignAnswered | KillAsked | RestartAsked | RunPaused | ResumeFailed | Unresumable
+                | Advance)
+
+
+# ----------------------------------------------------------------------------------------------
+# commands
+# ----------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Log:
+    run_id: str
+    event: E.Event
+
+
+@dataclass(frozen=True)
+class Flush:
+    """Make the run's logged events durable (before acknowledging what they record)."""
+
+    run_id: str
+
+
+@dataclass(frozen=True)
+class Note:
+    level: Literal["info", "warning", "error"]
+    text: str
+
+
+@dataclass(frozen=True)
+class Refused:
+    """A message refused from ``sender`` (the server logs it, rate-limited)."""
+
+    what: str
+    sender: str
+    detail: str
+
+
+@dataclass(frozen=True)
+class Reply:
+    message: BaseModel
+
+
+@dataclass(frozen=True)
+class SendControl:
+    worker_id: str
+    control: P.Control
+
+
+@dataclass(frozen=True)
+class SendAssign:
+    """Offer an attempt to a worker (the server adds the resume checkpoint's hash and the queue length)."""
+
+    worker_id: str
+    run_id: str
+    job_id: str
+    nets: tuple[P.NetJobSpec, ...]
+    data: P.DataRef
+    resume_file: str | None
+
+
+@dataclass(frozen=True)
+class Enqueue:
+    job: str
+    work: float
+    front: bool
+
+
+@dataclass(frozen=True)
+class Unplace:
+    """The Executor forgets the job (done, or no longer this Monitor's)."""
+
+    job: str
+
+
+@dataclass(frozen=True)
+class Started:
+    job: str
+    worker_id: str
+
+
+@dataclass(frozen=True)
+class Progress:
+    job: str
+    work: float
+
+
+@dataclass(frozen=True)
+class Refusal:
+    job: str
+    worker_id: str
+    busy: bool
+
+
+@dataclass(frozen=True)
+class Adopt:
+    job: str
+    worker_id: str
+    work: float
+
+
+@dataclass(frozen=True)
+class Prepare:
+    """Make a job's data set (off the loop); answered with :class:`DataPrepared`.
+    ``fenns``: the final states of this run's FeNNs a Task Net reads."""
+
+    run_id: str
+    bundle_id: str
+    made: MadeNet
+    fenns: dict[str, NetState]
+
+
+@dataclass(frozen=True)
+class EndedNet:
+    """A net's ending as the chooser learns it; ``state`` (its final state) only where it is at hand."""
+
+    made: MadeNet
+    status: Literal["finished", "stopped", "diverged", "killed", "failed"]
+    epochs: int
+    state: NetState | None = None  # for the fitness routines other than sse
+    reason: str = ""
+    best_test_error: float | None = None
+    best_epoch: int | None = None
+    weight_adjustments: int = 0
+
+    @classmethod
+    def of(cls, made: MadeNet, s: NetState) -> EndedNet:
+        status = s.status.value if s.status.is_finished() else "killed"
+        return cls(made, status, s.epoch, s, best_test_error=s.best_test_error if math.isfinite(s.best_test_error)  # type: ignore[arg-type]
+                   else None, best_epoch=s.best_epoch, weight_adjustments=s.weight_adjustments)
+
+
+@dataclass(frozen=True)
+class Ended:
+    """Nets that have a result now: the server turns them into the NetMaker's results."""
+
+    run_id: str
+    nets: tuple[EndedNet, ...]
+
+
+@dataclass(frozen=True)
+class DecodeUpload:
+    upload: P.Upload
+    blob: bytes = field(repr=False)
+
+
+@dataclass(frozen=True)
+class StoreCheckpoint:
+    """Store an upload's checkpoint; answered with :class:`CheckpointStored` or :class:`RunPaused`."""
+
+    upload: P.Upload
+    blob: bytes = field(repr=False)
+    bundle_id: str
+    purpose: Literal["snapshot", "pause", "best"]
+    states: tuple[NetState, ...]
+
+
+@dataclass(frozen=True)
+class ForgetRun:
+    """The run is no longer this Monitor's to decide for (paused, or it cannot be resumed): close it."""
+
+    run_id: str
+
+
+Command = (Log | Flush | Note | Refused | Reply | SendControl | SendAssign | Enqueue | Unplace | Started | Progress
+           | Refusal | Adopt | Prepare | Ended | DecodeUpload | StoreCheckpoint | ForgetRun | WantNets | NetsReopened)

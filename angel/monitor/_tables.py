@@ -1,0 +1,169 @@
+"""The Monitor's tables: every net and job of a run, and who each attempt of a job was given to."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Literal
+
+from angel.descriptor import LoadedDescriptor
+from angel.netmaker.maker import MadeNet
+from mammoth_core.state import NetState
+
+__all__ = ["NetEntry", "Voice", "Attempt", "JobEntry", "RunBook", "Paused", "NetCondition", "LIVE",
+           "FITNESS_ROWS_PER_EVENT", "ATTEMPTS_PER_SEGMENT", "job_key", "attempt_of"]
+
+FITNESS_ROWS_PER_EVENT = 4096  # a finished bundle's curves: (net, epoch) rows per fitness event
+ATTEMPTS_PER_SEGMENT = 1000  # a job's attempt numbers in the n-th coordinator start begin at 1000 (n - 1)
+LIVE = ("queued", "running")
+NetCondition = Literal["queued", "running", "finished", "stopped", "diverged", "killed", "failed"]
+
+
+def job_key(run_id: str, bundle_id: str) -> str:
+    """A job's key, unique across runs (two runs of one descriptor make the same bundle ids)."""
+    return f"{run_id}.{bundle_id}"
+
+
+def attempt_of(job_id: str) -> int:
+    """The attempt number of a job id ``<run>.<bundle>~<attempt>`` (-1 when it has none)."""
+    tail = job_id.rpartition("~")[2]
+    return int(tail) if tail.isdigit() else -1
+
+
+# ----------------------------------------------------------------------------------------------
+# the tables
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class NetEntry:
+    made: MadeNet
+    state: NetCondition = "queued"
+    job: str | None = None  # bundle id
+    epoch: int = 0
+    test_error: float | None = None
+    best_test_error: float | None = None
+    best_epoch: int | None = None
+    worker: str | None = None
+    updated: float | None = None
+    resume_file: str | None = None  # checkpoint file (run-relative) to continue from
+    resume_epoch: int = 0
+    moves: int = 0
+    final: NetState | None = None  # kept only for nets whose stage later stages read (FeNNs)
+
+
+class Voice(Enum):
+    """Who a message about a job comes from, as the Monitor's own record has it."""
+
+    CURRENT = "current"  # the worker the job's current attempt was given to, about that attempt
+    STALE = "stale"  # the worker an earlier attempt was given to, about that attempt
+    STRANGER = "stranger"  # anyone else, or an attempt never given to that worker: refused
+
+
+@dataclass(frozen=True)
+class Attempt:
+    """One start of a job: the worker it was given to and the nets it was given (``adopted``: found
+    running by a restarted coordinator, which knows only which nets its bundle may hold)."""
+
+    worker: str
+    nets: frozenset[str]
+    adopted: bool = False
+
+
+@dataclass
+class JobEntry:
+    run_id: str
+    bundle_id: str
+    data_hash: str | None  # None while its data is being prepared (then it is in no queue yet)
+    n_inputs: int
+    n_outputs: int
+    nets: list[str]  # net ids still to train in this job
+    attempt: int = 0
+    # waiting: no attempt is out (its data is being made, or it waits in the Executor's queue);
+    # given: the current attempt was given to ``worker``; done. Where it runs, and whether a start
+    # is confirmed, is the Executor's to know (its Placement), not this table's.
+    state: Literal["waiting", "given", "done"] = "waiting"
+    worker: str | None = None
+    resume_file: str | None = None
+    accepted: bool = False  # the worker said it took the current attempt (its NetStarted is logged)
+    heard: bool = False  # the current attempt's Trainer was heard from (the Executor was told it started)
+    restarts: int = 0
+    moved_from: str | None = None
+    move_reason: str = ""
+    crashed: set[str] = field(default_factory=set)  # attempts whose Trainer exited with an error code
+    floor: int = 0  # this start's first attempt number: never reuse one an earlier start handed out
+    attempts: dict[str, Attempt] = field(default_factory=dict)  # job id -> whom it was given, with what
+
+    def voice(self, job_id: str, sender: str) -> Voice:
+        """Whether ``sender`` may speak about attempt ``job_id``: only the worker it was given to;
+        about the current attempt (it changes the job) or an earlier one (it is ignored)."""
+        given = self.attempts.get(job_id)
+        if given is None or given.worker != sender:
+            return Voice.STRANGER
+        return Voice.CURRENT if job_id == self.job_id else Voice.STALE
+
+    def give(self, worker: str) -> None:
+        """The current attempt goes to ``worker`` with the nets the job has now."""
+        self.state, self.worker, self.accepted, self.heard = "given", worker, False, False
+        self.attempts[self.job_id] = Attempt(worker, frozenset(self.nets))
+
+    @property
+    def preparing(self) -> bool:
+        return self.data_hash is None
+
+    @property
+    def crashes(self) -> int:
+        return len(self.crashed)
+
+    def next_attempt(self) -> None:
+        self.attempt = max(self.attempt + 1, self.floor)
+
+    @property
+    def key(self) -> str:
+        return job_key(self.run_id, self.bundle_id)
+
+    @property
+    def job_id(self) -> str:
+        return f"{self.key}~{self.attempt}"
+
+
+@dataclass
+class RunBook:
+    """One run's nets and jobs, as the Monitor keeps them."""
+
+    run_id: str
+    loaded: LoadedDescriptor
+    created: float
+    segment: int  # the store's log segment of this opening: attempt numbers start above earlier ones
+    nets: dict[str, NetEntry] = field(default_factory=dict)
+    jobs: dict[str, JobEntry] = field(default_factory=dict)
+    finished: bool = False
+    failed: str | None = None  # why the run failed (it is finished then too)
+    blobs: dict[str, list[str]] = field(default_factory=dict)  # checkpoint sha256 -> files holding it
+    sha: dict[str, str] = field(default_factory=dict)  # checkpoint file -> its sha256
+    made_jobs: int = 0  # jobs made in this opening (their ids are unique per segment)
+    feeds: set[str] = field(init=False)  # stages later stages read (FeNNs): their final states stay in memory
+
+    def __post_init__(self) -> None:
+        self.feeds = {src.stage for name in self.loaded.order for src in self.loaded.fenn_sources(name) if src.stage}
+
+    @property
+    def floor(self) -> int:
+        return ATTEMPTS_PER_SEGMENT * (self.segment - 1)
+
+    def remember(self, sha: str, file: str) -> None:
+        """A checkpoint file of this run and its content hash (served to Trainers by that hash)."""
+        self.sha[file] = sha
+        files = self.blobs.setdefault(sha, [])
+        if file not in files:
+            files.append(file)
+
+    def live(self) -> int:
+        return sum(1 for n in self.nets.values() if n.state in LIVE)
+
+
+@dataclass
+class Paused:
+    book: RunBook  # as it was when paused (for status)
+    why: str
+    retry_at: float
+
+

@@ -1,0 +1,125 @@
+"""The NetMaker's data: each job's data set materialised once and stored by content hash.
+
+A descriptor names data as a generator or an NPZ file; a job's data set is its stage's
+modalities of it, or, for a Task Net, its FeNN winners' hidden activations over it (harvested once,
+cached under ``<runs>/harvests/``) plus any additional raw inputs. :class:`DataService` stores
+each result as ``<runs>/data/<content-hash>.npz`` and serves it by that hash. Everything here
+does I/O and heavy computation: it runs on data threads, never on an event loop.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
+
+from angel.exceptions import StoreError
+from angel.netmaker.maker import DataRef, MadeNet
+from angel.store import RunStore
+from mammoth_core.data.dataset import Dataset
+from mammoth_core.data.npz import load_npz, save_npz
+from mammoth_core.mammoth import ActivationCache, FrozenNet, task_dataset
+from mammoth_core.state import NetState
+
+__all__ = ["DataService", "reused_fenn"]
+
+
+class DataService:
+    """Data sets by content hash. Safe to call from several threads: data is materialised (files
+    read, generated, harvested) on data threads and served from bus threads."""
+
+    def __init__(self, root: Path, store: RunStore) -> None:
+        self.root = root / "data"
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.store = store  # where reused FeNNs of earlier runs are read from
+        self._raw: dict[str, Dataset] = {}  # generator/file key -> all modalities
+        self._blobs: dict[str, bytes] = {}
+        self.harvests = ActivationCache(root / "harvests")
+        self._lock = threading.Lock()  # guards the dicts and the per-key locks
+        self._making: dict[str, threading.Lock] = {}  # one materialisation of a key at a time
+        self.harvesting = threading.Lock()  # the activation cache is not thread-safe
+
+    def _key_lock(self, key: str) -> threading.Lock:
+        with self._lock:
+            return self._making.setdefault(key, threading.Lock())
+
+    def raw(self, ref: DataRef) -> Dataset:
+        base = ref.key.split("[")[0]
+        with self._key_lock(base):
+            with self._lock:
+                found = self._raw.get(base)
+            if found is not None:
+                return found
+            if ref.source == "npz":
+                assert ref.path is not None
+                ds = load_npz(ref.path)
+            elif ref.scenario == "edges":
+                from mammoth_core.data.edges import make_edges
+
+                n = ref.exemplars or 900
+                ds = make_edges(n, n, seed=ref.seed or 0)
+            else:
+                from mammoth_core.sim.data import make_dataset
+
+                assert ref.scenario is not None
+                ds = make_dataset(ref.scenario, exemplars=ref.exemplars or 1000, seed=ref.seed or 0)
+            with self._lock:
+                self._raw[base] = ds
+            return ds
+
+    def job_data(self, made: MadeNet, fenns: dict[str, NetState]) -> Dataset:
+        """A net's data set: its data's modalities, or (a Task Net) its FeNNs' hidden activations
+        and additional inputs. ``fenns``: final states of this run's FeNNs by net id."""
+        raw = self.raw(made.data)
+        if not made.features:
+            return raw.select(list(made.data.modalities)) if made.data.modalities else raw
+        frozen = []
+        for f in made.features:
+            if f.source.startswith("run:"):
+                state = reused_fenn(self.store, f.source[4:], f.net_id)
+            elif f.net_id in fenns:
+                state = fenns[f.net_id]
+            else:
+                raise StoreError(f"FeNN {f.net_id} has no final state yet")
+            frozen.append(FrozenNet.from_state(state, f.modalities, name=f.net_id.replace("/", ":")))
+        with self.harvesting:
+            return task_dataset(frozen, raw, additional=list(made.data.modalities), cache=self.harvests)
+
+    def put(self, ds: Dataset) -> str:
+        h = ds.content_hash()
+        path = self.root / f"{h}.npz"
+        with self._key_lock(h):
+            if not path.exists():
+                save_npz(ds, path)
+        return h
+
+    def blob(self, h: str) -> bytes:
+        with self._lock:
+            found = self._blobs.get(h)
+        if found is not None:
+            return found
+        path = self.root / f"{h}.npz"
+        try:
+            blob = path.read_bytes()
+        except OSError:
+            raise StoreError(f"no data set {h[:12]}") from None
+        with self._lock:
+            self._blobs[h] = blob
+            while len(self._blobs) > 32:  # keep a few recent ones in memory
+                self._blobs.pop(next(iter(self._blobs)))
+        return blob
+
+
+def reused_fenn(store: RunStore, run_id: str, net_id: str) -> NetState:
+    """The final state of net ``net_id`` of an earlier run (a reused FeNN)."""
+    if run_id not in store.runs():
+        raise StoreError(f"there is no run {run_id} in this coordinator's store")
+    rec = store.state(run_id).nets.get(net_id)
+    files = [c.file for c in (rec.checkpoints if rec else []) if c.purpose == "best"]
+    if not files:
+        raise StoreError(f"run {run_id} has no finished net {net_id} to reuse")
+    states = {s.net_id: s for s in store.load_checkpoint(run_id, files[-1])}
+    if net_id not in states:
+        raise StoreError(f"the best checkpoint of run {run_id} does not hold net {net_id}")
+    return states[net_id]

@@ -1,0 +1,305 @@
+"""The types of training, and the pure functions of them that every engine shares.
+
+* :class:`TrainConfig` — how one net trains; :class:`NetJob` — one net to train (id, architecture,
+  seed, config); :class:`NetStatus` — whether it is still running, and if not why it ended.
+* :class:`NetState` — everything about one net in training, enough to resume it exactly anywhere;
+  :class:`DualState` — its first layer in exemplar coordinates (see :mod:`mammoth_core.bundle`).
+* :class:`EpochReport` — what one bundle epoch measured; :class:`Directive` — what a caller may ask
+  between epochs; ``OnEpoch`` / ``OnCheckpoint`` — the callbacks that carry them.
+* :func:`init_state` (a net's initial weights), :func:`layer_lr` (a layer's step size),
+  :func:`input_mean` (the input offset), :func:`bundle_key` (which nets may share a bundle).
+
+This module imports neither :mod:`mammoth_core.train` nor :mod:`mammoth_core.bundle`: both import
+it, and so does whoever only needs the types (checkpoints, the store, the coordinator).
+
+Conventions these types carry (thesis section 3.3.3, "Completing Training"; the training itself is
+described in :mod:`mammoth_core.train`):
+
+* **Learning-rate convention.** The thesis's defaults are a learning rate of 0.002 and momentum
+  0.5 on the raw summed gradient. Taken literally that saturates sigmoid hidden units of a
+  1924-input net fed with [0, 1] images: every exemplar's gradient adds coherently through 1924
+  same-signed inputs. ANGEL keeps the summed (not averaged) error and the thesis's defaults, but
+  scales each layer's step by ``1 / sqrt(fan_in)`` of that layer (``lr_scale="sqrt_fan_in"``, as
+  LeCun et al. recommend in "Efficient BackProp"): layer ``l`` of a net uses
+  ``lr_l = learning_rate / sqrt(fan_in_l)`` (:func:`layer_lr`). With that, 0.002 learns
+  thesis-sized nets (1924-7-11, 1024-7-11, 12-10-11 Task Nets) without saturating.
+  ``lr_scale="none"`` gives the thesis's raw rule. Because the error is summed, the effective
+  step grows with the training-set size, as it did in the thesis.
+* **Centred inputs.** Sensor images in [0, 1] share a large common component (the ground, the
+  sky): every exemplar's gradient pushes the first layer the same way and batch gradient descent
+  sits at the constant answer for thousands of epochs (measured on the simulator's 1924-input
+  data). So by default (``center_inputs=True``) a net trains on its inputs minus their
+  training-set mean ``mu`` (LeCun et al. again; :func:`input_mean`), i.e. its first layer computes
+  ``W (x - mu) + b``. The state keeps those training coordinates and ``input_offset = mu``;
+  :meth:`NetState.model` / :meth:`NetState.best_model` fold the offset into the biases
+  (``W x + (b - W mu)``), so a trained net runs on raw inputs like any other.
+* **Epoch numbering.** Epoch ``e`` means the weights after ``e`` updates; epoch 0 is the initial
+  weights. ``train_error[e]`` and ``test_error[e]`` are both measured on those same weights. The
+  test set is evaluated at epoch 0, every ``eval_every`` epochs, and at the last epoch.
+* **Stopping.** A net stops at ``max_epochs`` (``finished``), when its test error has not improved
+  for ``patience`` epochs (``stopped``), or when its error or gradient stops being finite
+  (``diverged``, with the epoch). It keeps the weights of its best test error, saved at the epoch
+  of that error ("the weights saved just after the error reached its lower bound").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from enum import StrEnum
+from typing import Literal
+
+import torch
+
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
+from mammoth_core.data.dataset import Dataset
+from mammoth_core.exceptions import SpecError
+from mammoth_core.spec import MLPSpec
+
+__all__ = [
+    "TrainConfig",
+    "NetJob",
+    "NetStatus",
+    "NetState",
+    "DualState",
+    "EpochReport",
+    "Directive",
+    "OnEpoch",
+    "OnCheckpoint",
+    "Precision",
+    "EngineMode",
+    "LrScale",
+    "init_state",
+    "layer_lr",
+    "input_mean",
+    "bundle_key",
+    "with_config",
+]
+
+Precision = Literal["fp32", "bf16", "fp64"]
+EngineMode = Literal["auto", "primal", "dual"]
+LrScale = Literal["sqrt_fan_in", "none"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How one net is trained. Defaults follow the thesis (learning rate 0.002, momentum 0.5)."""
+
+    max_epochs: int = 1000
+    learning_rate: float = 0.002
+    momentum: float = 0.5
+    lr_scale: LrScale = "sqrt_fan_in"
+    eval_every: int = 1
+    checkpoint_every: int = 0  # epochs between weight snapshots; 0 = none
+    patience: int | None = None  # epochs without test improvement before stopping; None = never
+    init_scale: float = 1.0  # initial weights uniform in +-init_scale / sqrt(fan_in)
+    center_inputs: bool = True  # train on inputs minus their training-set mean (see module docstring)
+
+    def __post_init__(self) -> None:
+        if self.max_epochs < 0:
+            raise SpecError(f"max_epochs must be >= 0, got {self.max_epochs}")
+        for name in ("learning_rate", "momentum", "init_scale"):
+            v = getattr(self, name)
+            if not math.isfinite(v) or v < 0:
+                raise SpecError(f"{name} must be a finite number >= 0, got {v}")
+        if self.momentum >= 1:
+            raise SpecError(f"momentum must be < 1 (it would never settle), got {self.momentum}")
+        if self.eval_every < 1:
+            raise SpecError(f"eval_every must be >= 1, got {self.eval_every}")
+        if self.checkpoint_every < 0:
+            raise SpecError(f"checkpoint_every must be >= 0, got {self.checkpoint_every}")
+        if self.patience is not None and self.patience < 1:
+            raise SpecError(f"patience must be >= 1 or None, got {self.patience}")
+        if self.lr_scale not in ("sqrt_fan_in", "none"):
+            raise SpecError(f"lr_scale must be 'sqrt_fan_in' or 'none', got {self.lr_scale!r}")
+
+
+@dataclass(frozen=True)
+class NetJob:
+    """One net to train: an id, its architecture, the seed of its initial weights, its config."""
+
+    net_id: str
+    spec: MLPSpec
+    seed: int
+    config: TrainConfig = field(default_factory=TrainConfig)
+
+
+class NetStatus(StrEnum):
+    RUNNING = "running"
+    FINISHED = "finished"  # reached max_epochs
+    STOPPED = "stopped"  # test error stopped improving for `patience` epochs
+    DIVERGED = "diverged"  # error or gradient became NaN/Inf
+    KILLED = "killed"  # stopped on request (Directive.stop)
+
+    def is_finished(self) -> bool:
+        return self is not NetStatus.RUNNING
+
+
+@dataclass
+class DualState:
+    """First-layer state in *exemplar coordinates* (see :mod:`mammoth_core.bundle`).
+
+    ``W1 = origin_w + coeff @ X_train`` and ``b1 = origin_b + coeff.sum(1)``; the momentum buffer
+    likewise is ``velocity @ X_train``. Only meaningful on the data set with ``data_hash``. Kept in
+    checkpoints so a resumed dual-mode net continues bit for bit.
+    """
+
+    data_hash: str
+    origin_w: torch.Tensor  # (hidden, inputs)
+    origin_b: torch.Tensor  # (hidden,)
+    coeff: torch.Tensor  # (hidden, n_train)
+    velocity: torch.Tensor  # (hidden, n_train)
+    best_coeff: torch.Tensor  # (hidden, n_train) at the best epoch
+
+
+@dataclass
+class NetState:
+    """Everything about one net in training: enough to resume it exactly, anywhere.
+
+    ``weights[l]`` is ``(out, in)`` for layer ``l``; ``biases[l]`` is ``(out,)``. Velocities are the
+    momentum buffers. ``history`` holds one row per epoch trained so far: ``train_error[e]`` and
+    ``test_error[e]`` (NaN where the test set was not evaluated that epoch).
+    """
+
+    job: NetJob
+    epoch: int
+    weights: list[torch.Tensor]
+    biases: list[torch.Tensor]
+    weight_velocity: list[torch.Tensor]
+    bias_velocity: list[torch.Tensor]
+    best_epoch: int | None
+    best_test_error: float
+    best_weights: list[torch.Tensor]
+    best_biases: list[torch.Tensor]
+    rng_state: torch.Tensor
+    status: NetStatus = NetStatus.RUNNING
+    diverged_epoch: int | None = None
+    train_error: list[float] = field(default_factory=list)
+    test_error: list[float] = field(default_factory=list)
+    dual: DualState | None = None
+    input_offset: torch.Tensor | None = None  # (inputs,): training used x - offset; None = raw inputs
+
+    @property
+    def net_id(self) -> str:
+        return self.job.net_id
+
+    @property
+    def spec(self) -> MLPSpec:
+        return self.job.spec
+
+    @property
+    def weight_adjustments(self) -> int:
+        """Weight adjustments performed so far: connections x epochs trained."""
+        return self.spec.connections * self.epoch
+
+    @property
+    def weight_adjustments_to_best(self) -> int | None:
+        """The thesis's cost to peak: connections x epochs to the best test error."""
+        return None if self.best_epoch is None else self.spec.connections * self.best_epoch
+
+    def model(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Current weights and biases, for raw inputs (any input offset folded into the biases)."""
+        return self._raw(self.weights, self.biases)
+
+    def best_model(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Weights and biases at the best test error (the current ones if never evaluated), for raw inputs."""
+        if self.best_epoch is None:
+            return self.model()
+        return self._raw(self.best_weights, self.best_biases)
+
+    def _raw(self, w: list[torch.Tensor], b: list[torch.Tensor]) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        if self.input_offset is None:
+            return w, b
+        # W (x - mu) + b = W x + (b - W mu)
+        folded = b[0] - w[0] @ self.input_offset.to(w[0].dtype)
+        return list(w), [folded, *b[1:]]
+
+
+@dataclass(frozen=True)
+class EpochReport:
+    """What one bundle epoch measured: per net, in ``net_ids`` order.
+
+    ``test_error`` is None on epochs where no net's test set was evaluated (and NaN for a net not
+    due that epoch). ``ended`` lists the nets that ended at this epoch with their final status; a
+    net ended as ``diverged`` reports the non-finite value that ended it.
+    """
+
+    epoch: int
+    net_ids: tuple[str, ...]
+    train_error: tuple[float, ...]
+    test_error: tuple[float, ...] | None
+    ended: tuple[tuple[str, NetStatus], ...] = ()
+    epochs: tuple[int, ...] = ()  # per net (equal unless nets resumed from different epochs)
+
+
+@dataclass(frozen=True)
+class Directive:
+    """What a caller may ask between epochs (returned from ``on_epoch``).
+
+    ``stop``: net ids to end now with status ``killed``. ``pause``: end training of every running
+    net now, leaving them ``running`` so their states can be checkpointed and resumed elsewhere.
+    """
+
+    stop: frozenset[str] = frozenset()
+    pause: bool = False
+
+
+OnEpoch = Callable[[EpochReport], "Directive | None"]
+OnCheckpoint = Callable[[list[NetState]], None]
+"""Called with the states of the nets due a snapshot (weights w_e, not yet evaluated at e), followed
+by the final states of every net of the bundle that has already ended."""
+
+
+def layer_lr(config: TrainConfig, spec: MLPSpec, layer: int) -> float:
+    """The step size of one weight layer under the configured learning-rate convention."""
+    if config.lr_scale == "none":
+        return config.learning_rate
+    return config.learning_rate / math.sqrt(spec.layers[layer])
+
+
+def init_state(job: NetJob, dtype: torch.dtype = torch.float32) -> NetState:
+    """Initial weights of a net, a pure function of its seed and architecture.
+
+    Weights and biases are uniform in ``+-init_scale / sqrt(fan_in)``, drawn in float64 from the
+    net's own generator and then cast, so an fp32 and an fp64 run start from the same point.
+    """
+    gen = torch.Generator().manual_seed(job.seed)
+    weights, biases = [], []
+    for fan_in, fan_out in zip(job.spec.layers, job.spec.layers[1:]):
+        bound = job.config.init_scale / math.sqrt(fan_in)
+        w = (torch.rand(fan_out, fan_in, generator=gen, dtype=torch.float64) * 2 - 1) * bound
+        b = (torch.rand(fan_out, generator=gen, dtype=torch.float64) * 2 - 1) * bound
+        weights.append(w.to(dtype))
+        biases.append(b.to(dtype))
+    return NetState(
+        job=job,
+        epoch=0,
+        weights=weights,
+        biases=biases,
+        weight_velocity=[torch.zeros_like(w) for w in weights],
+        bias_velocity=[torch.zeros_like(b) for b in biases],
+        best_epoch=None,
+        best_test_error=math.inf,
+        best_weights=[w.clone() for w in weights],
+        best_biases=[b.clone() for b in biases],
+        rng_state=gen.get_state(),
+    )
+
+
+def input_mean(data: Dataset, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """Mean of the training inputs per column (computed in float64, then cast): the input offset."""
+    return data.train_inputs.double().mean(dim=0).to(dtype)
+
+
+def bundle_key(job: NetJob) -> tuple[object, ...]:
+    """Nets with equal keys can share one fused bundle."""
+    c = job.config
+    return (job.spec.inputs, job.spec.outputs, job.spec.depth, job.spec.activations, c.eval_every,
+            c.center_inputs)
+
+
+def with_config(job: NetJob, **changes: object) -> NetJob:
+    """A copy of a job with some TrainConfig fields changed."""
+    return replace(job, config=replace(job.config, **changes))  # type: ignore[arg-type]
+

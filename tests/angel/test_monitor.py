@@ -1,0 +1,518 @@
+"""The Monitor and NetMaker state machines, driven in-process: no sockets, no files, no clock.
+
+Each case the scripted-worker and intruder system tests reach through real processes (and some
+only by luck of timing) is a transition here, stated exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import pytest
+from pydantic import BaseModel
+
+from angel import events as E
+from angel import monitor as M
+from angel import protocol as P
+from angel.descriptor import loads
+from angel.netmaker import NetResult
+from angel.netmaker.state import NetMakerState, NetsEnded, NetsReopened, OpenRun, ResumeRun, RunRemade, WantNets
+from angel.store import RunState
+from mammoth_core.state import NetState, NetStatus, init_state
+from workers.trainer import job_from_spec
+
+DESCRIPTOR = """
+data:
+  edges:
+    generate: {scenario: edges, exemplars: 50}
+stages:
+  edges:
+    kind: plain
+    data: edges
+    hidden: [2, 4, 8]
+    train: {max_epochs: 40}
+"""
+RUN = "r1"
+
+
+@dataclass
+class Farm:
+    """A Monitor and a NetMaker wired as the coordinator wires them, with every I/O command recorded."""
+
+    max_crashes: int = 3
+    max_restarts: int = 10
+    monitor: M.MonitorState = field(init=False)
+    netmaker: NetMakerState = field(default_factory=NetMakerState)
+    now: float = 1000.0
+    log: list[E.Event] = field(default_factory=list)
+    controls: list[tuple[str, P.Control]] = field(default_factory=list)
+    assigns: list[M.SendAssign] = field(default_factory=list)
+    executor: list[M.Command] = field(default_factory=list)  # Enqueue, Unplace, Started, ...
+    refused: list[M.Refused] = field(default_factory=list)
+    results: list[NetResult] = field(default_factory=list)
+    replies: list[object] = field(default_factory=list)
+    forgotten: list[str] = field(default_factory=list)
+    files: int = 0
+    broken_store: str = ""  # the next checkpoint write fails with this
+
+    def __post_init__(self) -> None:
+        self.monitor = M.MonitorState(max_crashes=self.max_crashes, max_restarts=self.max_restarts)
+
+    def feed(self, *events: M.MonitorEvent) -> object:
+        self.replies.clear()
+        self._do(self.monitor.handle(*events, now=self.now))
+        return self.replies[-1] if self.replies else None
+
+    def _do(self, commands: list[M.Command]) -> None:
+        work = list(commands)
+        while work:
+            c = work.pop(0)
+            if isinstance(c, M.Log):
+                self.log.append(c.event)
+            elif isinstance(c, M.Reply):
+                self.replies.append(c.message)
+            elif isinstance(c, M.SendControl):
+                self.controls.append((c.worker_id, c.control))
+            elif isinstance(c, M.SendAssign):
+                self.assigns.append(c)
+            elif isinstance(c, (M.Enqueue, M.Unplace, M.Started, M.Progress, M.Refusal, M.Adopt)):
+                self.executor.append(c)
+            elif isinstance(c, M.Refused):
+                self.refused.append(c)
+            elif isinstance(c, M.Prepare):  # data made at once
+                spec = c.made.spec
+                work += self.monitor.handle(M.DataPrepared(c.run_id, c.bundle_id, ("d" * 64, spec.layers[0],
+                                                                                    spec.layers[-1])), now=self.now)
+            elif isinstance(c, M.Ended):
+                results = tuple(NetResult(n.made.choice, status=n.status, epochs=n.epochs,
+                                          fitness={"sse": n.best_test_error or 0.0} if n.status == "finished" else {})
+                                for n in c.nets)
+                self.results += results
+                work += self._netmaker(NetsEnded(c.run_id, results))
+            elif isinstance(c, (WantNets, NetsReopened)):
+                work += self._netmaker(c)
+            elif isinstance(c, M.DecodeUpload):
+                states = STATES.get(c.blob)
+                work += self.monitor.handle(M.UploadDecoded(c.upload, c.blob, states or (),
+                                                            "" if states else "not a checkpoint"), now=self.now)
+            elif isinstance(c, M.StoreCheckpoint):
+                if self.broken_store:
+                    work += self.monitor.handle(M.RunPaused(c.upload.run_id, self.broken_store, self.now + 5),
+                                                now=self.now)
+                    continue
+                self.files += 1
+                file = f"ckpt-{self.files}"
+                self.log.append(E.NetCheckpointed(run_id=c.upload.run_id, net_ids=[s.net_id for s in c.states],
+                                                  bundle_id=c.bundle_id, purpose=c.purpose, file=file,
+                                                  epochs=[s.epoch for s in c.states], sha256=c.upload.sha256,
+                                                  size=c.upload.size))  # as the store logs it
+                work += self.monitor.handle(M.CheckpointStored(c.upload, c.states, file), now=self.now)
+            elif isinstance(c, M.ForgetRun):
+                self.forgotten.append(c.run_id)
+
+    def _netmaker(self, *events: object) -> list[M.Command]:
+        made = [c for c in self.netmaker.handle(*events) if not isinstance(c, RunRemade)]  # type: ignore[arg-type]
+        return self.monitor.handle(*made, now=self.now)
+
+    # -- conveniences --------------------------------------------------------------------------
+    def submit(self, text: str = DESCRIPTOR) -> None:
+        loaded = loads(text)
+        self.netmaker.handle(OpenRun(RUN, loaded))
+        self.feed(M.RunOpened(RUN, loaded, created=self.now))
+
+    @property
+    def book(self) -> M.RunBook:
+        return self.monitor.runs[RUN]
+
+    def only_job(self) -> M.JobEntry:
+        (job,) = self.book.jobs.values()
+        return job
+
+    def start(self, job: M.JobEntry, worker: str, accept: bool = True) -> M.SendAssign:
+        self.feed(M.Placed(job.key, worker))
+        a = self.assigns[-1]
+        if accept:
+            self.feed(M.AssignAnswered(a.job_id, worker, True))
+            self.feed(M.TrainerSeen(worker, a.job_id, True))
+        return a
+
+    def events(self, kind: type[E.Event]) -> list[E.Event]:
+        return [e for e in self.log if isinstance(e, kind)]
+
+
+
+def same(a: object, b: object) -> bool:
+    """Equal as messages go: wire messages compared without their event id and time stamp."""
+    if isinstance(a, BaseModel) and isinstance(b, BaseModel):
+        return type(a) is type(b) and a.model_dump(exclude={"event_id", "sent"}) == b.model_dump(exclude={"event_id", "sent"})
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+STATES: dict[bytes, tuple[NetState, ...]] = {}  # an upload's bytes -> the states they decode to
+
+
+def states_for(a: M.SendAssign, *, finished: bool = True, epoch: int = 20, error: float = 0.25,
+               nets: tuple[P.NetJobSpec, ...] | None = None) -> tuple[NetState, ...]:
+    out = []
+    for n in nets if nets is not None else a.nets:
+        s = init_state(job_from_spec(n))
+        out.append(replace(s, epoch=epoch, status=NetStatus.FINISHED if finished else NetStatus.RUNNING,
+                           best_epoch=epoch // 2, best_test_error=error,
+                           train_error=[1.0] * epoch, test_error=[error] * epoch))
+    return tuple(out)
+
+
+def upload(a: M.SendAssign, worker: str, states: tuple[NetState, ...], reason: str = "result",
+           job_id: str | None = None) -> M.UploadHeard:
+    blob = f"{len(STATES)}".encode()
+    STATES[blob] = states
+    return M.UploadHeard(P.Upload(run_id=a.run_id, job_id=job_id or a.job_id, worker_id=worker,
+                                  reason=reason, epoch=states[0].epoch if states else 0,  # type: ignore[arg-type]
+                                  sha256=P.sha256(blob), size=len(blob)), blob)
+
+
+def fitness(a: M.SendAssign, worker: str, epoch: int, error: float) -> M.FitnessHeard:
+    ids = [n.net_id for n in a.nets]
+    return M.FitnessHeard(P.Fitness(run_id=a.run_id, job_id=a.job_id, worker_id=worker, net_ids=ids, epoch=epoch,
+                                    epochs=[epoch] * len(ids), train_error=[1.0] * len(ids),
+                                    test_error=[error] * len(ids)))
+
+
+# ----------------------------------------------------------------------------------------------
+# a run from submission to its end
+# ----------------------------------------------------------------------------------------------
+def test_a_run_is_chosen_made_queued_started_and_finished() -> None:
+    farm = Farm()
+    farm.submit()
+    chosen = farm.events(E.NetsChosen)
+    assert len(chosen) == 1 and len(chosen[0].nets) == 3  # type: ignore[attr-defined]
+    job = farm.only_job()
+    assert [type(c) for c in farm.executor] == [M.Enqueue]  # queued once its data is ready
+    a = farm.start(job, "w1")
+    assert a.job_id == job.job_id and len(a.nets) == 3 and a.resume_file is None
+    assert [e.worker_id for e in farm.events(E.NetStarted)] == ["w1"]  # type: ignore[attr-defined]
+    assert all(n.state == "running" for n in farm.book.nets.values())
+    reply = farm.feed(upload(a, "w1", states_for(a)))
+    assert same(reply, P.UploadReply(stored=True))
+    finished = farm.events(E.NetFinished)
+    assert len(finished) == 1 and {r.outcome for r in finished[0].results} == {"finished"}  # type: ignore[attr-defined]
+    curves = farm.events(E.Fitness)
+    assert sum(len(e.epochs) for e in curves) == 3 * 20  # type: ignore[attr-defined]  # every epoch, exactly once
+    assert len(farm.results) == 3 and farm.book.finished
+    assert isinstance(farm.log[-1], E.RunFinished)
+    assert isinstance(farm.executor[-1], M.Unplace)
+
+
+def test_the_monitor_holds_the_concurrency_cap() -> None:
+    farm = Farm()
+    farm.submit(DESCRIPTOR.replace("hidden: [2, 4, 8]", "hidden: [2, 4, 8]\n    repeats: 4") + "concurrency: 5\n")
+    assert len(farm.book.nets) == 5
+    farm.feed(M.Advance())  # no room: nothing more is chosen
+    assert len(farm.book.nets) == 5
+    job = next(iter(farm.book.jobs.values()))
+    a = farm.start(job, "w1")
+    farm.feed(upload(a, "w1", states_for(a)))
+    assert len(farm.book.nets) == 5 + len(a.nets)  # room again: the NetMaker was asked for that many
+
+
+# ----------------------------------------------------------------------------------------------
+# who may speak for a job
+# ----------------------------------------------------------------------------------------------
+def test_only_the_worker_given_the_current_attempt_changes_the_job() -> None:
+    farm = Farm()
+    farm.submit()
+    job = farm.only_job()
+    a = farm.start(job, "w1")
+    farm.feed(fitness(a, "mallory", 5, 0.01))  # a stranger
+    assert all(n.epoch == 0 for n in farm.book.nets.values())
+    assert farm.refused and farm.refused[-1].sender == "mallory"
+    farm.feed(fitness(a, "w1", 5, 0.5))
+    assert all(n.epoch == 5 and n.best_test_error == 0.5 for n in farm.book.nets.values())
+    forged = farm.feed(upload(a, "mallory", states_for(a, error=0.001)))
+    assert same(forged, P.UploadReply(stored=False, reason=f"refused: {a.job_id} was not given to mallory"))
+    failed = farm.feed(M.JobFailedHeard(P.JobFailed(run_id=RUN, job_id=a.job_id, worker_id="mallory",
+                                                    reason="lies", last_epoch=0, exit_code=1)))
+    assert same(failed, P.SimpleReply(ok=False, message=f"{a.job_id} was not given to mallory"))
+    assert not farm.events(E.NetFinished) and not farm.events(E.NetFailed) and job.crashes == 0
+
+
+def test_an_upload_must_hold_exactly_the_nets_given_with_their_architecture() -> None:
+    farm = Farm()
+    farm.submit()
+    a = farm.start(farm.only_job(), "w1")
+    partial = farm.feed(upload(a, "w1", states_for(a, nets=a.nets[:2])))
+    assert same(partial, P.UploadReply(stored=False, reason="refused: the checkpoint holds 2 of the attempt's 3 nets"))
+    other = a.nets[0].model_copy(update={"layers": [a.nets[0].layers[0], 99, a.nets[0].layers[-1]]})
+    wrong = farm.feed(upload(a, "w1", states_for(a, nets=(other, *a.nets[1:]))))
+    assert isinstance(wrong, P.UploadReply) and not wrong.stored and "is " in wrong.reason
+    twice = farm.feed(upload(a, "w1", states_for(a, nets=(a.nets[0], *a.nets))))
+    assert same(twice, P.UploadReply(stored=False, reason="refused: the checkpoint holds a net twice"))
+    garbage = farm.feed(upload(a, "w1", ()))
+    assert same(garbage, P.UploadReply(stored=False, reason="not a checkpoint"))
+    assert farm.files == 0 and not farm.events(E.NetFinished)
+
+
+def test_a_stale_attempt_is_ignored_and_a_superseded_trainer_is_killed() -> None:
+    """A machine hangs, its job restarts elsewhere, and the machine comes back."""
+    farm = Farm()
+    farm.submit()
+    job = farm.only_job()
+    old = farm.start(job, "w1")
+    farm.feed(M.TrainerSeen("w1", old.job_id, False))  # lost (its machine hung)
+    assert job.restarts == 1 and job.state == "waiting"
+    assert [e.reason for e in farm.events(E.NetRestarted)][-1].endswith("restarting")  # type: ignore[attr-defined]
+    new = farm.start(job, "w2")
+    assert new.job_id != old.job_id
+    farm.controls.clear()
+    farm.feed(M.WorkerListed("w1", (old.job_id,)))  # back: its status lists the old attempt
+    assert same(farm.controls, [("w1", P.Control(job_id=old.job_id, action="kill", reason="superseded"))])
+    farm.feed(M.WorkerListed("w1", (old.job_id,)))  # at most every 10 s
+    assert len(farm.controls) == 1
+    farm.now += 11
+    farm.feed(M.TrainerSeen("w1", old.job_id, True))
+    assert len(farm.controls) == 2
+    assert same(farm.feed(upload(old, "w1", states_for(old))), P.UploadReply(stored=True, reason="stale attempt: ignored"))
+    farm.feed(fitness(old, "w1", 30, 0.001))
+    assert all(n.best_test_error is None for n in farm.book.nets.values())
+    assert same(farm.feed(upload(new, "w2", states_for(new))), P.UploadReply(stored=True))
+    assert farm.book.finished
+
+
+# ----------------------------------------------------------------------------------------------
+# starts, refusals, losses
+# ----------------------------------------------------------------------------------------------
+def test_a_start_never_confirmed_is_retried_as_a_new_attempt() -> None:
+    farm = Farm()
+    farm.submit()
+    job = farm.only_job()
+    first = farm.start(job, "w1", accept=False)
+    farm.feed(M.Placed(job.key, "w2"))  # the Executor's start timeout: placed again
+    second = farm.assigns[-1]
+    assert second.job_id != first.job_id and second.worker_id == "w2"
+    assert same(farm.controls, [("w1", P.Control(job_id=first.job_id, action="kill", reason="start timed out"))])
+    assert farm.feed(M.AssignAnswered(first.job_id, "w1", True)) is None  # a late answer for the old one
+    assert not farm.events(E.NetStarted)
+
+
+@pytest.mark.parametrize("busy", [True, False])
+def test_a_refusal_requeues_the_job_at_no_cost(busy: bool) -> None:
+    farm = Farm()
+    farm.submit()
+    job = farm.only_job()
+    a = farm.start(job, "w1", accept=False)
+    farm.feed(M.AssignAnswered(a.job_id, "w1", False, "owner is back", busy=busy))
+    assert farm.executor[-1] == M.Refusal(job.key, "w1", busy)
+    assert job.state == "waiting" and job.restarts == 0 and a.job_id not in job.attempts
+    assert farm.events(E.NetQueued)[-1].reason == "w1 refused: owner is back"  # type: ignore[attr-defined]
+    # nothing about the refused attempt counts from anyone now
+    assert farm.feed(upload(a, "w1", states_for(a))).stored is False  # type: ignore[union-attr]
+
+
+def test_a_worker_that_vanishes_before_taking_a_job_costs_it_no_restart() -> None:
+    farm = Farm()
+    farm.submit()
+    job = farm.only_job()
+    farm.start(job, "w1", accept=False)
+    farm.feed(M.WorkerGone("w1", (job.key,)))
+    assert job.restarts == 0 and job.state == "waiting" and not farm.events(E.NetFailed)
+    assert isinstance(farm.executor[-1], M.Enqueue) and farm.executor[-1].front
+
+
+def test_a_lost_job_restarts_from_its_latest_snapshot() -> None:
+    farm = Farm()
+    farm.submit()
+    job = farm.only_job()
+    a = farm.start(job, "w1")
+    farm.feed(upload(a, "w1", states_for(a, finished=False, epoch=25), reason="snapshot"))
+    farm.feed(M.TrainerSeen("w1", a.job_id, False), M.WorkerGone("w1", (job.key,)))
+    assert (farm.events(E.NetFailed)[-1].epoch, job.resume_file) == (25, "ckpt-1")  # type: ignore[attr-defined]
+    b = farm.start(job, "w2")
+    assert b.resume_file == "ckpt-1"
+    assert farm.events(E.NetStarted)[-1].from_epoch == [25, 25, 25]  # type: ignore[attr-defined]
+
+
+def test_an_orphaned_trainer_hands_its_work_back_itself() -> None:
+    """The worker vanished but its Trainer lives on: no restart until the Trainer releases."""
+    farm = Farm()
+    farm.submit()
+    job = farm.only_job()
+    a = farm.start(job, "w1")
+    farm.feed(M.WorkerGone("w1", (job.key,)))
+    assert job.restarts == 0 and job.state == "given"
+    farm.feed(upload(a, "w1", states_for(a, finished=False, epoch=7), reason="release"))
+    assert job.state == "waiting" and job.resume_file == "ckpt-1" and job.moved_from == "w1"
+    b = farm.start(job, "w2")
+    assert b.resume_file == "ckpt-1"
+    assert farm.events(E.NetMoved)[-1].to_worker == "w2"  # type: ignore[attr-defined]
+
+
+def test_nets_with_different_checkpoints_restart_as_separate_jobs() -> None:
+    farm = Farm()
+    farm.submit()
+    job = farm.only_job()
+    a = farm.start(job, "w1")
+    one = states_for(a, finished=False, epoch=10)
+    farm.feed(upload(a, "w1", (one[0], *states_for(a, epoch=10)[1:]), reason="snapshot"))  # two of them ended
+    assert len(job.nets) == 1
+    farm.feed(M.TrainerSeen("w1", a.job_id, False))
+    assert len(farm.book.jobs) == 1 and job.resume_file == "ckpt-1"
+    # and a job whose nets' resume points differ is split by checkpoint
+    farm2 = Farm()
+    farm2.submit()
+    job2 = farm2.only_job()
+    a2 = farm2.start(job2, "w1")
+    n0, n1, n2 = job2.nets
+    farm2.book.nets[n0].resume_file = "ckpt-x"
+    farm2.book.nets[n1].resume_file = farm2.book.nets[n2].resume_file = "ckpt-y"
+    farm2.feed(M.TrainerSeen("w1", a2.job_id, False))
+    assert sorted(len(j.nets) for j in farm2.book.jobs.values()) == [1, 2]
+    assert {j.resume_file for j in farm2.book.jobs.values()} == {"ckpt-x", "ckpt-y"}
+
+
+def test_crashes_are_counted_when_the_report_comes_after_the_trainer_vanished() -> None:
+    farm = Farm(max_crashes=2)
+    farm.submit()
+    job = farm.only_job()
+    for attempt in range(2):
+        a = farm.start(job, f"w{attempt}")
+        farm.feed(M.TrainerSeen(a.worker_id, a.job_id, False))  # the token goes first ...
+        farm.feed(M.JobFailedHeard(P.JobFailed(run_id=RUN, job_id=a.job_id, worker_id=a.worker_id,  # ... then the report
+                                               reason="Trainer exited with status 1", last_epoch=0, exit_code=1)))
+    assert job.crashes == 2 and job.state == "done"
+    assert all(n.state == "failed" for n in farm.book.nets.values())
+    assert {r.status for r in farm.results} == {"failed"} and farm.book.finished
+
+
+def test_a_trainer_killed_by_a_signal_is_not_counted_as_a_crash() -> None:
+    farm = Farm(max_crashes=1)
+    farm.submit()
+    job = farm.only_job()
+    a = farm.start(job, "w1")
+    farm.feed(M.JobFailedHeard(P.JobFailed(run_id=RUN, job_id=a.job_id, worker_id="w1",
+                                           reason="Trainer exited with signal 9", last_epoch=3, exit_code=-9)))
+    assert job.crashes == 0 and job.restarts == 1 and job.state == "waiting"
+
+
+def test_too_many_restarts_fail_the_nets_and_restart_can_requeue_them() -> None:
+    farm = Farm(max_restarts=1)
+    farm.submit()
+    job = farm.only_job()
+    for w in ("w1", "w2"):
+        a = farm.start(job, w)
+        farm.feed(M.TrainerSeen(w, a.job_id, False))
+    assert all(n.state == "failed" for n in farm.book.nets.values()) and farm.book.finished
+    net = next(iter(farm.book.nets))
+    reply = farm.feed(M.RestartAsked(P.Restart(net_id=net, run_id=RUN)))
+    assert isinstance(reply, P.SimpleReply) and reply.ok
+    assert farm.book.nets[net].state == "queued" and not farm.book.finished
+
+
+def test_kill_before_start_and_while_running() -> None:
+    farm = Farm()
+    farm.submit()
+    job = farm.only_job()
+    first = job.nets[0]
+    reply = farm.feed(M.KillAsked(P.Kill(net_id=first)))
+    assert same(reply, P.SimpleReply(ok=True, message=f"{first} killed before it started"))
+    assert farm.book.nets[first].state == "killed" and first not in job.nets
+    a = farm.start(job, "w1")
+    assert [n.net_id for n in a.nets] == job.nets
+    second = job.nets[0]
+    reply = farm.feed(M.KillAsked(P.Kill(net_id=second)))
+    assert same(reply, P.SimpleReply(ok=True, message=f"stopping {second} on w1"))
+    assert same(farm.controls[-1], ("w1", P.Control(job_id=a.job_id, action="stop_nets", net_ids=[second],
+                                                 reason="killed by user")))
+    assert same(farm.feed(M.KillAsked(P.Kill(net_id="nope"))), P.SimpleReply(ok=False, message="no net nope"))
+
+
+# ----------------------------------------------------------------------------------------------
+# data, store, recovery
+# ----------------------------------------------------------------------------------------------
+def test_data_that_cannot_be_made_fails_the_run_with_its_reason() -> None:
+    farm = Farm()
+    loaded = loads(DESCRIPTOR)
+    farm.netmaker.handle(OpenRun(RUN, loaded))
+    commands = farm.monitor.handle(M.RunOpened(RUN, loaded, created=0.0), now=0.0)
+    made = farm.netmaker.handle(*[c for c in commands if isinstance(c, WantNets)])
+    prepare = [c for c in farm.monitor.handle(*made, now=0.0) if isinstance(c, M.Prepare)]  # type: ignore[arg-type]
+    farm.feed(M.DataPrepared(RUN, prepare[0].bundle_id, "shape mismatch"))
+    assert farm.book.failed is not None and "shape mismatch" in farm.book.failed
+    assert all(n.state == "failed" for n in farm.book.nets.values())
+    assert farm.events(E.RunFinished)[-1].outcome == "failed"  # type: ignore[attr-defined]
+
+
+def test_a_store_that_cannot_be_written_pauses_the_run_and_refuses_uploads() -> None:
+    farm = Farm()
+    farm.submit()
+    a = farm.start(farm.only_job(), "w1")
+    farm.broken_store = "No space left on device"
+    farm.feed(upload(a, "w1", states_for(a)))
+    assert RUN in farm.monitor.paused and RUN not in farm.monitor.runs and farm.forgotten == [RUN]
+    reply = farm.feed(upload(a, "w1", states_for(a)))
+    assert same(reply, P.UploadReply(stored=False, reason=f"run {RUN} is paused: No space left on device"))
+    runs, _, _ = farm.monitor.status(P.StatusRequest())
+    assert [(r.state, r.message) for r in runs] == [("paused", "No space left on device")]
+
+
+def test_a_recovered_run_adopts_live_trainers_and_requeues_the_rest() -> None:
+    farm = Farm()
+    farm.submit(DESCRIPTOR.replace("hidden: [2, 4, 8]", "hidden: [2, 4, 8]\n    repeats: 2") + "max_bundle: 3\n")
+    jobs = list(farm.book.jobs.values())
+    assert len(jobs) == 2
+    a = farm.start(jobs[0], "w1")
+    farm.feed(upload(a, "w1", states_for(a, finished=False, epoch=5), reason="snapshot"))
+    b = farm.start(jobs[1], "w2")
+    record = RunState.fold(farm.log)
+    # a new coordinator: the NetMaker re-makes the recorded choices, the Monitor reads the record
+    again = Farm()
+    loaded = loads(farm.book.loaded.text) if hasattr(farm.book.loaded, "text") else farm.book.loaded
+    chosen = [c for e in farm.events(E.NetsChosen) for c in e.nets]  # type: ignore[attr-defined]
+    choices = tuple(farm.book.nets[c.net_id].made.choice for c in chosen)
+    batches = tuple(tuple(c.net_id for c in e.nets) for e in farm.events(E.NetsChosen))  # type: ignore[attr-defined]
+    (remade,) = again.netmaker.handle(ResumeRun(RUN, loaded, choices, batches))
+    assert isinstance(remade, RunRemade)
+    assert {m.net_id: b.bundle_id for m, b in ((m, remade.original[m.net_id]) for m in remade.made)} == \
+        {n: farm.book.nets[n].job for n in farm.book.nets}  # the same bundles, as first made
+    again.feed(M.RunRecovered(RUN, loaded, 0.0, 2, remade.made, remade.original, dict(record.nets), {},
+                              frozenset({("w2", b.job_id)})))
+    adopted = again.book.jobs[jobs[1].bundle_id]
+    assert (adopted.state, adopted.worker, adopted.job_id) == ("given", "w2", b.job_id)
+    requeued = again.book.jobs[jobs[0].bundle_id]
+    assert requeued.state == "waiting" and requeued.resume_file == "ckpt-1" and requeued.attempt == 1000
+    assert again.events(E.NetRestarted)[-1].reason == "coordinator restarted"  # type: ignore[attr-defined]
+    # the adopted Trainer's result counts, and so does the restarted job's
+    assert same(again.feed(upload(b, "w2", states_for(b))), P.UploadReply(stored=True))
+    c = again.start(requeued, "w3")
+    assert same(again.feed(upload(c, "w3", states_for(c))), P.UploadReply(stored=True))
+    assert again.book.finished
+
+
+def test_status_shows_nets_worth_a_look_first() -> None:
+    farm = Farm()
+    farm.submit()
+    a = farm.start(farm.only_job(), "w1")
+    farm.feed(fitness(a, "w1", 3, 0.4))
+    runs, nets, total = farm.monitor.status(P.StatusRequest(limit=2))
+    assert total == 3 and len(nets) == 2 and all(n.state == "running" for n in nets)
+    assert runs[0].running == 3 and runs[0].best_test_error == 0.4
+
+
+# ----------------------------------------------------------------------------------------------
+# the NetMaker alone
+# ----------------------------------------------------------------------------------------------
+def test_the_netmaker_makes_what_it_is_asked_for_and_says_when_a_run_is_done() -> None:
+    nm = NetMakerState()
+    nm.handle(OpenRun(RUN, loads(DESCRIPTOR)))
+    (made,) = nm.handle(WantNets(RUN, 2))
+    assert len(made.made) == 2 and sum(len(b.nets) for b in made.bundles) == 2  # type: ignore[union-attr]
+    assert nm.handle(WantNets(RUN, 0)) == []  # two pending
+    (more,) = nm.handle(WantNets(RUN, 5))
+    assert len(more.made) == 1  # type: ignore[union-attr]
+    every = made.made + more.made  # type: ignore[union-attr]
+    assert nm.handle(NetsEnded(RUN, tuple(NetResult(m.choice, fitness={"sse": 1.0}) for m in every[:2]))) == []
+    assert nm.handle(WantNets(RUN, 5)) == []
+    (done,) = nm.handle(NetsEnded(RUN, (NetResult(every[2].choice, fitness={"sse": 1.0}),)), WantNets(RUN, 5))
+    assert done.run_id == RUN and type(done).__name__ == "RunDone"
+    assert nm.handle(NetsReopened(RUN, (every[0].choice,)), WantNets(RUN, 5)) == []  # pending again
