@@ -486,6 +486,45 @@ def up(
         _fail(str(e))
 
 
+@app.command()
+def executor(
+    connect: Connect = None,
+    tls: Tls = None,
+    security: SecurityFile = None,
+    start_timeout: Annotated[float, typer.Option(
+        "--start-timeout", min=1, help="Seconds a worker has to confirm a start before the job goes elsewhere.")] = 60.0,
+    worker_silence: Annotated[float, typer.Option(
+        "--worker-silence", min=1, help="Seconds without a status report after which a worker counts as gone.")] = 30.0,
+    move_cost: Annotated[float, typer.Option(
+        "--move-cost", min=0, help="Seconds a move to a faster machine costs (checkpoint, data, start).")] = 10.0,
+) -> None:
+    """Run an Executor on its own (angel up starts one itself): the machine queue and placements.
+
+    For a site that puts its modules on different machines. Several may run: the oldest serves,
+    the others stand by and take over when it stops.
+    """
+    import logging
+    import signal
+
+    from angel.executor_server import ExecutorServer, ExecutorSettings
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    sec = _security(tls, security, None, None)
+    extra: dict[str, object] = {}
+    if sec is not None:
+        from angel.security import client_config
+
+        extra = client_config(sec, "coordinator")  # the modules share the coordinator's identity for now
+    try:
+        server = ExecutorServer(ExecutorSettings(connect=_endpoints(connect, sec), start_timeout=start_timeout,
+                                                 worker_silence=worker_silence, move_cost=move_cost, bus_extra=extra))
+    except AngelError as e:
+        _fail(str(e))
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    signal.signal(signal.SIGINT, lambda *_: server.stop())
+    server.run()
+
+
 worker_app = typer.Typer(help="The worker daemon for a spare machine, and its owner's pause/resume.",
                          invoke_without_command=True)
 app.add_typer(worker_app, name="worker")

@@ -40,7 +40,6 @@ from angel import protocol as P
 from angel.bus import Bus, BusConfig, Message, Request
 from angel.descriptor import LoadedDescriptor, loads
 from angel.exceptions import AngelError, BusError, DescriptorError, StoreError
-from angel.executor import ExecutorState, ProbeWorker, ReleaseJob, StartJob
 from angel.fitness import evaluate
 from angel.netmaker import NetResult
 from angel.netmaker.data import DataService, reused_fenn
@@ -67,6 +66,8 @@ __all__ = ["CoordinatorSettings", "Coordinator"]
 
 log = logging.getLogger("angel.coordinator")
 
+ORDERS_PER_MESSAGE = 5000  # ~150 bytes each: well under protocol.MAX_MESSAGE_BYTES
+
 
 @dataclass(frozen=True)
 class CoordinatorSettings:
@@ -77,9 +78,7 @@ class CoordinatorSettings:
     max_restarts: int = 10  # per job, for Trainers that die (a crashing bug gives up sooner)
     max_crashes: int = 3  # Trainer exits with an error code (not a signal): likely a bug, not a machine
     snapshot_every: int = 25  # default upload interval (epochs) when a stage asks for none
-    move_cost: float = 10.0
-    worker_silence: float = 30.0  # a worker with no status for this long is treated as gone
-    start_timeout: float = 60.0  # a start neither confirmed by fitness nor refused by then is retried elsewhere
+    worker_silence: float = 30.0  # a worker with no status for this long leaves the status table
     store_retry: float = 5.0  # seconds between attempts to reopen a run whose store failed
     data_roots: tuple[Path, ...] = ()  # folders submitted descriptors may read NPZ files from
     bus_extra: dict[str, object] = field(default_factory=dict)  # zenoh config: TLS, credentials
@@ -113,7 +112,10 @@ class Coordinator:
         self.monitor = M.MonitorState(max_restarts=settings.max_restarts, max_crashes=settings.max_crashes,
                                       snapshot_every=settings.snapshot_every)
         self.netmaker = NetMakerState()
-        self.ex = ExecutorState(move_cost=settings.move_cost, start_timeout=settings.start_timeout)
+        self._orders: list[P.Order] = []  # for the Executor, sent once the event that made them is handled
+        self.executors: set[str] = set()  # live Executor instances (the lowest serves)
+        self.executor_status: P.ModuleStatus | None = None  # the serving Executor's last heartbeat
+        self._executor_heard = 0.0
         self.handles: dict[str, RunHandle] = {}  # open runs' stores
         self.workers: dict[str, P.WorkerStatus] = {}
         self.heard: dict[str, float] = {}  # worker -> when its last status arrived (our clock, not its)
@@ -140,7 +142,11 @@ class Coordinator:
         b.serve(P.K_COORD_CKPT, self._serve_ckpt)
         b.subscribe(P.K_WORKER_STATUS, lambda m: self.inbox.put(_Ev("status", m)))
         b.subscribe(P.K_JOB_FITNESS, lambda m: self.inbox.put(_Ev("fitness", m)))
+        b.subscribe(P.K_EXECUTOR_DECISIONS, lambda m: self.inbox.put(_Ev("decisions", m)))
+        b.subscribe(P.K_MODULE_STATUS, lambda m: self.inbox.put(_Ev("module_status", m)))
         self._recover()
+        self._orders.clear()  # the executor gets the recovered table whole, once it is seen
+        b.watch("angel/alive/module/executor/*", lambda k, a: self.inbox.put(_Ev("executor_alive", (k, a))))
         b.watch(P.K_ALIVE_WORKER, lambda k, a: self.inbox.put(_Ev("worker_alive", (k, a))))
         b.watch(P.K_ALIVE_TRAINER, lambda k, a: self.inbox.put(_Ev("trainer_alive", (k, a))))
         b.announce(P.K_ALIVE_COORDINATOR)
@@ -183,9 +189,11 @@ class Coordinator:
         self._beat = time.time()
         try:
             out = getattr(self, f"_on_{ev.kind}")(ev.data)
+            self._flush_orders()
             if ev.reply is not None:
                 ev.reply.set_result(out if isinstance(out, bytes) else b"")
         except Exception as e:  # one bad message must not stop the coordinator
+            self._flush_orders()
             if ev.reply is not None:
                 ev.reply.set_exception(e)
             elif not isinstance(e, StoreError):  # a failed store pauses its run at the next tick
@@ -237,17 +245,17 @@ class Coordinator:
             elif isinstance(c, M.SendAssign):
                 self._assign(c)
             elif isinstance(c, M.Enqueue):
-                self.ex.enqueue(c.job, c.work, now, front=c.front)
+                self._orders.append(P.Order(op="enqueue", job=c.job, work=c.work, front=c.front))
             elif isinstance(c, M.Unplace):
-                self.ex.finished(c.job)
+                self._orders.append(P.Order(op="unplace", job=c.job))
             elif isinstance(c, M.Started):
-                self.ex.started(c.job, c.worker_id, now)
+                self._orders.append(P.Order(op="started", job=c.job, worker=c.worker_id))
             elif isinstance(c, M.Progress):
-                self.ex.progress(c.job, c.work)
+                self._orders.append(P.Order(op="progress", job=c.job, work=c.work))
             elif isinstance(c, M.Refusal):
-                self.ex.refused(c.job, c.worker_id, now, busy=c.busy)
+                self._orders.append(P.Order(op="refused", job=c.job, worker=c.worker_id, busy=c.busy))
             elif isinstance(c, M.Adopt):
-                self.ex.adopt(c.job, c.worker_id, c.work, now)
+                self._orders.append(P.Order(op="adopt", job=c.job, worker=c.worker_id, work=c.work))
             elif isinstance(c, M.Prepare):
                 self.prep.submit(self._prepare, c)
             elif isinstance(c, M.Ended):
@@ -428,40 +436,42 @@ class Coordinator:
                    for w in self.workers.values()]
         coord: dict[str, float | int | str] = {
             "pid": os.getpid(), "host": socket.gethostname(), "uptime": time.time() - self.started,
-            "runs_dir": str(self.s.runs), "queued_jobs": len(self.ex.queue), "messages": self.messages,
+            "runs_dir": str(self.s.runs), "queued_jobs": self._queued_jobs(), "messages": self.messages,
             "preparing_jobs": self.monitor.preparing_jobs()}
         return P.StatusReply(coordinator=coord, runs=runs, workers=workers, nets=nets, nets_total=total,
                              modules=self._modules())
 
+    def _queued_jobs(self) -> int:
+        """Jobs in the Executor's queue, as its last heartbeat said."""
+        return self.executor_status.row.queues.get("queued", 0) if self.executor_status is not None else 0
+
     def _modules(self) -> list[P.ModuleRow]:
-        """Each module's status. The three run as state machines on this process's one loop, so
-        they share its pid, uptime and heartbeat (the time since the loop last handled an event)."""
+        """Each module's status. The NetMaker and the Monitor run as state machines on this
+        process's one loop, so they share its pid, uptime and heartbeat (the time since the loop
+        last handled an event); the Executor is a process of its own and reports once a second
+        (its heartbeat age counts from when that report arrived)."""
         now = time.time()
-        common = {"host": socket.gethostname(), "pid": os.getpid(), "uptime": now - self.started,
-                  "heartbeat_age": max(0.0, now - self._beat)}
+        host, pid, up, beat = socket.gethostname(), os.getpid(), now - self.started, max(0.0, now - self._beat)
         mon = self.monitor
         jobs = [j for b in mon.runs.values() for j in b.jobs.values() if j.state != "done"]
         live = sum(b.live() for b in mon.runs.values())
-        placements = collections.Counter(p.state for p in self.ex.jobs.values())
-        available = sum(1 for m in self.ex.machines.values() if m.available)
-        return [
-            P.ModuleRow(name="netmaker", **common, queues={"runs": len(self.netmaker.runs),  # type: ignore[arg-type]
-                                                           "preparing": mon.preparing_jobs(),
-                                                           "evaluating": self._evaluating},
-                        doing=f"preparing the data of {mon.preparing_jobs()} jobs" if mon.preparing_jobs() else "idle"),
-            P.ModuleRow(name="executor", **common, queues={"machines": len(self.ex.machines),  # type: ignore[arg-type]
-                                                           "available": available, "queued": len(self.ex.queue),
-                                                           **{k: placements[k] for k in ("starting", "running",
-                                                                                         "releasing")}},
-                        doing=f"{placements['running']} jobs running on {len(self.ex.machines)} machines, "
-                              f"{len(self.ex.queue)} queued"),
-            P.ModuleRow(name="monitor", **common, queues={"runs": len(mon.runs), "paused": len(mon.paused),  # type: ignore[arg-type]
-                                                          "nets_live": live,
-                                                          "jobs_waiting": sum(1 for j in jobs if j.state == "waiting"),
-                                                          "jobs_given": sum(1 for j in jobs if j.state == "given"),
-                                                          "messages": self.messages},
-                        doing=f"{live} nets queued or running in {len(mon.runs)} runs"),
-        ]
+        preparing = mon.preparing_jobs()
+        rows = [P.ModuleRow(name="netmaker", host=host, pid=pid, uptime=up, heartbeat_age=beat,
+                            queues={"runs": len(self.netmaker.runs), "preparing": preparing,
+                                    "evaluating": self._evaluating},
+                            doing=f"preparing the data of {preparing} jobs" if preparing else "idle")]
+        ex = self.executor_status
+        if ex is not None:
+            rows.append(ex.row.model_copy(update={"heartbeat_age": ex.row.heartbeat_age
+                                                  + max(0.0, now - self._executor_heard)}))
+        rows.append(P.ModuleRow(name="monitor", host=host, pid=pid, uptime=up, heartbeat_age=beat,
+                                queues={"runs": len(mon.runs), "paused": len(mon.paused), "nets_live": live,
+                                        "jobs_waiting": sum(1 for j in jobs if j.state == "waiting"),
+                                        "jobs_given": sum(1 for j in jobs if j.state == "given"),
+                                        "messages": self.messages},
+                                doing=f"{live} nets queued or running in {len(mon.runs)} runs"
+                                      + ("" if ex is not None else "; no executor heard from")))
+        return rows
 
     # -- workers and Trainers --------------------------------------------------------------
     def _on_status(self, m: Message) -> None:
@@ -477,18 +487,91 @@ class Coordinator:
         now = time.time()
         self.workers[st.worker_id] = st
         self.heard[st.worker_id] = now
-        self.ex.worker_status(st.worker_id, st.speed, st.slots, st.available, now)
         if st.jobs:
             self._feed(M.WorkerListed(st.worker_id, tuple(j.job_id for j in st.jobs)))
 
     def _on_worker_alive(self, data: tuple[str, bool]) -> None:
+        """A worker's token vanished: off the status table (what it means for its jobs, the
+        Executor says: see _on_decisions)."""
         key, alive = data
         wid = P.key_worker(key, "angel/alive/worker")
-        if alive or wid is None:
+        if not alive and wid is not None:
+            self.workers.pop(wid, None)
+            self.heard.pop(wid, None)
+
+    # -- the Executor ----------------------------------------------------------------------
+    @property
+    def executor(self) -> str | None:
+        """The Executor instance that serves: the lowest live one."""
+        return min(self.executors) if self.executors else None
+
+    def _on_executor_alive(self, data: tuple[str, bool]) -> None:
+        key, alive = data
+        found = P.key_module(key)
+        if found is None or found[0] != "executor":
             return
-        self.workers.pop(wid, None)
-        self.heard.pop(wid, None)
-        self._feed(M.WorkerGone(wid, tuple(self.ex.worker_gone(wid))))
+        before = self.executor
+        (self.executors.add if alive else self.executors.discard)(found[1])
+        if self.executor != before:
+            self.executor_status = None
+            if self.executor is None:
+                log.warning("no executor: nothing is placed until one is back")
+
+    def _resync(self) -> None:
+        """The Monitor's whole job table to the Executor serving now (it replaces what it had)."""
+        orders = []
+        for book in self.monitor.runs.values():
+            for job in book.jobs.values():
+                work = self.monitor.work_left(book, job)
+                if job.state == "given" and job.worker is not None:
+                    orders.append(P.Order(op="adopt", job=job.key, worker=job.worker, work=work))
+                elif job.state == "waiting" and not job.preparing and job.nets:
+                    orders.append(P.Order(op="enqueue", job=job.key, work=work))
+        self._orders.clear()  # superseded by the table itself
+        for i in range(0, max(1, len(orders)), ORDERS_PER_MESSAGE):  # the first replaces, the rest add
+            self._send_orders(P.ExecutorOrders(orders=orders[i:i + ORDERS_PER_MESSAGE], resync=i == 0))
+
+    def _send_orders(self, msg: P.ExecutorOrders) -> None:
+        try:
+            self.bus.put(P.K_EXECUTOR_ORDERS, msg.model_dump_json().encode())
+        except BusError as e:
+            log.warning("orders to the executor not sent: %s", e)
+
+    def _flush_orders(self) -> None:
+        if self._orders:
+            orders, self._orders = self._orders, []
+            for i in range(0, len(orders), ORDERS_PER_MESSAGE):
+                self._send_orders(P.ExecutorOrders(orders=orders[i:i + ORDERS_PER_MESSAGE]))
+
+    def _on_module_status(self, m: Message) -> None:
+        try:
+            st = P.ModuleStatus.model_validate_json(m.payload)
+        except ValueError:
+            return
+        if st.row.name == "executor" and st.instance == self.executor:
+            if st.serving and (self.executor_status is None or not self.executor_status.serving):
+                log.info("executor %s serves (pid %d)", st.instance, st.row.pid)
+                self._resync()  # it starts from the Monitor's whole table
+            self.executor_status, self._executor_heard = st, time.time()
+
+    def _on_decisions(self, m: Message) -> None:
+        try:
+            msg = P.ExecutorDecisions.model_validate_json(m.payload)
+        except ValueError:
+            log.warning("dropped malformed executor decisions")
+            return
+        if msg.executor != self.executor:
+            self._refuse("executor decisions", msg.executor, f"executor {self.executor} serves")
+            return
+        for d in msg.decisions:
+            if d.op == "place" and d.job is not None:
+                self._feed(M.Placed(d.job, d.worker, d.queued))
+            elif d.op == "release" and d.job is not None:
+                self._feed(M.ReleaseAsked(d.job, d.worker, d.reason))
+            elif d.op == "worker_gone":
+                self.workers.pop(d.worker, None)
+                self.heard.pop(d.worker, None)
+                self._feed(M.WorkerGone(d.worker, tuple(d.jobs)))
 
     def _on_trainer_alive(self, data: tuple[str, bool]) -> None:
         key, alive = data
@@ -596,16 +679,9 @@ class Coordinator:
         if now - self._advanced > 1.0:
             self._advanced = now
             self._feed(M.Advance())
-        for wid in list(self.workers):
+        for wid in list(self.workers):  # off the status table (the Executor decides what it means)
             if now - self.heard.get(wid, now) > self.s.worker_silence:
                 self._on_worker_alive((P.alive_worker(wid), False))
-        for cmd in self.ex.tick(now):
-            if isinstance(cmd, StartJob):
-                self._feed(M.Placed(cmd.job_id, cmd.worker_id))
-            elif isinstance(cmd, ReleaseJob):
-                self._feed(M.ReleaseAsked(cmd.job_id, cmd.worker_id, cmd.reason))
-            elif isinstance(cmd, ProbeWorker):
-                self.pool.submit(self._probe, cmd.worker_id)
 
     def _assign(self, c: M.SendAssign) -> None:
         resume_hash = None
@@ -616,7 +692,7 @@ class Coordinator:
                 resume_hash = P.sha256(self.store.checkpoint_bytes(c.run_id, c.resume_file))
                 book.remember(resume_hash, c.resume_file)
         assign = P.Assign(run_id=c.run_id, job_id=c.job_id, nets=list(c.nets), data=c.data, resume=resume_hash,
-                          queued=len(self.ex.queue))
+                          queued=c.queued)
         self.pool.submit(self._send_assign, c.worker_id, assign)
 
     def _send_assign(self, wid: str, assign: P.Assign) -> None:
@@ -639,14 +715,6 @@ class Coordinator:
                 log.warning("control %s to %s: %s", c.action, wid, e)
 
         self.pool.submit(send)
-
-    def _probe(self, wid: str) -> None:
-        try:
-            st = P.WorkerStatus.model_validate_json(
-                self.bus.ask(P.worker_rpc(wid), P.WorkerStatusRequest().model_dump_json().encode(), timeout=5))
-            self.inbox.put(_Ev("status", Message(P.worker_status(wid), st.model_dump_json().encode(), None)))
-        except (BusError, ValueError):
-            pass
 
     # -- recovery --------------------------------------------------------------------------
     def _recover(self) -> None:

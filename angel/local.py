@@ -99,7 +99,7 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
           coord_extra: dict[str, object] | None = None, **limits: float) -> None:
     """``angel up``: router (unless connecting to a site's routers) + coordinator, until SIGINT/SIGTERM.
 
-    ``limits``: :class:`~angel.coordinator.CoordinatorSettings` fields (``start_timeout``,
+    ``limits``: :class:`~angel.coordinator.CoordinatorSettings` fields and the Executor's (``start_timeout``,
     ``worker_silence``, ``max_crashes``, ``max_restarts``).
 
     ``router_extra`` / ``coord_extra``: zenoh config entries (TLS, users, access control) for the
@@ -127,8 +127,13 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
         # the coordinator reaches its own router over loopback (0.0.0.0 is no address to dial, nor a
         # name a certificate can carry)
         endpoints = connect or tuple(_local(ep) for ep in listen[:1])
+        executor_limits = {k: limits.pop(k) for k in ("start_timeout", "move_cost") if k in limits}
+        executor = ModuleWatch("executor", executor_command(endpoints, lease_ms=lease_ms, **executor_limits,
+                                                            worker_silence=limits.get("worker_silence", 30.0)),
+                               dict(coord_extra or {}))
         coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms, data_roots=data_roots,
                                                 bus_extra=dict(coord_extra or {}), **limits))  # type: ignore[arg-type]
+        executor.start()
         def stop_when_told() -> None:
             stopping.wait()
             coord.stop()
@@ -141,6 +146,7 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
             coord.run()
         finally:
             coord.stop()
+            executor.stop()
             if watch is not None:
                 watch.join()
                 router = watch.pid
@@ -197,6 +203,72 @@ class StoreLease:
             fcntl.flock(self.fd, fcntl.LOCK_UN)
         finally:
             os.close(self.fd)
+
+
+def executor_command(connect: tuple[str, ...], lease_ms: int = 3000, start_timeout: float = 60.0,
+                     worker_silence: float = 30.0, move_cost: float = 10.0) -> list[str]:
+    """The command line of the Executor process ``angel up`` starts (it exits when ``angel up`` is gone)."""
+    cmd = [sys.executable, "-m", "angel.executor_server", "--lease-ms", str(lease_ms), "--start-timeout",
+           str(start_timeout), "--worker-silence", str(worker_silence), "--move-cost", str(move_cost),
+           "--config-stdin", "--parent", str(os.getpid())]
+    for ep in connect:
+        cmd += ["--connect", ep]
+    return cmd
+
+
+class ModuleWatch(threading.Thread):
+    """A module process of ``angel up`` (the Executor): started, restarted whenever it exits until
+    ``angel up`` stops, then stopped by pid (SIGTERM, SIGKILL after 10 s). Its output goes where
+    ``angel up``'s goes; its zenoh config (credentials) reaches it on stdin."""
+
+    def __init__(self, name: str, cmd: list[str], extra: dict[str, object]) -> None:
+        super().__init__(daemon=True, name=f"{name}-watch")
+        self.module, self.cmd, self.extra = name, cmd, extra
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.stopping = threading.Event()
+        self.lock = threading.Lock()
+        self.starts = 0
+
+    def _spawn(self) -> None:
+        proc = subprocess.Popen(self.cmd, stdin=subprocess.PIPE)
+        assert proc.stdin is not None
+        proc.stdin.write(json.dumps(self.extra).encode())
+        proc.stdin.close()
+        self.proc = proc
+        self.starts += 1
+
+    def run(self) -> None:
+        wait = 0.5
+        while True:
+            with self.lock:
+                if self.stopping.is_set():
+                    return
+                if self.proc is None:
+                    self._spawn()
+                elif self.proc.poll() is not None:
+                    code = self.proc.returncode
+                    log.error("the %s (pid %d) exited with %s; starting a new one", self.module, self.proc.pid,
+                              f"signal {-code}" if code < 0 else f"code {code}")
+                    self._spawn()
+                    assert self.proc is not None
+                    log.info("%s restarted: pid %d", self.module, self.proc.pid)
+                    wait = min(10.0, wait * 2)  # a module that keeps dying is not restarted in a busy loop
+                else:
+                    wait = 0.5
+            self.stopping.wait(wait)
+
+    def stop(self) -> None:
+        with self.lock:
+            self.stopping.set()
+            proc = self.proc
+        if proc is None or proc.poll() is not None:
+            return
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
 
 
 class RouterWatch(threading.Thread):

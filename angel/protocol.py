@@ -44,6 +44,8 @@ from angel._ids import random_id
 __all__ = [
     "K_ALIVE_COORDINATOR", "K_ALIVE_WORKER", "K_ALIVE_TRAINER", "K_COORD_RPC", "K_COORD_REPORT",
     "K_COORD_DATA", "K_COORD_CKPT", "K_WORKER_RPC", "K_WORKER_STATUS", "K_JOB_FITNESS",
+    "K_EXECUTOR_ORDERS", "K_EXECUTOR_DECISIONS", "K_MODULE_STATUS", "K_ALIVE_MODULE", "module_status",
+    "alive_module", "key_module", "Order", "ExecutorOrders", "Decision", "ExecutorDecisions", "ModuleStatus",
     "alive_worker", "alive_trainer", "worker_rpc", "worker_status", "job_fitness", "coord_report", "coord_data",
     "coord_ckpt", "key_worker", "key_trainer", "key_hash", "key_ckpt", "is_id", "is_job_id",
     "MAX_MESSAGE_BYTES", "MAX_TEXT", "Id", "JobId", "NetId", "Sha256", "Text", "Msg", "NetJobSpec", "DataRef", "Assign", "AssignReply", "Control", "ControlReply",
@@ -63,6 +65,10 @@ K_COORD_CKPT = "angel/coord/ckpt/*/*"
 K_WORKER_RPC = "angel/worker/*/rpc"
 K_WORKER_STATUS = "angel/worker/*/status"
 K_JOB_FITNESS = "angel/fitness/*/*"
+K_EXECUTOR_ORDERS = "angel/executor/orders"  # Monitor -> Executor: what to place, what ended
+K_EXECUTOR_DECISIONS = "angel/executor/decisions"  # Executor -> Monitor: placements, moves, machines gone
+K_MODULE_STATUS = "angel/module/*/status"  # each module's heartbeat, once a second
+K_ALIVE_MODULE = "angel/alive/module/**"  # angel/alive/module/{name}/{instance}
 
 MAX_MESSAGE_BYTES = 4 << 20  # JSON control messages above this are refused (blobs travel as payloads)
 MAX_TEXT = 1000  # free text (reasons, host names) is cut to this many characters on receipt
@@ -129,6 +135,23 @@ def coord_data(h: str) -> str:
 
 def coord_ckpt(run_id: str, h: str) -> str:
     return f"angel/coord/ckpt/{run_id}/{h}"
+
+
+def module_status(name: str) -> str:
+    return f"angel/module/{name}/status"
+
+
+def alive_module(name: str, instance: str) -> str:
+    """A module's liveliness token; of several copies of one module, the lowest instance serves."""
+    return f"angel/alive/module/{name}/{instance}"
+
+
+def key_module(key: str) -> tuple[str, str] | None:
+    """(name, instance) of ``angel/alive/module/{name}/{instance}``."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[:3] != ["angel", "alive", "module"] or not (is_id(parts[3]) and is_id(parts[4])):
+        return None
+    return parts[3], parts[4]
 
 
 # -- reading keys: the parts that name a sender or a blob, or None when a part is not well formed
@@ -435,6 +458,67 @@ class ModuleRow(BaseModel):
     heartbeat_age: float  # seconds since the module last handled an event (a stalled module shows here)
     queues: dict[str, int] = {}  # the lengths of what it holds: runs, jobs waiting, machines, ...
     doing: str = ""  # what it is busy with, in words
+
+
+# -- between modules: the Monitor and the Executor ---------------------------------------------
+JobKey = Annotated[str, StringConstraints(max_length=300, pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,299}$")]
+
+
+class Order(BaseModel):
+    """One thing the Monitor tells the Executor about a job (``job``: ``<run>.<bundle>``).
+
+    ``enqueue``: it waits for a machine (``work``: weight adjustments left; ``front``: ahead of the
+    rest); ``unplace``: forget it (done, or not the Monitor's any more); ``started``: its Trainer
+    on ``worker`` was heard; ``progress``: ``work`` left; ``refused``: ``worker`` turned it down
+    (``busy``: its slots were full); ``adopt``: it runs on ``worker`` already."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    op: Literal["enqueue", "unplace", "started", "progress", "refused", "adopt"]
+    job: JobKey
+    worker: Id | None = None
+    work: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    front: bool = False
+    busy: bool = False
+
+
+class ExecutorOrders(Msg):
+    """The Monitor's orders, in the order it decided them. ``resync``: these are its whole job
+    table (every job waiting or given): the Executor replaces what it had (sent when an Executor
+    appears, when the serving one changes, and when the Monitor starts)."""
+
+    kind: Literal["executor_orders"] = "executor_orders"
+    orders: list[Order]
+    resync: bool = False
+
+
+class Decision(BaseModel):
+    """What the Executor decided: ``place`` job on ``worker``; ``release`` job from ``worker``
+    (a move, ``reason``); ``worker_gone`` (``jobs``: the job keys it had there)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    op: Literal["place", "release", "worker_gone"]
+    worker: Id
+    job: JobKey | None = None
+    reason: Text = ""
+    jobs: list[JobKey] = []
+    queued: Annotated[int, Field(ge=0)] = 0  # for ``place``: jobs still queued after it (``Assign.queued``)
+
+
+class ExecutorDecisions(Msg):
+    kind: Literal["executor_decisions"] = "executor_decisions"
+    executor: Id  # the instance that decided (only the serving one is heeded)
+    decisions: list[Decision]
+
+
+class ModuleStatus(Msg):
+    """A module's heartbeat on ``angel/module/{name}/status``, once a second."""
+
+    kind: Literal["module_status"] = "module_status"
+    instance: Id
+    serving: bool  # False: a copy standing by
+    row: ModuleRow
 
 
 class StatusReply(Msg):

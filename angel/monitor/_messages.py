@@ -127,10 +127,11 @@ class CheckpointStored:
 
 @dataclass(frozen=True)
 class Placed:
-    """The Executor starts ``job`` on ``worker_id``."""
+    """The Executor starts ``job`` on ``worker_id`` (``queued``: jobs still waiting after it)."""
 
     job: str
     worker_id: str
+    queued: int = 0
 
 
 @dataclass(frozen=True)
@@ -242,7 +243,7 @@ class SendControl:
 
 @dataclass(frozen=True)
 class SendAssign:
-    """Offer an attempt to a worker (the server adds the resume checkpoint's hash and the queue length)."""
+    """Offer an attempt to a worker (the server adds the resume checkpoint's hash)."""
 
     worker_id: str
     run_id: str
@@ -250,6 +251,7 @@ class SendAssign:
     nets: tuple[P.NetJobSpec, ...]
     data: P.DataRef
     resume_file: str | None
+    queued: int = 0  # jobs waiting behind it: the worker readies its next Trainer when there are some
 
 
 @dataclass(frozen=True)

@@ -172,14 +172,14 @@ class MonitorState:
                                                        net_ids=net_ids or [])))
 
     @staticmethod
-    def _work_left(book: RunBook, job: JobEntry) -> float:
+    def work_left(book: RunBook, job: JobEntry) -> float:
         return float(sum(book.nets[n].made.spec.connections * max(0, book.nets[n].made.job.config.max_epochs
                                                                    - book.nets[n].epoch) for n in job.nets))
 
     def _queue(self, book: RunBook, job: JobEntry) -> None:
         """Back to the front of the Executor's queue (once its data is ready: see DataPrepared)."""
         if not job.preparing:
-            self._out.append(Enqueue(job.key, self._work_left(book, job), True))
+            self._out.append(Enqueue(job.key, self.work_left(book, job), True))
 
     def _job_done(self, job: JobEntry) -> None:
         job.state = "done"
@@ -312,7 +312,7 @@ class MonitorState:
             job.attempts[job.job_id] = adopt[1]
             for n in nets:
                 n.job, n.state, n.worker = bundle_id, "running", job.worker
-            self._out.append(Adopt(job.key, adopt[1].worker, self._work_left(book, job)))
+            self._out.append(Adopt(job.key, adopt[1].worker, self.work_left(book, job)))
         else:
             for n in nets:
                 n.job, n.state = bundle_id, "queued"
@@ -342,7 +342,7 @@ class MonitorState:
             return
         job.data_hash, job.n_inputs, job.n_outputs = ev.result
         if job.state == "waiting" and job.nets:
-            self._out.append(Enqueue(job.key, self._work_left(book, job), False))
+            self._out.append(Enqueue(job.key, self.work_left(book, job), False))
 
     # -- placing work --------------------------------------------------------------------------
     def _on_Placed(self, ev: Placed) -> None:
@@ -364,7 +364,7 @@ class MonitorState:
                                    config=self._config(n)) for n in nets)
         data = P.DataRef(hash=job.data_hash, name=nets[0].made.data.name, n_inputs=job.n_inputs,
                          n_outputs=job.n_outputs)
-        self._out.append(SendAssign(ev.worker_id, book.run_id, job.job_id, specs, data, job.resume_file))
+        self._out.append(SendAssign(ev.worker_id, book.run_id, job.job_id, specs, data, job.resume_file, ev.queued))
 
     def _config(self, n: NetEntry) -> dict[str, float | int | str | None]:
         c = n.made.job.config
@@ -479,7 +479,7 @@ class MonitorState:
         if not job.heard:
             job.heard = True
             self._out.append(Started(job.key, f.worker_id))
-        self._out.append(Progress(job.key, self._work_left(book, job)))
+        self._out.append(Progress(job.key, self.work_left(book, job)))
 
     # -- reports: failures and uploads ---------------------------------------------------------
     def _on_JobFailedHeard(self, ev: JobFailedHeard) -> None:
@@ -583,7 +583,7 @@ class MonitorState:
             if job.nets:
                 for nid in job.nets:
                     book.nets[nid].state = "queued"
-                self._out.append(Enqueue(job.key, self._work_left(book, job), True))
+                self._out.append(Enqueue(job.key, self.work_left(book, job), True))
             else:
                 self._job_done(job)
         self._out.append(Flush(book.run_id))  # acknowledged only once durable: a crash after loses nothing

@@ -85,3 +85,19 @@ def test_an_assign_names_a_checkpoint_by_hash_only() -> None:
     P.Assign(run_id="r-1", job_id="r-1.b~0", nets=[net], data=data, resume="f" * 64)
     with pytest.raises(ValueError):
         P.Assign(run_id="r-1", job_id="r-1.b~0", nets=[net], data=data, resume="../../etc/passwd")
+
+
+def test_module_keys_and_the_orders_between_monitor_and_executor() -> None:
+    assert P.key_module(P.alive_module("executor", "0179-42")) == ("executor", "0179-42")
+    for bad in ("angel/alive/module/executor", "angel/alive/module/executor/a/b", "angel/alive/module/*/x",
+                "angel/alive/worker/executor/x"):
+        assert P.key_module(bad) is None, bad
+    orders = P.ExecutorOrders(orders=[P.Order(op="enqueue", job="run-1.edges-abc", work=10.0, front=True),
+                                      P.Order(op="refused", job="run-1.edges-abc", worker="w1", busy=True)])
+    assert P.parse(P.ExecutorOrders, orders.model_dump_json().encode()) == orders
+    for bad_order in ({"op": "enqueue", "job": "a/b"}, {"op": "enqueue", "job": "x", "work": -1},
+                      {"op": "explode", "job": "x"}, {"op": "adopt", "job": "x", "worker": "w/1"}):
+        with pytest.raises(ValueError):
+            P.Order.model_validate(bad_order)
+    with pytest.raises(ValueError):
+        P.ExecutorDecisions.model_validate({"executor": "e", "decisions": [{"op": "place", "worker": "*"}]})

@@ -135,3 +135,68 @@ def test_the_farm_fixture_is_unchanged(tmp_path: Path) -> None:
     farm.stop()
     assert router is not None and not alive(router)
     assert farm.procs["coordinator"].returncode == 0
+
+
+def _finished_once(runs: Path, run_id: str) -> dict[str, int]:
+    from angel import events as E
+    from angel.store import FileRunStore
+
+    count: dict[str, int] = {}
+    for ev in FileRunStore(runs / "runs").replay(run_id):
+        if isinstance(ev, E.NetFinished):
+            for r in ev.results:
+                count[r.net_id] = count.get(r.net_id, 0) + 1
+    return count
+
+
+def test_the_executor_is_a_process_of_its_own_restarted_when_killed_with_one_copy_serving(tmp_path: Path) -> None:
+    desc = _descriptor(tmp_path)
+    desc.write_text(desc.read_text().replace("hidden: [2, 3]", "hidden: [2, 3, 4, 5]\n    repeats: 2")
+                    .replace("max_epochs: 300", "max_epochs: 3000") + "max_bundle: 2\n")
+    with local_farm(tmp_path / "farm", 2, threads=1) as farm:
+        client = farm.client()
+        spare: subprocess.Popen[bytes] | None = None
+        try:
+            farm.wait_for_workers(client)
+            def three() -> object:
+                s = client.status()
+                return s if len(s.modules) == 3 else None
+
+            st = wait_for(three, timeout=30, what="three modules in the status")
+            rows = {m.name: m for m in st.modules}
+            assert [m.name for m in st.modules] == ["netmaker", "executor", "monitor"]
+            first = rows["executor"].pid
+            assert first != rows["monitor"].pid and rows["monitor"].pid == st.coordinator["pid"]
+            assert all(m.heartbeat_age < 10 for m in st.modules)
+            run = client.submit(desc)
+            assert run.ok and run.run_id is not None, run
+            wait_for(lambda: any(n.state == "running" for n in client.status().nets), timeout=60, what="a net running")
+            os.kill(first, signal.SIGKILL)  # mid-run: angel up starts another, which rebuilds from the Monitor
+
+            def executor_pid() -> int | None:
+                mods = {m.name: m for m in client.status().modules}
+                return mods["executor"].pid if "executor" in mods else None
+
+            second = wait_for(lambda: (p := executor_pid()) not in (None, first) and p, timeout=30,
+                              what="a new executor")
+            # a copy started by mistake stands by while the other serves ...
+            log = tmp_path / "spare.log"
+            with open(log, "ab") as out:
+                spare = subprocess.Popen([sys.executable, "-m", "angel.executor_server", "--connect", farm.endpoint],
+                                         stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+            wait_for(lambda: "stands by" in log.read_text(), timeout=30, what="the copy to stand by")
+            assert executor_pid() == second
+            # ... and serves once the other is gone (angel up's new one is younger: it stands by)
+            os.kill(second, signal.SIGKILL)
+            wait_for(lambda: executor_pid() == spare.pid, timeout=30, what="the copy to serve")  # type: ignore[union-attr]
+            final = client.wait(run.run_id, timeout=300)
+            assert [r.state for r in final.runs if r.run_id == run.run_id] == ["finished"]
+            once = _finished_once(farm.runs, run.run_id)
+            assert len(once) == 8 and set(once.values()) == {1}, once
+        finally:
+            client.close()
+            if spare is not None and spare.poll() is None:
+                os.killpg(spare.pid, signal.SIGKILL)
+                spare.wait(10)
+        text = (farm.log_dir / "coordinator.log").read_text()
+        assert f"the executor (pid {first}) exited with signal 9" in text

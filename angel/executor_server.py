@@ -1,0 +1,266 @@
+"""The Executor as its own process (``angel executor``): :class:`~angel.executor.ExecutorState` behind Zenoh.
+
+It hears every worker's status and liveliness (the machine queue: speed, slots, availability),
+takes the Monitor's orders on ``angel/executor/orders`` (jobs to place, jobs started, refused,
+ended), ticks its state machine five times a second, and publishes what it decided on
+``angel/executor/decisions``: start this job on that machine, release that one for a move, this
+machine is gone (with the jobs it had). It probes unavailable machines itself. Its state is soft:
+a restarted Executor rebuilds the machines from liveliness and statuses, and the jobs from the
+Monitor's resync.
+
+Several copies may run by mistake or on purpose (a stand-by): each declares
+``angel/alive/module/executor/{instance}``; the lowest live instance serves, the others only
+listen, and the Monitor heeds decisions from the serving one alone.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import logging
+import os
+import queue
+import socket
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+from angel import protocol as P
+from angel.bus import Bus, BusConfig, Message
+from angel.exceptions import BusError
+from angel.executor import ExecutorState, ProbeWorker, ReleaseJob, StartJob
+
+__all__ = ["ExecutorSettings", "ExecutorServer"]
+
+log = logging.getLogger("angel.executor")
+
+
+@dataclass(frozen=True)
+class ExecutorSettings:
+    connect: tuple[str, ...]
+    lease_ms: int = 3000
+    tick: float = 0.2
+    move_cost: float = 10.0
+    start_timeout: float = 60.0  # a start neither confirmed nor refused by then is placed again
+    worker_silence: float = 30.0  # a worker with no status for this long is treated as gone
+    heartbeat: float = 1.0
+    bus_extra: Any = None  # zenoh config entries: TLS, credentials
+
+
+class ExecutorServer:
+    def __init__(self, settings: ExecutorSettings) -> None:
+        self.s = settings
+        self.state = ExecutorState(move_cost=settings.move_cost, start_timeout=settings.start_timeout)
+        self.bus = Bus(BusConfig(connect=settings.connect, lease_ms=settings.lease_ms,
+                                 extra=dict(settings.bus_extra or {})))
+        self.instance = f"{time.time_ns():020d}-{os.getpid()}"
+        self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self.peers: set[str] = set()  # live instances of this module, ours included
+        self.heard: dict[str, float] = {}  # worker -> when its last status arrived (our clock)
+        self.pool = concurrent.futures.ThreadPoolExecutor(4, thread_name_prefix="executor-io")
+        self.stopping = threading.Event()
+        self.started = time.time()
+        self._beat = time.time()  # when the loop last went round
+        self._out: list[P.Decision] = []
+        self._settled = float("inf")
+
+    @property
+    def serving(self) -> bool:
+        """The lowest live instance serves (once this one has heard who else is there)."""
+        return time.monotonic() >= self._settled and min(self.peers) == self.instance
+
+    def run(self) -> None:
+        b = self.bus
+        b.subscribe(P.K_WORKER_STATUS, lambda m: self.inbox.put(("status", m)))
+        b.subscribe(P.K_EXECUTOR_ORDERS, lambda m: self.inbox.put(("orders", m)))
+        b.watch(P.K_ALIVE_WORKER, lambda k, a: self.inbox.put(("worker_alive", (k, a))))
+        b.watch("angel/alive/module/executor/*", lambda k, a: self.inbox.put(("peer", (k, a))))
+        b.announce(P.alive_module("executor", self.instance))
+        self.peers.add(self.instance)
+        self._settled = time.monotonic() + 1.0  # the tokens of copies already running arrive first
+        log.info("executor %s up (pid %d)", self.instance, os.getpid())
+        next_tick = next_beat = time.monotonic()
+        was_serving = None
+        try:
+            while not self.stopping.is_set():
+                self._beat = time.time()  # the loop is alive (it wakes at least every tick)
+                try:
+                    kind, data = self.inbox.get(timeout=max(0.0, min(next_tick, next_beat) - time.monotonic()))
+                    getattr(self, f"_on_{kind}")(data)
+                except queue.Empty:
+                    pass
+                except Exception:  # one bad message must not stop the Executor
+                    log.exception("while handling a message")
+                if time.monotonic() >= self._settled and self.serving != was_serving:
+                    was_serving = self.serving
+                    log.info("executor %s %s", self.instance, "serves" if was_serving else
+                             f"stands by: executor {min(self.peers)} serves")
+                    if was_serving:
+                        self._heartbeat()  # the Monitor sends its whole job table when it hears this
+                now = time.monotonic()
+                if now >= next_tick:
+                    self._tick(time.time())
+                    next_tick = now + self.s.tick
+                if now >= next_beat:
+                    self._heartbeat()
+                    next_beat = now + self.s.heartbeat
+                self._publish()
+        finally:
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            self.bus.close()
+
+    def stop(self) -> None:
+        self.stopping.set()
+
+    # -- what arrives ----------------------------------------------------------------------
+    def _on_status(self, m: Message) -> None:
+        wid = P.key_worker(m.key, "angel/worker", "/status")
+        try:
+            st = P.WorkerStatus.model_validate_json(m.payload)
+        except ValueError:
+            return
+        if st.worker_id != wid:  # only about itself (the Monitor logs the refusal)
+            return
+        now = time.time()
+        self.heard[wid] = now
+        self.state.worker_status(wid, st.speed, st.slots, st.available, now)
+
+    def _on_worker_alive(self, data: tuple[str, bool]) -> None:
+        key, alive = data
+        wid = P.key_worker(key, "angel/alive/worker")
+        if not alive and wid is not None:
+            self._gone(wid)
+
+    def _gone(self, wid: str) -> None:
+        self.heard.pop(wid, None)
+        jobs = self.state.worker_gone(wid)
+        self._out.append(P.Decision(op="worker_gone", worker=wid, jobs=jobs))
+
+    def _on_peer(self, data: tuple[str, bool]) -> None:
+        key, alive = data
+        found = P.key_module(key)
+        if found is None or found[0] != "executor":
+            return
+        (self.peers.add if alive else self.peers.discard)(found[1])
+        self.peers.add(self.instance)
+
+    def _on_orders(self, m: Message) -> None:
+        try:
+            msg = P.ExecutorOrders.model_validate_json(m.payload)
+        except ValueError:
+            log.warning("dropped malformed orders")
+            return
+        if not self.serving:
+            return  # a stand-by: the Monitor resyncs whoever serves next
+        now = time.time()
+        st = self.state
+        if msg.resync:  # the Monitor's whole job table: what was placed before is its to say
+            for job in list(st.jobs):
+                st.finished(job)
+        for o in msg.orders:
+            if o.op == "enqueue":
+                st.enqueue(o.job, o.work, now, front=o.front)
+            elif o.op == "unplace":
+                st.finished(o.job)
+            elif o.op == "started" and o.worker is not None:
+                st.started(o.job, o.worker, now)
+            elif o.op == "progress":
+                st.progress(o.job, o.work)
+            elif o.op == "refused" and o.worker is not None:
+                st.refused(o.job, o.worker, now, busy=o.busy)
+            elif o.op == "adopt" and o.worker is not None:
+                st.adopt(o.job, o.worker, o.work, now)
+                self.heard.setdefault(o.worker, now)  # a machine never heard from falls silent in time
+
+    # -- deciding --------------------------------------------------------------------------
+    def _tick(self, now: float) -> None:
+        for wid in [w for w, t in self.heard.items() if now - t > self.s.worker_silence]:
+            self._gone(wid)
+        if not self.serving:
+            return
+        commands = self.state.tick(now)
+        for cmd in commands:
+            if isinstance(cmd, StartJob):  # with the queue as it is after this tick's placements
+                self._out.append(P.Decision(op="place", worker=cmd.worker_id, job=cmd.job_id,
+                                            queued=len(self.state.queue)))
+            elif isinstance(cmd, ReleaseJob):
+                self._out.append(P.Decision(op="release", worker=cmd.worker_id, job=cmd.job_id, reason=cmd.reason))
+            elif isinstance(cmd, ProbeWorker):
+                self.pool.submit(self._probe, cmd.worker_id)
+
+    def _probe(self, wid: str) -> None:
+        try:
+            st = P.WorkerStatus.model_validate_json(
+                self.bus.ask(P.worker_rpc(wid), P.WorkerStatusRequest().model_dump_json().encode(), timeout=5))
+            self.inbox.put(("status", Message(P.worker_status(wid), st.model_dump_json().encode(), None)))
+        except (BusError, ValueError):
+            pass
+
+    def _publish(self) -> None:
+        if not self._out:
+            return
+        out, self._out = self._out, []
+        if self.serving:
+            msg = P.ExecutorDecisions(executor=self.instance, decisions=out)
+            try:
+                self.bus.put(P.K_EXECUTOR_DECISIONS, msg.model_dump_json().encode())
+            except BusError as e:
+                log.warning("decisions not sent: %s", e)
+
+    def _heartbeat(self) -> None:
+        st = self.state
+        placements = Counter(p.state for p in st.jobs.values())
+        running = placements["running"]
+        row = P.ModuleRow(
+            name="executor", host=socket.gethostname(), pid=os.getpid(), uptime=time.time() - self.started,
+            heartbeat_age=max(0.0, time.time() - self._beat),
+            queues={"machines": len(st.machines), "available": sum(1 for m in st.machines.values() if m.available),
+                    "queued": len(st.queue), **{k: placements[k] for k in ("starting", "running", "releasing")}},
+            doing=(f"{running} jobs running on {len(st.machines)} machines, {len(st.queue)} queued" if self.serving
+                   else f"standing by (executor {min(self.peers)} serves)"))
+        msg = P.ModuleStatus(instance=self.instance, serving=self.serving, row=row)
+        try:
+            self.bus.put(P.module_status("executor"), msg.model_dump_json().encode())
+        except BusError:
+            pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m angel.executor_server``: how ``angel up`` starts its Executor (the zenoh config
+    entries, TLS and credentials, arrive as JSON on stdin, never on the command line)."""
+    import argparse
+    import json
+    import signal
+    import sys
+
+    ap = argparse.ArgumentParser(prog="angel.executor_server")
+    ap.add_argument("--connect", action="append", required=True)
+    ap.add_argument("--start-timeout", type=float, default=60.0)
+    ap.add_argument("--worker-silence", type=float, default=30.0)
+    ap.add_argument("--move-cost", type=float, default=10.0)
+    ap.add_argument("--lease-ms", type=int, default=3000)
+    ap.add_argument("--config-stdin", action="store_true", help="read extra zenoh config entries (JSON) from stdin")
+    ap.add_argument("--parent", type=int, default=None, help="exit when this process is gone")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    extra = json.loads(sys.stdin.read() or "{}") if args.config_stdin else {}
+    server = ExecutorServer(ExecutorSettings(connect=tuple(args.connect), lease_ms=args.lease_ms,
+                                             start_timeout=args.start_timeout, worker_silence=args.worker_silence,
+                                             move_cost=args.move_cost, bus_extra=extra))
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    signal.signal(signal.SIGINT, lambda *_: server.stop())
+    if args.parent is not None:
+        def orphaned() -> None:  # angel up was killed: its successor starts an Executor of its own
+            while not server.stopping.wait(1.0):
+                if os.getppid() != args.parent:
+                    log.warning("angel up (pid %d) is gone: stopping", args.parent)
+                    server.stop()
+
+        threading.Thread(target=orphaned, daemon=True).start()
+    server.run()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
