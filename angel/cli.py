@@ -396,6 +396,10 @@ Tls = Annotated[Path | None, typer.Option(
 SecurityFile = Annotated[Path | None, typer.Option(
     "--security", metavar="FILE", envvar="ANGEL_SECURITY", help="Security settings file (TOML or YAML).")]
 User = Annotated[str | None, typer.Option("--user", help="User name for user/password authentication.")]
+StartTimeout = Annotated[float, typer.Option(
+    "--start-timeout", min=1, help="Seconds a worker has to confirm a start before the job goes elsewhere.")]
+WorkerSilence = Annotated[float, typer.Option(
+    "--worker-silence", min=1, help="Seconds without a status report after which a worker counts as gone.")]
 PasswordFile = Annotated[Path | None, typer.Option(
     "--password-file", metavar="FILE", help="File holding the password (never on the command line).")]
 
@@ -447,10 +451,8 @@ def up(
         "--data-root", metavar="DIR", help="Folders submitted descriptors may read NPZ files from (default: here).")] = None,
     tls: Tls = None,
     security: SecurityFile = None,
-    start_timeout: Annotated[float, typer.Option(
-        "--start-timeout", min=1, help="Seconds a worker has to confirm a start before the job goes elsewhere.")] = 60.0,
-    worker_silence: Annotated[float, typer.Option(
-        "--worker-silence", min=1, help="Seconds without a status report after which a worker counts as gone.")] = 30.0,
+    start_timeout: StartTimeout = 60.0,
+    worker_silence: WorkerSilence = 30.0,
     max_crashes: Annotated[int, typer.Option(
         "--max-crashes", min=1, help="Trainer crashes (error exits, not signals) after which a job's nets fail.")] = 3,
     max_restarts: Annotated[int, typer.Option(
@@ -491,10 +493,8 @@ def executor(
     connect: Connect = None,
     tls: Tls = None,
     security: SecurityFile = None,
-    start_timeout: Annotated[float, typer.Option(
-        "--start-timeout", min=1, help="Seconds a worker has to confirm a start before the job goes elsewhere.")] = 60.0,
-    worker_silence: Annotated[float, typer.Option(
-        "--worker-silence", min=1, help="Seconds without a status report after which a worker counts as gone.")] = 30.0,
+    start_timeout: StartTimeout = 60.0,
+    worker_silence: WorkerSilence = 30.0,
     move_cost: Annotated[float, typer.Option(
         "--move-cost", min=0, help="Seconds a move to a faster machine costs (checkpoint, data, start).")] = 10.0,
 ) -> None:

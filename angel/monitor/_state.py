@@ -710,11 +710,20 @@ class MonitorState:
                 return book, book.nets[net_id]
         return None
 
-    def _on_KillAsked(self, ev: KillAsked) -> None:
-        msg = ev.msg
+    def _asked_about(self, msg: P.Kill | P.Restart) -> tuple[RunBook, NetEntry] | None:
+        """The net a user's request names (None, answered, when there is no such net)."""
         found = self._find_net(msg.net_id, msg.run_id)
         if found is None:
-            self._out.append(Reply(P.SimpleReply(ok=False, message=f"no net {msg.net_id}")))
+            self._answer(False, f"no net {msg.net_id}")
+        return found
+
+    def _answer(self, ok: bool, message: str) -> None:
+        self._out.append(Reply(P.SimpleReply(ok=ok, message=message)))
+
+    def _on_KillAsked(self, ev: KillAsked) -> None:
+        msg = ev.msg
+        found = self._asked_about(msg)
+        if found is None:
             return
         book, net = found
         if net.state == "queued" and net.job is not None:
@@ -729,25 +738,24 @@ class MonitorState:
             self._out.append(Ended(book.run_id, (EndedNet(net.made, "killed", net.epoch),)))
             if not job.nets:
                 self._job_done(job)
-            self._out.append(Reply(P.SimpleReply(ok=True, message=f"{msg.net_id} killed before it started")))
+            self._answer(True, f"{msg.net_id} killed before it started")
             return
         if net.state == "running" and net.job is not None:
             job = book.jobs[net.job]
             if job.worker:
                 self._control(job.worker, job.job_id, "stop_nets", "killed by user", net_ids=[msg.net_id])
-            self._out.append(Reply(P.SimpleReply(ok=True, message=f"stopping {msg.net_id} on {job.worker}")))
+            self._answer(True, f"stopping {msg.net_id} on {job.worker}")
             return
-        self._out.append(Reply(P.SimpleReply(ok=False, message=f"{msg.net_id} is {net.state}")))
+        self._answer(False, f"{msg.net_id} is {net.state}")
 
     def _on_RestartAsked(self, ev: RestartAsked) -> None:
         msg = ev.msg
-        found = self._find_net(msg.net_id, msg.run_id)
+        found = self._asked_about(msg)
         if found is None:
-            self._out.append(Reply(P.SimpleReply(ok=False, message=f"no net {msg.net_id}")))
             return
         book, net = found
         if net.state in LIVE:
-            self._out.append(Reply(P.SimpleReply(ok=False, message=f"{msg.net_id} is {net.state}")))
+            self._answer(False, f"{msg.net_id} is {net.state}")
             return
         resume = net.resume_file if net.state in ("killed", "failed") else None
         self._log(book, E.NetRestarted(run_id=book.run_id, net_ids=[msg.net_id], reason="restarted by user",
@@ -758,8 +766,7 @@ class MonitorState:
             net.epoch = 0
         self._new_job(book, [net], resume, suffix="r")
         book.finished = False
-        self._out.append(Reply(P.SimpleReply(ok=True, message=f"{msg.net_id} queued again"
-                                             + (f" from {resume}" if resume else " from scratch"))))
+        self._answer(True, f"{msg.net_id} queued again" + (f" from {resume}" if resume else " from scratch"))
 
     # -- recovery ------------------------------------------------------------------------------
     def _on_RunRecovered(self, ev: RunRecovered) -> None:
