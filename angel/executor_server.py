@@ -242,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lease-ms", type=int, default=3000)
     ap.add_argument("--config-stdin", action="store_true", help="read extra zenoh config entries (JSON) from stdin")
     ap.add_argument("--parent", type=int, default=None, help="exit when this process is gone")
+    ap.add_argument("--for", dest="store", default="", help="the run store of the angel up that started it")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     extra = json.loads(sys.stdin.read() or "{}") if args.config_stdin else {}
@@ -250,6 +251,8 @@ def main(argv: list[str] | None = None) -> int:
                                              move_cost=args.move_cost, bus_extra=extra))
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     signal.signal(signal.SIGINT, lambda *_: server.stop())
+    if args.store:
+        log.info("executor for the run store %s", args.store)
     if args.parent is not None:
         def orphaned() -> None:  # angel up was killed: its successor starts an Executor of its own
             while not server.stopping.wait(1.0):

@@ -128,9 +128,9 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
         # name a certificate can carry)
         endpoints = connect or tuple(_local(ep) for ep in listen[:1])
         executor_limits = {k: limits.pop(k) for k in ("start_timeout", "move_cost") if k in limits}
-        executor = ModuleWatch("executor", executor_command(endpoints, lease_ms=lease_ms, **executor_limits,
+        executor = ModuleWatch("executor", executor_command(endpoints, runs, lease_ms=lease_ms, **executor_limits,
                                                             worker_silence=limits.get("worker_silence", 30.0)),
-                               dict(coord_extra or {}))
+                               dict(coord_extra or {}), halt=stopping)
         coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms, data_roots=data_roots,
                                                 bus_extra=dict(coord_extra or {}), **limits))  # type: ignore[arg-type]
         executor.start()
@@ -205,12 +205,13 @@ class StoreLease:
             os.close(self.fd)
 
 
-def executor_command(connect: tuple[str, ...], lease_ms: int = 3000, start_timeout: float = 60.0,
+def executor_command(connect: tuple[str, ...], runs: Path, lease_ms: int = 3000, start_timeout: float = 60.0,
                      worker_silence: float = 30.0, move_cost: float = 10.0) -> list[str]:
-    """The command line of the Executor process ``angel up`` starts (it exits when ``angel up`` is gone)."""
+    """The command line of the Executor process ``angel up`` starts (it exits when ``angel up`` is
+    gone; ``--for`` names the run store it serves, so ``ps`` tells one farm's Executor from another's)."""
     cmd = [sys.executable, "-m", "angel.executor_server", "--lease-ms", str(lease_ms), "--start-timeout",
            str(start_timeout), "--worker-silence", str(worker_silence), "--move-cost", str(move_cost),
-           "--config-stdin", "--parent", str(os.getpid())]
+           "--config-stdin", "--parent", str(os.getpid()), "--for", str(runs)]
     for ep in connect:
         cmd += ["--connect", ep]
     return cmd
@@ -221,16 +222,18 @@ class ModuleWatch(threading.Thread):
     ``angel up`` stops, then stopped by pid (SIGTERM, SIGKILL after 10 s). Its output goes where
     ``angel up``'s goes; its zenoh config (credentials) reaches it on stdin."""
 
-    def __init__(self, name: str, cmd: list[str], extra: dict[str, object]) -> None:
+    def __init__(self, name: str, cmd: list[str], extra: dict[str, object],
+                 halt: threading.Event | None = None) -> None:
         super().__init__(daemon=True, name=f"{name}-watch")
         self.module, self.cmd, self.extra = name, cmd, extra
         self.proc: subprocess.Popen[bytes] | None = None
-        self.stopping = threading.Event()
+        self.stopping = halt or threading.Event()  # set: angel up is stopping, start nothing more
         self.lock = threading.Lock()
         self.starts = 0
 
     def _spawn(self) -> None:
-        proc = subprocess.Popen(self.cmd, stdin=subprocess.PIPE)
+        # a session of its own, as the router's: a Ctrl-C reaches angel up, which stops it in order
+        proc = subprocess.Popen(self.cmd, stdin=subprocess.PIPE, start_new_session=True)
         assert proc.stdin is not None
         proc.stdin.write(json.dumps(self.extra).encode())
         proc.stdin.close()
