@@ -269,11 +269,24 @@ def test_a_worker_that_vanishes_before_taking_a_job_costs_it_no_restart(tmp_path
 
     rpc.serve(P.worker_rpc("flaky"), answer)
     presence.announce(P.alive_worker("flaky"))
-    presence.put(P.worker_status("flaky"), P.WorkerStatus(worker_id="flaky", host=socket.gethostname(),
-                                                          pid=os.getpid(), slots=1, speed=1e9,
-                                                          available=True).model_dump_json().encode())
+    status = P.WorkerStatus(worker_id="flaky", host=socket.gethostname(), pid=os.getpid(), slots=1, speed=1e9,
+                            available=True).model_dump_json().encode()
     client = coordinator.client()
-    wait_for(lambda: any(r.worker_id == "flaky" for r in client.status().workers), timeout=30, what="flaky seen")
+
+    def seen() -> bool:  # a put right after a session opens may precede its routes: say it again until heard
+        presence.put(P.worker_status("flaky"), status)
+        return any(r.worker_id == "flaky" for r in client.status().workers)
+
+    wait_for(seen, timeout=30, every=0.3, what="flaky seen")
+
+    def beat() -> None:  # as a worker does, until it is offered the job (the Executor must hear it too)
+        while not offered.wait(0.3):
+            try:
+                presence.put(P.worker_status("flaky"), status)
+            except Exception:  # closed under us once the job was offered
+                return
+
+    threading.Thread(target=beat, daemon=True).start()
 
     try:
         run = client.submit(_descriptor(tmp_path, "flaky"))
