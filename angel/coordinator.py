@@ -189,11 +189,9 @@ class Coordinator:
         self._beat = time.time()
         try:
             out = getattr(self, f"_on_{ev.kind}")(ev.data)
-            self._flush_orders()
             if ev.reply is not None:
                 ev.reply.set_result(out if isinstance(out, bytes) else b"")
         except Exception as e:  # one bad message must not stop the coordinator
-            self._flush_orders()
             if ev.reply is not None:
                 ev.reply.set_exception(e)
             elif not isinstance(e, StoreError):  # a failed store pauses its run at the next tick
@@ -538,8 +536,12 @@ class Coordinator:
             log.warning("orders to the executor not sent: %s", e)
 
     def _flush_orders(self) -> None:
+        """Send the orders gathered since the last tick, in order, with only the latest progress
+        of each job (every fitness message makes one: a fleet's worth would be a message each)."""
         if self._orders:
-            orders, self._orders = self._orders, []
+            latest = {o.job: i for i, o in enumerate(self._orders) if o.op == "progress"}
+            orders = [o for i, o in enumerate(self._orders) if o.op != "progress" or latest[o.job] == i]
+            self._orders = []
             for i in range(0, len(orders), ORDERS_PER_MESSAGE):
                 self._send_orders(P.ExecutorOrders(orders=orders[i:i + ORDERS_PER_MESSAGE]))
 
@@ -673,6 +675,7 @@ class Coordinator:
     # -- placing work ----------------------------------------------------------------------
     def _on_tick(self, _: object) -> None:
         now = time.time()
+        self._flush_orders()  # the Executor ticks at this rate too: sooner would buy nothing
         self._check_stores(now)
         if self.monitor.paused:
             self._retry_paused(now)

@@ -351,6 +351,9 @@ class MonitorState:
             self._out.append(Unplace(ev.job))
             return
         book, job = found
+        if job.state == "done" or not job.nets:  # it ended while the Executor's decision was on its way
+            self._out.append(Unplace(ev.job))
+            return
         if job.state == "given":  # the last start was never confirmed (the Executor gave up on it)
             self._kill_attempt(job, "start timed out")
             job.next_attempt()

@@ -516,3 +516,17 @@ def test_the_netmaker_makes_what_it_is_asked_for_and_says_when_a_run_is_done() -
     (done,) = nm.handle(NetsEnded(RUN, (NetResult(every[2].choice, fitness={"sse": 1.0}),)), WantNets(RUN, 5))
     assert done.run_id == RUN and type(done).__name__ == "RunDone"
     assert nm.handle(NetsReopened(RUN, (every[0].choice,)), WantNets(RUN, 5)) == []  # pending again
+
+
+def test_a_placement_that_crossed_the_jobs_end_is_withdrawn() -> None:
+    """The Executor decided to place a job just as it ended (its order to forget it was on the wire)."""
+    farm = Farm()
+    farm.submit()
+    job = farm.only_job()
+    a = farm.start(job, "w1")
+    farm.feed(upload(a, "w1", states_for(a)))
+    assert job.state == "done"
+    sent = len(farm.assigns)
+    farm.feed(M.Placed(job.key, "w2"))
+    assert len(farm.assigns) == sent and farm.executor[-1] == M.Unplace(job.key)
+    assert all(n.state == "finished" for n in farm.book.nets.values())
