@@ -90,6 +90,21 @@ def _descriptor_file(filename: str) -> str:
     return name if name.endswith((".yaml", ".yml")) else "descriptor.yaml"
 
 
+def _order(c: M.ExecutorOrder) -> P.Order:
+    """The Monitor's command to the Executor as its wire message."""
+    if isinstance(c, M.Enqueue):
+        return P.Order(op="enqueue", job=c.job, work=c.work, front=c.front)
+    if isinstance(c, M.Unplace):
+        return P.Order(op="unplace", job=c.job)
+    if isinstance(c, M.Started):
+        return P.Order(op="started", job=c.job, worker=c.worker_id)
+    if isinstance(c, M.Progress):
+        return P.Order(op="progress", job=c.job, work=c.work)
+    if isinstance(c, M.Refusal):
+        return P.Order(op="refused", job=c.job, worker=c.worker_id, busy=c.busy)
+    return P.Order(op="adopt", job=c.job, worker=c.worker_id, work=c.work)
+
+
 @dataclass
 class _Ev:
     kind: str
@@ -112,7 +127,7 @@ class Coordinator:
         self.monitor = M.MonitorState(max_restarts=settings.max_restarts, max_crashes=settings.max_crashes,
                                       snapshot_every=settings.snapshot_every)
         self.netmaker = NetMakerState()
-        self._orders: list[P.Order] = []  # for the Executor, sent once the event that made them is handled
+        self._orders: list[M.ExecutorOrder] = []  # for the Executor, sent at the next tick
         self.executors: set[str] = set()  # live Executor instances (the lowest serves)
         self.executor_status: P.ModuleStatus | None = None  # the serving Executor's last heartbeat
         self._executor_heard = 0.0
@@ -242,18 +257,8 @@ class Coordinator:
                 self._send_control(c.worker_id, c.control)
             elif isinstance(c, M.SendAssign):
                 self._assign(c)
-            elif isinstance(c, M.Enqueue):
-                self._orders.append(P.Order(op="enqueue", job=c.job, work=c.work, front=c.front))
-            elif isinstance(c, M.Unplace):
-                self._orders.append(P.Order(op="unplace", job=c.job))
-            elif isinstance(c, M.Started):
-                self._orders.append(P.Order(op="started", job=c.job, worker=c.worker_id))
-            elif isinstance(c, M.Progress):
-                self._orders.append(P.Order(op="progress", job=c.job, work=c.work))
-            elif isinstance(c, M.Refusal):
-                self._orders.append(P.Order(op="refused", job=c.job, worker=c.worker_id, busy=c.busy))
-            elif isinstance(c, M.Adopt):
-                self._orders.append(P.Order(op="adopt", job=c.job, worker=c.worker_id, work=c.work))
+            elif isinstance(c, (M.Enqueue, M.Unplace, M.Started, M.Progress, M.Refusal, M.Adopt)):
+                self._orders.append(c)  # made into messages once a tick: see _flush_orders
             elif isinstance(c, M.Prepare):
                 self.prep.submit(self._prepare, c)
             elif isinstance(c, M.Ended):
@@ -539,8 +544,8 @@ class Coordinator:
         """Send the orders gathered since the last tick, in order, with only the latest progress
         of each job (every fitness message makes one: a fleet's worth would be a message each)."""
         if self._orders:
-            latest = {o.job: i for i, o in enumerate(self._orders) if o.op == "progress"}
-            orders = [o for i, o in enumerate(self._orders) if o.op != "progress" or latest[o.job] == i]
+            latest = {o.job: i for i, o in enumerate(self._orders) if isinstance(o, M.Progress)}
+            orders = [_order(o) for i, o in enumerate(self._orders) if not isinstance(o, M.Progress) or latest[o.job] == i]
             self._orders = []
             for i in range(0, len(orders), ORDERS_PER_MESSAGE):
                 self._send_orders(P.ExecutorOrders(orders=orders[i:i + ORDERS_PER_MESSAGE]))
@@ -762,7 +767,7 @@ class Coordinator:
         assert isinstance(remade, RunRemade)
         finals: dict[str, NetState] = {}
         loaded_files: dict[str, dict[str, NetState]] = {}  # a bundle's result file, read once
-        feeds = {src.stage for name in loaded.order for src in loaded.fenn_sources(name) if src.stage}
+        feeds = loaded.feeding_stages()
         for m in remade.made:  # the final states needed: FeNNs later stages read, fitness besides sse
             rec = state.nets.get(m.net_id)
             best = [c.file for c in rec.checkpoints if c.purpose == "best"] if rec is not None else []

@@ -144,6 +144,10 @@ class LoadedDescriptor:
                 out.append(FennSource(i, ref, None, mods))
         return tuple(out)
 
+    def feeding_stages(self) -> frozenset[str]:
+        """Stages whose nets later stages read as FeNNs (their final states are needed after they end)."""
+        return frozenset(src.stage for name in self.order for src in self.fenn_sources(name) if src.stage)
+
     def dependencies(self, name: str) -> tuple[str, ...]:
         """Stages that must finish first: a Task Net's fenn stages, then ``after``."""
         deps = [s.stage for s in self.fenn_sources(name) if s.stage is not None]

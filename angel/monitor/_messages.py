@@ -28,7 +28,7 @@ __all__ = [
     "MonitorEvent",
     "Log", "Flush", "Note", "Refused", "Reply", "SendControl", "SendAssign", "Enqueue", "Unplace", "Started",
     "Progress", "Refusal", "Adopt", "Prepare", "Ended", "EndedNet", "DecodeUpload", "StoreCheckpoint",
-    "ForgetRun", "Command",
+    "ForgetRun", "Command", "ExecutorOrder",
 ]
 
 
@@ -356,6 +356,8 @@ class ForgetRun:
 
     run_id: str
 
+
+ExecutorOrder = Enqueue | Unplace | Started | Progress | Refusal | Adopt  # what the server sends the Executor
 
 Command = (Log | Flush | Note | Refused | Reply | SendControl | SendAssign | Enqueue | Unplace | Started | Progress
            | Refusal | Adopt | Prepare | Ended | DecodeUpload | StoreCheckpoint | ForgetRun | WantNets | NetsReopened)

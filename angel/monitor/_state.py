@@ -231,8 +231,7 @@ class MonitorState:
         for bundle in ev.bundles:
             entries = []
             for m in bundle.nets:
-                book.nets[m.net_id] = NetEntry(m)
-                entries.append(book.nets[m.net_id])
+                entries.append(book.add(m))
             self._new_job(book, entries, None, bundle_id=bundle.bundle_id)
 
     def _on_RunDone(self, ev: RunDone) -> None:
@@ -625,23 +624,20 @@ class MonitorState:
         results, stopped, diverged, told = [], [], [], []
         for s in ended:
             n = book.nets[s.net_id]
-            status = s.status.value if s.status.is_finished() else "killed"
-            outcome = status if status in ("finished", "stopped", "diverged") else "killed"
-            results.append(E.NetResult(net_id=s.net_id, outcome=outcome, epochs=s.epoch,  # type: ignore[arg-type]
-                                       best_epoch=s.best_epoch,
-                                       best_test_error=s.best_test_error if math.isfinite(s.best_test_error) else None,
+            e = EndedNet.of(n.made, s)  # its outcome and finite best error, as the chooser learns them
+            results.append(E.NetResult(net_id=s.net_id, outcome=e.status, epochs=s.epoch,  # type: ignore[arg-type]
+                                       best_epoch=s.best_epoch, best_test_error=e.best_test_error,
                                        weight_adjustments=s.weight_adjustments, best_checkpoint=file))
-            if status == "stopped":
+            if e.status == "stopped":
                 stopped.append(s)
-            if status == "diverged":
+            if e.status == "diverged":
                 diverged.append(s)
-            n.state, n.epoch = outcome, s.epoch  # type: ignore[assignment]
+            n.state, n.epoch = e.status, s.epoch
             n.final = s if n.made.stage in book.feeds else None
-            n.best_test_error = s.best_test_error if math.isfinite(s.best_test_error) else None
-            n.best_epoch = s.best_epoch
+            n.best_test_error, n.best_epoch = e.best_test_error, s.best_epoch
             if s.net_id in job.nets:
                 job.nets.remove(s.net_id)
-            told.append(EndedNet.of(n.made, s))
+            told.append(e)
         if stopped:
             self._log(book, E.NetStopped(run_id=book.run_id, net_ids=[s.net_id for s in stopped], reason="patience",
                                          by="trainer", epochs=[s.epoch for s in stopped]))
@@ -784,7 +780,7 @@ class MonitorState:
         by_bundle: dict[str, list[NetEntry]] = {}
         for m in ev.made:
             rec = ev.records.get(m.net_id)
-            n = book.nets[m.net_id] = NetEntry(m)
+            n = book.add(m)
             if rec is None:
                 continue
             n.epoch, n.best_epoch, n.best_test_error = rec.epoch, rec.best_epoch, rec.best_test_error

@@ -33,6 +33,16 @@ def attempt_of(job_id: str) -> int:
 # ----------------------------------------------------------------------------------------------
 # the tables
 # ----------------------------------------------------------------------------------------------
+class LiveTally:
+    """How many of one run's nets are queued or running, kept as their states change (the
+    Monitor asks after every result: counting the nets each time would cost a pass over them)."""
+
+    __slots__ = ("live",)
+
+    def __init__(self) -> None:
+        self.live = 0
+
+
 @dataclass
 class NetEntry:
     made: MadeNet
@@ -48,6 +58,16 @@ class NetEntry:
     resume_epoch: int = 0
     moves: int = 0
     final: NetState | None = None  # kept only for nets whose stage later stages read (FeNNs)
+    tally: LiveTally | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.tally is not None:
+            self.tally.live += self.state in LIVE
+
+    def __setattr__(self, name: str, value: object) -> None:
+        if name == "state" and "state" in self.__dict__ and self.__dict__.get("tally") is not None:
+            self.tally.live += (value in LIVE) - (self.state in LIVE)  # type: ignore[union-attr]
+        object.__setattr__(self, name, value)
 
 
 class Voice(Enum):
@@ -140,10 +160,10 @@ class RunBook:
     blobs: dict[str, list[str]] = field(default_factory=dict)  # checkpoint sha256 -> files holding it
     sha: dict[str, str] = field(default_factory=dict)  # checkpoint file -> its sha256
     made_jobs: int = 0  # jobs made in this opening (their ids are unique per segment)
-    feeds: set[str] = field(init=False)  # stages later stages read (FeNNs): their final states stay in memory
+    feeds: frozenset[str] = field(init=False)  # stages later stages read (FeNNs): their final states stay in memory
 
     def __post_init__(self) -> None:
-        self.feeds = {src.stage for name in self.loaded.order for src in self.loaded.fenn_sources(name) if src.stage}
+        self.feeds = self.loaded.feeding_stages()
 
     @property
     def floor(self) -> int:
@@ -156,8 +176,16 @@ class RunBook:
         if file not in files:
             files.append(file)
 
+    _tally: LiveTally = field(default_factory=LiveTally, init=False, repr=False)
+
+    def add(self, made: MadeNet) -> NetEntry:
+        """A new net of this run (queued), counted among the live ones."""
+        entry = self.nets[made.net_id] = NetEntry(made, tally=self._tally)
+        return entry
+
     def live(self) -> int:
-        return sum(1 for n in self.nets.values() if n.state in LIVE)
+        """Nets queued or running."""
+        return self._tally.live
 
 
 @dataclass
