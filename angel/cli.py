@@ -12,7 +12,8 @@ import os
 import socket
 import time
 from pathlib import Path
-from typing import Annotated, NoReturn
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Annotated, NoReturn
 
 import typer
 from rich.console import Console
@@ -24,6 +25,9 @@ from mammoth_core.accounting import MammothCost, NetCost, mammoth_cost, net_cost
 from mammoth_core.atomic import atomic_write
 from mammoth_core.exceptions import MammothError, SpecError
 from mammoth_core.spec import MLPSpec
+
+if TYPE_CHECKING:
+    from angel.module_server import ModuleServer
 
 app = typer.Typer(
     name="angel",
@@ -503,21 +507,56 @@ def executor(
     For a site that puts its modules on different machines. Several may run: the oldest serves,
     the others stand by and take over when it stops.
     """
-    import logging
-    import signal
-
     from angel.executor_server import ExecutorServer, ExecutorSettings
+
+    extra = _module_setup(tls, security)
+    _run_module(lambda: ExecutorServer(ExecutorSettings(connect=_endpoints(connect, _security(tls, security, None, None)),
+                                                        start_timeout=start_timeout, worker_silence=worker_silence,
+                                                        move_cost=move_cost, bus_extra=extra)))
+
+
+@app.command()
+def netmaker(
+    connect: Connect = None,
+    tls: Tls = None,
+    security: SecurityFile = None,
+    data_root: Annotated[list[Path] | None, typer.Option(
+        "--data-root", help="A folder descriptors may read NPZ files from (repeat; default: this folder). "
+                            "The same folders as the coordinator's.")] = None,
+) -> None:
+    """Run a NetMaker on its own (angel up starts one itself): it chooses, makes and bundles nets.
+
+    For a site that puts its modules on different machines (it reads each run's data files where
+    the descriptor names them: the same machine, or a shared file system). Several may run: the
+    oldest serves, the others stand by and take over when it stops.
+    """
+    from angel.netmaker_server import NetMakerServer, NetMakerSettings
+
+    extra = _module_setup(tls, security)
+    roots = tuple(p.resolve() for p in data_root or [Path.cwd()])
+    _run_module(lambda: NetMakerServer(NetMakerSettings(connect=_endpoints(connect, _security(tls, security, None, None)),
+                                                        data_roots=roots, bus_extra=extra)))
+
+
+def _module_setup(tls: Path | None, security: Path | None) -> dict[str, object]:
+    """Logging, and the zenoh config entries of a module started by hand (the modules share the
+    coordinator's identity for now)."""
+    import logging
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     sec = _security(tls, security, None, None)
-    extra: dict[str, object] = {}
-    if sec is not None:
-        from angel.security import client_config
+    if sec is None:
+        return {}
+    from angel.security import client_config
 
-        extra = client_config(sec, "coordinator")  # the modules share the coordinator's identity for now
+    return client_config(sec, "coordinator")
+
+
+def _run_module(make: Callable[[], ModuleServer]) -> None:
+    import signal
+
     try:
-        server = ExecutorServer(ExecutorSettings(connect=_endpoints(connect, sec), start_timeout=start_timeout,
-                                                 worker_silence=worker_silence, move_cost=move_cost, bus_extra=extra))
+        server = make()
     except AngelError as e:
         _fail(str(e))
     signal.signal(signal.SIGTERM, lambda *_: server.stop())

@@ -43,18 +43,9 @@ from angel.exceptions import AngelError, BusError, DescriptorError, StoreError
 from angel.fitness import evaluate
 from angel.netmaker import NetResult
 from angel.netmaker.data import DataService, reused_fenn
-from angel.netmaker.state import (
-    CloseRun,
-    NetMakerCommand,
-    NetMakerState,
-    NetsEnded,
-    NetsReopened,
-    OpenRun,
-    ResumeRun,
-    RunRemade,
-    WantNets,
-    choice_from_json,
-)
+from angel.netmaker.maker import Maker
+from angel.netmaker.state import NetsEnded, NetsMade, NetsReopened, WantNets, choice_from_json
+from angel.netmaker_link import NetMakerLink
 from angel.store import FileRunStore, RunHandle, RunState
 from mammoth_core.atomic import atomic_write
 from mammoth_core.checkpoint import states_from_bytes
@@ -126,8 +117,8 @@ class Coordinator:
         self.urgent: queue.SimpleQueue[_Ev] = queue.SimpleQueue()
         self.monitor = M.MonitorState(max_restarts=settings.max_restarts, max_crashes=settings.max_crashes,
                                       snapshot_every=settings.snapshot_every)
-        self.netmaker = NetMakerState()
         self._orders: list[M.ExecutorOrder] = []  # for the Executor, sent at the next tick
+        self.netmaker = NetMakerLink(self.bus, self._refuse)
         self.executors: set[str] = set()  # live Executor instances (the lowest serves)
         self.executor_status: P.ModuleStatus | None = None  # the serving Executor's last heartbeat
         self._executor_heard = 0.0
@@ -159,9 +150,12 @@ class Coordinator:
         b.subscribe(P.K_JOB_FITNESS, lambda m: self.inbox.put(_Ev("fitness", m)))
         b.subscribe(P.K_EXECUTOR_DECISIONS, lambda m: self.inbox.put(_Ev("decisions", m)))
         b.subscribe(P.K_MODULE_STATUS, lambda m: self.inbox.put(_Ev("module_status", m)))
+        b.subscribe(P.K_NETMAKER_MADE, lambda m: self.inbox.put(_Ev("made", m)))
         self._recover()
         self._orders.clear()  # the executor gets the recovered table whole, once it is seen
+        self.netmaker.asks.clear()  # and the netmaker every run, once it is seen serving
         b.watch("angel/alive/module/executor/*", lambda k, a: self.inbox.put(_Ev("executor_alive", (k, a))))
+        b.watch("angel/alive/module/netmaker/*", lambda k, a: self.inbox.put(_Ev("netmaker_alive", (k, a))))
         b.watch(P.K_ALIVE_WORKER, lambda k, a: self.inbox.put(_Ev("worker_alive", (k, a))))
         b.watch(P.K_ALIVE_TRAINER, lambda k, a: self.inbox.put(_Ev("trainer_alive", (k, a))))
         b.announce(P.K_ALIVE_COORDINATOR)
@@ -204,6 +198,7 @@ class Coordinator:
         self._beat = time.time()
         try:
             out = getattr(self, f"_on_{ev.kind}")(ev.data)
+            self.netmaker.flush()  # what the event made the Monitor ask the NetMaker, at once
             if ev.reply is not None:
                 ev.reply.set_result(out if isinstance(out, bytes) else b"")
         except Exception as e:  # one bad message must not stop the coordinator
@@ -228,10 +223,6 @@ class Coordinator:
         the answer to a request, if the events made one."""
         reply = self._do(self.monitor.handle(*events, now=time.time()))
         return reply.model_dump_json().encode() if reply is not None else b""
-
-    def _netmaker(self, *events: Any) -> list[M.Command]:
-        made: list[NetMakerCommand] = self.netmaker.handle(*events)
-        return self.monitor.handle(*[c for c in made if not isinstance(c, RunRemade)], now=time.time())
 
     def _do(self, commands: list[M.Command]) -> Any:
         work = collections.deque(commands)
@@ -269,10 +260,11 @@ class Coordinator:
                     self._evaluating += len(c.nets)
                     self.prep.submit(self._evaluate, c, fenns)
                 else:
-                    work.extend(self._netmaker(NetsEnded(c.run_id, tuple(self._net_result(c.run_id, n)
-                                                                         for n in c.nets))))
-            elif isinstance(c, (WantNets, NetsReopened)):
-                work.extend(self._netmaker(c))
+                    self.netmaker.ended(c.run_id, tuple(self._net_result(c.run_id, n) for n in c.nets))
+            elif isinstance(c, WantNets):
+                self.netmaker.want(c, self.monitor.runs.get(c.run_id), now)
+            elif isinstance(c, NetsReopened):
+                self.netmaker.reopened(c)
             elif isinstance(c, M.DecodeUpload):
                 try:
                     states = tuple(states_from_bytes(c.blob, f"upload from {c.upload.worker_id}"))
@@ -298,7 +290,7 @@ class Coordinator:
         return self.monitor.handle(M.CheckpointStored(c.upload, c.states, ev.file), now=now)
 
     def _close_run(self, run_id: str) -> None:
-        self.netmaker.handle(CloseRun(run_id))
+        self.netmaker.close(run_id)
         handle = self.handles.pop(run_id, None)
         if handle is not None:
             try:
@@ -423,8 +415,11 @@ class Coordinator:
         atomic_write(self.s.runs / "runs" / run_id / "submit.json", json.dumps(meta))
         self.handles[run_id] = handle
         log.info("run %s submitted (%s)", run_id, loaded.name)
-        self.netmaker.handle(OpenRun(run_id, loaded))
+        self.netmaker.open(run_id, Maker(loaded), P.RunText(descriptor=msg.descriptor, filename=msg.filename,
+                                                            base_dir=msg.base_dir))
         self._feed(M.RunOpened(run_id, loaded, time.time(), handle.segment))
+        self.netmaker.resume(self.monitor.runs[run_id])
+        self._feed(M.Advance())
         handle.flush()
         return P.SubmitReply(ok=True, run_id=run_id).model_dump_json().encode()
 
@@ -449,31 +444,27 @@ class Coordinator:
         return self.executor_status.row.queues.get("queued", 0) if self.executor_status is not None else 0
 
     def _modules(self) -> list[P.ModuleRow]:
-        """Each module's status. The NetMaker and the Monitor run as state machines on this
-        process's one loop, so they share its pid, uptime and heartbeat (the time since the loop
-        last handled an event); the Executor is a process of its own and reports once a second
-        (its heartbeat age counts from when that report arrived)."""
+        """Each module's status. The NetMaker and the Executor are processes of their own and
+        report once a second (their heartbeat age counts on from when that report arrived); the
+        Monitor is this process (its heartbeat: the time since its loop last handled an event)."""
         now = time.time()
-        host, pid, up, beat = socket.gethostname(), os.getpid(), now - self.started, max(0.0, now - self._beat)
+        rows = []
+        for st, heard in ((self.netmaker.status, self.netmaker.heard), (self.executor_status, self._executor_heard)):
+            if st is not None:
+                rows.append(st.row.model_copy(update={"heartbeat_age": st.row.heartbeat_age + max(0.0, now - heard)}))
         mon = self.monitor
         jobs = [j for b in mon.runs.values() for j in b.jobs.values() if j.state != "done"]
         live = sum(b.live() for b in mon.runs.values())
-        preparing = mon.preparing_jobs()
-        rows = [P.ModuleRow(name="netmaker", host=host, pid=pid, uptime=up, heartbeat_age=beat,
-                            queues={"runs": len(self.netmaker.runs), "preparing": preparing,
-                                    "evaluating": self._evaluating},
-                            doing=f"preparing the data of {preparing} jobs" if preparing else "idle")]
-        ex = self.executor_status
-        if ex is not None:
-            rows.append(ex.row.model_copy(update={"heartbeat_age": ex.row.heartbeat_age
-                                                  + max(0.0, now - self._executor_heard)}))
-        rows.append(P.ModuleRow(name="monitor", host=host, pid=pid, uptime=up, heartbeat_age=beat,
+        missing = [n for n, st in (("netmaker", self.netmaker.status), ("executor", self.executor_status)) if st is None]
+        rows.append(P.ModuleRow(name="monitor", host=socket.gethostname(), pid=os.getpid(), uptime=now - self.started,
+                                heartbeat_age=max(0.0, now - self._beat),
                                 queues={"runs": len(mon.runs), "paused": len(mon.paused), "nets_live": live,
                                         "jobs_waiting": sum(1 for j in jobs if j.state == "waiting"),
                                         "jobs_given": sum(1 for j in jobs if j.state == "given"),
+                                        "preparing": mon.preparing_jobs(), "evaluating": self._evaluating,
                                         "messages": self.messages},
                                 doing=f"{live} nets queued or running in {len(mon.runs)} runs"
-                                      + ("" if ex is not None else "; no executor heard from")))
+                                      + "".join(f"; no {n} heard from" for n in missing)))
         return rows
 
     # -- workers and Trainers --------------------------------------------------------------
@@ -555,6 +546,9 @@ class Coordinator:
             st = P.ModuleStatus.model_validate_json(m.payload)
         except ValueError:
             return
+        if st.row.name == "netmaker" and self.netmaker.heartbeat(st):
+            self.netmaker.resync([b for b in self.monitor.runs.values() if not b.finished])
+            self._feed(M.Advance())  # and asks for nets where there is room
         if st.row.name == "executor" and st.instance == self.executor:
             if st.serving and (self.executor_status is None or not self.executor_status.serving):
                 log.info("executor %s serves (pid %d)", st.instance, st.row.pid)
@@ -579,6 +573,36 @@ class Coordinator:
                 self.workers.pop(d.worker, None)
                 self.heard.pop(d.worker, None)
                 self._feed(M.WorkerGone(d.worker, tuple(d.jobs)))
+
+    # -- the NetMaker ----------------------------------------------------------------------
+    def _on_netmaker_alive(self, data: tuple[str, bool]) -> None:
+        key, alive = data
+        found = P.key_module(key)
+        if found is not None and found[0] == "netmaker":
+            self.netmaker.alive(found[1], alive)
+
+    def _on_made(self, m: Message) -> None:
+        try:
+            msg = P.NetMakerMade.model_validate_json(m.payload)
+        except ValueError:
+            log.warning("dropped a malformed answer from the netmaker")
+            return
+        made = False
+        for a in self.netmaker.answers(msg, self.monitor.runs):
+            if isinstance(a, str) and a.startswith("failed:"):
+                _, run_id, why = a.split(":", 2)
+                log.error("run %s: %s", run_id, why)
+                self._close_run(run_id)
+                self._feed(M.Unresumable(run_id, why))
+            elif isinstance(a, str):
+                book = self.monitor.runs.get(a)
+                if book is not None:
+                    self.netmaker.resume(book)
+            else:
+                made |= isinstance(a, NetsMade)
+                self._feed(a)
+        if made:
+            self._feed(M.Advance())  # more room may be left: ask again at once
 
     def _on_trainer_alive(self, data: tuple[str, bool]) -> None:
         key, alive = data
@@ -635,7 +659,8 @@ class Coordinator:
     def _on_evaluated(self, ev: NetsEnded) -> None:
         self._evaluating -= len(ev.results)
         if ev.run_id in self.monitor.runs:
-            self._do(self._netmaker(ev) + self.monitor.handle(M.Advance(), now=time.time()))
+            self.netmaker.ended(ev.run_id, ev.results)
+            self._feed(M.Advance())
 
     def _net_result(self, run_id: str, e: M.EndedNet, fenns: dict[str, NetState] | None = None,
                     evaluate_others: bool = True) -> NetResult:
@@ -681,6 +706,7 @@ class Coordinator:
     def _on_tick(self, _: object) -> None:
         now = time.time()
         self._flush_orders()  # the Executor ticks at this rate too: sooner would buy nothing
+        self.netmaker.expire(now)
         self._check_stores(now)
         if self.monitor.paused:
             self._retry_paused(now)
@@ -763,12 +789,14 @@ class Coordinator:
         choices = tuple(choice_from_json(str(c.hyperparameters["choice"])) for c in chosen)
         batches = tuple(tuple(c.net_id for c in ev.nets) for ev in self.store.replay(run_id)
                         if isinstance(ev, E.NetsChosen))
-        remade = self.netmaker.handle(ResumeRun(run_id, loaded, choices, batches))[0]
-        assert isinstance(remade, RunRemade)
+        maker = Maker(loaded)
+        made, original = maker.remake(choices, batches)
+        self.netmaker.open(run_id, maker, P.RunText(descriptor=text, filename=meta.get("filename") or "descriptor.yaml",
+                                                    base_dir=meta.get("base_dir")))
         finals: dict[str, NetState] = {}
         loaded_files: dict[str, dict[str, NetState]] = {}  # a bundle's result file, read once
         feeds = loaded.feeding_stages()
-        for m in remade.made:  # the final states needed: FeNNs later stages read, fitness besides sse
+        for m in made:  # the final states needed: FeNNs later stages read, fitness besides sse
             rec = state.nets.get(m.net_id)
             best = [c.file for c in rec.checkpoints if c.purpose == "best"] if rec is not None else []
             if (rec is None or not best or not rec.phase.is_finished()
@@ -782,5 +810,6 @@ class Coordinator:
             if final is not None:
                 finals[m.net_id] = final
         created = state.created_ns / 1e9 if state.created_ns else time.time()
-        self._feed(M.RunRecovered(run_id, loaded, created, handle.segment, remade.made, remade.original,
+        self._feed(M.RunRecovered(run_id, loaded, created, handle.segment, tuple(made), original,
                                   dict(state.nets), finals, frozenset(self.monitor.trainers)))
+        self.netmaker.resume(self.monitor.runs[run_id])  # with the results known so far

@@ -17,19 +17,16 @@ from __future__ import annotations
 
 import concurrent.futures
 import logging
-import os
-import queue
-import socket
-import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
 from angel import protocol as P
-from angel.bus import Bus, BusConfig, Message
+from angel.bus import Message
 from angel.exceptions import BusError
 from angel.executor import ExecutorState, ProbeWorker, ReleaseJob, StartJob
+from angel.module_server import ModuleServer, watch_parent
 
 __all__ = ["ExecutorSettings", "ExecutorServer"]
 
@@ -48,70 +45,26 @@ class ExecutorSettings:
     bus_extra: Any = None  # zenoh config entries: TLS, credentials
 
 
-class ExecutorServer:
+class ExecutorServer(ModuleServer):
+    name = "executor"
+    log = log
+
     def __init__(self, settings: ExecutorSettings) -> None:
+        super().__init__(settings.connect, settings.lease_ms, settings.bus_extra, settings.tick, settings.heartbeat)
         self.s = settings
         self.state = ExecutorState(move_cost=settings.move_cost, start_timeout=settings.start_timeout)
-        self.bus = Bus(BusConfig(connect=settings.connect, lease_ms=settings.lease_ms,
-                                 extra=dict(settings.bus_extra or {})))
-        self.instance = f"{time.time_ns():020d}-{os.getpid()}"
-        self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
-        self.peers: set[str] = set()  # live instances of this module, ours included
         self.heard: dict[str, float] = {}  # worker -> when its last status arrived (our clock)
         self.pool = concurrent.futures.ThreadPoolExecutor(4, thread_name_prefix="executor-io")
-        self.stopping = threading.Event()
-        self.started = time.time()
-        self._beat = time.time()  # when the loop last went round
         self._out: list[P.Decision] = []
-        self._settled = float("inf")
 
-    @property
-    def serving(self) -> bool:
-        """The lowest live instance serves (once this one has heard who else is there)."""
-        return time.monotonic() >= self._settled and min(self.peers) == self.instance
-
-    def run(self) -> None:
+    def listen(self) -> None:
         b = self.bus
         b.subscribe(P.K_WORKER_STATUS, lambda m: self.inbox.put(("status", m)))
         b.subscribe(P.K_EXECUTOR_ORDERS, lambda m: self.inbox.put(("orders", m)))
         b.watch(P.K_ALIVE_WORKER, lambda k, a: self.inbox.put(("worker_alive", (k, a))))
-        b.watch("angel/alive/module/executor/*", lambda k, a: self.inbox.put(("peer", (k, a))))
-        b.announce(P.alive_module("executor", self.instance))
-        self.peers.add(self.instance)
-        self._settled = time.monotonic() + 1.0  # the tokens of copies already running arrive first
-        log.info("executor %s up (pid %d)", self.instance, os.getpid())
-        next_tick = next_beat = time.monotonic()
-        was_serving = None
-        try:
-            while not self.stopping.is_set():
-                self._beat = time.time()  # the loop is alive (it wakes at least every tick)
-                try:
-                    kind, data = self.inbox.get(timeout=max(0.0, min(next_tick, next_beat) - time.monotonic()))
-                    getattr(self, f"_on_{kind}")(data)
-                except queue.Empty:
-                    pass
-                except Exception:  # one bad message must not stop the Executor
-                    log.exception("while handling a message")
-                if time.monotonic() >= self._settled and self.serving != was_serving:
-                    was_serving = self.serving
-                    log.info("executor %s %s", self.instance, "serves" if was_serving else
-                             f"stands by: executor {min(self.peers)} serves")
-                    if was_serving:
-                        self._heartbeat()  # the Monitor sends its whole job table when it hears this
-                now = time.monotonic()
-                if now >= next_tick:
-                    self._tick(time.time())
-                    next_tick = now + self.s.tick
-                if now >= next_beat:
-                    self._heartbeat()
-                    next_beat = now + self.s.heartbeat
-                self._publish()
-        finally:
-            self.pool.shutdown(wait=False, cancel_futures=True)
-            self.bus.close()
 
-    def stop(self) -> None:
-        self.stopping.set()
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
 
     # -- what arrives ----------------------------------------------------------------------
     def _on_status(self, m: Message) -> None:
@@ -136,14 +89,6 @@ class ExecutorServer:
         self.heard.pop(wid, None)
         jobs = self.state.worker_gone(wid)
         self._out.append(P.Decision(op="worker_gone", worker=wid, jobs=jobs))
-
-    def _on_peer(self, data: tuple[str, bool]) -> None:
-        key, alive = data
-        found = P.key_module(key)
-        if found is None or found[0] != "executor":
-            return
-        (self.peers.add if alive else self.peers.discard)(found[1])
-        self.peers.add(self.instance)
 
     def _on_orders(self, m: Message) -> None:
         try:
@@ -174,7 +119,7 @@ class ExecutorServer:
                 self.heard.setdefault(o.worker, now)  # a machine never heard from falls silent in time
 
     # -- deciding --------------------------------------------------------------------------
-    def _tick(self, now: float) -> None:
+    def tick(self, now: float) -> None:
         for wid in [w for w, t in self.heard.items() if now - t > self.s.worker_silence]:
             self._gone(wid)
         if not self.serving:
@@ -197,7 +142,7 @@ class ExecutorServer:
         except (BusError, ValueError):
             pass
 
-    def _publish(self) -> None:
+    def publish(self) -> None:
         if not self._out:
             return
         out, self._out = self._out, []
@@ -208,22 +153,12 @@ class ExecutorServer:
             except BusError as e:
                 log.warning("decisions not sent: %s", e)
 
-    def _heartbeat(self) -> None:
+    def status(self) -> tuple[dict[str, int], str]:
         st = self.state
         placements = Counter(p.state for p in st.jobs.values())
-        running = placements["running"]
-        row = P.ModuleRow(
-            name="executor", host=socket.gethostname(), pid=os.getpid(), uptime=time.time() - self.started,
-            heartbeat_age=max(0.0, time.time() - self._beat),
-            queues={"machines": len(st.machines), "available": sum(1 for m in st.machines.values() if m.available),
-                    "queued": len(st.queue), **{k: placements[k] for k in ("starting", "running", "releasing")}},
-            doing=(f"{running} jobs running on {len(st.machines)} machines, {len(st.queue)} queued" if self.serving
-                   else f"standing by (executor {min(self.peers)} serves)"))
-        msg = P.ModuleStatus(instance=self.instance, serving=self.serving, row=row)
-        try:
-            self.bus.put(P.module_status("executor"), msg.model_dump_json().encode())
-        except BusError:
-            pass
+        queues = {"machines": len(st.machines), "available": sum(1 for m in st.machines.values() if m.available),
+                  "queued": len(st.queue), **{k: placements[k] for k in ("starting", "running", "releasing")}}
+        return queues, f"{placements['running']} jobs running on {len(st.machines)} machines, {len(st.queue)} queued"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -254,13 +189,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.store:
         log.info("executor for the run store %s", args.store)
     if args.parent is not None:
-        def orphaned() -> None:  # angel up was killed: its successor starts an Executor of its own
-            while not server.stopping.wait(1.0):
-                if os.getppid() != args.parent:
-                    log.warning("angel up (pid %d) is gone: stopping", args.parent)
-                    server.stop()
-
-        threading.Thread(target=orphaned, daemon=True).start()
+        watch_parent(server, args.parent)
     server.run()
     return 0
 

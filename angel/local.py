@@ -131,9 +131,13 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
         executor = ModuleWatch("executor", executor_command(endpoints, runs, lease_ms=lease_ms, **executor_limits,
                                                             worker_silence=limits.get("worker_silence", 30.0)),
                                dict(coord_extra or {}), halt=stopping)
+        netmaker = ModuleWatch("netmaker", netmaker_command(endpoints, runs, lease_ms=lease_ms, data_roots=data_roots),
+                               dict(coord_extra or {}), halt=stopping)
         coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms, data_roots=data_roots,
                                                 bus_extra=dict(coord_extra or {}), **limits))  # type: ignore[arg-type]
         executor.start()
+        netmaker.start()
+
         def stop_when_told() -> None:
             stopping.wait()
             coord.stop()
@@ -147,6 +151,7 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
         finally:
             coord.stop()
             executor.stop()
+            netmaker.stop()
             if watch is not None:
                 watch.join()
                 router = watch.pid
@@ -217,8 +222,21 @@ def executor_command(connect: tuple[str, ...], runs: Path, lease_ms: int = 3000,
     return cmd
 
 
+def netmaker_command(connect: tuple[str, ...], runs: Path, lease_ms: int = 3000,
+                     data_roots: tuple[Path, ...] = ()) -> list[str]:
+    """The command line of the NetMaker process ``angel up`` starts (it reads descriptors' data
+    from the same folders the coordinator accepts)."""
+    cmd = [sys.executable, "-m", "angel.netmaker_server", "--lease-ms", str(lease_ms), "--config-stdin",
+           "--parent", str(os.getpid()), "--for", str(runs)]
+    for root in data_roots:
+        cmd += ["--data-root", str(root)]
+    for ep in connect:
+        cmd += ["--connect", ep]
+    return cmd
+
+
 class ModuleWatch(threading.Thread):
-    """A module process of ``angel up`` (the Executor): started, restarted whenever it exits until
+    """A module process of ``angel up`` (the Executor, the NetMaker): started, restarted whenever it exits until
     ``angel up`` stops, then stopped by pid (SIGTERM, SIGKILL after 10 s). Its output goes where
     ``angel up``'s goes; its zenoh config (credentials) reaches it on stdin."""
 

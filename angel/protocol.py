@@ -35,7 +35,7 @@ from __future__ import annotations
 import hashlib
 import re
 import time
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StringConstraints, TypeAdapter, model_validator
 
@@ -46,6 +46,8 @@ __all__ = [
     "K_COORD_DATA", "K_COORD_CKPT", "K_WORKER_RPC", "K_WORKER_STATUS", "K_JOB_FITNESS",
     "K_EXECUTOR_ORDERS", "K_EXECUTOR_DECISIONS", "K_MODULE_STATUS", "K_ALIVE_MODULE", "module_status",
     "alive_module", "key_module", "Order", "ExecutorOrders", "Decision", "ExecutorDecisions", "ModuleStatus",
+    "K_NETMAKER_ASKS", "K_NETMAKER_MADE", "MAX_CHOICES_PER_ASK", "Choice", "ToldResult", "RunText", "Ask",
+    "NetMakerAsks", "MadeBundle", "Made", "NetMakerMade", "packed",
     "alive_worker", "alive_trainer", "worker_rpc", "worker_status", "job_fitness", "coord_report", "coord_data",
     "coord_ckpt", "key_worker", "key_trainer", "key_hash", "key_ckpt", "is_id", "is_job_id",
     "MAX_MESSAGE_BYTES", "MAX_TEXT", "Id", "JobId", "NetId", "Sha256", "Text", "Msg", "NetJobSpec", "DataRef", "Assign", "AssignReply", "Control", "ControlReply",
@@ -67,6 +69,8 @@ K_WORKER_STATUS = "angel/worker/*/status"
 K_JOB_FITNESS = "angel/fitness/*/*"
 K_EXECUTOR_ORDERS = "angel/executor/orders"  # Monitor -> Executor: what to place, what ended
 K_EXECUTOR_DECISIONS = "angel/executor/decisions"  # Executor -> Monitor: placements, moves, machines gone
+K_NETMAKER_ASKS = "angel/netmaker/asks"  # Monitor -> NetMaker: runs, room for nets, results
+K_NETMAKER_MADE = "angel/netmaker/made"  # NetMaker -> Monitor: the nets it made, runs done
 K_MODULE_STATUS = "angel/module/*/status"  # each module's heartbeat, once a second
 K_ALIVE_MODULE = "angel/alive/module/**"  # angel/alive/module/{name}/{instance}
 
@@ -519,6 +523,114 @@ class ModuleStatus(Msg):
     instance: Id
     serving: bool  # False: a copy standing by
     row: ModuleRow
+
+
+# -- between modules: the Monitor and the NetMaker ---------------------------------------------
+MAX_CHOICES_PER_ASK = 4096  # choices (or results) in one ask or answer (~250 bytes each)
+
+Choice = Annotated[str, StringConstraints(min_length=2, max_length=100_000)]  # a NetChoice as JSON
+
+
+class ToldResult(BaseModel):
+    """How a net ended, as its chooser learns it (``fitness``: each routine's value at the best
+    epoch; None where it is not finite, as JSON has no infinity)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    choice: Choice
+    status: Literal["finished", "stopped", "diverged", "killed", "failed"]
+    fitness: dict[Annotated[str, StringConstraints(max_length=100)], Finite | None] = {}
+    best_epoch: Epoch | None = None
+    epochs: Epoch = 0
+    weight_adjustments: Annotated[int, Field(ge=0)] = 0
+    reason: Text = ""
+
+
+class RunText(BaseModel):
+    """A run's descriptor as it was submitted (the NetMaker reads it as the Monitor did)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    descriptor: str = Field(max_length=1_000_000)
+    filename: str = Field(default="descriptor.yaml", min_length=1, max_length=4096)
+    base_dir: str | None = Field(default=None, max_length=4096)
+
+
+class Ask(BaseModel):
+    """One thing the Monitor tells or asks the NetMaker about a run.
+
+    ``resume``: the run as the record has it (``run``; ``choices`` in the order chosen and
+    ``results`` told so far: the first of them, the rest in ``chosen`` and ``ended`` asks after it);
+    ``chosen``: more of the record's choices; ``want``: room for ``room`` more live nets (``chosen``:
+    nets the Monitor holds, ``told``: results it has told; ``seq`` comes back on the answer);
+    ``ended``: ``results``; ``reopened``: these ``choices`` train again (``angel restart``);
+    ``close``: the run is no longer the Monitor's."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    op: Literal["resume", "chosen", "want", "ended", "reopened", "close"]
+    run_id: Id
+    seq: Annotated[int, Field(ge=0)] = 0
+    run: RunText | None = None
+    choices: list[Choice] = Field(default=[], max_length=MAX_CHOICES_PER_ASK)
+    results: list[ToldResult] = Field(default=[], max_length=MAX_CHOICES_PER_ASK)
+    room: Annotated[int, Field(ge=0, le=MAX_CHOICES_PER_ASK)] = 0
+    chosen: Annotated[int, Field(ge=0)] = 0
+    told: Annotated[int, Field(ge=0)] = 0
+
+
+class NetMakerAsks(Msg):
+    """The Monitor's asks, in order. ``resync``: the runs resumed here are every run it has: the
+    NetMaker forgets any other (sent when a NetMaker starts to serve, and when the Monitor starts)."""
+
+    kind: Literal["netmaker_asks"] = "netmaker_asks"
+    asks: list[Ask]
+    resync: bool = False
+
+
+class MadeBundle(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    bundle_id: Id
+    nets: list[NetId] = Field(min_length=1)
+
+
+class Made(BaseModel):
+    """What the NetMaker says about a run: ``made`` (``choices`` in the order made, grouped into
+    ``bundles`` of their net ids; ``seq``: the ``want`` it answers, also when it made none);
+    ``done`` (nothing more to train); ``resync`` (send me the run again); ``failed`` (it cannot
+    read the run's descriptor: ``reason``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    op: Literal["made", "done", "resync", "failed"]
+    run_id: Id
+    seq: Annotated[int, Field(ge=0)] = 0
+    chooser: Text = ""
+    choices: list[Choice] = Field(default=[], max_length=MAX_CHOICES_PER_ASK)
+    bundles: list[MadeBundle] = Field(default=[], max_length=MAX_CHOICES_PER_ASK)
+    reason: Text = ""
+
+
+class NetMakerMade(Msg):
+    kind: Literal["netmaker_made"] = "netmaker_made"
+    netmaker: Id  # the instance that made them (only the serving one is heeded)
+    made: list[Made]
+
+
+def packed(items: list[Ask] | list[Made]) -> list[list[Any]]:
+    """Asks or answers in groups of at most :data:`MAX_CHOICES_PER_ASK` choices and results
+    together (each group fits a message), in order."""
+    groups: list[list[Any]] = [[]]
+    weight = 0
+    for item in items:
+        w = 1 + len(item.choices) + len(getattr(item, "results", ()))
+        if groups[-1] and weight + w > MAX_CHOICES_PER_ASK:
+            groups.append([])
+            weight = 0
+        groups[-1].append(item)
+        weight += w
+    return [g for g in groups if g]
 
 
 class StatusReply(Msg):

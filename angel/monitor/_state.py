@@ -218,8 +218,13 @@ class MonitorState:
             self._out.append(WantNets(book.run_id, book.loaded.descriptor.concurrency - book.live()))
 
     def _on_NetsMade(self, ev: NetsMade) -> None:
+        """New nets: recorded (in the order made) and queued bundle by bundle. Nets it holds
+        already are left out (a NetMaker sends a batch again when it cannot know it arrived)."""
         book = self.runs.get(ev.run_id)
         if book is None or book.finished:
+            return
+        made = [m for m in ev.made if m.net_id not in book.nets]
+        if not made:
             return
         self._log(book, E.NetsChosen(run_id=book.run_id, chooser=ev.chooser, nets=[
             E.ChosenNet(net_id=m.net_id, spec=E.NetSpec(layers=list(m.spec.layers), activations=list(m.spec.activations)),
@@ -227,12 +232,14 @@ class MonitorState:
                         hyperparameters={"choice": choice_to_json(m.choice), "stage_name": m.stage,
                                          "learning_rate": m.job.config.learning_rate,
                                          "momentum": m.job.config.momentum},
-                        parents=[w.net_id for w in m.choice.winners]) for m in ev.made]))
+                        parents=[w.net_id for w in m.choice.winners]) for m in made]))
+        new = {m.net_id for m in made}
+        for m in made:
+            book.add(m)
         for bundle in ev.bundles:
-            entries = []
-            for m in bundle.nets:
-                entries.append(book.add(m))
-            self._new_job(book, entries, None, bundle_id=bundle.bundle_id)
+            entries = [book.nets[m.net_id] for m in bundle.nets if m.net_id in new]
+            if entries:
+                self._new_job(book, entries, None, bundle_id=bundle.bundle_id)
 
     def _on_RunDone(self, ev: RunDone) -> None:
         book = self.runs.get(ev.run_id)

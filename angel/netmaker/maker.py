@@ -193,6 +193,20 @@ class Maker:
     def make_all(self, choices: Iterable[NetChoice]) -> list[MadeNet]:
         return [self.make(c) for c in choices]
 
+    def remake(self, choices: Sequence[NetChoice], batches: Iterable[Sequence[str]]
+               ) -> tuple[list[MadeNet], dict[str, Bundle]]:
+        """A run's nets re-made from its record: ``choices`` in the order chosen, ``batches`` the net
+        ids of each ``nets_chosen`` event. Returns the nets and each net's bundle as first made
+        (bundles are made batch by batch, as the NetMaker made them)."""
+        made = self.make_all(choices)
+        by_id = {m.net_id: m for m in made}
+        original: dict[str, Bundle] = {}
+        for ids in batches:
+            for b in self.bundles([by_id[i] for i in ids if i in by_id]):
+                for m in b.nets:
+                    original[m.net_id] = b
+        return made, original
+
     def bundles(self, nets: Sequence[MadeNet]) -> list[Bundle]:
         """Group nets for the fused engine: same data and FeNN inputs and ``bundle_key``, at most
         ``max_bundle`` each; groups in order of first appearance.

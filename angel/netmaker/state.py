@@ -7,8 +7,13 @@ clock, sends nothing and writes nothing. The Monitor holds the concurrency cap: 
 NetMaker answers with the nets it made, already grouped into bundles (:class:`NetsMade`), and says
 when a run has nothing more to train (:class:`RunDone`). Choosing is deterministic given the
 run's seed and the results so far, so a NetMaker rebuilt from the Monitor's record
-(:class:`ResumeRun`: the recorded choices, in their recorded batches) re-makes exactly the nets
-and bundles the record names.
+(:class:`ResumeRun`: the recorded choices and results) goes on as the one before would have.
+
+Between processes a message can be lost (a router restarted). Each :class:`WantNets` says how
+many nets the Monitor holds for the run and how many results it has told: nets made since the
+Monitor last held them all are sent again (it keeps a net once), and a NetMaker that has heard
+fewer results than were told asks for the run again (:class:`ResyncAsked`) rather than wait for
+them forever. It says a run is done only when the Monitor holds every net it made.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from angel.netmaker.maker import Bundle, MadeNet, Maker
 
 __all__ = [
     "OpenRun", "ResumeRun", "WantNets", "NetsEnded", "NetsReopened", "CloseRun", "NetMakerEvent",
-    "NetsMade", "RunRemade", "RunDone", "NetMakerCommand", "NetMakerState", "choice_to_json", "choice_from_json",
+    "NetsMade", "RunDone", "ResyncAsked", "NetMakerCommand", "NetMakerState", "choice_to_json", "choice_from_json",
 ]
 
 
@@ -38,21 +43,25 @@ class OpenRun:
 
 @dataclass(frozen=True)
 class ResumeRun:
-    """A run reopened from its record: ``choices`` in the order they were chosen, ``batches`` the
-    net ids of each ``nets_chosen`` event (bundles are re-made batch by batch, exactly as first made)."""
+    """A run as the Monitor's record has it: ``choices`` in the order they were chosen, and the
+    results it has told so far (it replaces whatever this NetMaker held for the run)."""
 
     run_id: str
     loaded: LoadedDescriptor
     choices: tuple[NetChoice, ...]
-    batches: tuple[tuple[str, ...], ...]
+    results: tuple[NetResult, ...] = ()
 
 
 @dataclass(frozen=True)
 class WantNets:
-    """The Monitor has room for ``room`` more live nets (zero or less: none, but say if the run is done)."""
+    """The Monitor has room for ``room`` more live nets (zero or less: none, but say if the run is
+    done). ``chosen``: how many nets of the run it holds; ``results``: how many results it has
+    told (None: not counted, as within one process)."""
 
     run_id: str
     room: int
+    chosen: int | None = None
+    results: int | None = None
 
 
 @dataclass(frozen=True)
@@ -91,22 +100,21 @@ class NetsMade:
 
 
 @dataclass(frozen=True)
-class RunRemade:
-    """A resumed run's nets re-made from its record; ``original``: each net's bundle as first made."""
-
-    run_id: str
-    made: tuple[MadeNet, ...]
-    original: dict[str, Bundle] = field(hash=False)
-
-
-@dataclass(frozen=True)
 class RunDone:
     """Every chosen net has a result and the chooser proposes no more."""
 
     run_id: str
 
 
-NetMakerCommand = NetsMade | RunRemade | RunDone
+@dataclass(frozen=True)
+class ResyncAsked:
+    """This NetMaker does not hold the run as the Monitor does (it never heard of it, or missed
+    results): the Monitor sends it again (:class:`ResumeRun`)."""
+
+    run_id: str
+
+
+NetMakerCommand = NetsMade | RunDone | ResyncAsked
 
 
 @dataclass
@@ -115,6 +123,8 @@ class _Run:
     chooser: StagedChooser
     maker: Maker
     history: History = field(default_factory=History)
+    told: int = 0  # results heard (a reopened net's is taken back)
+    unheld: list[NetsMade] = field(default_factory=list)  # made since the Monitor last held every net
 
 
 class NetMakerState:
@@ -126,19 +136,25 @@ class NetMakerState:
     def handle(self, *events: NetMakerEvent) -> list[NetMakerCommand]:
         out: list[NetMakerCommand] = []
         for ev in events:
-            if isinstance(ev, OpenRun):
-                self.runs[ev.run_id] = _Run(ev.loaded, StagedChooser(ev.loaded), Maker(ev.loaded))
-            elif isinstance(ev, ResumeRun):
-                out.append(self._resume(ev))
+            if isinstance(ev, (OpenRun, ResumeRun)):
+                new = self.runs[ev.run_id] = _Run(ev.loaded, StagedChooser(ev.loaded), Maker(ev.loaded))
+                if isinstance(ev, ResumeRun):
+                    latest = {r.choice: r for r in ev.results}
+                    new.history = History(ev.choices, latest.values())
+                    new.told = len(latest)
             elif isinstance(ev, WantNets):
-                out += self._advance(ev.run_id, ev.room)
+                out += self._advance(ev)
             elif isinstance(ev, NetsEnded):
                 run = self.runs.get(ev.run_id)
-                if run is not None:
-                    run.history = run.history.with_results(ev.results)
+                if run is not None:  # one told twice (a resume crossed it) counts once, as last told
+                    latest = {r.choice: r for r in ev.results}
+                    again = [c for c in latest if run.history.result(c) is not None]
+                    run.told += len(latest) - len(again)
+                    run.history = run.history.without_results(again).with_results(latest.values())
             elif isinstance(ev, NetsReopened):
                 run = self.runs.get(ev.run_id)
                 if run is not None:
+                    run.told -= sum(1 for c in set(ev.choices) if run.history.result(c) is not None)
                     run.history = run.history.without_results(ev.choices)
             elif isinstance(ev, CloseRun):
                 self.runs.pop(ev.run_id, None)
@@ -147,34 +163,33 @@ class NetMakerState:
     def history(self, run_id: str) -> History:
         return self.runs[run_id].history
 
-    def _resume(self, ev: ResumeRun) -> RunRemade:
-        run = self.runs[ev.run_id] = _Run(ev.loaded, StagedChooser(ev.loaded), Maker(ev.loaded))
-        run.history = History(ev.choices)
-        made = run.maker.make_all(ev.choices)
-        by_id = {m.net_id: m for m in made}
-        original: dict[str, Bundle] = {}
-        for ids in ev.batches:
-            for b in run.maker.bundles([by_id[i] for i in ids if i in by_id]):
-                for m in b.nets:
-                    original[m.net_id] = b
-        return RunRemade(ev.run_id, tuple(made), original)
-
-    def _advance(self, run_id: str, room: int) -> list[NetMakerCommand]:
-        run = self.runs.get(run_id)
-        if run is None:
-            return []
+    def _advance(self, ev: WantNets) -> list[NetMakerCommand]:
+        run = self.runs.get(ev.run_id)
+        if run is None or (ev.results is not None and ev.results != run.told) \
+                or (ev.chosen is not None and ev.chosen > len(run.history)):
+            return [ResyncAsked(ev.run_id)]
         out: list[NetMakerCommand] = []
+        room = ev.room
+        if ev.chosen is not None:
+            if ev.chosen == len(run.history):
+                run.unheld.clear()
+            else:  # a batch was lost on the way: all of them again (the Monitor keeps a net once)
+                out += run.unheld
+                room -= sum(len(m.made) for m in run.unheld)
         if room > 0:
             choices = run.chooser.propose(run.history, room)
             if choices:
                 run.history = run.history.with_chosen(choices)
                 made = run.maker.make_all(choices)
-                out.append(NetsMade(run_id, run.loaded.descriptor.chooser.kind, tuple(made),
-                                    tuple(run.maker.bundles(made))))
-        if not run.history.has_pending() and run.chooser.done(run.history):
-            out.append(RunDone(run_id))
+                batch = NetsMade(ev.run_id, run.loaded.descriptor.chooser.kind, tuple(made),
+                                 tuple(run.maker.bundles(made)))
+                out.append(batch)
+                if ev.chosen is not None:
+                    run.unheld.append(batch)
+        if (not out and not run.history.has_pending() and run.chooser.done(run.history)
+                and (ev.chosen is None or ev.chosen == len(run.history))):
+            out.append(RunDone(ev.run_id))
         return out
-
 
 
 # -- a choice survives restarts: serialised into its net's record ---------------------------------

@@ -16,7 +16,18 @@ from angel import monitor as M
 from angel import protocol as P
 from angel.descriptor import loads
 from angel.netmaker import NetResult
-from angel.netmaker.state import NetMakerState, NetsEnded, NetsReopened, OpenRun, ResumeRun, RunRemade, WantNets
+from angel.netmaker.maker import Maker
+from angel.netmaker.state import (
+    NetMakerState,
+    NetsEnded,
+    NetsMade,
+    NetsReopened,
+    OpenRun,
+    ResumeRun,
+    ResyncAsked,
+    RunDone,
+    WantNets,
+)
 from angel.store import RunState
 from mammoth_core.state import NetState, NetStatus, init_state
 from workers.trainer import job_from_spec
@@ -111,8 +122,9 @@ class Farm:
                 self.forgotten.append(c.run_id)
 
     def _netmaker(self, *events: object) -> list[M.Command]:
-        made = [c for c in self.netmaker.handle(*events) if not isinstance(c, RunRemade)]  # type: ignore[arg-type]
-        return self.monitor.handle(*made, now=self.now)
+        made = self.netmaker.handle(*events)  # type: ignore[arg-type]
+        assert not any(isinstance(c, ResyncAsked) for c in made)
+        return self.monitor.handle(*made, now=self.now)  # type: ignore[arg-type]
 
     # -- conveniences --------------------------------------------------------------------------
     def submit(self, text: str = DESCRIPTOR) -> None:
@@ -471,11 +483,11 @@ def test_a_recovered_run_adopts_live_trainers_and_requeues_the_rest() -> None:
     chosen = [c for e in farm.events(E.NetsChosen) for c in e.nets]  # type: ignore[attr-defined]
     choices = tuple(farm.book.nets[c.net_id].made.choice for c in chosen)
     batches = tuple(tuple(c.net_id for c in e.nets) for e in farm.events(E.NetsChosen))  # type: ignore[attr-defined]
-    (remade,) = again.netmaker.handle(ResumeRun(RUN, loaded, choices, batches))
-    assert isinstance(remade, RunRemade)
-    assert {m.net_id: b.bundle_id for m, b in ((m, remade.original[m.net_id]) for m in remade.made)} == \
+    made, original = Maker(loaded).remake(choices, batches)
+    assert {m.net_id: original[m.net_id].bundle_id for m in made} == \
         {n: farm.book.nets[n].job for n in farm.book.nets}  # the same bundles, as first made
-    again.feed(M.RunRecovered(RUN, loaded, 0.0, 2, remade.made, remade.original, dict(record.nets), {},
+    again.netmaker.handle(ResumeRun(RUN, loaded, choices))
+    again.feed(M.RunRecovered(RUN, loaded, 0.0, 2, tuple(made), original, dict(record.nets), {},
                               frozenset({("w2", b.job_id)})))
     adopted = again.book.jobs[jobs[1].bundle_id]
     assert (adopted.state, adopted.worker, adopted.job_id) == ("given", "w2", b.job_id)
@@ -530,3 +542,66 @@ def test_a_placement_that_crossed_the_jobs_end_is_withdrawn() -> None:
     farm.feed(M.Placed(job.key, "w2"))
     assert len(farm.assigns) == sent and farm.executor[-1] == M.Unplace(job.key)
     assert all(n.state == "finished" for n in farm.book.nets.values())
+
+
+def test_the_netmaker_sends_a_lost_batch_again_and_the_monitor_keeps_each_net_once() -> None:
+    nm = NetMakerState()
+    nm.handle(OpenRun(RUN, loads(DESCRIPTOR)))
+    (first,) = nm.handle(WantNets(RUN, 2, chosen=0, results=0))
+    assert isinstance(first, NetsMade) and len(first.made) == 2
+    # the answer was lost: the Monitor still holds none and asks again with the same room
+    again = nm.handle(WantNets(RUN, 2, chosen=0, results=0))
+    assert again == [first]  # the same nets, none more (they fill the room)
+    farm = Farm()  # its Monitor alone: what it asks for goes nowhere here
+
+    def feed(*events: M.MonitorEvent) -> None:
+        farm._do([c for c in farm.monitor.handle(*events, now=0.0) if not isinstance(c, WantNets)])
+
+    feed(M.RunOpened(RUN, loads(DESCRIPTOR), created=0.0))
+    feed(first)
+    feed(*again)  # a duplicate arriving late changes nothing
+    assert len(farm.book.nets) == 2 and len(farm.book.jobs) == len(first.bundles)
+    assert len(farm.events(E.NetsChosen)) == 1
+    # once the Monitor holds both, a want makes the third; the run is not done while it is unheld
+    (third,) = nm.handle(WantNets(RUN, 5, chosen=2, results=0))
+    assert isinstance(third, NetsMade) and len(third.made) == 1
+    every = first.made + third.made
+    nm.handle(NetsEnded(RUN, tuple(NetResult(m.choice, fitness={"sse": 1.0}) for m in every)))
+    assert nm.handle(WantNets(RUN, 5, chosen=2, results=3)) == [third]  # lost too: sent again, not done
+    assert nm.handle(WantNets(RUN, 5, chosen=3, results=3)) == [RunDone(RUN)]
+
+
+def test_a_netmaker_that_missed_results_or_never_heard_of_a_run_asks_for_it_again() -> None:
+    nm = NetMakerState()
+    assert nm.handle(WantNets(RUN, 2, chosen=0, results=0)) == [ResyncAsked(RUN)]
+    loaded = loads(DESCRIPTOR)
+    nm.handle(OpenRun(RUN, loaded))
+    (made,) = nm.handle(WantNets(RUN, 3, chosen=0, results=0))
+    assert isinstance(made, NetsMade)
+    nm.handle(NetsEnded(RUN, (NetResult(made.made[0].choice, fitness={"sse": 1.0}),)))
+    assert nm.handle(WantNets(RUN, 0, chosen=3, results=2)) == [ResyncAsked(RUN)]  # one result never came
+    # told again, as the record has it: it goes on from there (a result told twice counts once)
+    results = tuple(NetResult(m.choice, fitness={"sse": 1.0}) for m in made.made[:2])
+    nm.handle(ResumeRun(RUN, loaded, tuple(m.choice for m in made.made), results), NetsEnded(RUN, results[:1]))
+    assert nm.handle(WantNets(RUN, 0, chosen=3, results=2)) == []
+    nm.handle(NetsReopened(RUN, (made.made[0].choice, made.made[2].choice)))  # only one of them had a result
+    assert nm.handle(WantNets(RUN, 0, chosen=3, results=1)) == []
+
+
+def test_made_nets_cross_the_wire_as_choices_and_come_back_the_same() -> None:
+    from angel.netmaker.wire import made_from_wire, made_to_wire, result_from_wire, result_to_wire
+
+    loaded = loads(DESCRIPTOR.replace("hidden: [2, 4, 8]", "hidden: [2, 4, 8]\n    repeats: 2") + "max_bundle: 4\n")
+    nm = NetMakerState()
+    nm.handle(OpenRun(RUN, loaded))
+    (made,) = nm.handle(WantNets(RUN, 6))
+    assert isinstance(made, NetsMade) and len(made.bundles) == 2
+    wire = P.Made.model_validate_json(made_to_wire(made, seq=7).model_dump_json())
+    assert wire.seq == 7 and made_from_wire(wire, Maker(loaded)) == made
+    r = NetResult(made.made[0].choice, status="finished", fitness={"sse": 0.5, "classification_error": float("inf")},
+                  best_epoch=3, epochs=10, weight_adjustments=99, reason="")
+    back = result_from_wire(P.ToldResult.model_validate_json(result_to_wire(r).model_dump_json()))
+    assert back == r
+    bad = wire.model_copy(update={"bundles": wire.bundles[:1]})  # a net in no bundle
+    with pytest.raises(ValueError):
+        made_from_wire(bad, Maker(loaded))

@@ -166,7 +166,7 @@ def test_the_executor_is_a_process_of_its_own_restarted_when_killed_with_one_cop
             rows = {m.name: m for m in st.modules}
             assert [m.name for m in st.modules] == ["netmaker", "executor", "monitor"]
             first = rows["executor"].pid
-            assert first != rows["monitor"].pid and rows["monitor"].pid == st.coordinator["pid"]
+            assert len({m.pid for m in st.modules}) == 3 and rows["monitor"].pid == st.coordinator["pid"]
             assert all(m.heartbeat_age < 10 for m in st.modules)
             run = client.submit(desc)
             assert run.ok and run.run_id is not None, run
@@ -200,3 +200,59 @@ def test_the_executor_is_a_process_of_its_own_restarted_when_killed_with_one_cop
                 spare.wait(10)
         text = (farm.log_dir / "coordinator.log").read_text()
         assert f"the executor (pid {first}) exited with signal 9" in text
+
+
+def _curves(runs: Path, run_id: str) -> dict[str, list[str]]:
+    from angel.store import FileRunStore
+
+    store = FileRunStore(runs / "runs")
+    table = store.fitness(run_id)
+    return {n.net_id: [repr(float(x)) for x in (*table.curve(n.net_id).train_error, *table.curve(n.net_id).test_error)]
+            for n in store.nets(run_id)}
+
+
+def test_the_netmaker_killed_mid_run_is_restarted_and_chooses_each_net_once(tmp_path: Path) -> None:
+    """The NetMaker is asked for two nets at a time; SIGKILLed after the first are chosen, a new
+    one is told the run from the Monitor's record and goes on: every net chosen and finished once,
+    curves as a run without the fault has them."""
+    from angel import events as E
+    from angel.store import FileRunStore
+
+    desc = _descriptor(tmp_path)
+    desc.write_text(desc.read_text().replace("hidden: [2, 3]", "hidden: [2, 3, 4, 5]\n    repeats: 2")
+                    .replace("max_epochs: 300", "max_epochs: 2000") + "max_bundle: 1\nconcurrency: 2\n")
+    with local_farm(tmp_path / "farm", 2, threads=1) as farm:
+        client = farm.client()
+        try:
+            farm.wait_for_workers(client)
+            def three() -> object:
+                s = client.status()
+                return s if len(s.modules) == 3 else None
+
+            st = wait_for(three, timeout=30, what="three modules in the status")
+            first = {m.name: m for m in st.modules}["netmaker"].pid  # type: ignore[attr-defined]
+            run = client.submit(desc)
+            assert run.ok and run.run_id is not None, run
+            wait_for(lambda: any(n.state == "running" for n in client.status().nets), timeout=60, what="a net running")
+            os.kill(first, signal.SIGKILL)
+
+            def netmaker_pid() -> int | None:
+                mods = {m.name: m for m in client.status().modules}
+                return mods["netmaker"].pid if "netmaker" in mods else None
+
+            wait_for(lambda: netmaker_pid() not in (None, first), timeout=60, what="a new netmaker")
+            final = client.wait(run.run_id, timeout=300)
+            assert [r.state for r in final.runs if r.run_id == run.run_id] == ["finished"]
+            chosen = [n.net_id for ev in FileRunStore(farm.runs / "runs").replay(run.run_id)
+                      if isinstance(ev, E.NetsChosen) for n in ev.nets]
+            assert len(chosen) == 8 and len(set(chosen)) == 8, chosen
+            once = _finished_once(farm.runs, run.run_id)
+            assert len(once) == 8 and set(once.values()) == {1}, once
+            again = client.submit(desc)  # the same descriptor, no fault
+            assert again.ok and again.run_id is not None
+            client.wait(again.run_id, timeout=300)
+            assert _curves(farm.runs, run.run_id) == _curves(farm.runs, again.run_id)
+        finally:
+            client.close()
+        text = (farm.log_dir / "coordinator.log").read_text()
+        assert f"the netmaker (pid {first}) exited with signal 9" in text

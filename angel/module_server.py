@@ -1,0 +1,142 @@
+"""What every module process shares: its Zenoh session, one event loop, who serves, its heartbeat.
+
+A module (the Executor, the NetMaker) declares ``angel/alive/module/{name}/{instance}``; of
+several live copies the lowest instance serves once it has heard who else is there (1 s), the
+others stand by and take over when it goes. The loop handles what arrives (``_on_<kind>``) one at a
+time, ticks at ``tick`` and publishes the module's heartbeat (:class:`~angel.protocol.ModuleStatus`)
+once a second; a subclass says what it hears (:meth:`ModuleServer.listen`), what it does on a tick
+and what its heartbeat holds.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import socket
+import threading
+import time
+from typing import Any, ClassVar, Literal
+
+from angel import protocol as P
+from angel.bus import Bus, BusConfig
+from angel.exceptions import BusError
+
+__all__ = ["ModuleServer", "watch_parent"]
+
+
+class ModuleServer:
+    name: ClassVar[Literal["netmaker", "executor", "monitor"]]
+    log: ClassVar[logging.Logger]
+
+    def __init__(self, connect: tuple[str, ...], lease_ms: int, bus_extra: Any, tick: float = 0.2,
+                 heartbeat: float = 1.0) -> None:
+        self.bus = Bus(BusConfig(connect=connect, lease_ms=lease_ms, extra=dict(bus_extra or {})))
+        self.tick_every, self.heartbeat_every = tick, heartbeat
+        self.instance = f"{time.time_ns():020d}-{os.getpid()}"
+        self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self.peers: set[str] = set()  # live instances of this module, ours included
+        self.stopping = threading.Event()
+        self.started = time.time()
+        self._beat = time.time()  # when the loop last went round
+        self._settled = float("inf")
+
+    @property
+    def serving(self) -> bool:
+        """The lowest live instance serves (once this one has heard who else is there)."""
+        return time.monotonic() >= self._settled and min(self.peers) == self.instance
+
+    # -- for a subclass ------------------------------------------------------------------------
+    def listen(self) -> None:
+        """Subscribe to what the module hears (put ``(kind, data)`` on the inbox)."""
+
+    def tick(self, now: float) -> None:
+        """Every ``tick`` seconds."""
+
+    def publish(self) -> None:
+        """After every turn of the loop: send what it decided."""
+
+    def status(self) -> tuple[dict[str, int], str]:
+        """The heartbeat's queue lengths and what the module is doing, in words."""
+        return {}, ""
+
+    def serves(self) -> None:
+        """This instance has just begun to serve."""
+
+    def close(self) -> None:
+        """The loop has ended."""
+
+    # -- the loop ------------------------------------------------------------------------------
+    def run(self) -> None:
+        b = self.bus
+        self.listen()
+        b.watch(f"angel/alive/module/{self.name}/*", lambda k, a: self.inbox.put(("peer", (k, a))))
+        b.announce(P.alive_module(self.name, self.instance))
+        self.peers.add(self.instance)
+        self._settled = time.monotonic() + 1.0  # the tokens of copies already running arrive first
+        self.log.info("%s %s up (pid %d)", self.name, self.instance, os.getpid())
+        next_tick = next_beat = time.monotonic()
+        was_serving = None
+        try:
+            while not self.stopping.is_set():
+                self._beat = time.time()  # the loop is alive (it wakes at least every tick)
+                try:
+                    kind, data = self.inbox.get(timeout=max(0.0, min(next_tick, next_beat) - time.monotonic()))
+                    getattr(self, f"_on_{kind}")(data)
+                except queue.Empty:
+                    pass
+                except Exception:  # one bad message must not stop the module
+                    self.log.exception("while handling a message")
+                if time.monotonic() >= self._settled and self.serving != was_serving:
+                    was_serving = self.serving
+                    self.log.info("%s %s %s", self.name, self.instance, "serves" if was_serving else
+                                  f"stands by: {self.name} {min(self.peers)} serves")
+                    if was_serving:
+                        self.serves()
+                        self.heartbeat()  # the Monitor sends what it holds when it hears this
+                now = time.monotonic()
+                if now >= next_tick:
+                    self.tick(time.time())
+                    next_tick = now + self.tick_every
+                if now >= next_beat:
+                    self.heartbeat()
+                    next_beat = now + self.heartbeat_every
+                self.publish()
+        finally:
+            self.close()
+            self.bus.close()
+
+    def stop(self) -> None:
+        self.stopping.set()
+
+    def _on_peer(self, data: tuple[str, bool]) -> None:
+        key, alive = data
+        found = P.key_module(key)
+        if found is None or found[0] != self.name:
+            return
+        (self.peers.add if alive else self.peers.discard)(found[1])
+        self.peers.add(self.instance)
+
+    def heartbeat(self) -> None:
+        queues, doing = self.status()
+        row = P.ModuleRow(name=self.name, host=socket.gethostname(), pid=os.getpid(),
+                          uptime=time.time() - self.started, heartbeat_age=max(0.0, time.time() - self._beat),
+                          queues=queues, doing=doing if self.serving else f"standing by ({self.name} "
+                                                                          f"{min(self.peers)} serves)")
+        msg = P.ModuleStatus(instance=self.instance, serving=self.serving, row=row)
+        try:
+            self.bus.put(P.module_status(self.name), msg.model_dump_json().encode())
+        except BusError:
+            pass
+
+
+def watch_parent(server: ModuleServer, parent: int) -> None:
+    """Stop ``server`` when process ``parent`` (the ``angel up`` that started it) is gone: its
+    successor starts a module of its own."""
+    def orphaned() -> None:
+        while not server.stopping.wait(1.0):
+            if os.getppid() != parent:
+                server.log.warning("angel up (pid %d) is gone: stopping", parent)
+                server.stop()
+
+    threading.Thread(target=orphaned, daemon=True).start()
