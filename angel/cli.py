@@ -493,6 +493,38 @@ def up(
 
 
 @app.command()
+def monitor(
+    connect: Annotated[list[str], typer.Option(
+        "--connect", metavar="ENDPOINT", help="The site's router(s) the modules meet at (required).")],
+    runs: Annotated[Path, typer.Option("--runs", help="Run store directory.")] = Path("runs"),
+    data_root: Annotated[list[Path] | None, typer.Option(
+        "--data-root", metavar="DIR", help="Folders submitted descriptors may read NPZ files from (default: here).")] = None,
+    tls: Tls = None,
+    security: SecurityFile = None,
+    worker_silence: WorkerSilence = 30.0,
+    max_crashes: Annotated[int, typer.Option(
+        "--max-crashes", min=1, help="Trainer crashes (error exits, not signals) after which a job's nets fail.")] = 3,
+    max_restarts: Annotated[int, typer.Option(
+        "--max-restarts", min=0, help="Restarts of a job whose Trainer vanished before its nets fail.")] = 10,
+) -> None:
+    """Run a Monitor on its own: the run store, the CLI's requests and every net's and job's record.
+
+    For a site that puts its modules on different machines: it starts no router, NetMaker or
+    Executor (start those with angel netmaker and angel executor, at the same --connect). One
+    Monitor serves a run store; a second on the same store stands by until the first stops.
+    """
+    from angel.local import serve
+
+    extra = _module_setup(tls, security)
+    try:
+        serve((), _endpoints(connect, _security(tls, security, None, None)), runs,
+              data_roots=tuple(p.resolve() for p in data_root or [Path.cwd()]), coord_extra=extra or None,
+              modules=False, worker_silence=worker_silence, max_crashes=max_crashes, max_restarts=max_restarts)
+    except AngelError as e:
+        _fail(str(e))
+
+
+@app.command()
 def executor(
     connect: Connect = None,
     tls: Tls = None,

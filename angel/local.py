@@ -96,8 +96,10 @@ def stop_router(runs: Path, pid: int | None) -> None:
 
 def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_ms: int = 3000,
           data_roots: tuple[Path, ...] = (), router_extra: dict[str, object] | None = None,
-          coord_extra: dict[str, object] | None = None, **limits: float) -> None:
+          coord_extra: dict[str, object] | None = None, modules: bool = True, **limits: float) -> None:
     """``angel up``: router (unless connecting to a site's routers) + coordinator, until SIGINT/SIGTERM.
+
+    ``modules``: start (and restart) the Executor and the NetMaker too (``angel monitor``: not).
 
     ``limits``: :class:`~angel.coordinator.CoordinatorSettings` fields and the Executor's (``start_timeout``,
     ``worker_silence``, ``max_crashes``, ``max_restarts``).
@@ -128,15 +130,15 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
         # name a certificate can carry)
         endpoints = connect or tuple(_local(ep) for ep in listen[:1])
         executor_limits = {k: limits.pop(k) for k in ("start_timeout", "move_cost") if k in limits}
-        executor = ModuleWatch("executor", executor_command(endpoints, runs, lease_ms=lease_ms, **executor_limits,
+        watches = [ModuleWatch("executor", executor_command(endpoints, runs, lease_ms=lease_ms, **executor_limits,
                                                             worker_silence=limits.get("worker_silence", 30.0)),
-                               dict(coord_extra or {}), halt=stopping)
-        netmaker = ModuleWatch("netmaker", netmaker_command(endpoints, runs, lease_ms=lease_ms, data_roots=data_roots),
-                               dict(coord_extra or {}), halt=stopping)
+                               dict(coord_extra or {}), halt=stopping),
+                   ModuleWatch("netmaker", netmaker_command(endpoints, runs, lease_ms=lease_ms, data_roots=data_roots),
+                               dict(coord_extra or {}), halt=stopping)] if modules else []
         coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms, data_roots=data_roots,
                                                 bus_extra=dict(coord_extra or {}), **limits))  # type: ignore[arg-type]
-        executor.start()
-        netmaker.start()
+        for w in watches:
+            w.start()
 
         def stop_when_told() -> None:
             stopping.wait()
@@ -150,8 +152,8 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
             coord.run()
         finally:
             coord.stop()
-            executor.stop()
-            netmaker.stop()
+            for w in watches:
+                w.stop()
             if watch is not None:
                 watch.join()
                 router = watch.pid

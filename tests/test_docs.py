@@ -221,6 +221,30 @@ def test_compose_file_parses_and_names_the_services() -> None:
         assert (DOCKER / svc["build"]["context"] / svc["build"]["dockerfile"]).resolve().is_file()
 
 
+def test_the_modules_compose_file_runs_each_module_as_a_service() -> None:
+    """compose.modules.yaml: router, monitor, netmaker, executor and workers, each a service,
+    meeting at the router service; each module's command is a verb the CLI has."""
+    from typer.main import get_command
+
+    from angel.cli import app
+
+    compose = yaml.safe_load(_text(DOCKER / "compose.modules.yaml"))
+    services = compose["services"]
+    assert set(services) == {"router", "monitor", "netmaker", "executor", "worker"}
+    assert services["router"]["entrypoint"] == ["python", "-m", "angel.router"]
+    assert services["router"]["command"] == ["--listen", "tcp/0.0.0.0:7447"]
+    verbs = set(get_command(app).commands)  # type: ignore[attr-defined]
+    for name in ("monitor", "netmaker", "executor", "worker"):
+        cmd = services[name]["command"]
+        assert cmd[0] == name and name in verbs, cmd
+        assert cmd[1:3] == ["--connect", "tcp/router:7447"], cmd
+        assert services[name]["depends_on"] == ["router"]
+    assert any(str(v).split(":")[:2] == ["runs", "/runs"] for v in services["monitor"]["volumes"])
+    assert any(str(v).startswith("runs:/runs") for v in services["netmaker"]["volumes"])
+    for svc in services.values():
+        assert svc["build"]["dockerfile"] == "docker/Dockerfile" and svc["restart"] == "unless-stopped"
+
+
 def test_dockerfile_installs_the_documented_way() -> None:
     text = _text(DOCKER / "Dockerfile")
     lines = [

@@ -256,3 +256,49 @@ def test_the_netmaker_killed_mid_run_is_restarted_and_chooses_each_net_once(tmp_
             client.close()
         text = (farm.log_dir / "coordinator.log").read_text()
         assert f"the netmaker (pid {first}) exited with signal 9" in text
+
+
+def test_each_module_runs_on_its_own_at_a_site_router(tmp_path: Path) -> None:
+    """A site that puts its modules on different machines starts each by hand at its router:
+    ``angel monitor``, ``angel netmaker``, ``angel executor`` and a worker. A run finishes, and
+    ``angel status`` shows the three modules, each the process that was started for it."""
+    from angel.local import stop_processes
+
+    ep, runs = free_endpoint(), tmp_path / "runs"
+    runs.mkdir()
+    desc = _descriptor(tmp_path)
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    client = None
+    try:
+        with open(tmp_path / "router.log", "ab") as out:  # the site's router
+            procs["router"] = subprocess.Popen([sys.executable, "-m", "angel.router", "--listen", ep], stdout=out,
+                                               stderr=subprocess.STDOUT, start_new_session=True)
+        wait_for(lambda: reachable(ep), timeout=30, what="the router")
+        for name, args in (("monitor", ["monitor", "--connect", ep, "--runs", str(runs)]),
+                           ("netmaker", ["netmaker", "--connect", ep]), ("executor", ["executor", "--connect", ep]),
+                           ("worker", ["worker", "--connect", ep, "--id", "w1", "--threads", "1",
+                                       "--cache-dir", str(tmp_path / "cache")])):
+            with open(tmp_path / f"{name}.log", "ab") as out:
+                procs[name] = subprocess.Popen([sys.executable, "-m", "angel.cli", *args], stdout=out,
+                                               stderr=subprocess.STDOUT, start_new_session=True,
+                                               env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        client = Client((ep,), timeout=60)
+        client.wait_for_coordinator(60)
+
+        def three() -> object:
+            s = client.status()  # type: ignore[union-attr]
+            return s if len(s.modules) == 3 else None
+
+        st = wait_for(three, timeout=60, what="three modules in the status")
+        assert {m.name: m.pid for m in st.modules} == {n: procs[n].pid for n in ("netmaker", "executor", "monitor")}  # type: ignore[attr-defined]
+        run = client.submit(desc)
+        assert run.ok and run.run_id is not None, run
+        final = client.wait(run.run_id, timeout=300)
+        assert [r.state for r in final.runs if r.run_id == run.run_id] == ["finished"]
+        assert set(_finished_once(runs, run.run_id).values()) == {1}
+    finally:
+        if client is not None:
+            client.close()
+        stop_processes([procs[n] for n in ("worker", "executor", "netmaker", "monitor", "router") if n in procs],
+                       timeout=30.0)
+    assert all(p.returncode is not None for p in procs.values())
