@@ -167,8 +167,14 @@ def test_status_answers_while_data_is_prepared_and_descriptors_are_checked(tmp_p
     try:
         big = client.submit(_descriptor(tmp_path, "big", "{generate: {scenario: edges, exemplars: 100000, seed: 1}}"))
         assert big.ok and big.run_id
-        st = client.status(big.run_id)  # answered while its data is still being generated
-        assert st.coordinator["preparing_jobs"] == 1 and st.runs[0].queued == 1
+        # its net arrives from the NetMaker a round trip after the submission; then its data is
+        # generated for seconds, and the status is answered meanwhile
+        def made() -> P.StatusReply | None:
+            s = client.status(big.run_id)
+            return s if s.runs[0].queued == 1 else None
+
+        st = wait_for(made, timeout=30, what="the run's net made")
+        assert st.coordinator["preparing_jobs"] == 1
         wait_for(lambda: client.status(nets=False).coordinator["preparing_jobs"] == 0, timeout=120,
                  what="the data prepared")
 
