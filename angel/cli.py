@@ -555,6 +555,9 @@ def netmaker(
     data_root: Annotated[list[Path] | None, typer.Option(
         "--data-root", help="A folder descriptors may read NPZ files from (repeat; default: this folder). "
                             "The same folders as the coordinator's.")] = None,
+    data_dir: Annotated[Path, typer.Option(
+        "--data-dir", help="Where it keeps the data sets it makes (data/) and its harvest cache (harvests/).")
+    ] = Path("netmaker-data"),
 ) -> None:
     """Run a NetMaker on its own (angel up starts one itself): it chooses, makes and bundles nets.
 
@@ -567,7 +570,7 @@ def netmaker(
     extra = _module_setup(tls, security)
     roots = tuple(p.resolve() for p in data_root or [Path.cwd()])
     _run_module(lambda: NetMakerServer(NetMakerSettings(connect=_endpoints(connect, _security(tls, security, None, None)),
-                                                        data_roots=roots, bus_extra=extra)))
+                                                        data_dir=data_dir, data_roots=roots, bus_extra=extra)))
 
 
 def _module_setup(tls: Path | None, security: Path | None) -> dict[str, object]:

@@ -41,16 +41,14 @@ from angel.bus import Bus, BusConfig, Message, Request
 from angel.descriptor import LoadedDescriptor, loads
 from angel.exceptions import AngelError, BusError, DescriptorError, StoreError
 from angel.fitness import evaluate
-from angel.netmaker import NetResult
-from angel.netmaker.data import DataService, reused_fenn
+from angel.netmaker.data import reused_fenn
 from angel.netmaker.maker import Maker
-from angel.netmaker.state import NetsEnded, NetsMade, NetsReopened, WantNets, choice_from_json
+from angel.netmaker.state import NetsMade, NetsReopened, WantNets, choice_from_json, choice_to_json
 from angel.netmaker_link import NetMakerLink
 from angel.store import FileRunStore, RunHandle, RunState
 from mammoth_core.atomic import atomic_write
-from mammoth_core.checkpoint import states_from_bytes
+from mammoth_core.checkpoint import states_from_bytes, states_to_bytes
 from mammoth_core.exceptions import MammothError
-from mammoth_core.mlp import forward
 from mammoth_core.state import NetState
 
 __all__ = ["CoordinatorSettings", "Coordinator"]
@@ -81,6 +79,18 @@ def _descriptor_file(filename: str) -> str:
     return name if name.endswith((".yaml", ".yml")) else "descriptor.yaml"
 
 
+def _told(e: M.EndedNet) -> P.ToldResult:
+    """A net's ending as its chooser learns it; the fitness routines besides sse (of a net that
+    finished or stopped) are named in ``evaluate``: the NetMaker computes them from its best weights."""
+    ok = e.status in ("finished", "stopped")
+    fitness = {"sse": e.best_test_error if e.best_test_error is not None and math.isfinite(e.best_test_error)
+               else None} if ok else {}
+    return P.ToldResult(choice=choice_to_json(e.made.choice), status=e.status, fitness=fitness,
+                        evaluate=[f for f in e.made.fitness if f != "sse"] if ok else [],
+                        best_epoch=e.best_epoch, epochs=e.epochs, weight_adjustments=e.weight_adjustments,
+                        reason=e.reason)
+
+
 def _order(c: M.ExecutorOrder) -> P.Order:
     """The Monitor's command to the Executor as its wire message."""
     if isinstance(c, M.Enqueue):
@@ -108,7 +118,6 @@ class Coordinator:
         self.s = settings
         self.s.runs.mkdir(parents=True, exist_ok=True)
         self.store = FileRunStore(self.s.runs / "runs")
-        self.data = DataService(self.s.runs, self.store)
         self.bus = bus or Bus(BusConfig(connect=settings.connect, lease_ms=settings.lease_ms,
                                         extra=dict(settings.bus_extra)))
         self.inbox: queue.Queue[_Ev] = queue.Queue()
@@ -126,8 +135,6 @@ class Coordinator:
         self.workers: dict[str, P.WorkerStatus] = {}
         self.heard: dict[str, float] = {}  # worker -> when its last status arrived (our clock, not its)
         self.pool = concurrent.futures.ThreadPoolExecutor(8, thread_name_prefix="coord-io")
-        # data is read, generated and harvested here, never on the event loop
-        self.prep = concurrent.futures.ThreadPoolExecutor(2, thread_name_prefix="coord-data")
         self._checking = threading.BoundedSemaphore(2)  # submitted descriptors checked at once
         self._refused: dict[tuple[str, str], float] = {}  # (what, sender) -> last logged refusal
         self.stopping = threading.Event()
@@ -135,7 +142,6 @@ class Coordinator:
         self.messages = 0
         self._advanced = 0.0
         self._beat = time.time()  # when the loop last handled an event
-        self._evaluating = 0  # endings whose fitness routines are being computed on a data thread
 
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
@@ -144,7 +150,7 @@ class Coordinator:
         # hold up `angel status` behind it
         b.serve(P.K_COORD_RPC, self._serve_rpc, threads=4)
         b.serve(P.K_COORD_REPORT, lambda r: self._ask("report", r, timeout=120))
-        b.serve(P.K_COORD_DATA, self._serve_data)
+        b.serve(P.K_COORD_FINAL, self._serve_finals)
         b.serve(P.K_COORD_CKPT, self._serve_ckpt)
         b.subscribe(P.K_WORKER_STATUS, lambda m: self.inbox.put(_Ev("status", m)))
         b.subscribe(P.K_JOB_FITNESS, lambda m: self.inbox.put(_Ev("fitness", m)))
@@ -191,7 +197,6 @@ class Coordinator:
             except AngelError:
                 pass
         self.pool.shutdown(wait=False, cancel_futures=True)
-        self.prep.shutdown(wait=False, cancel_futures=True)
         self.bus.close()
 
     def _dispatch(self, ev: _Ev) -> None:
@@ -251,16 +256,9 @@ class Coordinator:
             elif isinstance(c, (M.Enqueue, M.Unplace, M.Started, M.Progress, M.Refusal, M.Adopt)):
                 self._orders.append(c)  # made into messages once a tick: see _flush_orders
             elif isinstance(c, M.Prepare):
-                self.prep.submit(self._prepare, c)
+                self.netmaker.prepare(c.run_id, c.bundle_id, c.made.choice)
             elif isinstance(c, M.Ended):
-                book = self.monitor.runs.get(c.run_id)
-                if book is not None and any(n.state is not None and self._others(n) for n in c.nets):
-                    # a pass over the test set each: off the loop, with the FeNN states a Task Net reads
-                    fenns = {k: v for n in c.nets for k, v in self.monitor.fenn_finals(book, n.made).items()}
-                    self._evaluating += len(c.nets)
-                    self.prep.submit(self._evaluate, c, fenns)
-                else:
-                    self.netmaker.ended(c.run_id, tuple(self._net_result(c.run_id, n) for n in c.nets))
+                self.netmaker.ended(c.run_id, [(n.made.net_id, _told(n)) for n in c.nets])
             elif isinstance(c, WantNets):
                 self.netmaker.want(c, self.monitor.runs.get(c.run_id), now)
             elif isinstance(c, NetsReopened):
@@ -332,12 +330,34 @@ class Coordinator:
             log.info("run %s resumed: its store can be written again", run_id)
 
     # -- blobs -----------------------------------------------------------------------------
-    def _serve_data(self, req: Request) -> tuple[bytes, bytes]:
-        h = P.key_hash(req.key, "angel/coord/data")
-        if h is None:
-            raise StoreError("not a data set key: angel/coord/data/<sha256>")
-        blob = self.data.blob(h)
-        return blob, P.BlobMeta(sha256=P.sha256(blob), size=len(blob), kind="dataset").model_dump_json().encode()
+    def _serve_finals(self, req: Request) -> tuple[bytes, bytes]:
+        """The final states of nets of a run, for the NetMaker (FeNNs a Task Net's data is
+        harvested from; nets whose fitness routines it computes): a net this Monitor holds the
+        final state of in memory, else the one in its best checkpoint; a run no longer open (a
+        reused FeNN's), from its store."""
+        run_id = req.key.rpartition("/")[2]
+        msg = P.parse(P.FinalsRequest, req.payload)
+        assert isinstance(msg, P.FinalsRequest)
+        book = self.monitor.runs.get(run_id)
+        states: list[NetState] = []
+        files: dict[str, dict[str, NetState]] = {}  # a bundle's checkpoint, read once
+        for net_id in msg.net_ids:
+            n = book.nets.get(net_id) if book is not None else None
+            if n is None:
+                states.append(reused_fenn(self.store, run_id, net_id))
+            elif n.final is not None:
+                states.append(n.final)
+            elif n.best_file is not None:
+                if n.best_file not in files:
+                    files[n.best_file] = {s.net_id: s for s in self.store.load_checkpoint(run_id, n.best_file)}
+                found = files[n.best_file].get(net_id)
+                if found is None:
+                    raise StoreError(f"the best checkpoint of {net_id} does not hold it")
+                states.append(found)
+            else:
+                raise StoreError(f"net {net_id} of run {run_id} has no final state")
+        blob = states_to_bytes(states)
+        return blob, P.BlobMeta(sha256=P.sha256(blob), size=len(blob), kind="checkpoint").model_dump_json().encode()
 
     def _serve_ckpt(self, req: Request) -> tuple[bytes, bytes]:
         """A checkpoint by (run, hash), read from that run's own files (two runs of one descriptor
@@ -461,7 +481,7 @@ class Coordinator:
                                 queues={"runs": len(mon.runs), "paused": len(mon.paused), "nets_live": live,
                                         "jobs_waiting": sum(1 for j in jobs if j.state == "waiting"),
                                         "jobs_given": sum(1 for j in jobs if j.state == "given"),
-                                        "preparing": mon.preparing_jobs(), "evaluating": self._evaluating,
+                                        "preparing": mon.preparing_jobs(),
                                         "messages": self.messages},
                                 doing=f"{live} nets queued or running in {len(mon.runs)} runs"
                                       + "".join(f"; no {n} heard from" for n in missing)))
@@ -581,29 +601,6 @@ class Coordinator:
         if found is not None and found[0] == "netmaker":
             self.netmaker.alive(found[1], alive)
 
-    def _on_made(self, m: Message) -> None:
-        try:
-            msg = P.NetMakerMade.model_validate_json(m.payload)
-        except ValueError:
-            log.warning("dropped a malformed answer from the netmaker")
-            return
-        made = False
-        for a in self.netmaker.answers(msg, self.monitor.runs):
-            if isinstance(a, str) and a.startswith("failed:"):
-                _, run_id, why = a.split(":", 2)
-                log.error("run %s: %s", run_id, why)
-                self._close_run(run_id)
-                self._feed(M.Unresumable(run_id, why))
-            elif isinstance(a, str):
-                book = self.monitor.runs.get(a)
-                if book is not None:
-                    self.netmaker.resume(book)
-            else:
-                made |= isinstance(a, NetsMade)
-                self._feed(a)
-        if made:
-            self._feed(M.Advance())  # more room may be left: ask again at once
-
     def _on_trainer_alive(self, data: tuple[str, bool]) -> None:
         key, alive = data
         parsed = P.key_trainer(key, "angel/alive/trainer")
@@ -641,66 +638,30 @@ class Coordinator:
                                  resend=True).model_dump_json().encode()
         return self._feed(M.UploadHeard(msg, req.payload))
 
-    @staticmethod
-    def _others(e: M.EndedNet) -> list[str]:
-        """The fitness routines besides sse a net's ending needs computed (only for a success)."""
-        return [f for f in e.made.fitness if f != "sse"] if e.status in ("finished", "stopped") else []
-
-    def _evaluate(self, c: M.Ended, fenns: dict[str, NetState] | None = None) -> None:
-        """On a data thread: the chooser's results for nets ranked by routines besides sse (each
-        a pass of its best weights over its test set), handed to the loop."""
+    def _on_made(self, m: Message) -> None:
         try:
-            results = tuple(self._net_result(c.run_id, n, fenns) for n in c.nets)
-        except Exception:  # never lose the endings: rank them without the extra routines
-            log.exception("evaluating the fitness of %d nets of %s", len(c.nets), c.run_id)
-            results = tuple(self._net_result(c.run_id, n, fenns, evaluate_others=False) for n in c.nets)
-        self.inbox.put(_Ev("evaluated", NetsEnded(c.run_id, results)))
-
-    def _on_evaluated(self, ev: NetsEnded) -> None:
-        self._evaluating -= len(ev.results)
-        if ev.run_id in self.monitor.runs:
-            self.netmaker.ended(ev.run_id, ev.results)
-            self._feed(M.Advance())
-
-    def _net_result(self, run_id: str, e: M.EndedNet, fenns: dict[str, NetState] | None = None,
-                    evaluate_others: bool = True) -> NetResult:
-        """What the chooser learns from a net's ending; fitness routines other than sse are
-        computed from its best weights on the test set (on a data thread: see _evaluate)."""
-        s = e.state
-        values: dict[str, float] = {}
-        if e.status in ("finished", "stopped"):
-            values["sse"] = math.inf if e.best_test_error is None else e.best_test_error
-            others = self._others(e) if evaluate_others else []
-            if others and s is not None:
-                try:
-                    data = self.data.job_data(e.made, fenns if fenns is not None else {})
-                    w, b = s.best_model()
-                    y = forward(w, b, s.spec.activations, data.test_inputs).numpy()
-                    values.update(evaluate(others, y, data.test_targets.numpy()))
-                except (AngelError, MammothError, ValueError) as err:
-                    log.warning("fitness of %s: %s", s.net_id, err)
-        return NetResult(e.made.choice, status=e.status, fitness=values, best_epoch=e.best_epoch, epochs=e.epochs,
-                         weight_adjustments=e.weight_adjustments, reason=e.reason)
-
-    # -- data ------------------------------------------------------------------------------
-    def _prepare(self, c: M.Prepare) -> None:
-        """On a data thread: materialise a job's data set (read, generate or harvest; stored by
-        content hash), then hand the result, or why it failed, to the loop."""
-        try:
-            ds = self.data.job_data(c.made, c.fenns)
-            h = self.data.put(ds)
-            result: tuple[str, int, int] | str = (h, ds.n_inputs, ds.n_outputs)
-        except (AngelError, MammothError) as e:
-            result = str(e)
-        except MemoryError:
-            result = "not enough memory to prepare its data"
-        except Exception as e:  # a bug must fail the run with its reason, not leave it waiting
-            log.exception("preparing data for %s", c.bundle_id)
-            result = f"{type(e).__name__}: {e}"
-        self.inbox.put(_Ev("prepared", M.DataPrepared(c.run_id, c.bundle_id, result)))
-
-    def _on_prepared(self, ev: M.DataPrepared) -> None:
-        self._feed(ev)
+            msg = P.NetMakerMade.model_validate_json(m.payload)
+        except ValueError:
+            log.warning("dropped a malformed answer from the netmaker")
+            return
+        made = False
+        for a in self.netmaker.answers(msg, self.monitor.runs):
+            if isinstance(a, M.DataPrepared):
+                self._feed(a)
+            elif isinstance(a, str) and a.startswith("failed:"):
+                _, run_id, why = a.split(":", 2)
+                log.error("run %s: %s", run_id, why)
+                self._close_run(run_id)
+                self._feed(M.Unresumable(run_id, why))
+            elif isinstance(a, str):
+                book = self.monitor.runs.get(a)
+                if book is not None:
+                    self.netmaker.resume(book)
+            else:
+                made |= isinstance(a, NetsMade)
+                self._feed(a)
+        if made:
+            self._feed(M.Advance())  # more room may be left: ask again at once
 
     # -- placing work ----------------------------------------------------------------------
     def _on_tick(self, _: object) -> None:
@@ -793,23 +754,7 @@ class Coordinator:
         made, original = maker.remake(choices, batches)
         self.netmaker.open(run_id, maker, P.RunText(descriptor=text, filename=meta.get("filename") or "descriptor.yaml",
                                                     base_dir=meta.get("base_dir")))
-        finals: dict[str, NetState] = {}
-        loaded_files: dict[str, dict[str, NetState]] = {}  # a bundle's result file, read once
-        feeds = loaded.feeding_stages()
-        for m in made:  # the final states needed: FeNNs later stages read, fitness besides sse
-            rec = state.nets.get(m.net_id)
-            best = [c.file for c in rec.checkpoints if c.purpose == "best"] if rec is not None else []
-            if (rec is None or not best or not rec.phase.is_finished()
-                    or (m.stage not in feeds and all(f == "sse" for f in m.fitness))):
-                continue
-            if best[-1] not in loaded_files:
-                if len(loaded_files) >= 16:
-                    loaded_files.pop(next(iter(loaded_files)))
-                loaded_files[best[-1]] = {s.net_id: s for s in self.store.load_checkpoint(run_id, best[-1])}
-            final = loaded_files[best[-1]].get(m.net_id)
-            if final is not None:
-                finals[m.net_id] = final
         created = state.created_ns / 1e9 if state.created_ns else time.time()
         self._feed(M.RunRecovered(run_id, loaded, created, handle.segment, tuple(made), original,
-                                  dict(state.nets), finals, frozenset(self.monitor.trainers)))
+                                  dict(state.nets), {}, frozenset(self.monitor.trainers)))
         self.netmaker.resume(self.monitor.runs[run_id])  # with the results known so far

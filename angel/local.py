@@ -229,7 +229,7 @@ def netmaker_command(connect: tuple[str, ...], runs: Path, lease_ms: int = 3000,
     """The command line of the NetMaker process ``angel up`` starts (it reads descriptors' data
     from the same folders the coordinator accepts)."""
     cmd = [sys.executable, "-m", "angel.netmaker_server", "--lease-ms", str(lease_ms), "--config-stdin",
-           "--parent", str(os.getpid()), "--for", str(runs)]
+           "--parent", str(os.getpid()), "--for", str(runs), "--data-dir", str(runs)]
     for root in data_roots:
         cmd += ["--data-root", str(root)]
     for ep in connect:

@@ -10,7 +10,9 @@ has it: its descriptor, the nets chosen, the results told). Rules that make two 
 * only the serving NetMaker (the lowest live instance) is heeded, and only once it has been told
   the run (a ``resume``); a NetMaker that starts to serve is told every run again (``resync``);
 * a made net is re-made here from its choice with the run's own :class:`~angel.netmaker.maker.Maker`:
-  its id, seed and data follow from the descriptor and the choice alone.
+  its id, seed and data follow from the descriptor and the choice alone;
+* a job whose data set the NetMaker is to make is asked for until it is answered: again after a
+  resume (a NetMaker that starts to serve has lost what its predecessor was making).
 """
 
 from __future__ import annotations
@@ -22,11 +24,11 @@ from collections.abc import Callable
 from angel import protocol as P
 from angel.bus import Bus
 from angel.exceptions import AngelError, BusError
-from angel.monitor import RunBook
-from angel.netmaker import NetResult
+from angel.monitor import DataPrepared, RunBook
+from angel.netmaker._base import NetChoice
 from angel.netmaker.maker import Maker
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets, choice_to_json
-from angel.netmaker.wire import made_from_wire, result_to_wire
+from angel.netmaker.wire import made_from_wire
 from mammoth_core.exceptions import MammothError
 
 __all__ = ["NetMakerLink", "WANT_TIMEOUT"]
@@ -44,10 +46,12 @@ class NetMakerLink:
         self.heard = 0.0  # when it arrived (our clock)
         self.makers: dict[str, Maker] = {}  # open runs: each re-makes its nets from their choices
         self.texts: dict[str, P.RunText] = {}
-        self.told: dict[str, dict[str, NetResult]] = {}  # run -> net id -> the result told
+        self.told: dict[str, dict[str, P.ToldResult]] = {}  # run -> net id -> the result told
+        self.preparing: dict[str, dict[str, str]] = {}  # run -> bundle -> its first net's choice: data asked for
         self.wanted: dict[str, tuple[int, float]] = {}  # run -> (seq, when) of its unanswered want
         self.resumed: set[str] = set()  # runs the serving NetMaker has been told
         self.asks: list[P.Ask] = []
+        self.prepares: list[P.PrepareAsk] = []
         self._seq = 0
         self._resync = False
 
@@ -58,7 +62,7 @@ class NetMakerLink:
     # -- runs ----------------------------------------------------------------------------------
     def open(self, run_id: str, maker: Maker, text: P.RunText) -> None:
         """A run the Monitor holds now (submitted, or reopened from its record)."""
-        self.makers[run_id], self.texts[run_id], self.told[run_id] = maker, text, {}
+        self.makers[run_id], self.texts[run_id], self.told[run_id], self.preparing[run_id] = maker, text, {}, {}
         self.resumed.discard(run_id)
         self.wanted.pop(run_id, None)
 
@@ -68,12 +72,14 @@ class NetMakerLink:
         self.makers.pop(run_id, None)
         self.texts.pop(run_id, None)
         self.told.pop(run_id, None)
+        self.preparing.pop(run_id, None)
         self.wanted.pop(run_id, None)
         self.resumed.discard(run_id)
 
     def resume(self, book: RunBook) -> None:
         """Tell the serving NetMaker the run as the Monitor holds it: its descriptor, every net
-        chosen (in the order chosen) and every result told."""
+        chosen (in the order chosen) and every result told; and ask again for the data sets it
+        waits for."""
         run_id = book.run_id
         if self.serving is None or run_id not in self.texts:
             return
@@ -81,14 +87,16 @@ class NetMakerLink:
         choices = [choice_to_json(e.made.choice) for e in book.nets.values()]
         self.asks.append(P.Ask(op="resume", run_id=run_id, run=self.texts[run_id], choices=choices[:n]))
         self.asks += [P.Ask(op="chosen", run_id=run_id, choices=choices[i:i + n]) for i in range(n, len(choices), n)]
-        results = [result_to_wire(r) for r in self.told[run_id].values()]
+        results = list(self.told[run_id].values())
         self.asks += [P.Ask(op="ended", run_id=run_id, results=results[i:i + n]) for i in range(0, len(results), n)]
+        self.prepares += [P.PrepareAsk(run_id=run_id, bundle_id=b, choice=c) for b, c in self.preparing[run_id].items()]
         self.resumed.add(run_id)
         self.wanted.pop(run_id, None)
 
     def resync(self, books: list[RunBook]) -> None:
         """A NetMaker serves now: it is told every open run (and forgets any other)."""
         self.asks.clear()
+        self.prepares.clear()
         self.resumed.clear()
         self.wanted.clear()
         self._resync = True
@@ -108,38 +116,50 @@ class NetMakerLink:
                                room=min(max(0, c.room), P.MAX_CHOICES_PER_ASK), chosen=len(book.nets),
                                told=len(self.told.get(c.run_id, {}))))
 
-    def ended(self, run_id: str, results: tuple[NetResult, ...]) -> None:
-        told = self.told.get(run_id)
-        if told is None:
+    def ended(self, run_id: str, told: list[tuple[str, P.ToldResult]]) -> None:
+        """Results for the chooser, by net id (kept: a NetMaker that starts to serve is told them again)."""
+        table = self.told.get(run_id)
+        if table is None:
             return
-        for r in results:
-            told[self._net_id(run_id, r)] = r
+        table.update(told)
         if run_id in self.resumed:
             n = P.MAX_CHOICES_PER_ASK
-            wire = [result_to_wire(r) for r in results]
+            wire = [t for _, t in told]
             self.asks += [P.Ask(op="ended", run_id=run_id, results=wire[i:i + n]) for i in range(0, len(wire), n)]
 
-    def _net_id(self, run_id: str, r: NetResult) -> str:
-        return self.makers[run_id].net_id(r.choice)
-
     def reopened(self, c: NetsReopened) -> None:
-        told = self.told.get(c.run_id)
-        if told is None:
+        table = self.told.get(c.run_id)
+        if table is None:
             return
         for choice in c.choices:
-            told.pop(self._net_id(c.run_id, NetResult(choice)), None)
+            table.pop(self.makers[c.run_id].net_id(choice), None)
         if c.run_id in self.resumed:
             self.asks.append(P.Ask(op="reopened", run_id=c.run_id, choices=[choice_to_json(x) for x in c.choices]))
 
+    def prepare(self, run_id: str, bundle_id: str, choice: NetChoice) -> None:
+        """Ask for a job's data set (its first net's choice names it), until it is answered."""
+        waiting = self.preparing.get(run_id)
+        if waiting is None:
+            return
+        waiting[bundle_id] = choice_to_json(choice)
+        if run_id in self.resumed:
+            self.prepares.append(P.PrepareAsk(run_id=run_id, bundle_id=bundle_id, choice=waiting[bundle_id]))
+
     # -- the NetMaker's answers ----------------------------------------------------------------
-    def answers(self, msg: P.NetMakerMade, books: dict[str, RunBook]) -> list[NetsMade | RunDone | str]:
+    def answers(self, msg: P.NetMakerMade, books: dict[str, RunBook]) -> list[NetsMade | RunDone | DataPrepared | str]:
         """What the serving NetMaker said, as the Monitor's events; a run id where the run must
         be told again (resumed), a ``failed:<run>:<reason>`` string where the NetMaker cannot
         read the run's descriptor."""
         if msg.netmaker != self.serving:
             self.refuse("netmaker answers", msg.netmaker, f"netmaker {self.serving} serves")
             return []
-        out: list[NetsMade | RunDone | str] = []
+        out: list[NetsMade | RunDone | DataPrepared | str] = []
+        for p in msg.prepared:
+            waiting = self.preparing.get(p.run_id)
+            if waiting is None or waiting.pop(p.bundle_id, None) is None:
+                continue  # not asked for (any more)
+            out.append(DataPrepared(p.run_id, p.bundle_id, (p.data, p.inputs, p.outputs) if p.data is not None
+                                    else p.reason or "its data could not be made"))
         for a in msg.made:
             book = books.get(a.run_id)
             if book is None or a.run_id not in self.resumed:
@@ -176,6 +196,7 @@ class NetMakerLink:
             self.resumed.clear()
             self.wanted.clear()
             self.asks.clear()
+            self.prepares.clear()
             if self.serving is None:
                 log.warning("no netmaker: no nets are chosen until one is back")
 
@@ -190,12 +211,17 @@ class NetMakerLink:
         return began
 
     def flush(self) -> None:
-        if not self.asks and not self._resync:
+        if not self.asks and not self.prepares and not self._resync:
             return
         asks, self.asks = self.asks, []
+        prepares, self.prepares = self.prepares, []
         resync, self._resync = self._resync, False
-        for i, group in enumerate(P.packed(asks) or [[]]):
-            msg = P.NetMakerAsks(asks=group, resync=resync and i == 0)
+        n = P.MAX_CHOICES_PER_ASK
+        messages = [P.NetMakerAsks(asks=group, resync=resync and i == 0) for i, group in enumerate(P.packed(asks))]
+        messages += [P.NetMakerAsks(asks=[], prepare=prepares[i:i + n]) for i in range(0, len(prepares), n)]
+        if resync and not asks:
+            messages.insert(0, P.NetMakerAsks(asks=[], resync=True))
+        for msg in messages:
             try:
                 self.bus.put(P.K_NETMAKER_ASKS, msg.model_dump_json().encode())
             except BusError as e:

@@ -47,7 +47,8 @@ __all__ = [
     "K_EXECUTOR_ORDERS", "K_EXECUTOR_DECISIONS", "K_MODULE_STATUS", "K_ALIVE_MODULE", "module_status",
     "alive_module", "key_module", "Order", "ExecutorOrders", "Decision", "ExecutorDecisions", "ModuleStatus",
     "K_NETMAKER_ASKS", "K_NETMAKER_MADE", "MAX_CHOICES_PER_ASK", "Choice", "ToldResult", "RunText", "Ask",
-    "NetMakerAsks", "MadeBundle", "Made", "NetMakerMade", "packed",
+    "NetMakerAsks", "MadeBundle", "Made", "NetMakerMade", "packed", "PrepareAsk", "Prepared", "FinalsRequest",
+    "K_COORD_FINAL", "coord_final",
     "alive_worker", "alive_trainer", "worker_rpc", "worker_status", "job_fitness", "coord_report", "coord_data",
     "coord_ckpt", "key_worker", "key_trainer", "key_hash", "key_ckpt", "is_id", "is_job_id",
     "MAX_MESSAGE_BYTES", "MAX_TEXT", "Id", "JobId", "NetId", "Sha256", "Text", "Msg", "NetJobSpec", "DataRef", "Assign", "AssignReply", "Control", "ControlReply",
@@ -69,7 +70,8 @@ K_WORKER_STATUS = "angel/worker/*/status"
 K_JOB_FITNESS = "angel/fitness/*/*"
 K_EXECUTOR_ORDERS = "angel/executor/orders"  # Monitor -> Executor: what to place, what ended
 K_EXECUTOR_DECISIONS = "angel/executor/decisions"  # Executor -> Monitor: placements, moves, machines gone
-K_NETMAKER_ASKS = "angel/netmaker/asks"  # Monitor -> NetMaker: runs, room for nets, results
+K_COORD_FINAL = "angel/coord/final/*"  # the NetMaker asks the Monitor for nets' final states (FeNNs, fitness)
+K_NETMAKER_ASKS = "angel/netmaker/asks"  # Monitor -> NetMaker: runs, room for nets, results, data to make
 K_NETMAKER_MADE = "angel/netmaker/made"  # NetMaker -> Monitor: the nets it made, runs done
 K_MODULE_STATUS = "angel/module/*/status"  # each module's heartbeat, once a second
 K_ALIVE_MODULE = "angel/alive/module/**"  # angel/alive/module/{name}/{instance}
@@ -139,6 +141,10 @@ def coord_data(h: str) -> str:
 
 def coord_ckpt(run_id: str, h: str) -> str:
     return f"angel/coord/ckpt/{run_id}/{h}"
+
+
+def coord_final(run_id: str) -> str:
+    return f"angel/coord/final/{run_id}"
 
 
 def module_status(name: str) -> str:
@@ -540,6 +546,7 @@ class ToldResult(BaseModel):
     choice: Choice
     status: Literal["finished", "stopped", "diverged", "killed", "failed"]
     fitness: dict[Annotated[str, StringConstraints(max_length=100)], Finite | None] = {}
+    evaluate: list[Annotated[str, StringConstraints(max_length=100)]] = Field(default=[], max_length=32)
     best_epoch: Epoch | None = None
     epochs: Epoch = 0
     weight_adjustments: Annotated[int, Field(ge=0)] = 0
@@ -579,12 +586,24 @@ class Ask(BaseModel):
     told: Annotated[int, Field(ge=0)] = 0
 
 
+class PrepareAsk(BaseModel):
+    """Make the data set of job ``<run>.<bundle>``, whose first net is ``choice``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    run_id: Id
+    bundle_id: Id
+    choice: Choice
+
+
 class NetMakerAsks(Msg):
-    """The Monitor's asks, in order. ``resync``: the runs resumed here are every run it has: the
-    NetMaker forgets any other (sent when a NetMaker starts to serve, and when the Monitor starts)."""
+    """The Monitor's asks, in order, and the data sets it waits for. ``resync``: the runs resumed
+    here are every run it has: the NetMaker forgets any other (sent when a NetMaker starts to serve,
+    and when the Monitor starts)."""
 
     kind: Literal["netmaker_asks"] = "netmaker_asks"
     asks: list[Ask]
+    prepare: list[PrepareAsk] = Field(default=[], max_length=MAX_CHOICES_PER_ASK)
     resync: bool = False
 
 
@@ -612,10 +631,34 @@ class Made(BaseModel):
     reason: Text = ""
 
 
+class Prepared(BaseModel):
+    """A job's data set is made (``data``: its content hash, served on ``angel/coord/data/{hash}``;
+    ``inputs`` and ``outputs``: its widths), or it cannot be (``reason``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    run_id: Id
+    bundle_id: Id
+    data: Sha256 | None = None
+    inputs: Annotated[int, Field(ge=0)] = 0
+    outputs: Annotated[int, Field(ge=0)] = 0
+    reason: Text = ""
+
+
 class NetMakerMade(Msg):
     kind: Literal["netmaker_made"] = "netmaker_made"
     netmaker: Id  # the instance that made them (only the serving one is heeded)
     made: list[Made]
+    prepared: list[Prepared] = Field(default=[], max_length=MAX_CHOICES_PER_ASK)
+
+
+class FinalsRequest(Msg):
+    """The NetMaker asks the Monitor (``angel/coord/final/{run}``) for the final states of nets of
+    a run: FeNNs a Task Net's data is harvested from, nets whose fitness routines it computes. The
+    reply is a checkpoint blob holding them (attachment: :class:`BlobMeta`)."""
+
+    kind: Literal["finals_request"] = "finals_request"
+    net_ids: list[NetId] = Field(min_length=1, max_length=MAX_CHOICES_PER_ASK)
 
 
 def packed(items: list[Ask] | list[Made]) -> list[list[Any]]:

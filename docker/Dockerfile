@@ -21,7 +21,7 @@ RUN pip install . && rm -rf build *.egg-info
 
 # Run unprivileged. /runs is the coordinator's run store (a volume in compose.yaml); a worker
 # keeps its data cache and pause flags under /home/angel/.cache/angel.
-RUN useradd --create-home --uid 1000 angel && mkdir /runs && chown angel:angel /runs
+RUN useradd --create-home --uid 1000 angel && mkdir /runs /data && chown angel:angel /runs /data
 USER angel
 WORKDIR /runs
 

@@ -39,10 +39,12 @@ services:
   netmaker:
     <<: *angel-image
     depends_on: [router]
-    # it reads each run's data files where the Monitor did: the same volume, read-only
-    command: ["netmaker", "--connect", "tcp/router:7447", "--data-root", "/runs"]
+    # it reads each run's data files where the Monitor did (the same volume, read-only) and keeps
+    # the data sets it makes, served to the workers, on a volume of its own
+    command: ["netmaker", "--connect", "tcp/router:7447", "--data-root", "/runs", "--data-dir", "/data"]
     volumes:
       - runs:/runs:ro
+      - netmaker:/data
 
   executor:
     <<: *angel-image
@@ -61,3 +63,4 @@ services:
 
 volumes:
   runs:
+  netmaker:

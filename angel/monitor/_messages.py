@@ -296,13 +296,12 @@ class Adopt:
 
 @dataclass(frozen=True)
 class Prepare:
-    """Make a job's data set (off the loop); answered with :class:`DataPrepared`.
-    ``fenns``: the final states of this run's FeNNs a Task Net reads."""
+    """Have a job's data set made (by the NetMaker: ``made`` is the job's first net); answered
+    with :class:`DataPrepared`."""
 
     run_id: str
     bundle_id: str
     made: MadeNet
-    fenns: dict[str, NetState]
 
 
 @dataclass(frozen=True)

@@ -323,25 +323,16 @@ class MonitorState:
             for n in nets:
                 n.job, n.state = bundle_id, "queued"
             self._log(book, E.NetQueued(run_id=book.run_id, net_ids=list(job.nets), reason="chosen"))
-        self._out.append(Prepare(book.run_id, bundle_id, made0, self.fenn_finals(book, made0)))
+        self._out.append(Prepare(book.run_id, bundle_id, made0))
         return job
-
-    @staticmethod
-    def fenn_finals(book: RunBook, made: MadeNet) -> dict[str, NetState]:
-        """The final states of this run's FeNNs a Task Net reads (earlier runs' are read from their stores)."""
-        out = {}
-        for f in made.features:
-            if not f.source.startswith("run:"):
-                n = book.nets.get(f.net_id)
-                if n is not None and n.final is not None:
-                    out[f.net_id] = n.final
-        return out
 
     def _on_DataPrepared(self, ev: DataPrepared) -> None:
         found = self.job(job_key(ev.run_id, ev.bundle_id))
         if found is None:
             return  # the run was paused or has ended meanwhile
         book, job = found
+        if not job.preparing:
+            return  # told twice (asked again after a NetMaker restart): the first answer stands
         if isinstance(ev.result, str):
             if not book.finished:
                 self._fail_run(book, f"the data of {ev.bundle_id} cannot be prepared: {ev.result}")
@@ -641,6 +632,7 @@ class MonitorState:
                 diverged.append(s)
             n.state, n.epoch = e.status, s.epoch
             n.final = s if n.made.stage in book.feeds else None
+            n.best_file = file
             n.best_test_error, n.best_epoch = e.best_test_error, s.best_epoch
             if s.net_id in job.nets:
                 job.nets.remove(s.net_id)
@@ -766,7 +758,7 @@ class MonitorState:
         resume = net.resume_file if net.state in ("killed", "failed") else None
         self._log(book, E.NetRestarted(run_id=book.run_id, net_ids=[msg.net_id], reason="restarted by user",
                                        by="user", checkpoint=resume))
-        net.state, net.final = "queued", None
+        net.state, net.final, net.best_file = "queued", None, None
         self._out.append(NetsReopened(book.run_id, (net.made.choice,)))
         if resume is None:
             net.epoch = 0
@@ -797,6 +789,8 @@ class MonitorState:
             if rec.phase.is_finished() or rec.phase is NetPhase.FAILED:
                 n.state = {NetPhase.FINISHED: rec.outcome or "finished", NetPhase.STOPPED: "stopped",  # type: ignore[assignment]
                            NetPhase.DIVERGED: "diverged", NetPhase.FAILED: "failed"}.get(rec.phase, "finished")
+                best = [c.file for c in rec.checkpoints if c.purpose == "best"]
+                n.best_file = best[-1] if best else None  # its final state is there, when asked for
                 final = ev.finals.get(m.net_id)
                 if final is not None:
                     ended.append(EndedNet.of(m, final))

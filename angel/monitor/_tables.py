@@ -58,6 +58,7 @@ class NetEntry:
     resume_epoch: int = 0
     moves: int = 0
     final: NetState | None = None  # kept only for nets whose stage later stages read (FeNNs)
+    best_file: str | None = None  # the checkpoint holding its final state (its best weights), once it ended
     tally: LiveTally | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:

@@ -2,14 +2,16 @@
 
 A descriptor names data as a generator or an NPZ file; a job's data set is its stage's
 modalities of it, or, for a Task Net, its FeNN winners' hidden activations over it (harvested once,
-cached under ``<runs>/harvests/``) plus any additional raw inputs. :class:`DataService` stores
-each result as ``<runs>/data/<content-hash>.npz`` and serves it by that hash. Everything here
-does I/O and heavy computation: it runs on data threads, never on an event loop.
+cached under ``<root>/harvests/``) plus any additional raw inputs. :class:`DataService` stores
+each result as ``<root>/data/<content-hash>.npz`` and serves it by that hash. The FeNNs' final
+states come from ``finals(run_id, net_ids)`` (the NetMaker asks the Monitor for them). Everything
+here does I/O and heavy computation: it runs on data threads, never on an event loop.
 """
 
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
@@ -29,10 +31,10 @@ class DataService:
     """Data sets by content hash. Safe to call from several threads: data is materialised (files
     read, generated, harvested) on data threads and served from bus threads."""
 
-    def __init__(self, root: Path, store: RunStore) -> None:
+    def __init__(self, root: Path, finals: Callable[[str, tuple[str, ...]], dict[str, NetState]]) -> None:
         self.root = root / "data"
         self.root.mkdir(parents=True, exist_ok=True)
-        self.store = store  # where reused FeNNs of earlier runs are read from
+        self.finals = finals  # final states of nets of a run (this run's FeNNs, or an earlier run's)
         self._raw: dict[str, Dataset] = {}  # generator/file key -> all modalities
         self._blobs: dict[str, bytes] = {}
         self.harvests = ActivationCache(root / "harvests")
@@ -68,20 +70,21 @@ class DataService:
                 self._raw[base] = ds
             return ds
 
-    def job_data(self, made: MadeNet, fenns: dict[str, NetState]) -> Dataset:
-        """A net's data set: its data's modalities, or (a Task Net) its FeNNs' hidden activations
-        and additional inputs. ``fenns``: final states of this run's FeNNs by net id."""
+    def job_data(self, made: MadeNet, run_id: str) -> Dataset:
+        """A net of run ``run_id``: its data set: its data's modalities, or (a Task Net) its
+        FeNNs' hidden activations and additional inputs."""
         raw = self.raw(made.data)
         if not made.features:
             return raw.select(list(made.data.modalities)) if made.data.modalities else raw
+        wanted: dict[str, list[str]] = {}  # run -> the FeNNs of it this net reads
+        for f in made.features:
+            wanted.setdefault(f.source[4:] if f.source.startswith("run:") else run_id, []).append(f.net_id)
+        states = {run: self.finals(run, tuple(ids)) for run, ids in wanted.items()}
         frozen = []
         for f in made.features:
-            if f.source.startswith("run:"):
-                state = reused_fenn(self.store, f.source[4:], f.net_id)
-            elif f.net_id in fenns:
-                state = fenns[f.net_id]
-            else:
-                raise StoreError(f"FeNN {f.net_id} has no final state yet")
+            state = states[f.source[4:] if f.source.startswith("run:") else run_id].get(f.net_id)
+            if state is None:
+                raise StoreError(f"FeNN {f.net_id} has no final state")
             frozen.append(FrozenNet.from_state(state, f.modalities, name=f.net_id.replace("/", ":")))
         with self.harvesting:
             return task_dataset(frozen, raw, additional=list(made.data.modalities), cache=self.harvests)

@@ -27,7 +27,7 @@ from angel.netmaker._staged import StagedChooser
 from angel.netmaker.maker import Bundle, MadeNet, Maker
 
 __all__ = [
-    "OpenRun", "ResumeRun", "WantNets", "NetsEnded", "NetsReopened", "CloseRun", "NetMakerEvent",
+    "OpenRun", "ResumeRun", "WantNets", "NetsEnded", "ResultsAwaited", "NetsReopened", "CloseRun", "NetMakerEvent",
     "NetsMade", "RunDone", "ResyncAsked", "NetMakerCommand", "NetMakerState", "choice_to_json", "choice_from_json",
 ]
 
@@ -73,6 +73,16 @@ class NetsEnded:
 
 
 @dataclass(frozen=True)
+class ResultsAwaited:
+    """Results told whose fitness routines besides sse are being computed here: they count as
+    told now (as the Monitor counts them), and stay pending for the chooser until their
+    :class:`NetsEnded` brings them complete."""
+
+    run_id: str
+    choices: tuple[NetChoice, ...]
+
+
+@dataclass(frozen=True)
 class NetsReopened:
     """``angel restart``: these nets have no result any more and will train again."""
 
@@ -85,7 +95,7 @@ class CloseRun:
     run_id: str
 
 
-NetMakerEvent = OpenRun | ResumeRun | WantNets | NetsEnded | NetsReopened | CloseRun
+NetMakerEvent = OpenRun | ResumeRun | WantNets | NetsEnded | ResultsAwaited | NetsReopened | CloseRun
 
 
 # -- commands -------------------------------------------------------------------------------
@@ -124,6 +134,7 @@ class _Run:
     maker: Maker
     history: History = field(default_factory=History)
     told: int = 0  # results heard (a reopened net's is taken back)
+    awaited: set[NetChoice] = field(default_factory=set)  # told, their fitness being computed
     unheld: list[NetsMade] = field(default_factory=list)  # made since the Monitor last held every net
 
 
@@ -149,12 +160,20 @@ class NetMakerState:
                 if run is not None:  # one told twice (a resume crossed it) counts once, as last told
                     latest = {r.choice: r for r in ev.results}
                     again = [c for c in latest if run.history.result(c) is not None]
-                    run.told += len(latest) - len(again)
+                    run.told += sum(1 for c in latest if c not in run.awaited and run.history.result(c) is None)
+                    run.awaited -= latest.keys()
                     run.history = run.history.without_results(again).with_results(latest.values())
+            elif isinstance(ev, ResultsAwaited):
+                run = self.runs.get(ev.run_id)
+                if run is not None:
+                    fresh = {c for c in ev.choices if c not in run.awaited}
+                    run.told += sum(1 for c in fresh if run.history.result(c) is None)
+                    run.awaited |= fresh
             elif isinstance(ev, NetsReopened):
                 run = self.runs.get(ev.run_id)
                 if run is not None:
-                    run.told -= sum(1 for c in set(ev.choices) if run.history.result(c) is not None)
+                    run.told -= sum(1 for c in set(ev.choices) if run.history.result(c) is not None or c in run.awaited)
+                    run.awaited -= set(ev.choices)
                     run.history = run.history.without_results(ev.choices)
             elif isinstance(ev, CloseRun):
                 self.runs.pop(ev.run_id, None)

@@ -275,7 +275,8 @@ def test_each_module_runs_on_its_own_at_a_site_router(tmp_path: Path) -> None:
                                                stderr=subprocess.STDOUT, start_new_session=True)
         wait_for(lambda: reachable(ep), timeout=30, what="the router")
         for name, args in (("monitor", ["monitor", "--connect", ep, "--runs", str(runs)]),
-                           ("netmaker", ["netmaker", "--connect", ep]), ("executor", ["executor", "--connect", ep]),
+                           ("netmaker", ["netmaker", "--connect", ep, "--data-dir", str(tmp_path / "netmaker")]),
+                           ("executor", ["executor", "--connect", ep]),
                            ("worker", ["worker", "--connect", ep, "--id", "w1", "--threads", "1",
                                        "--cache-dir", str(tmp_path / "cache")])):
             with open(tmp_path / f"{name}.log", "ab") as out:
