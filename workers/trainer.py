@@ -58,24 +58,34 @@ def job_from_spec(n: P.NetJobSpec) -> NetJob:
 
 
 def fetch_blob(bus: Bus, key: str, expect_sha: str | None, cache: Path | None, timeout: float = 60.0) -> bytes:
-    """A blob by content hash: from the local cache, else from the coordinator (hash-checked)."""
+    """A blob by content hash: from the local cache, else from whoever serves it (hash-checked).
+
+    Nobody serving it yet (the NetMaker that serves data sets restarting) is waited out, asking
+    again every half second until ``timeout``; of several answers (a stand-by copy that lacks the
+    blob), any good one will do."""
     if cache is not None and cache.exists():
         blob = cache.read_bytes()
         if expect_sha is None or P.sha256(blob) == expect_sha:
             return blob
-    replies = bus.query(key, timeout=timeout)
-    for r in replies:
-        if not r.ok:
-            raise BusError(f"{key}: {r.text}")
-        blob = r.payload
-        meta = P.BlobMeta.model_validate_json(r.attachment or b"{}")
-        if P.sha256(blob) != meta.sha256 or (expect_sha is not None and meta.sha256 != expect_sha):
-            raise BusError(f"{key}: blob damaged in transit (sha256 mismatch)")
-        if cache is not None:
-            cache.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(cache, blob)
-        return blob
-    raise BusError(f"{key}: nobody served it within {timeout:g} s")
+    deadline = time.monotonic() + timeout
+    while True:
+        replies = bus.query(key, timeout=max(1.0, deadline - time.monotonic()))
+        for r in replies:
+            if not r.ok:
+                continue
+            blob = r.payload
+            meta = P.BlobMeta.model_validate_json(r.attachment or b"{}")
+            if P.sha256(blob) != meta.sha256 or (expect_sha is not None and meta.sha256 != expect_sha):
+                raise BusError(f"{key}: blob damaged in transit (sha256 mismatch)")
+            if cache is not None:
+                cache.parent.mkdir(parents=True, exist_ok=True)
+                atomic_write(cache, blob)
+            return blob
+        if replies:
+            raise BusError(f"{key}: {replies[0].text}")
+        if time.monotonic() >= deadline:
+            raise BusError(f"{key}: nobody served it within {timeout:g} s")
+        time.sleep(0.5)
 
 
 @dataclass

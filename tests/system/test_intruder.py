@@ -238,7 +238,8 @@ def test_a_checkpoint_is_served_from_the_run_that_owns_it(tmp_path: Path, coordi
 def test_blob_keys_that_are_not_hashes_get_a_plain_refusal(coordinator: LocalFarm) -> None:
     """A 300-character 'hash' made the data service report an OSError with the run store's path."""
     client = coordinator.client()
-    try:
+    try:  # data sets are the NetMaker's to serve: once it is up
+        wait_for(lambda: any(m.name == "netmaker" for m in client.status().modules), timeout=60, what="the netmaker")
         for key in ("angel/coord/data/" + "a" * 300, "angel/coord/data/..", "angel/coord/ckpt/x/" + "b" * 300,
                     "angel/coord/ckpt/../" + "c" * 64, "angel/coord/data/" + "d" * 64):
             replies = client.bus.query(key, timeout=5)  # (a key no queryable matches gets no reply at all)
