@@ -1,6 +1,6 @@
 """`angel status` while a large data set is made: does the Monitor wait for the data work?
 
-    python bench/prep_latency.py                                     # edges, 200,000 exemplars per split
+    python bench/prep_latency.py                                     # edges, 100,000 exemplars per split (the most a descriptor may ask)
     python bench/prep_latency.py --scenario conflicting_site2 --exemplars 5000
 
 Starts a real `angel up` (no workers: a run's data set is made as soon as its first job is) and
@@ -52,7 +52,7 @@ def _sample(client: Client, until: object, every: float) -> list[float]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="edges")
-    ap.add_argument("--exemplars", type=int, default=200_000)
+    ap.add_argument("--exemplars", type=int, default=100_000)
     ap.add_argument("--idle", type=float, default=5.0, help="seconds of baseline before the submission")
     ap.add_argument("--every", type=float, default=0.05)
     ap.add_argument("--json", action="store_true")
