@@ -404,6 +404,13 @@ StartTimeout = Annotated[float, typer.Option(
     "--start-timeout", min=1, help="Seconds a worker has to confirm a start before the job goes elsewhere.")]
 WorkerSilence = Annotated[float, typer.Option(
     "--worker-silence", min=1, help="Seconds without a status report after which a worker counts as gone.")]
+RunsDir = Annotated[Path, typer.Option("--runs", help="Run store directory.")]
+DataRoots = Annotated[list[Path] | None, typer.Option(
+    "--data-root", metavar="DIR", help="Folders submitted descriptors may read NPZ files from (default: here).")]
+MaxCrashes = Annotated[int, typer.Option(
+    "--max-crashes", min=1, help="Trainer crashes (error exits, not signals) after which a job's nets fail.")]
+MaxRestarts = Annotated[int, typer.Option(
+    "--max-restarts", min=0, help="Restarts of a job whose Trainer vanished before its nets fail.")]
 PasswordFile = Annotated[Path | None, typer.Option(
     "--password-file", metavar="FILE", help="File holding the password (never on the command line).")]
 
@@ -450,17 +457,14 @@ def up(
     listen: Annotated[list[str] | None, typer.Option(
         "--listen", metavar="ENDPOINT", help="Where the router listens (default tcp/127.0.0.1:7447, loopback only).")] = None,
     connect: Connect = None,
-    runs: Annotated[Path, typer.Option("--runs", help="Run store directory.")] = Path("runs"),
-    data_root: Annotated[list[Path] | None, typer.Option(
-        "--data-root", metavar="DIR", help="Folders submitted descriptors may read NPZ files from (default: here).")] = None,
+    runs: RunsDir = Path("runs"),
+    data_root: DataRoots = None,
     tls: Tls = None,
     security: SecurityFile = None,
     start_timeout: StartTimeout = 60.0,
     worker_silence: WorkerSilence = 30.0,
-    max_crashes: Annotated[int, typer.Option(
-        "--max-crashes", min=1, help="Trainer crashes (error exits, not signals) after which a job's nets fail.")] = 3,
-    max_restarts: Annotated[int, typer.Option(
-        "--max-restarts", min=0, help="Restarts of a job whose Trainer vanished before its nets fail.")] = 10,
+    max_crashes: MaxCrashes = 3,
+    max_restarts: MaxRestarts = 10,
 ) -> None:
     """Start the coordinator: a Zenoh router plus the NetMaker, Executor, Monitor and run store.
 
@@ -496,16 +500,13 @@ def up(
 def monitor(
     connect: Annotated[list[str], typer.Option(
         "--connect", metavar="ENDPOINT", help="The site's router(s) the modules meet at (required).")],
-    runs: Annotated[Path, typer.Option("--runs", help="Run store directory.")] = Path("runs"),
-    data_root: Annotated[list[Path] | None, typer.Option(
-        "--data-root", metavar="DIR", help="Folders submitted descriptors may read NPZ files from (default: here).")] = None,
+    runs: RunsDir = Path("runs"),
+    data_root: DataRoots = None,
     tls: Tls = None,
     security: SecurityFile = None,
     worker_silence: WorkerSilence = 30.0,
-    max_crashes: Annotated[int, typer.Option(
-        "--max-crashes", min=1, help="Trainer crashes (error exits, not signals) after which a job's nets fail.")] = 3,
-    max_restarts: Annotated[int, typer.Option(
-        "--max-restarts", min=0, help="Restarts of a job whose Trainer vanished before its nets fail.")] = 10,
+    max_crashes: MaxCrashes = 3,
+    max_restarts: MaxRestarts = 10,
 ) -> None:
     """Run a Monitor on its own: the run store, the CLI's requests and every net's and job's record.
 

@@ -15,6 +15,7 @@ listen, and the Monitor heeds decisions from the serving one alone.
 
 from __future__ import annotations
 
+import argparse
 import concurrent.futures
 import logging
 import time
@@ -26,7 +27,7 @@ from angel import protocol as P
 from angel.bus import Message
 from angel.exceptions import BusError
 from angel.executor import ExecutorState, ProbeWorker, ReleaseJob, StartJob
-from angel.module_server import ModuleServer, watch_parent
+from angel.module_server import ModuleServer, module_main
 
 __all__ = ["ExecutorSettings", "ExecutorServer"]
 
@@ -162,36 +163,15 @@ class ExecutorServer(ModuleServer):
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m angel.executor_server``: how ``angel up`` starts its Executor (the zenoh config
-    entries, TLS and credentials, arrive as JSON on stdin, never on the command line)."""
-    import argparse
-    import json
-    import signal
-    import sys
+    """``python -m angel.executor_server``: how ``angel up`` starts its Executor."""
+    def options(ap: argparse.ArgumentParser) -> None:
+        ap.add_argument("--start-timeout", type=float, default=60.0)
+        ap.add_argument("--worker-silence", type=float, default=30.0)
+        ap.add_argument("--move-cost", type=float, default=10.0)
 
-    ap = argparse.ArgumentParser(prog="angel.executor_server")
-    ap.add_argument("--connect", action="append", required=True)
-    ap.add_argument("--start-timeout", type=float, default=60.0)
-    ap.add_argument("--worker-silence", type=float, default=30.0)
-    ap.add_argument("--move-cost", type=float, default=10.0)
-    ap.add_argument("--lease-ms", type=int, default=3000)
-    ap.add_argument("--config-stdin", action="store_true", help="read extra zenoh config entries (JSON) from stdin")
-    ap.add_argument("--parent", type=int, default=None, help="exit when this process is gone")
-    ap.add_argument("--for", dest="store", default="", help="the run store of the angel up that started it")
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    extra = json.loads(sys.stdin.read() or "{}") if args.config_stdin else {}
-    server = ExecutorServer(ExecutorSettings(connect=tuple(args.connect), lease_ms=args.lease_ms,
-                                             start_timeout=args.start_timeout, worker_silence=args.worker_silence,
-                                             move_cost=args.move_cost, bus_extra=extra))
-    signal.signal(signal.SIGTERM, lambda *_: server.stop())
-    signal.signal(signal.SIGINT, lambda *_: server.stop())
-    if args.store:
-        log.info("executor for the run store %s", args.store)
-    if args.parent is not None:
-        watch_parent(server, args.parent)
-    server.run()
-    return 0
+    return module_main("angel.executor_server", argv, options, lambda args, extra: ExecutorServer(ExecutorSettings(
+        connect=tuple(args.connect), lease_ms=args.lease_ms, start_timeout=args.start_timeout,
+        worker_silence=args.worker_silence, move_cost=args.move_cost, bus_extra=extra)))
 
 
 if __name__ == "__main__":

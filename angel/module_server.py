@@ -10,19 +10,21 @@ and what its heartbeat holds.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import queue
 import socket
 import threading
 import time
+from collections.abc import Callable
 from typing import Any, ClassVar, Literal
 
 from angel import protocol as P
 from angel.bus import Bus, BusConfig
 from angel.exceptions import BusError
 
-__all__ = ["ModuleServer", "watch_parent"]
+__all__ = ["ModuleServer", "watch_parent", "module_main"]
 
 
 class ModuleServer:
@@ -140,3 +142,33 @@ def watch_parent(server: ModuleServer, parent: int) -> None:
                 server.stop()
 
     threading.Thread(target=orphaned, daemon=True).start()
+
+
+def module_main(prog: str, argv: list[str] | None, options: Callable[[argparse.ArgumentParser], None],
+                make: Callable[[argparse.Namespace, dict[str, object]], ModuleServer]) -> int:
+    """``python -m angel.<module>_server``: how ``angel up`` starts a module. Its own ``options``
+    beside the common ones; the zenoh config entries (TLS, credentials) arrive as JSON on stdin,
+    never on the command line."""
+    import json
+    import signal
+    import sys
+
+    ap = argparse.ArgumentParser(prog=prog)
+    ap.add_argument("--connect", action="append", required=True)
+    ap.add_argument("--lease-ms", type=int, default=3000)
+    ap.add_argument("--config-stdin", action="store_true", help="read extra zenoh config entries (JSON) from stdin")
+    ap.add_argument("--parent", type=int, default=None, help="exit when this process is gone")
+    ap.add_argument("--for", dest="store", default="", help="the run store of the angel up that started it")
+    options(ap)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    extra = json.loads(sys.stdin.read() or "{}") if args.config_stdin else {}
+    server = make(args, extra)
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    signal.signal(signal.SIGINT, lambda *_: server.stop())
+    if args.store:
+        server.log.info("%s for the run store %s", server.name, args.store)
+    if args.parent is not None:
+        watch_parent(server, args.parent)
+    server.run()
+    return 0

@@ -18,6 +18,7 @@ Several copies may run; the lowest live instance serves and the Monitor heeds it
 
 from __future__ import annotations
 
+import argparse
 import concurrent.futures
 import logging
 from dataclasses import dataclass, field
@@ -29,7 +30,7 @@ from angel.bus import Message, Request
 from angel.descriptor import loads
 from angel.exceptions import AngelError, BusError, StoreError
 from angel.fitness import evaluate
-from angel.module_server import ModuleServer, watch_parent
+from angel.module_server import ModuleServer, module_main
 from angel.netmaker._base import NetResult
 from angel.netmaker.data import DataService
 from angel.netmaker.maker import Maker
@@ -301,35 +302,14 @@ class NetMakerServer(ModuleServer):
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m angel.netmaker_server``: how ``angel up`` starts its NetMaker (the zenoh config
-    entries, TLS and credentials, arrive as JSON on stdin, never on the command line)."""
-    import argparse
-    import json
-    import signal
-    import sys
+    """``python -m angel.netmaker_server``: how ``angel up`` starts its NetMaker."""
+    def options(ap: argparse.ArgumentParser) -> None:
+        ap.add_argument("--data-root", action="append", default=[], type=Path)
+        ap.add_argument("--data-dir", type=Path, default=Path("netmaker-data"), help="where data sets are stored")
 
-    ap = argparse.ArgumentParser(prog="angel.netmaker_server")
-    ap.add_argument("--connect", action="append", required=True)
-    ap.add_argument("--data-root", action="append", default=[], type=Path)
-    ap.add_argument("--data-dir", type=Path, default=Path("netmaker-data"), help="where data sets are stored")
-    ap.add_argument("--lease-ms", type=int, default=3000)
-    ap.add_argument("--config-stdin", action="store_true", help="read extra zenoh config entries (JSON) from stdin")
-    ap.add_argument("--parent", type=int, default=None, help="exit when this process is gone")
-    ap.add_argument("--for", dest="store", default="", help="the run store of the angel up that started it")
-    args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    extra = json.loads(sys.stdin.read() or "{}") if args.config_stdin else {}
-    server = NetMakerServer(NetMakerSettings(connect=tuple(args.connect), data_dir=args.data_dir,
-                                             data_roots=tuple(args.data_root),
-                                             lease_ms=args.lease_ms, bus_extra=extra))
-    signal.signal(signal.SIGTERM, lambda *_: server.stop())
-    signal.signal(signal.SIGINT, lambda *_: server.stop())
-    if args.store:
-        log.info("netmaker for the run store %s", args.store)
-    if args.parent is not None:
-        watch_parent(server, args.parent)
-    server.run()
-    return 0
+    return module_main("angel.netmaker_server", argv, options, lambda args, extra: NetMakerServer(NetMakerSettings(
+        connect=tuple(args.connect), data_dir=args.data_dir, data_roots=tuple(args.data_root), lease_ms=args.lease_ms,
+        bus_extra=extra)))
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ import textwrap
 import time
 from pathlib import Path
 
+from angel import protocol as P
 from angel.client import Client
 from angel.local import LocalFarm, _router_pid, free_endpoint, local_farm
 from angel.router import alive, reachable
@@ -137,6 +138,15 @@ def test_the_farm_fixture_is_unchanged(tmp_path: Path) -> None:
     assert farm.procs["coordinator"].returncode == 0
 
 
+def _three_modules(client: Client) -> P.StatusReply:
+    """The status once every module is heard from."""
+    def three() -> P.StatusReply | None:
+        s = client.status()
+        return s if len(s.modules) == 3 else None
+
+    return wait_for(three, timeout=60, what="three modules in the status")  # type: ignore[no-any-return]
+
+
 def _finished_once(runs: Path, run_id: str) -> dict[str, int]:
     from angel import events as E
     from angel.store import FileRunStore
@@ -158,11 +168,7 @@ def test_the_executor_is_a_process_of_its_own_restarted_when_killed_with_one_cop
         spare: subprocess.Popen[bytes] | None = None
         try:
             farm.wait_for_workers(client)
-            def three() -> object:
-                s = client.status()
-                return s if len(s.modules) == 3 else None
-
-            st = wait_for(three, timeout=30, what="three modules in the status")
+            st = _three_modules(client)
             rows = {m.name: m for m in st.modules}
             assert [m.name for m in st.modules] == ["netmaker", "executor", "monitor"]
             first = rows["executor"].pid
@@ -225,12 +231,8 @@ def test_the_netmaker_killed_mid_run_is_restarted_and_chooses_each_net_once(tmp_
         client = farm.client()
         try:
             farm.wait_for_workers(client)
-            def three() -> object:
-                s = client.status()
-                return s if len(s.modules) == 3 else None
-
-            st = wait_for(three, timeout=30, what="three modules in the status")
-            first = {m.name: m for m in st.modules}["netmaker"].pid  # type: ignore[attr-defined]
+            st = _three_modules(client)
+            first = {m.name: m for m in st.modules}["netmaker"].pid
             run = client.submit(desc)
             assert run.ok and run.run_id is not None, run
             wait_for(lambda: any(n.state == "running" for n in client.status().nets), timeout=60, what="a net running")
@@ -286,12 +288,8 @@ def test_each_module_runs_on_its_own_at_a_site_router(tmp_path: Path) -> None:
         client = Client((ep,), timeout=60)
         client.wait_for_coordinator(60)
 
-        def three() -> object:
-            s = client.status()  # type: ignore[union-attr]
-            return s if len(s.modules) == 3 else None
-
-        st = wait_for(three, timeout=60, what="three modules in the status")
-        assert {m.name: m.pid for m in st.modules} == {n: procs[n].pid for n in ("netmaker", "executor", "monitor")}  # type: ignore[attr-defined]
+        st = _three_modules(client)
+        assert {m.name: m.pid for m in st.modules} == {n: procs[n].pid for n in ("netmaker", "executor", "monitor")}
         run = client.submit(desc)
         assert run.ok and run.run_id is not None, run
         final = client.wait(run.run_id, timeout=300)
