@@ -1,5 +1,6 @@
 """Chaos: a 100-net run while Trainers and workers are SIGKILLed, a machine hangs (SIGSTOP past its
-lease), and the coordinator is killed and restarted twice. Real processes on 127.0.0.1.
+lease), the NetMaker and the Executor are SIGKILLed (angel up starts new ones), and the coordinator
+is killed and restarted twice. Real processes on 127.0.0.1.
 
 Afterwards: every net finished exactly once, its fitness curve equals a fault-free run's bit for
 bit, the event log replays to that final state, and no process of the farm is left behind.
@@ -77,7 +78,7 @@ def _run(root: Path, desc: Path, workers: int, chaos: bool, seen_pids: set[int])
         reply = client.submit(desc)
         assert reply.ok and reply.run_id
         run_id = reply.run_id
-        kills = {"trainer": 0, "worker": 0, "hang": 0, "coordinator": 0}
+        kills = {"trainer": 0, "worker": 0, "hang": 0, "netmaker": 0, "executor": 0, "coordinator": 0}
         deadline = time.monotonic() + 420
         step = 0
         while chaos and time.monotonic() < deadline:
@@ -91,7 +92,9 @@ def _run(root: Path, desc: Path, workers: int, chaos: bool, seen_pids: set[int])
             step += 1
             wid = f"local-{rng.randrange(workers) + 1}"
             name = f"worker-{wid.split('-')[1]}"
-            action = ["trainer", "trainer", "worker", "hang", "coordinator"][step % 5] if step <= 10 else "none"
+            plan = ["trainer", "worker", "netmaker", "coordinator", "hang", "trainer", "executor", "hang",
+                    "coordinator", "trainer"]  # steps 1-10, the coordinator's kills where they always were
+            action = plan[step - 1] if step <= len(plan) else "none"
             if action == "coordinator" and kills["coordinator"] >= 2:
                 action = "trainer"
             if action == "trainer":
@@ -118,6 +121,11 @@ def _run(root: Path, desc: Path, workers: int, chaos: bool, seen_pids: set[int])
                     except ProcessLookupError:
                         pass
                 kills["hang"] += 1
+            elif action in ("netmaker", "executor"):
+                pids = [m.pid for m in st.modules if m.name == action]
+                for pid in pids:
+                    os.kill(pid, signal.SIGKILL)
+                    kills[action] += 1
             elif action == "coordinator":
                 coord = farm.procs["coordinator"]
                 os.kill(coord.pid, signal.SIGKILL)
@@ -127,7 +135,8 @@ def _run(root: Path, desc: Path, workers: int, chaos: bool, seen_pids: set[int])
                 farm._spawn("coordinator", "up", "--listen", farm.endpoint, "--runs", str(farm.runs))
                 client.wait_for_coordinator(60)
         if chaos:
-            assert kills["trainer"] >= 1 and kills["worker"] >= 1 and kills["hang"] >= 1 and kills["coordinator"] == 2, kills
+            assert all(kills[k] >= 1 for k in ("trainer", "worker", "hang", "netmaker", "executor")), kills
+            assert kills["coordinator"] == 2, kills
         client.wait(run_id, timeout=420)
         return run_id
     finally:
