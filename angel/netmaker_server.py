@@ -33,7 +33,7 @@ from angel.fitness import evaluate
 from angel.module_server import ModuleServer, module_main
 from angel.netmaker._base import NetResult
 from angel.netmaker.data import DataService
-from angel.netmaker.maker import Maker
+from angel.netmaker.maker import MadeNet, Maker
 from angel.netmaker.state import (
     CloseRun,
     NetMakerCommand,
@@ -145,7 +145,7 @@ class NetMakerServer(ModuleServer):
             self.preparing += 1
             self.prep.submit(self._prepare, p, made)
 
-    def _prepare(self, p: P.PrepareAsk, made: Any) -> None:
+    def _prepare(self, p: P.PrepareAsk, made: MadeNet) -> None:
         """On a data thread: materialise a job's data set (stored by content hash), then hand the
         result, or why it failed, to the loop."""
         try:
@@ -218,13 +218,13 @@ class NetMakerServer(ModuleServer):
         if a.op == "resume":
             self._resume(a)
             return
-        self._settle(a.run_id)
         if a.op == "chosen":
             r = self._resuming.get(a.run_id)
             if r is not None:  # more of the record, before any other ask about the run
                 self._resuming[a.run_id] = ResumeRun(r.run_id, r.loaded, r.choices + tuple(
                     choice_from_json(c) for c in a.choices), r.results)
             return
+        self._settle(a.run_id)  # any other ask: the record has all arrived
         if a.op == "want":
             self._do(a.run_id, self.state.handle(WantNets(a.run_id, a.room, a.chosen, a.told)), a.seq)
         elif a.op == "ended":
@@ -235,7 +235,7 @@ class NetMakerServer(ModuleServer):
             self.state.handle(CloseRun(a.run_id))
 
     def _resume(self, a: P.Ask) -> None:
-        self._settle(a.run_id)
+        self._resuming.pop(a.run_id, None)  # an earlier resume still arriving is replaced, not applied
         if a.run is None:
             raise ValueError("a resume without its descriptor")
         try:

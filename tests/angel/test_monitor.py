@@ -605,3 +605,27 @@ def test_made_nets_cross_the_wire_as_choices_and_come_back_the_same() -> None:
     bad = wire.model_copy(update={"bundles": wire.bundles[:1]})  # a net in no bundle
     with pytest.raises(ValueError):
         made_from_wire(bad, Maker(loaded))
+
+
+def test_a_resume_longer_than_one_message_arrives_whole(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A record of more choices than one ask carries follows its resume as chosen asks; the
+    NetMaker holds all of them before it answers the next want (it took only the first part)."""
+    from angel.netmaker.state import choice_to_json
+    from angel.netmaker_server import NetMakerServer, NetMakerSettings
+
+    loaded = loads(DESCRIPTOR)
+    nm = NetMakerState()
+    nm.handle(OpenRun(RUN, loaded))
+    (made,) = nm.handle(WantNets(RUN, 3))
+    assert isinstance(made, NetsMade) and len(made.made) == 3
+    choices = [choice_to_json(m.choice) for m in made.made]
+    server = object.__new__(NetMakerServer)  # its asks alone: no bus
+    server.s, server.state, server._resuming, server._out, server.made = NetMakerSettings(connect=()), NetMakerState(), {}, [], 0
+    monkeypatch.setattr(P, "MAX_CHOICES_PER_ASK", 2)
+    text = P.RunText(descriptor=DESCRIPTOR)
+    for ask in (P.Ask(op="resume", run_id=RUN, run=text, choices=choices[:2]),
+                P.Ask(op="chosen", run_id=RUN, choices=choices[2:]),
+                P.Ask(op="want", run_id=RUN, seq=4, room=5, chosen=3, told=0)):
+        server._ask(ask)
+    assert server._out == [P.Made(op="made", run_id=RUN, seq=4)]  # all three held: nothing more to make
+    assert len(server.state.history(RUN)) == 3
