@@ -40,10 +40,12 @@ from angel import protocol as P
 from angel.bus import Bus, BusConfig, Message, Request
 from angel.descriptor import LoadedDescriptor, loads
 from angel.exceptions import AngelError, BusError, DescriptorError, StoreError
-from angel.fitness import evaluate
 from angel.netmaker.data import reused_fenn
 from angel.netmaker.maker import Maker
-from angel.netmaker.state import NetsMade, NetsReopened, WantNets, choice_from_json, choice_to_json
+from angel.netmaker import NetResult
+from angel.netmaker.state import NetsMade, NetsReopened, WantNets, choice_from_json
+from angel.netmaker.wire import result_to_wire
+from angel.module_server import ServingModule
 from angel.netmaker_link import NetMakerLink
 from angel.store import FileRunStore, RunHandle, RunState
 from mammoth_core.atomic import atomic_write
@@ -83,12 +85,10 @@ def _told(e: M.EndedNet) -> P.ToldResult:
     """A net's ending as its chooser learns it; the fitness routines besides sse (of a net that
     finished or stopped) are named in ``evaluate``: the NetMaker computes them from its best weights."""
     ok = e.status in ("finished", "stopped")
-    fitness = {"sse": e.best_test_error if e.best_test_error is not None and math.isfinite(e.best_test_error)
-               else None} if ok else {}
-    return P.ToldResult(choice=choice_to_json(e.made.choice), status=e.status, fitness=fitness,
-                        evaluate=[f for f in e.made.fitness if f != "sse"] if ok else [],
-                        best_epoch=e.best_epoch, epochs=e.epochs, weight_adjustments=e.weight_adjustments,
-                        reason=e.reason)
+    fitness = {"sse": math.inf if e.best_test_error is None else e.best_test_error} if ok else {}
+    return result_to_wire(NetResult(e.made.choice, status=e.status, fitness=fitness, best_epoch=e.best_epoch,
+                                    epochs=e.epochs, weight_adjustments=e.weight_adjustments, reason=e.reason),
+                          evaluate=[f for f in e.made.fitness if f != "sse"] if ok else [])
 
 
 def _order(c: M.ExecutorOrder) -> P.Order:
@@ -128,9 +128,7 @@ class Coordinator:
                                       snapshot_every=settings.snapshot_every)
         self._orders: list[M.ExecutorOrder] = []  # for the Executor, sent at the next tick
         self.netmaker = NetMakerLink(self.bus, self._refuse)
-        self.executors: set[str] = set()  # live Executor instances (the lowest serves)
-        self.executor_status: P.ModuleStatus | None = None  # the serving Executor's last heartbeat
-        self._executor_heard = 0.0
+        self.executor = ServingModule("executor", log, "nothing is placed")
         self.handles: dict[str, RunHandle] = {}  # open runs' stores
         self.workers: dict[str, P.WorkerStatus] = {}
         self.heard: dict[str, float] = {}  # worker -> when its last status arrived (our clock, not its)
@@ -461,21 +459,20 @@ class Coordinator:
 
     def _queued_jobs(self) -> int:
         """Jobs in the Executor's queue, as its last heartbeat said."""
-        return self.executor_status.row.queues.get("queued", 0) if self.executor_status is not None else 0
+        st = self.executor.status
+        return st.row.queues.get("queued", 0) if st is not None else 0
 
     def _modules(self) -> list[P.ModuleRow]:
         """Each module's status. The NetMaker and the Executor are processes of their own and
         report once a second (their heartbeat age counts on from when that report arrived); the
         Monitor is this process (its heartbeat: the time since its loop last handled an event)."""
         now = time.time()
-        rows = []
-        for st, heard in ((self.netmaker.status, self.netmaker.heard), (self.executor_status, self._executor_heard)):
-            if st is not None:
-                rows.append(st.row.model_copy(update={"heartbeat_age": st.row.heartbeat_age + max(0.0, now - heard)}))
+        modules = (self.netmaker.module, self.executor)
+        rows = [r for r in (m.row(now) for m in modules) if r is not None]
         mon = self.monitor
         jobs = [j for b in mon.runs.values() for j in b.jobs.values() if j.state != "done"]
         live = sum(b.live() for b in mon.runs.values())
-        missing = [n for n, st in (("netmaker", self.netmaker.status), ("executor", self.executor_status)) if st is None]
+        missing = [m.name for m in modules if m.status is None]
         rows.append(P.ModuleRow(name="monitor", host=socket.gethostname(), pid=os.getpid(), uptime=now - self.started,
                                 heartbeat_age=max(0.0, now - self._beat),
                                 queues={"runs": len(mon.runs), "paused": len(mon.paused), "nets_live": live,
@@ -514,22 +511,8 @@ class Coordinator:
             self.heard.pop(wid, None)
 
     # -- the Executor ----------------------------------------------------------------------
-    @property
-    def executor(self) -> str | None:
-        """The Executor instance that serves: the lowest live one."""
-        return min(self.executors) if self.executors else None
-
     def _on_executor_alive(self, data: tuple[str, bool]) -> None:
-        key, alive = data
-        found = P.key_module(key)
-        if found is None or found[0] != "executor":
-            return
-        before = self.executor
-        (self.executors.add if alive else self.executors.discard)(found[1])
-        if self.executor != before:
-            self.executor_status = None
-            if self.executor is None:
-                log.warning("no executor: nothing is placed until one is back")
+        self.executor.alive(*data)
 
     def _resync(self) -> None:
         """The Monitor's whole job table to the Executor serving now (it replaces what it had)."""
@@ -566,14 +549,11 @@ class Coordinator:
             st = P.ModuleStatus.model_validate_json(m.payload)
         except ValueError:
             return
-        if st.row.name == "netmaker" and self.netmaker.heartbeat(st):
+        if self.netmaker.module.heartbeat(st):  # a NetMaker that begins to serve is told every run
             self.netmaker.resync([b for b in self.monitor.runs.values() if not b.finished])
             self._feed(M.Advance())  # and asks for nets where there is room
-        if st.row.name == "executor" and st.instance == self.executor:
-            if st.serving and (self.executor_status is None or not self.executor_status.serving):
-                log.info("executor %s serves (pid %d)", st.instance, st.row.pid)
-                self._resync()  # it starts from the Monitor's whole table
-            self.executor_status, self._executor_heard = st, time.time()
+        if self.executor.heartbeat(st):
+            self._resync()  # an Executor that begins to serve starts from the Monitor's whole table
 
     def _on_decisions(self, m: Message) -> None:
         try:
@@ -581,8 +561,8 @@ class Coordinator:
         except ValueError:
             log.warning("dropped malformed executor decisions")
             return
-        if msg.executor != self.executor:
-            self._refuse("executor decisions", msg.executor, f"executor {self.executor} serves")
+        if msg.executor != self.executor.serving:
+            self._refuse("executor decisions", msg.executor, f"executor {self.executor.serving} serves")
             return
         for d in msg.decisions:
             if d.op == "place" and d.job is not None:
@@ -596,10 +576,7 @@ class Coordinator:
 
     # -- the NetMaker ----------------------------------------------------------------------
     def _on_netmaker_alive(self, data: tuple[str, bool]) -> None:
-        key, alive = data
-        found = P.key_module(key)
-        if found is not None and found[0] == "netmaker":
-            self.netmaker.alive(found[1], alive)
+        self.netmaker.alive(*data)
 
     def _on_trainer_alive(self, data: tuple[str, bool]) -> None:
         key, alive = data
@@ -648,15 +625,10 @@ class Coordinator:
         for a in self.netmaker.answers(msg, self.monitor.runs):
             if isinstance(a, M.DataPrepared):
                 self._feed(a)
-            elif isinstance(a, str) and a.startswith("failed:"):
-                _, run_id, why = a.split(":", 2)
-                log.error("run %s: %s", run_id, why)
-                self._close_run(run_id)
-                self._feed(M.Unresumable(run_id, why))
-            elif isinstance(a, str):
-                book = self.monitor.runs.get(a)
-                if book is not None:
-                    self.netmaker.resume(book)
+            elif isinstance(a, M.Unresumable):
+                log.error("run %s: %s", a.run_id, a.why)
+                self._close_run(a.run_id)
+                self._feed(a)
             else:
                 made |= isinstance(a, NetsMade)
                 self._feed(a)
@@ -756,5 +728,5 @@ class Coordinator:
                                                     base_dir=meta.get("base_dir")))
         created = state.created_ns / 1e9 if state.created_ns else time.time()
         self._feed(M.RunRecovered(run_id, loaded, created, handle.segment, tuple(made), original,
-                                  dict(state.nets), {}, frozenset(self.monitor.trainers)))
+                                  dict(state.nets), frozenset(self.monitor.trainers)))
         self.netmaker.resume(self.monitor.runs[run_id])  # with the results known so far

@@ -24,7 +24,7 @@ from angel import protocol as P
 from angel.bus import Bus, BusConfig
 from angel.exceptions import BusError
 
-__all__ = ["ModuleServer", "watch_parent", "module_main"]
+__all__ = ["ModuleServer", "ServingModule", "watch_parent", "module_main"]
 
 
 class ModuleServer:
@@ -130,6 +130,53 @@ class ModuleServer:
             self.bus.put(P.module_status(self.name), msg.model_dump_json().encode())
         except BusError:
             pass
+
+
+class ServingModule:
+    """What the Monitor knows of a module that runs as a process of its own: its live instances
+    (from their liveliness tokens; the lowest serves) and the serving one's last heartbeat."""
+
+    def __init__(self, name: str, log: logging.Logger, without: str) -> None:
+        self.name, self.log, self.without = name, log, without  # without: what stops while none serves
+        self.instances: set[str] = set()
+        self.status: P.ModuleStatus | None = None  # the serving instance's last heartbeat
+        self.heard = 0.0  # when it arrived (our clock)
+
+    @property
+    def serving(self) -> str | None:
+        return min(self.instances) if self.instances else None
+
+    def alive(self, key: str, alive: bool) -> bool:
+        """A token ``angel/alive/module/{name}/{instance}`` appeared or vanished; True when another
+        instance serves now (its heartbeat is awaited again)."""
+        found = P.key_module(key)
+        if found is None or found[0] != self.name:
+            return False
+        before = self.serving
+        (self.instances.add if alive else self.instances.discard)(found[1])
+        if self.serving == before:
+            return False
+        self.status = None
+        if self.serving is None:
+            self.log.warning("no %s: %s until one is back", self.name, self.without)
+        return True
+
+    def heartbeat(self, st: P.ModuleStatus) -> bool:
+        """A heartbeat of this module; True when the serving instance has just begun to serve."""
+        if st.row.name != self.name or st.instance != self.serving:
+            return False
+        began = st.serving and (self.status is None or not self.status.serving)
+        self.status, self.heard = st, time.time()
+        if began:
+            self.log.info("%s %s serves (pid %d)", self.name, st.instance, st.row.pid)
+        return began
+
+    def row(self, now: float) -> P.ModuleRow | None:
+        """Its row for ``angel status``: the heartbeat's age counts on from when it arrived."""
+        st = self.status
+        if st is None:
+            return None
+        return st.row.model_copy(update={"heartbeat_age": st.row.heartbeat_age + max(0.0, now - self.heard)})
 
 
 def watch_parent(server: ModuleServer, parent: int) -> None:

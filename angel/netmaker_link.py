@@ -18,13 +18,13 @@ has it: its descriptor, the nets chosen, the results told). Rules that make two 
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Callable
 
 from angel import protocol as P
 from angel.bus import Bus
 from angel.exceptions import AngelError, BusError
-from angel.monitor import DataPrepared, RunBook
+from angel.module_server import ServingModule
+from angel.monitor import DataPrepared, RunBook, Unresumable
 from angel.netmaker._base import NetChoice
 from angel.netmaker.maker import Maker
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets, choice_to_json
@@ -41,9 +41,7 @@ WANT_TIMEOUT = 10.0  # seconds an unanswered want holds back the next one
 class NetMakerLink:
     def __init__(self, bus: Bus, refuse: Callable[[str, str, str], None]) -> None:
         self.bus, self.refuse = bus, refuse
-        self.instances: set[str] = set()  # live NetMaker instances (the lowest serves)
-        self.status: P.ModuleStatus | None = None  # the serving NetMaker's last heartbeat
-        self.heard = 0.0  # when it arrived (our clock)
+        self.module = ServingModule("netmaker", log, "no nets are chosen")
         self.makers: dict[str, Maker] = {}  # open runs: each re-makes its nets from their choices
         self.texts: dict[str, P.RunText] = {}
         self.told: dict[str, dict[str, P.ToldResult]] = {}  # run -> net id -> the result told
@@ -57,7 +55,7 @@ class NetMakerLink:
 
     @property
     def serving(self) -> str | None:
-        return min(self.instances) if self.instances else None
+        return self.module.serving
 
     # -- runs ----------------------------------------------------------------------------------
     def open(self, run_id: str, maker: Maker, text: P.RunText) -> None:
@@ -87,8 +85,7 @@ class NetMakerLink:
         choices = [choice_to_json(e.made.choice) for e in book.nets.values()]
         self.asks.append(P.Ask(op="resume", run_id=run_id, run=self.texts[run_id], choices=choices[:n]))
         self.asks += [P.Ask(op="chosen", run_id=run_id, choices=choices[i:i + n]) for i in range(n, len(choices), n)]
-        results = list(self.told[run_id].values())
-        self.asks += [P.Ask(op="ended", run_id=run_id, results=results[i:i + n]) for i in range(0, len(results), n)]
+        self._tell(run_id, list(self.told[run_id].values()))
         self.prepares += [P.PrepareAsk(run_id=run_id, bundle_id=b, choice=c) for b, c in self.preparing[run_id].items()]
         self.resumed.add(run_id)
         self.wanted.pop(run_id, None)
@@ -107,9 +104,8 @@ class NetMakerLink:
     def want(self, c: WantNets, book: RunBook | None, now: float) -> None:
         if book is None or c.run_id not in self.resumed:
             return  # told once it is resumed there
-        asked = self.wanted.get(c.run_id)
-        if asked is not None and now - asked[1] < WANT_TIMEOUT:
-            return
+        if c.run_id in self.wanted:
+            return  # answered first (or given up on: see expire)
         self._seq += 1
         self.wanted[c.run_id] = (self._seq, now)
         self.asks.append(P.Ask(op="want", run_id=c.run_id, seq=self._seq,
@@ -123,9 +119,11 @@ class NetMakerLink:
             return
         table.update(told)
         if run_id in self.resumed:
-            n = P.MAX_CHOICES_PER_ASK
-            wire = [t for _, t in told]
-            self.asks += [P.Ask(op="ended", run_id=run_id, results=wire[i:i + n]) for i in range(0, len(wire), n)]
+            self._tell(run_id, [t for _, t in told])
+
+    def _tell(self, run_id: str, results: list[P.ToldResult]) -> None:
+        n = P.MAX_CHOICES_PER_ASK
+        self.asks += [P.Ask(op="ended", run_id=run_id, results=results[i:i + n]) for i in range(0, len(results), n)]
 
     def reopened(self, c: NetsReopened) -> None:
         table = self.told.get(c.run_id)
@@ -146,14 +144,15 @@ class NetMakerLink:
             self.prepares.append(P.PrepareAsk(run_id=run_id, bundle_id=bundle_id, choice=waiting[bundle_id]))
 
     # -- the NetMaker's answers ----------------------------------------------------------------
-    def answers(self, msg: P.NetMakerMade, books: dict[str, RunBook]) -> list[NetsMade | RunDone | DataPrepared | str]:
-        """What the serving NetMaker said, as the Monitor's events; a run id where the run must
-        be told again (resumed), a ``failed:<run>:<reason>`` string where the NetMaker cannot
-        read the run's descriptor."""
+    def answers(self, msg: P.NetMakerMade, books: dict[str, RunBook]
+                ) -> list[NetsMade | RunDone | DataPrepared | Unresumable]:
+        """What the serving NetMaker said, as the Monitor's events (:class:`Unresumable` where it
+        cannot read the run's descriptor). A run it does not hold as the Monitor does, or whose
+        nets it sent are not understood, is told to it again here."""
         if msg.netmaker != self.serving:
             self.refuse("netmaker answers", msg.netmaker, f"netmaker {self.serving} serves")
             return []
-        out: list[NetsMade | RunDone | DataPrepared | str] = []
+        out: list[NetsMade | RunDone | DataPrepared | Unresumable] = []
         for p in msg.prepared:
             waiting = self.preparing.get(p.run_id)
             if waiting is None or waiting.pop(p.bundle_id, None) is None:
@@ -172,13 +171,13 @@ class NetMakerLink:
                 except (ValueError, KeyError, TypeError, AngelError, MammothError) as e:
                     log.warning("run %s: nets from the netmaker not understood (%s): telling it the run again",
                                 a.run_id, e)
-                    out.append(a.run_id)
+                    self.resume(book)
             elif a.op == "done":
                 out.append(RunDone(a.run_id))
             elif a.op == "resync":
-                out.append(a.run_id)
+                self.resume(book)
             elif a.op == "failed":
-                out.append(f"failed:{a.run_id}:{a.reason}")
+                out.append(Unresumable(a.run_id, a.reason))
         return out
 
     def expire(self, now: float) -> None:
@@ -188,27 +187,13 @@ class NetMakerLink:
                 del self.wanted[run_id]
 
     # -- who serves ----------------------------------------------------------------------------
-    def alive(self, instance: str, alive: bool) -> None:
-        before = self.serving
-        (self.instances.add if alive else self.instances.discard)(instance)
-        if self.serving != before:
-            self.status = None
+    def alive(self, key: str, alive: bool) -> None:
+        """A NetMaker's token came or went: another serving one has been told nothing yet."""
+        if self.module.alive(key, alive):
             self.resumed.clear()
             self.wanted.clear()
             self.asks.clear()
             self.prepares.clear()
-            if self.serving is None:
-                log.warning("no netmaker: no nets are chosen until one is back")
-
-    def heartbeat(self, st: P.ModuleStatus) -> bool:
-        """A NetMaker's heartbeat; True when the serving one has just begun to serve (tell it every run)."""
-        if st.instance != self.serving:
-            return False
-        began = st.serving and (self.status is None or not self.status.serving)
-        self.status, self.heard = st, time.time()
-        if began:
-            log.info("netmaker %s serves (pid %d)", st.instance, st.row.pid)
-        return began
 
     def flush(self) -> None:
         if not self.asks and not self.prepares and not self._resync:

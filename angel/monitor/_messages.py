@@ -45,9 +45,9 @@ class RunOpened:
 
 @dataclass(frozen=True)
 class RunRecovered:
-    """A run reopened from its record: the nets re-made by the NetMaker, each net's record, the
-    final states of those finished nets whose states are needed (FeNNs that later stages read,
-    nets ranked by fitness routines other than sse), and the Trainers found alive (worker, job id)."""
+    """A run reopened from its record: its nets re-made (``Maker.remake``) with each one's bundle
+    as first made, each net's record, and the Trainers found alive (worker, job id). An ended
+    net's final state is read from its best checkpoint when it is asked for."""
 
     run_id: str
     loaded: LoadedDescriptor
@@ -56,7 +56,6 @@ class RunRecovered:
     made: tuple[MadeNet, ...]
     original: dict[str, Bundle]
     records: dict[str, NetRecord]
-    finals: dict[str, NetState]
     trainers: frozenset[tuple[str, str]]
 
 
@@ -306,12 +305,12 @@ class Prepare:
 
 @dataclass(frozen=True)
 class EndedNet:
-    """A net's ending as the chooser learns it; ``state`` (its final state) only where it is at hand."""
+    """A net's ending as the chooser learns it (the NetMaker fetches its final state, for the
+    fitness routines besides sse, from the Monitor when it needs it)."""
 
     made: MadeNet
     status: Literal["finished", "stopped", "diverged", "killed", "failed"]
     epochs: int
-    state: NetState | None = None  # for the fitness routines other than sse
     reason: str = ""
     best_test_error: float | None = None
     best_epoch: int | None = None
@@ -320,7 +319,7 @@ class EndedNet:
     @classmethod
     def of(cls, made: MadeNet, s: NetState) -> EndedNet:
         status = s.status.value if s.status.is_finished() else "killed"
-        return cls(made, status, s.epoch, s, best_test_error=s.best_test_error if math.isfinite(s.best_test_error)  # type: ignore[arg-type]
+        return cls(made, status, s.epoch, best_test_error=s.best_test_error if math.isfinite(s.best_test_error)  # type: ignore[arg-type]
                    else None, best_epoch=s.best_epoch, weight_adjustments=s.weight_adjustments)
 
 

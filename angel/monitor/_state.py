@@ -63,7 +63,6 @@ from angel.monitor._tables import (
     attempt_of,
     job_key,
 )
-from angel.netmaker.maker import MadeNet
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets, choice_to_json
 from angel.store import NetPhase
 from mammoth_core.state import NetState
@@ -791,11 +790,7 @@ class MonitorState:
                            NetPhase.DIVERGED: "diverged", NetPhase.FAILED: "failed"}.get(rec.phase, "finished")
                 best = [c.file for c in rec.checkpoints if c.purpose == "best"]
                 n.best_file = best[-1] if best else None  # its final state is there, when asked for
-                final = ev.finals.get(m.net_id)
-                if final is not None:
-                    ended.append(EndedNet.of(m, final))
-                    n.final = final if m.stage in book.feeds else None
-                elif n.state in ("finished", "stopped", "diverged") and any(c.purpose == "best" for c in rec.checkpoints):
+                if n.state in ("finished", "stopped", "diverged") and best:
                     ended.append(EndedNet(m, n.state, rec.epoch, best_test_error=rec.best_test_error,
                                           best_epoch=rec.best_epoch, weight_adjustments=rec.weight_adjustments))
                 else:

@@ -18,9 +18,11 @@ from angel.netmaker.state import NetsMade, choice_from_json, choice_to_json
 __all__ = ["result_to_wire", "result_from_wire", "made_to_wire", "made_from_wire"]
 
 
-def result_to_wire(r: NetResult) -> P.ToldResult:
+def result_to_wire(r: NetResult, evaluate: list[str] | None = None) -> P.ToldResult:
+    """``evaluate``: fitness routines the NetMaker is still to compute (from the net's best weights)."""
     return P.ToldResult(choice=choice_to_json(r.choice), status=r.status,
                         fitness={k: v if math.isfinite(v) else None for k, v in r.fitness.items()},
+                        evaluate=evaluate or [],
                         best_epoch=r.best_epoch, epochs=r.epochs, weight_adjustments=r.weight_adjustments,
                         reason=r.reason)
 

@@ -487,7 +487,7 @@ def test_a_recovered_run_adopts_live_trainers_and_requeues_the_rest() -> None:
     assert {m.net_id: original[m.net_id].bundle_id for m in made} == \
         {n: farm.book.nets[n].job for n in farm.book.nets}  # the same bundles, as first made
     again.netmaker.handle(ResumeRun(RUN, loaded, choices))
-    again.feed(M.RunRecovered(RUN, loaded, 0.0, 2, tuple(made), original, dict(record.nets), {},
+    again.feed(M.RunRecovered(RUN, loaded, 0.0, 2, tuple(made), original, dict(record.nets),
                               frozenset({("w2", b.job_id)})))
     adopted = again.book.jobs[jobs[1].bundle_id]
     assert (adopted.state, adopted.worker, adopted.job_id) == ("given", "w2", b.job_id)
