@@ -13,7 +13,7 @@ import socket
 import time
 from pathlib import Path
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Annotated, NoReturn
+from typing import TYPE_CHECKING, Annotated, Literal, NoReturn
 
 import typer
 from rich.console import Console
@@ -490,6 +490,7 @@ def up(
         serve(eps, tuple(connect or ()), runs, data_roots=tuple(p.resolve() for p in data_root or [Path.cwd()]),
               router_extra=router_config(sec, eps) if sec is not None else None,
               coord_extra=client_config(sec, "coordinator") if sec is not None else None,
+              module_extra={m: client_config(sec, m) for m in ("netmaker", "executor")} if sec is not None else None,
               start_timeout=start_timeout, worker_silence=worker_silence, max_crashes=max_crashes,
               max_restarts=max_restarts)
     except AngelError as e:
@@ -516,7 +517,7 @@ def monitor(
     """
     from angel.local import serve
 
-    extra = _module_setup(tls, security)
+    extra = _module_setup(tls, security, "coordinator")
     try:
         serve((), _endpoints(connect, _security(tls, security, None, None)), runs,
               data_roots=tuple(p.resolve() for p in data_root or [Path.cwd()]), coord_extra=extra or None,
@@ -542,7 +543,7 @@ def executor(
     """
     from angel.executor_server import ExecutorServer, ExecutorSettings
 
-    extra = _module_setup(tls, security)
+    extra = _module_setup(tls, security, "executor")
     _run_module(lambda: ExecutorServer(ExecutorSettings(connect=_endpoints(connect, _security(tls, security, None, None)),
                                                         start_timeout=start_timeout, worker_silence=worker_silence,
                                                         move_cost=move_cost, bus_extra=extra)))
@@ -568,24 +569,28 @@ def netmaker(
     """
     from angel.netmaker_server import NetMakerServer, NetMakerSettings
 
-    extra = _module_setup(tls, security)
+    extra = _module_setup(tls, security, "netmaker")
     roots = tuple(p.resolve() for p in data_root or [Path.cwd()])
     _run_module(lambda: NetMakerServer(NetMakerSettings(connect=_endpoints(connect, _security(tls, security, None, None)),
                                                         data_dir=data_dir, data_roots=roots, bus_extra=extra)))
 
 
-def _module_setup(tls: Path | None, security: Path | None) -> dict[str, object]:
-    """Logging, and the zenoh config entries of a module started by hand (the modules share the
-    coordinator's identity for now)."""
+def _module_setup(tls: Path | None, security: Path | None,
+                  role: Literal["coordinator", "netmaker", "executor"]) -> dict[str, object]:
+    """Logging, and the zenoh config entries of a module started by hand: its own identity
+    (``coordinator`` for the Monitor, ``netmaker``, ``executor``) and certificate."""
     import logging
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     sec = _security(tls, security, None, None)
     if sec is None:
         return {}
-    from angel.security import client_config
+    from angel.security import SecurityError, client_config
 
-    return client_config(sec, "coordinator")
+    try:
+        return client_config(sec, role)
+    except SecurityError as e:
+        _fail(str(e))
 
 
 def _run_module(make: Callable[[], ModuleServer]) -> None:

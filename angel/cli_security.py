@@ -7,7 +7,8 @@ A thin Typer shell over :mod:`angel.security` (the ``cryptography`` package does
 
 Verbs::
 
-    angel certs init DIR --host coordinator.lab.example   lab CA + router and coordinator certificates
+    angel certs init DIR --host coordinator.lab.example   lab CA + router and module certificates
+    angel certs modules DIR                               module certificates a lab made before lacks
     angel certs worker DIR WID                            a worker's certificate (CN worker-WID)
     angel certs user DIR NAME                             an operator's certificate (CN user-NAME)
     angel certs revoke DIR worker-WID|user-NAME           off the roster for good
@@ -35,6 +36,7 @@ __all__ = ["CertsAction", "certs_command"]
 
 class CertsAction(StrEnum):
     init = "init"
+    modules = "modules"
     worker = "worker"
     user = "user"
     revoke = "revoke"
@@ -73,8 +75,10 @@ def _say_init(lab: Path, router: S.Issued, coord: S.Issued, port: int) -> None:
     typer.echo(f"  {d}/{S.CA_KEY:<14} the CA's private key: keep it on this machine only; whoever has it can")
     typer.echo(f"  {'':<{len(d) + 15}} issue certificates for your farm")
     typer.echo(f"  {d}/router/{'':<7} the router's certificate, valid for: {', '.join(names)}")
-    typer.echo(f"  {d}/coordinator/{'':<2} the coordinator's certificate"
-               + (" and password" if coord.password else ""))
+    pw = " and password" if coord.password else ""
+    typer.echo(f"  {d}/coordinator/{'':<2} the Monitor's (coordinator's) certificate{pw}")
+    typer.echo(f"  {d}/netmaker/{'':<5} the NetMaker's certificate{pw}")
+    typer.echo(f"  {d}/executor/{'':<5} the Executor's certificate{pw}")
     if coord.password:
         typer.echo(f"  {d}/{S.USERS:<14} the router's user/password list (private)")
     typer.echo(f"\nOn this machine, start the farm with:\n  angel up --tls {d} --listen tls/0.0.0.0:{port}\n")
@@ -108,7 +112,7 @@ def _say_member(lab: Path, issued: S.Issued, kind: str, name: str, port: int) ->
 
 def certs_command(
     action: Annotated[CertsAction, typer.Argument(
-        metavar="ACTION", help="init, worker, user, revoke or list.", show_default=False)],
+        metavar="ACTION", help="init, modules, worker, user, revoke or list.", show_default=False)],
     directory: Annotated[Path, typer.Argument(metavar="DIR", help="The lab's certificate folder (made by init).",
                                               show_default=False)],
     name: Annotated[str | None, typer.Argument(
@@ -120,7 +124,7 @@ def certs_command(
     days: Annotated[int, typer.Option("--days", min=1, help="Validity of the issued certificates.")] = 825,
     password: Annotated[bool, typer.Option("--password", help="init: also issue a random password with every "
                                            "certificate of this lab (user/password on top of certificates).")] = False,
-    force: Annotated[bool, typer.Option("--force", help="worker/user: issue again though one exists.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="worker/user/modules: issue again though one exists.")] = False,
     port: Annotated[int | None, typer.Option("--port", help="The router's port, for the printed commands "
                                               "(default: angel up's).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print what was made as JSON.")] = False,
@@ -146,6 +150,21 @@ def certs_command(
                     S.certificate_names(router.bundle / S.CERT)), "issued": [_j(router), _j(coord)]}))
             else:
                 _say_init(directory, router, coord, port)
+        elif action is CertsAction.modules:
+            if name is not None or host:
+                _fail("modules takes only the lab folder: angel certs modules DIR [--force]")
+            made = S.issue_modules(directory, days=days, force=force)
+            if as_json:
+                typer.echo(json.dumps({"issued": [_j(i) for i in made]}))
+            elif not made:
+                typer.echo(f"Every module of {_rel(directory)} has its certificate already "
+                           "(--force issues them again).")
+            else:
+                for i in made:
+                    typer.echo(f"Issued module {i.identity}: {_rel(i.bundle)}/, valid until {i.not_after:%Y-%m-%d}.")
+                typer.echo("\n`angel up --tls` on this machine finds them in the lab folder. To run a module "
+                           "elsewhere, copy its folder there (over ssh; key.pem is its identity), e.g.\n"
+                           f"  angel netmaker --tls netmaker-tls --connect {_connect_hint(directory, port)}")
         elif action in (CertsAction.worker, CertsAction.user):
             if name is None:
                 _fail(f"{action.value} needs a NAME: angel certs {action.value} {directory} "
@@ -187,7 +206,7 @@ def _list(lab: Path, as_json: bool) -> None:
         _fail(f"{lab}: no lab here (run `angel certs init {lab} --host HOST`)")
     roster = S.lab_roster(lab)
     rows: list[dict[str, object]] = []
-    for ident, bundle in ([("router", lab / "router"), (S.COORDINATOR, lab / "coordinator")]
+    for ident, bundle in ([("router", lab / "router")] + [(m, lab / m) for m in S.MODULES]
                           + [(S.identity("worker", w), lab / "workers" / w) for w in roster.active_workers()]
                           + [(S.identity("operator", u), lab / "users" / u) for u in roster.active_users()]):
         cert = bundle / S.CERT

@@ -96,7 +96,8 @@ def stop_router(runs: Path, pid: int | None) -> None:
 
 def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_ms: int = 3000,
           data_roots: tuple[Path, ...] = (), router_extra: dict[str, object] | None = None,
-          coord_extra: dict[str, object] | None = None, modules: bool = True, **limits: float) -> None:
+          coord_extra: dict[str, object] | None = None, modules: bool = True,
+          module_extra: dict[str, dict[str, object]] | None = None, **limits: float) -> None:
     """``angel up``: router (unless connecting to a site's routers) + coordinator, until SIGINT/SIGTERM.
 
     ``modules``: start (and restart) the Executor and the NetMaker too (``angel monitor``: not).
@@ -105,7 +106,9 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
     ``worker_silence``, ``max_crashes``, ``max_restarts``).
 
     ``router_extra`` / ``coord_extra``: zenoh config entries (TLS, users, access control) for the
-    router and for the coordinator's own client session (``angel.security`` builds them).
+    router and for the coordinator's own client session (``angel.security`` builds them);
+    ``module_extra``: the NetMaker's and the Executor's, by name (each its own identity; without
+    it, none: the loopback farm).
     """
     from angel.coordinator import Coordinator, CoordinatorSettings
 
@@ -132,9 +135,9 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
         executor_limits = {k: limits.pop(k) for k in ("start_timeout", "move_cost") if k in limits}
         watches = [ModuleWatch("executor", executor_command(endpoints, runs, lease_ms=lease_ms, **executor_limits,
                                                             worker_silence=limits.get("worker_silence", 30.0)),
-                               dict(coord_extra or {}), halt=stopping),
+                               dict((module_extra or {}).get("executor", {})), halt=stopping),
                    ModuleWatch("netmaker", netmaker_command(endpoints, runs, lease_ms=lease_ms, data_roots=data_roots),
-                               dict(coord_extra or {}), halt=stopping)] if modules else []
+                               dict((module_extra or {}).get("netmaker", {})), halt=stopping)] if modules else []
         coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms, data_roots=data_roots,
                                                 bus_extra=dict(coord_extra or {}), **limits))  # type: ignore[arg-type]
         for w in watches:

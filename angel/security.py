@@ -7,7 +7,10 @@ Off by default: on ``127.0.0.1`` nothing here is used. For a real network one fl
 Who is who. Every process has an *identity*, one name used both as its certificate's common name
 (CN) and as its user name for user/password authentication::
 
-    coordinator        the coordinator (it is a client of its router like everyone else)
+    coordinator        the Monitor (the coordinator: the run store's writer, a client of its router
+                       like everyone else)
+    netmaker           the NetMaker module (chooses and makes nets, serves data sets)
+    executor           the Executor module (places bundles on workers)
     worker-<wid>       the worker daemon <wid> and its Trainer children
     user-<name>        an operator at the command line (angel submit/status/kill/restart)
 
@@ -15,8 +18,9 @@ The router enforces a default-deny access-control list (zenoh's ``access_control
 from a *roster* of known workers and operators (:func:`acl_config`): a worker may publish and
 announce only under keys that name it, ask only the coordinator's report/data/checkpoint
 queryables and serve only its own RPC key; operators may ask ``angel/coord/rpc`` and see who is
-alive; the coordinator may do everything under ``angel/**``; anyone else — including a holder of
-a valid certificate that is not on the roster — may do nothing. zenoh's ACL is static (no
+alive; each module may use exactly the keys of its part of the protocol (:data:`MODULE_KEYS`) —
+a worker's certificate cannot speak as a module, nor one module as another; anyone else —
+including a holder of a valid certificate that is not on the roster — may do nothing. zenoh's ACL is static (no
 per-identity templates, no reload), so the roster is read when the router starts: restart the
 router after adding or revoking an identity.
 
@@ -26,7 +30,9 @@ The lab directory made by ``angel certs init DIR`` (:func:`init_lab`)::
     DIR/issued.json                   the roster: workers, users, revoked identities, host names
     DIR/users.txt                     zenoh user/password dictionary (only with --password)
     DIR/router/                       the router's server certificate     (bundle)
-    DIR/coordinator/                  the coordinator's client certificate (bundle)
+    DIR/coordinator/                  the Monitor's (coordinator's) client certificate (bundle)
+    DIR/netmaker/  DIR/executor/      the other modules' client certificates (angel certs modules DIR
+                                      adds them to a lab made before they had their own)
     DIR/workers/<wid>/                one per worker   (angel certs worker DIR WID)
     DIR/users/<name>/                 one per operator (angel certs user DIR NAME)
 
@@ -60,7 +66,7 @@ import tomllib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Final, Literal
 
 from pydantic import (
     BaseModel,
@@ -85,11 +91,17 @@ __all__ = [
     "CERT",
     "COORDINATOR",
     "DEFAULT_PORT",
+    "EXECUTOR",
+    "MODULES",
+    "MODULE_KEYS",
+    "NETMAKER",
     "KEY",
     "PASSWORD",
     "ROSTER",
     "USERS",
     "Issued",
+    "ModuleKeys",
+    "ModuleRole",
     "Role",
     "Roster",
     "SecurityError",
@@ -102,11 +114,13 @@ __all__ = [
     "client_config",
     "identity",
     "init_lab",
+    "issue_modules",
     "issue_user",
     "issue_worker",
     "lab_roster",
     "load_settings",
     "local_endpoint",
+    "module_rules",
     "open_endpoints_warning",
     "read_roster",
     "revoke",
@@ -115,11 +129,15 @@ __all__ = [
     "worker_id_from",
 ]
 
-Role = Literal["router", "coordinator", "worker", "operator"]
+Role = Literal["router", "coordinator", "netmaker", "executor", "worker", "operator"]
+ModuleRole = Literal["coordinator", "netmaker", "executor"]
 
 CA_CERT, CA_KEY, CERT, KEY, PASSWORD = "ca.pem", "ca-key.pem", "cert.pem", "key.pem", "password"
 ROSTER, USERS = "issued.json", "users.txt"
-COORDINATOR = "coordinator"
+COORDINATOR: Final = "coordinator"
+NETMAKER: Final = "netmaker"
+EXECUTOR: Final = "executor"
+MODULES: tuple[ModuleRole, ...] = (COORDINATOR, NETMAKER, EXECUTOR)  # the Monitor's identity is "coordinator"
 DEFAULT_PORT = 7447
 WORKER_PREFIX, USER_PREFIX = "worker-", "user-"
 # a name becomes one key-expression chunk (angel/worker/<wid>/...) and part of a 64-char CN
@@ -146,12 +164,10 @@ def _check_name(kind: str, name: str) -> str:
 
 
 def identity(role: Role, name: str | None = None) -> str:
-    """The identity (certificate CN and user name) of a process: ``coordinator``,
-    ``worker-<wid>``, ``user-<name>``."""
-    if role == "coordinator":
-        return COORDINATOR
-    if role == "router":
-        return "router"
+    """The identity (certificate CN and user name) of a process: ``coordinator`` (the Monitor),
+    ``netmaker``, ``executor``, ``worker-<wid>``, ``user-<name>``."""
+    if role in ("router", *MODULES):
+        return role
     if name is None:
         raise SecurityError(f"a {role} identity needs a {'worker id' if role == 'worker' else 'user name'}")
     return (WORKER_PREFIX if role == "worker" else USER_PREFIX) + _check_name(
@@ -267,11 +283,12 @@ def bundle_for(tls: Path, role: Role, name: str | None = None) -> Path:
     """The bundle a process of ``role`` uses under ``--tls tls``.
 
     ``tls`` itself when it holds a ``cert.pem`` (a bundle copied to this machine); otherwise the
-    lab directory's ``router/``, ``coordinator/``, ``workers/<wid>/`` or ``users/<name>/``.
+    lab directory's ``router/``, ``coordinator/``, ``netmaker/``, ``executor/``, ``workers/<wid>/``
+    or ``users/<name>/``.
     """
     if (tls / CERT).is_file():
         return tls
-    sub = {"router": Path("router"), "coordinator": Path("coordinator")}.get(role)
+    sub = Path(role) if role in ("router", *MODULES) else None
     if sub is None and name is not None:
         sub = Path("workers" if role == "worker" else "users") / name
     if sub is not None and (tls / sub / CERT).is_file():
@@ -285,6 +302,7 @@ def bundle_for(tls: Path, role: Role, name: str | None = None) -> Path:
 
 def _certs_verb(role: Role) -> str:
     return {"router": "init DIR --host HOST", "coordinator": "init DIR --host HOST",
+            "netmaker": "modules DIR", "executor": "modules DIR",
             "worker": "worker DIR WID", "operator": "user DIR NAME"}[role]
 
 
@@ -458,14 +476,74 @@ def read_roster(settings: SecuritySettings) -> Roster:
                                    "users": tuple(base.users) + settings.operators})
 
 
-ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
-                "liveliness_token", "liveliness_query", "declare_liveliness_subscriber"]
 # what workers and Trainers ask the coordinator (protocol.py): acknowledged reports, blobs by hash
 WORKER_QUERIES = [P.K_COORD_DATA, P.K_COORD_CKPT]
 
 
 def _rule(rid: str, flow: str, messages: list[str], keys: list[str]) -> dict[str, object]:
     return {"id": rid, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": keys}
+
+
+@dataclass(frozen=True)
+class ModuleKeys:
+    """The keys one module uses, by what it does with them (each becomes ACL rules, :func:`module_rules`)."""
+
+    publishes: tuple[str, ...] = ()  # put
+    announces: tuple[str, ...] = ()  # liveliness tokens
+    hears: tuple[str, ...] = ()  # subscriptions
+    serves: tuple[str, ...] = ()  # queryables
+    asks: tuple[str, ...] = ()  # queries
+    watches: tuple[str, ...] = ()  # liveliness subscribers and queries
+
+
+def _module_alive(name: str) -> str:
+    return f"angel/alive/module/{name}/*"
+
+
+# Who says what (docs/protocol.md): each module's part of the protocol, and nothing more.
+MODULE_KEYS: dict[str, ModuleKeys] = {
+    COORDINATOR: ModuleKeys(  # the Monitor
+        publishes=(P.K_EXECUTOR_ORDERS, P.K_NETMAKER_ASKS),
+        announces=(P.K_ALIVE_COORDINATOR,),
+        hears=(P.K_WORKER_STATUS, P.K_JOB_FITNESS, P.K_EXECUTOR_DECISIONS, P.K_MODULE_STATUS, P.K_NETMAKER_MADE),
+        serves=(P.K_COORD_RPC, P.K_COORD_REPORT, P.K_COORD_FINAL, P.K_COORD_CKPT),
+        asks=(P.K_WORKER_RPC,),  # assignments and controls
+        watches=("angel/alive/**",)),
+    NETMAKER: ModuleKeys(
+        publishes=(P.K_NETMAKER_MADE, P.module_status(NETMAKER)),
+        announces=(_module_alive(NETMAKER),),
+        hears=(P.K_NETMAKER_ASKS,),
+        serves=(P.K_COORD_DATA,),  # data sets by content hash, for Trainers
+        asks=(P.K_COORD_FINAL,),  # FeNNs' final states, from the Monitor
+        watches=(_module_alive(NETMAKER),)),  # its other instances (one serves)
+    EXECUTOR: ModuleKeys(
+        publishes=(P.K_EXECUTOR_DECISIONS, P.module_status(EXECUTOR)),
+        announces=(_module_alive(EXECUTOR),),
+        hears=(P.K_EXECUTOR_ORDERS, P.K_WORKER_STATUS),
+        asks=(P.K_WORKER_RPC,),  # status requests
+        watches=(_module_alive(EXECUTOR), P.K_ALIVE_WORKER)),
+}
+
+
+def module_rules(name: str, keys: ModuleKeys) -> list[dict[str, object]]:
+    """ACL rules (ids ``<name>-...``) letting module ``name`` do what :data:`MODULE_KEYS` says."""
+    rules: list[dict[str, object]] = []
+
+    def add(what: str, flow: str, messages: list[str], ks: tuple[str, ...]) -> None:
+        if ks:
+            rules.append(_rule(f"{name}-{what}", flow, messages, list(ks)))
+
+    add("publishes", "ingress", ["put"], keys.publishes)
+    add("announces", "ingress", ["liveliness_token"], keys.announces)
+    add("hears", "ingress", ["declare_subscriber"], keys.hears)
+    add("heard", "egress", ["put"], keys.hears)
+    add("serves", "ingress", ["declare_queryable", "reply"], keys.serves)
+    add("asked", "egress", ["query"], keys.serves)
+    add("asks", "ingress", ["query"], keys.asks)
+    add("answered", "egress", ["reply"], keys.asks)
+    add("watches", "ingress", ["liveliness_query", "declare_liveliness_subscriber"], keys.watches)
+    add("sees", "egress", ["liveliness_token", "reply"], keys.watches)
+    return rules
 
 
 def worker_keys(wid: str) -> list[str]:
@@ -480,7 +558,8 @@ def acl_config(roster: Roster, by: Literal["cert", "username", "both"]) -> dict[
     subject then needs the right certificate *and* the right user name). Rules, per flow
     (ingress: client → router, egress: router → client):
 
-    * coordinator: everything under ``angel/**``, both ways;
+    * each module (the Monitor as ``coordinator``, ``netmaker``, ``executor``): the keys of its
+      part of the protocol, :data:`MODULE_KEYS` (:func:`module_rules`);
     * worker ``w``: ingress put/delete/liveliness token on :func:`worker_keys`; ingress
       declare_queryable and reply on ``angel/worker/w/rpc``, egress query there; ingress query on
       its own report key ``angel/coord/report/w`` and the coordinator's data/ckpt keys, egress
@@ -499,8 +578,6 @@ def acl_config(roster: Roster, by: Literal["cert", "username", "both"]) -> dict[
         return s
 
     rules: list[dict[str, object]] = [
-        {"id": "coordinator", "permission": "allow", "flows": ["ingress", "egress"], "messages": ALL_MESSAGES,
-         "key_exprs": ["angel/**"]},
         _rule("worker-asks", "ingress", ["query"], WORKER_QUERIES),
         _rule("worker-hears", "egress", ["reply"], WORKER_QUERIES),
         _rule("operator-asks", "ingress", ["query"], [P.K_COORD_RPC]),
@@ -508,8 +585,13 @@ def acl_config(roster: Roster, by: Literal["cert", "username", "both"]) -> dict[
         _rule("presence-asks", "ingress", ["liveliness_query", "declare_liveliness_subscriber"], ["angel/alive/**"]),
         _rule("presence-sees", "egress", ["liveliness_token", "reply"], ["angel/alive/**"]),
     ]
-    subjects = [subject("coordinator", [COORDINATOR])]
-    policies: list[dict[str, object]] = [{"id": "coordinator", "rules": ["coordinator"], "subjects": ["coordinator"]}]
+    subjects: list[dict[str, object]] = []
+    policies: list[dict[str, object]] = []
+    for name, keys in MODULE_KEYS.items():
+        own = module_rules(name, keys)
+        rules += own
+        subjects.append(subject(name, [name]))
+        policies.append({"id": name, "rules": [r["id"] for r in own], "subjects": [name]})
     for wid in roster.active_workers():
         me = identity("worker", wid)
         rules += [
@@ -813,8 +895,8 @@ def _add_password(lab: Path, ident: str, bundle: Path) -> Path:
 
 def init_lab(lab: Path, hosts: Sequence[str], days: int = 825, ca_days: int = 3650,
              password: bool = False) -> tuple[Issued, Issued]:
-    """``angel certs init``: a lab CA, the router's server certificate and the coordinator's client
-    certificate. The router certificate's SAN is ``hosts`` plus localhost, 127.0.0.1 and ::1 —
+    """``angel certs init``: a lab CA, the router's server certificate and the modules' client
+    certificates (:func:`issue_modules`; the Monitor's, ``coordinator``, is returned). The router certificate's SAN is ``hosts`` plus localhost, 127.0.0.1 and ::1 —
     clients must connect by one of those names. Refuses to overwrite an existing CA.
     """
     from cryptography import x509
@@ -849,12 +931,31 @@ def init_lab(lab: Path, hosts: Sequence[str], days: int = 825, ca_days: int = 36
     _write(lab / CA_CERT, ca_cert.public_bytes(serialization.Encoding.PEM), private=False)
     ca = (ca_cert, key)
     router = _issue(lab, ca, "router", lab / "router", days, server_names=names)
-    coord = _issue(lab, ca, COORDINATOR, lab / "coordinator", days)
-    if password:
-        coord = Issued(coord.identity, coord.bundle, coord.files, coord.not_after,
-                       _add_password(lab, COORDINATOR, coord.bundle))
     _save_roster(lab, Roster(hosts=tuple(names), passwords=password))
+    coord = issue_modules(lab, days=days)[0]
     return router, coord
+
+
+def issue_modules(lab: Path, days: int = 825, force: bool = False) -> list[Issued]:
+    """Client certificates for the modules (``coordinator`` — the Monitor — ``netmaker``,
+    ``executor``), each in ``lab/<identity>/``, with a password when the lab has passwords.
+
+    ``init`` makes them all; ``angel certs modules`` adds those a lab made before lacks (or, with
+    ``force``, issues all three again). Returns what it issued, in :data:`MODULES` order.
+    """
+    roster = lab_roster(lab)
+    ca = _load_ca(lab)
+    out: list[Issued] = []
+    for name in MODULES:
+        bundle = lab / name
+        if (bundle / CERT).is_file() and not force:
+            continue
+        issued = _issue(lab, ca, name, bundle, days)
+        if roster.passwords:
+            issued = Issued(issued.identity, issued.bundle, issued.files, issued.not_after,
+                            _add_password(lab, name, bundle))
+        out.append(issued)
+    return out
 
 
 def _issue_member(lab: Path, role: Literal["worker", "operator"], name: str, days: int, password: bool | None,
@@ -910,8 +1011,8 @@ def revoke(lab: Path, ident: str) -> Roster:
     elif ident.startswith(USER_PREFIX):
         field, name, sub = "users", ident[len(USER_PREFIX):], "users"
     else:
-        raise SecurityError(f"{ident!r}: revoke worker-<wid> or user-<name> (to replace the coordinator's or the "
-                            "router's certificate, make a new lab)")
+        raise SecurityError(f"{ident!r}: revoke worker-<wid> or user-<name> (to replace a module's certificate, "
+                            "`angel certs modules DIR --force`; the router's: make a new lab)")
     _check_name("name", name)
     if name not in getattr(roster, field) and ident not in roster.revoked:
         raise SecurityError(f"{ident} was never issued here", path=lab)

@@ -146,6 +146,64 @@ ROSTER = S.Roster(workers=("w1", "w2", "gone"), users=("alice",), revoked=("work
     ("coordinator", "ingress", "declare_liveliness_subscriber", P.K_ALIVE_WORKER, True),
     ("coordinator", "egress", "liveliness_token", P.alive_trainer("w1", "j"), True),
     ("coordinator", "ingress", "put", "elsewhere/x", False),
+    ("coordinator", "ingress", "put", P.K_EXECUTOR_ORDERS, True),
+    ("coordinator", "ingress", "put", P.K_NETMAKER_ASKS, True),
+    ("coordinator", "ingress", "declare_queryable", P.K_COORD_FINAL, True),
+    ("coordinator", "ingress", "declare_subscriber", P.K_NETMAKER_MADE, True),
+    # ... but speaks as no other module and serves no data sets (the NetMaker does)
+    ("coordinator", "ingress", "put", P.K_NETMAKER_MADE, False),
+    ("coordinator", "ingress", "put", P.K_EXECUTOR_DECISIONS, False),
+    ("coordinator", "ingress", "put", P.module_status("executor"), False),
+    ("coordinator", "ingress", "declare_queryable", P.K_COORD_DATA, False),
+    ("coordinator", "ingress", "liveliness_token", P.alive_module("executor", "0"), False),
+    ("coordinator", "ingress", "liveliness_token", P.alive_worker("w1"), False),
+    # the NetMaker: hears asks, tells what it made, serves data, asks the Monitor for final states
+    ("netmaker", "ingress", "declare_subscriber", P.K_NETMAKER_ASKS, True),
+    ("netmaker", "egress", "put", P.K_NETMAKER_ASKS, True),
+    ("netmaker", "ingress", "put", P.K_NETMAKER_MADE, True),
+    ("netmaker", "ingress", "put", P.module_status("netmaker"), True),
+    ("netmaker", "ingress", "declare_queryable", P.K_COORD_DATA, True),
+    ("netmaker", "egress", "query", P.coord_data("ab" * 32), True),
+    ("netmaker", "ingress", "reply", P.coord_data("ab" * 32), True),
+    ("netmaker", "ingress", "query", P.coord_final("run-1"), True),
+    ("netmaker", "egress", "reply", P.coord_final("run-1"), True),
+    ("netmaker", "ingress", "liveliness_token", P.alive_module("netmaker", "7"), True),
+    ("netmaker", "egress", "liveliness_token", P.alive_module("netmaker", "3"), True),
+    ("netmaker", "ingress", "put", P.K_EXECUTOR_ORDERS, False),
+    ("netmaker", "ingress", "put", P.K_EXECUTOR_DECISIONS, False),
+    ("netmaker", "ingress", "put", P.module_status("executor"), False),
+    ("netmaker", "ingress", "liveliness_token", P.alive_module("executor", "0"), False),
+    ("netmaker", "ingress", "liveliness_token", P.K_ALIVE_COORDINATOR, False),
+    ("netmaker", "ingress", "declare_queryable", P.K_COORD_RPC, False),
+    ("netmaker", "ingress", "query", P.worker_rpc("w1"), False),
+    ("netmaker", "ingress", "declare_subscriber", P.K_JOB_FITNESS, False),
+    ("netmaker", "ingress", "query", P.coord_ckpt("run-1", "ab" * 32), False),
+    # the Executor: hears orders and worker status, asks workers, tells its decisions
+    ("executor", "ingress", "declare_subscriber", P.K_EXECUTOR_ORDERS, True),
+    ("executor", "egress", "put", P.K_EXECUTOR_ORDERS, True),
+    ("executor", "egress", "put", P.worker_status("w2"), True),
+    ("executor", "ingress", "put", P.K_EXECUTOR_DECISIONS, True),
+    ("executor", "ingress", "query", P.worker_rpc("w2"), True),
+    ("executor", "egress", "reply", P.worker_rpc("w2"), True),
+    ("executor", "ingress", "declare_liveliness_subscriber", P.K_ALIVE_WORKER, True),
+    ("executor", "egress", "liveliness_token", P.alive_worker("w1"), True),
+    ("executor", "ingress", "put", P.K_NETMAKER_MADE, False),
+    ("executor", "ingress", "put", P.K_NETMAKER_ASKS, False),
+    ("executor", "ingress", "put", P.K_EXECUTOR_ORDERS, False),
+    ("executor", "ingress", "declare_queryable", P.K_COORD_DATA, False),
+    ("executor", "ingress", "declare_queryable", P.K_COORD_RPC, False),
+    ("executor", "ingress", "declare_subscriber", P.K_JOB_FITNESS, False),
+    ("executor", "ingress", "liveliness_token", P.alive_module("netmaker", "0"), False),
+    # a worker speaks as no module
+    ("worker-w1", "ingress", "put", P.K_EXECUTOR_ORDERS, False),
+    ("worker-w1", "ingress", "put", P.K_EXECUTOR_DECISIONS, False),
+    ("worker-w1", "ingress", "put", P.K_NETMAKER_MADE, False),
+    ("worker-w1", "ingress", "put", P.K_NETMAKER_ASKS, False),
+    ("worker-w1", "ingress", "put", P.module_status("executor"), False),
+    ("worker-w1", "ingress", "liveliness_token", P.alive_module("executor", "0"), False),
+    ("worker-w1", "ingress", "declare_queryable", P.K_COORD_DATA, False),
+    ("worker-w1", "ingress", "declare_queryable", P.K_COORD_FINAL, False),
+    ("worker-w1", "ingress", "query", P.coord_final("run-1"), False),
     # operators: the coordinator's rpc and presence, nothing else
     ("user-alice", "ingress", "query", P.K_COORD_RPC, True),
     ("user-alice", "egress", "reply", P.K_COORD_RPC, True),
@@ -181,7 +239,7 @@ def test_acl_shape_by_username_and_both() -> None:
 
 def test_acl_without_operators_has_no_empty_subject() -> None:
     acl = S.acl_config(S.Roster(workers=("w1",)), "cert")
-    assert {s["id"] for s in acl["subjects"]} == {"coordinator", "worker-w1"}
+    assert {s["id"] for s in acl["subjects"]} == {"coordinator", "netmaker", "executor", "worker-w1"}
     for s in acl["subjects"]:
         assert all(v for k, v in s.items() if k != "id")  # zenoh rejects empty subject lists
 
@@ -212,7 +270,8 @@ def test_router_config_with_certificates(lab: Path) -> None:
     acl = c["access_control"]
     assert isinstance(acl, dict) and acl["enabled"] is True and acl["default_permission"] == "deny"
     names = {n for sub in acl["subjects"] for n in sub.get("cert_common_names", [])}
-    assert names == {"coordinator", "worker-w1", "worker-w2", "worker-w9", "user-alice", "user-bob"}
+    assert names == {"coordinator", "netmaker", "executor", "worker-w1", "worker-w2", "worker-w9", "user-alice",
+                     "user-bob"}
     assert all("usernames" not in sub for sub in acl["subjects"])
     json.dumps(c)
 
@@ -301,6 +360,41 @@ def test_client_config_catches_the_wrong_identity(lab: Path) -> None:
         S.client_config(S.SecuritySettings(tls=lab), "operator")  # which user? give a bundle
     with pytest.raises(S.SecurityError, match="bad/id"):
         S.client_config(S.SecuritySettings(tls=lab), "worker", "bad/id")
+
+
+def test_each_module_has_its_own_certificate_and_password(lab: Path, pwlab: Path) -> None:
+    for m in ("coordinator", "netmaker", "executor"):
+        assert S.certificate_identity(lab / m / "cert.pem") == m
+        extra = S.client_config(S.SecuritySettings(tls=lab), m)
+        assert extra["transport/link/tls/connect_certificate"] == str((lab / m / "cert.pem").resolve())
+        pw = S.client_config(S.SecuritySettings(tls=pwlab), m)
+        assert pw["transport/auth/usrpwd/user"] == m
+        assert pw["transport/auth/usrpwd/password"] == (pwlab / m / "password").read_text().strip()
+    # a module started with another's bundle (copied to its machine) is told, before it connects
+    with pytest.raises(S.SecurityError, match="is for coordinator, but this netmaker is netmaker"):
+        S.client_config(S.SecuritySettings(tls=lab / "coordinator"), "netmaker")
+    with pytest.raises(S.SecurityError, match="is for worker-w1, but this executor is executor"):
+        S.client_config(S.SecuritySettings(tls=lab / "workers" / "w1"), "executor")
+
+
+def test_a_lab_made_before_modules_had_certificates_is_told_how_to_add_them(tmp_path: Path) -> None:
+    d = tmp_path / "old"
+    S.init_lab(d, ["farm.example"])
+    for m in ("netmaker", "executor"):  # what an older `angel certs init` made had neither
+        for f in (d / m).iterdir():
+            f.unlink()
+        (d / m).rmdir()
+    with pytest.raises(S.SecurityError, match=r"netmaker/cert\.pem.*angel certs modules DIR"):
+        S.client_config(S.SecuritySettings(tls=d), "netmaker")
+    coord = (d / "coordinator" / "cert.pem").read_bytes()
+    made = S.issue_modules(d)
+    assert [i.identity for i in made] == ["netmaker", "executor"]  # the Monitor's is kept
+    assert (d / "coordinator" / "cert.pem").read_bytes() == coord
+    assert S.issue_modules(d) == []
+    assert [i.identity for i in S.issue_modules(d, force=True)] == ["coordinator", "netmaker", "executor"]
+    assert mode(d / "executor" / "key.pem") == 0o600
+    with pytest.raises(S.SecurityError, match="certs modules DIR --force"):
+        S.revoke(d, "netmaker")
 
 
 def test_client_config_operator_and_passwords(pwlab: Path, tmp_path: Path) -> None:
@@ -438,9 +532,9 @@ def test_roster_and_passwords(lab: Path, pwlab: Path) -> None:
     assert r.workers == ("w1", "w2") and r.users == ("alice",) and not r.passwords
     assert r.hosts[:2] == ("coordinator.lab.example", "10.1.2.3")
     users = dict(line.split(":", 1) for line in (pwlab / "users.txt").read_text().splitlines())
-    assert set(users) == {"coordinator", "worker-w1", "user-alice"}
+    assert set(users) == {"coordinator", "netmaker", "executor", "worker-w1", "user-alice"}
     assert users["worker-w1"] == (pwlab / "workers" / "w1" / "password").read_text().strip()
-    assert len(set(users.values())) == 3 and all(len(p) >= 32 for p in users.values())
+    assert len(set(users.values())) == 5 and all(len(p) >= 32 for p in users.values())
     with pytest.raises(S.SecurityError, match="made without passwords"):
         S.issue_worker(lab, "w3", password=True)
 
@@ -527,6 +621,12 @@ def test_cli_init_worker_user_list_revoke(tmp_path: Path, monkeypatch: pytest.Mo
     assert out["identity"] == "user-alice" and out["password"] is None
     r = runner.invoke(app, ["certs", "list", "certs"])
     assert r.exit_code == 0 and "worker-gpu-1" in r.output and "user-alice" in r.output
+    assert all(m in r.output for m in ("certs/netmaker", "certs/executor", "certs/coordinator"))
+    r = runner.invoke(app, ["certs", "modules", "certs"])
+    assert r.exit_code == 0 and "has its certificate already" in r.output
+    r = runner.invoke(app, ["certs", "modules", "certs", "--force", "--json"])
+    assert r.exit_code == 0 and [i["identity"] for i in json.loads(r.output)["issued"]] == [
+        "coordinator", "netmaker", "executor"]
     r = runner.invoke(app, ["certs", "revoke", "certs", "worker-gpu-1"])
     assert r.exit_code == 0 and "Restart `angel up` now" in r.output
     r = runner.invoke(app, ["certs", "list", "certs", "--json"])

@@ -204,3 +204,55 @@ def test_forged_messages_on_every_key_leave_the_results_of_a_clean_farm(tmp_path
     assert sent > 50 and known.jobs, "the forger never had a job to lie about"
     assert "refused an upload from evil" in farm.procs.log("up")  # its lies reached the coordinator
     _no_tracebacks(farm)
+
+
+def test_no_worker_speaks_as_a_module_nor_one_module_as_another(tmp_path: Path, farm: TlsFarm) -> None:
+    """Each module has its own certificate and its own keys in the access list: a worker's forged
+    orders, answers, heartbeats, liveliness and queryables never reach a module, nor does one
+    module's speech on another's keys; the real modules' traffic does, and the run trains."""
+    mark = b'{"kind":"forged-by-the-test"}'
+
+    def as_module(name: str) -> Bus:
+        return Bus(BusConfig(connect=(farm.endpoint,), extra=S.client_config(S.SecuritySettings(tls=farm.lab), name)))
+
+    heard: dict[str, list[bytes]] = {}
+    alive: list[str] = []
+    ex, nm, mon = as_module("executor"), as_module("netmaker"), as_module("coordinator")
+    evil = Bus(BusConfig(connect=(farm.endpoint,), extra=farm.evil()))
+    try:
+        for bus, key in ((ex, P.K_EXECUTOR_ORDERS), (nm, P.K_NETMAKER_ASKS), (mon, P.K_NETMAKER_MADE),
+                         (mon, P.K_EXECUTOR_DECISIONS), (mon, P.K_MODULE_STATUS)):
+            bus.subscribe(key, lambda m, k=key: heard.setdefault(k, []).append(m.payload))
+        mon.watch(P.K_ALIVE_MODULE, lambda k, a: alive.append(k) if a else None)
+        # forgeries: a worker on every module key; each module on keys that are another's
+        for key in (P.K_EXECUTOR_ORDERS, P.K_NETMAKER_ASKS, P.K_NETMAKER_MADE, P.K_EXECUTOR_DECISIONS,
+                    P.module_status("executor"), P.module_status("netmaker")):
+            evil.put(key, mark)
+        for bus, key in ((nm, P.K_EXECUTOR_ORDERS), (nm, P.K_EXECUTOR_DECISIONS), (nm, P.module_status("executor")),
+                         (ex, P.K_NETMAKER_MADE), (ex, P.K_NETMAKER_ASKS), (ex, P.module_status("netmaker"))):
+            bus.put(key, mark)
+        evil.announce(P.alive_module("executor", "0"))  # the lowest instance would win the election
+        ex.announce(P.alive_module("netmaker", "0"))
+        evil.serve(P.K_COORD_DATA, lambda r: mark)  # poisoned data for Trainers
+        evil.serve(P.K_COORD_RPC, lambda r: mark)  # answers for operators
+        nm.serve(P.K_COORD_RPC, lambda r: mark)
+        run = farm.alice.submit(_descriptor(tmp_path, "tls-modules", epochs=600))
+        assert run.ok and run.run_id
+        for _ in range(3):  # every answer an operator gets is the Monitor's
+            replies = farm.alice.bus.query(P.K_COORD_RPC, P.StatusRequest().model_dump_json().encode(), timeout=20)
+            assert replies and all(r.ok and r.payload != mark for r in replies), replies
+        farm.alice.wait(run.run_id, timeout=240)
+        for key in (P.K_EXECUTOR_ORDERS, P.K_NETMAKER_ASKS, P.K_NETMAKER_MADE, P.K_EXECUTOR_DECISIONS,
+                    P.K_MODULE_STATUS):
+            wait_for(lambda k=key: heard.get(k), timeout=30, what=f"the real modules' traffic on {key}")
+            assert mark not in heard[key], f"a forgery on {key} reached a module"
+        modules = farm.alice.status().modules
+        assert sorted(m.name for m in modules) == ["executor", "monitor", "netmaker"], modules
+        assert not any(k.endswith("/0") for k in alive), alive  # neither forged token was seen
+        assert "stands by" not in farm.procs.log("up")
+    finally:
+        for b in (ex, nm, mon, evil):
+            b.close()
+    results = _results(farm.store, run.run_id)
+    assert len(results) == 4 and all(r[2] is not None for r in results.values()), results
+    _no_tracebacks(farm)
