@@ -28,6 +28,7 @@ import re
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -73,6 +74,11 @@ class CoordinatorSettings:
     store_retry: float = 5.0  # seconds between attempts to reopen a run whose store failed
     data_roots: tuple[Path, ...] = ()  # folders submitted descriptors may read NPZ files from
     bus_extra: dict[str, object] = field(default_factory=dict)  # zenoh config: TLS, credentials
+    # None while this Monitor holds the run store's lease, else who does (angel.store.Fence)
+    fence: Callable[[], str | None] | None = None
+
+
+HELD_RETRY = 1.0  # seconds between tries to open a run another writer holds
 
 
 def _descriptor_file(filename: str) -> str:
@@ -117,7 +123,9 @@ class Coordinator:
     def __init__(self, settings: CoordinatorSettings, bus: Bus | None = None) -> None:
         self.s = settings
         self.s.runs.mkdir(parents=True, exist_ok=True)
-        self.store = FileRunStore(self.s.runs / "runs")
+        self.store = FileRunStore(self.s.runs / "runs", fence=settings.fence)
+        self.fenced: str | None = None  # why this Monitor stopped serving: another holds the store
+        self._held: dict[str, float] = {}  # runs another writer still held at recovery -> next try
         self.bus = bus or Bus(BusConfig(connect=settings.connect, lease_ms=settings.lease_ms,
                                         extra=dict(settings.bus_extra)))
         self.inbox: queue.Queue[_Ev] = queue.Queue()
@@ -638,9 +646,17 @@ class Coordinator:
     # -- placing work ----------------------------------------------------------------------
     def _on_tick(self, _: object) -> None:
         now = time.time()
+        why = self.s.fence() if self.s.fence is not None else None
+        if why is not None:  # a newer Monitor holds the store: answer nothing more, write nothing more
+            log.error("%s: this Monitor stops serving", why)
+            self.fenced = why
+            self.stop()
+            return
         self._flush_orders()  # the Executor ticks at this rate too: sooner would buy nothing
         self.netmaker.expire(now)
         self._check_stores(now)
+        if self._held:
+            self._retry_held(now)
         if self.monitor.paused:
             self._retry_paused(now)
         if now - self._advanced > 1.0:
@@ -701,14 +717,48 @@ class Coordinator:
                 if state.status.is_over():
                     continue
                 self._resume_run(run_id, state)
-            except Exception as e:  # whatever one run's record holds, the others resume
-                why = "not enough memory" if isinstance(e, MemoryError) else str(e) or type(e).__name__
-                if not isinstance(e, (AngelError, MammothError, OSError, MemoryError)):
-                    log.exception("cannot resume run %s", run_id)
-                log.error("cannot resume run %s: %s", run_id, why)
+            except StoreError as e:
+                if e.holder_pid is None:
+                    self._unresumable(run_id, e)
+                    continue
+                # a Monitor that has just lost the lease to this one closes its runs within a tick
+                self._held[run_id] = time.time() + HELD_RETRY
                 self._close_run(run_id)
-                self._feed(M.Unresumable(run_id, f"cannot resume: {why}; once the cause is fixed, restart "
-                                                 "the coordinator to try again"))
+                self._feed(M.Unresumable(run_id, f"{e}: trying again every {HELD_RETRY:g} s"))
+            except Exception as e:  # whatever one run's record holds, the others resume
+                self._unresumable(run_id, e)
+
+    def _unresumable(self, run_id: str, e: Exception) -> None:
+        """Called while ``e`` is being handled."""
+        why = "not enough memory" if isinstance(e, MemoryError) else str(e) or type(e).__name__
+        if not isinstance(e, (AngelError, MammothError, OSError, MemoryError)):
+            log.exception("cannot resume run %s", run_id)
+        log.error("cannot resume run %s: %s", run_id, why)
+        self._close_run(run_id)
+        self._feed(M.Unresumable(run_id, f"cannot resume: {why}; once the cause is fixed, restart "
+                                         "the coordinator to try again"))
+
+    def _retry_held(self, now: float) -> None:
+        """Runs another writer held at recovery: resumed once it lets them go."""
+        for run_id, at in list(self._held.items()):
+            if now < at:
+                continue
+            try:
+                self._resume_run(run_id, self.store.state(run_id))
+            except StoreError as e:
+                self._close_run(run_id)
+                if e.holder_pid is not None:
+                    self._held[run_id] = now + HELD_RETRY
+                    continue
+                del self._held[run_id]
+                self._unresumable(run_id, e)
+                continue
+            except Exception as e:
+                del self._held[run_id]
+                self._unresumable(run_id, e)
+                continue
+            del self._held[run_id]
+            log.info("run %s resumed: its store was let go by the writer that held it", run_id)
 
     def _resume_run(self, run_id: str, state: RunState) -> None:
         """Reopen a run (a new log segment): the NetMaker re-makes its recorded choices, the

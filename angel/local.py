@@ -127,6 +127,7 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
     lease = StoreLease.take(runs, stopping)  # one `angel up` serves a run store; another stands by
     if lease is None:
         return  # stopped while standing by: it touched nothing, not even the router
+    fenced: str | None = None
     try:
         router = None if connect else start_router(listen, runs, extra=router_extra)
         # the coordinator reaches its own router over loopback (0.0.0.0 is no address to dial, nor a
@@ -139,7 +140,8 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
                    ModuleWatch("netmaker", netmaker_command(endpoints, runs, lease_ms=lease_ms, data_roots=data_roots),
                                dict((module_extra or {}).get("netmaker", {})), halt=stopping)] if modules else []
         coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms, data_roots=data_roots,
-                                                bus_extra=dict(coord_extra or {}), **limits))  # type: ignore[arg-type]
+                                                bus_extra=dict(coord_extra or {}), fence=lease.fence,
+                                                **limits))  # type: ignore[arg-type]
         for w in watches:
             w.start()
 
@@ -160,9 +162,15 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
             if watch is not None:
                 watch.join()
                 router = watch.pid
-            stop_router(runs, router)
+            fenced = coord.fenced
+            if fenced is None:
+                stop_router(runs, router)
+            # else the new holder adopted the router (start_router): it is not ours to stop
     finally:
         lease.release()
+    if fenced is not None:
+        raise StoreError(f"{fenced}: this one stopped serving (its runs are as it last wrote them; "
+                         "the new holder resumes them)", path=runs)
 
 
 class StoreLease:
@@ -171,8 +179,11 @@ class StoreLease:
     with each holder). A second ``angel up`` on the same store stands by, touching nothing, and
     takes over when the first stops or dies; ``angel status`` never answers from two."""
 
-    def __init__(self, runs: Path, fd: int, token: int) -> None:
+    def __init__(self, runs: Path, fd: int, token: int, mine: dict[str, object] | None = None) -> None:
         self.runs, self.fd, self.token = runs, fd, token
+        self.mine = mine if mine is not None else self.holder(runs)
+        self._seen: tuple[int, int, int] | None = None  # (inode, mtime, size) of coordinator.json as we wrote it
+        self._mutex = threading.Lock()
 
     @classmethod
     def take(cls, runs: Path, stopping: threading.Event, poll: float = 0.5) -> StoreLease | None:
@@ -194,11 +205,38 @@ class StoreLease:
                 return None
         last = (cls.holder(runs) or {}).get("token", 0)
         token = (last if isinstance(last, int) else 0) + 1
-        atomic_write(runs / "coordinator.json", json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
-                                                            "since": time.time(), "token": token}))
+        mine: dict[str, object] = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.time(),
+                                   "token": token}
+        atomic_write(runs / "coordinator.json", json.dumps(mine))
         if said:
             log.info("the run store %s is free: taking over (lease %d)", runs, token)
-        return cls(runs, fd, token)
+        return cls(runs, fd, token, mine)
+
+    def fence(self) -> str | None:
+        """None while ``coordinator.json`` still names this holder; else who holds the store now.
+
+        The flock alone cannot tell: on some network file systems it is not enforced, and a lock
+        file deleted and made again lets a second ``angel up`` lock the new one. Whoever took the
+        lease last wrote ``coordinator.json``; every other holder's writes are fenced off
+        (:data:`angel.store.Fence`). A ``stat`` when nothing changed, so the store may call it
+        before every batch of writes, from any thread.
+        """
+        path = self.runs / "coordinator.json"
+        try:
+            st = os.stat(path)
+        except OSError as e:
+            return f"the run store's lease file {path} is gone ({e.strerror})"
+        seen = (st.st_ino, st.st_mtime_ns, st.st_size)
+        with self._mutex:
+            if seen == self._seen:
+                return None
+            now = self.holder(self.runs)
+            if now == self.mine:
+                self._seen = seen
+                return None
+        now = now or {}
+        return (f"another `angel up` took the run store {self.runs} over (pid {now.get('pid', '?')} on "
+                f"{now.get('host', '?')}, lease {now.get('token', '?')}; this one held lease {self.token})")
 
     @staticmethod
     def holder(runs: Path) -> dict[str, object] | None:

@@ -772,6 +772,7 @@ class MonitorState:
         net order as first made, from its nets' common latest checkpoint, or one job per
         checkpoint when they differ."""
         self.paused.pop(ev.run_id, None)
+        self.unresumable.pop(ev.run_id, None)  # held by another writer at first, free now
         self.trainers |= ev.trainers
         book = self.runs[ev.run_id] = RunBook(ev.run_id, ev.loaded, ev.created, ev.segment)
         ended: list[EndedNet] = []

@@ -14,6 +14,11 @@ The store is the only writer to a run directory (an exclusive ``flock``; a secon
                                  epoch, and a best-weights file per finished bundle
         lock                     the writer's flock; holds its pid and host
 
+A lock alone is not enough where ``flock`` is unreliable (some network file systems) or its
+file is deleted and made again: a store made with a ``fence`` (:data:`Fence`, the Monitor's
+lease on the run store) checks it before every batch of events and every checkpoint file, and
+refuses to write (:class:`FencedError`) once another process holds the lease.
+
 Use::
 
     store = FileRunStore("runs")
@@ -27,13 +32,15 @@ Use::
 from __future__ import annotations
 
 from angel.store._base import RunHandle, RunStore
-from angel.store._files import FileRunStore
+from angel.store._files import Fence, FencedError, FileRunStore
 from angel.store._fitness import FitnessTable, NetCurve
 from angel.store._log import LogRecord, SegmentScan, iter_log, replay, scan_log
 from angel.store._state import CheckpointRef, NetPhase, NetRecord, RunState, RunStatus
 
 __all__ = [
     "CheckpointRef",
+    "Fence",
+    "FencedError",
     "FileRunStore",
     "FitnessTable",
     "LogRecord",

@@ -17,7 +17,7 @@ import socket
 import threading
 import time
 import weakref
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import IO, TYPE_CHECKING, Final
@@ -50,7 +50,7 @@ if TYPE_CHECKING:
 from angel.store._state import RunState
 from mammoth_core.atomic import atomic_write, is_temp_name
 
-__all__ = ["FileRunStore", "NetsView", "RunWriter", "read_nets_view", "run_writer"]
+__all__ = ["Fence", "FencedError", "FileRunStore", "NetsView", "RunWriter", "read_nets_view", "run_writer"]
 
 NETS_FILE: Final = "nets.jsonl"
 LOCK_FILE: Final = "lock"
@@ -246,10 +246,21 @@ _Item = Event | threading.Event | _Stop | _Prune
 KEEP_SNAPSHOTS = 3  # newest snapshot files kept per bundle (best and pause checkpoints are all kept)
 
 
+Fence = Callable[[], str | None]
+"""Says whether this process still holds the right to write the store: None while it does, else
+why not (another holder took over). Called by each run's writer thread before it writes a batch,
+and before a checkpoint file is written; it must be cheap (a ``stat``) and thread-safe."""
+
+
+class FencedError(StoreError):
+    """Another process holds the store now: this one's writes are refused (nothing was written)."""
+
+
 class _Writer:
     """The writer thread and the files only it touches (MCAP segment, fitness segment, nets)."""
 
-    def __init__(self, run_dir: Path, run_id: str, segment: int) -> None:
+    def __init__(self, run_dir: Path, run_id: str, segment: int, fence: Fence | None = None) -> None:
+        self.fence = fence
         host, pid = socket.gethostname(), os.getpid()
         self.segment = SegmentWriter(run_dir / f"events-{segment:04d}.mcap", run_id=run_id, segment=segment, host=host, pid=pid)
         try:
@@ -277,6 +288,14 @@ class _Writer:
             sync = False
             waiters = []
             prune: list[Path] = []
+            if self.error is None and self.fence is not None and any(
+                    not isinstance(i, (threading.Event, _Stop, _Prune)) for i in items):
+                try:
+                    why = self.fence()
+                except Exception as e:  # a fence that cannot tell fences too
+                    why = f"cannot check the run store's lease: {e}"
+                if why is not None:  # a newer holder writes this run now: not one more event from us
+                    self.error = FencedError(why)
             for item in items:
                 if isinstance(item, threading.Event):
                     waiters.append(item)
@@ -337,15 +356,16 @@ class _Writer:
 
 class _FileRunHandle(RunHandle):
     def __init__(self, run_dir: Path, run_id: str, segment: int, lock: _RunLock, state: RunState,
-                 snapshots: dict[str, list[NetCheckpointed]] | None = None) -> None:
+                 snapshots: dict[str, list[NetCheckpointed]] | None = None, fence: Fence | None = None) -> None:
         self.run_dir = run_dir
+        self._fence = fence
         self.run_id = run_id
         self.segment = segment
         self._lock = lock
         self._state = state
         self._mutex = threading.Lock()
         self._closed = False
-        self._writer = _Writer(run_dir, run_id, segment)
+        self._writer = _Writer(run_dir, run_id, segment, fence)
         # bundle -> its snapshot files still on disk, oldest first (earlier segments' included)
         self._snapshots: dict[str, list[NetCheckpointed]] = snapshots or {}
         # a handle dropped without close() still writes what it queued and finishes its segment
@@ -393,6 +413,9 @@ class _FileRunHandle(RunHandle):
         # content-addressed name: a file, once written, never changes under an event naming it
         rel = f"{CHECKPOINTS}/{bundle_id}-e{epoch:06d}-{purpose}-{sha[:12]}.safetensors"
         path = self.run_dir / rel
+        why = self._fence() if self._fence is not None else None
+        if why is not None:
+            raise FencedError(f"refusing to write a checkpoint: {why}", path=self.run_dir)
         if not path.exists():
             try:
                 atomic_write(path, blob)
@@ -455,8 +478,11 @@ class _FileRunHandle(RunHandle):
     def _check(self) -> None:
         if self._closed:
             raise StoreError("the run is closed for writing", path=self.run_dir)
-        if self._writer.error is not None:
-            raise StoreError(f"the event log writer failed: {self._writer.error}", path=self.run_dir)
+        e = self._writer.error
+        if isinstance(e, FencedError):
+            raise FencedError(str(e), path=self.run_dir)
+        if e is not None:
+            raise StoreError(f"the event log writer failed: {e}", path=self.run_dir)
 
 
 # --------------------------------------------------------------------------- the store
@@ -474,8 +500,11 @@ class FileRunStore(RunStore):
             lock                     held (flock) by the one writer; says its pid
     """
 
-    def __init__(self, root: str | os.PathLike[str]) -> None:
+    def __init__(self, root: str | os.PathLike[str], fence: Fence | None = None) -> None:
+        """``fence``: checked before every write (:data:`Fence`); a writer without one (a test, a
+        tool) relies on the runs' locks alone."""
         self.root = Path(root)
+        self.fence = fence
 
     def path(self, run_id: str) -> Path:
         return self.root / _check_id("run id", run_id)
@@ -497,21 +526,28 @@ class FileRunStore(RunStore):
         try:
             atomic_write(run_dir / descriptor_file, data)
             (run_dir / CHECKPOINTS).mkdir()
-            handle = _FileRunHandle(run_dir, run_id, 1, lock, RunState())
+            handle = _FileRunHandle(run_dir, run_id, 1, lock, RunState(), fence=self.fence)
         except BaseException:
             lock.release()
             raise
-        handle.log(
-            RunCreated(
-                run_id=run_id,
-                descriptor_file=descriptor_file,
-                descriptor_sha256=hashlib.sha256(data).hexdigest(),
-                host=socket.gethostname(),
-                pid=os.getpid(),
-                segment=1,
+        try:
+            handle.log(
+                RunCreated(
+                    run_id=run_id,
+                    descriptor_file=descriptor_file,
+                    descriptor_sha256=hashlib.sha256(data).hexdigest(),
+                    host=socket.gethostname(),
+                    pid=os.getpid(),
+                    segment=1,
+                )
             )
-        )
-        handle.flush()
+            handle.flush()
+        except StoreError:  # disk full, fenced: the run is not ours to hold
+            try:
+                handle.close()
+            except StoreError:
+                pass
+            raise
         return handle
 
     def open(self, run_id: str) -> RunHandle:
@@ -522,7 +558,7 @@ class FileRunStore(RunStore):
         try:
             state, repairs, segment, snapshots = _recover(run_dir)
             (run_dir / CHECKPOINTS).mkdir(exist_ok=True)
-            handle = _FileRunHandle(run_dir, run_id, segment, lock, state, snapshots)
+            handle = _FileRunHandle(run_dir, run_id, segment, lock, state, snapshots, fence=self.fence)
         except BaseException:
             lock.release()
             raise

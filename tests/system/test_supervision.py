@@ -301,3 +301,73 @@ def test_each_module_runs_on_its_own_at_a_site_router(tmp_path: Path) -> None:
         stop_processes([procs[n] for n in ("worker", "executor", "netmaker", "monitor", "router") if n in procs],
                        timeout=30.0)
     assert all(p.returncode is not None for p in procs.values())
+
+
+def test_a_lock_file_deleted_lets_a_second_angel_up_in_and_the_first_steps_down_for_it(tmp_path: Path) -> None:
+    """The flock alone is not the lease: with its file deleted (a "stale lock" cleaned by hand; a
+    network file system that does not enforce flock) a second `angel up` takes the store. The
+    lease file's fencing token decides: the first stops writing and serving at once, leaves the
+    router the second adopted, and the second resumes the run: every net finished once."""
+    import json
+
+    from angel.store import iter_log
+
+    runs, endpoint = tmp_path / "farm", free_endpoint()
+    runs.mkdir()
+    desc = _descriptor(tmp_path)
+    desc.write_text(desc.read_text().replace("max_epochs: 300", "max_epochs: 4000"))
+    first = _up(runs, endpoint, tmp_path / "first.log")
+    second: subprocess.Popen[bytes] | None = None
+    worker: subprocess.Popen[bytes] | None = None
+    client = Client((endpoint,), timeout=60)
+    try:
+        client.wait_for_coordinator(60)
+        with open(tmp_path / "worker.log", "ab") as out:
+            worker = subprocess.Popen([sys.executable, "-m", "angel.cli", "worker", "--connect", endpoint,
+                                       "--threads", "1", "--cache-dir", str(tmp_path / "cache")],
+                                      stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        run = client.submit(desc)
+        assert run.ok and run.run_id is not None, run
+        wait_for(lambda: any(n.state == "running" for n in client.status().nets), timeout=90, what="a net running")
+        router = _router_pid(runs)
+        (runs / "coordinator.lock").unlink()
+        second = _up(runs, endpoint, tmp_path / "second.log")
+        first.wait(90)  # it steps down by itself
+        text = (tmp_path / "first.log").read_text()
+        assert first.returncode != 0 and "took the run store" in text and "stopped serving" in text, text[-3000:]
+        lease = json.loads((runs / "coordinator.json").read_text())
+        assert lease["pid"] == second.pid and lease["token"] == 2
+        assert router is not None and alive(router) and reachable(endpoint)  # the second's router now
+
+        def answered_by_second() -> bool:
+            try:
+                st = client.status()
+            except Exception:
+                return False
+            return st.coordinator["pid"] == second.pid and [r.run_id for r in st.runs] == [run.run_id]  # type: ignore[union-attr]
+
+        wait_for(answered_by_second, timeout=90, what="the second to serve the run")
+        final = client.wait(run.run_id, timeout=300)
+        assert [r.state for r in final.runs if r.run_id == run.run_id] == ["finished"]
+        once = _finished_once(runs, run.run_id)
+        assert len(once) == 2 and set(once.values()) == {1}, once
+        # nothing the first wrote is later than the second's lease (a batch checked just before it
+        # may land a moment after)
+        writer: dict[int, int] = {}
+        late = []
+        for rec in iter_log(runs / "runs" / run.run_id):
+            pid = getattr(rec.event, "pid", None)
+            if rec.event.kind in ("run_created", "run_resumed") and isinstance(pid, int):
+                writer[rec.segment] = pid
+            if writer.get(rec.segment) == first.pid and rec.log_time > lease["since"] * 1e9 + 0.1e9:
+                late.append(rec.event.kind)
+        assert not late, f"the first wrote {len(late)} events after it lost the lease: {late[:5]}"
+        assert writer and second.pid in writer.values()
+    finally:
+        client.close()
+        for p in (worker, first, second):
+            if p is not None:
+                _stop(p)
+        router = _router_pid(runs)
+        if router is not None and alive(router):
+            os.kill(router, signal.SIGKILL)
