@@ -42,7 +42,7 @@ from angel.descriptor import LoadedDescriptor, loads
 from angel.exceptions import AngelError, BusError, DescriptorError, StoreError
 from angel.netmaker.data import reused_fenn
 from angel.netmaker.maker import Maker
-from angel.netmaker import NetResult
+from angel.netmaker import ChoiceResult
 from angel.netmaker.state import NetsMade, NetsReopened, WantNets, choice_from_json
 from angel.netmaker.wire import result_to_wire
 from angel.module_server import ServingModule
@@ -86,8 +86,8 @@ def _told(e: M.EndedNet) -> P.ToldResult:
     finished or stopped) are named in ``evaluate``: the NetMaker computes them from its best weights."""
     ok = e.status in ("finished", "stopped")
     fitness = {"sse": math.inf if e.best_test_error is None else e.best_test_error} if ok else {}
-    return result_to_wire(NetResult(e.made.choice, status=e.status, fitness=fitness, best_epoch=e.best_epoch,
-                                    epochs=e.epochs, weight_adjustments=e.weight_adjustments, reason=e.reason),
+    return result_to_wire(ChoiceResult(e.made.choice, status=e.status, fitness=fitness, best_epoch=e.best_epoch,
+                                       epochs=e.epochs, weight_adjustments=e.weight_adjustments, reason=e.reason),
                           evaluate=[f for f in e.made.fitness if f != "sse"] if ok else [])
 
 
@@ -588,7 +588,7 @@ class Coordinator:
         self.messages += 1
         parsed = P.key_trainer(m.key, "angel/fitness")
         try:
-            f = P.Fitness.model_validate_json(m.payload)
+            f = P.FitnessReport.model_validate_json(m.payload)
         except ValueError:
             log.warning("dropped a malformed fitness message on %s", m.key[:200])
             return

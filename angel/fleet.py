@@ -16,7 +16,7 @@ the bus, like ``angel worker`` (:mod:`workers.daemon`) with one Trainer child pe
   walks the bundle's epochs at ``epochs_per_second``, with the bundle engine's rules: the test
   set evaluated at epoch 0, every ``eval_every`` epochs and at the last; a net ends at
   ``max_epochs`` (``finished``) or after ``patience`` epochs without improvement (``stopped``).
-  It puts ``Fitness`` on ``angel/fitness/{wid}/{job}`` on evaluated epochs at most every
+  It puts ``FitnessReport`` on ``angel/fitness/{wid}/{job}`` on evaluated epochs at most every
   ``fitness_every`` seconds (and on every epoch in which a net ends), uploads snapshots every
   ``checkpoint_every`` epochs, obeys ``stop_nets``, ``release``, ``checkpoint``, ``suspend``,
   ``resume`` and ``kill``, and at the end uploads the final states (``reason: "result"``) as a
@@ -276,10 +276,10 @@ class _SimJob:
                 self.epoch = max(epochs)
                 if publish:
                     last_fitness = t_e
-                    msg = P.Fitness(run_id=self.a.run_id, job_id=self.a.job_id, worker_id=w.wid, epoch=max(epochs),
-                                    net_ids=[n.net_id for n in running], epochs=epochs,
-                                    train_error=[tr for tr, _ in errors],
-                                    test_error=[te for _, te in errors] if any_due else None, ended=ended)
+                    msg = P.FitnessReport(run_id=self.a.run_id, job_id=self.a.job_id, worker_id=w.wid, epoch=max(epochs),
+                                          net_ids=[n.net_id for n in running], epochs=epochs,
+                                          train_error=[tr for tr, _ in errors],
+                                          test_error=[te for _, te in errors] if any_due else None, ended=ended)
                     try:
                         bus.put(P.job_fitness(w.wid, self.a.job_id), msg.model_dump_json().encode())
                     except BusError:

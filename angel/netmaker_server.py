@@ -31,7 +31,7 @@ from angel.descriptor import loads
 from angel.exceptions import AngelError, BusError, StoreError
 from angel.fitness import evaluate
 from angel.module_server import ModuleServer, module_main
-from angel.netmaker._base import NetResult
+from angel.netmaker._base import ChoiceResult
 from angel.netmaker.data import DataService
 from angel.netmaker.maker import MadeNet, Maker
 from angel.netmaker.state import (
@@ -166,7 +166,7 @@ class NetMakerServer(ModuleServer):
         self.preparing -= 1
         self._prepared.append(p)
 
-    def _told(self, run_id: str, told: list[P.ToldResult]) -> tuple[NetResult, ...]:
+    def _told(self, run_id: str, told: list[P.ToldResult]) -> tuple[ChoiceResult, ...]:
         """Results as told; those that need fitness routines besides sse are computed on a data
         thread first (they count as told at once) and reach the chooser when done."""
         results = [result_from_wire(t) for t in told]
@@ -178,10 +178,10 @@ class NetMakerServer(ModuleServer):
             self.prep.submit(self._evaluate, run_id, run.maker, later)
         return tuple(r for r, t in zip(results, told) if not t.evaluate)
 
-    def _evaluate(self, run_id: str, maker: Maker, later: list[tuple[NetResult, list[str]]]) -> None:
+    def _evaluate(self, run_id: str, maker: Maker, later: list[tuple[ChoiceResult, list[str]]]) -> None:
         """On a data thread: each net's fitness routines besides sse, from its best weights over
         its test set. A net whose weights or data cannot be had is ranked without them."""
-        done: list[NetResult] = []
+        done: list[ChoiceResult] = []
         try:
             states = self._finals(run_id, tuple(maker.net_id(r.choice) for r, _ in later))
         except (AngelError, MammothError) as e:
@@ -201,11 +201,11 @@ class NetMakerServer(ModuleServer):
                     log.warning("fitness of %s: %s", made.net_id, err)
                 except Exception:  # never lose the endings: rank them without the extra routines
                     log.exception("fitness of %s", made.net_id)
-            done.append(NetResult(r.choice, status=r.status, fitness=values, best_epoch=r.best_epoch,
-                                  epochs=r.epochs, weight_adjustments=r.weight_adjustments, reason=r.reason))
+            done.append(ChoiceResult(r.choice, status=r.status, fitness=values, best_epoch=r.best_epoch,
+                                     epochs=r.epochs, weight_adjustments=r.weight_adjustments, reason=r.reason))
         self.inbox.put(("evaluated", (run_id, tuple(done))))
 
-    def _on_evaluated(self, data: tuple[str, tuple[NetResult, ...]]) -> None:
+    def _on_evaluated(self, data: tuple[str, tuple[ChoiceResult, ...]]) -> None:
         run_id, results = data
         self.evaluating -= len(results)
         run = self.state.runs.get(run_id)

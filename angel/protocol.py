@@ -11,7 +11,7 @@ Key space (``{wid}`` a worker id, ``{job}`` a job id, ``{hash}`` a content hash)
     angel/coord/ckpt/{run}/{hash}       query       a checkpoint of a run by content hash (safetensors bytes)
     angel/worker/{wid}/rpc              query       coordinator → worker: Assign, Control, WorkerStatusRequest
     angel/worker/{wid}/status           put         worker → all: WorkerStatus, every few seconds
-    angel/fitness/{wid}/{job}           put         Trainer → coordinator: Fitness, live (at most ~10/s a job)
+    angel/fitness/{wid}/{job}           put         Trainer → coordinator: FitnessReport, live (at most ~10/s a job)
 
 Everything a worker publishes lies under keys that name it (``{wid}``), so a router's access
 control can let each worker write only its own keys: with TLS on, the ``{wid}`` of a key *is* the
@@ -52,7 +52,7 @@ __all__ = [
     "alive_worker", "alive_trainer", "worker_rpc", "worker_status", "job_fitness", "coord_report", "coord_data",
     "coord_ckpt", "key_worker", "key_trainer", "key_hash", "key_ckpt", "is_id", "is_job_id",
     "MAX_MESSAGE_BYTES", "MAX_TEXT", "Id", "JobId", "NetId", "Sha256", "Text", "Msg", "NetJobSpec", "DataRef", "Assign", "AssignReply", "Control", "ControlReply",
-    "WorkerStatusRequest", "JobInfo", "WorkerStatus", "Fitness", "BlobMeta", "Upload", "UploadReply", "JobFailed",
+    "WorkerStatusRequest", "JobInfo", "WorkerStatus", "FitnessReport", "BlobMeta", "Upload", "UploadReply", "JobFailed",
     "Submit", "SubmitReply", "StatusRequest", "NetRow", "RunRow", "WorkerRow", "ModuleRow", "StatusReply", "Kill", "Restart",
     "SimpleReply", "Runs", "Shutdown", "CoordRequest", "WorkerRequest", "ReportRequest", "parse", "new_id",
     "sha256", "now",
@@ -314,7 +314,7 @@ class WorkerStatus(Msg):
     cached_data: list[Sha256] = Field(default=[], max_length=1000)
 
 
-class Fitness(Msg):
+class FitnessReport(Msg):
     """Trainer → coordinator: one evaluated epoch of a job's nets (lists in ``net_ids`` order)."""
 
     kind: Literal["fitness"] = "fitness"
@@ -329,7 +329,7 @@ class Fitness(Msg):
     ended: list[tuple[NetId, Annotated[str, Field(max_length=16)]]] = []  # (net id, status)
 
     @model_validator(mode="after")
-    def _aligned(self) -> Fitness:
+    def _aligned(self) -> FitnessReport:
         n = len(self.net_ids)
         lists: dict[str, list[object]] = {"epochs": list(self.epochs), "train_error": list(self.train_error),
                                           "test_error": list(self.test_error or [None] * n)}

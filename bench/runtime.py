@@ -86,7 +86,7 @@ def dispatch(repeats: int = 5) -> dict[str, float]:
 
 
 def fitness_throughput(trainers: int = 4, messages: int = 5000, nets: int = 12) -> dict[str, float]:
-    """Fitness messages/s a coordinator ingests from many simulated Trainers (real processes)."""
+    """FitnessReport messages/s a coordinator ingests from many simulated Trainers (real processes)."""
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         farm = LocalFarm(root / "farm", 0)
@@ -116,8 +116,8 @@ def fitness_throughput(trainers: int = 4, messages: int = 5000, nets: int = 12) 
                 with Bus(BusConfig(connect=({farm.endpoint!r},))) as bus:
                     time.sleep(0.5)
                     for e in range({messages}):
-                        m = P.Fitness(run_id={reply.run_id!r}, job_id=job, worker_id="sim", epoch=e, net_ids=nets,
-                                      epochs=[e] * len(nets), train_error=[1.0] * len(nets), test_error=[1.0] * len(nets))
+                        m = P.FitnessReport(run_id={reply.run_id!r}, job_id=job, worker_id="sim", epoch=e, net_ids=nets,
+                                            epochs=[e] * len(nets), train_error=[1.0] * len(nets), test_error=[1.0] * len(nets))
                         bus.put(P.job_fitness("sim", job), m.model_dump_json().encode())
                     time.sleep(1.0)
                 """)
@@ -185,8 +185,8 @@ def _bus_only(trainers: int, messages: int, nets: int) -> float:
                 time.sleep(0.5)
                 nets = [f"n{{i}}" for i in range({nets})]
                 for e in range({messages}):
-                    m = P.Fitness(run_id="r", job_id=sys.argv[1], worker_id="sim", epoch=e, net_ids=nets,
-                                  epochs=[e] * len(nets), train_error=[1.0] * len(nets), test_error=[1.0] * len(nets))
+                    m = P.FitnessReport(run_id="r", job_id=sys.argv[1], worker_id="sim", epoch=e, net_ids=nets,
+                                        epochs=[e] * len(nets), train_error=[1.0] * len(nets), test_error=[1.0] * len(nets))
                     bus.put(P.job_fitness("sim", sys.argv[1]), m.model_dump_json().encode())
                 time.sleep(1.0)
             """)

@@ -211,7 +211,7 @@ class _Trainer:
         due = report.test_error is not None and now - self.last_fitness >= FITNESS_EVERY_S
         if due or report.ended:
             self.last_fitness = now
-            msg = P.Fitness(
+            msg = P.FitnessReport(
                 run_id=self.a.run_id, job_id=self.a.job_id, worker_id=self.worker, epoch=report.epoch,
                 net_ids=list(report.net_ids), epochs=list(report.epochs),
                 train_error=[_finite(v) for v in report.train_error],

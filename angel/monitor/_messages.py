@@ -16,7 +16,7 @@ from pydantic import BaseModel
 from angel import events as E
 from angel import protocol as P
 from angel.descriptor import LoadedDescriptor
-from angel.netmaker.maker import Bundle, MadeNet
+from angel.netmaker.maker import BundlePlan, MadeNet
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets
 from angel.store import NetRecord
 from mammoth_core.state import NetState
@@ -54,7 +54,7 @@ class RunRecovered:
     created: float
     segment: int
     made: tuple[MadeNet, ...]
-    original: dict[str, Bundle]
+    original: dict[str, BundlePlan]
     records: dict[str, NetRecord]
     trainers: frozenset[tuple[str, str]]
 
@@ -93,7 +93,7 @@ class TrainerSeen:
 
 @dataclass(frozen=True)
 class FitnessHeard:
-    msg: P.Fitness  # its key named its worker and job (checked by the server)
+    msg: P.FitnessReport  # its key named its worker and job (checked by the server)
 
 
 @dataclass(frozen=True)

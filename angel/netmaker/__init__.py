@@ -4,7 +4,7 @@
 
     history (chosen nets + results) --Chooser.propose(history, n)--> [NetChoice, ...]
     NetChoice --Maker.make--> MadeNet (net id, MLPSpec, seed, TrainConfig, data reference)
-    [MadeNet, ...] --Maker.bundles--> [Bundle, ...] for the fused engine
+    [MadeNet, ...] --Maker.bundles--> [BundlePlan, ...] for the fused engine
 
 Choosers, one per strategy behind the :class:`Chooser` ABC: :class:`GridChooser` (the thesis's
 exhaustive search), :class:`RandomChooser`, :class:`GeneticChooser`; :class:`StagedChooser`
@@ -15,11 +15,11 @@ descriptor's ``chooser.kind`` selects the class through the one dict :data:`CHOO
 from __future__ import annotations
 
 from angel.netmaker._base import (
+    ChoiceResult,
     Chooser,
     History,
     Index,
     NetChoice,
-    NetResult,
     StageChooser,
     StageSpace,
     Winner,
@@ -30,11 +30,11 @@ from angel.netmaker._genetic import GeneticChooser
 from angel.netmaker._grid import GridChooser
 from angel.netmaker._random import RandomChooser
 from angel.netmaker._staged import CHOOSERS, StagedChooser, budget_split, make_chooser, stage_space, task_template
-from angel.netmaker.maker import Bundle, DataRef, FennInput, MadeNet, Maker
+from angel.netmaker.maker import BundlePlan, DataSource, FennInput, MadeNet, Maker
 
 __all__ = [
-    "Chooser", "StageChooser", "History", "NetChoice", "NetResult", "StageSpace", "Winner", "Index",
+    "Chooser", "StageChooser", "History", "NetChoice", "ChoiceResult", "StageSpace", "Winner", "Index",
     "GridChooser", "RandomChooser", "GeneticChooser", "StagedChooser", "CHOOSERS", "make_chooser",
     "stage_space", "task_template", "budget_split", "derive_seed", "select_winners",
-    "Maker", "MadeNet", "DataRef", "FennInput", "Bundle",
+    "Maker", "MadeNet", "DataSource", "FennInput", "BundlePlan",
 ]

@@ -35,7 +35,7 @@ from angel.ranking import OK_STATUSES, Point, Repeat, rank, repeat_value, score
 from mammoth_core.accounting import connections
 
 __all__ = [
-    "Index", "Winner", "NetChoice", "NetResult", "History", "StageSpace", "Chooser", "StageChooser",
+    "Index", "Winner", "NetChoice", "ChoiceResult", "History", "StageSpace", "Chooser", "StageChooser",
     "derive_seed", "select_winners", "fmt_number", "OK_STATUSES",
 ]
 
@@ -116,7 +116,7 @@ class NetChoice:
 
 
 @dataclass(frozen=True)
-class NetResult:
+class ChoiceResult:
     """How a chosen net ended: its status and the fitness routines' values at its best epoch."""
 
     choice: NetChoice
@@ -155,9 +155,9 @@ class _Core:
         self.chosen: list[NetChoice] = []
         self.pos: dict[NetChoice, int] = {}
         self.by_stage: dict[str, list[NetChoice]] = {}
-        self.log: list[tuple[NetChoice, NetResult | None]] = []  # results in order; None: forgotten
+        self.log: list[tuple[NetChoice, ChoiceResult | None]] = []  # results in order; None: forgotten
         self.at: dict[NetChoice, list[int]] = {}  # choice -> its entries in ``log``
-        self.current: dict[NetChoice, NetResult] = {}
+        self.current: dict[NetChoice, ChoiceResult] = {}
         self.pending: dict[str, set[NetChoice]] = {}
         self.cost: dict[str, int] = {}
 
@@ -175,7 +175,7 @@ class _Core:
             if c not in self.current:
                 self.pending.setdefault(c.stage, set()).add(c)
 
-    def record(self, more: list[NetResult]) -> None:
+    def record(self, more: list[ChoiceResult]) -> None:
         seen = set()
         for r in more:
             if r.choice in self.current or r.choice in seen:
@@ -194,7 +194,7 @@ class _Core:
                 if c in self.pos:
                     self.pending.setdefault(c.stage, set()).add(c)
 
-    def _entry(self, c: NetChoice, r: NetResult | None) -> None:
+    def _entry(self, c: NetChoice, r: ChoiceResult | None) -> None:
         self.at.setdefault(c, []).append(len(self.log))
         self.log.append((c, r))
 
@@ -211,7 +211,7 @@ class History:
 
     __slots__ = ("_core", "_n", "_m", "_cache")
 
-    def __init__(self, chosen: Iterable[NetChoice] = (), results: Iterable[NetResult] = ()) -> None:
+    def __init__(self, chosen: Iterable[NetChoice] = (), results: Iterable[ChoiceResult] = ()) -> None:
         core = _Core()
         core.choose(list(chosen))
         core.record(list(results))
@@ -238,7 +238,7 @@ class History:
         return self._cache["chosen"]  # type: ignore[return-value]
 
     @property
-    def results(self) -> Mapping[NetChoice, NetResult]:
+    def results(self) -> Mapping[NetChoice, ChoiceResult]:
         if "results" not in self._cache:
             if self._head:
                 res = dict(self._core.current)
@@ -266,7 +266,7 @@ class History:
 
     __hash__ = None  # type: ignore[assignment]
 
-    def result(self, choice: NetChoice) -> NetResult | None:
+    def result(self, choice: NetChoice) -> ChoiceResult | None:
         if self._head:
             return self._core.current.get(choice)
         for i in reversed(self._core.at.get(choice, ())):
@@ -319,7 +319,7 @@ class History:
         core.choose(more)
         return History._view(core, len(core.chosen), self._m)
 
-    def with_results(self, more: Iterable[NetResult]) -> History:
+    def with_results(self, more: Iterable[ChoiceResult]) -> History:
         more = list(more)
         if not more:
             return self

@@ -17,7 +17,7 @@ from pathlib import Path
 import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
 
 from angel.exceptions import StoreError
-from angel.netmaker.maker import DataRef, MadeNet
+from angel.netmaker.maker import DataSource, MadeNet
 from angel.store import RunStore
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.data.npz import load_npz, save_npz
@@ -46,7 +46,7 @@ class DataService:
         with self._lock:
             return self._making.setdefault(key, threading.Lock())
 
-    def raw(self, ref: DataRef) -> Dataset:
+    def raw(self, ref: DataSource) -> Dataset:
         base = ref.key.split("[")[0]
         with self._key_lock(base):
             with self._lock:

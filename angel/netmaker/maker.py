@@ -31,7 +31,7 @@ from angel.netmaker._staged import stage_space
 from mammoth_core.spec import MLPSpec
 from mammoth_core.state import NetJob, TrainConfig, bundle_key
 
-__all__ = ["DataRef", "FennInput", "MadeNet", "Bundle", "Maker", "file_sha256"]
+__all__ = ["DataSource", "FennInput", "MadeNet", "BundlePlan", "Maker", "file_sha256"]
 
 
 def file_sha256(path: Path) -> str:
@@ -43,7 +43,7 @@ def file_sha256(path: Path) -> str:
 
 
 @dataclass(frozen=True)
-class DataRef:
+class DataSource:
     """Where a net's exemplars come from, and which raw input columns (modalities) it reads."""
 
     name: str
@@ -85,7 +85,7 @@ class MadeNet:
     stage_index: int
     kind: StageKind
     job: NetJob
-    data: DataRef
+    data: DataSource
     features: tuple[FennInput, ...]  # a Task Net's FeNN inputs, first; then data.modalities raw
     fitness: tuple[str, ...]
     choice: NetChoice
@@ -96,11 +96,11 @@ class MadeNet:
 
 
 @dataclass(frozen=True)
-class Bundle:
+class BundlePlan:
     """Nets that train together in one fused computation: same data, same FeNN inputs, same key."""
 
     bundle_id: str
-    data: DataRef
+    data: DataSource
     features: tuple[FennInput, ...]
     nets: tuple[MadeNet, ...]
 
@@ -136,7 +136,7 @@ class Maker:
         """The net's initial-weights seed: (run seed, stage, architecture, repeat) -> 63 bits."""
         return derive_seed(self.seed, choice.stage, choice.architecture, choice.repeat)
 
-    def data_ref(self, stage: str) -> DataRef:
+    def data_ref(self, stage: str) -> DataSource:
         loaded = self.loaded
         info = loaded.stage_data(stage)
         mods = tuple(m.name for m in loaded.raw_inputs(stage))
@@ -147,10 +147,10 @@ class Maker:
                     self._hashes[path] = file_sha256(path)
                 except OSError as e:
                     raise UsageError(f"data set {info.name!r}: cannot read {path}: {e}") from None
-            return DataRef(info.name, "npz", mods, path=str(path), sha256=self._hashes[path])
+            return DataSource(info.name, "npz", mods, path=str(path), sha256=self._hashes[path])
         gen = info.generate
         assert gen is not None
-        return DataRef(info.name, "generate", mods, scenario=gen.scenario, exemplars=gen.exemplars, seed=gen.seed)
+        return DataSource(info.name, "generate", mods, scenario=gen.scenario, exemplars=gen.exemplars, seed=gen.seed)
 
     def _features(self, stage: str, winners: tuple[Winner, ...]) -> tuple[FennInput, ...]:
         sources = self.loaded.fenn_sources(stage)
@@ -194,20 +194,20 @@ class Maker:
         return [self.make(c) for c in choices]
 
     def remake(self, choices: Sequence[NetChoice], batches: Iterable[Sequence[str]]
-               ) -> tuple[list[MadeNet], dict[str, Bundle]]:
+               ) -> tuple[list[MadeNet], dict[str, BundlePlan]]:
         """A run's nets re-made from its record: ``choices`` in the order chosen, ``batches`` the net
         ids of each ``nets_chosen`` event. Returns the nets and each net's bundle as first made
         (bundles are made batch by batch, as the NetMaker made them)."""
         made = self.make_all(choices)
         by_id = {m.net_id: m for m in made}
-        original: dict[str, Bundle] = {}
+        original: dict[str, BundlePlan] = {}
         for ids in batches:
             for b in self.bundles([by_id[i] for i in ids if i in by_id]):
                 for m in b.nets:
                     original[m.net_id] = b
         return made, original
 
-    def bundles(self, nets: Sequence[MadeNet]) -> list[Bundle]:
+    def bundles(self, nets: Sequence[MadeNet]) -> list[BundlePlan]:
         """Group nets for the fused engine: same data and FeNN inputs and ``bundle_key``, at most
         ``max_bundle`` each; groups in order of first appearance.
 
@@ -219,7 +219,7 @@ class Maker:
         for net in nets:
             key = (net.data.key, tuple((f.net_id, f.modalities) for f in net.features), bundle_key(net.job))
             groups.setdefault(key, []).append(net)
-        out: list[Bundle] = []
+        out: list[BundlePlan] = []
         for members in groups.values():
             k = -(-len(members) // self.max_bundle)
             order = sorted(range(len(members)),
@@ -231,5 +231,5 @@ class Maker:
             for b in bins:
                 chunk = tuple(members[i] for i in sorted(b))
                 digest = hashlib.sha1("\n".join(n.net_id for n in chunk).encode()).hexdigest()[:12]
-                out.append(Bundle(f"{chunk[0].data.name}-{digest}", chunk[0].data, chunk[0].features, chunk))
+                out.append(BundlePlan(f"{chunk[0].data.name}-{digest}", chunk[0].data, chunk[0].features, chunk))
         return out

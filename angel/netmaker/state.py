@@ -22,9 +22,9 @@ import json
 from dataclasses import dataclass, field
 
 from angel.descriptor import LoadedDescriptor
-from angel.netmaker._base import History, NetChoice, NetResult, Winner
+from angel.netmaker._base import ChoiceResult, History, NetChoice, Winner
 from angel.netmaker._staged import StagedChooser
-from angel.netmaker.maker import Bundle, MadeNet, Maker
+from angel.netmaker.maker import BundlePlan, MadeNet, Maker
 
 __all__ = [
     "OpenRun", "ResumeRun", "WantNets", "NetsEnded", "ResultsAwaited", "NetsReopened", "CloseRun", "NetMakerEvent",
@@ -49,7 +49,7 @@ class ResumeRun:
     run_id: str
     loaded: LoadedDescriptor
     choices: tuple[NetChoice, ...]
-    results: tuple[NetResult, ...] = ()
+    results: tuple[ChoiceResult, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,7 @@ class NetsEnded:
     """Results for the chooser (finished, stopped, diverged, killed, failed)."""
 
     run_id: str
-    results: tuple[NetResult, ...]
+    results: tuple[ChoiceResult, ...]
 
 
 @dataclass(frozen=True)
@@ -106,7 +106,7 @@ class NetsMade:
     run_id: str
     chooser: str
     made: tuple[MadeNet, ...]
-    bundles: tuple[Bundle, ...]
+    bundles: tuple[BundlePlan, ...]
 
 
 @dataclass(frozen=True)

@@ -10,14 +10,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from angel.netmaker import History, NetChoice, NetResult
+from angel.netmaker import ChoiceResult, History, NetChoice
 
 CHOICES = [NetChoice(stage, (4, h, 1), 0.1, 0.5, (), r, 10 * h) for stage in ("a", "b") for h in (1, 2, 3)
            for r in (0, 1)]
 
 
 class Model:
-    def __init__(self, chosen: tuple[NetChoice, ...] = (), results: dict[NetChoice, NetResult] | None = None) -> None:
+    def __init__(self, chosen: tuple[NetChoice, ...] = (), results: dict[NetChoice, ChoiceResult] | None = None) -> None:
         self.chosen, self.results = chosen, dict(results or {})
 
     def with_chosen(self, more: list[NetChoice]) -> Model:
@@ -25,7 +25,7 @@ class Model:
             raise ValueError
         return Model(self.chosen + tuple(more), self.results)
 
-    def with_results(self, more: list[NetResult]) -> Model:
+    def with_results(self, more: list[ChoiceResult]) -> Model:
         if any(r.choice in self.results for r in more) or len({r.choice for r in more}) != len(more):
             raise ValueError
         return Model(self.chosen, {**self.results, **{r.choice: r for r in more}})
@@ -60,17 +60,17 @@ def test_every_history_agrees_with_a_naive_model(program: list[tuple[str, int, l
         h, m = lineage[pick % len(lineage)]  # the newest as often as an older one
         try:
             expect = (m.with_chosen(choices) if kind == "choose" else
-                      m.with_results([NetResult(c, status=status) for c in choices]) if kind == "result" else  # type: ignore[arg-type]
+                      m.with_results([ChoiceResult(c, status=status) for c in choices]) if kind == "result" else  # type: ignore[arg-type]
                       m.without_results(choices))
         except ValueError:
             with pytest.raises(ValueError):
                 if kind == "choose":
                     h.with_chosen(choices)
                 else:
-                    h.with_results([NetResult(c, status=status) for c in choices])  # type: ignore[arg-type]
+                    h.with_results([ChoiceResult(c, status=status) for c in choices])  # type: ignore[arg-type]
             continue
         got = (h.with_chosen(choices) if kind == "choose" else
-               h.with_results([NetResult(c, status=status) for c in choices]) if kind == "result" else  # type: ignore[arg-type]
+               h.with_results([ChoiceResult(c, status=status) for c in choices]) if kind == "result" else  # type: ignore[arg-type]
                h.without_results(choices))
         lineage.append((got, expect))
         for old_h, old_m in lineage:  # nothing changed under an older history
@@ -85,6 +85,6 @@ def test_extending_the_newest_history_does_not_copy() -> None:
     for c in choices:
         h = h.with_chosen([c])
     for c in choices:
-        h = h.with_results([NetResult(c)])
+        h = h.with_results([ChoiceResult(c)])
         assert not h.has_pending("s") or c is not choices[-1]
     assert len(h) == 50_000 and not h.has_pending() and h.stage_cost("s") == sum(c.cost for c in choices)

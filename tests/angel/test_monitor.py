@@ -15,7 +15,7 @@ from angel import events as E
 from angel import monitor as M
 from angel import protocol as P
 from angel.descriptor import loads
-from angel.netmaker import NetResult
+from angel.netmaker import ChoiceResult
 from angel.netmaker.maker import Maker
 from angel.netmaker.state import (
     NetMakerState,
@@ -60,7 +60,7 @@ class Farm:
     assigns: list[M.SendAssign] = field(default_factory=list)
     executor: list[M.Command] = field(default_factory=list)  # Enqueue, Unplace, Started, ...
     refused: list[M.Refused] = field(default_factory=list)
-    results: list[NetResult] = field(default_factory=list)
+    results: list[ChoiceResult] = field(default_factory=list)
     replies: list[object] = field(default_factory=list)
     forgotten: list[str] = field(default_factory=list)
     files: int = 0
@@ -95,8 +95,8 @@ class Farm:
                 work += self.monitor.handle(M.DataPrepared(c.run_id, c.bundle_id, ("d" * 64, spec.layers[0],
                                                                                     spec.layers[-1])), now=self.now)
             elif isinstance(c, M.Ended):
-                results = tuple(NetResult(n.made.choice, status=n.status, epochs=n.epochs,
-                                          fitness={"sse": n.best_test_error or 0.0} if n.status == "finished" else {})
+                results = tuple(ChoiceResult(n.made.choice, status=n.status, epochs=n.epochs,
+                                             fitness={"sse": n.best_test_error or 0.0} if n.status == "finished" else {})
                                 for n in c.nets)
                 self.results += results
                 work += self._netmaker(NetsEnded(c.run_id, results))
@@ -187,9 +187,9 @@ def upload(a: M.SendAssign, worker: str, states: tuple[NetState, ...], reason: s
 
 def fitness(a: M.SendAssign, worker: str, epoch: int, error: float) -> M.FitnessHeard:
     ids = [n.net_id for n in a.nets]
-    return M.FitnessHeard(P.Fitness(run_id=a.run_id, job_id=a.job_id, worker_id=worker, net_ids=ids, epoch=epoch,
-                                    epochs=[epoch] * len(ids), train_error=[1.0] * len(ids),
-                                    test_error=[error] * len(ids)))
+    return M.FitnessHeard(P.FitnessReport(run_id=a.run_id, job_id=a.job_id, worker_id=worker, net_ids=ids, epoch=epoch,
+                                          epochs=[epoch] * len(ids), train_error=[1.0] * len(ids),
+                                          test_error=[error] * len(ids)))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -523,9 +523,9 @@ def test_the_netmaker_makes_what_it_is_asked_for_and_says_when_a_run_is_done() -
     (more,) = nm.handle(WantNets(RUN, 5))
     assert len(more.made) == 1  # type: ignore[union-attr]
     every = made.made + more.made  # type: ignore[union-attr]
-    assert nm.handle(NetsEnded(RUN, tuple(NetResult(m.choice, fitness={"sse": 1.0}) for m in every[:2]))) == []
+    assert nm.handle(NetsEnded(RUN, tuple(ChoiceResult(m.choice, fitness={"sse": 1.0}) for m in every[:2]))) == []
     assert nm.handle(WantNets(RUN, 5)) == []
-    (done,) = nm.handle(NetsEnded(RUN, (NetResult(every[2].choice, fitness={"sse": 1.0}),)), WantNets(RUN, 5))
+    (done,) = nm.handle(NetsEnded(RUN, (ChoiceResult(every[2].choice, fitness={"sse": 1.0}),)), WantNets(RUN, 5))
     assert done.run_id == RUN and type(done).__name__ == "RunDone"
     assert nm.handle(NetsReopened(RUN, (every[0].choice,)), WantNets(RUN, 5)) == []  # pending again
 
@@ -566,7 +566,7 @@ def test_the_netmaker_sends_a_lost_batch_again_and_the_monitor_keeps_each_net_on
     (third,) = nm.handle(WantNets(RUN, 5, chosen=2, results=0))
     assert isinstance(third, NetsMade) and len(third.made) == 1
     every = first.made + third.made
-    nm.handle(NetsEnded(RUN, tuple(NetResult(m.choice, fitness={"sse": 1.0}) for m in every)))
+    nm.handle(NetsEnded(RUN, tuple(ChoiceResult(m.choice, fitness={"sse": 1.0}) for m in every)))
     assert nm.handle(WantNets(RUN, 5, chosen=2, results=3)) == [third]  # lost too: sent again, not done
     assert nm.handle(WantNets(RUN, 5, chosen=3, results=3)) == [RunDone(RUN)]
 
@@ -578,10 +578,10 @@ def test_a_netmaker_that_missed_results_or_never_heard_of_a_run_asks_for_it_agai
     nm.handle(OpenRun(RUN, loaded))
     (made,) = nm.handle(WantNets(RUN, 3, chosen=0, results=0))
     assert isinstance(made, NetsMade)
-    nm.handle(NetsEnded(RUN, (NetResult(made.made[0].choice, fitness={"sse": 1.0}),)))
+    nm.handle(NetsEnded(RUN, (ChoiceResult(made.made[0].choice, fitness={"sse": 1.0}),)))
     assert nm.handle(WantNets(RUN, 0, chosen=3, results=2)) == [ResyncAsked(RUN)]  # one result never came
     # told again, as the record has it: it goes on from there (a result told twice counts once)
-    results = tuple(NetResult(m.choice, fitness={"sse": 1.0}) for m in made.made[:2])
+    results = tuple(ChoiceResult(m.choice, fitness={"sse": 1.0}) for m in made.made[:2])
     nm.handle(ResumeRun(RUN, loaded, tuple(m.choice for m in made.made), results), NetsEnded(RUN, results[:1]))
     assert nm.handle(WantNets(RUN, 0, chosen=3, results=2)) == []
     nm.handle(NetsReopened(RUN, (made.made[0].choice, made.made[2].choice)))  # only one of them had a result
@@ -598,8 +598,8 @@ def test_made_nets_cross_the_wire_as_choices_and_come_back_the_same() -> None:
     assert isinstance(made, NetsMade) and len(made.bundles) == 2
     wire = P.Made.model_validate_json(made_to_wire(made, seq=7).model_dump_json())
     assert wire.seq == 7 and made_from_wire(wire, Maker(loaded)) == made
-    r = NetResult(made.made[0].choice, status="finished", fitness={"sse": 0.5, "classification_error": float("inf")},
-                  best_epoch=3, epochs=10, weight_adjustments=99, reason="")
+    r = ChoiceResult(made.made[0].choice, status="finished", fitness={"sse": 0.5, "classification_error": float("inf")},
+                     best_epoch=3, epochs=10, weight_adjustments=99, reason="")
     back = result_from_wire(P.ToldResult.model_validate_json(result_to_wire(r).model_dump_json()))
     assert back == r
     bad = wire.model_copy(update={"bundles": wire.bundles[:1]})  # a net in no bundle

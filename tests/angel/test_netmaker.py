@@ -13,12 +13,12 @@ import pytest
 from angel.descriptor import load, loads
 from angel.netmaker import (
     CHOOSERS,
+    ChoiceResult,
     GeneticChooser,
     GridChooser,
     History,
     Maker,
     NetChoice,
-    NetResult,
     RandomChooser,
     StagedChooser,
     StageSpace,
@@ -41,7 +41,7 @@ def drain(chooser, results=lambda c: {"sse": 1.0}, n: int = 1000) -> History:
     while not chooser.done(h):
         new = chooser.propose(h, n)
         h = h.with_chosen(new)
-        h = h.with_results(NetResult(c, "finished", results(c)) for c in h.pending())
+        h = h.with_results(ChoiceResult(c, "finished", results(c)) for c in h.pending())
     return h
 
 
@@ -142,9 +142,9 @@ def test_genetic_breeds_only_complete_generations():
     h = History()
     first = chooser.propose(h, 100)
     assert len(first) == 4  # generation 0 only
-    h = h.with_chosen(first).with_results(NetResult(c, "finished", separable(c)) for c in first[:3])
+    h = h.with_chosen(first).with_results(ChoiceResult(c, "finished", separable(c)) for c in first[:3])
     assert chooser.propose(h, 100) == []  # one result missing: generation 1 must wait
-    h = h.with_results([NetResult(first[3], "finished", separable(first[3]))])
+    h = h.with_results([ChoiceResult(first[3], "finished", separable(first[3]))])
     second = chooser.propose(h, 100)
     assert len(second) == 4 and not {c.point for c in second} & {c.point for c in first}
 
@@ -156,7 +156,7 @@ def test_genetic_generation_does_not_depend_on_result_order():
         first = chooser.propose(h, 100)
         h = h.with_chosen(first)
         for i in order:
-            h = h.with_results([NetResult(first[i], "finished", separable(first[i]))])
+            h = h.with_results([ChoiceResult(first[i], "finished", separable(first[i]))])
         return chooser.propose(h, 100)
 
     base = second_generation(list(range(5)))
@@ -172,7 +172,7 @@ def _figure4_history(by: str) -> tuple[StageSpace, History]:
     space = StageSpace("f", "fenn", 1024, 11, (9, 12), ((),), (0.002,), (0.5,), 3, 800, winners_by=by)  # type: ignore[arg-type]
     errors = {9: [10.0, 10.5, 11.0], 12: [9.0, 15.0, 16.0]}
     chosen = [space.choice((0, 0, h, 0, 0), r) for h in range(2) for r in range(3)]
-    results = [NetResult(c, "finished", {"sse": errors[c.hidden[0]][c.repeat]}) for c in chosen]
+    results = [ChoiceResult(c, "finished", {"sse": errors[c.hidden[0]][c.repeat]}) for c in chosen]
     return space, History(chosen, results)
 
 
@@ -192,7 +192,7 @@ def test_best_winner_is_lowest_single_error():
 def test_failed_repeat_makes_an_architecture_inconsistent():
     space, h = _figure4_history("consistent")
     nine_r2 = next(c for c in h.chosen if c.hidden == (9,) and c.repeat == 2)
-    results = [r for r in h.results.values() if r.choice != nine_r2] + [NetResult(nine_r2, "diverged")]
+    results = [r for r in h.results.values() if r.choice != nine_r2] + [ChoiceResult(nine_r2, "diverged")]
     (w,) = select_winners(space, History(h.chosen, results))
     assert w.hidden == 12
 
@@ -212,7 +212,7 @@ def test_no_task_net_before_fenn_winners():
             assert len([c for c in h.chosen if c.stage in fenn_stages]) == 72
         h = h.with_chosen(new)
         pending = h.pending()
-        h = h.with_results(NetResult(c, "finished", {"sse": abs(c.hidden[0] - 7) + c.repeat}) for c in pending[:3])
+        h = h.with_results(ChoiceResult(c, "finished", {"sse": abs(c.hidden[0] - 7) + c.repeat}) for c in pending[:3])
         if chooser.done(h):
             break
     task = [c for c in h.chosen if c.stage == "task"]

@@ -14,12 +14,12 @@ import pytest
 
 from angel.descriptor import loads
 from angel.netmaker import (
+    ChoiceResult,
     Chooser,
     GeneticChooser,
     GridChooser,
     History,
     NetChoice,
-    NetResult,
     RandomChooser,
     StagedChooser,
     StageSpace,
@@ -100,7 +100,7 @@ def run(chooser: Chooser, order_seed: int, *, max_calls: int = 10_000) -> Histor
         rng.shuffle(pending)
         back = pending[: rng.randint(0, len(pending))]
         failed = {c for c in back if order_seed == -1 and derive_seed("fail", c) % 10 == 0}
-        h = h.with_results(NetResult(c, "diverged" if c in failed else "finished", {"sse": fitness(c)})
+        h = h.with_results(ChoiceResult(c, "diverged" if c in failed else "finished", {"sse": fitness(c)})
                            for c in back)
         if chooser.done(h):
             return h

@@ -17,9 +17,9 @@ def _fitness(**kw: object) -> bytes:
 
 
 def test_a_well_formed_fitness_message_parses() -> None:
-    f = P.parse(P.Fitness, _fitness())
-    assert isinstance(f, P.Fitness) and f.test_error == [1.5, 2.5]
-    assert P.parse(P.Fitness, _fitness(test_error=None)).test_error is None  # type: ignore[attr-defined]
+    f = P.parse(P.FitnessReport, _fitness())
+    assert isinstance(f, P.FitnessReport) and f.test_error == [1.5, 2.5]
+    assert P.parse(P.FitnessReport, _fitness(test_error=None)).test_error is None  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize("change", [
@@ -33,7 +33,7 @@ def test_a_well_formed_fitness_message_parses() -> None:
 ])
 def test_inconsistent_fitness_is_refused_whole(change: dict[str, object]) -> None:
     with pytest.raises(ValueError):
-        P.parse(P.Fitness, _fitness(**change))
+        P.parse(P.FitnessReport, _fitness(**change))
 
 
 def _status(**kw: object) -> bytes:

@@ -29,7 +29,7 @@ import math
 import numpy as np
 import pytest
 
-from angel.netmaker import History, NetChoice, NetResult, StageSpace, select_winners
+from angel.netmaker import ChoiceResult, History, NetChoice, StageSpace, select_winners
 from angel.report import NetView, RunInfo, StageInfo, best_nets
 from angel.store import NetCurve
 from angel.sweep import summarize
@@ -93,7 +93,7 @@ def netmaker_ranking(by: str, names: list[str]) -> list[str]:
         chosen.append(c)
         if status != "pending":
             fitness = {"sse": value} if status == "finished" and value is not None else {}
-            results.append(NetResult(c, status, fitness))  # type: ignore[arg-type]
+            results.append(ChoiceResult(c, status, fitness))  # type: ignore[arg-type]
     winners = select_winners(space(by), History(chosen, results), count=len(POINTS))
     return [label(w.net_id) for w in winners]
 

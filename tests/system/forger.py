@@ -7,7 +7,7 @@ learns them from its own Assigns; the test hands them over) — and sends, at ra
   errors) for real and invented attempts, under its own name, the victim's and a ghost's, with
   nets of the job, of other jobs and with the wrong architecture;
 * ``JobFailed`` s with exit codes that would count as crashes;
-* ``Fitness`` on its own key and the victim's, aligned and not, about the victim's jobs;
+* ``FitnessReport`` on its own key and the victim's, aligned and not, about the victim's jobs;
 * ``WorkerStatus`` es with speeds of 0, below 0, tiny and huge, the id ``*``, others' names, and
   job lists naming the victim's jobs;
 * Trainer and worker liveliness tokens for the victim's jobs that appear and vanish;
@@ -158,7 +158,7 @@ class Forger:
         nets = self.known.runs.get(run) or ["x"]
         ids = self.rng.sample(nets, self.rng.randint(1, len(nets)))
         err = self.rng.choice(FORGED_ERRORS)
-        msg: dict[str, Any] = json.loads(P.Fitness(
+        msg: dict[str, Any] = json.loads(P.FitnessReport(
             run_id=run, job_id=job_id, worker_id=self._name(), epoch=self.rng.randrange(10**6), net_ids=ids,
             epochs=[self.rng.randrange(10**6) for _ in ids], train_error=[err] * len(ids),
             test_error=[err] * len(ids)).model_dump_json())

@@ -59,8 +59,8 @@ def fail(bus: Bus, sender: str, a: P.Assign, job_id: str) -> P.SimpleReply:
 
 def fitness(a: P.Assign, sender: str, job_id: str, error: float) -> bytes:
     ids = [n.net_id for n in a.nets]
-    return P.Fitness(run_id=a.run_id, job_id=job_id, worker_id=sender, epoch=5, net_ids=ids, epochs=[5] * len(ids),
-                     train_error=[error] * len(ids), test_error=[error] * len(ids)).model_dump_json().encode()
+    return P.FitnessReport(run_id=a.run_id, job_id=job_id, worker_id=sender, epoch=5, net_ids=ids, epochs=[5] * len(ids),
+                           train_error=[error] * len(ids), test_error=[error] * len(ids)).model_dump_json().encode()
 
 
 def holder(w: ScriptedWorker, a: P.Assign) -> bool:

@@ -145,7 +145,7 @@ def test_a_worker_certificate_speaks_only_for_its_own_attempts(tmp_path: Path, f
                                                                attachment=msg.model_dump_json().encode()))
             assert not reply.ok
         ids = [s.net_id for s in specs]
-        evil.put(P.job_fitness("evil", job_id), P.Fitness(
+        evil.put(P.job_fitness("evil", job_id), P.FitnessReport(
             run_id=run.run_id, job_id=job_id, worker_id="evil", epoch=7, net_ids=ids, epochs=[7] * len(ids),
             train_error=[0.000321] * len(ids), test_error=[0.000321] * len(ids)).model_dump_json().encode())
         # w1's own keys are closed to evil: the router drops these

@@ -33,8 +33,8 @@ def _garbage(rng: random.Random) -> bytes:
         return json.dumps({"kind": rng.choice(["assign", "submit", "fitness", "upload", "x"]),
                            "junk": rng.random()}).encode()
     if kind == 3:  # almost a message: a valid one with a field broken
-        m = P.Fitness(run_id="r", job_id="j~0", worker_id="w", epoch=1, net_ids=["a"], epochs=[1],
-                      train_error=[1.0], test_error=[1.0]).model_dump()
+        m = P.FitnessReport(run_id="r", job_id="j~0", worker_id="w", epoch=1, net_ids=["a"], epochs=[1],
+                            train_error=[1.0], test_error=[1.0]).model_dump()
         m[rng.choice(list(m))] = rng.choice([None, -1, "x" * 1000, [1, 2], {"a": 1}])
         return json.dumps(m).encode()
     if kind == 4:  # oversized
