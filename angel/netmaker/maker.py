@@ -136,7 +136,7 @@ class Maker:
         """The net's initial-weights seed: (run seed, stage, architecture, repeat) -> 63 bits."""
         return derive_seed(self.seed, choice.stage, choice.architecture, choice.repeat)
 
-    def data_ref(self, stage: str) -> DataSource:
+    def data_source(self, stage: str) -> DataSource:
         loaded = self.loaded
         info = loaded.stage_data(stage)
         mods = tuple(m.name for m in loaded.raw_inputs(stage))
@@ -184,7 +184,7 @@ class Maker:
             stage_index=loaded.order.index(choice.stage),
             kind=stage.kind,
             job=NetJob(net_id, MLPSpec(choice.layers, acts), self.seed_of(choice), config),
-            data=self.data_ref(choice.stage),
+            data=self.data_source(choice.stage),
             features=features,
             fitness=tuple(stage.fitness),
             choice=choice,
