@@ -51,6 +51,7 @@ from pydantic import (
 
 from angel._ids import random_id
 from angel.exceptions import StoreError
+from angel.outcomes import Outcome
 
 __all__ = [
     "Activation",
@@ -86,7 +87,6 @@ NetId = Annotated[str, StringConstraints(min_length=1, max_length=256, pattern=r
 Sha256 = Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{64}$")]
 Scalar = str | int | float | bool | None
 Activation = Literal["sigmoid", "tanh", "relu", "linear"]  # as mammoth_core.spec.Activation
-Outcome = Literal["finished", "stopped", "killed", "diverged"]  # mammoth_core NetStatus, ended
 StopReason = Literal["patience", "max_epochs", "killed", "halving"]
 CheckpointPurpose = Literal["snapshot", "best", "pause"]
 

@@ -40,6 +40,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StringConstraints, TypeAdapter, model_validator
 
 from angel._ids import random_id
+from angel.outcomes import Ending
 
 __all__ = [
     "K_ALIVE_COORDINATOR", "K_ALIVE_WORKER", "K_ALIVE_TRAINER", "K_COORD_RPC", "K_COORD_REPORT",
@@ -544,7 +545,7 @@ class ToldResult(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     choice: Choice
-    status: Literal["finished", "stopped", "diverged", "killed", "failed"]
+    status: Ending
     fitness: dict[Annotated[str, StringConstraints(max_length=100)], Finite | None] = {}
     evaluate: list[Annotated[str, StringConstraints(max_length=100)]] = Field(default=[], max_length=32)
     best_epoch: Epoch | None = None

@@ -38,12 +38,14 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
+from angel.outcomes import OK
+
 __all__ = ["OK_STATUSES", "LIVE_STATUSES", "repeat_value", "status_value", "Repeat", "Point", "score", "rank",
            "rank_key"]
 
 T = TypeVar("T")
 
-OK_STATUSES: frozenset[str] = frozenset({"finished", "stopped"})
+OK_STATUSES: frozenset[str] = OK
 """How a repeat may end and count by its value; any other end counts as infinitely bad."""
 LIVE_STATUSES: frozenset[str] = frozenset({"chosen", "queued", "running"})
 """A net without a result yet."""

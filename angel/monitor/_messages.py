@@ -18,6 +18,7 @@ from angel import protocol as P
 from angel.descriptor import LoadedDescriptor
 from angel.netmaker.maker import BundlePlan, MadeNet
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets
+from angel.outcomes import Ending
 from angel.store import NetRecord
 from mammoth_core.state import NetState
 
@@ -309,7 +310,7 @@ class EndedNet:
     fitness routines besides sse, from the Monitor when it needs it)."""
 
     made: MadeNet
-    status: Literal["finished", "stopped", "diverged", "killed", "failed"]
+    status: Ending
     epochs: int
     reason: str = ""
     best_test_error: float | None = None

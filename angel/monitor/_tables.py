@@ -8,6 +8,7 @@ from typing import Literal
 
 from angel.descriptor import LoadedDescriptor
 from angel.netmaker.maker import MadeNet
+from angel.outcomes import NetCondition
 from mammoth_core.state import NetState
 
 __all__ = ["NetEntry", "Voice", "Attempt", "JobEntry", "RunBook", "Paused", "NetCondition", "LIVE",
@@ -16,7 +17,6 @@ __all__ = ["NetEntry", "Voice", "Attempt", "JobEntry", "RunBook", "Paused", "Net
 FITNESS_ROWS_PER_EVENT = 4096  # a finished bundle's curves: (net, epoch) rows per fitness event
 ATTEMPTS_PER_SEGMENT = 1000  # a job's attempt numbers in the n-th coordinator start begin at 1000 (n - 1)
 LIVE = ("queued", "running")
-NetCondition = Literal["queued", "running", "finished", "stopped", "diverged", "killed", "failed"]
 
 
 def job_key(run_id: str, bundle_id: str) -> str:

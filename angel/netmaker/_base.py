@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Literal
 
+from angel.outcomes import Ending
 from angel.ranking import OK_STATUSES, Point, Repeat, rank, repeat_value, score
 from mammoth_core.accounting import connections
 
@@ -43,7 +44,6 @@ Index = tuple[int, int, int, int, int]
 """A point of a stage's space by axis: (winner combination, extra-layer alternative, first-hidden-layer
 size, learning rate, momentum) -- each an index into the space's list for that axis."""
 
-Status = Literal["finished", "stopped", "diverged", "killed", "failed"]
 
 
 def derive_seed(*parts: object) -> int:
@@ -120,7 +120,7 @@ class ChoiceResult:
     """How a chosen net ended: its status and the fitness routines' values at its best epoch."""
 
     choice: NetChoice
-    status: Status = "finished"
+    status: Ending = "finished"
     fitness: Mapping[str, float] = field(default_factory=dict)
     best_epoch: int | None = None
     epochs: int = 0
