@@ -117,6 +117,41 @@ class _Ev:
     kind: str
     data: Any = None
     reply: concurrent.futures.Future[bytes] | None = None
+    at: float = 0.0  # when it was queued (monotonic), for the kinds whose wait is measured
+
+
+LAG_WINDOW = 10.0  # seconds of queue waits ModuleRow.waited_ms summarises
+_TIMED = ("fitness", "report")
+
+
+class _Waits:
+    """How long messages of each timed kind waited in the loop's queue, over the last LAG_WINDOW s."""
+
+    def __init__(self) -> None:
+        self.seen: dict[str, collections.deque[tuple[float, float]]] = {k: collections.deque() for k in _TIMED}
+        self._summary: tuple[float, dict[str, float]] = (-1e9, {})
+
+    def add(self, kind: str, queued: float, now: float) -> None:
+        q = self.seen[kind]
+        q.append((now, now - queued))
+        while q and q[0][0] < now - LAG_WINDOW:
+            q.popleft()
+        if len(q) > 10_000:  # a flood: the newest are what matters
+            q.popleft()
+
+    def summary(self, now: float) -> dict[str, float]:
+        """p50, p95 and max of each kind (recomputed at most once a second: status stays cheap)."""
+        if now - self._summary[0] < 1.0:
+            return self._summary[1]
+        out: dict[str, float] = {}
+        for kind, q in self.seen.items():
+            waits = sorted(w for t, w in q if t >= now - LAG_WINDOW)
+            if waits:
+                out |= {f"{kind}_p50": 1000 * waits[len(waits) // 2],
+                        f"{kind}_p95": 1000 * waits[min(len(waits) - 1, int(0.95 * len(waits)))],
+                        f"{kind}_max": 1000 * waits[-1]}
+        self._summary = (now, out)
+        return out
 
 
 class Coordinator:
@@ -148,6 +183,7 @@ class Coordinator:
         self.messages = 0
         self._advanced = 0.0
         self._beat = time.time()  # when the loop last handled an event
+        self.waits = _Waits()
 
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
@@ -155,11 +191,11 @@ class Coordinator:
         # several at once: a descriptor being checked (seconds, for a large data file) must not
         # hold up `angel status` behind it
         b.serve(P.K_COORD_RPC, self._serve_rpc, threads=4)
-        b.serve(P.K_COORD_REPORT, lambda r: self._ask("report", r, timeout=120))
+        b.serve(P.K_COORD_REPORT, lambda r: self._ask("report", r, timeout=120, timed=True))
         b.serve(P.K_COORD_FINAL, self._serve_finals)
         b.serve(P.K_COORD_CKPT, self._serve_ckpt)
         b.subscribe(P.K_WORKER_STATUS, lambda m: self.inbox.put(_Ev("status", m)))
-        b.subscribe(P.K_JOB_FITNESS, lambda m: self.inbox.put(_Ev("fitness", m)))
+        b.subscribe(P.K_JOB_FITNESS, lambda m: self.inbox.put(_Ev("fitness", m, at=time.monotonic())))
         b.subscribe(P.K_EXECUTOR_DECISIONS, lambda m: self.inbox.put(_Ev("decisions", m)))
         b.subscribe(P.K_MODULE_STATUS, lambda m: self.inbox.put(_Ev("module_status", m)))
         b.subscribe(P.K_NETMAKER_MADE, lambda m: self.inbox.put(_Ev("made", m)))
@@ -207,6 +243,8 @@ class Coordinator:
 
     def _dispatch(self, ev: _Ev) -> None:
         self._beat = time.time()
+        if ev.at:
+            self.waits.add(ev.kind, ev.at, time.monotonic())
         try:
             out = getattr(self, f"_on_{ev.kind}")(ev.data)
             self.netmaker.flush()  # what the event made the Monitor ask the NetMaker, at once
@@ -218,14 +256,14 @@ class Coordinator:
             elif not isinstance(e, StoreError):  # a failed store pauses its run at the next tick
                 log.exception("while handling %s", ev.kind)
 
-    def _ask(self, kind: str, data: object, timeout: float = 60, urgent: bool = False) -> bytes:
+    def _ask(self, kind: str, data: object, timeout: float = 60, urgent: bool = False, timed: bool = False) -> bytes:
         """Handle ``data`` on the loop thread (``_on_<kind>``) and answer with its result."""
         fut: concurrent.futures.Future[bytes] = concurrent.futures.Future()
         if urgent:
             self.urgent.put(_Ev(kind, data, fut))
             self.inbox.put(_Ev("wake"))  # the loop may be waiting on the main queue
         else:
-            self.inbox.put(_Ev(kind, data, fut))
+            self.inbox.put(_Ev(kind, data, fut, at=time.monotonic() if timed else 0.0))
         return fut.result(timeout)
 
     # -- the state machines' commands ------------------------------------------------------
@@ -489,7 +527,8 @@ class Coordinator:
                                         "preparing": mon.preparing_jobs(),
                                         "messages": self.messages},
                                 doing=f"{live} nets queued or running in {len(mon.runs)} runs"
-                                      + "".join(f"; no {n} heard from" for n in missing)))
+                                      + "".join(f"; no {n} heard from" for n in missing),
+                                waited_ms=self.waits.summary(time.monotonic())))
         return rows
 
     # -- workers and Trainers --------------------------------------------------------------

@@ -469,6 +469,9 @@ class ModuleRow(BaseModel):
     heartbeat_age: float  # seconds since the module last handled an event (a stalled module shows here)
     queues: dict[str, int] = {}  # the lengths of what it holds: runs, jobs waiting, machines, ...
     doing: str = ""  # what it is busy with, in words
+    # how long messages waited in its queue before it handled them, ms, over the last LAG_WINDOW s:
+    # the Monitor's fitness_p50/p95/max and report_p50/p95/max (fitness ingest, uploads)
+    waited_ms: dict[str, float] = {}
 
 
 # -- between modules: the Monitor and the Executor ---------------------------------------------

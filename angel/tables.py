@@ -214,8 +214,9 @@ def status_tables(st: StatusReply, nets: bool = True, workers: bool = True) -> l
         for col in ("Module", "Host", "PID", "Up", "Heartbeat", "Holds", "Doing"):
             m.add_column(col)
         for mod in st.modules:
+            waited = [f"{k[:-4]} waits p95 {mod.waited_ms[k]:,.0f} ms" for k in mod.waited_ms if k.endswith("_p95")]
             m.add_row(mod.name, mod.host, str(mod.pid), _age(mod.uptime), _age(mod.heartbeat_age),
-                      ", ".join(f"{k} {v:,}" for k, v in mod.queues.items()), mod.doing)
+                      ", ".join(f"{k} {v:,}" for k, v in mod.queues.items()), "; ".join([mod.doing, *waited]))
         out.append(m)
     if nets and st.nets:
         shown = len(st.nets)

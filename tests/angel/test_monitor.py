@@ -629,3 +629,19 @@ def test_a_resume_longer_than_one_message_arrives_whole(monkeypatch: pytest.Monk
         server._ask(ask)
     assert server._out == [P.Made(op="made", run_id=RUN, seq=4)]  # all three held: nothing more to make
     assert len(server.state.history(RUN)) == 3
+
+
+def test_the_monitor_summarises_how_long_timed_messages_waited() -> None:
+    from angel.coordinator import LAG_WINDOW, _Waits
+
+    w = _Waits()
+    assert w.summary(100.0) == {}
+    for i in range(100):  # waits of 0..99 ms, handled over one second
+        w.add("fitness", queued=100.0 + i / 100 - i / 1000, now=100.0 + i / 100)
+    s = w.summary(101.0)
+    assert s["fitness_max"] == pytest.approx(99.0) and s["fitness_p50"] == pytest.approx(50.0)
+    assert s["fitness_p95"] == pytest.approx(95.0) and "report_p95" not in s
+    assert w.summary(101.5) is s  # at most once a second
+    w.add("report", queued=110.0, now=110.0 + 0.25)
+    later = w.summary(101.0 + LAG_WINDOW + 1.5)
+    assert "fitness_p95" not in later and later["report_max"] == pytest.approx(250.0)

@@ -38,3 +38,15 @@ def test_all_nets_shown_plainly() -> None:
 def test_a_paused_run_says_why() -> None:
     text = _text(_reply(0, 4, state="paused", message="No space left on device (runs/runs/r)"))
     assert "paused: No space left on device" in text
+
+
+def test_module_rows_say_how_long_messages_waited() -> None:
+    from angel import protocol as P
+    from angel.tables import status_tables
+
+    row = P.ModuleRow(name="monitor", host="h", pid=1, uptime=5.0, heartbeat_age=0.1, doing="2 nets",
+                      waited_ms={"fitness_p50": 1.0, "fitness_p95": 12.4, "fitness_max": 30.0})
+    st = P.StatusReply(coordinator={"pid": 1}, runs=[], workers=[], nets=[], modules=[row])
+    text = "".join(str(t.columns[-1]._cells) for t in status_tables(st, workers=True, nets=False)
+                   if t.title == "Modules")
+    assert "fitness waits p95 12 ms" in text
