@@ -20,6 +20,7 @@ from rich.console import Console
 
 from angel import __version__
 from angel.exceptions import AngelError, DescriptorError, UsageError
+from angel.tables import console as _console
 from angel.tables import mammoth_cost_table, net_cost_table
 from mammoth_core.accounting import MammothCost, NetCost, mammoth_cost, net_cost, parse_net_epochs
 from mammoth_core.atomic import atomic_write
@@ -176,7 +177,8 @@ def count(
     if as_json:
         typer.echo(json.dumps(payload))
     else:
-        Console().print(table)
+        _console().print(table)
+
 
 
 # ----------------------------------------------------------------------------------------------
@@ -249,7 +251,7 @@ def plan(
     if as_json:
         typer.echo(json.dumps(result.to_dict()))
         return
-    console = Console()
+    console = _console()
     for part in render(result):
         console.print(part)
 
@@ -274,7 +276,7 @@ def demo(
     """
     from angel.demo import run_demo
 
-    err = Console(stderr=True)
+    err = _console(stderr=True)
     if not as_json:
         err.print(f"ANGEL demo: a coordinator and {workers} workers on loopback; run store in {runs}", soft_wrap=True)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -300,7 +302,7 @@ def demo(
                                "mammoth_weight_adjustments": h.mammoth_weight_adjustments, "ratio": h.ratio,
                                "best": h.best}))
         return
-    con = Console()
+    con = _console()
     con.print(f"run {h.run_id} finished in {h.seconds:.0f} s", soft_wrap=True)
     for line in h.lines:
         con.print(line, soft_wrap=True)
@@ -369,7 +371,7 @@ def bench_sweep(
         if engine not in ("auto", "primal", "dual") or precision not in ("fp32", "bf16", "fp64"):
             _fail(f"--variant {v}: expected ENGINE/PRECISION with ENGINE auto|primal|dual and PRECISION fp32|bf16|fp64")
         variants.append((engine, precision))
-    console = Console(stderr=True)
+    console = _console(stderr=True)
     if not as_json:
         runs = f"{len(variants)} fused run(s)" + (f" x {repeat}" if repeat > 1 else "")
         console.print(f"Timing {runs}{' and the per-net loop' if baseline else ''}: "
@@ -379,7 +381,7 @@ def bench_sweep(
     if as_json:
         typer.echo(json.dumps(result.to_dict()))
         return
-    out = Console()
+    out = _console()
     out.print(bench_table(result))
     head = result.variants[0]
     speed = "" if result.speedup is None else f", {result.speedup:.1f}x the per-net loop"
@@ -786,7 +788,7 @@ def status(
         typer.echo(st.model_dump_json())
         return
     for t in status_tables(st, nets=nets):
-        Console().print(t)
+        _console().print(t)
 
 
 @app.command()
@@ -894,7 +896,7 @@ def run_cmd(
                         typer.echo(f"error: {line}", err=True)
                     raise typer.Exit(2)
                 if not as_json:
-                    Console(stderr=True).print(f"run {reply.run_id}: {workers} local workers, store in {runs}")
+                    _console(stderr=True).print(f"run {reply.run_id}: {workers} local workers, store in {runs}")
                 final = _follow(client, reply.run_id, quiet=as_json)
             finally:
                 client.close()
@@ -904,7 +906,7 @@ def run_cmd(
         typer.echo(final.model_dump_json())
         return
     for t in status_tables(final, nets=True, workers=False):
-        Console().print(t)
+        _console().print(t)
 
 
 # the simulator's verbs: angel data make/show, angel drive; and angel certs

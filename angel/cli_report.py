@@ -16,9 +16,9 @@ from pathlib import Path
 from typing import Annotated, NoReturn
 
 import typer
-from rich.console import Console
 
 from angel.exceptions import AngelError
+from angel.tables import console as tables_console
 
 __all__ = ["report_command"]
 
@@ -72,7 +72,7 @@ def report_command(
             typer.echo(f"warning: {w.text}", err=True)
         typer.echo(report.model_dump_json())
         return
-    console = Console()
+    console = tables_console()
     print_report(report, console)
     where = files["report.html"].parent if "report.html" in files else next(iter(files.values())).parent
     console.print(f"wrote {len(files)} files to {where}: report.html, report.json, "

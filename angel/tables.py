@@ -7,9 +7,12 @@ the same way: thousands separators, ratios as percents.
 from __future__ import annotations
 
 import math
+import os
+import sys
 from collections.abc import Iterable
 from typing import TYPE_CHECKING
 
+from rich.console import Console
 from rich.table import Table
 
 from mammoth_core.accounting import MammothCost, NetCost, Role
@@ -20,7 +23,7 @@ if TYPE_CHECKING:
     from mammoth_core.benchmark import SweepBenchmark
 
 __all__ = [
-    "count", "percent", "ROLE_LABELS", "METRIC_LABELS", "net_cost_table", "mammoth_cost_table", "sweep_table",
+    "console", "PIPED_WIDTH", "count", "percent", "ROLE_LABELS", "METRIC_LABELS", "net_cost_table", "mammoth_cost_table", "sweep_table",
     "best_net_lines", "bench_table", "status_tables",
 ]
 
@@ -48,6 +51,18 @@ _MAMMOTH_CAPTION = (
     "Sequential = slowest FeNN + Task Net (the FeNNs train in parallel). "
     "Total = all FeNNs + Task Net. " + _CAPTION
 )
+
+
+PIPED_WIDTH = 1000  # columns a table may take when the output is not a terminal
+
+
+def console(stderr: bool = False) -> Console:
+    """The console the CLI prints on. Piped or redirected (not a terminal) and with no ``COLUMNS``
+    set, tables take their full width instead of squeezing into 80 columns ("mono…"), without
+    colours; ``--json`` is there for scripts."""
+    stream = sys.stderr if stderr else sys.stdout
+    piped = not (hasattr(stream, "isatty") and stream.isatty()) and not os.environ.get("COLUMNS")
+    return Console(stderr=stderr, width=PIPED_WIDTH if piped else None)
 
 
 def count(n: int | None) -> str:

@@ -236,7 +236,7 @@ def warnings_panel(report: Report) -> Panel | None:
     body = Text("\n").join(Text.assemble("• ", (f"{w.file}: ", "bold") if w.file else "", w.detail)
                            for w in report.warnings)
     return Panel(body, title=f"The run's record is incomplete or inconsistent ({n} warning{'s' if n != 1 else ''})",
-                 title_align="left", border_style="red")
+                 title_align="left", border_style="red", expand=False)
 
 
 def report_renderables(report: Report) -> list[RenderableType]:

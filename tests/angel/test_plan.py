@@ -134,3 +134,19 @@ def test_plan_task_net_winner_combinations():
     assert task.combinations == 2  # sonar_fenn gives 2 winners, camera_fenn 1
     assert task.points == 2 * 3 * 2 and task.chosen_points == 8 and task.nets == 16
     assert (task.inputs.lo, task.inputs.hi) == (1 + 2, 8 + 6)
+
+
+def test_plan_piped_prints_full_width_tables() -> None:
+    """Not a terminal, no COLUMNS: the tables take their own width instead of 80 columns."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
+    out = subprocess.run([sys.executable, "-m", "angel.cli", "plan", str(ROOT / "descriptors" / "demo" / "conflicting.yaml")],
+                         capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "…" not in out.stdout, out.stdout
+    assert "Weight adjustments" in out.stdout and "colour_fenn" in out.stdout and "Architecture / chooser" in out.stdout
+    assert max(len(line) for line in out.stdout.splitlines()) > 80
+    assert "\x1b[" not in out.stdout  # no colour codes in a file
