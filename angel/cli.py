@@ -8,6 +8,7 @@ they never show a traceback.
 from __future__ import annotations
 
 import json
+from enum import StrEnum
 import os
 import socket
 import time
@@ -407,6 +408,30 @@ StartTimeout = Annotated[float, typer.Option(
 WorkerSilence = Annotated[float, typer.Option(
     "--worker-silence", min=1, help="Seconds without a status report after which a worker counts as gone.")]
 RunsDir = Annotated[Path, typer.Option("--runs", help="Run store directory.")]
+
+
+class LogLevelChoice(StrEnum):
+    debug = "debug"
+    info = "info"
+    warning = "warning"
+    error = "error"
+
+
+LogLevel = Annotated[LogLevelChoice | None, typer.Option(
+    "--log-level", help="What to log: debug, info (the default), warning or error.", show_default=False)]
+LogFile = Annotated[Path | None, typer.Option(
+    "--log-file", metavar="FILE", help="Append the log to FILE instead of stderr (the modules it starts too).")]
+LogJson = Annotated[bool, typer.Option("--log-json", help="Log one JSON object a line (time, level, logger, pid, "
+                                                          "message, error).")]
+
+
+def _logging(level: LogLevelChoice | None, file: Path | None, as_json: bool) -> None:
+    from angel import logs
+
+    try:
+        logs.setup(level.value if level is not None else None, file, as_json or None)
+    except (OSError, ValueError) as e:
+        _fail(f"cannot log to {file}: {e}" if isinstance(e, OSError) else str(e))
 DataRoots = Annotated[list[Path] | None, typer.Option(
     "--data-root", metavar="DIR", help="Folders submitted descriptors may read NPZ files from (default: here).")]
 MaxCrashes = Annotated[int, typer.Option(
@@ -467,18 +492,19 @@ def up(
     worker_silence: WorkerSilence = 30.0,
     max_crashes: MaxCrashes = 3,
     max_restarts: MaxRestarts = 10,
+    log_level: LogLevel = None,
+    log_file: LogFile = None,
+    log_json: LogJson = False,
 ) -> None:
     """Start the coordinator: a Zenoh router plus the NetMaker, Executor, Monitor and run store.
 
     It listens only where told (default loopback). A larger site may instead --connect it to its
     own zenohd routers. Restarted on the same --runs, it resumes every unfinished run.
     """
-    import logging
-
     from angel.client import DEFAULT_ENDPOINT
     from angel.local import serve
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    _logging(log_level, log_file, log_json)
     from angel.security import client_config, open_endpoints_warning, router_config, secure_endpoints
 
     sec = _security(tls, security, None, None)
@@ -510,6 +536,9 @@ def monitor(
     worker_silence: WorkerSilence = 30.0,
     max_crashes: MaxCrashes = 3,
     max_restarts: MaxRestarts = 10,
+    log_level: LogLevel = None,
+    log_file: LogFile = None,
+    log_json: LogJson = False,
 ) -> None:
     """Run a Monitor on its own: the run store, the CLI's requests and every net's and job's record.
 
@@ -519,6 +548,7 @@ def monitor(
     """
     from angel.local import serve
 
+    _logging(log_level, log_file, log_json)
     extra = _module_setup(tls, security, "coordinator")
     try:
         serve((), _endpoints(connect, _security(tls, security, None, None)), runs,
@@ -537,6 +567,9 @@ def executor(
     worker_silence: WorkerSilence = 30.0,
     move_cost: Annotated[float, typer.Option(
         "--move-cost", min=0, help="Seconds a move to a faster machine costs (checkpoint, data, start).")] = 10.0,
+    log_level: LogLevel = None,
+    log_file: LogFile = None,
+    log_json: LogJson = False,
 ) -> None:
     """Run an Executor on its own (angel up starts one itself): the machine queue and placements.
 
@@ -545,6 +578,7 @@ def executor(
     """
     from angel.executor_server import ExecutorServer, ExecutorSettings
 
+    _logging(log_level, log_file, log_json)
     extra = _module_setup(tls, security, "executor")
     _run_module(lambda: ExecutorServer(ExecutorSettings(connect=_endpoints(connect, _security(tls, security, None, None)),
                                                         start_timeout=start_timeout, worker_silence=worker_silence,
@@ -562,6 +596,9 @@ def netmaker(
     data_dir: Annotated[Path, typer.Option(
         "--data-dir", help="Where it keeps the data sets it makes (data/) and its harvest cache (harvests/).")
     ] = Path("netmaker-data"),
+    log_level: LogLevel = None,
+    log_file: LogFile = None,
+    log_json: LogJson = False,
 ) -> None:
     """Run a NetMaker on its own (angel up starts one itself): it chooses, makes and bundles nets.
 
@@ -571,6 +608,7 @@ def netmaker(
     """
     from angel.netmaker_server import NetMakerServer, NetMakerSettings
 
+    _logging(log_level, log_file, log_json)
     extra = _module_setup(tls, security, "netmaker")
     roots = tuple(p.resolve() for p in data_root or [Path.cwd()])
     _run_module(lambda: NetMakerServer(NetMakerSettings(connect=_endpoints(connect, _security(tls, security, None, None)),
@@ -579,11 +617,8 @@ def netmaker(
 
 def _module_setup(tls: Path | None, security: Path | None,
                   role: Literal["coordinator", "netmaker", "executor"]) -> dict[str, object]:
-    """Logging, and the zenoh config entries of a module started by hand: its own identity
-    (``coordinator`` for the Monitor, ``netmaker``, ``executor``) and certificate."""
-    import logging
-
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    """The zenoh config entries of a module started by hand: its own identity (``coordinator``
+    for the Monitor, ``netmaker``, ``executor``) and certificate."""
     sec = _security(tls, security, None, None)
     if sec is None:
         return {}
@@ -627,16 +662,17 @@ def worker(
     security: SecurityFile = None,
     user: User = None,
     password_file: PasswordFile = None,
+    log_level: LogLevel = None,
+    log_file: LogFile = None,
+    log_json: LogJson = False,
 ) -> None:
     """Run the worker daemon: announce this machine, measure its speed, train what it is given."""
     if ctx.invoked_subcommand is not None:
         return
-    import logging
-
     from workers import idle
     from workers.daemon import WorkerSettings, default_cache_dir, main as run_worker
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    _logging(log_level, log_file, log_json)
     try:
         idle.parse_policy(policy)
     except ValueError as e:

@@ -179,6 +179,7 @@ class Coordinator:
         self._checking = threading.BoundedSemaphore(2)  # submitted descriptors checked at once
         self._refused: dict[tuple[str, str], float] = {}  # (what, sender) -> last logged refusal
         self.stopping = threading.Event()
+        self.ready = threading.Event()  # serving: its queryables declared, the store recovered
         self.started = time.time()
         self.messages = 0
         self._advanced = 0.0
@@ -207,6 +208,9 @@ class Coordinator:
         b.watch(P.K_ALIVE_WORKER, lambda k, a: self.inbox.put(_Ev("worker_alive", (k, a))))
         b.watch(P.K_ALIVE_TRAINER, lambda k, a: self.inbox.put(_Ev("trainer_alive", (k, a))))
         b.announce(P.K_ALIVE_COORDINATOR)
+        log.info("Monitor ready (pid %d): %d run%s open", os.getpid(), len(self.handles),
+                 "s" if len(self.handles) != 1 else "")
+        self.ready.set()
 
     def run(self) -> None:
         self.start()
@@ -543,6 +547,15 @@ class Coordinator:
             self._refuse("a worker status", wid or m.key[:200], f"it is about {st.worker_id}")
             return
         now = time.time()
+        before = self.workers.get(st.worker_id)
+        if before is None:
+            log.info("worker %s joined: host %s, %d slot%s, speed %.1f M weight adjustments/s, %s%s", st.worker_id,
+                     st.host, st.slots, "s" if st.slots != 1 else "", st.speed / 1e6,
+                     "available" if st.available else "unavailable", f" ({st.reason})" if st.reason else "")
+        elif (before.available, before.action) != (st.available, st.action):
+            log.info("worker %s is %s%s%s", st.worker_id, "available" if st.available else "unavailable",
+                     f", its work told to {st.action}" if st.action != "run" else "",
+                     f" ({st.reason})" if st.reason else "")
         self.workers[st.worker_id] = st
         self.heard[st.worker_id] = now
         if st.jobs:
@@ -554,7 +567,8 @@ class Coordinator:
         key, alive = data
         wid = P.key_worker(key, "angel/alive/worker")
         if not alive and wid is not None:
-            self.workers.pop(wid, None)
+            if self.workers.pop(wid, None) is not None:
+                log.info("worker %s left", wid)
             self.heard.pop(wid, None)
 
     # -- the Executor ----------------------------------------------------------------------

@@ -27,6 +27,8 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 from angel import protocol as P
 from angel.client import Client
 from angel.exceptions import BusError, StoreError, UsageError
@@ -34,6 +36,9 @@ from angel.router import alive, reachable, read_pidfile
 from mammoth_core.atomic import atomic_write
 
 __all__ = ["start_router", "stop_router", "serve", "free_endpoint", "StoreLease", "RouterWatch", "LocalFarm", "local_farm"]
+
+if TYPE_CHECKING:
+    from angel.coordinator import Coordinator
 
 log = logging.getLogger("angel.up")
 
@@ -150,6 +155,8 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
             coord.stop()
 
         threading.Thread(target=stop_when_told, daemon=True, name="up-stop").start()
+        threading.Thread(target=_say_ready, args=(coord, listen, connect, endpoints, runs, watches), daemon=True,
+                         name="up-ready").start()
         watch = RouterWatch(listen, runs, router, router_extra, coord.stopping) if router is not None else None
         if watch is not None:
             watch.start()
@@ -171,6 +178,32 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
     if fenced is not None:
         raise StoreError(f"{fenced}: this one stopped serving (its runs are as it last wrote them; "
                          "the new holder resumes them)", path=runs)
+
+
+def _say_ready(coord: Coordinator, listen: tuple[str, ...], connect: tuple[str, ...], endpoints: tuple[str, ...],
+               runs: Path, watches: list[ModuleWatch]) -> None:
+    """One line once the Monitor serves: where to connect, the run store, TLS, the modules. On
+    stderr too when the log goes to a file (the terminal should still see that it is up)."""
+    if not coord.ready.wait(600) or coord.stopping.is_set():
+        return
+    deadline = time.monotonic() + 60  # and its modules serve (or say so: they may be elsewhere)
+    while watches and time.monotonic() < deadline and not coord.stopping.is_set() and not (
+            coord.executor.serving and coord.netmaker.module.serving):
+        time.sleep(0.1)
+    tls = any(ep.startswith(("tls/", "quic/")) for ep in (*listen, *connect))
+    where = f"listening at {', '.join(listen)}" if listen else f"connected to {', '.join(connect)}"
+    mods = "; ".join(f"{w.module} pid {w.proc.pid}" for w in watches if w.proc is not None)
+    ep = (listen or connect or endpoints)[0]
+    proto, _, rest = ep.partition("/")
+    host, _, port = rest.rpartition(":")
+    if host in ("0.0.0.0", "[::]"):  # workers elsewhere dial this machine by its name
+        ep = f"{proto}/{socket.gethostname()}:{port}"
+    line = (f"angel {'up' if watches else 'monitor'} ready: {where} (TLS {'on' if tls else 'off'}), run store {runs}"
+            + (f"; {mods}" if mods else "") + f"; start workers with: angel worker --connect {ep}"
+            + (" --tls DIR" if tls else ""))
+    log.info("%s", line)
+    if any(isinstance(h, logging.FileHandler) for h in logging.getLogger().handlers):
+        print(line, file=sys.stderr, flush=True)
 
 
 class StoreLease:

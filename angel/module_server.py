@@ -208,7 +208,9 @@ def module_main(prog: str, argv: list[str] | None, options: Callable[[argparse.A
     ap.add_argument("--for", dest="store", default="", help="the run store of the angel up that started it")
     options(ap)
     args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    from angel import logs
+
+    logs.setup()  # as angel up chose (its environment)
     extra = json.loads(sys.stdin.read() or "{}") if args.config_stdin else {}
     server = make(args, extra)
     signal.signal(signal.SIGTERM, lambda *_: server.stop())

@@ -111,6 +111,9 @@ class _Job:
     done: bool = False
 
 
+_SAY = {"run": "work may run", "suspend": "work suspended", "release": "work handed back, nothing new starts"}
+
+
 class WorkerDaemon:
     def __init__(self, settings: WorkerSettings, bus: Bus | None = None,
                  observe: Callable[[list[int], bool], object] | None = None) -> None:
@@ -139,6 +142,10 @@ class WorkerDaemon:
         b = self.bus
         b.serve(P.worker_rpc(self.s.worker_id), self._rpc)
         b.announce(P.alive_worker(self.s.worker_id))
+        log.info("worker %s ready at %s: %d slot%s x %d torch thread%s, speed %.1f M weight adjustments/s (%s), "
+                 "policy %s, cache %s", self.s.worker_id, ", ".join(self.s.connect), self.s.slots,
+                 "s" if self.s.slots != 1 else "", self.threads, "s" if self.threads != 1 else "", self.speed / 1e6,
+                 "declared" if self.s.speed is not None else "measured", self.s.policy, self.s.cache_dir)
         self._keep_warm()
         self._publish_status()
         next_status = next_policy = time.monotonic()
@@ -215,6 +222,8 @@ class WorkerDaemon:
                 proc.stdin.flush()
             job = _Job(a, proc, time.time())
             self.jobs[a.job_id] = job
+        log.info("job %s of run %s started: %d net%s%s", a.job_id, a.run_id, len(a.nets), "s" if len(a.nets) != 1 else "",
+                 ", resuming from a checkpoint" if a.resume is not None else "")
         threading.Thread(target=self._supervise, args=(job,), daemon=True, name=f"job {a.job_id}").start()
         if a.queued:  # more work waits: have the next Trainer ready when this job ends
             threading.Thread(target=self._keep_warm, daemon=True).start()
@@ -290,9 +299,12 @@ class WorkerDaemon:
         code = job.proc.wait()
         with self.lock:
             self.jobs.pop(job.assign.job_id, None)
-        if code != 0:
+        if code == 0:
+            log.info("job %s %s at epoch %d", job.assign.job_id, "released" if job.released else "done", job.epoch)
+        else:
             how = f"signal {-code}" if code < 0 else f"code {code}"
             reason = f"Trainer exited with {how} after epoch {job.epoch}"
+            log.warning("job %s failed: %s", job.assign.job_id, reason)
             failed = P.JobFailed(run_id=job.assign.run_id, job_id=job.assign.job_id, worker_id=self.s.worker_id,
                                  reason=reason, last_epoch=job.epoch, exit_code=code)
             self._report(failed)
@@ -322,6 +334,9 @@ class WorkerDaemon:
         before = self.policy_state.action
         self.policy_state = self.policy.decide(obs, self.policy_state)  # type: ignore[arg-type]
         action = self.policy_state.action
+        if action != before:
+            log.info("policy %s: %s%s", self.s.policy, _SAY[action.value],
+                     f" ({self.policy_state.reason})" if self.policy_state.reason else "")
         Action = self._idle.Action
         with self.lock:
             for job in self.jobs.values():
