@@ -657,7 +657,7 @@ def worker(
     worker_id: Annotated[str | None, typer.Option("--id", help="Worker id (default: host name and pid).")] = None,
     cache_dir: Annotated[Path | None, typer.Option("--cache-dir", help="Data cache and pause flag directory.")] = None,
     speed: Annotated[float | None, typer.Option("--speed", hidden=True, help="Declare a speed instead of measuring.")] = None,
-    threads: Annotated[int, typer.Option("--threads", min=0, help="Torch threads per Trainer (0: cores / slots).")] = 0,
+    threads: Annotated[int, typer.Option("--threads", min=0, help="Torch threads per Trainer (0, the default: the cores other processes leave free, shared by the slots, followed as the load changes).")] = 0,
     tls: Tls = None,
     security: SecurityFile = None,
     user: User = None,

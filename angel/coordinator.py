@@ -498,7 +498,8 @@ class Coordinator:
         runs, nets, total = self.monitor.status(msg)
         workers = [P.WorkerRow(worker_id=w.worker_id, host=w.host, speed=w.speed, available=w.available,
                                action=w.action, reason=w.reason, slots=w.slots, jobs=[j.job_id for j in w.jobs],
-                               seen=self.heard.get(w.worker_id, w.sent))
+                               seen=self.heard.get(w.worker_id, w.sent), threads=w.threads,
+                               job_threads={j.job_id: j.threads for j in w.jobs if j.threads})
                    for w in self.workers.values()]
         coord: dict[str, float | int | str] = {
             "pid": os.getpid(), "host": socket.gethostname(), "uptime": time.time() - self.started,

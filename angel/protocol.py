@@ -296,6 +296,7 @@ class JobInfo(BaseModel):
     nets: int = Field(ge=0)
     suspended: bool = False
     started: Finite
+    threads: int = Field(default=0, ge=0, le=4096)  # its Trainer's torch threads (0: not said)
 
 
 class WorkerStatus(Msg):
@@ -306,6 +307,7 @@ class WorkerStatus(Msg):
     host: Text
     pid: int = Field(ge=0)
     slots: int = Field(ge=1, le=1024)
+    threads: int = Field(default=0, ge=0, le=4096)  # torch threads the next Trainer gets (0: not said)
     # weight adjustments per second on the reference net (fused engine): the Executor divides by it
     speed: float = Field(gt=0, allow_inf_nan=False)
     available: bool  # may start new work
@@ -455,6 +457,8 @@ class WorkerRow(BaseModel):
     slots: int
     jobs: list[str]
     seen: float
+    threads: int = 0  # torch threads per Trainer now
+    job_threads: dict[str, int] = {}  # each job's Trainer's torch threads, where the worker said
 
 
 class ModuleRow(BaseModel):

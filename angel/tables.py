@@ -218,11 +218,14 @@ def status_tables(st: StatusReply, nets: bool = True, workers: bool = True) -> l
     out.append(runs)
     if workers:
         w = Table(title=f"Workers (coordinator pid {st.coordinator.get('pid')}, up {_ago(time_ago(st))})")
-        for col in ("Worker", "Host", "Speed (M w.a./s)", "Available", "Action", "Slots", "Jobs", "Reason", "Seen"):
+        for col in ("Worker", "Host", "Speed (M w.a./s)", "Available", "Action", "Slots", "Threads", "Jobs", "Reason",
+                    "Seen"):
             w.add_column(col)
         for x in sorted(st.workers, key=lambda x: -x.speed):
+            jobs = [f"{j} ({x.job_threads[j]} thr.)" if j in x.job_threads else j for j in x.jobs]
             w.add_row(x.worker_id, x.host, f"{x.speed / 1e6:,.1f}", "yes" if x.available else "no", x.action,
-                      str(x.slots), ", ".join(x.jobs) or "—", x.reason, _ago(x.seen))
+                      str(x.slots), str(x.threads) if x.threads else "—", ", ".join(jobs) or "—", x.reason,
+                      _ago(x.seen))
         out.append(w)
     if workers and st.modules:
         m = Table(title="Modules")

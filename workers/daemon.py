@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import re
 import signal
@@ -59,7 +60,8 @@ class WorkerSettings:
     connect: tuple[str, ...]
     worker_id: str
     slots: int = 1
-    threads: int = 0  # torch threads per Trainer; 0 = cores // slots
+    threads: int = 0  # torch threads per Trainer; 0 = chosen from the cores other processes leave free
+    threads_every: float = 10.0  # with threads=0: look again at the free cores this often
     policy: str = "always"
     cache_dir: Path = field(default_factory=default_cache_dir)
     status_every: float = 2.0
@@ -109,6 +111,15 @@ class _Job:
     suspended: bool = False
     released: bool = False
     done: bool = False
+    threads: int = 0  # its Trainer's torch threads
+
+
+def choose_threads(free: float | None, cores: int, slots: int) -> int:
+    """Torch threads per Trainer: the cores other processes leave free, shared by the slots
+    (oversubscribed, torch's threads wait on each other: 5-23x slower measured on a busy 2-core
+    machine). A core counts as free when at least three quarters of it is."""
+    usable = cores if free is None else min(cores, int(free + 0.25))
+    return max(1, usable // max(1, slots))
 
 
 _SAY = {"run": "work may run", "suspend": "work suspended", "release": "work handed back, nothing new starts"}
@@ -125,7 +136,10 @@ class WorkerDaemon:
         self.stopping = threading.Event()
         self.state_dir = state_dir(settings.worker_id, settings.cache_dir)
         self.state_dir.mkdir(parents=True, exist_ok=True)
-        self.threads = settings.threads or max(1, (os.cpu_count() or 1) // settings.slots)
+        self._trainer_threads: dict[int, int] = {}  # Trainer pid -> its torch threads
+        self._warm: subprocess.Popen[str] | None = None
+        self.threads = settings.threads or self._free_threads()
+        self.threads_at = time.monotonic()
         self.speed = settings.speed if settings.speed is not None else measure_speed(self.threads)
         self.speed_at = time.monotonic()
         from workers import idle
@@ -134,7 +148,6 @@ class WorkerDaemon:
         self.policy = idle.parse_policy(settings.policy)
         self.policy_state = self.policy.initial(time.time())
         self._observe = observe
-        self._warm: subprocess.Popen[str] | None = None
 
     # -- lifecycle -------------------------------------------------------------------------
     def run(self) -> None:
@@ -159,12 +172,44 @@ class WorkerDaemon:
                 next_status = t + self.s.status_every
             if self._spare_wanted():
                 self._keep_warm()
+            if not self.s.threads and t - self.threads_at > self.s.threads_every:
+                self._rethink_threads()
+                self.threads_at = time.monotonic()
             if (not self.jobs and self.s.speed is None and t - self.speed_at > self.s.speed_every):
                 self.speed, self.speed_at = measure_speed(self.threads), t
         self._shutdown()
 
     def stop(self) -> None:
         self.stopping.set()
+
+    # -- threads ---------------------------------------------------------------------------
+    def _own_pids(self) -> list[int]:
+        with self.lock:
+            pids = [j.proc.pid for j in self.jobs.values()]
+            if self._warm is not None:
+                pids.append(self._warm.pid)
+        return pids
+
+    def _free_threads(self) -> int:
+        from workers.probes import free_cores
+
+        return choose_threads(free_cores(self._own_pids()), os.cpu_count() or 1, self.s.slots)
+
+    def _rethink_threads(self) -> None:
+        """Follow the machine's load: fewer threads per Trainer when other work took cores, more
+        when it left. The waiting Trainer is replaced (it was started with the old count); the
+        speed is measured again when no job runs (the Executor divides work by it)."""
+        new = self._free_threads()
+        if new == self.threads:
+            return
+        log.info("torch threads per Trainer: %d -> %d (the cores other processes leave free, over %d slot%s)",
+                 self.threads, new, self.s.slots, "s" if self.s.slots != 1 else "")
+        self.threads = new
+        with self.lock:
+            warm, self._warm = self._warm, None
+        if warm is not None and warm.poll() is None:
+            _kill(warm)
+        self.speed_at = -math.inf  # measured again once idle
 
     def _shutdown(self) -> None:
         with self.lock:
@@ -220,7 +265,7 @@ class WorkerDaemon:
                 assert proc.stdin is not None
                 proc.stdin.write(a.model_dump_json() + "\n")
                 proc.stdin.flush()
-            job = _Job(a, proc, time.time())
+            job = _Job(a, proc, time.time(), threads=self._trainer_threads.pop(proc.pid, self.threads))
             self.jobs[a.job_id] = job
         log.info("job %s of run %s started: %d net%s%s", a.job_id, a.run_id, len(a.nets), "s" if len(a.nets) != 1 else "",
                  ", resuming from a checkpoint" if a.resume is not None else "")
@@ -231,7 +276,7 @@ class WorkerDaemon:
         return P.AssignReply(accepted=True)
 
     def _spawn_trainer(self) -> subprocess.Popen[str]:
-        return subprocess.Popen(
+        proc = subprocess.Popen(
             [sys.executable, "-m", "workers.trainer", *sum((["--connect", c] for c in self.s.connect), []),
              "--worker", self.s.worker_id, "--cache", str(self.s.cache_dir), "--threads", str(self.threads),
              "--lease-ms", str(self.s.lease_ms), "--parent", str(os.getpid())],
@@ -239,6 +284,8 @@ class WorkerDaemon:
             # credentials go through the environment, not argv (which every user can read in ps)
             env={**os.environ, "ANGEL_BUS_EXTRA": json.dumps(self.s.bus_extra)},
         )
+        self._trainer_threads[proc.pid] = self.threads
+        return proc
 
     def _take_warm(self) -> subprocess.Popen[str]:
         """The Trainer waiting with its imports done and its session open, or a new one."""
@@ -356,14 +403,14 @@ class WorkerDaemon:
     def _status(self) -> P.WorkerStatus:
         with self.lock:
             jobs = [P.JobInfo(job_id=j.assign.job_id, run_id=j.assign.run_id, pid=j.proc.pid, epoch=j.epoch,
-                              nets=len(j.assign.nets), suspended=j.suspended, started=j.started)
+                              nets=len(j.assign.nets), suspended=j.suspended, started=j.started, threads=j.threads)
                     for j in self.jobs.values()]
         data_dir = self.s.cache_dir / "data"
         # data sets are cached by content hash: anything else in the folder is not ours to list
         cached = sorted(p.stem for p in data_dir.glob("*.npz") if _HASH.fullmatch(p.stem)) if data_dir.exists() else []
         st = self.policy_state
         return P.WorkerStatus(worker_id=self.s.worker_id, host=socket.gethostname(), pid=os.getpid(),
-                              slots=self.s.slots, speed=self.speed, available=bool(st.may_start),
+                              slots=self.s.slots, threads=self.threads, speed=self.speed, available=bool(st.may_start),
                               action=st.action.value, reason=st.reason, jobs=jobs, cached_data=cached[:1000])
 
     def _publish_status(self) -> None:

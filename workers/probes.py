@@ -47,6 +47,7 @@ __all__ = [
     "INPUT_DIR",
     "PROC",
     "UTMP_PATHS",
+    "free_cores",
     "input_devices_idle_seconds",
     "mutter_idle_seconds",
     "other_load",
@@ -262,6 +263,44 @@ def other_load(
         return max(0.0, load - own) / cores
     except Exception:  # never raise: see users_logged_in
         log.debug("other_load failed", exc_info=True)
+        return None
+
+
+def _stat_ticks(proc: Path) -> tuple[int, int]:
+    """(all, idle) clock ticks of every core since boot, from /proc/stat's ``cpu`` line."""
+    fields = [int(x) for x in (proc / "stat").read_text().split("\n", 1)[0].split()[1:]]
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
+    return sum(fields[:8]), idle  # guest time is already in user time
+
+
+def free_cores(
+    own_pids: Iterable[int] = (),
+    *,
+    window: float = 0.3,
+    proc: Path = PROC,
+    cpu_count: Callable[[], int | None] = os.cpu_count,
+    sleep: Callable[[float], None] = time.sleep,
+) -> float | None:
+    """Cores not used by other processes now: all cores minus what the machine computed over
+    ``window`` seconds, not counting ``own_pids`` (ANGEL's Trainers and this process). None if
+    unknown. Unlike the load average (a minute's mean) it sees a job that started a second ago.
+    """
+    try:
+        cores = cpu_count() or 1
+        pids = sorted({int(p) for p in own_pids} | {os.getpid()})
+        all0, idle0 = _stat_ticks(proc)
+        own0 = _cpu_ticks(pids, proc)
+        sleep(window)
+        all1, idle1 = _stat_ticks(proc)
+        own1 = _cpu_ticks(pids, proc)
+        if all1 <= all0:
+            return None
+        busy = (all1 - all0) - (idle1 - idle0)
+        own = sum(own1[p] - own0[p] for p in own0.keys() & own1.keys())
+        other = max(0, busy - own) / (all1 - all0) * cores
+        return max(0.0, cores - other)
+    except Exception:  # never raise: see users_logged_in
+        log.debug("free_cores failed", exc_info=True)
         return None
 
 

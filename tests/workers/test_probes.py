@@ -336,3 +336,43 @@ def test_other_load_of_a_real_busy_thread() -> None:
         worker.join()
     assert os.getpid() in ticks
     assert load is not None and load >= 0
+
+
+# --------------------------------------------------------------------------------------------
+# Free cores (the worker's torch threads)
+
+
+def _cpu_line(user: int, idle: int) -> str:
+    # cpu user nice system idle iowait irq softirq steal guest guest_nice
+    return f"cpu  {user} 0 0 {idle} 0 0 0 0 0 0\ncpu0 0 0 0 0 0 0 0 0 0 0\n"
+
+
+def test_free_cores_are_the_cores_others_leave(tmp_path: Path) -> None:
+    proc = tmp_path / "proc"
+    (proc / "101").mkdir(parents=True)
+    (proc / "stat").write_text(_cpu_line(1000, 1000))
+    (proc / "101" / "stat").write_text(_stat_line(101, "trainer", 50, 0))
+
+    def sleep(seconds: float) -> None:
+        # 400 ticks passed on 4 cores: 100 idle, 300 busy, of which our Trainer 100
+        (proc / "stat").write_text(_cpu_line(1300, 1100))
+        (proc / "101" / "stat").write_text(_stat_line(101, "trainer", 150, 0))
+
+    free = probes.free_cores([101], window=0.3, proc=proc, cpu_count=lambda: 4, sleep=sleep)
+    assert free == pytest.approx(4 - 200 / 400 * 4)
+
+
+def test_free_cores_unknown_is_none(tmp_path: Path) -> None:
+    assert probes.free_cores(proc=tmp_path / "nothing", sleep=lambda s: None) is None
+    real = probes.free_cores(window=0.05)
+    assert real is not None and 0 <= real <= (os.cpu_count() or 1)
+
+
+@pytest.mark.parametrize("free, cores, slots, threads", [
+    (None, 2, 1, 2), (2.0, 2, 1, 2), (1.8, 2, 1, 2), (1.7, 2, 1, 1), (0.0, 2, 1, 1), (0.9, 2, 2, 1),
+    (8.0, 8, 3, 2), (3.9, 16, 2, 2), (16.0, 16, 1, 16), (40.0, 16, 1, 16),
+])
+def test_threads_follow_the_free_cores_and_the_slots(free: float | None, cores: int, slots: int, threads: int) -> None:
+    from workers.daemon import choose_threads
+
+    assert choose_threads(free, cores, slots) == threads
