@@ -1,0 +1,164 @@
+"""Best nets: per stage, the best single net and the consistently good architecture, ranked by
+:mod:`angel.ranking` as the NetMaker ranks its winners (:func:`best_nets`)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from angel.ranking import Point, Repeat, rank, score
+from angel.report._common import ReportModel
+from angel.report.data._nets import NetView
+from angel.report.data._run import RunInfo
+from angel.report.thesis import ThesisStage, thesis_stages
+from mammoth_core.accounting import weight_adjustments
+
+__all__ = ["NetPick", "PointRow", "StageBest", "best_nets"]
+
+
+class NetPick(ReportModel):
+    """A net picked from a stage, with its cost to peak (connections x best epoch)."""
+
+    net_id: str
+    net: str
+    hidden: int
+    extra_layers: list[int]
+    seed: int
+    repeat: int | None
+    learning_rate: float | None
+    momentum: float | None
+    parents: list[str]
+    outcome: str | None
+    epochs: int  # trained
+    best_epoch: int | None
+    best_test_error: float | None  # SSE
+    relative_best_test_error: float | None
+    train_error_at_best: float | None  # SSE
+    connections: int
+    weight_adjustments_to_peak: int | None
+
+
+class PointRow(ReportModel):
+    """One point of a stage's space (layers, learning rate, momentum, FeNN inputs) across repeats."""
+
+    net: str
+    hidden: int
+    extra_layers: list[int]
+    learning_rate: float | None
+    momentum: float | None
+    parents: list[str]
+    nets: int  # repeats counted: every one with a result or a test error so far (angel.ranking)
+    failed: int  # repeats that failed, diverged, were killed or never evaluated: they count as infinite
+    mean_best_test_error: float | None  # None when a repeat failed (infinite mean)
+    std_best_test_error: float | None
+    min_best_test_error: float | None
+    mean_best_epoch: float | None
+    relative_mean_best_test_error: float | None
+    connections: int
+
+
+class StageBest(ReportModel):
+    """A stage's best net, its consistently good architecture and that architecture's best repeat."""
+
+    stage: str
+    kind: str
+    data: str
+    winners_by: str
+    nets: int
+    divisor: float
+    best: NetPick | None
+    consistent: NetPick | None  # the best repeat of the consistent point
+    consistent_point: PointRow | None
+    chosen: NetPick | None  # best or consistent, as the stage's winners.by says
+    points: list[PointRow]
+    thesis: ThesisStage | None = None
+
+
+def _pick(v: NetView, divisor: float) -> NetPick:
+    b = v.best()
+    epoch, err = (b if b is not None and math.isfinite(b[1]) else (None, None))
+    tr = v.train_at(epoch) if epoch is not None else None
+    return NetPick(
+        net_id=v.net_id, net="-".join(map(str, v.layers)), hidden=v.hidden, extra_layers=list(v.extra), seed=v.seed,
+        repeat=v.repeat, learning_rate=v.learning_rate, momentum=v.momentum, parents=list(v.parents),
+        outcome=v.outcome or v.phase, epochs=v.epochs, best_epoch=epoch, best_test_error=err,
+        relative_best_test_error=None if err is None else err / divisor, train_error_at_best=tr,
+        connections=v.connections,
+        weight_adjustments_to_peak=None if epoch is None else weight_adjustments(v.layers, epoch),
+    )
+
+
+def _num(x: float | None) -> float:
+    return math.inf if x is None else x
+
+
+def _point_order(v: NetView) -> tuple[object, ...]:
+    """The canonical order of a net's point, as the NetMaker's (:class:`~angel.netmaker.NetChoice`):
+    layers, learning rate, momentum, FeNN winners (by source, rank, net id, layers)."""
+    winners = v.winners or tuple(("", 0, p, ()) for p in v.parents)
+    return (v.layers, _num(v.learning_rate), _num(v.momentum), winners)
+
+
+def _score_point(members: Sequence[NetView]) -> Point[NetView] | None:
+    repeats = []
+    for i, v in enumerate(members):
+        value = v.rank_value()
+        if value is not None:
+            repeats.append(Repeat(v.repeat if v.repeat is not None else i, value, v))
+    return score(_point_order(members[0]), members[0].connections, repeats)
+
+
+def _point_row(p: Point[NetView], divisor: float) -> PointRow:
+    m0 = p.repeats[0].net
+    finite = [r.value for r in p.finite]
+    failed = p.failed
+    mean = None if failed else p.mean
+    epochs = [b[0] for r in p.finite if (b := r.net.best()) is not None]
+    return PointRow(
+        net="-".join(map(str, m0.layers)), hidden=m0.hidden, extra_layers=list(m0.extra),
+        learning_rate=m0.learning_rate, momentum=m0.momentum, parents=list(m0.parents), nets=len(p.repeats),
+        failed=failed, mean_best_test_error=mean,
+        std_best_test_error=float(np.std(finite, ddof=1)) if len(finite) > 1 and not failed else None,
+        min_best_test_error=p.best, mean_best_epoch=math.fsum(epochs) / len(epochs) if epochs else None,
+        relative_mean_best_test_error=None if mean is None else mean / divisor, connections=m0.connections,
+    )
+
+
+def best_nets(views: Sequence[NetView], info: RunInfo, descriptor_name: str | None = None) -> list[StageBest]:
+    """Per stage (descriptor order): the best net, the consistent point and its best repeat.
+
+    Ranked by :mod:`angel.ranking`, as the NetMaker ranks its winners, on each net's best test
+    error: ``best`` by a point's best repeat, ``consistent`` by the mean over its repeats (a
+    failed, diverged or killed repeat, or one that ended never evaluated, counting as infinitely
+    bad; one not evaluated yet left out); ties to the better best repeat (``consistent``), fewer
+    connections, then canonical order. A point's net is its best repeat. ``points`` lists every
+    ranked point by hidden units.
+    """
+    refs = thesis_stages(descriptor_name)
+    by_stage: dict[str, list[NetView]] = {}
+    for v in views:
+        by_stage.setdefault(v.stage, []).append(v)
+    out = []
+    for stage in sorted(by_stage, key=lambda s: (info.stage(s).order, s)):
+        si = info.stage(stage)
+        nets = by_stage[stage]
+        first = nets[0]
+        divisor = float(si.n_test * first.layers[-1]) if si.n_test else 1.0
+        groups: dict[tuple[object, ...], list[NetView]] = {}
+        for v in nets:
+            groups.setdefault((v.layers, v.learning_rate, v.momentum, v.parents), []).append(v)
+        points = [_score_point(members) for members in groups.values()]
+        by_best, by_mean = rank(points, "best"), rank(points, "consistent")
+        rows = {id(p): _point_row(p, divisor) for p in by_best}
+        shown = sorted(rows.values(), key=lambda r: (r.hidden, r.net, r.learning_rate or 0, r.momentum or 0))
+        best = _pick(by_best[0].top.net, divisor) if by_best else None
+        consistent = _pick(by_mean[0].top.net, divisor) if by_mean else None
+        out.append(StageBest(
+            stage=stage, kind=si.kind, data=si.data, winners_by=si.winners_by, nets=len(nets), divisor=divisor,
+            best=best, consistent=consistent, consistent_point=rows[id(by_mean[0])] if by_mean else None,
+            chosen=best if si.winners_by == "best" else consistent, points=shown,
+            thesis=refs.get(stage),
+        ))
+    return out

@@ -1,0 +1,98 @@
+"""The report: :func:`build_report` puts the parts together into one :class:`Report`, which is what
+``report.json`` holds."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from pydantic import Field
+
+from angel.report._common import NETWORKS, ReportModel
+from angel.report.data._best import StageBest, best_nets
+from angel.report.data._closed_loop import ClosedLoop, closed_loop
+from angel.report.data._costs import CostTable, cost_tables
+from angel.report.data._nets import net_views
+from angel.report.data._run import RunData, describe_stages
+from angel.report.data._surfaces import RELATIVE_TO, FitnessSurface, fitness_surfaces
+from angel.report.data._throughput import MeasuredWork, Throughput, resolve_throughput
+from angel.report.integrity import RecordCheck, RecordWarning
+from angel.report.thesis import ThesisExperiment, thesis_experiment
+
+__all__ = ["Report", "StageRow", "build_report"]
+
+
+class StageRow(ReportModel):
+    name: str
+    kind: str
+    data: str
+    n_test: int | None
+    nets: int
+    evaluated: int  # nets with a fitness curve
+
+
+class Report(ReportModel):
+    """Everything ``angel report`` shows; ``report.json`` is this object."""
+
+    run_id: str
+    name: str | None  # the descriptor's name
+    status: str  # finished or failed (run_finished logged), active (a writer holds the run), incomplete
+    status_detail: str = ""
+    # what the report could not read, or found inconsistent: shown before everything else
+    warnings: list[RecordWarning] = Field(default_factory=list)
+    nets: int
+    phases: dict[str, int]
+    anomalies: int
+    descriptor_problem: str | None
+    relative_to: str
+    stages: list[StageRow]
+    surfaces: list[FitnessSurface]
+    best: list[StageBest]
+    work: MeasuredWork
+    throughput: Throughput
+    overhead_hours: float
+    networks: int
+    costs: list[CostTable]
+    thesis: ThesisExperiment | None
+    closed_loop: ClosedLoop | None
+    notes: list[str]
+
+
+def build_report(run: RunData, *, throughput: float | None = None, thesis_throughput: bool = False,
+                 overhead_hours: float = 0.0, drive: Mapping[str, Any] | None = None, drive_source: str = "",
+                 networks: int = NETWORKS) -> Report:
+    """The report of a run. ``throughput`` (weight adjustments an hour) or ``thesis_throughput``
+    override the measured one; ``drive`` is a closed-loop result (see :func:`closed_loop`)."""
+    if overhead_hours < 0 or not math.isfinite(overhead_hours):
+        raise ValueError(f"overhead hours must be zero or more, got {overhead_hours!r}")
+    info = describe_stages(run.descriptor, run.base_dir)
+    views = net_views(run.nets, run.fitness, run.state)
+    surfaces = fitness_surfaces(views, info)
+    best = best_nets(views, info, info.name)
+    rate = resolve_throughput(run.work, throughput, thesis_throughput)
+    costs, notes = cost_tables(best, views, info, rate, overhead_hours, networks)
+    if costs and rate.weight_adjustments_per_hour is None:
+        notes.append(rate.detail)
+    if info.problem:
+        notes.append(f"the descriptor did not load fully ({info.problem}); stage kinds and test-set sizes are "
+                     "read from its YAML where it says them")
+    loop = closed_loop(drive, drive_source, info.name) if drive is not None else None
+    check = run.check or RecordCheck.unchecked(run.state.status.value)
+    notes[:0] = check.notes
+    phases: dict[str, int] = {}
+    for v in views:
+        phases[v.phase] = phases.get(v.phase, 0) + 1
+    stage_names = sorted({v.stage for v in views} | set(info.stages), key=lambda s: (info.stage(s).order, s))
+    stages = [StageRow(name=s, kind=info.stage(s).kind, data=info.stage(s).data, n_test=info.stage(s).n_test,
+                       nets=sum(1 for v in views if v.stage == s),
+                       evaluated=sum(1 for v in views if v.stage == s and v.curve is not None))
+              for s in stage_names]
+    return Report(
+        run_id=run.run_id, name=info.name, status=check.status, status_detail=check.status_detail,
+        warnings=list(check.warnings), nets=len(views), phases=phases,
+        anomalies=len(run.state.anomalies), descriptor_problem=info.problem,
+        relative_to=RELATIVE_TO if all(s.n_test for s in info.stages.values()) and info.stages else "none",
+        stages=stages, surfaces=surfaces, best=best, work=run.work, throughput=rate, overhead_hours=overhead_hours,
+        networks=networks, costs=costs, thesis=thesis_experiment(info.name), closed_loop=loop, notes=notes,
+    )
