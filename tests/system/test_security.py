@@ -106,7 +106,7 @@ class Coordinator:
         bus.subscribe(P.K_WORKER_STATUS, self._on)
         bus.subscribe(P.K_JOB_FITNESS, self._on)
         bus.watch("angel/alive/**", lambda k, a: self.alive.__setitem__(k, a))
-        for key in (P.K_COORD_RPC, P.K_COORD_REPORT, P.K_COORD_DATA, P.K_COORD_CKPT):
+        for key in (P.K_COORD_RPC, P.K_COORD_REPORT, P.K_COORD_CKPT):
             bus.serve(key, lambda r: b"from-coordinator")
         bus.announce(P.K_ALIVE_COORDINATOR)
 
@@ -134,7 +134,12 @@ def test_mtls_lets_a_certified_worker_in_and_refuses_others(tls_farm: Farm, lab:
     w1.put(P.worker_status("w1"), b"hello")
     wait_for(lambda: coord.received(b"hello"), 10, what="w1's status at the coordinator")
     assert ok_payloads(coord.bus.query(P.worker_rpc("w1"), timeout=5)) == [b"w1"]
-    assert ok_payloads(w1.query(P.coord_data("ab" * 32), timeout=5)) == [b"from-coordinator"]
+    # data sets are the NetMaker's to serve (its own identity), not the Monitor's
+    netmaker = tls_farm.client(S.client_config(S.SecuritySettings(tls=lab), "netmaker"))
+    netmaker.serve(P.K_COORD_DATA, lambda r: b"from-netmaker")
+    coord.bus.serve(P.K_COORD_DATA, lambda r: b"from-coordinator")  # refused by the router
+    time.sleep(0.2)
+    assert ok_payloads(w1.query(P.coord_data("ab" * 32), timeout=5)) == [b"from-netmaker"]
     # also by IP address: 127.0.0.1 is in the router certificate
     w1b = tls_farm.client(worker_extra(lab / "workers" / "w1", "w1"), endpoint=tls_farm.endpoint.replace(
         "localhost", "127.0.0.1"))

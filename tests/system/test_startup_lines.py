@@ -48,6 +48,7 @@ def test_up_and_worker_say_when_they_are_ready_and_log_what_happens(tmp_path: Pa
         stages: {s: {kind: plain, data: edges, hidden: [2], train: {max_epochs: 50, learning_rate: 0.1}}}
         """))
     with Client((ep,), timeout=60) as client:
+        assert [(w.worker_id, w.threads) for w in client.status(nets=False).workers] == [("w1", 1)]
         run = client.submit(desc)
         assert run.ok and run.run_id, run
         client.wait(run.run_id, timeout=120)
