@@ -265,7 +265,7 @@ def demo(
     quick: Annotated[bool, typer.Option("--quick", help="The edge-detector FeNN on built-in edge images: under a minute.")] = False,
     workers: Annotated[int, typer.Option("--workers", min=1, help="Local worker processes.")] = 2,
     runs: Annotated[Path, typer.Option("--runs", help="Run store directory.")] = Path("runs"),
-    out: Annotated[Path | None, typer.Option("--out", help="Report directory (default RUNS/report).")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="Report directory (default RUNS/report, RUNS/report-quick with --quick).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the headline as JSON.")] = False,
 ) -> None:
     """The built-in default job: MAMMOTH against a monolith, farmed to local workers, with a report.

@@ -23,7 +23,7 @@ from mammoth_core.data.dataset import Dataset
 from mammoth_core.data.edges import make_edges
 from mammoth_core.state import TrainConfig
 
-__all__ = ["DEMO_DESCRIPTOR", "QUICK_DESCRIPTOR", "Headline", "run_demo", "headline",
+__all__ = ["DEMO_DESCRIPTOR", "QUICK_DESCRIPTOR", "Headline", "run_demo", "report_dir", "headline",
            "DEMO_HIDDEN", "QUICK_HIDDEN", "demo_config", "demo_data"]
 
 DEMO_DESCRIPTOR = """\
@@ -193,5 +193,12 @@ def run_demo(quick: bool, runs: Path, out: Path | None = None, workers: int = 2,
         finally:
             client.close()
     seconds = time.perf_counter() - t0
-    report, files = make_report(runs, reply.run_id, out or runs / "report")
-    return headline(report, reply.run_id, files.get("html", (out or runs / "report") / "report.html"), seconds)
+    out = out or report_dir(runs, quick)
+    report, files = make_report(runs, reply.run_id, out)
+    return headline(report, reply.run_id, files.get("html", out / "report.html"), seconds)
+
+
+def report_dir(runs: Path, quick: bool) -> Path:
+    """Where a demo's report goes by default: each demo its own folder (the quick one must not
+    overwrite the full one's report.html, nor leave its pictures beside it)."""
+    return runs / ("report-quick" if quick else "report")

@@ -32,3 +32,5 @@ def test_quick_demo_farms_the_sweep_and_writes_the_report(tmp_path: Path) -> Non
     hidden = int(best["net"].split("-")[1])
     assert best["weight_adjustments_to_peak"] == (49 * hidden + hidden) * best["best_epoch"]
     assert (html.parent / "report.json").exists() and list(html.parent.glob("surface-*.png"))
+    # each demo its own folder: the quick one's report is not where the full one's goes
+    assert html.parent == (tmp_path / "runs" / "report-quick").resolve()
