@@ -214,6 +214,9 @@ class NetStarted(_NetsEvent):
     worker_id: str
     from_epoch: list[Annotated[int, Field(ge=0)]]
     checkpoint: str | None = None  # run-relative file the bundle resumed from
+    # the test SSE of the constant predictor (training targets' mean) on this bundle's data: the
+    # chance level its nets' test error is judged against (None: not known, older logs)
+    constant_sse: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
 
     @model_validator(mode="after")
     def _check(self) -> NetStarted:

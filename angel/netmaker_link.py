@@ -158,7 +158,7 @@ class NetMakerLink:
             if waiting is None or waiting.pop(p.bundle_id, None) is None:
                 continue  # not asked for (any more)
             out.append(DataPrepared(p.run_id, p.bundle_id, (p.data, p.inputs, p.outputs) if p.data is not None
-                                    else p.reason or "its data could not be made"))
+                                    else p.reason or "its data could not be made", constant_sse=p.constant_sse))
         for a in msg.made:
             book = books.get(a.run_id)
             if book is None or a.run_id not in self.resumed:

@@ -32,7 +32,7 @@ from angel.exceptions import AngelError, BusError, StoreError
 from angel.fitness import evaluate
 from angel.module_server import ModuleServer, module_main
 from angel.netmaker._base import ChoiceResult
-from angel.netmaker.data import DataService
+from angel.netmaker.data import DataService, constant_sse
 from angel.netmaker.maker import MadeNet, Maker
 from angel.netmaker.state import (
     CloseRun,
@@ -152,7 +152,7 @@ class NetMakerServer(ModuleServer):
             ds = self.data.job_data(made, p.run_id)
             h = self.data.put(ds)
             out = P.Prepared(run_id=p.run_id, bundle_id=p.bundle_id, data=h, inputs=ds.n_inputs,
-                             outputs=ds.n_outputs)
+                             outputs=ds.n_outputs, constant_sse=constant_sse(ds))
         except (AngelError, MammothError) as e:
             out = P.Prepared(run_id=p.run_id, bundle_id=p.bundle_id, reason=str(e))
         except MemoryError:

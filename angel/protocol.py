@@ -651,6 +651,9 @@ class Prepared(BaseModel):
     inputs: Annotated[int, Field(ge=0)] = 0
     outputs: Annotated[int, Field(ge=0)] = 0
     reason: Text = ""
+    # the test SSE of the constant predictor (the training targets' mean): what a net that learned
+    # nothing scores, the report's chance level
+    constant_sse: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
 
 
 class NetMakerMade(Msg):

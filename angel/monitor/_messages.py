@@ -67,6 +67,7 @@ class DataPrepared:
     run_id: str
     bundle_id: str
     result: tuple[str, int, int] | str
+    constant_sse: float | None = None  # the data's chance level (protocol.Prepared), when known
 
 
 @dataclass(frozen=True)

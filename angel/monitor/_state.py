@@ -337,6 +337,7 @@ class MonitorState:
                 self._fail_run(book, f"the data of {ev.bundle_id} cannot be prepared: {ev.result}")
             return
         job.data_hash, job.n_inputs, job.n_outputs = ev.result
+        job.constant_sse = ev.constant_sse
         if job.state == "waiting" and job.nets:
             self._out.append(Enqueue(job.key, self.work_left(book, job), False))
 
@@ -389,7 +390,8 @@ class MonitorState:
             nets = [book.nets[n] for n in job.nets]
             from_epochs = [n.resume_epoch if job.resume_file else 0 for n in nets]
             self._log(book, E.NetStarted(run_id=book.run_id, net_ids=list(job.nets), bundle_id=job.bundle_id,
-                                         worker_id=ev.worker_id, from_epoch=from_epochs, checkpoint=job.resume_file))
+                                         worker_id=ev.worker_id, from_epoch=from_epochs, checkpoint=job.resume_file,
+                                         constant_sse=job.constant_sse))
             if job.moved_from is not None and job.moved_from != ev.worker_id:
                 self._log(book, E.NetMoved(run_id=book.run_id, net_ids=list(job.nets), bundle_id=job.bundle_id,
                                            from_worker=job.moved_from, to_worker=ev.worker_id,

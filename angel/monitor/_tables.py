@@ -97,6 +97,7 @@ class JobEntry:
     n_inputs: int
     n_outputs: int
     nets: list[str]  # net ids still to train in this job
+    constant_sse: float | None = None  # its data's chance level (the constant predictor's test SSE)
     attempt: int = 0
     # waiting: no attempt is out (its data is being made, or it waits in the Executor's queue);
     # given: the current attempt was given to ``worker``; done. Where it runs, and whether a start

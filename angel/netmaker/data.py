@@ -24,7 +24,15 @@ from mammoth_core.data.npz import load_npz, save_npz
 from mammoth_core.mammoth import ActivationCache, FrozenNet, task_dataset
 from mammoth_core.state import NetState
 
-__all__ = ["DataService", "reused_fenn"]
+__all__ = ["DataService", "constant_sse", "reused_fenn"]
+
+
+def constant_sse(ds: Dataset) -> float:
+    """The test SSE of the constant predictor: every output the mean of its training targets.
+    The best a net that learned nothing can do, in the unit the Trainer reports test error in
+    (summed squared error over the test set): the report's chance level."""
+    mean = ds.train_targets.double().mean(0)
+    return float(((ds.test_targets.double() - mean) ** 2).sum())
 
 
 class DataService:

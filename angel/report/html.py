@@ -39,6 +39,8 @@ img.png { max-width: 100%; border: 1px solid #eee; } details { margin: 6px 0; }
 .note { color: #8a5a00; } pre#report-errors { color: #c62828; white-space: pre-wrap; }
 .warnings { border: 2px solid #c62828; background: #fff1f0; padding: 4px 14px; margin: 10px 0; }
 .warnings h2 { border: 0; color: #c62828; margin: 6px 0; } .warnings li { margin: 3px 0; }
+.cautions { border: 2px solid #b26a00; background: #fff8e1; padding: 4px 14px; margin: 10px 0; }
+.cautions h2 { border: 0; color: #8a5300; margin: 6px 0; } .cautions li { margin: 3px 0; }
 .grid { display: grid; grid-template-columns: 1fr; gap: 4px; }
 .pngs { display: flex; flex-wrap: wrap; gap: 8px; } .pngs img.png { width: calc(50% - 8px); }
 """
@@ -273,6 +275,15 @@ def _surface(s: FitnessSurface, k: int, pngs: Mapping[str, Path], interactive: b
     return "".join(out)
 
 
+def _cautions(r: Report) -> str:
+    if not r.cautions:
+        return ""
+    n = len(r.cautions)
+    items = "".join(f'<li data-kind="{_e(c.kind)}">{_e(c.message)}</li>' for c in r.cautions)
+    return (f'<div class="cautions" id="cautions" data-cautions="{n}">'
+            f"<h2>Before you trust the winners ({n} caution{'s' if n != 1 else ''})</h2><ul>{items}</ul></div>")
+
+
 def _warnings(r: Report) -> str:
     if not r.warnings:
         return ""
@@ -291,7 +302,7 @@ def render_html(report: Report, pngs: Mapping[str, str | Path] | None = None) ->
     files = {k: Path(v) for k, v in (pngs or {}).items()}
     interactive = plotly_available() and bool(report.surfaces)
     title = f"ANGEL report: {report.name or report.run_id}"
-    body = [f"<h1>{_e(title)}</h1>", _warnings(report), _summary(report)]
+    body = [f"<h1>{_e(title)}</h1>", _warnings(report), _summary(report), _cautions(report)]
     if report.notes:
         body.append("".join(f'<p class="note">note: {_e(n)}</p>' for n in report.notes))
     if not plotly_available() and report.surfaces:

@@ -239,6 +239,16 @@ def warnings_panel(report: Report) -> Panel | None:
                  title_align="left", border_style="red", expand=False)
 
 
+def cautions_panel(report: Report) -> Panel | None:
+    """What to know before trusting the winners (chance level, still improving, ties); None if nothing."""
+    if not report.cautions:
+        return None
+    n = len(report.cautions)
+    body = Text("\n").join(Text.assemble("• ", c.message) for c in report.cautions)
+    return Panel(body, title=f"Before you trust the winners ({n} caution{'s' if n != 1 else ''})",
+                 title_align="left", border_style="yellow", expand=False)
+
+
 def report_renderables(report: Report) -> list[RenderableType]:
     """Everything ``angel report`` prints, in order: the warnings first."""
     phases = ", ".join(f"{v} {k}" for k, v in sorted(report.phases.items()))
@@ -248,6 +258,9 @@ def report_renderables(report: Report) -> list[RenderableType]:
     panel = warnings_panel(report)
     if panel is not None:
         out.insert(0, panel)
+    caution = cautions_panel(report)
+    if caution is not None:
+        out.append(caution)
     if report.best:
         out.append(best_table(report))
     if report.surfaces:

@@ -61,6 +61,7 @@ from __future__ import annotations
 
 from angel.report._common import NETWORKS, Savings, time_savings
 from angel.report.data._best import NetPick, PointRow, StageBest, best_nets
+from angel.report.data._cautions import CHANCE, Caution, cautions
 from angel.report.data._closed_loop import ClosedLoop, DriveRow, ZRow, closed_loop
 from angel.report.data._costs import CostRow, CostTable, cost_tables, pick_inputs
 from angel.report.data._find import find_run, submitted_base_dir
@@ -77,5 +78,5 @@ __all__ = [
     "ZRow", "ClosedLoop", "Report", "describe_stages", "read_run", "net_views", "fitness_surfaces",
     "best_nets", "cost_tables", "measure_throughput", "resolve_throughput", "closed_loop", "build_report",
     "Savings", "time_savings", "NETWORKS", "StageRow", "find_run", "submitted_base_dir", "pick_inputs",
-    "RecordCheck", "RecordWarning",
+    "RecordCheck", "RecordWarning", "CHANCE", "Caution", "cautions",
 ]

@@ -74,6 +74,7 @@ class StageBest(ReportModel):
     chosen: NetPick | None  # best or consistent, as the stage's winners.by says
     points: list[PointRow]
     thesis: ThesisStage | None = None
+    runner_up_point: PointRow | None = None  # second by the consistent rule (for ties)
 
 
 def _pick(v: NetView, divisor: float) -> NetPick:
@@ -159,6 +160,6 @@ def best_nets(views: Sequence[NetView], info: RunInfo, descriptor_name: str | No
             stage=stage, kind=si.kind, data=si.data, winners_by=si.winners_by, nets=len(nets), divisor=divisor,
             best=best, consistent=consistent, consistent_point=rows[id(by_mean[0])] if by_mean else None,
             chosen=best if si.winners_by == "best" else consistent, points=shown,
-            thesis=refs.get(stage),
+            thesis=refs.get(stage), runner_up_point=rows[id(by_mean[1])] if len(by_mean) > 1 else None,
         ))
     return out

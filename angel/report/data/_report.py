@@ -11,6 +11,7 @@ from pydantic import Field
 
 from angel.report._common import NETWORKS, ReportModel
 from angel.report.data._best import StageBest, best_nets
+from angel.report.data._cautions import Caution, cautions
 from angel.report.data._closed_loop import ClosedLoop, closed_loop
 from angel.report.data._costs import CostTable, cost_tables
 from angel.report.data._nets import net_views
@@ -41,6 +42,8 @@ class Report(ReportModel):
     status_detail: str = ""
     # what the report could not read, or found inconsistent: shown before everything else
     warnings: list[RecordWarning] = Field(default_factory=list)
+    # what to know before trusting the winners: chance level, still improving at the cap, ties
+    cautions: list[Caution] = Field(default_factory=list)
     nets: int
     phases: dict[str, int]
     anomalies: int
@@ -90,7 +93,7 @@ def build_report(run: RunData, *, throughput: float | None = None, thesis_throug
               for s in stage_names]
     return Report(
         run_id=run.run_id, name=info.name, status=check.status, status_detail=check.status_detail,
-        warnings=list(check.warnings), nets=len(views), phases=phases,
+        warnings=list(check.warnings), cautions=cautions(best, views, run.constant_sse), nets=len(views), phases=phases,
         anomalies=len(run.state.anomalies), descriptor_problem=info.problem,
         relative_to=RELATIVE_TO if all(s.n_test for s in info.stages.values()) and info.stages else "none",
         stages=stages, surfaces=surfaces, best=best, work=run.work, throughput=rate, overhead_hours=overhead_hours,

@@ -6,11 +6,11 @@ folds the state, meters the work and takes the chosen nets, with the views check
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from angel.events import ChosenNet, Event, Fitness, NetsChosen, RunResumed, SegmentRepair
+from angel.events import ChosenNet, Event, Fitness, NetsChosen, NetStarted, RunResumed, SegmentRepair
 from angel.exceptions import StoreError
 from angel.report.data._throughput import MeasuredWork, _WorkMeter
 from angel.report.integrity import (
@@ -123,6 +123,7 @@ class RunData:
     work: MeasuredWork
     base_dir: Path | None = None
     check: RecordCheck | None = None
+    constant_sse: dict[str, float] = field(default_factory=dict)  # net -> chance level, where logged
 
 
 class _LogPass:
@@ -134,6 +135,7 @@ class _LogPass:
         self.chosen: list[ChosenNet] = []
         self.repairs: list[SegmentRepair] = []
         self.fitness_seqs: dict[int, list[int]] = {}
+        self.constant_sse: dict[str, float] = {}  # net -> its data's chance level (net_started)
 
     def feed(self, event: Event, segment: int = 0, sequence: int = 0) -> None:
         self.state.apply(event)
@@ -144,6 +146,9 @@ class _LogPass:
             self.chosen.extend(event.nets)
         elif isinstance(event, RunResumed):
             self.repairs.extend(event.repaired)
+        elif isinstance(event, NetStarted) and event.constant_sse is not None:
+            for n in event.net_ids:
+                self.constant_sse[n] = event.constant_sse
 
     def unfinished(self) -> int:
         return len(self.state.pending()) + len(self.state.running())
@@ -167,7 +172,8 @@ def read_run(store: RunStore, run_id: str, base_dir: str | Path | None = None) -
     status, detail, warnings = run_status(log.state.status, None, checked=False)
     warnings = check_nets(view, log.chosen) + warnings
     check = RecordCheck(status, detail, tuple(warnings), tuple(repair_notes(log.repairs)))
-    return RunData(run_id, store.descriptor(run_id), log.chosen, fitness, log.state, log.meter.result(), base, check)
+    return RunData(run_id, store.descriptor(run_id), log.chosen, fitness, log.state, log.meter.result(), base, check,
+                   log.constant_sse)
 
 
 def _read_files(store: FileRunStore, run_id: str, base_dir: Path | None) -> RunData:
@@ -202,7 +208,7 @@ def _read_files(store: FileRunStore, run_id: str, base_dir: Path | None) -> RunD
                                                  nets=len(log.state.nets))
     check = RecordCheck(status, detail, tuple(warnings + status_warnings), tuple(notes + repair_notes(log.repairs)))
     return RunData(run_id, store.descriptor(run_id), log.chosen, FitnessTable.from_segments(segs), log.state,
-                   log.meter.result(), base_dir, check)
+                   log.meter.result(), base_dir, check, log.constant_sse)
 
 
 def _fitness_from_log(path: Path, segment: int, seqs: Sequence[int]) -> FitnessSegment:

@@ -273,3 +273,48 @@ def test_find_run(runs_dir, tmp_path) -> None:  # type: ignore[no-untyped-def]
     write_run(FileRunStore(runs_dir / "runs"), run_id="hand-2")
     with pytest.raises(StoreError, match="ambiguous"):
         find_run(runs_dir, "hand")
+
+
+def _view(net_id: str, layers: tuple[int, ...], test: list[float], outcome: str = "finished",
+          repeat: int = 0) -> NetView:
+    import numpy as np
+
+    e = np.arange(len(test), dtype=np.int32)
+    curve = NetCurve(net_id, e, np.array(test) + 1, np.array(test), e.astype(np.int64))
+    return NetView(net_id, "p", layers, repeat, repeat, 0.1, 0.5, (), outcome, outcome, len(test) - 1, curve)
+
+
+def test_cautions_chance_level_still_improving_and_ties() -> None:
+    from angel.report.data import CHANCE, cautions
+
+    info = RunInfo(None, {"p": StageInfo("p", "plain", "d", None, "consistent")})
+    # 4-2-1 and 4-3-1, two repeats each; every curve still falling at its last epoch
+    views = [_view("a1", (4, 2, 1), [9, 8, 7], repeat=1), _view("a2", (4, 2, 1), [9, 8, 6.0], repeat=2),
+             _view("b1", (4, 3, 1), [9, 8, 6.5], repeat=1), _view("b2", (4, 3, 1), [9, 8, 7.5], repeat=2)]
+    (b,) = best_nets(views, info)
+    assert b.runner_up_point is not None and b.consistent_point is not None
+    got = cautions([b], views, {v.net_id: 6.0 / CHANCE for v in views})
+    kinds = {c.kind: c for c in got}
+    assert set(kinds) == {"chance_level", "best_at_last_epoch", "tie"}
+    assert "a2" in kinds["chance_level"].message and "90% of the constant predictor's" in kinds["chance_level"].message
+    assert "still improving" in kinds["best_at_last_epoch"].message and "best epoch 2" in kinds["best_at_last_epoch"].message
+    assert "a tie" in kinds["tie"].message
+    # a net that learned, peaked early, and a winner well clear of the runner-up: nothing to say
+    views = [_view("a1", (4, 2, 1), [9, 1, 2], repeat=1), _view("a2", (4, 2, 1), [9, 1.1, 2], repeat=2),
+             _view("b1", (4, 3, 1), [9, 5, 6], repeat=1), _view("b2", (4, 3, 1), [9, 5.2, 6], repeat=2)]
+    (b,) = best_nets(views, info)
+    assert cautions([b], views, {v.net_id: 9.0 for v in views}) == []
+    # without a chance level (an older log) no chance caution; a net stopped by patience is not capped
+    views = [_view("a1", (4, 2, 1), [9, 8, 7], outcome="stopped")]
+    (b,) = best_nets(views, RunInfo(None, {"p": StageInfo("p", "plain", "d", None, "best")}))
+    assert cautions([b], views, {}) == []
+
+
+def test_a_report_carries_its_cautions_from_the_log(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The chance level comes from net_started's constant_sse (the NetMaker computes it when it
+    makes the data); the hand-written run logs none, so only the curves speak."""
+    store = FileRunStore(tmp_path)
+    write_run(store)
+    r = build_report(read_run(store, RUN))
+    assert all(c.kind != "chance_level" for c in r.cautions)
+    assert r.model_dump()["cautions"] == [c.model_dump() for c in r.cautions]  # in report.json
