@@ -19,8 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
-import subprocess
 import sys
 import tempfile
 import textwrap
@@ -31,8 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from angel.client import Client
-from angel.local import free_endpoint, stop_router
-from angel.router import read_pidfile
+from bench._farm import farm
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -53,7 +50,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="angel-ingest-") as tmp:
-        runs, ep = Path(tmp) / "runs", free_endpoint()
         stream, harvest = Path(tmp) / "stream.yaml", Path(tmp) / "harvest.yaml"
         stream.write_text(textwrap.dedent("""\
             name: stream
@@ -70,18 +66,7 @@ def main(argv: list[str] | None = None) -> int:
               range_fenn: {{kind: fenn, data: site2, inputs: [range], hidden: [4], train: {{max_epochs: 1}}}}
               task: {{kind: tasknet, data: site2, fenns: [range_fenn], hidden: [2], train: {{max_epochs: 1}}}}
             """))
-        procs = []
-        for name, cmd in (("up", ["up", "--listen", ep, "--runs", str(runs)]),
-                          ("worker", ["worker", "--connect", ep, "--slots", "3", "--threads", "1",
-                                      "--cache-dir", str(Path(tmp) / "cache")])):
-            with open(Path(tmp) / f"{name}.log", "ab") as out:
-                procs.append(subprocess.Popen([sys.executable, "-m", "angel.cli", *cmd], stdout=out,
-                                              stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True))
-        client = Client((ep,), timeout=60)
-        try:
-            client.wait_for_coordinator(120)
-            while not client.status(nets=False).workers:
-                time.sleep(0.2)
+        with farm(Path(tmp), "--slots", "3", "--threads", "1") as client:
             s = client.submit(stream)
             assert s.ok, s.errors
             while sum(r.running for r in client.status(nets=False).runs) < 2:
@@ -107,13 +92,6 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(1.0)  # the figure is recomputed once a second
             busy = _monitor_waits(client)
             state = next(r for r in client.status(nets=False).runs if r.run_id == h.run_id).state
-        finally:
-            client.close()
-            for p in reversed(procs):
-                os.killpg(p.pid, signal.SIGINT)
-                p.wait(60)
-            info = read_pidfile(runs / "router.json")
-            stop_router(runs, info.get("pid") if info else None)  # type: ignore[arg-type]
     fig = {"exemplars": a.exemplars, "cpus": os.cpu_count(), "harvest_run_s": busy_s, "harvest_run": state,
            "idle_fitness_wait_ms": idle, "busy_fitness_wait_ms": busy,
            "idle_status_p95_ms": 1000 * _pct(idle_status, 0.95), "busy_status_p95_ms": 1000 * _pct(busy_status, 0.95)}

@@ -17,8 +17,6 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import signal
-import subprocess
 import sys
 import tempfile
 import textwrap
@@ -28,9 +26,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from angel.client import Client
-from angel.local import free_endpoint, stop_router
-from angel.router import read_pidfile
+from bench._farm import farm
 
 
 def _burn() -> None:
@@ -40,7 +36,6 @@ def _burn() -> None:
 
 
 def _one(threads: int, epochs: int, tmp: Path) -> tuple[float, int]:
-    runs, ep = tmp / f"runs-{threads}", free_endpoint()
     desc = tmp / "edges.yaml"
     desc.write_text(textwrap.dedent(f"""\
         name: threads
@@ -49,31 +44,13 @@ def _one(threads: int, epochs: int, tmp: Path) -> tuple[float, int]:
           s: {{kind: plain, data: edges, hidden: [4, 8, 12, 16], train: {{max_epochs: {epochs}, learning_rate: 0.1,
               eval_every: 10}}}}
         """))
-    procs = []
-    for name, cmd in (("up", ["up", "--listen", ep, "--runs", str(runs)]),
-                      ("worker", ["worker", "--connect", ep, "--threads", str(threads), "--id", "w1",
-                                  "--cache-dir", str(tmp / f"cache-{threads}")])):
-        with open(tmp / f"{name}-{threads}.log", "ab") as out:
-            procs.append(subprocess.Popen([sys.executable, "-m", "angel.cli", *cmd], stdout=out,
-                                          stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True))
-    client = Client((ep,), timeout=60)
-    try:
-        client.wait_for_coordinator(120)
-        while not client.status(nets=False).workers:
-            time.sleep(0.2)
+    with farm(tmp, "--threads", str(threads), "--id", "w1", tag=f"-{threads}") as client:
         used = client.status(nets=False).workers[0].threads
         t0 = time.monotonic()
         run = client.submit(desc)
         assert run.ok and run.run_id, run.errors
         client.wait(run.run_id, timeout=3600)
         return time.monotonic() - t0, used
-    finally:
-        client.close()
-        for p in reversed(procs):
-            os.killpg(p.pid, signal.SIGINT)
-            p.wait(60)
-        info = read_pidfile(runs / "router.json")
-        stop_router(runs, info.get("pid") if info else None)  # type: ignore[arg-type]
 
 
 def main(argv: list[str] | None = None) -> int:

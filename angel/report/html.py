@@ -275,23 +275,24 @@ def _surface(s: FitnessSurface, k: int, pngs: Mapping[str, Path], interactive: b
     return "".join(out)
 
 
-def _cautions(r: Report) -> str:
-    if not r.cautions:
+def _box(css: str, box_id: str, count: int, what: str, title: str, items: list[str], alert: bool = False) -> str:
+    """A titled list above the report (record warnings, cautions); empty when there is nothing."""
+    if not items:
         return ""
-    n = len(r.cautions)
-    items = "".join(f'<li data-kind="{_e(c.kind)}">{_e(c.message)}</li>' for c in r.cautions)
-    return (f'<div class="cautions" id="cautions" data-cautions="{n}">'
-            f"<h2>Before you trust the winners ({n} caution{'s' if n != 1 else ''})</h2><ul>{items}</ul></div>")
+    role = ' role="alert"' if alert else ""
+    return (f'<div class="{css}" id="{box_id}"{role} data-{css}="{count}">'
+            f"<h2>{_e(title)} ({count} {what}{'s' if count != 1 else ''})</h2><ul>{''.join(items)}</ul></div>")
+
+
+def _cautions(r: Report) -> str:
+    return _box("cautions", "cautions", len(r.cautions), "caution", "Before you trust the winners",
+                [f'<li data-kind="{_e(c.kind)}">{_e(c.message)}</li>' for c in r.cautions])
 
 
 def _warnings(r: Report) -> str:
-    if not r.warnings:
-        return ""
-    n = len(r.warnings)
-    items = "".join(f"<li>{f'<b>{_e(w.file)}</b>: ' if w.file else ''}{_e(w.detail)}</li>" for w in r.warnings)
-    return (f'<div class="warnings" id="record-warnings" role="alert" data-warnings="{n}">'
-            f"<h2>The run's record is incomplete or inconsistent ({n} warning{'s' if n != 1 else ''})</h2>"
-            f"<ul>{items}</ul></div>")
+    return _box("warnings", "record-warnings", len(r.warnings), "warning",
+                "The run's record is incomplete or inconsistent",
+                [f"<li>{f'<b>{_e(w.file)}</b>: ' if w.file else ''}{_e(w.detail)}</li>" for w in r.warnings], alert=True)
 
 
 def render_html(report: Report, pngs: Mapping[str, str | Path] | None = None) -> str:
