@@ -280,21 +280,9 @@ def demo(
     err = _console(stderr=True)
     if not as_json:
         err.print(f"ANGEL demo: a coordinator and {workers} workers on loopback; run store in {runs}", soft_wrap=True)
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("{task.fields[detail]}"), TimeElapsedColumn(), console=err, disable=as_json) as progress:
-        task = progress.add_task("nets done", total=None, detail="starting the farm")
-
-        def update(st) -> None:  # type: ignore[no-untyped-def]
-            for r in st.runs:
-                best = "" if r.best_test_error is None else f"best {r.best_test_error:.4g}"
-                progress.update(task, total=max(r.nets, 1), completed=r.done,
-                                detail=f"running {r.running} queued {r.queued} {best}")
-
+    with _run_progress(err, as_json) as show:
         try:
-            h = run_demo(quick, runs, out, workers, on_update=update,
-                         on_started=lambda rid: progress.update(task, detail=f"run {rid}"))
+            h = run_demo(quick, runs, out, workers, on_update=lambda st: show(st.runs[0] if st.runs else None))
         except AngelError as e:
             _fail(str(e))
     if as_json:
@@ -308,6 +296,40 @@ def demo(
     for line in h.lines:
         con.print(line, soft_wrap=True)
     con.print(f"report: {h.report_html}", soft_wrap=True)
+
+
+def _run_progress(console: Console, disable: bool):  # type: ignore[no-untyped-def]
+    """A context manager yielding ``show(run_row)``, which drives a progress bar in weight
+    adjustments (connections x epochs: the nets of a bundle progress together, so counting ended
+    nets would sit at 0 until a whole bundle ends), with each stage's share, the nets, the best
+    so far and the time left at the speed measured so far."""
+    from contextlib import contextmanager
+
+    from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn, \
+        TimeRemainingColumn
+
+    @contextmanager
+    def manager():  # type: ignore[no-untyped-def]
+        with Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(), TimeRemainingColumn(),
+                      TextColumn("{task.fields[detail]}"), TimeElapsedColumn(), console=console, disable=disable,
+                      transient=False) as progress:
+            task = progress.add_task("training", total=None, detail="starting")
+
+            def show(r) -> None:  # type: ignore[no-untyped-def]
+                if r is None:
+                    return
+                stages = " ".join(f"{s} {d / p:.0%}" for s, (d, p) in r.stages.items() if p)
+                best = "" if r.best_test_error is None else f"; best {r.best_test_error:.4g} ({r.best})"
+                detail = (f"nets {r.done}/{r.nets} done, {r.running} running, {r.queued} queued"
+                          + (f", {r.failed} failed" if r.failed else "") + (f"; {stages}" if stages else "") + best)
+                if r.work_planned:
+                    progress.update(task, total=r.work_planned, completed=r.work_done, detail=detail)
+                else:  # a coordinator that does not say its work: by nets
+                    progress.update(task, total=max(r.nets, 1), completed=r.done, detail=detail)
+
+            yield show
+
+    return manager()
 
 
 def _epoch_progress(console: Console, total: int, disable: bool):  # type: ignore[no-untyped-def]
@@ -780,21 +802,8 @@ def submit(
 
 
 def _follow(client, run_id: str, quiet: bool = False):  # type: ignore[no-untyped-def]
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("{task.fields[detail]}"), TimeElapsedColumn(), console=Console(stderr=True),
-                  disable=quiet, transient=False) as progress:
-        task = progress.add_task("nets done", total=None, detail="")
-
-        def update(st) -> None:  # type: ignore[no-untyped-def]
-            for r in st.runs:
-                if r.run_id == run_id:
-                    best = "" if r.best_test_error is None else f"best {r.best_test_error:.4g} ({r.best})"
-                    progress.update(task, total=max(r.nets, 1), completed=r.done,
-                                    detail=f"running {r.running} queued {r.queued} failed {r.failed} {best}")
-
-        return client.wait(run_id, on_update=update)
+    with _run_progress(_console(stderr=True), quiet) as show:
+        return client.wait(run_id, on_update=lambda st: show(next((r for r in st.runs if r.run_id == run_id), None)))
 
 
 @app.command()

@@ -163,6 +163,7 @@ def headline(report: object, run_id: str, html: Path, seconds: float) -> Headlin
         mono, mam, ratio = c.monolith, c.mammoth_sequential, c.ratio
         lines.append(f"MAMMOTH ({c.experiment}): slowest FeNN + Task Net = {count(mam)} weight adjustments "
                      f"to peak; monolith {count(mono)}; MAMMOTH/monolith = {percent(ratio)}")
+    lines += [f"caution: {c.message}" for c in report.cautions]  # before anyone quotes the figures above
     return Headline(run_id, html, seconds, lines, mono, mam, ratio, best)
 
 

@@ -443,6 +443,11 @@ class RunRow(BaseModel):
     best_test_error: float | None
     created: float
     message: str = ""  # why a run is paused (its store cannot be written)
+    # progress in weight adjustments (connections x epochs): done (an ended net counts in full) and
+    # planned (every net chosen so far, to its max_epochs); by stage: [done, planned]
+    work_done: int = 0
+    work_planned: int = 0
+    stages: dict[str, list[int]] = {}
 
 
 class WorkerRow(BaseModel):

@@ -121,8 +121,13 @@ class MonitorState:
                 continue
             counts = {k: 0 for k in ("done", "running", "queued", "failed")}
             best: tuple[float, str] | None = None
+            stages: dict[str, list[int]] = {}
             for n in book.nets.values():
                 counts[n.state if n.state in ("queued", "running", "failed") else "done"] += 1
+                done, planned = n.work()
+                work = stages.setdefault(n.made.stage, [0, 0])
+                work[0] += done
+                work[1] += planned
                 if n.best_test_error is not None and (best is None or n.best_test_error < best[0]):
                     best = (n.best_test_error, n.made.net_id)
                 if msg.nets:
@@ -133,7 +138,8 @@ class MonitorState:
                                  message=why or book.failed or "", nets=len(book.nets), done=counts["done"],
                                  running=counts["running"], queued=counts["queued"], failed=counts["failed"],
                                  best=best[1] if best else None, best_test_error=best[0] if best else None,
-                                 created=book.created))
+                                 created=book.created, work_done=sum(w[0] for w in stages.values()),
+                                 work_planned=sum(w[1] for w in stages.values()), stages=stages))
         for run_id, why in self.unresumable.items():
             if msg.run_id is None or msg.run_id == run_id:
                 runs.append(P.RunRow(run_id=run_id, name="", state="failed", message=why, nets=0, done=0, running=0,

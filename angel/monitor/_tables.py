@@ -60,10 +60,21 @@ class NetEntry:
     final: NetState | None = None  # kept only for nets whose stage later stages read (FeNNs)
     best_file: str | None = None  # the checkpoint holding its final state (its best weights), once it ended
     tally: LiveTally | None = field(default=None, repr=False, compare=False)
+    # its weight adjustments per epoch (connections) and its epoch cap, for progress in weight adjustments
+    conns: int = field(default=0, init=False, repr=False, compare=False)
+    cap: int = field(default=0, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.tally is not None:
             self.tally.live += self.state in LIVE
+        object.__setattr__(self, "conns", self.made.spec.connections)
+        object.__setattr__(self, "cap", self.made.job.config.max_epochs)
+
+    def work(self) -> tuple[int, int]:
+        """(weight adjustments done, planned): an ended net counts in full (nothing more of it is
+        trained), a live one its epochs so far, of its connections x max epochs."""
+        planned = self.conns * self.cap
+        return (min(self.conns * self.epoch, planned) if self.state in LIVE else planned), planned
 
     def __setattr__(self, name: str, value: object) -> None:
         if name == "state" and "state" in self.__dict__ and self.__dict__.get("tally") is not None:

@@ -645,3 +645,21 @@ def test_the_monitor_summarises_how_long_timed_messages_waited() -> None:
     w.add("report", queued=110.0, now=110.0 + 0.25)
     later = w.summary(101.0 + LAG_WINDOW + 1.5)
     assert "fitness_p95" not in later and later["report_max"] == pytest.approx(250.0)
+
+
+def test_status_says_progress_in_weight_adjustments_by_stage() -> None:
+    """Nets of a bundle progress together: counting ended nets would say 0 until the bundle ends,
+    so the run row counts weight adjustments (connections x epochs) done of those planned."""
+    farm = Farm()
+    farm.submit()
+    nets = list(farm.book.nets.values())
+    planned = sum(n.made.spec.connections * n.made.job.config.max_epochs for n in nets)
+    (row,), _, _ = farm.monitor.status(P.StatusRequest())
+    assert (row.work_done, row.work_planned) == (0, planned) and list(row.stages) == [nets[0].made.stage]
+    a = farm.start(farm.only_job(), "w1")
+    farm.feed(fitness(a, "w1", 5, 0.5))
+    (row,), _, _ = farm.monitor.status(P.StatusRequest())
+    assert row.done == 0 and row.work_done == sum(n.made.spec.connections * 5 for n in nets)
+    farm.feed(upload(a, "w1", states_for(a)))
+    (row,), _, _ = farm.monitor.status(P.StatusRequest())
+    assert row.work_done == row.work_planned == planned and row.stages == {nets[0].made.stage: [planned, planned]}
