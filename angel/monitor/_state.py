@@ -121,13 +121,9 @@ class MonitorState:
                 continue
             counts = {k: 0 for k in ("done", "running", "queued", "failed")}
             best: tuple[float, str] | None = None
-            stages: dict[str, list[int]] = {}
+            stages = book.work()
             for n in book.nets.values():
                 counts[n.state if n.state in ("queued", "running", "failed") else "done"] += 1
-                done, planned = n.work()
-                work = stages.setdefault(n.made.stage, [0, 0])
-                work[0] += done
-                work[1] += planned
                 if n.best_test_error is not None and (best is None or n.best_test_error < best[0]):
                     best = (n.best_test_error, n.made.net_id)
                 if msg.nets:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Literal
+from typing import Any, Literal
 
 from angel.descriptor import LoadedDescriptor
 from angel.netmaker.maker import MadeNet
@@ -34,13 +34,16 @@ def attempt_of(job_id: str) -> int:
 # the tables
 # ----------------------------------------------------------------------------------------------
 class LiveTally:
-    """How many of one run's nets are queued or running, kept as their states change (the
-    Monitor asks after every result: counting the nets each time would cost a pass over them)."""
+    """How many of one run's nets are queued or running, and each stage's weight adjustments done
+    and planned (:meth:`NetEntry.work`), kept as the nets' states and epochs change (the Monitor
+    asks after every result, and `angel status` every second: counting the nets each time would
+    cost a pass over them, 73 ms at 50,000)."""
 
-    __slots__ = ("live",)
+    __slots__ = ("live", "work")
 
     def __init__(self) -> None:
         self.live = 0
+        self.work: dict[str, list[int]] = {}  # stage -> [done, planned]
 
 
 @dataclass
@@ -63,12 +66,18 @@ class NetEntry:
     # its weight adjustments per epoch (connections) and its epoch cap, for progress in weight adjustments
     conns: int = field(default=0, init=False, repr=False, compare=False)
     cap: int = field(default=0, init=False, repr=False, compare=False)
+    _stage_work: list[int] | None = field(default=None, init=False, repr=False, compare=False)  # the tally's
 
     def __post_init__(self) -> None:
-        if self.tally is not None:
-            self.tally.live += self.state in LIVE
         object.__setattr__(self, "conns", self.made.spec.connections)
         object.__setattr__(self, "cap", self.made.job.config.max_epochs)
+        if self.tally is not None:
+            self.tally.live += self.state in LIVE
+            done, planned = self.work()
+            w = self.tally.work.setdefault(self.made.stage, [0, 0])
+            w[0] += done
+            w[1] += planned
+            object.__setattr__(self, "_stage_work", w)
 
     def work(self) -> tuple[int, int]:
         """(weight adjustments done, planned): an ended net counts in full (nothing more of it is
@@ -76,9 +85,21 @@ class NetEntry:
         planned = self.conns * self.cap
         return (min(self.conns * self.epoch, planned) if self.state in LIVE else planned), planned
 
-    def __setattr__(self, name: str, value: object) -> None:
-        if name == "state" and "state" in self.__dict__ and self.__dict__.get("tally") is not None:
-            self.tally.live += (value in LIVE) - (self.state in LIVE)  # type: ignore[union-attr]
+    def __setattr__(self, name: str, value: Any) -> None:
+        # the tallies follow every change of a live count or of the work done (hot: every epoch)
+        d = self.__dict__
+        w = d.get("_stage_work")
+        if w is not None:
+            if name == "epoch":
+                if d["state"] in LIVE:
+                    cap = d["cap"]
+                    w[0] += d["conns"] * (min(value, cap) - min(d["epoch"], cap))
+            elif name == "state":
+                was, now = d["state"] in LIVE, value in LIVE
+                if was != now:
+                    d["tally"].live += now - was
+                    left = d["conns"] * (d["cap"] - min(d["epoch"], d["cap"]))  # counted in full once ended
+                    w[0] += left if was else -left
         object.__setattr__(self, name, value)
 
 
@@ -199,6 +220,10 @@ class RunBook:
     def live(self) -> int:
         """Nets queued or running."""
         return self._tally.live
+
+    def work(self) -> dict[str, list[int]]:
+        """Each stage's weight adjustments [done, planned] (a copy)."""
+        return {s: list(w) for s, w in self._tally.work.items()}
 
 
 @dataclass

@@ -663,3 +663,28 @@ def test_status_says_progress_in_weight_adjustments_by_stage() -> None:
     farm.feed(upload(a, "w1", states_for(a)))
     (row,), _, _ = farm.monitor.status(P.StatusRequest())
     assert row.work_done == row.work_planned == planned and row.stages == {nets[0].made.stage: [planned, planned]}
+
+
+def test_the_run_tallies_follow_every_change_of_state_and_epoch() -> None:
+    """The live count and the work done are kept as nets change, not counted per status: checked
+    against a recount after random changes (epochs past the cap, ends, restarts)."""
+    import random
+
+    from angel.monitor._tables import LIVE, LiveTally, NetEntry
+
+    farm = Farm()
+    farm.submit()
+    made = [n.made for n in farm.book.nets.values()]
+    tally = LiveTally()
+    nets = [NetEntry(made[i % len(made)], tally=tally) for i in range(60)]
+    rnd = random.Random(20261218)
+    for _ in range(5000):
+        n = rnd.choice(nets)
+        if rnd.random() < 0.7:
+            n.epoch = rnd.randint(0, 2 * n.cap)
+        else:
+            n.state = rnd.choice(["queued", "running", "finished", "stopped", "diverged", "killed", "failed"])
+    assert tally.live == sum(n.state in LIVE for n in nets)
+    done = sum(n.work()[0] for n in nets)
+    assert [sum(w[0] for w in tally.work.values()), sum(w[1] for w in tally.work.values())] == [
+        done, sum(n.work()[1] for n in nets)]
