@@ -12,13 +12,26 @@ import pytest
 from angel import logs
 
 
+KEYS = ("ANGEL_LOG_LEVEL", "ANGEL_LOG_FILE", "ANGEL_LOG_JSON")
+
+
 @pytest.fixture(autouse=True)
-def _restore(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
-    for k in ("ANGEL_LOG_LEVEL", "ANGEL_LOG_FILE", "ANGEL_LOG_JSON"):
-        monkeypatch.delenv(k, raising=False)
+def _restore() -> Iterator[None]:
+    """setup() writes the environment on purpose (for the processes a service starts): left
+    behind, every later test's subprocess would log into this test's file."""
+    import os
+
+    saved = {k: os.environ.get(k) for k in KEYS}
+    for k in KEYS:
+        os.environ.pop(k, None)
     root = logging.getLogger()
     handlers, level = root.handlers[:], root.level
     yield
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
     for h in root.handlers[:]:
         root.removeHandler(h)
         h.close()
