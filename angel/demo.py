@@ -155,7 +155,10 @@ def headline(report: object, run_id: str, html: Path, seconds: float) -> Headlin
         best[b.stage] = {"net": pick.net, "net_id": pick.net_id, "best_test_error": pick.best_test_error,
                          "best_epoch": pick.best_epoch, "weight_adjustments_to_peak": pick.weight_adjustments_to_peak}
         err = "—" if pick.best_test_error is None else f"{pick.best_test_error:,.2f}"
-        lines.append(f"{b.stage:12s} best {pick.net:12s} test error {err} at epoch {pick.best_epoch}, "
+        rel = "" if pick.relative_best_test_error is None else f" (relative {pick.relative_best_test_error:.4g})"
+        rule = "consistent" if b.chosen is not None and b.chosen is b.consistent and b.winners_by == "consistent" \
+            else "best net"
+        lines.append(f"{b.stage:12s} winner ({rule}) {pick.net:12s} test SSE {err}{rel} at epoch {pick.best_epoch}, "
                      f"{count(pick.weight_adjustments_to_peak)} weight adjustments to peak")
     mono = mam = None
     ratio = None

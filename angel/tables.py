@@ -209,7 +209,7 @@ def status_tables(st: StatusReply, nets: bool = True, workers: bool = True) -> l
     """Runs, workers and nets of an ``angel status`` reply."""
     out = []
     runs = Table(title="Runs")
-    for col in ("Run", "Name", "State", "Nets", "Done", "Running", "Queued", "Failed", "Best net", "Best test error"):
+    for col in ("Run", "Name", "State", "Nets", "Done", "Running", "Queued", "Failed", "Best net", "Best test SSE"):
         runs.add_column(col, no_wrap=col in ("Run", "Best net"))
     for r in st.runs:
         state = f"{r.state}: {r.message}" if r.message else r.state
@@ -241,7 +241,8 @@ def status_tables(st: StatusReply, nets: bool = True, workers: bool = True) -> l
         title = "Nets" if st.nets_total <= shown else f"Nets ({shown} of {st.nets_total:,}: running first, then the " \
                                                       f"most recently updated; --limit 0 for all)"
         n = Table(title=title)
-        for col in ("Net", "Stage", "State", "Epoch", "Test error", "Best", "Best epoch", "Worker", "Moves", "Updated"):
+        for col in ("Net", "Stage", "State", "Epoch", "Test SSE", "Best test SSE", "Best epoch", "Worker", "Moves",
+                    "Updated"):
             n.add_column(col, no_wrap=col == "Net")
         for row in st.nets:
             n.add_row(row.net_id, row.stage, row.state, str(row.epoch), _err(row.test_error, 4),

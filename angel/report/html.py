@@ -42,6 +42,7 @@ img.png { max-width: 100%; border: 1px solid #eee; } details { margin: 6px 0; }
 .cautions { border: 2px solid #b26a00; background: #fff8e1; padding: 4px 14px; margin: 10px 0; }
 .cautions h2 { border: 0; color: #8a5300; margin: 6px 0; } .cautions li { margin: 3px 0; }
 .grid { display: grid; grid-template-columns: 1fr; gap: 4px; }
+.scroll { overflow-x: auto; max-width: 100%; } /* a wide table scrolls inside the page, not off it */
 .pngs { display: flex; flex-wrap: wrap; gap: 8px; } .pngs img.png { width: calc(50% - 8px); }
 """
 
@@ -87,13 +88,13 @@ def _e(x: object) -> str:
 
 def _table(heads: Sequence[str], rows: Sequence[Sequence[object]], numeric: Sequence[int] = (),
            row_class: Sequence[str] | None = None, caption: str = "") -> str:
-    out = ["<table><thead><tr>", *(f"<th>{_e(h)}</th>" for h in heads), "</tr></thead><tbody>"]
+    out = ['<div class="scroll"><table><thead><tr>', *(f"<th>{_e(h)}</th>" for h in heads), "</tr></thead><tbody>"]
     for k, r in enumerate(rows):
         cls = f' class="{row_class[k]}"' if row_class and row_class[k] else ""
         out.append(f"<tr{cls}>")
         out.extend(f'<td class="num">{_e(c)}</td>' if i in numeric else f"<td>{_e(c)}</td>" for i, c in enumerate(r))
         out.append("</tr>")
-    out.append("</tbody></table>")
+    out.append("</tbody></table></div>")
     if caption:
         out.append(f'<div class="caption">{_e(caption)}</div>')
     return "".join(out)
@@ -183,7 +184,7 @@ def _cost(c: CostTable, thesis: ThesisExperiment | None, pngs: Mapping[str, Path
     heads46 = ["", "This run"] + ([f"Thesis: {thesis.title} (as printed [recomputed])"] if thesis else [])
     rows46 = [r if thesis else r[:2] for r in fmt.figure46_rows(c, thesis)]
     out.append(_table(heads46, rows46, numeric=(1, 2), caption=(
-        f"Figure 46 for this run: {c.savings.networks if c.savings else 25} nets of each kind, throughput: "
+        f"Figure 46 for this run: {fmt.networks_said(c)}, throughput: "
         f"{c.throughput.detail}. Savings = monolith hours - (MAMMOTH hours + data-gathering overhead).")))
     out.append(_png(pngs.get(f"cost-{c.experiment}.png"), f"cost of {c.experiment}"))
     return "".join(out)

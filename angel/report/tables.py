@@ -17,7 +17,8 @@ from angel.report.thesis import ThesisCheck, ThesisDrive, ThesisExperiment
 from angel.tables import count
 
 __all__ = ["err", "hours", "pct", "rate", "net_at", "consistent_text", "figure46_rows", "cost_rows",
-           "report_renderables", "print_report", "status_text", "warnings_panel"]
+           "report_renderables", "print_report", "status_text", "warnings_panel", "cautions_panel",
+           "networks_said"]
 
 
 def err(x: float | None, digits: int = 4) -> str:
@@ -125,6 +126,8 @@ def figure46_rows(c: CostTable, thesis: ThesisExperiment | None) -> list[tuple[s
         return f"{printed}  [{computed}]" if computed else printed
 
     n = s.networks if s else 25
+    own = f" (Figure 46's count; this run trained {c.monolith_nets})" if c.monolith_nets else ""
+    own_task = f" (this run trained {c.task_nets} Task Nets)" if c.task_nets else ""
     rows = [
         ("Monolithic weight adjustments", count(c.monolith),
          th(f.monolith_printed if f else None, count(f.computed.monolith_weight_adjustments) if f else "")),
@@ -132,9 +135,9 @@ def figure46_rows(c: CostTable, thesis: ThesisExperiment | None) -> list[tuple[s
          th(f.modular_printed if f else None, count(f.computed.mammoth_weight_adjustments) if f else "")),
         ("MAMMOTH / monolith", pct(100 * c.ratio if c.ratio is not None else None),
          th(None, pct(100 * thesis.ratio) if thesis and thesis.ratio else "")),
-        (f"Time to train {n} monolithic networks", hours(s.monolith_hours if s else None),
+        (f"Time to train {n} monolithic networks{own}", hours(s.monolith_hours if s else None),
          th(f.monolith_hours_printed if f else None, hours(f.computed.monolith_hours) if f else "")),
-        (f"Time to train {n} modular networks", hours(s.mammoth_hours if s else None),
+        (f"Time to train {n} modular networks{own_task}", hours(s.mammoth_hours if s else None),
          th(f.modular_hours_printed if f else None, hours(f.computed.mammoth_hours) if f else "")),
         ("Data-gathering overhead for MAMMOTH", hours(s.overhead_hours if s else None),
          th("2 h" if f else None, "7.7")),
@@ -144,6 +147,14 @@ def figure46_rows(c: CostTable, thesis: ThesisExperiment | None) -> list[tuple[s
             f"{pct(f.computed.savings_percent, 0)}, {hours(f.computed.savings_hours)}" if f else "")),
     ]
     return rows
+
+
+def networks_said(c: CostTable) -> str:
+    """Where Figure 46's count of nets comes from, beside this run's own."""
+    n = c.savings.networks if c.savings else 25
+    return (f"{n} nets of each kind (the thesis's assumption, 7.7: five architectures, five nets each, to find one "
+            f"good design; this run trained {c.monolith_nets} in {c.monolith_stage} and {c.task_nets} in "
+            f"{c.experiment})")
 
 
 def cost_table(c: CostTable, thesis: ThesisExperiment | None) -> Group:
@@ -163,7 +174,8 @@ def cost_table(c: CostTable, thesis: ThesisExperiment | None) -> Group:
     t.add_row("MAMMOTH", "total (all FeNNs)", "", "", "", count(c.mammoth_total), *(
         ["", count(thesis.mammoth_total)] if thesis else []))
     f = Table(title=escape(f"Time savings with MAMMOTH (Figure 46): {c.throughput.detail}"), caption_justify="left",
-              caption=escape(f"{c.savings.networks if c.savings else 25} nets of each at the throughput above; "
+              caption=escape(f"{c.savings.networks if c.savings else 25} nets of each kind (the thesis's assumption, 7.7: "
+                             "five architectures x five nets) at the throughput above; "
                              "MAMMOTH adds the data-gathering overhead. Thesis column: as printed [recomputed from "
                              "its architectures at 10 million an hour with its 2 h overhead]."))
     f.add_column("")

@@ -43,6 +43,10 @@ class CostTable(ReportModel):
     ratio: float | None  # sequential / monolith
     throughput: Throughput
     savings: Savings | None  # None without a throughput
+    # nets this run trained in the monolith stage and in the Task Net stage (Figure 46 assumes
+    # savings.networks of each: the thesis's five architectures times five nets)
+    monolith_nets: int = 0
+    task_nets: int = 0
 
 
 def cost_tables(best: Sequence[StageBest], views: Sequence[NetView], info: RunInfo, throughput: Throughput,
@@ -115,6 +119,8 @@ def cost_tables(best: Sequence[StageBest], views: Sequence[NetView], info: RunIn
             mammoth_total=cost.mammoth_total, ratio=cost.ratio, throughput=throughput,
             savings=None if rate is None else time_savings(cost.monolith, cost.mammoth_sequential, rate,
                                                            overhead_hours, networks),
+            monolith_nets=sum(1 for v in views if v.stage == mono.stage),
+            task_nets=sum(1 for v in views if v.stage == task.stage),
         ))
     return tables, notes
 

@@ -136,6 +136,14 @@ def test_cost_table_arithmetic(hand_store) -> None:  # type: ignore[no-untyped-d
     assert s.savings_hours == pytest.approx(17.0)
     assert s.savings_percent == pytest.approx(100 * 17 / 290.25)
     assert r.throughput.source == "option"
+    # Figure 46 counts 25 nets of each (the thesis's assumption): the report says so, beside this run's own
+    from angel.report.tables import figure46_rows, networks_said
+
+    mono_nets = sum(1 for n in HAND_NETS if n.stage == "monolith")
+    assert c.monolith_nets == mono_nets and c.task_nets == sum(1 for n in HAND_NETS if n.stage == "task")
+    labels = [row[0] for row in figure46_rows(c, None)]
+    assert f"Time to train 25 monolithic networks (Figure 46's count; this run trained {mono_nets})" in labels
+    assert "the thesis's assumption, 7.7: five architectures, five nets each" in networks_said(c)
 
 
 def test_measured_throughput_from_the_log(report) -> None:  # type: ignore[no-untyped-def]
