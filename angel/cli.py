@@ -795,6 +795,10 @@ def submit(
             final = _follow(client, reply.run_id, quiet=as_json)
             if as_json:
                 typer.echo(final.model_dump_json())
+            else:  # the cautions come from the record: the report reads it (one owner of those rules)
+                runs_dir = final.coordinator.get("runs_dir", "RUNS")
+                typer.echo(f"next: angel report {reply.run_id} --runs {runs_dir}   (on the coordinator's machine: "
+                           "fitness surfaces, costs, and what to know before trusting the winners)", err=True)
     except AngelError as e:
         _fail(str(e))
     finally:
