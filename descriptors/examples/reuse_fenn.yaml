@@ -17,7 +17,9 @@ stages:
     inputs: [colour]
     hidden: {from: 1, to: 12}
     repeats: 3
-    train: {max_epochs: 800, patience: 300}
+    # the thesis's default rate, 0.002, leaves these nets at the constant output for 800 epochs
+    # (test error 0.99 of the mean target's); at 0.02 they reach 0.35 (tests/angel/test_examples_learn.py)
+    train: {max_epochs: 800, patience: 300, learning_rate: 0.02}
     fitness: [sse, steering_deviation]
 
   task:
