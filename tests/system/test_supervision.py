@@ -43,6 +43,16 @@ def _up(runs: Path, endpoint: str, log: Path) -> subprocess.Popen[bytes]:
                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
 
+def _stop_all(runs: Path, *procs: subprocess.Popen[bytes] | None) -> None:
+    """Stop what a test started, then the router its store names (by pid), if one is left."""
+    for p in procs:
+        if p is not None:
+            _stop(p)
+    router = _router_pid(runs)
+    if router is not None and alive(router):
+        os.kill(router, signal.SIGKILL)
+
+
 def _stop(p: subprocess.Popen[bytes]) -> None:
     if p.poll() is None:
         os.killpg(p.pid, signal.SIGINT)
@@ -117,12 +127,7 @@ def test_a_second_angel_up_on_one_store_stands_by_and_takes_over(tmp_path: Path)
         assert "taking over" in (tmp_path / "third.log").read_text()
     finally:
         client.close()
-        for p in (first, second, third):
-            if p is not None:
-                _stop(p)
-        router = _router_pid(runs)
-        if router is not None and alive(router):
-            os.kill(router, signal.SIGKILL)
+        _stop_all(runs, first, second, third)
         time.sleep(0.1)
 
 
@@ -365,9 +370,4 @@ def test_a_lock_file_deleted_lets_a_second_angel_up_in_and_the_first_steps_down_
         assert writer and second.pid in writer.values()
     finally:
         client.close()
-        for p in (worker, first, second):
-            if p is not None:
-                _stop(p)
-        router = _router_pid(runs)
-        if router is not None and alive(router):
-            os.kill(router, signal.SIGKILL)
+        _stop_all(runs, worker, first, second)
