@@ -337,7 +337,12 @@ def test_a_lock_file_deleted_lets_a_second_angel_up_in_and_the_first_steps_down_
         router = _router_pid(runs)
         (runs / "coordinator.lock").unlink()
         second = _up(runs, endpoint, tmp_path / "second.log")
-        first.wait(90)  # it steps down by itself
+        try:
+            first.wait(90)  # it steps down by itself
+        except subprocess.TimeoutExpired:  # say why: this failed once in six local runs, uncaught
+            raise AssertionError("the first angel up did not step down within 90 s\n--- first:\n"
+                                 + (tmp_path / "first.log").read_text()[-4000:] + "\n--- second:\n"
+                                 + (tmp_path / "second.log").read_text()[-4000:]) from None
         text = (tmp_path / "first.log").read_text()
         assert first.returncode != 0 and "took the run store" in text and "stopped serving" in text, text[-3000:]
         lease = json.loads((runs / "coordinator.json").read_text())
@@ -351,7 +356,10 @@ def test_a_lock_file_deleted_lets_a_second_angel_up_in_and_the_first_steps_down_
                 return False
             return st.coordinator["pid"] == second.pid and [r.run_id for r in st.runs] == [run.run_id]  # type: ignore[union-attr]
 
-        wait_for(answered_by_second, timeout=90, what="the second to serve the run")
+        try:
+            wait_for(answered_by_second, timeout=90, what="the second to serve the run")
+        except AssertionError as e:
+            raise AssertionError(f"{e}\n--- second:\n" + (tmp_path / "second.log").read_text()[-6000:]) from None
         final = client.wait(run.run_id, timeout=300)
         assert [r.state for r in final.runs if r.run_id == run.run_id] == ["finished"]
         once = _finished_once(runs, run.run_id)
