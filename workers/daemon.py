@@ -207,8 +207,10 @@ class WorkerDaemon:
         self.threads = new
         with self.lock:
             warm, self._warm = self._warm, None
-        if warm is not None and warm.poll() is None:
-            _kill(warm)
+        if warm is not None:
+            self._trainer_threads.pop(warm.pid, None)  # it will take no job
+            if warm.poll() is None:
+                _kill(warm)
         self.speed_at = -math.inf  # measured again once idle
 
     def _shutdown(self) -> None:
@@ -293,6 +295,8 @@ class WorkerDaemon:
             warm, self._warm = self._warm, None
         if warm is not None and warm.poll() is None:
             return warm
+        if warm is not None:
+            self._trainer_threads.pop(warm.pid, None)  # it died waiting
         return self._spawn_trainer()
 
     def _spare_wanted(self) -> bool:

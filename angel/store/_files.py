@@ -358,7 +358,6 @@ class _FileRunHandle(RunHandle):
     def __init__(self, run_dir: Path, run_id: str, segment: int, lock: _RunLock, state: RunState,
                  snapshots: dict[str, list[NetCheckpointed]] | None = None, fence: Fence | None = None) -> None:
         self.run_dir = run_dir
-        self._fence = fence
         self.run_id = run_id
         self.segment = segment
         self._lock = lock
@@ -413,7 +412,7 @@ class _FileRunHandle(RunHandle):
         # content-addressed name: a file, once written, never changes under an event naming it
         rel = f"{CHECKPOINTS}/{bundle_id}-e{epoch:06d}-{purpose}-{sha[:12]}.safetensors"
         path = self.run_dir / rel
-        why = self._fence() if self._fence is not None else None
+        why = self._writer.fence() if self._writer.fence is not None else None
         if why is not None:
             raise FencedError(f"refusing to write a checkpoint: {why}", path=self.run_dir)
         if not path.exists():
