@@ -21,8 +21,11 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from safetensors import SafetensorError
+from safetensors.numpy import load as np_load
+from safetensors.numpy import save as np_save
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
@@ -49,23 +52,35 @@ def _job_dict(job: NetJob) -> dict[str, Any]:
     }
 
 
+# dtypes numpy holds exactly: through numpy, a blob of a bundle's few hundred small tensors is
+# written ~4x and read ~2x faster than through safetensors.torch (its per-tensor overhead), and
+# the bytes are the same; anything else (bfloat16) goes the torch way
+_NUMPY_DTYPES = frozenset({torch.float64, torch.float32, torch.float16, torch.uint8, torch.int8, torch.int16,
+                           torch.int32, torch.int64, torch.bool})
+_NUMPY_CODES = frozenset({"F64", "F32", "F16", "U8", "I8", "I16", "I32", "I64", "BOOL"})
+
+
+def _cpu(t: torch.Tensor) -> torch.Tensor:
+    return t.detach().to("cpu").contiguous()
+
+
 def states_to_bytes(states: Sequence[NetState]) -> bytes:
     """Serialise net states into one safetensors blob."""
-    tensors: dict[str, torch.Tensor] = {}
+    tensors: dict[str, torch.Tensor | np.ndarray] = {}
     nets: list[dict[str, Any]] = []
     for i, s in enumerate(states):
         p = f"{i}."
         for name in _LISTS:
             for l, t in enumerate(getattr(s, name)):
-                tensors[f"{p}{name}.{l}"] = t.detach().to("cpu").contiguous()
-        tensors[f"{p}rng_state"] = s.rng_state.detach().to("cpu").contiguous()
-        tensors[f"{p}train_error"] = torch.tensor(s.train_error, dtype=torch.float64)
-        tensors[f"{p}test_error"] = torch.tensor(s.test_error, dtype=torch.float64)
+                tensors[f"{p}{name}.{l}"] = t
+        tensors[f"{p}rng_state"] = s.rng_state
+        tensors[f"{p}train_error"] = np.asarray(s.train_error, dtype=np.float64)
+        tensors[f"{p}test_error"] = np.asarray(s.test_error, dtype=np.float64)
         if s.dual is not None:
             for name in _DUAL:
-                tensors[f"{p}dual.{name}"] = getattr(s.dual, name).detach().to("cpu").contiguous()
+                tensors[f"{p}dual.{name}"] = getattr(s.dual, name)
         if s.input_offset is not None:
-            tensors[f"{p}input_offset"] = s.input_offset.detach().to("cpu").contiguous()
+            tensors[f"{p}input_offset"] = s.input_offset
         nets.append({
             "job": _job_dict(s.job),
             "epoch": s.epoch,
@@ -77,15 +92,24 @@ def states_to_bytes(states: Sequence[NetState]) -> bytes:
             "dual_data_hash": s.dual.data_hash if s.dual is not None else None,
         })
     meta = {"format": FORMAT, "nets": json.dumps(nets)}
-    return bytes(st_save(tensors, metadata=meta))
+    if all(isinstance(t, np.ndarray) or t.dtype in _NUMPY_DTYPES for t in tensors.values()):
+        return bytes(np_save({k: t if isinstance(t, np.ndarray) else _cpu(t).numpy() for k, t in tensors.items()},
+                             metadata=meta))
+    return bytes(st_save({k: torch.from_numpy(t) if isinstance(t, np.ndarray) else _cpu(t)
+                          for k, t in tensors.items()}, metadata=meta))
 
 
 def states_from_bytes(blob: bytes, source: str = "<bytes>") -> list[NetState]:
     """Deserialise and validate net states."""
     try:
-        tensors = st_load(blob)
         header_len = int.from_bytes(blob[:8], "little")
         header = json.loads(blob[8 : 8 + header_len])
+        if not isinstance(header, dict):
+            raise ValueError("the header is not a JSON object")
+        if all(isinstance(v, dict) and v.get("dtype") in _NUMPY_CODES for k, v in header.items() if k != "__metadata__"):
+            tensors = {k: torch.from_numpy(a) for k, a in np_load(blob).items()}
+        else:
+            tensors = st_load(blob)
     except (SafetensorError, ValueError, UnicodeDecodeError) as e:
         raise CheckpointError(f"{source}: not a readable checkpoint ({e})") from None
     meta = header.get("__metadata__") or {}

@@ -123,6 +123,30 @@ def test_checkpoint_round_trip_and_damage(tmp_path: Path) -> None:
         states_from_bytes(states_to_bytes([nan_best]))
 
 
+def test_checkpoint_bytes_are_the_same_through_numpy_and_torch() -> None:
+    """Blobs are written and read through numpy where every tensor's dtype allows (the fast way)
+    and through safetensors.torch otherwise (bfloat16); each reads what the other wrote."""
+    from safetensors.torch import load as torch_load
+    from safetensors.torch import save as torch_save
+
+    from mammoth_core import checkpoint as C
+
+    states = train(sweep(20, 5, [2, 4], max_epochs=5), teacher_data(), engine="dual")
+    blob = states_to_bytes(states)
+    header = C.json.loads(blob[8 : 8 + int.from_bytes(blob[:8], "little")])
+    by_torch = torch_save(torch_load(blob), metadata=header["__metadata__"])  # the torch way, same tensors
+    for a, b in zip(states_from_bytes(by_torch), states):
+        assert_identical(a, b)
+    assert torch_load(blob).keys() == torch_load(by_torch).keys()
+    assert all(torch.equal(x, torch_load(by_torch)[k]) for k, x in torch_load(blob).items())
+    loaded = states_from_bytes(blob)
+    loaded[0].weights[0].add_(1.0)  # a loaded tensor is the caller's own, writable
+    assert not torch.equal(loaded[0].weights[0], states[0].weights[0])
+    half = replace(states[0], weights=[w.to(torch.bfloat16) for w in states[0].weights])
+    (back,) = states_from_bytes(states_to_bytes([half]))  # numpy has no bfloat16: the torch way both ends
+    assert back.weights[0].dtype == torch.bfloat16 and torch.equal(back.weights[0], half.weights[0])
+
+
 def test_checkpoint_holds_no_code() -> None:
     """The format is safetensors: a JSON header and raw tensor bytes (nothing to unpickle)."""
     blob = states_to_bytes(train(sweep(20, 5, [2], max_epochs=2), teacher_data()))
