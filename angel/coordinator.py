@@ -79,6 +79,9 @@ class CoordinatorSettings:
 
 
 HELD_RETRY = 1.0  # seconds between tries to open a run another writer holds
+# report threads: each checks and decodes one upload (a few ms) and then waits, while the loop
+# decides and the store makes it durable; several keep the loop fed under a farm's uploads
+REPORT_THREADS = 8
 
 
 def _descriptor_file(filename: str) -> str:
@@ -118,6 +121,15 @@ class _Ev:
     data: Any = None
     reply: concurrent.futures.Future[bytes] | None = None
     at: float = 0.0  # when it was queued (monotonic), for the kinds whose wait is measured
+
+
+@dataclass(frozen=True)
+class _Misaddressed:
+    """A report whose key names another worker than the one it is about: refused, and logged."""
+
+    msg: P.JobFailed | P.Upload
+    sender: str
+    key: str
 
 
 LAG_WINDOW = 10.0  # seconds of queue waits ModuleRow.waited_ms summarises
@@ -185,6 +197,7 @@ class Coordinator:
         self._advanced = 0.0
         self._beat = time.time()  # when the loop last handled an event
         self.waits = _Waits()
+        self._flushing: set[str] = set()  # runs whose events the event being handled must see durable
 
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
@@ -192,7 +205,8 @@ class Coordinator:
         # several at once: a descriptor being checked (seconds, for a large data file) must not
         # hold up `angel status` behind it
         b.serve(P.K_COORD_RPC, self._serve_rpc, threads=4)
-        b.serve(P.K_COORD_REPORT, lambda r: self._ask("report", r, timeout=120, timed=True))
+        # uploads are checked and decoded on these threads, side by side, while the loop decides
+        b.serve(P.K_COORD_REPORT, self._serve_report, threads=REPORT_THREADS)
         b.serve(P.K_COORD_FINAL, self._serve_finals)
         b.serve(P.K_COORD_CKPT, self._serve_ckpt)
         b.subscribe(P.K_WORKER_STATUS, lambda m: self.inbox.put(_Ev("status", m)))
@@ -249,16 +263,42 @@ class Coordinator:
         self._beat = time.time()
         if ev.at:
             self.waits.add(ev.kind, ev.at, time.monotonic())
+        self._flushing.clear()
         try:
             out = getattr(self, f"_on_{ev.kind}")(ev.data)
             self.netmaker.flush()  # what the event made the Monitor ask the NetMaker, at once
             if ev.reply is not None:
-                ev.reply.set_result(out if isinstance(out, bytes) else b"")
+                self._reply_when_durable(ev.reply, out if isinstance(out, bytes) else b"")
         except Exception as e:  # one bad message must not stop the coordinator
             if ev.reply is not None:
                 ev.reply.set_exception(e)
             elif not isinstance(e, StoreError):  # a failed store pauses its run at the next tick
                 log.exception("while handling %s", ev.kind)
+
+    def _reply_when_durable(self, fut: concurrent.futures.Future[bytes], out: bytes) -> None:
+        """Answer once the events of the runs this event flushed are on disk (the store's writer
+        says so; one fsync serves every reply waiting on it), while the loop goes on: a Trainer's
+        result is acknowledged only once a crash cannot lose it, without the loop waiting for the
+        disk."""
+        handles = [self.handles[r] for r in self._flushing if r in self.handles]
+        if not handles:
+            fut.set_result(out)
+            return
+        lock, left, errors = threading.Lock(), [len(handles)], []
+
+        def durable(why: str | None) -> None:
+            with lock:
+                left[0] -= 1
+                if why is not None:
+                    errors.append(why)
+                last = left[0] == 0
+            if last and errors:
+                fut.set_exception(StoreError(errors[0]))
+            elif last:
+                fut.set_result(out)
+
+        for handle in handles:
+            handle.when_durable(durable)
 
     def _ask(self, kind: str, data: object, timeout: float = 60, urgent: bool = False, timed: bool = False) -> bytes:
         """Handle ``data`` on the loop thread (``_on_<kind>``) and answer with its result."""
@@ -287,10 +327,8 @@ class Coordinator:
                 handle = self.handles.get(c.run_id)
                 if handle is not None:
                     handle.log(c.event)
-            elif isinstance(c, M.Flush):
-                handle = self.handles.get(c.run_id)
-                if handle is not None:
-                    handle.flush()
+            elif isinstance(c, M.Flush):  # a reply this event makes waits for it: _reply_when_durable
+                self._flushing.add(c.run_id)
             elif isinstance(c, M.Reply):
                 reply = c.message
             elif isinstance(c, M.Note):
@@ -311,13 +349,6 @@ class Coordinator:
                 self.netmaker.want(c, self.monitor.runs.get(c.run_id), now)
             elif isinstance(c, NetsReopened):
                 self.netmaker.reopened(c)
-            elif isinstance(c, M.DecodeUpload):
-                try:
-                    states = tuple(states_from_bytes(c.blob, f"upload from {c.upload.worker_id}"))
-                    decoded = M.UploadDecoded(c.upload, c.blob, states)
-                except MammothError as e:
-                    decoded = M.UploadDecoded(c.upload, c.blob, (), error=str(e))
-                work.extend(self.monitor.handle(decoded, now=now))
             elif isinstance(c, M.StoreCheckpoint):
                 work.extend(self._store_checkpoint(c, now))
             elif isinstance(c, M.ForgetRun):
@@ -660,22 +691,37 @@ class Coordinator:
         self._feed(M.FitnessHeard(f))
 
     # -- reports: uploads and failures -----------------------------------------------------
-    def _on_report(self, req: Request) -> bytes:
+    def _serve_report(self, req: Request) -> bytes:
+        """A worker's report, on one of the report threads: who sent it, its hash and its
+        checkpoint are checked here (pure work, and most of an upload's cost), then the loop
+        decides."""
         msg = P.parse(P.ReportRequest, req.attachment or b"")
         assert isinstance(msg, (P.JobFailed, P.Upload))
         sender = P.key_worker(req.key, "angel/coord/report")  # with access control only it may ask there
+        heard: M.JobFailedHeard | M.UploadHeard | _Misaddressed
         if sender is None or msg.worker_id != sender:
-            self._refuse(msg.kind, sender or req.key[:200], f"it is about worker {msg.worker_id}")
-            refusal = f"a report on {req.key[:200]} may only be about that worker"
+            heard = _Misaddressed(msg, sender or req.key[:200], req.key[:200])
+        elif isinstance(msg, P.JobFailed):
+            heard = M.JobFailedHeard(msg)
+        elif P.sha256(req.payload) != msg.sha256 or len(req.payload) != msg.size:
+            return P.UploadReply(stored=False, reason="checkpoint damaged in transit (sha256 mismatch); send it again",
+                                 resend=True).model_dump_json().encode()
+        else:
+            try:
+                heard = M.UploadHeard(msg, req.payload, tuple(states_from_bytes(req.payload, f"upload from {sender}")))
+            except MammothError as e:
+                heard = M.UploadHeard(msg, req.payload, error=str(e))
+        return self._ask("report", heard, timeout=120, timed=True)
+
+    def _on_report(self, heard: M.JobFailedHeard | M.UploadHeard | _Misaddressed) -> bytes:
+        if isinstance(heard, _Misaddressed):
+            msg = heard.msg
+            self._refuse(msg.kind, heard.sender, f"it is about worker {msg.worker_id}")
+            refusal = f"a report on {heard.key} may only be about that worker"
             if isinstance(msg, P.JobFailed):
                 return P.SimpleReply(ok=False, message=refusal).model_dump_json().encode()
             return P.UploadReply(stored=False, reason=refusal).model_dump_json().encode()
-        if isinstance(msg, P.JobFailed):
-            return self._feed(M.JobFailedHeard(msg))
-        if P.sha256(req.payload) != msg.sha256 or len(req.payload) != msg.size:
-            return P.UploadReply(stored=False, reason="checkpoint damaged in transit (sha256 mismatch); send it again",
-                                 resend=True).model_dump_json().encode()
-        return self._feed(M.UploadHeard(msg, req.payload))
+        return self._feed(heard)
 
     def _on_made(self, m: Message) -> None:
         try:

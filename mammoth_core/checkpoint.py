@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 import torch
 from safetensors import SafetensorError
-from safetensors.numpy import load as np_load
 from safetensors.numpy import save as np_save
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
@@ -57,7 +56,10 @@ def _job_dict(job: NetJob) -> dict[str, Any]:
 # the bytes are the same; anything else (bfloat16) goes the torch way
 _NUMPY_DTYPES = frozenset({torch.float64, torch.float32, torch.float16, torch.uint8, torch.int8, torch.int16,
                            torch.int32, torch.int64, torch.bool})
-_NUMPY_CODES = frozenset({"F64", "F32", "F16", "U8", "I8", "I16", "I32", "I64", "BOOL"})
+_NUMPY_CODES: dict[str, np.dtype[Any]] = {code: np.dtype(t) for code, t in (
+    ("F64", "<f8"), ("F32", "<f4"), ("F16", "<f2"), ("U8", "u1"), ("I8", "i1"), ("I16", "<i2"), ("I32", "<i4"),
+    ("I64", "<i8"), ("BOOL", "?"))}
+_TORCH_OF = {"F64": torch.float64, "F32": torch.float32, "F16": torch.float16}
 
 
 def _cpu(t: torch.Tensor) -> torch.Tensor:
@@ -99,18 +101,45 @@ def states_to_bytes(states: Sequence[NetState]) -> bytes:
                           for k, t in tensors.items()}, metadata=meta))
 
 
+def _arrays(blob: bytes, header: dict[str, Any], header_len: int) -> tuple[dict[str, torch.Tensor], frozenset[torch.dtype]]:
+    """The blob's tensors, each a view of one writable copy of its data (no copy per tensor), and
+    the floating dtypes whose every value in the blob is finite (one check per dtype, not one per
+    tensor: a bundle's blob holds hundreds of small tensors). Bounds are checked as safetensors does."""
+    data = bytearray(blob[8 + header_len:])
+    out: dict[str, torch.Tensor] = {}
+    spans: dict[str, tuple[int, int]] = {}
+    for name, info in header.items():
+        if name == "__metadata__":
+            continue
+        dt = _NUMPY_CODES[info["dtype"]]
+        shape = tuple(int(d) for d in info["shape"])
+        lo, hi = (int(o) for o in info["data_offsets"])
+        count = math.prod(shape)
+        if min(shape, default=0) < 0 or not 0 <= lo <= hi <= len(data) or hi - lo != count * dt.itemsize:
+            raise ValueError(f"tensor {name!r}: offsets {lo}..{hi} do not fit its shape {shape} or the data")
+        out[name] = torch.from_numpy(np.frombuffer(data, dt, count, lo).reshape(shape))
+        a, b = spans.get(info["dtype"], (lo, hi))
+        spans[info["dtype"]] = (min(a, lo), max(b, hi))
+    finite = frozenset(_TORCH_OF[code] for code, (lo, hi) in spans.items() if code in _TORCH_OF and bool(
+        np.isfinite(np.frombuffer(data, _NUMPY_CODES[code], (hi - lo) // _NUMPY_CODES[code].itemsize, lo)).all()))
+    return out, finite
+
+
 def states_from_bytes(blob: bytes, source: str = "<bytes>") -> list[NetState]:
     """Deserialise and validate net states."""
+    finite: frozenset[torch.dtype] = frozenset()
     try:
         header_len = int.from_bytes(blob[:8], "little")
+        if not 0 < header_len <= len(blob) - 8:
+            raise ValueError(f"header length {header_len} does not fit a blob of {len(blob)} bytes")
         header = json.loads(blob[8 : 8 + header_len])
         if not isinstance(header, dict):
             raise ValueError("the header is not a JSON object")
         if all(isinstance(v, dict) and v.get("dtype") in _NUMPY_CODES for k, v in header.items() if k != "__metadata__"):
-            tensors = {k: torch.from_numpy(a) for k, a in np_load(blob).items()}
+            tensors, finite = _arrays(blob, header, header_len)
         else:
             tensors = st_load(blob)
-    except (SafetensorError, ValueError, UnicodeDecodeError) as e:
+    except (SafetensorError, ValueError, UnicodeDecodeError, KeyError, TypeError) as e:
         raise CheckpointError(f"{source}: not a readable checkpoint ({e})") from None
     meta = header.get("__metadata__") or {}
     if meta.get("format") != FORMAT:
@@ -119,10 +148,11 @@ def states_from_bytes(blob: bytes, source: str = "<bytes>") -> list[NetState]:
         nets = json.loads(meta["nets"])
     except (KeyError, ValueError) as e:
         raise CheckpointError(f"{source}: damaged metadata ({e})") from None
-    return [_state(i, n, tensors, source) for i, n in enumerate(nets)]
+    return [_state(i, n, tensors, source, finite) for i, n in enumerate(nets)]
 
 
-def _state(i: int, n: dict[str, Any], tensors: dict[str, torch.Tensor], source: str) -> NetState:
+def _state(i: int, n: dict[str, Any], tensors: dict[str, torch.Tensor], source: str,
+           finite: frozenset[torch.dtype] = frozenset()) -> NetState:
     where = f"{source}: net #{i}"
     try:
         j = n["job"]
@@ -152,11 +182,12 @@ def _state(i: int, n: dict[str, Any], tensors: dict[str, torch.Tensor], source: 
         raise CheckpointError(f"{where}: missing {e.args[0]!r}") from None
     except (SpecError, TypeError, ValueError) as e:
         raise CheckpointError(f"{where}: {e}") from None
-    _validate(state, where)
+    _validate(state, where, finite)
     return state
 
 
-def _validate(s: NetState, where: str) -> None:
+def _validate(s: NetState, where: str, finite: frozenset[torch.dtype] = frozenset()) -> None:
+    """``finite``: dtypes known to hold no NaN or Inf anywhere in the blob (not checked again)."""
     layers = s.spec.layers
     for name in _LISTS:
         for l, t in enumerate(getattr(s, name)):
@@ -166,7 +197,7 @@ def _validate(s: NetState, where: str) -> None:
             if not t.is_floating_point():
                 raise CheckpointError(f"{where}: {name}[{l}] has dtype {t.dtype}, expected floating point")
     for name in ("best_weights", "best_biases"):
-        if not all(bool(torch.isfinite(t).all()) for t in getattr(s, name)):
+        if not all(t.dtype in finite or bool(torch.isfinite(t).all()) for t in getattr(s, name)):
             raise CheckpointError(f"{where}: {name} contain NaN or Inf")
     if len(s.train_error) != len(s.test_error):
         raise CheckpointError(f"{where}: train and test histories differ in length")

@@ -24,11 +24,11 @@ from mammoth_core.state import NetState
 
 __all__ = [
     "RunOpened", "RunRecovered", "DataPrepared", "WorkerListed", "WorkerGone", "TrainerSeen", "FitnessHeard",
-    "JobFailedHeard", "UploadHeard", "UploadDecoded", "CheckpointStored", "Placed", "ReleaseAsked",
+    "JobFailedHeard", "UploadHeard", "CheckpointStored", "Placed", "ReleaseAsked",
     "AssignAnswered", "KillAsked", "RestartAsked", "RunPaused", "ResumeFailed", "Unresumable", "Advance",
     "MonitorEvent",
     "Log", "Flush", "Note", "Refused", "Reply", "SendControl", "SendAssign", "Enqueue", "Unplace", "Started",
-    "Progress", "Refusal", "Adopt", "Prepare", "Ended", "EndedNet", "DecodeUpload", "StoreCheckpoint",
+    "Progress", "Refusal", "Adopt", "Prepare", "Ended", "EndedNet", "StoreCheckpoint",
     "ForgetRun", "Command", "ExecutorOrder",
 ]
 
@@ -105,18 +105,13 @@ class JobFailedHeard:
 
 @dataclass(frozen=True)
 class UploadHeard:
-    """An upload whose bytes matched its hash; answered, or to be decoded (:class:`DecodeUpload`)."""
+    """An upload whose bytes matched its hash, decoded by the server before the Monitor hears it
+    (off its loop: decoding is pure, and most of an upload's cost)."""
 
     upload: P.Upload
     blob: bytes = field(default=b"", repr=False)
-
-
-@dataclass(frozen=True)
-class UploadDecoded:
-    upload: P.Upload
-    blob: bytes = field(repr=False)
-    states: tuple[NetState, ...]
-    error: str = ""  # the checkpoint could not be decoded
+    states: tuple[NetState, ...] = ()
+    error: str = ""  # why the checkpoint could not be decoded
 
 
 @dataclass(frozen=True)
@@ -195,7 +190,7 @@ class Advance:
 
 
 MonitorEvent = (RunOpened | RunRecovered | NetsMade | RunDone | DataPrepared | WorkerListed | WorkerGone | TrainerSeen
-                | FitnessHeard | JobFailedHeard | UploadHeard | UploadDecoded | CheckpointStored | Placed
+                | FitnessHeard | JobFailedHeard | UploadHeard | CheckpointStored | Placed
                 | ReleaseAsked | AssignAnswered | KillAsked | RestartAsked | RunPaused | ResumeFailed | Unresumable
                 | Advance)
 
@@ -334,12 +329,6 @@ class Ended:
 
 
 @dataclass(frozen=True)
-class DecodeUpload:
-    upload: P.Upload
-    blob: bytes = field(repr=False)
-
-
-@dataclass(frozen=True)
 class StoreCheckpoint:
     """Store an upload's checkpoint; answered with :class:`CheckpointStored` or :class:`RunPaused`."""
 
@@ -360,4 +349,4 @@ class ForgetRun:
 ExecutorOrder = Enqueue | Unplace | Started | Progress | Refusal | Adopt  # what the server sends the Executor
 
 Command = (Log | Flush | Note | Refused | Reply | SendControl | SendAssign | Enqueue | Unplace | Started | Progress
-           | Refusal | Adopt | Prepare | Ended | DecodeUpload | StoreCheckpoint | ForgetRun | WantNets | NetsReopened)
+           | Refusal | Adopt | Prepare | Ended | StoreCheckpoint | ForgetRun | WantNets | NetsReopened)

@@ -15,7 +15,6 @@ from angel.monitor._messages import (
     CheckpointStored,
     Command,
     DataPrepared,
-    DecodeUpload,
     Ended,
     EndedNet,
     Enqueue,
@@ -46,7 +45,6 @@ from angel.monitor._messages import (
     TrainerSeen,
     Unplace,
     Unresumable,
-    UploadDecoded,
     UploadHeard,
     WorkerGone,
     WorkerListed,
@@ -518,28 +516,19 @@ class MonitorState:
             self._reply_upload(True, "stale attempt: ignored")
         elif heard[1].state == "done":  # a retry of an upload whose reply was lost or late
             self._reply_upload(True, "already stored")
+        elif ev.error:
+            self._reply_upload(False, ev.error)
         else:
-            self._out.append(DecodeUpload(u, ev.blob))
+            book, job, _ = heard
+            wrong = self._not_given(book, job.attempts[u.job_id], ev.states, complete=u.reason in ("result", "release"))
+            if wrong:
+                self._out.append(Refused("an upload", u.worker_id, wrong))
+                self._reply_upload(False, f"refused: {wrong}")
+                return
+            self._out.append(StoreCheckpoint(u, ev.blob, job.bundle_id, _PURPOSE[u.reason], ev.states))
 
     def _reply_upload(self, stored: bool, reason: str = "") -> None:
         self._out.append(Reply(P.UploadReply(stored=stored, reason=reason)))
-
-    def _on_UploadDecoded(self, ev: UploadDecoded) -> None:
-        u = ev.upload
-        heard = self._hear("an upload", u.job_id, u.worker_id)
-        if heard is None or heard[2] is not Voice.CURRENT or heard[1].state == "done":
-            self._on_UploadHeard(UploadHeard(u, ev.blob))  # it changed meanwhile: answer as if it came now
-            return
-        book, job, _ = heard
-        if ev.error:
-            self._reply_upload(False, ev.error)
-            return
-        wrong = self._not_given(book, job.attempts[u.job_id], ev.states, complete=u.reason in ("result", "release"))
-        if wrong:
-            self._out.append(Refused("an upload", u.worker_id, wrong))
-            self._reply_upload(False, f"refused: {wrong}")
-            return
-        self._out.append(StoreCheckpoint(u, ev.blob, job.bundle_id, _PURPOSE[u.reason], ev.states))
 
     @staticmethod
     def _not_given(book: RunBook, given: Attempt, states: tuple[NetState, ...], complete: bool) -> str:
@@ -547,6 +536,8 @@ class MonitorState:
         net must be one the attempt was given, with its architecture; a result or a release
         must hold every net the attempt was given."""
         ids = [s.net_id for s in states]
+        if not ids:
+            return "the checkpoint holds no nets"
         if len(set(ids)) != len(ids):
             return "the checkpoint holds a net twice"
         for s in states:

@@ -4,11 +4,12 @@ writer of one run). Every backend passes ``tests/angel/store/test_contract.py``.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from types import TracebackType
 from typing import TYPE_CHECKING
 
 from angel.events import ChosenNet, Event, NetCheckpointed
+from angel.exceptions import StoreError
 from angel.store._fitness import FitnessTable
 from angel.store._state import RunState
 
@@ -26,7 +27,7 @@ class RunHandle(ABC):
     * ``log`` may be called from any thread; events are written in the order ``log`` returned,
       and that order is the order of ``replay`` and of the live ``state()``.
     * ``log`` returns once the event is queued; ``flush`` waits until every event logged before
-      it is on disk (state transitions fsynced). ``close`` flushes, finishes the segment and
+      it is on disk (state transitions fsynced); ``when_durable`` says so without waiting. ``close`` flushes, finishes the segment and
       releases the run; after it ``log`` raises StoreError.
     * A write that fails makes every later call raise StoreError (nothing is silently dropped).
     * A bundle's snapshot checkpoints beyond the newest few may be deleted once newer ones are
@@ -43,6 +44,17 @@ class RunHandle(ABC):
 
     @abstractmethod
     def flush(self, timeout: float | None = None) -> None: ...
+
+    def when_durable(self, callback: Callable[[str | None], None]) -> None:
+        """Call ``callback(None)`` once every event logged before this is on disk, or
+        ``callback(why)`` if writing failed; without waiting (a writer thread may call it). This
+        default flushes first."""
+        try:
+            self.flush()
+        except StoreError as e:
+            callback(str(e))
+        else:
+            callback(None)
 
     @abstractmethod
     def state(self) -> RunState:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
+import logging
 import os
 import queue
 import re
@@ -49,6 +50,8 @@ if TYPE_CHECKING:
     from mammoth_core.state import NetState
 from angel.store._state import RunState
 from mammoth_core.atomic import atomic_write, is_temp_name
+
+log = logging.getLogger("angel.store")
 
 __all__ = ["Fence", "FencedError", "FileRunStore", "NetsView", "RunWriter", "read_nets_view", "run_writer"]
 
@@ -241,8 +244,16 @@ class _Prune:
         self.paths = paths
 
 
+class _Durable:
+    """Call back once every event queued before this is on disk (None), or writing failed (why)."""
+
+    def __init__(self, callback: Callable[[str | None], None]) -> None:
+        self.callback = callback
+
+
 _STOP: Final = _Stop()
-_Item = Event | threading.Event | _Stop | _Prune
+_Item = Event | threading.Event | _Stop | _Prune | _Durable
+_MARKS = (threading.Event, _Stop, _Prune, _Durable)  # queue items that are not events
 KEEP_SNAPSHOTS = 3  # newest snapshot files kept per bundle (best and pause checkpoints are all kept)
 
 
@@ -286,10 +297,9 @@ class _Writer:
                 except queue.Empty:
                     break
             sync = False
-            waiters = []
+            waiters: list[threading.Event | _Durable] = []
             prune: list[Path] = []
-            if self.error is None and self.fence is not None and any(
-                    not isinstance(i, (threading.Event, _Stop, _Prune)) for i in items):
+            if self.error is None and self.fence is not None and any(not isinstance(i, _MARKS) for i in items):
                 try:
                     why = self.fence()
                 except Exception as e:  # a fence that cannot tell fences too
@@ -297,7 +307,7 @@ class _Writer:
                 if why is not None:  # a newer holder writes this run now: not one more event from us
                     self.error = FencedError(why)
             for item in items:
-                if isinstance(item, threading.Event):
+                if isinstance(item, (threading.Event, _Durable)):
                     waiters.append(item)
                 elif isinstance(item, _Prune):
                     prune += item.paths
@@ -321,7 +331,13 @@ class _Writer:
                     except OSError:
                         pass  # already gone, or cannot: a stale file costs only space
             for w in waiters:
-                w.set()
+                if isinstance(w, threading.Event):
+                    w.set()
+                    continue
+                try:
+                    w.callback(None if self.error is None else f"the event log cannot be written: {self.error}")
+                except Exception:  # a caller's bug must not stop the writer
+                    log.exception("a durability callback failed")
 
     def _write(self, event: Event) -> None:
         seq = self.segment.write(event, time.time_ns())
@@ -386,6 +402,15 @@ class _FileRunHandle(RunHandle):
         if not done.wait(timeout):
             raise StoreError(f"the event log did not flush within {timeout} s", path=self.run_dir)
         self._check()
+
+    def when_durable(self, callback: Callable[[str | None], None]) -> None:
+        with self._mutex:
+            if self._closed or self._writer.error is not None:
+                why = self.failure or f"run {self.run_id} is closed"
+            else:
+                self._writer.queue.put(_Durable(callback))
+                return
+        callback(why)
 
     def state(self) -> RunState:
         with self._mutex:

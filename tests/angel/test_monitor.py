@@ -6,6 +6,7 @@ only by luck of timing) is a transition here, stated exactly.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field, replace
 
 import pytest
@@ -102,10 +103,6 @@ class Farm:
                 work += self._netmaker(NetsEnded(c.run_id, results))
             elif isinstance(c, (WantNets, NetsReopened)):
                 work += self._netmaker(c)
-            elif isinstance(c, M.DecodeUpload):
-                states = STATES.get(c.blob)
-                work += self.monitor.handle(M.UploadDecoded(c.upload, c.blob, states or (),
-                                                            "" if states else "not a checkpoint"), now=self.now)
             elif isinstance(c, M.StoreCheckpoint):
                 if self.broken_store:
                     work += self.monitor.handle(M.RunPaused(c.upload.run_id, self.broken_store, self.now + 5),
@@ -162,7 +159,7 @@ def same(a: object, b: object) -> bool:
     return a == b
 
 
-STATES: dict[bytes, tuple[NetState, ...]] = {}  # an upload's bytes -> the states they decode to
+UPLOADS = itertools.count()  # each upload's bytes differ
 
 
 def states_for(a: M.SendAssign, *, finished: bool = True, epoch: int = 20, error: float = 0.25,
@@ -178,11 +175,11 @@ def states_for(a: M.SendAssign, *, finished: bool = True, epoch: int = 20, error
 
 def upload(a: M.SendAssign, worker: str, states: tuple[NetState, ...], reason: str = "result",
            job_id: str | None = None) -> M.UploadHeard:
-    blob = f"{len(STATES)}".encode()
-    STATES[blob] = states
+    blob = f"{next(UPLOADS)}".encode()
     return M.UploadHeard(P.Upload(run_id=a.run_id, job_id=job_id or a.job_id, worker_id=worker,
                                   reason=reason, epoch=states[0].epoch if states else 0,  # type: ignore[arg-type]
-                                  sha256=P.sha256(blob), size=len(blob)), blob)
+                                  sha256=P.sha256(blob), size=len(blob)), blob, states,
+                         "" if states else "not a checkpoint")
 
 
 def fitness(a: M.SendAssign, worker: str, epoch: int, error: float) -> M.FitnessHeard:
@@ -263,7 +260,10 @@ def test_an_upload_must_hold_exactly_the_nets_given_with_their_architecture() ->
     assert same(twice, P.UploadReply(stored=False, reason="refused: the checkpoint holds a net twice"))
     garbage = farm.feed(upload(a, "w1", ()))
     assert same(garbage, P.UploadReply(stored=False, reason="not a checkpoint"))
-    assert farm.files == 0 and not farm.events(E.NetFinished)
+    empty = upload(a, "w1", (), reason="snapshot")  # a checkpoint that decodes, to no nets
+    empty = M.UploadHeard(empty.upload, empty.blob)
+    assert same(farm.feed(empty), P.UploadReply(stored=False, reason="refused: the checkpoint holds no nets"))
+    assert farm.files == 0 and not farm.events(E.NetFinished) and not farm.monitor.paused
 
 
 def test_a_stale_attempt_is_ignored_and_a_superseded_trainer_is_killed() -> None:

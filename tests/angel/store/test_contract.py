@@ -271,6 +271,26 @@ class RunStoreContract:
         with pytest.raises(StoreError, match="closed"):
             run.flush()
 
+    def test_when_durable_calls_back_without_waiting_once_the_events_are_on_disk(self, store: RunStore) -> None:
+        run = store.create("r1", "x")
+        said: list[str | None] = []
+        done = threading.Event()
+        for i in range(50):
+            run.log(NetQueued(run_id="r1", net_ids=[f"n{i}"]))
+
+        def durable(why: str | None) -> None:
+            said.append(why)
+            done.set()
+
+        run.when_durable(durable)
+        assert done.wait(10) and said == [None]
+        run.close()
+        said.clear()
+        run.when_durable(said.append)  # a closed handle says so at once
+        assert len(said) == 1 and said[0] is not None and "closed" in said[0]
+        queued = [n for ev in store.replay("r1") if isinstance(ev, NetQueued) for n in ev.net_ids]
+        assert queued == [f"n{i}" for i in range(50)]
+
     def test_resumed_events_name_the_segment(self, store: RunStore) -> None:
         store.create("r1", "x").close()
         store.open("r1").close()

@@ -45,6 +45,22 @@ def test_a_fenced_writer_writes_nothing_more(tmp_path: Path) -> None:
     assert epochs == [1]
 
 
+def test_a_fenced_writer_says_so_to_whoever_waits_for_durability(tmp_path: Path) -> None:
+    lost: list[str] = []
+    run = FileRunStore(tmp_path / "runs", fence=lambda: lost[0] if lost else None).create("r1", "x")
+    lost.append("another holder took the store over (lease 2)")
+    said: list[str | None] = []
+    done = threading.Event()
+    run.log(_fitness("r1", 1))
+    run.when_durable(lambda why: (said.append(why), done.set()))  # type: ignore[func-returns-value]
+    assert done.wait(10) and said[0] is not None and "lease 2" in said[0]
+    said.clear()
+    run.when_durable(said.append)  # afterwards at once
+    assert said and said[0] is not None and "lease 2" in said[0]
+    with pytest.raises(StoreError):
+        run.close()
+
+
 def test_an_unfenced_store_writes_as_before(tmp_path: Path) -> None:
     with FileRunStore(tmp_path / "runs", fence=lambda: None).create("r1", "x") as run:
         for epoch in range(1, 4):
