@@ -39,6 +39,7 @@ from angel import events as E
 from angel import monitor as M
 from angel import protocol as P
 from angel.bus import Bus, BusConfig, Message, Request
+from angel.decoders import Decoders
 from angel.descriptor import LoadedDescriptor, loads
 from angel.exceptions import AngelError, BusError, DescriptorError, StoreError
 from angel.netmaker.data import reused_fenn
@@ -50,7 +51,7 @@ from angel.module_server import ServingModule
 from angel.netmaker_link import NetMakerLink
 from angel.store import FileRunStore, RunHandle, RunState
 from mammoth_core.atomic import atomic_write
-from mammoth_core.checkpoint import states_from_bytes, states_to_bytes
+from mammoth_core.checkpoint import states_to_bytes
 from mammoth_core.exceptions import MammothError
 from mammoth_core.state import NetState
 
@@ -76,6 +77,7 @@ class CoordinatorSettings:
     bus_extra: dict[str, object] = field(default_factory=dict)  # zenoh config: TLS, credentials
     # None while this Monitor holds the run store's lease, else who does (angel.store.Fence)
     fence: Callable[[], str | None] | None = None
+    decoders: int = 1  # helper processes that read uploads (angel.decoders); 0: the report threads do
 
 
 HELD_RETRY = 1.0  # seconds between tries to open a run another writer holds
@@ -188,6 +190,7 @@ class Coordinator:
         self.workers: dict[str, P.WorkerStatus] = {}
         self.heard: dict[str, float] = {}  # worker -> when its last status arrived (our clock, not its)
         self.pool = concurrent.futures.ThreadPoolExecutor(8, thread_name_prefix="coord-io")
+        self.decoders = Decoders(settings.decoders)
         self._checking = threading.BoundedSemaphore(2)  # submitted descriptors checked at once
         self._refused: dict[tuple[str, str], float] = {}  # (what, sender) -> last logged refusal
         self.stopping = threading.Event()
@@ -202,6 +205,7 @@ class Coordinator:
     # -- lifecycle -------------------------------------------------------------------------
     def start(self) -> None:
         b = self.bus
+        self.decoders.start()
         # several at once: a descriptor being checked (seconds, for a large data file) must not
         # hold up `angel status` behind it
         b.serve(P.K_COORD_RPC, self._serve_rpc, threads=4)
@@ -257,6 +261,7 @@ class Coordinator:
             except AngelError:
                 pass
         self.pool.shutdown(wait=False, cancel_futures=True)
+        self.decoders.close()
         self.bus.close()
 
     def _dispatch(self, ev: _Ev) -> None:
@@ -411,9 +416,9 @@ class Coordinator:
     # -- blobs -----------------------------------------------------------------------------
     def _serve_finals(self, req: Request) -> tuple[bytes, bytes]:
         """The final states of nets of a run, for the NetMaker (FeNNs a Task Net's data is
-        harvested from; nets whose fitness routines it computes): a net this Monitor holds the
-        final state of in memory, else the one in its best checkpoint; a run no longer open (a
-        reused FeNN's), from its store."""
+        harvested from; nets whose fitness routines it computes): each from its best checkpoint
+        (the Monitor keeps no weights in memory); a run no longer open (a reused FeNN's), from
+        its store."""
         run_id = req.key.rpartition("/")[2]
         msg = P.parse(P.FinalsRequest, req.payload)
         assert isinstance(msg, P.FinalsRequest)
@@ -424,8 +429,6 @@ class Coordinator:
             n = book.nets.get(net_id) if book is not None else None
             if n is None:
                 states.append(reused_fenn(self.store, run_id, net_id))
-            elif n.final is not None:
-                states.append(n.final)
             elif n.best_file is not None:
                 if n.best_file not in files:
                     files[n.best_file] = {s.net_id: s for s in self.store.load_checkpoint(run_id, n.best_file)}
@@ -692,9 +695,9 @@ class Coordinator:
 
     # -- reports: uploads and failures -----------------------------------------------------
     def _serve_report(self, req: Request) -> bytes:
-        """A worker's report, on one of the report threads: who sent it, its hash and its
-        checkpoint are checked here (pure work, and most of an upload's cost), then the loop
-        decides."""
+        """A worker's report, on one of the report threads: who sent it and its hash are checked
+        here and its checkpoint read by a decoder process (most of an upload's cost, off this
+        interpreter's lock), then the loop decides."""
         msg = P.parse(P.ReportRequest, req.attachment or b"")
         assert isinstance(msg, (P.JobFailed, P.Upload))
         sender = P.key_worker(req.key, "angel/coord/report")  # with access control only it may ask there
@@ -707,10 +710,7 @@ class Coordinator:
             return P.UploadReply(stored=False, reason="checkpoint damaged in transit (sha256 mismatch); send it again",
                                  resend=True).model_dump_json().encode()
         else:
-            try:
-                heard = M.UploadHeard(msg, req.payload, tuple(states_from_bytes(req.payload, f"upload from {sender}")))
-            except MammothError as e:
-                heard = M.UploadHeard(msg, req.payload, error=str(e))
+            heard = M.UploadHeard(msg, req.payload, *self.decoders.decode(req.payload, f"upload from {sender}"))
         return self._ask("report", heard, timeout=120, timed=True)
 
     def _on_report(self, heard: M.JobFailedHeard | M.UploadHeard | _Misaddressed) -> bytes:

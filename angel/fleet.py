@@ -183,16 +183,25 @@ def _to_state(n: _SimNet, base: NetState) -> NetState:
                    best_epoch=n.best_epoch, best_test_error=n.best_error, status=NetStatus(n.status))
 
 
+_TEMPLATES: dict[tuple[tuple[int, ...], tuple[str, ...], bool], NetState] = {}
+
+
 def _base_state(spec: P.NetJobSpec) -> NetState:
-    """Initial weights of a net, as a real Trainer would start from (cheap for small nets)."""
+    """A net's starting state: weights of the right shapes, shared by every net of its
+    architecture (a simulated Trainer never trains them; making each net's own was most of the
+    simulator's cost per bundle), with the net's own job."""
     cfg = dict(spec.config)
     cfg["center_inputs"] = bool(cfg.get("center_inputs", True))
     job = NetJob(spec.net_id, MLPSpec(tuple(spec.layers), tuple(spec.activations)), spec.seed,
                  TrainConfig(**cfg))  # type: ignore[arg-type]
-    s = init_state(job)
-    if job.config.center_inputs:
-        s.input_offset = torch.zeros(spec.layers[0])  # a real Trainer keeps its inputs' mean here
-    return s
+    key = (tuple(spec.layers), tuple(spec.activations), job.config.center_inputs)
+    template = _TEMPLATES.get(key)
+    if template is None:
+        template = init_state(job)
+        if job.config.center_inputs:
+            template.input_offset = torch.zeros(spec.layers[0])  # a real Trainer keeps its inputs' mean here
+        _TEMPLATES[key] = template
+    return replace(template, job=job)
 
 
 # ----------------------------------------------------------------------------------------------

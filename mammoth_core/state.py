@@ -47,14 +47,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from enum import StrEnum
-from typing import Literal
 
 import torch
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset
-from mammoth_core.exceptions import SpecError
+from mammoth_core.job import EngineMode, LrScale, NetJob, NetStatus, Precision, TrainConfig
 from mammoth_core.spec import MLPSpec
 
 __all__ = [
@@ -76,65 +74,6 @@ __all__ = [
     "bundle_key",
     "with_config",
 ]
-
-Precision = Literal["fp32", "bf16", "fp64"]
-EngineMode = Literal["auto", "primal", "dual"]
-LrScale = Literal["sqrt_fan_in", "none"]
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """How one net is trained. Defaults follow the thesis (learning rate 0.002, momentum 0.5)."""
-
-    max_epochs: int = 1000
-    learning_rate: float = 0.002
-    momentum: float = 0.5
-    lr_scale: LrScale = "sqrt_fan_in"
-    eval_every: int = 1
-    checkpoint_every: int = 0  # epochs between weight snapshots; 0 = none
-    patience: int | None = None  # epochs without test improvement before stopping; None = never
-    init_scale: float = 1.0  # initial weights uniform in +-init_scale / sqrt(fan_in)
-    center_inputs: bool = True  # train on inputs minus their training-set mean (see module docstring)
-
-    def __post_init__(self) -> None:
-        if self.max_epochs < 0:
-            raise SpecError(f"max_epochs must be >= 0, got {self.max_epochs}")
-        for name in ("learning_rate", "momentum", "init_scale"):
-            v = getattr(self, name)
-            if not math.isfinite(v) or v < 0:
-                raise SpecError(f"{name} must be a finite number >= 0, got {v}")
-        if self.momentum >= 1:
-            raise SpecError(f"momentum must be < 1 (it would never settle), got {self.momentum}")
-        if self.eval_every < 1:
-            raise SpecError(f"eval_every must be >= 1, got {self.eval_every}")
-        if self.checkpoint_every < 0:
-            raise SpecError(f"checkpoint_every must be >= 0, got {self.checkpoint_every}")
-        if self.patience is not None and self.patience < 1:
-            raise SpecError(f"patience must be >= 1 or None, got {self.patience}")
-        if self.lr_scale not in ("sqrt_fan_in", "none"):
-            raise SpecError(f"lr_scale must be 'sqrt_fan_in' or 'none', got {self.lr_scale!r}")
-
-
-@dataclass(frozen=True)
-class NetJob:
-    """One net to train: an id, its architecture, the seed of its initial weights, its config."""
-
-    net_id: str
-    spec: MLPSpec
-    seed: int
-    config: TrainConfig = field(default_factory=TrainConfig)
-
-
-class NetStatus(StrEnum):
-    RUNNING = "running"
-    FINISHED = "finished"  # reached max_epochs
-    STOPPED = "stopped"  # test error stopped improving for `patience` epochs
-    DIVERGED = "diverged"  # error or gradient became NaN/Inf
-    KILLED = "killed"  # stopped on request (Directive.stop)
-
-    def is_finished(self) -> bool:
-        return self is not NetStatus.RUNNING
-
 
 @dataclass
 class DualState:

@@ -20,7 +20,7 @@ from angel.netmaker.maker import BundlePlan, MadeNet
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets
 from angel.outcomes import Ending
 from angel.store import NetRecord
-from mammoth_core.state import NetState
+from mammoth_core.summary import NetSummary
 
 __all__ = [
     "RunOpened", "RunRecovered", "DataPrepared", "WorkerListed", "WorkerGone", "TrainerSeen", "FitnessHeard",
@@ -110,14 +110,14 @@ class UploadHeard:
 
     upload: P.Upload
     blob: bytes = field(default=b"", repr=False)
-    states: tuple[NetState, ...] = ()
+    states: tuple[NetSummary, ...] = ()
     error: str = ""  # why the checkpoint could not be decoded
 
 
 @dataclass(frozen=True)
 class CheckpointStored:
     upload: P.Upload
-    states: tuple[NetState, ...]
+    states: tuple[NetSummary, ...]
     file: str
 
 
@@ -314,7 +314,7 @@ class EndedNet:
     weight_adjustments: int = 0
 
     @classmethod
-    def of(cls, made: MadeNet, s: NetState) -> EndedNet:
+    def of(cls, made: MadeNet, s: NetSummary) -> EndedNet:
         status = s.status.value if s.status.is_finished() else "killed"
         return cls(made, status, s.epoch, best_test_error=s.best_test_error if math.isfinite(s.best_test_error)  # type: ignore[arg-type]
                    else None, best_epoch=s.best_epoch, weight_adjustments=s.weight_adjustments)
@@ -336,7 +336,7 @@ class StoreCheckpoint:
     blob: bytes = field(repr=False)
     bundle_id: str
     purpose: Literal["snapshot", "pause", "best"]
-    states: tuple[NetState, ...]
+    states: tuple[NetSummary, ...]
 
 
 @dataclass(frozen=True)

@@ -63,7 +63,7 @@ from angel.monitor._tables import (
 )
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets, choice_to_json
 from angel.store import NetPhase
-from mammoth_core.state import NetState
+from mammoth_core.summary import NetSummary
 
 __all__ = ["MonitorState"]
 
@@ -531,7 +531,7 @@ class MonitorState:
         self._out.append(Reply(P.UploadReply(stored=stored, reason=reason)))
 
     @staticmethod
-    def _not_given(book: RunBook, given: Attempt, states: tuple[NetState, ...], complete: bool) -> str:
+    def _not_given(book: RunBook, given: Attempt, states: tuple[NetSummary, ...], complete: bool) -> str:
         """Why these uploaded states are not the attempt's to give (empty when they are): every
         net must be one the attempt was given, with its architecture; a result or a release
         must hold every net the attempt was given."""
@@ -583,7 +583,7 @@ class MonitorState:
         self._out.append(Flush(book.run_id))  # acknowledged only once durable: a crash after loses nothing
         self._reply_upload(True)
 
-    def _results(self, book: RunBook, job: JobEntry, states: tuple[NetState, ...], file: str) -> None:
+    def _results(self, book: RunBook, job: JobEntry, states: tuple[NetSummary, ...], file: str) -> None:
         self._finish_ended(book, job, states, file, final=True)
         left = [book.nets[n] for n in job.nets if book.nets[n].state in LIVE]
         self._job_done(job)
@@ -594,7 +594,7 @@ class MonitorState:
                 self._new_job(book, [n], n.resume_file, suffix="x")
         self._advance(book)
 
-    def _finish_ended(self, book: RunBook, job: JobEntry, states: tuple[NetState, ...], file: str,
+    def _finish_ended(self, book: RunBook, job: JobEntry, states: tuple[NetSummary, ...], file: str,
                       final: bool = False) -> None:
         """Record every net of these states that has ended (all of them for a final upload)."""
         ended = [s for s in states if s.net_id in book.nets and book.nets[s.net_id].state in LIVE
@@ -625,7 +625,6 @@ class MonitorState:
             if e.status == "diverged":
                 diverged.append(s)
             n.state, n.epoch = e.status, s.epoch
-            n.final = s if n.made.stage in book.feeds else None
             n.best_file = file
             n.best_test_error, n.best_epoch = e.best_test_error, s.best_epoch
             if s.net_id in job.nets:
@@ -752,7 +751,7 @@ class MonitorState:
         resume = net.resume_file if net.state in ("killed", "failed") else None
         self._log(book, E.NetRestarted(run_id=book.run_id, net_ids=[msg.net_id], reason="restarted by user",
                                        by="user", checkpoint=resume))
-        net.state, net.final, net.best_file = "queued", None, None
+        net.state, net.best_file = "queued", None
         self._out.append(NetsReopened(book.run_id, (net.made.choice,)))
         if resume is None:
             net.epoch = 0

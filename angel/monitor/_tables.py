@@ -9,7 +9,6 @@ from typing import Any, Literal
 from angel.descriptor import LoadedDescriptor
 from angel.netmaker.maker import MadeNet
 from angel.outcomes import NetCondition
-from mammoth_core.state import NetState
 
 __all__ = ["NetEntry", "Voice", "Attempt", "JobEntry", "RunBook", "Paused", "NetCondition", "LIVE",
            "FITNESS_ROWS_PER_EVENT", "ATTEMPTS_PER_SEGMENT", "job_key", "attempt_of"]
@@ -60,7 +59,6 @@ class NetEntry:
     resume_file: str | None = None  # checkpoint file (run-relative) to continue from
     resume_epoch: int = 0
     moves: int = 0
-    final: NetState | None = None  # kept only for nets whose stage later stages read (FeNNs)
     best_file: str | None = None  # the checkpoint holding its final state (its best weights), once it ended
     tally: LiveTally | None = field(default=None, repr=False, compare=False)
     # its weight adjustments per epoch (connections) and its epoch cap, for progress in weight adjustments
@@ -194,11 +192,6 @@ class RunBook:
     blobs: dict[str, list[str]] = field(default_factory=dict)  # checkpoint sha256 -> files holding it
     sha: dict[str, str] = field(default_factory=dict)  # checkpoint file -> its sha256
     made_jobs: int = 0  # jobs made in this opening (their ids are unique per segment)
-    feeds: frozenset[str] = field(init=False)  # stages later stages read (FeNNs): their final states stay in memory
-
-    def __post_init__(self) -> None:
-        self.feeds = self.loaded.feeding_stages()
-
     @property
     def floor(self) -> int:
         return ATTEMPTS_PER_SEGMENT * (self.segment - 1)

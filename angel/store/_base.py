@@ -15,6 +15,7 @@ from angel.store._state import RunState
 
 if TYPE_CHECKING:
     from mammoth_core.state import NetState
+    from mammoth_core.summary import NetSummary
 
 __all__ = ["RunHandle", "RunStore"]
 
@@ -68,10 +69,11 @@ class RunHandle(ABC):
 
     @abstractmethod
     def put_checkpoint(self, blob: bytes, *, bundle_id: str, purpose: str = "snapshot",
-                       states: Sequence[NetState] | None = None) -> NetCheckpointed:
+                       states: Sequence[NetState | NetSummary] | None = None) -> NetCheckpointed:
         """Store a checkpoint (bytes of :func:`mammoth_core.checkpoint.states_to_bytes`, several
         nets), validated and durable before its ``net_checkpointed`` event is logged; return it.
-        ``states``: what ``blob`` loads as, when the caller has loaded it already (not re-parsed)."""
+        ``states``: what ``blob`` holds (its states, or their summaries), when the caller has read
+        it already (not re-parsed)."""
 
     def save_checkpoint(
         self, states: Sequence[NetState], *, bundle_id: str, purpose: str = "snapshot"

@@ -48,6 +48,7 @@ from angel.store._log import (
 
 if TYPE_CHECKING:
     from mammoth_core.state import NetState
+    from mammoth_core.summary import NetSummary
 from angel.store._state import RunState
 from mammoth_core.atomic import atomic_write, is_temp_name
 
@@ -417,9 +418,9 @@ class _FileRunHandle(RunHandle):
             return self._state.copy()
 
     def put_checkpoint(self, blob: bytes, *, bundle_id: str, purpose: str = "snapshot",
-                       states: Sequence[NetState] | None = None) -> NetCheckpointed:
-        from mammoth_core.checkpoint import states_from_bytes
+                       states: Sequence[NetState | NetSummary] | None = None) -> NetCheckpointed:
         from mammoth_core.exceptions import CheckpointError
+        from mammoth_core.summary import summaries_from_bytes
 
         self._check()
         _check_id("bundle id", bundle_id)
@@ -427,7 +428,7 @@ class _FileRunHandle(RunHandle):
             raise StoreError(f"checkpoint purpose {purpose!r} is not one of {', '.join(_PURPOSES)}")
         if states is None:  # a caller that has just loaded ``blob`` itself passes what it got
             try:
-                states = states_from_bytes(blob, f"checkpoint of bundle {bundle_id}")
+                states = summaries_from_bytes(blob, f"checkpoint of bundle {bundle_id}")
             except CheckpointError as e:
                 raise StoreError(f"refusing a checkpoint that does not load: {e}", path=self.run_dir) from None
         if not states:

@@ -7,7 +7,7 @@ only by luck of timing) is a transition here, stated exactly.
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import pytest
 from pydantic import BaseModel
@@ -30,7 +30,8 @@ from angel.netmaker.state import (
     WantNets,
 )
 from angel.store import RunState
-from mammoth_core.state import NetState, NetStatus, init_state
+from mammoth_core.state import NetStatus
+from mammoth_core.summary import NetSummary
 from workers.trainer import job_from_spec
 
 DESCRIPTOR = """
@@ -163,17 +164,14 @@ UPLOADS = itertools.count()  # each upload's bytes differ
 
 
 def states_for(a: M.SendAssign, *, finished: bool = True, epoch: int = 20, error: float = 0.25,
-               nets: tuple[P.NetJobSpec, ...] | None = None) -> tuple[NetState, ...]:
-    out = []
-    for n in nets if nets is not None else a.nets:
-        s = init_state(job_from_spec(n))
-        out.append(replace(s, epoch=epoch, status=NetStatus.FINISHED if finished else NetStatus.RUNNING,
-                           best_epoch=epoch // 2, best_test_error=error,
-                           train_error=[1.0] * epoch, test_error=[error] * epoch))
-    return tuple(out)
+               nets: tuple[P.NetJobSpec, ...] | None = None) -> tuple[NetSummary, ...]:
+    """What the Monitor hears of an upload: its nets' summaries (the server read the blob)."""
+    return tuple(NetSummary(job_from_spec(n), epoch, epoch // 2, error,
+                            NetStatus.FINISHED if finished else NetStatus.RUNNING, None,
+                            [1.0] * epoch, [error] * epoch) for n in (nets if nets is not None else a.nets))
 
 
-def upload(a: M.SendAssign, worker: str, states: tuple[NetState, ...], reason: str = "result",
+def upload(a: M.SendAssign, worker: str, states: tuple[NetSummary, ...], reason: str = "result",
            job_id: str | None = None) -> M.UploadHeard:
     blob = f"{next(UPLOADS)}".encode()
     return M.UploadHeard(P.Upload(run_id=a.run_id, job_id=job_id or a.job_id, worker_id=worker,

@@ -123,9 +123,10 @@ def test_checkpoint_round_trip_and_damage(tmp_path: Path) -> None:
         states_from_bytes(states_to_bytes([nan_best]))
 
 
-def test_checkpoint_bytes_are_the_same_through_numpy_and_torch() -> None:
-    """Blobs are written and read through numpy where every tensor's dtype allows (the fast way)
-    and through safetensors.torch otherwise (bfloat16); each reads what the other wrote."""
+def test_checkpoints_are_safetensors_that_the_library_reads_and_writes_alike() -> None:
+    """Blobs are laid out by our own writer and read by our own reader (the library's per-tensor
+    overhead was most of a bundle's checkpoint time): safetensors reads what we write, tensor for
+    tensor, and we read what it writes; bfloat16 included."""
     from safetensors.torch import load as torch_load
     from safetensors.torch import save as torch_save
 
@@ -143,8 +144,25 @@ def test_checkpoint_bytes_are_the_same_through_numpy_and_torch() -> None:
     loaded[0].weights[0].add_(1.0)  # a loaded tensor is the caller's own, writable
     assert not torch.equal(loaded[0].weights[0], states[0].weights[0])
     half = replace(states[0], weights=[w.to(torch.bfloat16) for w in states[0].weights])
-    (back,) = states_from_bytes(states_to_bytes([half]))  # numpy has no bfloat16: the torch way both ends
+    (back,) = states_from_bytes(states_to_bytes([half]))  # numpy has no bfloat16: its bits cross
     assert back.weights[0].dtype == torch.bfloat16 and torch.equal(back.weights[0], half.weights[0])
+    assert torch.equal(torch_load(states_to_bytes([half]))["0.weights.0"], half.weights[0])
+
+
+def test_a_checkpoint_summary_is_its_states_bookkeeping_read_without_torch() -> None:
+    from mammoth_core.summary import summaries_from_bytes
+
+    states = train(sweep(20, 5, [2, 4], max_epochs=6, patience=2), teacher_data(), engine="dual")
+    blob = states_to_bytes(states)
+    for s, r in zip(states, summaries_from_bytes(blob)):
+        assert (r.net_id, r.spec, r.epoch, r.best_epoch, r.status, r.diverged_epoch) == \
+            (s.net_id, s.spec, s.epoch, s.best_epoch, s.status, s.diverged_epoch)
+        assert r.best_test_error == s.best_test_error and r.weight_adjustments == s.weight_adjustments
+        assert r.train_error == s.train_error and str(r.test_error) == str(s.test_error)
+    code = ("import sys; from mammoth_core.summary import summaries_from_bytes as f; "
+            "print(len(f(sys.stdin.buffer.read())), 'torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], input=blob, capture_output=True, cwd=REPO, check=True)
+    assert out.stdout.split() == [str(len(states)).encode(), b"False"]
 
 
 def test_checkpoint_holds_no_code() -> None:
