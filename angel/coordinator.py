@@ -121,7 +121,7 @@ def _order(c: M.ExecutorOrder) -> P.Order:
 class _Ev:
     kind: str
     data: Any = None
-    reply: concurrent.futures.Future[bytes] | None = None
+    reply: concurrent.futures.Future[bytes | Callable[[], P.StatusReply]] | None = None
     at: float = 0.0  # when it was queued (monotonic), for the kinds whose wait is measured
 
 
@@ -196,6 +196,7 @@ class Coordinator:
         self.stopping = threading.Event()
         self.ready = threading.Event()  # serving: its queryables declared, the store recovered
         self.started = time.time()
+        self.host = socket.gethostname()
         self.messages = 0
         self._advanced = 0.0
         self._beat = time.time()  # when the loop last handled an event
@@ -273,14 +274,15 @@ class Coordinator:
             out = getattr(self, f"_on_{ev.kind}")(ev.data)
             self.netmaker.flush()  # what the event made the Monitor ask the NetMaker, at once
             if ev.reply is not None:
-                self._reply_when_durable(ev.reply, out if isinstance(out, bytes) else b"")
+                self._reply_when_durable(ev.reply, out if isinstance(out, bytes) or callable(out) else b"")
         except Exception as e:  # one bad message must not stop the coordinator
             if ev.reply is not None:
                 ev.reply.set_exception(e)
             elif not isinstance(e, StoreError):  # a failed store pauses its run at the next tick
                 log.exception("while handling %s", ev.kind)
 
-    def _reply_when_durable(self, fut: concurrent.futures.Future[bytes], out: bytes) -> None:
+    def _reply_when_durable(self, fut: concurrent.futures.Future[bytes | Callable[[], P.StatusReply]],
+                            out: bytes | Callable[[], P.StatusReply]) -> None:
         """Answer once the events of the runs this event flushed are on disk (the store's writer
         says so; one fsync serves every reply waiting on it), while the loop goes on: a Trainer's
         result is acknowledged only once a crash cannot lose it, without the loop waiting for the
@@ -306,14 +308,16 @@ class Coordinator:
             handle.when_durable(durable)
 
     def _ask(self, kind: str, data: object, timeout: float = 60, urgent: bool = False, timed: bool = False) -> bytes:
-        """Handle ``data`` on the loop thread (``_on_<kind>``) and answer with its result."""
-        fut: concurrent.futures.Future[bytes] = concurrent.futures.Future()
+        """Handle ``data`` on the loop thread (``_on_<kind>``) and answer with its result (a reply
+        the loop made but did not serialise is serialised here, on the asking thread)."""
+        fut: concurrent.futures.Future[bytes | Callable[[], P.StatusReply]] = concurrent.futures.Future()
         if urgent:
             self.urgent.put(_Ev(kind, data, fut))
             self.inbox.put(_Ev("wake"))  # the loop may be waiting on the main queue
         else:
             self.inbox.put(_Ev(kind, data, fut, at=time.monotonic() if timed else 0.0))
-        return fut.result(timeout)
+        out = fut.result(timeout)
+        return out if isinstance(out, bytes) else out().model_dump_json().encode()
 
     # -- the state machines' commands ------------------------------------------------------
     def _feed(self, *events: M.MonitorEvent) -> bytes:
@@ -472,7 +476,7 @@ class Coordinator:
             return self._ask("submit", (msg, checked), urgent=True)
         return self._ask("rpc", msg, urgent=True)
 
-    def _on_rpc(self, msg: object) -> bytes:
+    def _on_rpc(self, msg: object) -> bytes | Callable[[], P.StatusReply]:
         if isinstance(msg, P.Kill):
             return self._feed(M.KillAsked(msg))
         if isinstance(msg, P.Restart):
@@ -481,7 +485,7 @@ class Coordinator:
             self.stop()
             return P.SimpleReply(ok=True, message="coordinator stopping").model_dump_json().encode()
         request = msg if isinstance(msg, P.StatusRequest) else P.StatusRequest(nets=False)
-        return self._status(request).model_dump_json().encode()
+        return self._status(request)  # made and turned into JSON on the asking thread, not the loop
 
     def _check_submit(self, msg: P.Submit) -> LoadedDescriptor | P.SubmitReply:
         """Everything about a submission that can be checked before a run exists (off the loop)."""
@@ -528,19 +532,27 @@ class Coordinator:
     def _data_roots(self) -> tuple[Path, ...]:
         return self.s.data_roots or (Path.cwd(),)
 
-    def _status(self, msg: P.StatusRequest) -> P.StatusReply:
+    def _status(self, msg: P.StatusRequest) -> Callable[[], P.StatusReply]:
+        """What the reply needs, copied on the loop (values, and the workers' latest statuses,
+        which are replaced, never changed); the reply made from them on the asking thread."""
         runs, nets, total = self.monitor.status(msg)
-        workers = [P.WorkerRow(worker_id=w.worker_id, host=w.host, speed=w.speed, available=w.available,
-                               action=w.action, reason=w.reason, slots=w.slots, jobs=[j.job_id for j in w.jobs],
-                               seen=self.heard.get(w.worker_id, w.sent), threads=w.threads,
-                               job_threads={j.job_id: j.threads for j in w.jobs if j.threads})
-                   for w in self.workers.values()]
+        statuses, heard = list(self.workers.values()), dict(self.heard)
         coord: dict[str, float | int | str] = {
-            "pid": os.getpid(), "host": socket.gethostname(), "uptime": time.time() - self.started,
+            "pid": os.getpid(), "host": self.host, "uptime": time.time() - self.started,
             "runs_dir": str(self.s.runs), "queued_jobs": self._queued_jobs(), "messages": self.messages,
             "preparing_jobs": self.monitor.preparing_jobs()}
-        return P.StatusReply(coordinator=coord, runs=runs, workers=workers, nets=nets, nets_total=total,
-                             modules=self._modules())
+        modules = self._modules()
+
+        def reply() -> P.StatusReply:
+            workers = [P.WorkerRow(worker_id=w.worker_id, host=w.host, speed=w.speed, available=w.available,
+                                   action=w.action, reason=w.reason, slots=w.slots, jobs=[j.job_id for j in w.jobs],
+                                   seen=heard.get(w.worker_id, w.sent), threads=w.threads,
+                                   job_threads={j.job_id: j.threads for j in w.jobs if j.threads})
+                       for w in statuses]
+            return P.StatusReply(coordinator=coord, runs=runs, workers=workers, nets=M.net_rows(nets),
+                                 nets_total=total, modules=modules)
+
+        return reply
 
     def _queued_jobs(self) -> int:
         """Jobs in the Executor's queue, as its last heartbeat said."""

@@ -66,6 +66,7 @@ class Options:
     timeout: float = 900.0
     profile: Path | None = None
     keep: Path | None = None
+    coordinator_code: Path | None = None  # a checkout whose `angel up` runs (a baseline); the fleet is this one's
 
 
 def descriptor(nets: int, workers: int, o: Options) -> tuple[str, int]:
@@ -136,9 +137,10 @@ def run_size(workers: int, nets: int, o: Options, root: Path) -> dict[str, objec
         prof = o.profile / f"coordinator-{workers}w-{nets}n.prof"
         cmd += ["-m", "cProfile", "-o", str(prof)]
     cmd += ["-m", "angel.cli", "up", "--listen", ep, "--runs", str(runs)]
+    code = o.coordinator_code or REPO
     with open(logs / "coordinator.log", "ab") as out:
-        coord = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True,
-                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        coord = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, cwd=code, start_new_session=True,
+                                 env={**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(code)})
     fleet = Fleet(ep, workers, logs, per_process=o.per_process,
                   options=["--epochs-per-second", str(o.epochs_per_second)])
     client: Client | None = None
@@ -297,6 +299,7 @@ FIGURES = [  # (key, label, how a linear coordinator scales it: "k" workers rati
     ("event_log_bytes_per_net", "event-log bytes / net", "1"),
     ("checkpoint_bytes_per_net", "checkpoint bytes / net", "1"),
     ("status_light_median_s", "status latency, no net rows, median (s)", "n"),
+    ("status_light_p95_s", "status latency, no net rows, p95 (s)", "n"),
     ("status_light_max_s", "status latency, no net rows, max (s)", "n"),
     ("status_nets_median_s", "status latency, with net rows, median (s)", "n"),
     ("status_nets_max_s", "status latency, with net rows, max (s)", "n"),
@@ -352,6 +355,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nets-every", type=float, default=Options.nets_every)
     ap.add_argument("--timeout", type=float, default=Options.timeout, help="give up on a size after this many s")
     ap.add_argument("--profile", type=Path, help="run each coordinator under cProfile, writing its .prof here")
+    ap.add_argument("--coordinator-code", type=Path,
+                    help="a checkout of another commit whose `angel up` to measure (a baseline: "
+                         "`git worktree add /tmp/base <commit>`); the simulated fleet stays this checkout's")
     ap.add_argument("--keep", type=Path, help="keep each size's runs and logs under this folder")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
@@ -364,6 +370,7 @@ def main(argv: list[str] | None = None) -> int:
         sizes = [(a.workers, a.nets)]
     o = Options(a.max_bundle, a.max_epochs, a.eval_every, a.checkpoint_every, a.epochs_per_second, a.per_process,
                 sample_every=a.sample_every, nets_every=a.nets_every, timeout=a.timeout, profile=a.profile,
+                coordinator_code=a.coordinator_code,
                 keep=a.keep)
     results = []
     for w, m in sizes:

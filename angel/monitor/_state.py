@@ -65,7 +65,7 @@ from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets, choi
 from angel.store import NetPhase
 from mammoth_core.summary import NetSummary
 
-__all__ = ["MonitorState"]
+__all__ = ["MonitorState", "NetValues", "net_rows"]
 
 _PURPOSE: dict[str, Literal["snapshot", "pause", "best"]] = {
     "snapshot": "snapshot", "release": "pause", "requested": "pause", "result": "best"}
@@ -76,6 +76,16 @@ _PURPOSE: dict[str, Literal["snapshot", "pause", "best"]] = {
 # ----------------------------------------------------------------------------------------------
 # the state machine
 # ----------------------------------------------------------------------------------------------
+NetValues = tuple[str, str, str, str, int, float | None, int | None, float | None, str | None, float | None, int]
+
+
+def net_rows(values: list[NetValues]) -> list[P.NetRow]:
+    """:meth:`MonitorState.status`'s net values as the status reply's rows."""
+    return [P.NetRow(net_id=i, run_id=r, stage=s, state=st, epoch=e, best_test_error=b,
+                     best_epoch=be, test_error=t, worker=w, updated=u, moves=m)
+            for i, r, s, st, e, b, be, t, w, u, m in values]
+
+
 class MonitorState:
     """Every run's nets and jobs. See the module's contract."""
 
@@ -109,23 +119,23 @@ class MonitorState:
         job = book.jobs.get(ref[1]) if book is not None else None
         return None if book is None or job is None else (book, job)
 
-    def status(self, msg: P.StatusRequest) -> tuple[list[P.RunRow], list[P.NetRow], int]:
-        """The runs (paused and unresumable ones too) and the nets worth a look, with their total."""
+    def status(self, msg: P.StatusRequest) -> tuple[list[P.RunRow], list[NetValues], int]:
+        """The runs (paused and unresumable ones too) and the nets worth a look (their values, as
+        :func:`net_rows` takes them: copying them is all that must happen while the tables hold
+        still; 50,000 rows are made elsewhere), with their total."""
         runs: list[P.RunRow] = []
         rows: list[tuple[RunBook, NetEntry]] = []
         shown = [(b, None) for b in self.runs.values()] + [(p.book, p.why) for p in self.paused.values()]
         for book, why in shown:
             if msg.run_id is not None and book.run_id != msg.run_id:
                 continue
-            counts = {k: 0 for k in ("done", "running", "queued", "failed")}
-            best: tuple[float, str] | None = None
+            held = book.counts()  # kept as nets change: no pass over them unless rows are asked for
+            counts = {k: held.get(k, 0) for k in ("running", "queued", "failed")}
+            counts["done"] = len(book.nets) - sum(counts.values())
+            best = book.best()
             stages = book.work()
-            for n in book.nets.values():
-                counts[n.state if n.state in ("queued", "running", "failed") else "done"] += 1
-                if n.best_test_error is not None and (best is None or n.best_test_error < best[0]):
-                    best = (n.best_test_error, n.made.net_id)
-                if msg.nets:
-                    rows.append((book, n))
+            if msg.nets:
+                rows += [(book, n) for n in book.nets.values()]
             state = ("paused" if why is not None else "failed" if book.failed is not None
                      else "finished" if book.finished else "running")
             runs.append(P.RunRow(run_id=book.run_id, name=book.loaded.name, state=state,
@@ -141,9 +151,8 @@ class MonitorState:
         total = len(rows)
         if msg.limit is not None and total > msg.limit:  # the rows worth a look, in O(nets log limit)
             rows = heapq.nsmallest(msg.limit, rows, key=lambda r: (r[1].state != "running", -(r[1].updated or 0.0)))
-        nets = [P.NetRow(net_id=n.made.net_id, run_id=b.run_id, stage=n.made.stage, state=n.state, epoch=n.epoch,
-                         best_test_error=n.best_test_error, best_epoch=n.best_epoch, test_error=n.test_error,
-                         worker=n.worker, updated=n.updated, moves=n.moves) for b, n in rows]
+        nets: list[NetValues] = [(n.made.net_id, b.run_id, n.made.stage, n.state, n.epoch, n.best_test_error, n.best_epoch,
+                                  n.test_error, n.worker, n.updated, n.moves) for b, n in rows]
         return runs, nets, total
 
     def preparing_jobs(self) -> int:

@@ -33,16 +33,20 @@ def attempt_of(job_id: str) -> int:
 # the tables
 # ----------------------------------------------------------------------------------------------
 class LiveTally:
-    """How many of one run's nets are queued or running, and each stage's weight adjustments done
-    and planned (:meth:`NetEntry.work`), kept as the nets' states and epochs change (the Monitor
-    asks after every result, and `angel status` every second: counting the nets each time would
-    cost a pass over them, 73 ms at 50,000)."""
+    """How many of one run's nets are queued or running (and in each state), which has the best
+    test error, and each stage's weight adjustments done and planned (:meth:`NetEntry.work`), kept
+    as the nets' states, epochs and errors change (the Monitor asks after every result, and `angel
+    status` every second: counting the nets each time would cost a pass over them, 73 ms at 50,000)."""
 
-    __slots__ = ("live", "work")
+    __slots__ = ("live", "work", "states", "made", "best", "best_stale")
 
     def __init__(self) -> None:
         self.live = 0
         self.work: dict[str, list[int]] = {}  # stage -> [done, planned]
+        self.states: dict[str, int] = {}  # net state -> how many nets are in it
+        self.made = 0  # nets counted so far: each one's place, for ties in the best error
+        self.best: tuple[float, int, str] | None = None  # (best test error, place, net id)
+        self.best_stale = False  # the best net's error rose or was cleared: find it again
 
 
 @dataclass
@@ -65,6 +69,7 @@ class NetEntry:
     conns: int = field(default=0, init=False, repr=False, compare=False)
     cap: int = field(default=0, init=False, repr=False, compare=False)
     _stage_work: list[int] | None = field(default=None, init=False, repr=False, compare=False)  # the tally's
+    _place: int = field(default=0, init=False, repr=False, compare=False)  # its order in the tally
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "conns", self.made.spec.connections)
@@ -76,6 +81,11 @@ class NetEntry:
             w[0] += done
             w[1] += planned
             object.__setattr__(self, "_stage_work", w)
+            t = self.tally
+            t.states[self.state] = t.states.get(self.state, 0) + 1
+            object.__setattr__(self, "_place", t.made)
+            t.made += 1
+            self._better(self.best_test_error)
 
     def work(self) -> tuple[int, int]:
         """(weight adjustments done, planned): an ended net counts in full (nothing more of it is
@@ -92,13 +102,29 @@ class NetEntry:
                 if d["state"] in LIVE:
                     cap = d["cap"]
                     w[0] += d["conns"] * (min(value, cap) - min(d["epoch"], cap))
+            elif name == "best_test_error":
+                self._better(value)
             elif name == "state":
+                states = d["tally"].states
+                states[d["state"]] -= 1
+                states[value] = states.get(value, 0) + 1
                 was, now = d["state"] in LIVE, value in LIVE
                 if was != now:
                     d["tally"].live += now - was
                     left = d["conns"] * (d["cap"] - min(d["epoch"], d["cap"]))  # counted in full once ended
                     w[0] += left if was else -left
         object.__setattr__(self, name, value)
+
+    def _better(self, error: float | None) -> None:
+        """Its best test error is now ``error``: the run's best follows."""
+        t = self.tally
+        if t is None:
+            return
+        me = (error, self._place, self.made.net_id) if error is not None else None
+        if me is not None and (t.best is None or me[:2] < t.best[:2]):
+            t.best = me
+        elif t.best is not None and t.best[2] == self.made.net_id and me != t.best:
+            t.best_stale = True  # the best one got worse (a restart clears it): look again when asked
 
 
 class Voice(Enum):
@@ -217,6 +243,20 @@ class RunBook:
     def work(self) -> dict[str, list[int]]:
         """Each stage's weight adjustments [done, planned] (a copy)."""
         return {s: list(w) for s, w in self._tally.work.items()}
+
+    def counts(self) -> dict[str, int]:
+        """How many nets are in each state (a copy)."""
+        return {s: k for s, k in self._tally.states.items() if k}
+
+    def best(self) -> tuple[float, str] | None:
+        """The lowest best test error of any net, and that net (the first made, on a tie)."""
+        t = self._tally
+        if t.best_stale:
+            t.best, t.best_stale = None, False
+            for n in self.nets.values():
+                if n.best_test_error is not None and (t.best is None or n.best_test_error < t.best[0]):
+                    t.best = (n.best_test_error, n._place, n.made.net_id)
+        return (t.best[0], t.best[2]) if t.best is not None else None
 
 
 @dataclass

@@ -504,7 +504,8 @@ def test_status_shows_nets_worth_a_look_first() -> None:
     farm.submit()
     a = farm.start(farm.only_job(), "w1")
     farm.feed(fitness(a, "w1", 3, 0.4))
-    runs, nets, total = farm.monitor.status(P.StatusRequest(limit=2))
+    runs, values, total = farm.monitor.status(P.StatusRequest(limit=2))
+    nets = M.net_rows(values)
     assert total == 3 and len(nets) == 2 and all(n.state == "running" for n in nets)
     assert runs[0].running == 3 and runs[0].best_test_error == 0.4
 
@@ -686,3 +687,30 @@ def test_the_run_tallies_follow_every_change_of_state_and_epoch() -> None:
     done = sum(n.work()[0] for n in nets)
     assert [sum(w[0] for w in tally.work.values()), sum(w[1] for w in tally.work.values())] == [
         done, sum(n.work()[1] for n in nets)]
+
+
+def test_the_run_keeps_its_counts_and_best_net_as_nets_change() -> None:
+    """`angel status` reads each run's state counts and best net from tallies, not a pass over
+    its nets: checked against a recount after each of many random changes (errors that rise,
+    are cleared by a restart, tie)."""
+    import random
+
+    farm = Farm()
+    farm.submit(DESCRIPTOR.replace("hidden: [2, 4, 8]", "hidden: [2, 4, 8]\n    repeats: 4"))
+    book = farm.book
+    nets = list(book.nets.values())
+    assert len(nets) == 12
+    rnd = random.Random(20261218)
+    for _ in range(3000):
+        n = rnd.choice(nets)
+        if rnd.random() < 0.5:
+            n.best_test_error = rnd.choice([None, 0.5, 0.25, rnd.random()])
+        else:
+            n.state = rnd.choice(["queued", "running", "finished", "stopped", "failed"])
+        recount: dict[str, int] = {}
+        for m in nets:
+            recount[m.state] = recount.get(m.state, 0) + 1
+        assert book.counts() == recount
+        errors = [(m.best_test_error, m.made.net_id) for m in nets if m.best_test_error is not None]
+        first = min(errors, key=lambda e: e[0]) if errors else None  # min keeps the first of a tie
+        assert book.best() == first
