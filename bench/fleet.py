@@ -4,6 +4,8 @@
     python bench/fleet.py --workers 100 --nets 5000        # a couple of minutes on 2 cores
     python bench/fleet.py --sizes 50:2000,100:5000,200:20000 --json
     python bench/fleet.py --workers 100 --nets 5000 --baseline-scale 0 --profile prof/   # cProfile the coordinator
+    git worktree add /tmp/base <commit>                    # a baseline: that commit's `angel up`,
+    python bench/fleet.py --baseline-scale 0 --coordinator-code /tmp/base   # this checkout's fleet
 
 Each size starts a coordinator as a real process (`python -m angel.cli up`, which starts its own
 router), N simulated workers in `python -m angel.fleet` processes of `--per-process` each, and

@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
+from safetensors.torch import load as st_load
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.atomic import atomic_write
@@ -117,14 +119,16 @@ def states_to_bytes(states: Sequence[NetState]) -> bytes:
 
 def states_from_bytes(blob: bytes, source: str = "<bytes>") -> list[NetState]:
     """Deserialise and validate net states: checked as :func:`mammoth_core.summary.summaries_from_bytes`
-    checks them, then each tensor a view of one writable copy of the blob (no copy per tensor)."""
+    checks them, then its tensors made by safetensors."""
     h = read_header(blob, source)
     summaries = summaries_from_bytes(blob, source, h)
-    data = bytearray(blob)
-    tensors: dict[str, torch.Tensor] = {}
-    for name, t in h.tensors.items():
-        a = torch.from_numpy(h.array(data, name, raw=True))
-        tensors[name] = a.view(torch.bfloat16) if t.code == "BF16" else a
+    # the library makes the tensors, each of its own bytes: laid out as it lays them, a net
+    # computes to the last bit as it did before it was saved (a view into the blob at another
+    # alignment takes another SIMD path through a matmul; the saved-winners replay test sees it)
+    try:
+        tensors = st_load(blob)
+    except SafetensorError as e:
+        raise CheckpointError(f"{source}: not a readable checkpoint ({e})") from None
     return [_state(i, r, n, tensors) for i, (r, n) in enumerate(zip(summaries, h.nets))]
 
 
