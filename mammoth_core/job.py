@@ -12,7 +12,7 @@ from typing import Literal
 from mammoth_core.exceptions import SpecError
 from mammoth_core.spec import MLPSpec
 
-__all__ = ["TrainConfig", "NetJob", "NetStatus", "Precision", "EngineMode", "LrScale"]
+__all__ = ["TrainConfig", "NetJob", "NetStatus", "OfJob", "Precision", "EngineMode", "LrScale"]
 
 Precision = Literal["fp32", "bf16", "fp64"]
 EngineMode = Literal["auto", "primal", "dual"]
@@ -71,3 +71,24 @@ class NetStatus(StrEnum):
 
     def is_finished(self) -> bool:
         return self is not NetStatus.RUNNING
+
+
+class OfJob:
+    """What a net's record says through its job and epoch (a :class:`~mammoth_core.state.NetState`,
+    a :class:`~mammoth_core.summary.NetSummary`): its id, its architecture, its cost so far."""
+
+    job: NetJob
+    epoch: int
+
+    @property
+    def net_id(self) -> str:
+        return self.job.net_id
+
+    @property
+    def spec(self) -> MLPSpec:
+        return self.job.spec
+
+    @property
+    def weight_adjustments(self) -> int:
+        """Weight adjustments performed so far: connections x epochs trained."""
+        return self.spec.connections * self.epoch

@@ -52,7 +52,7 @@ import torch
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset
-from mammoth_core.job import EngineMode, LrScale, NetJob, NetStatus, Precision, TrainConfig
+from mammoth_core.job import EngineMode, LrScale, NetJob, NetStatus, OfJob, Precision, TrainConfig
 from mammoth_core.spec import MLPSpec
 
 __all__ = [
@@ -93,7 +93,7 @@ class DualState:
 
 
 @dataclass
-class NetState:
+class NetState(OfJob):
     """Everything about one net in training: enough to resume it exactly, anywhere.
 
     ``weights[l]`` is ``(out, in)`` for layer ``l``; ``biases[l]`` is ``(out,)``. Velocities are the
@@ -118,19 +118,6 @@ class NetState:
     test_error: list[float] = field(default_factory=list)
     dual: DualState | None = None
     input_offset: torch.Tensor | None = None  # (inputs,): training used x - offset; None = raw inputs
-
-    @property
-    def net_id(self) -> str:
-        return self.job.net_id
-
-    @property
-    def spec(self) -> MLPSpec:
-        return self.job.spec
-
-    @property
-    def weight_adjustments(self) -> int:
-        """Weight adjustments performed so far: connections x epochs trained."""
-        return self.spec.connections * self.epoch
 
     @property
     def weight_adjustments_to_best(self) -> int | None:

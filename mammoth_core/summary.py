@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from mammoth_core.exceptions import CheckpointError, SpecError
-from mammoth_core.job import NetJob, NetStatus, TrainConfig
+from mammoth_core.job import NetJob, NetStatus, OfJob, TrainConfig
 from mammoth_core.spec import MLPSpec
 
 __all__ = ["FORMAT", "LISTS", "DUAL", "NetSummary", "Header", "read_header", "summaries_from_bytes"]
@@ -39,7 +39,7 @@ FLOATS = frozenset({"F64", "F32", "F16", "BF16"})
 
 
 @dataclass(frozen=True)
-class NetSummary:
+class NetSummary(OfJob):
     """One net of a checkpoint, without its tensors: what the Monitor records of an upload."""
 
     job: NetJob
@@ -50,19 +50,6 @@ class NetSummary:
     diverged_epoch: int | None
     train_error: list[float]
     test_error: list[float]  # NaN where the test set was not evaluated
-
-    @property
-    def net_id(self) -> str:
-        return self.job.net_id
-
-    @property
-    def spec(self) -> MLPSpec:
-        return self.job.spec
-
-    @property
-    def weight_adjustments(self) -> int:
-        """Weight adjustments performed so far: connections x epochs trained."""
-        return self.spec.connections * self.epoch
 
 
 @dataclass(frozen=True)
