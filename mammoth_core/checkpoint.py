@@ -122,9 +122,10 @@ def states_from_bytes(blob: bytes, source: str = "<bytes>") -> list[NetState]:
     checks them, then its tensors made by safetensors."""
     h = read_header(blob, source)
     summaries = summaries_from_bytes(blob, source, h)
-    # the library makes the tensors, each of its own bytes: laid out as it lays them, a net
-    # computes to the last bit as it did before it was saved (a view into the blob at another
-    # alignment takes another SIMD path through a matmul; the saved-winners replay test sees it)
+    # the library makes the tensors, each of its own bytes. Tensors made otherwise (numpy views
+    # into one copy of the blob, or clones of them) held the same bits, yet a saved winner's
+    # drive came out different in the last bits (test_saved_winners_replay_the_same_drive): the
+    # memory layout seems to pick another SIMD path through a matmul; the cause is not pinned down
     try:
         tensors = st_load(blob)
     except SafetensorError as e:
