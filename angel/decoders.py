@@ -5,9 +5,9 @@ hundreds of small tensors, every check of :mod:`mammoth_core.summary`. Done on t
 report threads, it holds the interpreter lock that its loop (fitness, placements, ``angel
 status``) needs. :class:`Decoders` hands it to ``processes`` helpers instead: each is
 ``python -m angel.decoders`` (numpy only, no torch, ~30 MB), reading blobs from its stdin and
-answering on its stdout, one at a time. A helper ignores Ctrl-C (the Monitor decides when to
-stop) and exits at the end of its stdin, so it ends with the Monitor even when the Monitor is
-killed. Should a helper die, the upload it had is read on the calling thread and a new helper
+answering on its stdout, one at a time. A helper runs in a session of its own (a Ctrl-C or a
+signal to the Monitor's process group does not reach it) and exits at the end of its stdin, so it
+ends with the Monitor even when the Monitor is killed. Should a helper die, the upload it had is read on the calling thread and a new helper
 started for the next.
 """
 
@@ -68,13 +68,19 @@ def _helper() -> int:
             source, blob = _receive(inp).decode(), _receive(inp)
         except EOFError:
             return 0  # the Monitor closed it, or is gone
-        _send(out, pickle.dumps(decode(blob, source), protocol=pickle.HIGHEST_PROTOCOL))
+        try:
+            _send(out, pickle.dumps(decode(blob, source), protocol=pickle.HIGHEST_PROTOCOL))
+        except BrokenPipeError:
+            return 0  # the Monitor went while this was being read
 
 
 class _Helper:
     def __init__(self) -> None:
+        # its own session: a Ctrl-C or a signal to the Monitor's process group must not reach it
+        # mid-import (a traceback in the Monitor's log); it ends with its stdin, or by its pid
         self.proc = subprocess.Popen([sys.executable, "-m", "angel.decoders"], stdin=subprocess.PIPE,
-                                     stdout=subprocess.PIPE, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                     stdout=subprocess.PIPE, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                                     start_new_session=True)
 
     def decode(self, blob: bytes, source: str) -> Decoded:
         assert self.proc.stdin is not None and self.proc.stdout is not None

@@ -53,20 +53,25 @@ def test_a_helper_reads_an_upload_as_the_monitor_would_and_a_broken_pool_is_made
     assert decoders.decode(blob, "upload from w1")[0] == summaries  # closed: read on the calling thread
 
 
-def test_helpers_exit_when_the_monitor_is_killed(tmp_path: Path) -> None:
+def test_helpers_miss_a_ctrl_c_and_exit_when_the_monitor_is_killed(tmp_path: Path) -> None:
+    """A Ctrl-C reaches the Monitor's whole process group: the helpers, still importing, must not
+    print a traceback into its log; they end once the Monitor is gone, even killed."""
     script = textwrap.dedent("""
-        import sys, time
+        import signal, sys, time
+        signal.signal(signal.SIGINT, lambda *_: None)  # handled, as angel up does (not ignored: that is inherited)
         from angel.decoders import Decoders
         d = Decoders(2)
         d.start()
         print(*d.pids(), flush=True)
         time.sleep(60)
     """)
-    parent = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, stdout=subprocess.PIPE, text=True,
-                              start_new_session=True)
+    parent = subprocess.Popen([sys.executable, "-c", script], cwd=REPO, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        assert parent.stdout is not None
+        assert parent.stdout is not None and parent.stderr is not None
         helpers = [int(p) for p in parent.stdout.readline().split()]
+        os.killpg(parent.pid, signal.SIGINT)  # at once: the helpers are still starting
+        time.sleep(1.0)
         assert len(helpers) == 2 and all(_alive(p) for p in helpers)
         os.kill(parent.pid, signal.SIGKILL)  # no clean exit: the helpers must notice on their own
         parent.wait(10)
@@ -74,9 +79,11 @@ def test_helpers_exit_when_the_monitor_is_killed(tmp_path: Path) -> None:
         while any(_alive(p) for p in helpers) and time.monotonic() < deadline:
             time.sleep(0.1)
         assert not [p for p in helpers if _alive(p)], "a decoder outlived its Monitor"
+        assert "Traceback" not in parent.stderr.read()
     finally:
         if parent.poll() is None:
             os.kill(parent.pid, signal.SIGKILL)
             parent.wait(10)
-        if parent.stdout is not None:
-            parent.stdout.close()
+        for pipe in (parent.stdout, parent.stderr):
+            if pipe is not None:
+                pipe.close()
