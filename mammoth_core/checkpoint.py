@@ -29,7 +29,7 @@ from safetensors.torch import load as st_load
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.atomic import atomic_write
 from mammoth_core.exceptions import CheckpointError
-from mammoth_core.summary import DUAL, FORMAT, LISTS, NetSummary, read_header, summaries_from_bytes
+from mammoth_core.summary import CODES, DUAL, FORMAT, LISTS, NetSummary, read_header, summaries_from_bytes
 from mammoth_core.state import DualState, NetJob, NetState, TrainConfig
 
 __all__ = ["FORMAT", "save_states", "load_states", "states_to_bytes", "states_from_bytes"]
@@ -51,7 +51,7 @@ def _job_dict(job: NetJob) -> dict[str, Any]:
 _CODE = {torch.float64: "F64", torch.float32: "F32", torch.float16: "F16", torch.bfloat16: "BF16",
          torch.uint8: "U8", torch.int8: "I8", torch.int16: "I16", torch.int32: "I32", torch.int64: "I64",
          torch.bool: "BOOL"}
-_NUMPY_CODE = {np.dtype("<f8"): "F64", np.dtype("<f4"): "F32", np.dtype("u1"): "U8", np.dtype("<i8"): "I64"}
+_NUMPY_CODE = {dt: code for code, dt in CODES.items() if code != "BF16"}  # BF16 is read as uint16 bits only
 
 
 def _raw(t: torch.Tensor | np.ndarray[Any, Any]) -> tuple[str, tuple[int, ...], bytes]:
@@ -74,7 +74,7 @@ def _safetensors(tensors: dict[str, torch.Tensor | np.ndarray[Any, Any]], meta: 
     header: dict[str, Any] = {"__metadata__": meta}
     parts: list[bytes] = []
     at = 0
-    for name in sorted(raw, key=lambda k: -_WIDTH[raw[k][0]]):  # stable: insertion order within a width
+    for name in sorted(raw, key=lambda k: -CODES[raw[k][0]].itemsize):  # stable: insertion order within a width
         code, shape, data = raw[name]
         header[name] = {"dtype": code, "shape": list(shape), "data_offsets": [at, at + len(data)]}
         parts.append(data)
@@ -82,9 +82,6 @@ def _safetensors(tensors: dict[str, torch.Tensor | np.ndarray[Any, Any]], meta: 
     head = json.dumps(header, separators=(",", ":")).encode()
     head += b" " * (-len(head) % 8)
     return b"".join([len(head).to_bytes(8, "little"), head, *parts])
-
-
-_WIDTH = {"F64": 8, "I64": 8, "F32": 4, "I32": 4, "F16": 2, "BF16": 2, "I16": 2, "U8": 1, "I8": 1, "BOOL": 1}
 
 
 def states_to_bytes(states: Sequence[NetState]) -> bytes:

@@ -25,7 +25,7 @@ from mammoth_core.exceptions import CheckpointError, SpecError
 from mammoth_core.job import NetJob, NetStatus, OfJob, TrainConfig
 from mammoth_core.spec import MLPSpec
 
-__all__ = ["FORMAT", "LISTS", "DUAL", "NetSummary", "Header", "read_header", "summaries_from_bytes"]
+__all__ = ["FORMAT", "LISTS", "DUAL", "CODES", "NetSummary", "Header", "read_header", "summaries_from_bytes"]
 
 FORMAT = "angel-netstate/1"
 LISTS = ("weights", "biases", "weight_velocity", "bias_velocity", "best_weights", "best_biases")
