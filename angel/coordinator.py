@@ -1,27 +1,26 @@
-"""The coordinator (``angel up``): the server around the NetMaker, Executor and Monitor state machines.
+"""The Monitor's process (``angel up``, ``angel monitor``): the server around
+:class:`~angel.monitor.MonitorState`.
 
-Each module's decisions are a pure state machine: :class:`~angel.netmaker.state.NetMakerState`
-(choose, make, bundle), :class:`~angel.executor.ExecutorState` (machines by speed, placements,
-moves) and :class:`~angel.monitor.MonitorState` (every net and job: who may speak for an attempt,
-losses and restarts, endings, recovery). This module does their I/O: it is a client of its
-router (``angel.router``), turns what arrives — CLI requests, worker status, fitness, uploads,
-workers and Trainers appearing and vanishing — into events, handles them on one thread in order
-(CLI requests jump the queue), and carries out the commands the state machines return: write the
-run store, send controls and assignments, prepare data sets on data threads, answer requests.
+The Monitor's decisions are a pure state machine (every net and job: who may speak for an
+attempt, losses and restarts, endings, recovery); this module does its I/O. It is a client of
+the router (``angel.router``): it turns what arrives — CLI requests, worker status, fitness,
+uploads, the NetMaker's and the Executor's messages, workers and Trainers appearing and
+vanishing — into events, handles them on one thread in order (CLI requests jump the queue), and
+carries out the commands the state machine returns: write the run store, send controls and
+assignments, tell the NetMaker (:mod:`angel.netmaker_link`) and the Executor
+(:mod:`angel.executor_link`), answer requests. Uploads are checked and read on report threads
+and decoder processes (:mod:`angel.decoders`) before the loop hears them; a reply that needs the
+store's events on disk waits for the store's writer, not the loop.
 
-The run store's event log is the durable truth: a restarted coordinator folds it
-(:class:`~angel.store.RunState`), rebuilds the NetMaker from the recorded choices and the
-Monitor from the recorded nets (:class:`~angel.monitor.RunRecovered`), and adopts the Trainers
-still at work.
+Beside it: :mod:`angel.recovery` (reopening runs from the store, the durable truth),
+:mod:`angel.monitor_store` (submissions checked before a run exists; blobs served from the
+store) and :mod:`angel.monitor_view` (what ``angel status`` shows of this process).
 """
-
 from __future__ import annotations
 
 import collections
 import concurrent.futures
-import json
 import logging
-import math
 import os
 import queue
 import re
@@ -35,32 +34,24 @@ from typing import Any
 
 import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
 
-from angel import events as E
 from angel import monitor as M
 from angel import protocol as P
 from angel.bus import Bus, BusConfig, Message, Request
 from angel.decoders import Decoders
-from angel.descriptor import LoadedDescriptor, loads
-from angel.exceptions import AngelError, BusError, DescriptorError, StoreError
-from angel.netmaker.data import reused_fenn
+from angel.descriptor import LoadedDescriptor
+from angel.exceptions import AngelError, BusError, StoreError
+from angel.executor_link import ExecutorLink
+from angel.monitor_store import check_submission, checkpoint_blob, descriptor_file, finals_blob, record_submission
+from angel.monitor_view import QueueWaits, monitor_row, worker_rows
 from angel.netmaker.maker import Maker
-from angel.netmaker import ChoiceResult
-from angel.netmaker.state import NetsMade, NetsReopened, WantNets, choice_from_json
-from angel.netmaker.wire import result_to_wire
-from angel.module_server import ServingModule
-from angel.netmaker_link import NetMakerLink
-from angel.store import FileRunStore, RunHandle, RunState
-from mammoth_core.atomic import atomic_write
-from mammoth_core.checkpoint import states_to_bytes
-from mammoth_core.exceptions import MammothError
-from mammoth_core.state import NetState
+from angel.netmaker.state import NetsMade, NetsReopened, WantNets
+from angel.netmaker_link import NetMakerLink, told
+from angel.recovery import RunRecovery
+from angel.store import FileRunStore, RunHandle
 
 __all__ = ["CoordinatorSettings", "Coordinator"]
 
 log = logging.getLogger("angel.coordinator")
-
-ORDERS_PER_MESSAGE = 5000  # ~150 bytes each: well under protocol.MAX_MESSAGE_BYTES
-
 
 @dataclass(frozen=True)
 class CoordinatorSettings:
@@ -80,41 +71,9 @@ class CoordinatorSettings:
     decoders: int = 1  # helper processes that read uploads (angel.decoders); 0: the report threads do
 
 
-HELD_RETRY = 1.0  # seconds between tries to open a run another writer holds
 # report threads: each checks and decodes one upload (a few ms) and then waits, while the loop
 # decides and the store makes it durable; several keep the loop fed under a farm's uploads
 REPORT_THREADS = 8
-
-
-def _descriptor_file(filename: str) -> str:
-    """The descriptor's file name in its run directory: the submitted name made safe, or ``descriptor.yaml``."""
-    name = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(filename).name).lstrip("._-")[:100]
-    return name if name.endswith((".yaml", ".yml")) else "descriptor.yaml"
-
-
-def _told(e: M.EndedNet) -> P.ToldResult:
-    """A net's ending as its chooser learns it; the fitness routines besides sse (of a net that
-    finished or stopped) are named in ``evaluate``: the NetMaker computes them from its best weights."""
-    ok = e.status in ("finished", "stopped")
-    fitness = {"sse": math.inf if e.best_test_error is None else e.best_test_error} if ok else {}
-    return result_to_wire(ChoiceResult(e.made.choice, status=e.status, fitness=fitness, best_epoch=e.best_epoch,
-                                       epochs=e.epochs, weight_adjustments=e.weight_adjustments, reason=e.reason),
-                          evaluate=[f for f in e.made.fitness if f != "sse"] if ok else [])
-
-
-def _order(c: M.ExecutorOrder) -> P.Order:
-    """The Monitor's command to the Executor as its wire message."""
-    if isinstance(c, M.Enqueue):
-        return P.Order(op="enqueue", job=c.job, work=c.work, front=c.front)
-    if isinstance(c, M.Unplace):
-        return P.Order(op="unplace", job=c.job)
-    if isinstance(c, M.Started):
-        return P.Order(op="started", job=c.job, worker=c.worker_id)
-    if isinstance(c, M.Progress):
-        return P.Order(op="progress", job=c.job, work=c.work)
-    if isinstance(c, M.Refusal):
-        return P.Order(op="refused", job=c.job, worker=c.worker_id, busy=c.busy)
-    return P.Order(op="adopt", job=c.job, worker=c.worker_id, work=c.work)
 
 
 @dataclass
@@ -134,41 +93,7 @@ class _Misaddressed:
     key: str
 
 
-LAG_WINDOW = 10.0  # seconds of queue waits ModuleRow.waited_ms summarises
-_TIMED = ("fitness", "report")
-
-
-class _Waits:
-    """How long messages of each timed kind waited in the loop's queue, over the last LAG_WINDOW s."""
-
-    def __init__(self) -> None:
-        self.seen: dict[str, collections.deque[tuple[float, float]]] = {k: collections.deque() for k in _TIMED}
-        self._summary: tuple[float, dict[str, float]] = (-1e9, {})
-
-    def add(self, kind: str, queued: float, now: float) -> None:
-        q = self.seen[kind]
-        q.append((now, now - queued))
-        while q and q[0][0] < now - LAG_WINDOW:
-            q.popleft()
-        if len(q) > 10_000:  # a flood: the newest are what matters
-            q.popleft()
-
-    def summary(self, now: float) -> dict[str, float]:
-        """p50, p95 and max of each kind (recomputed at most once a second: status stays cheap)."""
-        if now - self._summary[0] < 1.0:
-            return self._summary[1]
-        out: dict[str, float] = {}
-        for kind, q in self.seen.items():
-            waits = sorted(w for t, w in q if t >= now - LAG_WINDOW)
-            if waits:
-                out |= {f"{kind}_p50": 1000 * waits[len(waits) // 2],
-                        f"{kind}_p95": 1000 * waits[min(len(waits) - 1, int(0.95 * len(waits)))],
-                        f"{kind}_max": 1000 * waits[-1]}
-        self._summary = (now, out)
-        return out
-
-
-class Coordinator:
+class Coordinator(RunRecovery):
     def __init__(self, settings: CoordinatorSettings, bus: Bus | None = None) -> None:
         self.s = settings
         self.s.runs.mkdir(parents=True, exist_ok=True)
@@ -183,9 +108,8 @@ class Coordinator:
         self.urgent: queue.SimpleQueue[_Ev] = queue.SimpleQueue()
         self.monitor = M.MonitorState(max_restarts=settings.max_restarts, max_crashes=settings.max_crashes,
                                       snapshot_every=settings.snapshot_every)
-        self._orders: list[M.ExecutorOrder] = []  # for the Executor, sent at the next tick
         self.netmaker = NetMakerLink(self.bus, self._refuse)
-        self.executor = ServingModule("executor", log, "nothing is placed")
+        self.executor = ExecutorLink(self.bus)
         self.handles: dict[str, RunHandle] = {}  # open runs' stores
         self.workers: dict[str, P.WorkerStatus] = {}
         self.heard: dict[str, float] = {}  # worker -> when its last status arrived (our clock, not its)
@@ -200,7 +124,7 @@ class Coordinator:
         self.messages = 0
         self._advanced = 0.0
         self._beat = time.time()  # when the loop last handled an event
-        self.waits = _Waits()
+        self.waits = QueueWaits()
         self._flushing: set[str] = set()  # runs whose events the event being handled must see durable
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -220,7 +144,7 @@ class Coordinator:
         b.subscribe(P.K_MODULE_STATUS, lambda m: self.inbox.put(_Ev("module_status", m)))
         b.subscribe(P.K_NETMAKER_MADE, lambda m: self.inbox.put(_Ev("made", m)))
         self._recover()
-        self._orders.clear()  # the executor gets the recovered table whole, once it is seen
+        self.executor.orders.clear()  # the executor gets the recovered table whole, once it is seen
         self.netmaker.asks.clear()  # and the netmaker every run, once it is seen serving
         b.watch("angel/alive/module/executor/*", lambda k, a: self.inbox.put(_Ev("executor_alive", (k, a))))
         b.watch("angel/alive/module/netmaker/*", lambda k, a: self.inbox.put(_Ev("netmaker_alive", (k, a))))
@@ -312,7 +236,7 @@ class Coordinator:
         the loop made but did not serialise is serialised here, on the asking thread)."""
         fut: concurrent.futures.Future[bytes | Callable[[], P.StatusReply]] = concurrent.futures.Future()
         if urgent:
-            self.urgent.put(_Ev(kind, data, fut))
+            self.urgent.put(_Ev(kind, data, fut, at=time.monotonic() if timed else 0.0))
             self.inbox.put(_Ev("wake"))  # the loop may be waiting on the main queue
         else:
             self.inbox.put(_Ev(kind, data, fut, at=time.monotonic() if timed else 0.0))
@@ -349,11 +273,11 @@ class Coordinator:
             elif isinstance(c, M.SendAssign):
                 self._assign(c)
             elif isinstance(c, (M.Enqueue, M.Unplace, M.Started, M.Progress, M.Refusal, M.Adopt)):
-                self._orders.append(c)  # made into messages once a tick: see _flush_orders
+                self.executor.order(c)  # sent once a tick: see _on_tick
             elif isinstance(c, M.Prepare):
                 self.netmaker.prepare(c.run_id, c.bundle_id, c.made.choice)
             elif isinstance(c, M.Ended):
-                self.netmaker.ended(c.run_id, [(n.made.net_id, _told(n)) for n in c.nets])
+                self.netmaker.ended(c.run_id, [(n.made.net_id, told(n)) for n in c.nets])
             elif isinstance(c, WantNets):
                 self.netmaker.want(c, self.monitor.runs.get(c.run_id), now)
             elif isinstance(c, NetsReopened):
@@ -396,27 +320,6 @@ class Coordinator:
         self._refused[key] = now
         log.warning("refused %s from %s: %s", what, sender, detail)
 
-    # -- a run whose store cannot be written (disk full, I/O error) ------------------------
-    def _check_stores(self, now: float) -> None:
-        for run_id, handle in list(self.handles.items()):
-            why = handle.failure
-            if why is not None:
-                log.error("run %s: its store cannot be written: %s (retrying every %g s)", run_id, why,
-                          self.s.store_retry)
-                self._feed(M.RunPaused(run_id, why, now + self.s.store_retry))
-
-    def _retry_paused(self, now: float) -> None:
-        for run_id, p in list(self.monitor.paused.items()):
-            if now < p.retry_at:
-                continue
-            try:
-                self._resume_run(run_id, self.store.state(run_id))
-            except (AngelError, MammothError, OSError, MemoryError) as e:
-                self._close_run(run_id)
-                self._feed(M.ResumeFailed(run_id, str(e) or type(e).__name__, now + self.s.store_retry))
-                continue
-            log.info("run %s resumed: its store can be written again", run_id)
-
     # -- blobs -----------------------------------------------------------------------------
     def _serve_finals(self, req: Request) -> tuple[bytes, bytes]:
         """The final states of nets of a run, for the NetMaker (FeNNs a Task Net's data is
@@ -426,23 +329,7 @@ class Coordinator:
         run_id = req.key.rpartition("/")[2]
         msg = P.parse(P.FinalsRequest, req.payload)
         assert isinstance(msg, P.FinalsRequest)
-        book = self.monitor.runs.get(run_id)
-        states: list[NetState] = []
-        files: dict[str, dict[str, NetState]] = {}  # a bundle's checkpoint, read once
-        for net_id in msg.net_ids:
-            n = book.nets.get(net_id) if book is not None else None
-            if n is None:
-                states.append(reused_fenn(self.store, run_id, net_id))
-            elif n.best_file is not None:
-                if n.best_file not in files:
-                    files[n.best_file] = {s.net_id: s for s in self.store.load_checkpoint(run_id, n.best_file)}
-                found = files[n.best_file].get(net_id)
-                if found is None:
-                    raise StoreError(f"the best checkpoint of {net_id} does not hold it")
-                states.append(found)
-            else:
-                raise StoreError(f"net {net_id} of run {run_id} has no final state")
-        blob = states_to_bytes(states)
+        blob = finals_blob(self.store, self.monitor.runs.get(run_id), run_id, msg.net_ids)
         return blob, P.BlobMeta(sha256=P.sha256(blob), size=len(blob), kind="checkpoint").model_dump_json().encode()
 
     def _serve_ckpt(self, req: Request) -> tuple[bytes, bytes]:
@@ -452,15 +339,8 @@ class Coordinator:
         if found is None:
             raise StoreError("not a checkpoint key: angel/coord/ckpt/<run>/<sha256>")
         run_id, h = found
-        book = self.monitor.runs.get(run_id)
-        for f in reversed(list(book.blobs.get(h, ())) if book is not None else []):
-            try:
-                blob = self.store.checkpoint_bytes(run_id, f)
-            except StoreError:
-                continue  # that file was pruned: another may hold the same bytes
-            if P.sha256(blob) == h:
-                return blob, P.BlobMeta(sha256=h, size=len(blob), kind="checkpoint").model_dump_json().encode()
-        raise StoreError(f"run {run_id} has no checkpoint {h[:12]}")
+        blob = checkpoint_blob(self.store, self.monitor.runs.get(run_id), run_id, h)
+        return blob, P.BlobMeta(sha256=h, size=len(blob), kind="checkpoint").model_dump_json().encode()
 
     # -- CLI requests ----------------------------------------------------------------------
     def _serve_rpc(self, req: Request) -> bytes:
@@ -470,11 +350,11 @@ class Coordinator:
         msg = P.parse(P.CoordRequest, req.payload)
         if isinstance(msg, P.Submit):
             with self._checking:
-                checked = self._check_submit(msg)
+                checked = check_submission(msg, self.store, self._data_roots())
             if isinstance(checked, P.SubmitReply):
                 return checked.model_dump_json().encode()
             return self._ask("submit", (msg, checked), urgent=True)
-        return self._ask("rpc", msg, urgent=True)
+        return self._ask("rpc", msg, urgent=True, timed=True)
 
     def _on_rpc(self, msg: object) -> bytes | Callable[[], P.StatusReply]:
         if isinstance(msg, P.Kill):
@@ -487,38 +367,12 @@ class Coordinator:
         request = msg if isinstance(msg, P.StatusRequest) else P.StatusRequest(nets=False)
         return self._status(request)  # made and turned into JSON on the asking thread, not the loop
 
-    def _check_submit(self, msg: P.Submit) -> LoadedDescriptor | P.SubmitReply:
-        """Everything about a submission that can be checked before a run exists (off the loop)."""
-        base = Path(msg.base_dir) if msg.base_dir else None
-        try:
-            loaded = loads(msg.descriptor, file=msg.filename, base_dir=base, data_roots=self._data_roots(),
-                           verify_data=True)
-        except DescriptorError as e:
-            return P.SubmitReply(ok=False, errors=[str(p) for p in e.problems] or [str(e)])
-        errors = []
-        for name in loaded.order:
-            for src in loaded.fenn_sources(name):
-                if src.reuse is not None:
-                    try:
-                        state = reused_fenn(self.store, src.reuse.run, src.reuse.net)
-                    except (AngelError, MammothError) as e:
-                        errors.append(f"stages.{name}: reused FeNN {src.reuse.net}: {e}")
-                        continue
-                    if tuple(state.spec.layers) != tuple(src.reuse.layers):
-                        errors.append(f"stages.{name}: reused FeNN {src.reuse.net} of run {src.reuse.run} is "
-                                      f"{state.spec}, not {'-'.join(map(str, src.reuse.layers))}")
-        if errors:
-            return P.SubmitReply(ok=False, errors=errors)
-        return loaded
-
     def _on_submit(self, data: tuple[P.Submit, LoadedDescriptor]) -> bytes:
         msg, loaded = data
-        base = Path(msg.base_dir) if msg.base_dir else None
         stem = re.sub(r"[^A-Za-z0-9_-]", "-", loaded.name)[:40].strip("-") or "run"
         run_id = f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}-{os.urandom(2).hex()}"
-        handle = self.store.create(run_id, msg.descriptor, descriptor_file=_descriptor_file(msg.filename))
-        meta = {"base_dir": str(base) if base else None, "filename": msg.filename}
-        atomic_write(self.s.runs / "runs" / run_id / "submit.json", json.dumps(meta))
+        handle = self.store.create(run_id, msg.descriptor, descriptor_file=descriptor_file(msg.filename))
+        record_submission(self.store.path(run_id), msg)
         self.handles[run_id] = handle
         log.info("run %s submitted (%s)", run_id, loaded.name)
         self.netmaker.open(run_id, Maker(loaded), P.RunText(descriptor=msg.descriptor, filename=msg.filename,
@@ -539,48 +393,18 @@ class Coordinator:
         statuses, heard = list(self.workers.values()), dict(self.heard)
         coord: dict[str, float | int | str] = {
             "pid": os.getpid(), "host": self.host, "uptime": time.time() - self.started,
-            "runs_dir": str(self.s.runs), "queued_jobs": self._queued_jobs(), "messages": self.messages,
+            "runs_dir": str(self.s.runs), "queued_jobs": self.executor.queued_jobs(), "messages": self.messages,
             "preparing_jobs": self.monitor.preparing_jobs()}
-        modules = self._modules()
+        others = (self.netmaker.module, self.executor.module)  # processes of their own: each reports once a second
+        modules = [r for r in (m.row(time.time()) for m in others) if r is not None]
+        modules.append(monitor_row(self.monitor, host=self.host, pid=os.getpid(), started=self.started, beat=self._beat,
+                                   messages=self.messages, waits=self.waits, others=others, now=time.time()))
 
         def reply() -> P.StatusReply:
-            workers = [P.WorkerRow(worker_id=w.worker_id, host=w.host, speed=w.speed, available=w.available,
-                                   action=w.action, reason=w.reason, slots=w.slots, jobs=[j.job_id for j in w.jobs],
-                                   seen=heard.get(w.worker_id, w.sent), threads=w.threads,
-                                   job_threads={j.job_id: j.threads for j in w.jobs if j.threads})
-                       for w in statuses]
-            return P.StatusReply(coordinator=coord, runs=runs, workers=workers, nets=M.net_rows(nets),
-                                 nets_total=total, modules=modules)
+            return P.StatusReply(coordinator=coord, runs=runs, workers=worker_rows(statuses, heard),
+                                 nets=M.net_rows(nets), nets_total=total, modules=modules)
 
         return reply
-
-    def _queued_jobs(self) -> int:
-        """Jobs in the Executor's queue, as its last heartbeat said."""
-        st = self.executor.status
-        return st.row.queues.get("queued", 0) if st is not None else 0
-
-    def _modules(self) -> list[P.ModuleRow]:
-        """Each module's status. The NetMaker and the Executor are processes of their own and
-        report once a second (their heartbeat age counts on from when that report arrived); the
-        Monitor is this process (its heartbeat: the time since its loop last handled an event)."""
-        now = time.time()
-        modules = (self.netmaker.module, self.executor)
-        rows = [r for r in (m.row(now) for m in modules) if r is not None]
-        mon = self.monitor
-        jobs = [j for b in mon.runs.values() for j in b.jobs.values() if j.state != "done"]
-        live = sum(b.live() for b in mon.runs.values())
-        missing = [m.name for m in modules if m.status is None]
-        rows.append(P.ModuleRow(name="monitor", host=socket.gethostname(), pid=os.getpid(), uptime=now - self.started,
-                                heartbeat_age=max(0.0, now - self._beat),
-                                queues={"runs": len(mon.runs), "paused": len(mon.paused), "nets_live": live,
-                                        "jobs_waiting": sum(1 for j in jobs if j.state == "waiting"),
-                                        "jobs_given": sum(1 for j in jobs if j.state == "given"),
-                                        "preparing": mon.preparing_jobs(),
-                                        "messages": self.messages},
-                                doing=f"{live} nets queued or running in {len(mon.runs)} runs"
-                                      + "".join(f"; no {n} heard from" for n in missing),
-                                waited_ms=self.waits.summary(time.monotonic())))
-        return rows
 
     # -- workers and Trainers --------------------------------------------------------------
     def _on_status(self, m: Message) -> None:
@@ -620,37 +444,7 @@ class Coordinator:
 
     # -- the Executor ----------------------------------------------------------------------
     def _on_executor_alive(self, data: tuple[str, bool]) -> None:
-        self.executor.alive(*data)
-
-    def _resync(self) -> None:
-        """The Monitor's whole job table to the Executor serving now (it replaces what it had)."""
-        orders = []
-        for book in self.monitor.runs.values():
-            for job in book.jobs.values():
-                work = self.monitor.work_left(book, job)
-                if job.state == "given" and job.worker is not None:
-                    orders.append(P.Order(op="adopt", job=job.key, worker=job.worker, work=work))
-                elif job.state == "waiting" and not job.preparing and job.nets:
-                    orders.append(P.Order(op="enqueue", job=job.key, work=work))
-        self._orders.clear()  # superseded by the table itself
-        for i in range(0, max(1, len(orders)), ORDERS_PER_MESSAGE):  # the first replaces, the rest add
-            self._send_orders(P.ExecutorOrders(orders=orders[i:i + ORDERS_PER_MESSAGE], resync=i == 0))
-
-    def _send_orders(self, msg: P.ExecutorOrders) -> None:
-        try:
-            self.bus.put(P.K_EXECUTOR_ORDERS, msg.model_dump_json().encode())
-        except BusError as e:
-            log.warning("orders to the executor not sent: %s", e)
-
-    def _flush_orders(self) -> None:
-        """Send the orders gathered since the last tick, in order, with only the latest progress
-        of each job (every fitness message makes one: a fleet's worth would be a message each)."""
-        if self._orders:
-            latest = {o.job: i for i, o in enumerate(self._orders) if isinstance(o, M.Progress)}
-            orders = [_order(o) for i, o in enumerate(self._orders) if not isinstance(o, M.Progress) or latest[o.job] == i]
-            self._orders = []
-            for i in range(0, len(orders), ORDERS_PER_MESSAGE):
-                self._send_orders(P.ExecutorOrders(orders=orders[i:i + ORDERS_PER_MESSAGE]))
+        self.executor.module.alive(*data)
 
     def _on_module_status(self, m: Message) -> None:
         try:
@@ -660,8 +454,8 @@ class Coordinator:
         if self.netmaker.module.heartbeat(st):  # a NetMaker that begins to serve is told every run
             self.netmaker.resync([b for b in self.monitor.runs.values() if not b.finished])
             self._feed(M.Advance())  # and asks for nets where there is room
-        if self.executor.heartbeat(st):
-            self._resync()  # an Executor that begins to serve starts from the Monitor's whole table
+        if self.executor.module.heartbeat(st):
+            self.executor.resync(self.monitor)  # an Executor that begins to serve starts from the Monitor's whole table
 
     def _on_decisions(self, m: Message) -> None:
         try:
@@ -764,7 +558,7 @@ class Coordinator:
             self.fenced = why
             self.stop()
             return
-        self._flush_orders()  # the Executor ticks at this rate too: sooner would buy nothing
+        self.executor.flush()  # the Executor ticks at this rate too: sooner would buy nothing
         self.netmaker.expire(now)
         self._check_stores(now)
         if self._held:
@@ -810,85 +604,3 @@ class Coordinator:
                 log.warning("control %s to %s: %s", c.action, wid, e)
 
         self.pool.submit(send)
-
-    # -- recovery --------------------------------------------------------------------------
-    def _recover(self) -> None:
-        """Reopen every unfinished run from the store. A run that cannot be resumed is shown as
-        failed with its reason (and tried again at the next start); it never stops the others,
-        nor the coordinator."""
-        try:
-            for key in self.bus.alive(P.K_ALIVE_TRAINER, timeout=2):
-                parsed = P.key_trainer(key, "angel/alive/trainer")
-                if parsed is not None:
-                    self.monitor.trainers.add(parsed)
-        except BusError:
-            pass
-        for run_id in self.store.runs():
-            try:
-                state = self.store.state(run_id)
-                if state.status.is_over():
-                    continue
-                self._resume_run(run_id, state)
-            except StoreError as e:
-                if e.holder_pid is None:
-                    self._unresumable(run_id, e)
-                    continue
-                # a Monitor that has just lost the lease to this one closes its runs within a tick
-                self._held[run_id] = time.time() + HELD_RETRY
-                self._close_run(run_id)
-                self._feed(M.Unresumable(run_id, f"{e}: trying again every {HELD_RETRY:g} s"))
-            except Exception as e:  # whatever one run's record holds, the others resume
-                self._unresumable(run_id, e)
-
-    def _unresumable(self, run_id: str, e: Exception) -> None:
-        """Called while ``e`` is being handled."""
-        why = "not enough memory" if isinstance(e, MemoryError) else str(e) or type(e).__name__
-        if not isinstance(e, (AngelError, MammothError, OSError, MemoryError)):
-            log.exception("cannot resume run %s", run_id)
-        log.error("cannot resume run %s: %s", run_id, why)
-        self._close_run(run_id)
-        self._feed(M.Unresumable(run_id, f"cannot resume: {why}; once the cause is fixed, restart "
-                                         "the coordinator to try again"))
-
-    def _retry_held(self, now: float) -> None:
-        """Runs another writer held at recovery: resumed once it lets them go."""
-        for run_id, at in list(self._held.items()):
-            if now < at:
-                continue
-            try:
-                self._resume_run(run_id, self.store.state(run_id))
-            except StoreError as e:
-                self._close_run(run_id)
-                if e.holder_pid is not None:
-                    self._held[run_id] = now + HELD_RETRY
-                    continue
-                del self._held[run_id]
-                self._unresumable(run_id, e)
-                continue
-            except Exception as e:
-                del self._held[run_id]
-                self._unresumable(run_id, e)
-                continue
-            del self._held[run_id]
-            log.info("run %s resumed: its store was let go by the writer that held it", run_id)
-
-    def _resume_run(self, run_id: str, state: RunState) -> None:
-        """Reopen a run (a new log segment): the NetMaker re-makes its recorded choices, the
-        Monitor gets back every net and job from the record."""
-        meta_path = self.s.runs / "runs" / run_id / "submit.json"
-        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-        text = self.store.descriptor(run_id)
-        loaded = loads(text, file=meta.get("filename"), base_dir=meta.get("base_dir"), data_roots=self._data_roots())
-        handle = self.handles[run_id] = self.store.open(run_id)
-        chosen = self.store.nets(run_id)
-        choices = tuple(choice_from_json(str(c.hyperparameters["choice"])) for c in chosen)
-        batches = tuple(tuple(c.net_id for c in ev.nets) for ev in self.store.replay(run_id)
-                        if isinstance(ev, E.NetsChosen))
-        maker = Maker(loaded)
-        made, original = maker.remake(choices, batches)
-        self.netmaker.open(run_id, maker, P.RunText(descriptor=text, filename=meta.get("filename") or "descriptor.yaml",
-                                                    base_dir=meta.get("base_dir")))
-        created = state.created_ns / 1e9 if state.created_ns else time.time()
-        self._feed(M.RunRecovered(run_id, loaded, created, handle.segment, tuple(made), original,
-                                  dict(state.nets), frozenset(self.monitor.trainers)))
-        self.netmaker.resume(self.monitor.runs[run_id])  # with the results known so far

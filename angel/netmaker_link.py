@@ -18,24 +18,36 @@ has it: its descriptor, the nets chosen, the results told). Rules that make two 
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 
 from angel import protocol as P
 from angel.bus import Bus
 from angel.exceptions import AngelError, BusError
 from angel.module_server import ServingModule
-from angel.monitor import DataPrepared, RunBook, Unresumable
+from angel.monitor import DataPrepared, EndedNet, RunBook, Unresumable
+from angel.netmaker import ChoiceResult
 from angel.netmaker._base import NetChoice
 from angel.netmaker.maker import Maker
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets, choice_to_json
-from angel.netmaker.wire import made_from_wire
+from angel.netmaker.wire import made_from_wire, result_to_wire
 from mammoth_core.exceptions import MammothError
 
-__all__ = ["NetMakerLink", "WANT_TIMEOUT"]
+__all__ = ["NetMakerLink", "WANT_TIMEOUT", "told"]
 
 log = logging.getLogger("angel.coordinator")
 
 WANT_TIMEOUT = 10.0  # seconds an unanswered want holds back the next one
+
+
+def told(e: EndedNet) -> P.ToldResult:
+    """A net's ending as its chooser learns it; the fitness routines besides sse (of a net that
+    finished or stopped) are named in ``evaluate``: the NetMaker computes them from its best weights."""
+    ok = e.status in ("finished", "stopped")
+    fitness = {"sse": math.inf if e.best_test_error is None else e.best_test_error} if ok else {}
+    return result_to_wire(ChoiceResult(e.made.choice, status=e.status, fitness=fitness, best_epoch=e.best_epoch,
+                                       epochs=e.epochs, weight_adjustments=e.weight_adjustments, reason=e.reason),
+                          evaluate=[f for f in e.made.fitness if f != "sse"] if ok else [])
 
 
 class NetMakerLink:

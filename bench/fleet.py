@@ -18,7 +18,9 @@ finish and reports, per size:
 * event-log bytes per net: the run's MCAP segments over its nets (and the fitness table,
   nets.jsonl and checkpoints, apart);
 * `angel status` latency: StatusRequest without net rows (every `--sample-every` s) and with them
-  (every `--nets-every` s), sampled during the run (these requests load the coordinator too);
+  (every `--nets-every` s), sampled during the run (these requests load the coordinator too), and
+  of that latency the part spent waiting for the Monitor's loop (its own `waited_ms.rpc_p95`), as
+  well as how long fitness messages and uploads waited there;
 * the coordinator's peak RSS (VmHWM) and CPU seconds, from /proc;
 * wall time from submit to `run_finished`, and worker utilisation (bundle-seconds on workers over
   workers x wall).
@@ -173,6 +175,7 @@ def run_size(workers: int, nets: int, o: Options, root: Path) -> dict[str, objec
         submit_s = time.perf_counter() - t0
         light: list[float] = []
         full: list[float] = []
+        waited: dict[str, list[float]] = {}  # the Monitor's own figures: queue waits over its last 10 s
         rss_max = 0
         next_full = time.perf_counter() + o.nets_every
         finished = False
@@ -183,6 +186,10 @@ def run_size(workers: int, nets: int, o: Options, root: Path) -> dict[str, objec
             except BusError:
                 continue  # a status slower than the client's timeout: try again
             light.append(time.perf_counter() - t)
+            for m in st.modules:
+                if m.name == "monitor":
+                    for k, v in m.waited_ms.items():
+                        waited.setdefault(k, []).append(v)
             rss_max = max(rss_max, _proc_status(coord.pid).get("VmRSS", 0))
             if st.runs and st.runs[0].state == "finished":
                 finished = True
@@ -212,6 +219,9 @@ def run_size(workers: int, nets: int, o: Options, root: Path) -> dict[str, objec
             "status_nets_samples": len(full), "status_nets_bytes": len(final.model_dump_json()),
             "coordinator_rss_peak_bytes": proc.get("VmHWM", rss_max), "coordinator_rss_sampled_max_bytes": rss_max,
             "coordinator_cpu_s": proc.get("cpu_ticks", 0) / os.sysconf("SC_CLK_TCK"),
+            # the median over the samples of the Monitor's 10-s p95: how long a status request
+            # waited for the loop (rpc) and a fitness message or report for its handling
+            **{f"monitor_{k}_wait_p95_ms": _pct(waited.get(f"{k}_p95", []), 0.5) for k in ("rpc", "fitness", "report")},
         })
     finally:
         fleet.stop()
@@ -303,6 +313,9 @@ FIGURES = [  # (key, label, how a linear coordinator scales it: "k" workers rati
     ("status_light_median_s", "status latency, no net rows, median (s)", "n"),
     ("status_light_p95_s", "status latency, no net rows, p95 (s)", "n"),
     ("status_light_max_s", "status latency, no net rows, max (s)", "n"),
+    ("monitor_rpc_wait_p95_ms", "of which in the Monitor's queue, p95 (ms)", "n"),
+    ("monitor_fitness_wait_p95_ms", "fitness wait in the Monitor's queue, p95 (ms)", "n"),
+    ("monitor_report_wait_p95_ms", "upload wait in the Monitor's queue, p95 (ms)", "n"),
     ("status_nets_median_s", "status latency, with net rows, median (s)", "n"),
     ("status_nets_max_s", "status latency, with net rows, max (s)", "n"),
     ("coordinator_rss_peak_bytes", "coordinator peak RSS (MB)", "n"),

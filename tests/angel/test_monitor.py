@@ -631,9 +631,9 @@ def test_a_resume_longer_than_one_message_arrives_whole(monkeypatch: pytest.Monk
 
 
 def test_the_monitor_summarises_how_long_timed_messages_waited() -> None:
-    from angel.coordinator import LAG_WINDOW, _Waits
+    from angel.monitor_view import LAG_WINDOW, QueueWaits
 
-    w = _Waits()
+    w = QueueWaits()
     assert w.summary(100.0) == {}
     for i in range(100):  # waits of 0..99 ms, handled over one second
         w.add("fitness", queued=100.0 + i / 100 - i / 1000, now=100.0 + i / 100)
