@@ -61,7 +61,7 @@ MODULE_KEYS: dict[str, ModuleKeys] = {
         publishes=(P.K_EXECUTOR_DECISIONS, P.module_status(EXECUTOR)),
         announces=(_module_alive(EXECUTOR),),
         hears=(P.K_EXECUTOR_ORDERS, P.K_WORKER_STATUS),
-        asks=(P.K_WORKER_RPC,),  # status requests
+        asks=(P.K_WORKER_PROBE,),  # status requests (never Assign or Control: those keys are the Monitor's)
         watches=(_module_alive(EXECUTOR), P.K_ALIVE_WORKER)),
 }
 
@@ -102,7 +102,8 @@ def acl_config(roster: Roster, by: Literal["cert", "username", "both"]) -> dict[
     * each module (the Monitor as ``coordinator``, ``netmaker``, ``executor``): the keys of its
       part of the protocol, :data:`MODULE_KEYS` (:func:`module_rules`);
     * worker ``w``: ingress put/delete/liveliness token on :func:`worker_keys`; ingress
-      declare_queryable and reply on ``angel/worker/w/rpc``, egress query there; ingress query on
+      declare_queryable and reply on ``angel/worker/w/rpc`` and ``angel/worker/w/probe``, egress query
+      there; ingress query on
       its own report key ``angel/coord/report/w`` and the coordinator's data/ckpt keys, egress
       reply there;
     * operators: ingress query on ``angel/coord/rpc``, egress reply there; presence
@@ -137,8 +138,8 @@ def acl_config(roster: Roster, by: Literal["cert", "username", "both"]) -> dict[
         me = identity("worker", wid)
         rules += [
             _rule(f"{me}-own", "ingress", ["put", "delete", "liveliness_token"], worker_keys(wid)),
-            _rule(f"{me}-serves", "ingress", ["declare_queryable", "reply"], [P.worker_rpc(wid)]),
-            _rule(f"{me}-asked", "egress", ["query"], [P.worker_rpc(wid)]),
+            _rule(f"{me}-serves", "ingress", ["declare_queryable", "reply"], [P.worker_rpc(wid), P.worker_probe(wid)]),
+            _rule(f"{me}-asked", "egress", ["query"], [P.worker_rpc(wid), P.worker_probe(wid)]),
             _rule(f"{me}-reports", "ingress", ["query"], [P.coord_report(wid)]),
             _rule(f"{me}-acked", "egress", ["reply"], [P.coord_report(wid)]),
         ]

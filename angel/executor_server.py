@@ -138,7 +138,7 @@ class ExecutorServer(ModuleServer):
     def _probe(self, wid: str) -> None:
         try:
             st = P.WorkerStatus.model_validate_json(
-                self.bus.ask(P.worker_rpc(wid), P.WorkerStatusRequest().model_dump_json().encode(), timeout=5))
+                self.bus.ask(P.worker_probe(wid), P.WorkerStatusRequest().model_dump_json().encode(), timeout=5))
             self.inbox.put(("status", Message(P.worker_status(wid), st.model_dump_json().encode(), None)))
         except (BusError, ValueError):
             pass

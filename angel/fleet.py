@@ -384,8 +384,13 @@ class SimWorker:
     def start(self) -> None:
         """Serve the RPC key, then declare the token, then say hello (the daemon's order)."""
         self.bus.serve(P.worker_rpc(self.wid), self._rpc)
+        self.bus.serve(P.worker_probe(self.wid), self._probe)
         self.bus.announce(P.alive_worker(self.wid))
         self.publish_status()
+
+    def _probe(self, req: Request) -> bytes:
+        P.parse(P.WorkerStatusRequest, req.payload)  # as the daemon: nothing else is answered here
+        return self.status().model_dump_json().encode()
 
     def _rpc(self, req: Request) -> bytes:
         msg = P.parse(P.WorkerRequest, req.payload)

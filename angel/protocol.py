@@ -44,7 +44,7 @@ from angel.outcomes import Ending
 
 __all__ = [
     "K_ALIVE_COORDINATOR", "K_ALIVE_WORKER", "K_ALIVE_TRAINER", "K_COORD_RPC", "K_COORD_REPORT",
-    "K_COORD_DATA", "K_COORD_CKPT", "K_WORKER_RPC", "K_WORKER_STATUS", "K_JOB_FITNESS",
+    "K_COORD_DATA", "K_COORD_CKPT", "K_WORKER_RPC", "K_WORKER_PROBE", "K_WORKER_STATUS", "K_JOB_FITNESS",
     "K_EXECUTOR_ORDERS", "K_EXECUTOR_DECISIONS", "K_MODULE_STATUS", "K_ALIVE_MODULE", "module_status",
     "alive_module", "key_module", "Order", "ExecutorOrders", "Decision", "ExecutorDecisions", "ModuleStatus",
     "K_NETMAKER_ASKS", "K_NETMAKER_MADE", "MAX_CHOICES_PER_ASK", "Choice", "ToldResult", "RunText", "Ask",
@@ -66,7 +66,8 @@ K_COORD_RPC = "angel/coord/rpc"
 K_COORD_REPORT = "angel/coord/report/*"
 K_COORD_DATA = "angel/coord/data/*"
 K_COORD_CKPT = "angel/coord/ckpt/*/*"
-K_WORKER_RPC = "angel/worker/*/rpc"
+K_WORKER_RPC = "angel/worker/*/rpc"  # the Monitor -> a worker: Assign, Control
+K_WORKER_PROBE = "angel/worker/*/probe"  # the Executor -> a worker: WorkerStatusRequest only
 K_WORKER_STATUS = "angel/worker/*/status"
 K_JOB_FITNESS = "angel/fitness/*/*"
 K_EXECUTOR_ORDERS = "angel/executor/orders"  # Monitor -> Executor: what to place, what ended
@@ -122,6 +123,10 @@ def alive_trainer(wid: str, job: str) -> str:
 
 def worker_rpc(wid: str) -> str:
     return f"angel/worker/{wid}/rpc"
+
+
+def worker_probe(wid: str) -> str:
+    return f"angel/worker/{wid}/probe"
 
 
 def worker_status(wid: str) -> str:

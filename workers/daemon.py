@@ -154,6 +154,9 @@ class WorkerDaemon:
         """Serve until SIGTERM/SIGINT (or :meth:`stop`)."""
         b = self.bus
         b.serve(P.worker_rpc(self.s.worker_id), self._rpc)
+        # the Executor's probe of an unavailable machine: a key of its own, so that the access list
+        # can let the Executor ask for a status without letting it assign or control work
+        b.serve(P.worker_probe(self.s.worker_id), self._probe)
         b.announce(P.alive_worker(self.s.worker_id))
         log.info("worker %s ready at %s: %d slot%s x %d torch thread%s, speed %.1f M weight adjustments/s (%s), "
                  "policy %s, cache %s", self.s.worker_id, ", ".join(self.s.connect), self.s.slots,
@@ -246,6 +249,10 @@ class WorkerDaemon:
                 return P.ControlReply(ok=False, reason=f"no job {msg.job_id} here").model_dump_json().encode()
             self._control(job, msg)
             return P.ControlReply(ok=True).model_dump_json().encode()
+        return self._status().model_dump_json().encode()
+
+    def _probe(self, req: Request) -> bytes:
+        P.parse(P.WorkerStatusRequest, req.payload)  # nothing else is answered here
         return self._status().model_dump_json().encode()
 
     def _assign(self, a: P.Assign) -> P.AssignReply:

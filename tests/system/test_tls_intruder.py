@@ -238,6 +238,18 @@ def test_no_worker_speaks_as_a_module_nor_one_module_as_another(tmp_path: Path, 
         nm.serve(P.K_COORD_RPC, lambda r: mark)
         run = farm.alice.submit(_descriptor(tmp_path, "tls-modules", epochs=600))
         assert run.ok and run.run_id
+        # the Executor may ask a worker for its status (on the probe key), and nothing more: its
+        # kill of the worker's running job on the rpc key (the Monitor's) never reaches the worker
+        wait_for(lambda: any(w.jobs for w in farm.alice.status().workers), timeout=120, what="a job on w1")
+        job = next(j for w in farm.alice.status().workers for j in w.jobs)
+        kill = P.Control(job_id=job, action="kill", reason="forged by the test").model_dump_json().encode()
+        assert ex.query(P.worker_rpc("w1"), kill, timeout=5) == []
+        probe = ex.query(P.worker_probe("w1"), P.WorkerStatusRequest().model_dump_json().encode(), timeout=20)
+        assert probe and probe[0].ok and P.WorkerStatus.model_validate_json(probe[0].payload).worker_id == "w1"
+        assert ex.query(P.worker_probe("w1"), kill, timeout=20)[0].ok is False  # a probe answers nothing else
+        unknown = P.Control(job_id="no-such-job~1", action="kill").model_dump_json().encode()
+        (told,) = mon.query(P.worker_rpc("w1"), unknown, timeout=20)  # the Monitor's key, open to the Monitor
+        assert told.ok and not P.ControlReply.model_validate_json(told.payload).ok
         for _ in range(3):  # every answer an operator gets is the Monitor's
             replies = farm.alice.bus.query(P.K_COORD_RPC, P.StatusRequest().model_dump_json().encode(), timeout=20)
             assert replies and all(r.ok and r.payload != mark for r in replies), replies
