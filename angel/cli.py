@@ -3,33 +3,30 @@
 Each verb calls a tested library function and prints its result (``--json`` for scripts).
 Errors on purpose (``AngelError``, ``MammothError``) print one clear line and exit non-zero;
 they never show a traceback.
+
+This file holds the Typer app (``angel.cli:app``) with its options before the verb and the
+verbs that talk to no running farm (``count``, ``validate``, ``plan``, ``demo``, ``bench sweep``);
+at its end it registers the verbs the other files define: the farm's processes
+(:mod:`angel.cli_serve`), its clients (:mod:`angel.cli_steer`), ``report``, ``certs`` and the
+simulator's verbs. The helpers they share are in :mod:`angel.cli_common`.
 """
 
 from __future__ import annotations
 
 import json
-from enum import StrEnum
-import os
-import socket
-import time
 from pathlib import Path
-from collections.abc import Callable
-from typing import TYPE_CHECKING, Annotated, Literal, NoReturn
+from typing import Annotated
 
 import typer
-from rich.console import Console
 
 from angel import __version__
+from angel.cli_common import _GLOBAL, _fail, _print_problems, _run_progress
 from angel.exceptions import AngelError, DescriptorError, UsageError
 from angel.tables import console as _console
 from angel.tables import mammoth_cost_table, net_cost_table
 from mammoth_core.accounting import MammothCost, NetCost, mammoth_cost, net_cost, parse_net_epochs
-from mammoth_core.atomic import atomic_write
 from mammoth_core.exceptions import MammothError, SpecError
 from mammoth_core.spec import MLPSpec
-
-if TYPE_CHECKING:
-    from angel.module_server import ModuleServer
 
 app = typer.Typer(
     name="angel",
@@ -46,10 +43,6 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
-# options given before the verb (`angel --connect-timeout 5 status`), set by main() on every invocation
-_GLOBAL: dict[str, float] = {"connect_timeout": 2.0}
-
-
 @app.callback()
 def main(
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
@@ -58,13 +51,7 @@ def main(
         help="How long a command waits for a coordinator's router to answer before it gives up."),
 ) -> None:
     """ANGEL command line."""
-    _GLOBAL["connect_timeout"] = connect_timeout
-
-
-def _fail(message: str) -> NoReturn:
-    """Bad input: one line on stderr, exit code 2, no traceback."""
-    typer.echo(f"error: {message}", err=True)
-    raise typer.Exit(2)
+    _GLOBAL["connect_timeout"] = connect_timeout  # angel.cli_common's: the clients read it
 
 
 def _positional_net(text: str, epochs: int | None) -> tuple[MLPSpec, int]:
@@ -185,13 +172,6 @@ def count(
 # ----------------------------------------------------------------------------------------------
 # validate, plan: descriptors
 # ----------------------------------------------------------------------------------------------
-def _print_problems(exc: DescriptorError) -> None:
-    for p in exc.problems:
-        typer.echo(f"error: {p}", err=True)
-    n = len(exc.problems)
-    typer.echo(f"{exc.file or 'descriptor'}: {n} problem{'s' * (n != 1)}", err=True)
-
-
 @app.command()
 def validate(
     files: Annotated[list[str], typer.Argument(metavar="FILE...", help="Descriptor files (YAML) to check.")],
@@ -298,62 +278,6 @@ def demo(
     con.print(f"report: {h.report_html}", soft_wrap=True)
 
 
-def _run_progress(console: Console, disable: bool):  # type: ignore[no-untyped-def]
-    """A context manager yielding ``show(run_row)``, which drives a progress bar in weight
-    adjustments (connections x epochs: the nets of a bundle progress together, so counting ended
-    nets would sit at 0 until a whole bundle ends), with each stage's share, the nets, the best
-    so far and the time left at the speed measured so far."""
-    from contextlib import contextmanager
-
-    from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn, \
-        TimeRemainingColumn
-
-    @contextmanager
-    def manager():  # type: ignore[no-untyped-def]
-        with Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(), TimeRemainingColumn(),
-                      TextColumn("{task.fields[detail]}"), TimeElapsedColumn(), console=console, disable=disable,
-                      transient=False) as progress:
-            task = progress.add_task("training", total=None, detail="starting")
-
-            def show(r) -> None:  # type: ignore[no-untyped-def]
-                if r is None:
-                    return
-                stages = " ".join(f"{s} {d / p:.0%}" for s, (d, p) in r.stages.items() if p)
-                best = "" if r.best_test_error is None else f"; best {r.best_test_error:.4g} ({r.best})"
-                detail = (f"nets {r.done}/{r.nets} done, {r.running} running, {r.queued} queued"
-                          + (f", {r.failed} failed" if r.failed else "") + (f"; {stages}" if stages else "") + best)
-                if r.work_planned:
-                    progress.update(task, total=r.work_planned, completed=r.work_done, detail=detail)
-                else:  # a coordinator that does not say its work: by nets
-                    progress.update(task, total=max(r.nets, 1), completed=r.done, detail=detail)
-
-            yield show
-
-    return manager()
-
-
-def _epoch_progress(console: Console, total: int, disable: bool):  # type: ignore[no-untyped-def]
-    """A context manager yielding an ``on_epoch`` callback that drives a rich progress bar."""
-    from contextlib import contextmanager
-
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    @contextmanager
-    def manager():  # type: ignore[no-untyped-def]
-        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      TextColumn("running {task.fields[running]}"), TimeElapsedColumn(),
-                      console=console, disable=disable, transient=True) as progress:
-            task = progress.add_task("epochs", total=total + 1, running=0)
-
-            def advance(report):  # type: ignore[no-untyped-def]
-                progress.update(task, completed=report.epoch + 1, running=len(report.net_ids))
-                return None
-
-            yield advance
-
-    return manager()
-
-
 # ----------------------------------------------------------------------------------------------
 # bench
 # ----------------------------------------------------------------------------------------------
@@ -414,549 +338,27 @@ def bench_sweep(
 
 
 # ----------------------------------------------------------------------------------------------
-# the farm: up, worker, submit, status, top, kill, restart, run
+# the other files' verbs, registered in the order `angel --help` lists them
 # ----------------------------------------------------------------------------------------------
-Connect = Annotated[list[str] | None, typer.Option(
-    "--connect", metavar="ENDPOINT", help="The coordinator's router, e.g. tcp/127.0.0.1:7447 (repeat for several).")]
+# the farm's processes: angel up, monitor, executor, netmaker, worker (and worker pause/resume)
+from angel.cli_serve import executor_command, monitor_command, netmaker_command, up_command, worker_app  # noqa: E402
 
-
-Tls = Annotated[Path | None, typer.Option(
-    "--tls", metavar="DIR", envvar="ANGEL_TLS", help="Certificates from `angel certs` (turns on TLS).")]
-SecurityFile = Annotated[Path | None, typer.Option(
-    "--security", metavar="FILE", envvar="ANGEL_SECURITY", help="Security settings file (TOML or YAML).")]
-User = Annotated[str | None, typer.Option("--user", help="User name for user/password authentication.")]
-StartTimeout = Annotated[float, typer.Option(
-    "--start-timeout", min=1, help="Seconds a worker has to confirm a start before the job goes elsewhere.")]
-WorkerSilence = Annotated[float, typer.Option(
-    "--worker-silence", min=1, help="Seconds without a status report after which a worker counts as gone.")]
-RunsDir = Annotated[Path, typer.Option("--runs", help="Run store directory.")]
-
-
-class LogLevelChoice(StrEnum):
-    debug = "debug"
-    info = "info"
-    warning = "warning"
-    error = "error"
-
-
-LogLevel = Annotated[LogLevelChoice | None, typer.Option(
-    "--log-level", help="What to log: debug, info (the default), warning or error.", show_default=False)]
-LogFile = Annotated[Path | None, typer.Option(
-    "--log-file", metavar="FILE", help="Append the log to FILE instead of stderr (the modules it starts too).")]
-LogJson = Annotated[bool, typer.Option("--log-json", help="Log one JSON object a line (time, level, logger, pid, "
-                                                          "message, error).")]
-
-
-def _logging(level: LogLevelChoice | None, file: Path | None, as_json: bool) -> None:
-    from angel import logs
-
-    try:
-        logs.setup(level.value if level is not None else None, file, as_json or None)
-    except (OSError, ValueError) as e:
-        _fail(f"cannot log to {file}: {e}" if isinstance(e, OSError) else str(e))
-DataRoots = Annotated[list[Path] | None, typer.Option(
-    "--data-root", metavar="DIR", help="Folders submitted descriptors may read NPZ files from (default: here).")]
-MaxCrashes = Annotated[int, typer.Option(
-    "--max-crashes", min=1, help="Trainer crashes (error exits, not signals) after which a job's nets fail.")]
-MaxRestarts = Annotated[int, typer.Option(
-    "--max-restarts", min=0, help="Restarts of a job whose Trainer vanished before its nets fail.")]
-PasswordFile = Annotated[Path | None, typer.Option(
-    "--password-file", metavar="FILE", help="File holding the password (never on the command line).")]
-
-
-def _security(tls: Path | None, security: Path | None, user: str | None, password_file: Path | None):  # type: ignore[no-untyped-def]
-    """The process's security settings, or None for plain loopback."""
-    if tls is None and security is None and user is None and password_file is None:
-        return None
-    from angel.security import load_settings
-
-    try:
-        return load_settings(security, tls=tls, username=user, password_file=password_file)
-    except AngelError as e:
-        _fail(str(e))
-
-
-def _endpoints(connect: list[str] | None, sec=None) -> tuple[str, ...]:  # type: ignore[no-untyped-def]
-    from angel.client import DEFAULT_ENDPOINT
-
-    eps = tuple(connect or [DEFAULT_ENDPOINT])
-    if sec is None:
-        return eps
-    from angel.security import secure_endpoints
-
-    return secure_endpoints(eps, sec)
-
-
-def _client(connect: list[str] | None, timeout: float = 10.0, sec=None):  # type: ignore[no-untyped-def]
-    from angel.client import Client
-
-    extra: dict[str, object] = {}
-    if sec is not None:
-        from angel.security import client_config
-
-        extra = client_config(sec, "operator")
-    try:
-        return Client(_endpoints(connect, sec), timeout=timeout, extra=extra, connect_timeout=_GLOBAL["connect_timeout"])
-    except AngelError as e:
-        _fail(f"{e} — is `angel up` running there?" if str(e).startswith("nothing answers") else str(e))
-
-
-@app.command()
-def up(
-    listen: Annotated[list[str] | None, typer.Option(
-        "--listen", metavar="ENDPOINT", help="Where the router listens (default tcp/127.0.0.1:7447, loopback only).")] = None,
-    connect: Connect = None,
-    runs: RunsDir = Path("runs"),
-    data_root: DataRoots = None,
-    tls: Tls = None,
-    security: SecurityFile = None,
-    start_timeout: StartTimeout = 60.0,
-    worker_silence: WorkerSilence = 30.0,
-    max_crashes: MaxCrashes = 3,
-    max_restarts: MaxRestarts = 10,
-    log_level: LogLevel = None,
-    log_file: LogFile = None,
-    log_json: LogJson = False,
-) -> None:
-    """Start the coordinator: a Zenoh router plus the NetMaker, Executor, Monitor and run store.
-
-    It listens only where told (default loopback). A larger site may instead --connect it to its
-    own zenohd routers. Restarted on the same --runs, it resumes every unfinished run.
-    """
-    from angel.client import DEFAULT_ENDPOINT
-    from angel.local import serve
-
-    _logging(log_level, log_file, log_json)
-    from angel.security import client_config, open_endpoints_warning, router_config, secure_endpoints
-
-    sec = _security(tls, security, None, None)
-    eps = tuple(listen or ([] if connect else [DEFAULT_ENDPOINT]))
-    if sec is not None:
-        eps = secure_endpoints(eps, sec)
-    warning = open_endpoints_warning(eps, tls=sec is not None and sec.tls is not None)
-    if warning:
-        typer.echo(f"warning: {warning}", err=True)
-    try:
-        serve(eps, tuple(connect or ()), runs, data_roots=tuple(p.resolve() for p in data_root or [Path.cwd()]),
-              router_extra=router_config(sec, eps) if sec is not None else None,
-              coord_extra=client_config(sec, "coordinator") if sec is not None else None,
-              module_extra={m: client_config(sec, m) for m in ("netmaker", "executor")} if sec is not None else None,
-              start_timeout=start_timeout, worker_silence=worker_silence, max_crashes=max_crashes,
-              max_restarts=max_restarts)
-    except AngelError as e:
-        _fail(str(e))
-
-
-@app.command()
-def monitor(
-    connect: Annotated[list[str], typer.Option(
-        "--connect", metavar="ENDPOINT", help="The site's router(s) the modules meet at (required).")],
-    runs: RunsDir = Path("runs"),
-    data_root: DataRoots = None,
-    tls: Tls = None,
-    security: SecurityFile = None,
-    worker_silence: WorkerSilence = 30.0,
-    max_crashes: MaxCrashes = 3,
-    max_restarts: MaxRestarts = 10,
-    log_level: LogLevel = None,
-    log_file: LogFile = None,
-    log_json: LogJson = False,
-) -> None:
-    """Run a Monitor on its own: the run store, the CLI's requests and every net's and job's record.
-
-    For a site that puts its modules on different machines: it starts no router, NetMaker or
-    Executor (start those with angel netmaker and angel executor, at the same --connect). One
-    Monitor serves a run store; a second on the same store stands by until the first stops.
-    """
-    from angel.local import serve
-
-    _logging(log_level, log_file, log_json)
-    extra = _module_setup(tls, security, "coordinator")
-    try:
-        serve((), _endpoints(connect, _security(tls, security, None, None)), runs,
-              data_roots=tuple(p.resolve() for p in data_root or [Path.cwd()]), coord_extra=extra or None,
-              modules=False, worker_silence=worker_silence, max_crashes=max_crashes, max_restarts=max_restarts)
-    except AngelError as e:
-        _fail(str(e))
-
-
-@app.command()
-def executor(
-    connect: Connect = None,
-    tls: Tls = None,
-    security: SecurityFile = None,
-    start_timeout: StartTimeout = 60.0,
-    worker_silence: WorkerSilence = 30.0,
-    move_cost: Annotated[float, typer.Option(
-        "--move-cost", min=0, help="Seconds a move to a faster machine costs (checkpoint, data, start).")] = 10.0,
-    log_level: LogLevel = None,
-    log_file: LogFile = None,
-    log_json: LogJson = False,
-) -> None:
-    """Run an Executor on its own (angel up starts one itself): the machine queue and placements.
-
-    For a site that puts its modules on different machines. Several may run: the oldest serves,
-    the others stand by and take over when it stops.
-    """
-    from angel.executor_server import ExecutorServer, ExecutorSettings
-
-    _logging(log_level, log_file, log_json)
-    extra = _module_setup(tls, security, "executor")
-    _run_module(lambda: ExecutorServer(ExecutorSettings(connect=_endpoints(connect, _security(tls, security, None, None)),
-                                                        start_timeout=start_timeout, worker_silence=worker_silence,
-                                                        move_cost=move_cost, bus_extra=extra)))
-
-
-@app.command()
-def netmaker(
-    connect: Connect = None,
-    tls: Tls = None,
-    security: SecurityFile = None,
-    data_root: Annotated[list[Path] | None, typer.Option(
-        "--data-root", help="A folder descriptors may read NPZ files from (repeat; default: this folder). "
-                            "The same folders as the coordinator's.")] = None,
-    data_dir: Annotated[Path, typer.Option(
-        "--data-dir", help="Where it keeps the data sets it makes (data/) and its harvest cache (harvests/).")
-    ] = Path("netmaker-data"),
-    log_level: LogLevel = None,
-    log_file: LogFile = None,
-    log_json: LogJson = False,
-) -> None:
-    """Run a NetMaker on its own (angel up starts one itself): it chooses, makes and bundles nets.
-
-    For a site that puts its modules on different machines (it reads each run's data files where
-    the descriptor names them: the same machine, or a shared file system). Several may run: the
-    oldest serves, the others stand by and take over when it stops.
-    """
-    from angel.netmaker_server import NetMakerServer, NetMakerSettings
-
-    _logging(log_level, log_file, log_json)
-    extra = _module_setup(tls, security, "netmaker")
-    roots = tuple(p.resolve() for p in data_root or [Path.cwd()])
-    _run_module(lambda: NetMakerServer(NetMakerSettings(connect=_endpoints(connect, _security(tls, security, None, None)),
-                                                        data_dir=data_dir, data_roots=roots, bus_extra=extra)))
-
-
-def _module_setup(tls: Path | None, security: Path | None,
-                  role: Literal["coordinator", "netmaker", "executor"]) -> dict[str, object]:
-    """The zenoh config entries of a module started by hand: its own identity (``coordinator``
-    for the Monitor, ``netmaker``, ``executor``) and certificate."""
-    sec = _security(tls, security, None, None)
-    if sec is None:
-        return {}
-    from angel.security import SecurityError, client_config
-
-    try:
-        return client_config(sec, role)
-    except SecurityError as e:
-        _fail(str(e))
-
-
-def _run_module(make: Callable[[], ModuleServer]) -> None:
-    import signal
-
-    try:
-        server = make()
-    except AngelError as e:
-        _fail(str(e))
-    signal.signal(signal.SIGTERM, lambda *_: server.stop())
-    signal.signal(signal.SIGINT, lambda *_: server.stop())
-    server.run()
-
-
-worker_app = typer.Typer(help="The worker daemon for a spare machine, and its owner's pause/resume.",
-                         invoke_without_command=True)
+app.command("up")(up_command)
+app.command("monitor")(monitor_command)
+app.command("executor")(executor_command)
+app.command("netmaker")(netmaker_command)
 app.add_typer(worker_app, name="worker")
 
+# the farm's clients: angel submit, status, top, kill, restart; and angel run, a farm on this machine
+from angel.cli_steer import (kill_command, restart_command, run_command, status_command,  # noqa: E402
+                             submit_command, top_command)
 
-@worker_app.callback()
-def worker(
-    ctx: typer.Context,
-    connect: Connect = None,
-    slots: Annotated[int, typer.Option("--slots", min=1, help="Jobs (Trainers) at once.")] = 1,
-    policy: Annotated[str, typer.Option("--policy", help="When this machine may be used: always, desktop, "
-                                        "no-user, idle:15, load:0.5, schedule:mon-fri 19:00-07:00,sat-sun, ...")] = "always",
-    worker_id: Annotated[str | None, typer.Option("--id", help="Worker id (default: host name and pid).")] = None,
-    cache_dir: Annotated[Path | None, typer.Option("--cache-dir", help="Data cache and pause flag directory.")] = None,
-    speed: Annotated[float | None, typer.Option("--speed", hidden=True, help="Declare a speed instead of measuring.")] = None,
-    threads: Annotated[int, typer.Option("--threads", min=0, help="Torch threads per Trainer (0, the default: the cores other processes leave free, shared by the slots, followed as the load changes).")] = 0,
-    tls: Tls = None,
-    security: SecurityFile = None,
-    user: User = None,
-    password_file: PasswordFile = None,
-    log_level: LogLevel = None,
-    log_file: LogFile = None,
-    log_json: LogJson = False,
-) -> None:
-    """Run the worker daemon: announce this machine, measure its speed, train what it is given."""
-    if ctx.invoked_subcommand is not None:
-        return
-    from workers import idle
-    from workers.daemon import WorkerSettings, default_cache_dir, main as run_worker
-
-    _logging(log_level, log_file, log_json)
-    try:
-        idle.parse_policy(policy)
-    except ValueError as e:
-        _fail(str(e))
-    sec = _security(tls, security, user, password_file)
-    extra: dict[str, object] = {}
-    wid = worker_id
-    if sec is not None:
-        from angel.security import client_config, worker_id_from
-
-        wid = wid or worker_id_from(sec)
-    wid = wid or f"{socket.gethostname()}-{os.getpid()}"
-    import re
-
-    if not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}", wid):
-        _fail(f"--id {wid!r}: use letters, digits, '_', '.' and '-' (it becomes part of bus keys)")
-    if sec is not None:
-        try:
-            extra = client_config(sec, "worker", wid)
-        except AngelError as e:
-            _fail(str(e))
-    settings = WorkerSettings(connect=_endpoints(connect, sec), worker_id=wid, slots=slots, policy=policy,
-                              cache_dir=cache_dir or default_cache_dir(), speed=speed, threads=threads,
-                              bus_extra=extra)
-    try:
-        run_worker(settings)
-    except AngelError as e:
-        _fail(str(e))
-
-
-def _flag_dirs(worker_id: str | None, cache_dir: Path | None) -> list[Path]:
-    from workers.daemon import default_cache_dir, state_dir
-
-    root = (cache_dir or default_cache_dir()) / "workers"
-    if worker_id:
-        return [state_dir(worker_id, cache_dir or default_cache_dir())]
-    return sorted(p for p in root.glob("*") if p.is_dir()) if root.exists() else []
-
-
-@worker_app.command("pause")
-def worker_pause(
-    worker_id: Annotated[str | None, typer.Option("--id", help="Only this worker (default: all on this machine).")] = None,
-    cache_dir: Annotated[Path | None, typer.Option("--cache-dir")] = None,
-) -> None:
-    """The owner needs the machine: running work is checkpointed and moved, nothing new starts."""
-    dirs = _flag_dirs(worker_id, cache_dir)
-    if not dirs:
-        _fail("no worker has run on this machine (nothing to pause)")
-    for d in dirs:
-        d.mkdir(parents=True, exist_ok=True)
-        atomic_write(d / "paused", str(time.time()))  # the daemon tests only that it exists
-        typer.echo(f"paused {d.name}")
-
-
-@worker_app.command("resume")
-def worker_resume(
-    worker_id: Annotated[str | None, typer.Option("--id")] = None,
-    cache_dir: Annotated[Path | None, typer.Option("--cache-dir")] = None,
-) -> None:
-    """Lift ``angel worker pause``."""
-    for d in _flag_dirs(worker_id, cache_dir):
-        (d / "paused").unlink(missing_ok=True)
-        typer.echo(f"resumed {d.name}")
-
-
-@app.command()
-def submit(
-    file: Annotated[Path, typer.Argument(help="The search descriptor (YAML).")],
-    connect: Connect = None,
-    wait: Annotated[bool, typer.Option("--wait", help="Follow progress until the run ends.")] = False,
-    as_json: Annotated[bool, typer.Option("--json")] = False,
-    tls: Tls = None,
-    security: SecurityFile = None,
-    user: User = None,
-    password_file: PasswordFile = None,
-) -> None:
-    """Start a search; prints the run id."""
-    from angel.descriptor import load
-
-    try:
-        load(file)  # the same validation the coordinator runs, without a round trip
-    except DescriptorError as e:
-        _print_problems(e)
-        raise typer.Exit(2) from None
-    client = _client(connect, timeout=30, sec=_security(tls, security, user, password_file))
-    try:
-        reply = client.submit(file)
-        if not reply.ok or reply.run_id is None:
-            for line in reply.errors:
-                typer.echo(f"error: {line}", err=True)
-            raise typer.Exit(2)
-        if as_json and not wait:
-            typer.echo(json.dumps({"run_id": reply.run_id}))
-            return
-        if not as_json:
-            typer.echo(reply.run_id)
-        if wait:
-            final = _follow(client, reply.run_id, quiet=as_json)
-            if as_json:
-                typer.echo(final.model_dump_json())
-            else:  # the cautions come from the record: the report reads it (one owner of those rules)
-                runs_dir = final.coordinator.get("runs_dir", "RUNS")
-                typer.echo(f"next: angel report {reply.run_id} --runs {runs_dir}   (on the coordinator's machine: "
-                           "fitness surfaces, costs, and what to know before trusting the winners)", err=True)
-    except AngelError as e:
-        _fail(str(e))
-    finally:
-        client.close()
-
-
-def _follow(client, run_id: str, quiet: bool = False):  # type: ignore[no-untyped-def]
-    with _run_progress(_console(stderr=True), quiet) as show:
-        return client.wait(run_id, on_update=lambda st: show(next((r for r in st.runs if r.run_id == run_id), None)))
-
-
-@app.command()
-def status(
-    run: Annotated[str | None, typer.Argument(help="Only this run.")] = None,
-    connect: Connect = None,
-    nets: Annotated[bool, typer.Option("--nets/--no-nets", help="List nets.")] = True,
-    limit: Annotated[int, typer.Option("--limit", min=0, help="At most this many nets: running first, then the "
-                                       "most recently updated (0: all).")] = 100,
-    as_json: Annotated[bool, typer.Option("--json")] = False,
-    tls: Tls = None,
-    security: SecurityFile = None,
-    user: User = None,
-    password_file: PasswordFile = None,
-) -> None:
-    """The coordinator, each worker (speed, availability, jobs) and every net (state, epoch, fitness)."""
-    from angel.tables import status_tables
-
-    client = _client(connect, sec=_security(tls, security, user, password_file))
-    try:
-        st = client.status(run, nets=nets, limit=limit or None)
-    except AngelError as e:
-        _fail(str(e))
-    finally:
-        client.close()
-    if as_json:
-        typer.echo(st.model_dump_json())
-        return
-    for t in status_tables(st, nets=nets):
-        _console().print(t)
-
-
-@app.command()
-def top(
-    run: Annotated[str | None, typer.Argument(help="Only this run.")] = None,
-    connect: Connect = None,
-    every: Annotated[float, typer.Option("--every", min=0.2, help="Seconds between refreshes.")] = 1.0,
-    limit: Annotated[int, typer.Option("--limit", min=1, help="Nets shown: running first, then the most "
-                                       "recently updated.")] = 30,
-    tls: Tls = None,
-    security: SecurityFile = None,
-    user: User = None,
-    password_file: PasswordFile = None,
-) -> None:
-    """``angel status``, live (Ctrl-C to leave)."""
-    from rich.console import Group
-    from rich.live import Live
-
-    from angel.tables import status_tables
-
-    client = _client(connect, sec=_security(tls, security, user, password_file))
-    try:
-        with Live(refresh_per_second=4, screen=False) as live:
-            while True:
-                try:
-                    st = client.status(run, nets=True, limit=limit)
-                    live.update(Group(*status_tables(st, nets=True)))
-                except AngelError as e:
-                    live.update(f"[yellow]{e}[/] (retrying)")
-                time.sleep(every)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        client.close()
-
-
-@app.command()
-def kill(
-    net: Annotated[str, typer.Argument(help="Net id, as `angel status` shows it.")],
-    run: Annotated[str | None, typer.Option("--run", help="The run, if the id is ambiguous.")] = None,
-    connect: Connect = None,
-    tls: Tls = None,
-    security: SecurityFile = None,
-    user: User = None,
-    password_file: PasswordFile = None,
-) -> None:
-    """Stop one net now (its state is kept; `angel restart` continues it)."""
-    _steer(lambda c: c.kill(net, run), connect, _security(tls, security, user, password_file))
-
-
-@app.command()
-def restart(
-    net: Annotated[str, typer.Argument(help="Net id.")],
-    run: Annotated[str | None, typer.Option("--run")] = None,
-    connect: Connect = None,
-    tls: Tls = None,
-    security: SecurityFile = None,
-    user: User = None,
-    password_file: PasswordFile = None,
-) -> None:
-    """Queue a killed or failed net again (from its last checkpoint), or a finished one from scratch."""
-    _steer(lambda c: c.restart(net, run), connect, _security(tls, security, user, password_file))
-
-
-def _steer(ask, connect, sec) -> None:  # type: ignore[no-untyped-def]
-    """Send one kill/restart request and print the coordinator's answer (exit 2 when refused)."""
-    client = _client(connect, sec=sec)
-    try:
-        reply = ask(client)
-    except AngelError as e:
-        _fail(str(e))
-    finally:
-        client.close()
-    if not reply.ok:
-        _fail(reply.message)
-    typer.echo(reply.message)
-
-
-@app.command("run")
-def run_cmd(
-    file: Annotated[Path, typer.Argument(help="The search descriptor (YAML).")],
-    workers: Annotated[int, typer.Option("--workers", min=1, help="Local worker processes.")] = 2,
-    runs: Annotated[Path, typer.Option("--runs", help="Run store directory.")] = Path("runs"),
-    as_json: Annotated[bool, typer.Option("--json")] = False,
-) -> None:
-    """Everything on this machine: a coordinator and N workers as real processes on loopback;
-    submits FILE, waits, stops them, and prints the result."""
-    from angel.descriptor import load
-    from angel.local import local_farm
-    from angel.tables import status_tables
-
-    try:
-        load(file)
-    except DescriptorError as e:
-        _print_problems(e)
-        raise typer.Exit(2) from None
-    try:
-        with local_farm(runs, workers, data_roots=(file.resolve().parent, Path.cwd())) as farm:
-            client = farm.client()
-            try:
-                farm.wait_for_workers(client)
-                reply = client.submit(file)
-                if not reply.ok or reply.run_id is None:
-                    for line in reply.errors:
-                        typer.echo(f"error: {line}", err=True)
-                    raise typer.Exit(2)
-                if not as_json:
-                    _console(stderr=True).print(f"run {reply.run_id}: {workers} local workers, store in {runs}")
-                final = _follow(client, reply.run_id, quiet=as_json)
-            finally:
-                client.close()
-    except AngelError as e:
-        _fail(str(e))
-    if as_json:
-        typer.echo(final.model_dump_json())
-        return
-    for t in status_tables(final, nets=True, workers=False):
-        _console().print(t)
-
+app.command("submit")(submit_command)
+app.command("status")(status_command)
+app.command("top")(top_command)
+app.command("kill")(kill_command)
+app.command("restart")(restart_command)
+app.command("run")(run_command)
 
 # the simulator's verbs: angel data make/show, angel drive; and angel certs
 from angel.cli_security import certs_command  # noqa: E402
