@@ -42,7 +42,7 @@ from angel.descriptor import LoadedDescriptor
 from angel.exceptions import AngelError, BusError, StoreError
 from angel.executor_link import ExecutorLink
 from angel.monitor_store import check_submission, checkpoint_blob, descriptor_file, finals_blob, record_submission
-from angel.monitor_view import QueueWaits, monitor_row, worker_rows
+from angel.monitor_view import QueueWaits, monitor_row, status_json, worker_rows
 from angel.netmaker.maker import Maker
 from angel.netmaker.state import NetsMade, NetsReopened, WantNets
 from angel.netmaker_link import NetMakerLink, told
@@ -80,7 +80,7 @@ REPORT_THREADS = 8
 class _Ev:
     kind: str
     data: Any = None
-    reply: concurrent.futures.Future[bytes | Callable[[], P.StatusReply]] | None = None
+    reply: concurrent.futures.Future[bytes | Callable[[], bytes]] | None = None
     at: float = 0.0  # when it was queued (monotonic), for the kinds whose wait is measured
 
 
@@ -205,8 +205,8 @@ class Coordinator(RunRecovery):
             elif not isinstance(e, StoreError):  # a failed store pauses its run at the next tick
                 log.exception("while handling %s", ev.kind)
 
-    def _reply_when_durable(self, fut: concurrent.futures.Future[bytes | Callable[[], P.StatusReply]],
-                            out: bytes | Callable[[], P.StatusReply]) -> None:
+    def _reply_when_durable(self, fut: concurrent.futures.Future[bytes | Callable[[], bytes]],
+                            out: bytes | Callable[[], bytes]) -> None:
         """Answer once the events of the runs this event flushed are on disk (the store's writer
         says so; one fsync serves every reply waiting on it), while the loop goes on: a Trainer's
         result is acknowledged only once a crash cannot lose it, without the loop waiting for the
@@ -234,14 +234,14 @@ class Coordinator(RunRecovery):
     def _ask(self, kind: str, data: object, timeout: float = 60, urgent: bool = False, timed: bool = False) -> bytes:
         """Handle ``data`` on the loop thread (``_on_<kind>``) and answer with its result (a reply
         the loop made but did not serialise is serialised here, on the asking thread)."""
-        fut: concurrent.futures.Future[bytes | Callable[[], P.StatusReply]] = concurrent.futures.Future()
+        fut: concurrent.futures.Future[bytes | Callable[[], bytes]] = concurrent.futures.Future()
         if urgent:
             self.urgent.put(_Ev(kind, data, fut, at=time.monotonic() if timed else 0.0))
             self.inbox.put(_Ev("wake"))  # the loop may be waiting on the main queue
         else:
             self.inbox.put(_Ev(kind, data, fut, at=time.monotonic() if timed else 0.0))
         out = fut.result(timeout)
-        return out if isinstance(out, bytes) else out().model_dump_json().encode()
+        return out if isinstance(out, bytes) else out()
 
     # -- the state machines' commands ------------------------------------------------------
     def _feed(self, *events: M.MonitorEvent) -> bytes:
@@ -356,7 +356,7 @@ class Coordinator(RunRecovery):
             return self._ask("submit", (msg, checked), urgent=True)
         return self._ask("rpc", msg, urgent=True, timed=True)
 
-    def _on_rpc(self, msg: object) -> bytes | Callable[[], P.StatusReply]:
+    def _on_rpc(self, msg: object) -> bytes | Callable[[], bytes]:
         if isinstance(msg, P.Kill):
             return self._feed(M.KillAsked(msg))
         if isinstance(msg, P.Restart):
@@ -386,7 +386,7 @@ class Coordinator(RunRecovery):
     def _data_roots(self) -> tuple[Path, ...]:
         return self.s.data_roots or (Path.cwd(),)
 
-    def _status(self, msg: P.StatusRequest) -> Callable[[], P.StatusReply]:
+    def _status(self, msg: P.StatusRequest) -> Callable[[], bytes]:
         """What the reply needs, copied on the loop (values, and the workers' latest statuses,
         which are replaced, never changed); the reply made from them on the asking thread."""
         runs, nets, total = self.monitor.status(msg)
@@ -400,9 +400,9 @@ class Coordinator(RunRecovery):
         modules.append(monitor_row(self.monitor, host=self.host, pid=os.getpid(), started=self.started, beat=self._beat,
                                    messages=self.messages, waits=self.waits, others=others, now=time.time()))
 
-        def reply() -> P.StatusReply:
-            return P.StatusReply(coordinator=coord, runs=runs, workers=worker_rows(statuses, heard),
-                                 nets=M.net_rows(nets), nets_total=total, modules=modules)
+        def reply() -> bytes:
+            return status_json(P.StatusReply(coordinator=coord, runs=runs, workers=worker_rows(statuses, heard),
+                                             nets=[], nets_total=total, modules=modules), nets)
 
         return reply
 

@@ -11,11 +11,13 @@ from __future__ import annotations
 import collections
 import time
 
+import pydantic_core
+
 from angel import monitor as M
 from angel import protocol as P
 from angel.module_server import ServingModule
 
-__all__ = ["LAG_WINDOW", "QueueWaits", "TIMED", "monitor_row", "worker_rows"]
+__all__ = ["LAG_WINDOW", "NET_ROW_FIELDS", "QueueWaits", "TIMED", "monitor_row", "status_json", "worker_rows"]
 
 LAG_WINDOW = 10.0  # seconds of queue waits ModuleRow.waited_ms summarises
 TIMED = ("fitness", "report", "rpc")  # the kinds of message whose wait in the queue is measured (rpc: CLI requests)
@@ -66,6 +68,22 @@ def monitor_row(mon: M.MonitorState, *, host: str, pid: int, started: float, bea
                        doing=f"{live} nets queued or running in {len(mon.runs)} runs"
                              + "".join(f"; no {n} heard from" for n in missing),
                        waited_ms=waits.summary(time.monotonic()))
+
+
+NET_ROW_FIELDS = ("net_id", "run_id", "stage", "state", "epoch", "best_test_error", "best_epoch", "test_error",
+                  "worker", "updated", "moves")  # protocol.NetRow's fields, in the order of NetValues
+
+
+def status_json(reply: P.StatusReply, nets: list[M.NetValues]) -> bytes:
+    """``reply`` (made without net rows) as JSON, with ``nets`` as its ``nets``.
+
+    The rows go straight from the Monitor's values to JSON: a validated NetRow model for each of
+    50,000 nets cost the Monitor ~0.4 s of its interpreter lock per request, these ~0.1 s. What a
+    client reads is the same reply (``protocol.StatusReply`` parses it; a test checks the two ways
+    agree)."""
+    head = reply.model_dump_json(exclude={"nets"})
+    rows = pydantic_core.to_json([dict(zip(NET_ROW_FIELDS, v)) for v in nets], inf_nan_mode="null")  # as pydantic
+    return b"".join((head[:-1].encode(), b',"nets":', rows, b"}"))
 
 
 def worker_rows(statuses: list[P.WorkerStatus], heard: dict[str, float]) -> list[P.WorkerRow]:

@@ -7,6 +7,8 @@ only by luck of timing) is a transition here, stated exactly.
 from __future__ import annotations
 
 import itertools
+import json
+import math
 from dataclasses import dataclass, field
 
 import pytest
@@ -508,6 +510,23 @@ def test_status_shows_nets_worth_a_look_first() -> None:
     nets = M.net_rows(values)
     assert total == 3 and len(nets) == 2 and all(n.state == "running" for n in nets)
     assert runs[0].running == 3 and runs[0].best_test_error == 0.4
+
+
+def test_the_status_reply_made_straight_from_values_is_the_reply_the_models_make() -> None:
+    from angel.monitor_view import NET_ROW_FIELDS, status_json
+
+    farm = Farm()
+    farm.submit()
+    a = farm.start(farm.only_job(), "w1")
+    farm.feed(fitness(a, "w1", 3, 0.4))
+    runs, values, total = farm.monitor.status(P.StatusRequest())
+    values = [*values, ("n-odd", RUN, "s", "failed", 0, None, None, math.inf, "w\"1", None, 2)]
+    head = P.StatusReply(coordinator={"pid": 1, "host": 'h"ost'}, runs=runs, workers=[], nets=[], nets_total=total)
+    wire = status_json(head, values)
+    slow = head.model_copy(update={"nets": M.net_rows(values)}).model_dump_json()
+    assert NET_ROW_FIELDS == tuple(P.NetRow.model_fields)
+    assert json.loads(wire, parse_constant=lambda c: pytest.fail(f"{c} is not JSON")) == json.loads(slow)
+    assert P.StatusReply.model_validate_json(wire) == P.StatusReply.model_validate_json(slow)
 
 
 # ----------------------------------------------------------------------------------------------
