@@ -401,8 +401,8 @@ class Coordinator(RunRecovery):
                                    messages=self.messages, waits=self.waits, others=others, now=time.time()))
 
         def reply() -> bytes:
-            return status_json(P.StatusReply(coordinator=coord, runs=runs, workers=worker_rows(statuses, heard),
-                                             nets=[], nets_total=total, modules=modules), nets)
+            return status_json(P.StatusReply(coordinator=coord, runs=runs, workers=[], nets=[], nets_total=total,
+                                             modules=modules), worker_rows(statuses, heard), nets)
 
         return reply
 

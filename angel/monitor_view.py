@@ -19,6 +19,8 @@ from angel.module_server import ServingModule
 
 __all__ = ["LAG_WINDOW", "NET_ROW_FIELDS", "QueueWaits", "TIMED", "monitor_row", "status_json", "worker_rows"]
 
+Row = dict[str, object]
+
 LAG_WINDOW = 10.0  # seconds of queue waits ModuleRow.waited_ms summarises
 TIMED = ("fitness", "report", "rpc")  # the kinds of message whose wait in the queue is measured (rpc: CLI requests)
 
@@ -74,22 +76,26 @@ NET_ROW_FIELDS = ("net_id", "run_id", "stage", "state", "epoch", "best_test_erro
                   "worker", "updated", "moves")  # protocol.NetRow's fields, in the order of NetValues
 
 
-def status_json(reply: P.StatusReply, nets: list[M.NetValues]) -> bytes:
-    """``reply`` (made without net rows) as JSON, with ``nets`` as its ``nets``.
+def status_json(reply: P.StatusReply, workers: list[Row], nets: list[M.NetValues]) -> bytes:
+    """``reply`` (made without worker and net rows) as JSON, with ``workers`` (:func:`worker_rows`)
+    and ``nets`` as its rows.
 
-    The rows go straight from the Monitor's values to JSON: a validated NetRow model for each of
-    50,000 nets cost the Monitor ~0.4 s of its interpreter lock per request, these ~0.1 s. What a
+    The rows go straight to JSON, without a validated model each: for 50,000 nets that cost the
+    Monitor ~0.4 s of its interpreter lock per request, this ~0.1 s; for 500 workers, models made
+    on a busy Monitor's RPC thread took up to half a second to get the lock often enough. What a
     client reads is the same reply (``protocol.StatusReply`` parses it; a test checks the two ways
     agree)."""
-    head = reply.model_dump_json(exclude={"nets"})
-    rows = pydantic_core.to_json([dict(zip(NET_ROW_FIELDS, v)) for v in nets], inf_nan_mode="null")  # as pydantic
-    return b"".join((head[:-1].encode(), b',"nets":', rows, b"}"))
+    head = reply.model_dump_json(exclude={"workers", "nets"})
+    rows = (pydantic_core.to_json(workers, inf_nan_mode="null"),  # as pydantic writes them
+            pydantic_core.to_json([dict(zip(NET_ROW_FIELDS, v)) for v in nets], inf_nan_mode="null"))
+    return b"".join((head[:-1].encode(), b',"workers":', rows[0], b',"nets":', rows[1], b"}"))
 
 
-def worker_rows(statuses: list[P.WorkerStatus], heard: dict[str, float]) -> list[P.WorkerRow]:
-    """The status table's workers, each seen when its last status arrived (our clock, not its)."""
-    return [P.WorkerRow(worker_id=w.worker_id, host=w.host, speed=w.speed, available=w.available, action=w.action,
-                        reason=w.reason, slots=w.slots, jobs=[j.job_id for j in w.jobs],
-                        seen=heard.get(w.worker_id, w.sent), threads=w.threads,
-                        job_threads={j.job_id: j.threads for j in w.jobs if j.threads})
+def worker_rows(statuses: list[P.WorkerStatus], heard: dict[str, float]) -> list[Row]:
+    """The status table's workers (``protocol.WorkerRow``'s fields), each seen when its last
+    status arrived (our clock, not its)."""
+    return [{"worker_id": w.worker_id, "host": w.host, "speed": w.speed, "available": w.available, "action": w.action,
+             "reason": w.reason, "slots": w.slots, "jobs": [j.job_id for j in w.jobs],
+             "seen": heard.get(w.worker_id, w.sent), "threads": w.threads,
+             "job_threads": {j.job_id: j.threads for j in w.jobs if j.threads}}
             for w in statuses]

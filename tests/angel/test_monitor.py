@@ -513,7 +513,7 @@ def test_status_shows_nets_worth_a_look_first() -> None:
 
 
 def test_the_status_reply_made_straight_from_values_is_the_reply_the_models_make() -> None:
-    from angel.monitor_view import NET_ROW_FIELDS, status_json
+    from angel.monitor_view import NET_ROW_FIELDS, status_json, worker_rows
 
     farm = Farm()
     farm.submit()
@@ -522,9 +522,15 @@ def test_the_status_reply_made_straight_from_values_is_the_reply_the_models_make
     runs, values, total = farm.monitor.status(P.StatusRequest())
     values = [*values, ("n-odd", RUN, "s", "failed", 0, None, None, math.inf, "w\"1", None, 2)]
     head = P.StatusReply(coordinator={"pid": 1, "host": 'h"ost'}, runs=runs, workers=[], nets=[], nets_total=total)
-    wire = status_json(head, values)
-    slow = head.model_copy(update={"nets": M.net_rows(values)}).model_dump_json()
-    assert NET_ROW_FIELDS == tuple(P.NetRow.model_fields)
+    job = P.JobInfo(job_id="j~1", run_id=RUN, pid=7, epoch=3, nets=2, started=1.5, threads=2)
+    workers = worker_rows([P.WorkerStatus(worker_id=w, host="h", pid=1, slots=2, speed=1e6, available=w == "w1",
+                                          reason="" if w == "w1" else "owner back", jobs=[job] if w == "w1" else [])
+                           for w in ("w1", "w2")], {"w1": 12.5})
+    wire = status_json(head, workers, values)
+    slow = head.model_copy(update={"workers": [P.WorkerRow(**w) for w in workers],
+                                   "nets": M.net_rows(values)}).model_dump_json()
+    assert NET_ROW_FIELDS == tuple(P.NetRow.model_fields) and tuple(workers[0]) == tuple(P.WorkerRow.model_fields)
+    assert workers[0]["job_threads"] == {"j~1": 2} and workers[0]["seen"] == 12.5
     assert json.loads(wire, parse_constant=lambda c: pytest.fail(f"{c} is not JSON")) == json.loads(slow)
     assert P.StatusReply.model_validate_json(wire) == P.StatusReply.model_validate_json(slow)
 
