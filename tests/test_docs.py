@@ -219,6 +219,20 @@ def test_compose_file_parses_and_names_the_services() -> None:
     for svc in (coord, worker):
         assert svc["build"]["dockerfile"] == "docker/Dockerfile"
         assert (DOCKER / svc["build"]["context"] / svc["build"]["dockerfile"]).resolve().is_file()
+        _parses(svc["command"])
+
+
+def _parses(command: list[object]) -> None:
+    """A compose service's command line is one the CLI takes: its verb, and every option with a
+    value it accepts (parsed, not run; ``${VAR:-default}`` stands for what compose substitutes)."""
+    from typer.main import get_command
+
+    from angel.cli import app
+
+    verbs = get_command(app).commands  # type: ignore[attr-defined]
+    cmd = [re.sub(r"\$\{[A-Z_]+:-([^}]*)\}", r"\1", str(a)) for a in command]
+    assert cmd[0] in verbs, cmd
+    verbs[cmd[0]].make_context(cmd[0], cmd[1:])
 
 
 def test_the_modules_compose_file_runs_each_module_as_a_service() -> None:
@@ -233,10 +247,10 @@ def test_the_modules_compose_file_runs_each_module_as_a_service() -> None:
     assert set(services) == {"router", "monitor", "netmaker", "executor", "worker"}
     assert services["router"]["entrypoint"] == ["python", "-m", "angel.router"]
     assert services["router"]["command"] == ["--listen", "tcp/0.0.0.0:7447"]
-    verbs = set(get_command(app).commands)  # type: ignore[attr-defined]
     for name in ("monitor", "netmaker", "executor", "worker"):
         cmd = services[name]["command"]
-        assert cmd[0] == name and name in verbs, cmd
+        assert cmd[0] == name, cmd
+        _parses(cmd)
         assert cmd[1:3] == ["--connect", "tcp/router:7447"], cmd
         assert services[name]["depends_on"] == ["router"]
     assert any(str(v).split(":")[:2] == ["runs", "/runs"] for v in services["monitor"]["volumes"])
