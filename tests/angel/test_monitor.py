@@ -19,7 +19,7 @@ from angel import monitor as M
 from angel import protocol as P
 from angel.descriptor import loads
 from angel.netmaker import ChoiceResult
-from angel.netmaker.maker import Maker
+from angel.netmaker.maker import MadeNet, Maker
 from angel.netmaker.state import (
     NetMakerState,
     NetsEnded,
@@ -552,6 +552,30 @@ def test_the_netmaker_makes_what_it_is_asked_for_and_says_when_a_run_is_done() -
     (done,) = nm.handle(NetsEnded(RUN, (ChoiceResult(every[2].choice, fitness={"sse": 1.0}),)), WantNets(RUN, 5))
     assert done.run_id == RUN and type(done).__name__ == "RunDone"
     assert nm.handle(NetsReopened(RUN, (every[0].choice,)), WantNets(RUN, 5)) == []  # pending again
+
+
+def test_the_netmaker_waits_for_room_for_a_whole_bundle_while_nets_train() -> None:
+    """The cap's room opens one ended net at a time: used at once, every net of the stage after
+    the first bundle would train in a bundle of its own."""
+    nm = NetMakerState()
+    nm.handle(OpenRun(RUN, loads(DESCRIPTOR.replace("hidden: [2, 4, 8]", "hidden: {from: 1, to: 10}")
+                                 .replace("data:\n", "concurrency: 4\nmax_bundle: 4\ndata:\n", 1))))
+
+    def ended(*nets: MadeNet) -> NetsEnded:
+        return NetsEnded(RUN, tuple(ChoiceResult(m.choice, fitness={"sse": 1.0}) for m in nets))
+
+    (first,) = nm.handle(WantNets(RUN, 4))
+    assert isinstance(first, NetsMade) and [len(b.nets) for b in first.bundles] == [4]
+    assert nm.handle(ended(first.made[0]), WantNets(RUN, 1)) == []  # three still train: wait
+    assert nm.handle(ended(*first.made[1:3]), WantNets(RUN, 3)) == []
+    (second,) = nm.handle(ended(first.made[3]), WantNets(RUN, 4))
+    assert isinstance(second, NetsMade) and [len(b.nets) for b in second.bundles] == [4]
+    (third,) = nm.handle(ended(*second.made[:3]), WantNets(RUN, 3))  # the stage's last two: no more to wait for
+    assert isinstance(third, NetsMade) and [len(b.nets) for b in third.bundles] == [2]
+    alone = NetMakerState()  # nothing training: whatever room there is, is used
+    alone.handle(OpenRun(RUN, loads(DESCRIPTOR)))
+    (one,) = alone.handle(WantNets(RUN, 1))
+    assert isinstance(one, NetsMade) and len(one.made) == 1
 
 
 def test_a_placement_that_crossed_the_jobs_end_is_withdrawn() -> None:
