@@ -43,6 +43,9 @@ MaxCrashes = Annotated[int, typer.Option(
     "--max-crashes", min=1, help="Trainer crashes (error exits, not signals) after which a job's nets fail.")]
 MaxRestarts = Annotated[int, typer.Option(
     "--max-restarts", min=0, help="Restarts of a job whose Trainer vanished before its nets fail.")]
+SnapshotSeconds = Annotated[float, typer.Option(
+    "--snapshot-seconds", min=0.1, help="Seconds of training between snapshots of nets whose descriptor sets no "
+    "checkpoint_every: what a lost machine can cost.")]
 
 
 def up_command(
@@ -57,6 +60,7 @@ def up_command(
     worker_silence: WorkerSilence = 30.0,
     max_crashes: MaxCrashes = 3,
     max_restarts: MaxRestarts = 10,
+    snapshot_seconds: SnapshotSeconds = 30.0,
     log_level: LogLevel = None,
     log_file: LogFile = None,
     log_json: LogJson = False,
@@ -85,7 +89,7 @@ def up_command(
               coord_extra=client_config(sec, "coordinator") if sec is not None else None,
               module_extra={m: client_config(sec, m) for m in ("netmaker", "executor")} if sec is not None else None,
               start_timeout=start_timeout, worker_silence=worker_silence, max_crashes=max_crashes,
-              max_restarts=max_restarts)
+              max_restarts=max_restarts, snapshot_seconds=snapshot_seconds)
     except AngelError as e:
         _fail(str(e))
 
@@ -100,6 +104,7 @@ def monitor_command(
     worker_silence: WorkerSilence = 30.0,
     max_crashes: MaxCrashes = 3,
     max_restarts: MaxRestarts = 10,
+    snapshot_seconds: SnapshotSeconds = 30.0,
     log_level: LogLevel = None,
     log_file: LogFile = None,
     log_json: LogJson = False,
@@ -117,7 +122,8 @@ def monitor_command(
     try:
         serve((), _endpoints(connect, _security(tls, security, None, None)), runs,
               data_roots=tuple(p.resolve() for p in data_root or [Path.cwd()]), coord_extra=extra or None,
-              modules=False, worker_silence=worker_silence, max_crashes=max_crashes, max_restarts=max_restarts)
+              modules=False, worker_silence=worker_silence, max_crashes=max_crashes, max_restarts=max_restarts,
+              snapshot_seconds=snapshot_seconds)
     except AngelError as e:
         _fail(str(e))
 

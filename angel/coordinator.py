@@ -61,7 +61,9 @@ class CoordinatorSettings:
     tick: float = 0.2
     max_restarts: int = 10  # per job, for Trainers that die (a crashing bug gives up sooner)
     max_crashes: int = 3  # Trainer exits with an error code (not a signal): likely a bug, not a machine
-    snapshot_every: int = 25  # default upload interval (epochs) when a stage asks for none
+    # a Trainer snapshots nets that ask for no epoch interval (checkpoint_every 0) this often:
+    # by the training time a lost machine would cost, not by epochs, whose cost varies 1000-fold
+    snapshot_seconds: float = 30.0
     worker_silence: float = 30.0  # a worker with no status for this long leaves the status table
     store_retry: float = 5.0  # seconds between attempts to reopen a run whose store failed
     data_roots: tuple[Path, ...] = ()  # folders submitted descriptors may read NPZ files from
@@ -106,8 +108,7 @@ class Coordinator(RunRecovery):
         # CLI requests (status, submit, kill) jump the queue: a farm's backlog of uploads and
         # fitness must not make `angel status` wait; worker events keep their order among themselves
         self.urgent: queue.SimpleQueue[_Ev] = queue.SimpleQueue()
-        self.monitor = M.MonitorState(max_restarts=settings.max_restarts, max_crashes=settings.max_crashes,
-                                      snapshot_every=settings.snapshot_every)
+        self.monitor = M.MonitorState(max_restarts=settings.max_restarts, max_crashes=settings.max_crashes)
         self.netmaker = NetMakerLink(self.bus, self._refuse)
         self.executor = ExecutorLink(self.bus)
         self.handles: dict[str, RunHandle] = {}  # open runs' stores
@@ -581,7 +582,7 @@ class Coordinator(RunRecovery):
                 resume_hash = P.sha256(self.store.checkpoint_bytes(c.run_id, c.resume_file))
                 book.remember(resume_hash, c.resume_file)
         assign = P.Assign(run_id=c.run_id, job_id=c.job_id, nets=list(c.nets), data=c.data, resume=resume_hash,
-                          queued=c.queued)
+                          queued=c.queued, snapshot_seconds=self.s.snapshot_seconds)
         self.pool.submit(self._send_assign, c.worker_id, assign)
 
     def _send_assign(self, wid: str, assign: P.Assign) -> None:

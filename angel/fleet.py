@@ -37,7 +37,8 @@ stopped by PID (SIGINT, then SIGKILL).
 
 Not simulated: the content-hash check of the data set (only the blob's SHA-256 is checked, the
 NPZ is not loaded), training itself, divergence, the owner's availability policy (always
-available) and speed measurement (``speed`` is declared).
+available), speed measurement (``speed`` is declared) and snapshots by training time
+(``Assign.snapshot_seconds``, for nets that set no ``checkpoint_every``: bench/fleet.py sets one).
 """
 
 from __future__ import annotations

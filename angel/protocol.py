@@ -259,6 +259,9 @@ class Assign(Msg):
     precision: Literal["fp32", "bf16", "fp64"] = "fp32"
     engine: Literal["auto", "primal", "dual"] = "auto"
     checkpoint_every: int = 0  # epochs between uploaded snapshots (0: the nets' own config)
+    # nets whose own checkpoint_every is 0 are snapshotted after this many seconds of training
+    # (a lost machine costs at most that much), whatever their epochs cost
+    snapshot_seconds: float = Field(default=30.0, gt=0, allow_inf_nan=False)
     queued: int = Field(default=0, ge=0)  # jobs still waiting for a machine when this one was sent:
     # more work may follow, so the worker starts its next Trainer now rather than when a slot frees
 

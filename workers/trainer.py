@@ -10,7 +10,8 @@ kill). Its stdout carries one JSON progress line per epoch (``{"epoch": e}``) fo
 
 It fetches the data set (and the checkpoint to resume from) by content hash from the coordinator,
 checks the hashes, trains with the fused engine, publishes fitness every evaluated epoch, uploads
-snapshots at the configured interval and on request, and the final states at the end. Uploads
+snapshots at the configured interval (nets that name none: every ``Assign.snapshot_seconds`` of
+training) and on request, and the final states at the end. Uploads
 are queries the coordinator acknowledges only once stored; they are retried while the
 coordinator is away. Between epochs it obeys stop / checkpoint / release. SIGTERM ends it cleanly: at the next
 epoch it uploads what it has and releases the job; its liveliness token vanishes with its session.
@@ -22,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -153,6 +155,10 @@ class _Trainer:
         self.parent = parent  # the worker daemon's PID; if it dies we are re-parented
         self.last_fitness = -1e9
         self.last_progress = -1e9
+        # nets that ask for no epoch interval are snapshotted by training time (Assign.snapshot_seconds)
+        self.timed = any(not n.config.get("checkpoint_every") for n in assign.nets)
+        self.snapshot_at = math.inf  # when the next timed snapshot is due (set once training starts)
+        self.asked = False  # the coordinator asked for a checkpoint: the pause's upload says so
 
     def upload(self, states: list[NetState], reason: str, epoch: int) -> None:
         blob = states_to_bytes(states)
@@ -230,7 +236,8 @@ class _Trainer:
         stop, release, checkpoint = self.controls.take()
         if release:
             self.released = True
-        return Directive(stop=stop, pause=release or checkpoint)
+        self.asked |= checkpoint
+        return Directive(stop=stop, pause=release or checkpoint or (self.timed and now >= self.snapshot_at))
 
     def on_checkpoint(self, states: list[NetState]) -> None:
         self.upload(states, "snapshot", states[0].epoch)
@@ -248,6 +255,7 @@ class _Trainer:
         else:
             states = [init_state(j, dtype) for j in jobs]
         threading.Thread(target=_read_controls, args=(self.controls,), daemon=True).start()
+        self.snapshot_at = time.monotonic() + self.a.snapshot_seconds
         while True:
             running = [s for s in states if not s.status.is_finished()]
             if not running:
@@ -256,9 +264,10 @@ class _Trainer:
                         precision=a.precision, engine=a.engine)
             by_id = {s.net_id: s for s in out}
             states = [by_id.get(s.net_id, s) for s in states]
-            if any(s.status is NetStatus.RUNNING for s in states):  # paused: a checkpoint or a release
-                reason = "release" if self.released else "requested"
+            if any(s.status is NetStatus.RUNNING for s in states):  # paused: a checkpoint, a release, or time
+                reason = "release" if self.released else "requested" if self.asked else "snapshot"
                 self.upload(states, reason, max(s.epoch for s in states))
+                self.asked, self.snapshot_at = False, time.monotonic() + self.a.snapshot_seconds
                 if self.released:
                     try:
                         sys.stdout.write('{"done": true}\n')

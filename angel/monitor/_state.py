@@ -89,10 +89,9 @@ def net_rows(values: list[NetValues]) -> list[P.NetRow]:
 class MonitorState:
     """Every run's nets and jobs. See the module's contract."""
 
-    def __init__(self, *, max_restarts: int = 10, max_crashes: int = 3, snapshot_every: int = 25) -> None:
+    def __init__(self, *, max_restarts: int = 10, max_crashes: int = 3) -> None:
         self.max_restarts = max_restarts  # per job, for Trainers that die (a crashing bug gives up sooner)
         self.max_crashes = max_crashes  # Trainer exits with an error code (not a signal): likely a bug
-        self.snapshot_every = snapshot_every  # default upload interval (epochs) when a stage asks for none
         self.runs: dict[str, RunBook] = {}
         self.jobs: dict[str, tuple[str, str]] = {}  # job key -> (run id, bundle id)
         self.paused: dict[str, Paused] = {}  # runs whose store failed, until it can be written again
@@ -377,9 +376,8 @@ class MonitorState:
 
     def _config(self, n: NetEntry) -> dict[str, float | int | str | None]:
         c = n.made.job.config
-        every = c.checkpoint_every or self.snapshot_every
         return {"max_epochs": c.max_epochs, "learning_rate": c.learning_rate, "momentum": c.momentum,
-                "lr_scale": c.lr_scale, "eval_every": c.eval_every, "checkpoint_every": every,
+                "lr_scale": c.lr_scale, "eval_every": c.eval_every, "checkpoint_every": c.checkpoint_every,
                 "patience": c.patience, "init_scale": c.init_scale, "center_inputs": c.center_inputs}
 
     def _on_ReleaseAsked(self, ev: ReleaseAsked) -> None:

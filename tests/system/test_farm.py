@@ -221,6 +221,34 @@ def test_a_worker_killed_mid_run_loses_nothing(tmp_path: Path, farms: list[Farm]
         assert _same(got[net_id], ref[net_id]), f"{net_id}: curve differs from an uninterrupted run"
 
 
+def test_nets_that_set_no_checkpoint_interval_are_snapshotted_by_training_time(tmp_path: Path,
+                                                                               farms: list[Farm]) -> None:
+    """checkpoint_every 0: the Trainer snapshots every --snapshot-seconds of training (by time,
+    not every N epochs, whose cost varies a thousandfold), and pausing for it changes no curve."""
+    desc = _descriptor(tmp_path, "timed", hidden="[2, 3]", repeats=1, epochs=8000, exemplars=600,
+                       checkpoint_every=0, eval_every=50, max_bundle=2)
+    farm = Farm(tmp_path / "farm", 1, coordinator_args=("--snapshot-seconds", "0.5"))
+    farms.append(farm)
+    run = farm.submit(desc)
+    farm.wait(run)
+    _assert_complete(farm.store, run, 2)
+    events = list(farm.store.replay(run))
+    snaps = [e for e in events if isinstance(e, E.NetCheckpointed) and e.purpose == "snapshot"]
+    started = next(e.time_ns for e in events if isinstance(e, E.NetStarted))
+    ended = max(e.time_ns for e in events if isinstance(e, E.NetFinished))
+    assert len(snaps) >= 2, f"{len(snaps)} snapshots in {(ended - started) / 1e9:.1f} s of training"
+    assert len(snaps) <= (ended - started) / 1e9 / 0.5 + 1, "more snapshots than one per 0.5 s"
+    epochs = [max(e.epochs) for e in snaps]
+    assert epochs == sorted(epochs) and len(set(epochs)) == len(epochs), epochs
+    print(f"\n{len(snaps)} timed snapshots in {(ended - started) / 1e9:.1f} s, at epochs {epochs}")
+    got = _curves(farm.store, run)
+    ref = _reference(tmp_path, farms, desc)  # the default 30 s: this run is over first
+    ref_events = list(farms[-1].store.replay(next(iter(farms[-1].store.runs()))))
+    assert not [e for e in ref_events if isinstance(e, E.NetCheckpointed) and e.purpose == "snapshot"]
+    for net_id in ref:
+        assert _same(got[net_id], ref[net_id]), f"{net_id}: curve differs from a run that never paused"
+
+
 def test_a_trainer_sent_sigterm_hands_its_work_back(tmp_path: Path, farms: list[Farm]) -> None:
     """SIGTERM (a machine shutting down, a scheduler's polite kill) makes a Trainer checkpoint and
     release at the next epoch: the job continues from that exact state, nothing is counted as lost."""
