@@ -4,6 +4,7 @@
     python bench/runtime.py fitness      # fitness messages/s the coordinator ingests, vs the bus alone
     python bench/runtime.py sweep        # Figure 4 through a coordinator and 2 workers, vs fused in-process
     python bench/runtime.py sweep --repeat 3   # three rounds of each, the best of each
+    python bench/runtime.py defaults     # 72 digits-like nets, default settings, `angel run`, vs fused
     python bench/runtime.py all [--json]
 
 Real processes on 127.0.0.1 (a router, a coordinator, worker daemons, Trainers). Nothing here
@@ -266,11 +267,101 @@ def sweep(workers: int = 2, max_bundle: int = 12, threads: int | None = None, re
             "ratio_excluding_data_generation": (total - gen) / fused}
 
 
+def _digits_like(path: Path, seed: int = 0) -> None:
+    """898 + 898 exemplars of 8x8 "images" of 10 classes (a prototype each, plus noise), one-hot
+    targets: the shape of scikit-learn's digits split in halves, without scikit-learn."""
+    import numpy as np
+    import torch
+
+    from mammoth_core.data.dataset import Dataset, Modality
+    from mammoth_core.data.npz import save_npz
+
+    rng = np.random.default_rng(seed)
+    protos = rng.random((10, 64))
+    labels = rng.integers(0, 10, 1796)
+    x = np.clip(protos[labels] + rng.normal(0, 0.35, (1796, 64)), 0, 1).astype(np.float32)
+    y = np.eye(10, dtype=np.float32)[labels]
+    save_npz(Dataset(torch.from_numpy(x[:898]), torch.from_numpy(y[:898]), torch.from_numpy(x[898:]),
+                     torch.from_numpy(y[898:]), name="digits_like", modalities=(Modality("pixels", 64),)), path)
+
+
+def defaults(workers: int = 2, code: Path | None = None, patience: int | None = None) -> dict[str, float]:
+    """72 nets of 64-H-10 on digits-like data (a plain stage: 12 hidden sizes x 3 repeats x 2
+    learning rates, 3,000 epochs; every other setting at its default) through `angel run
+    --workers N`, against the same nets fused in one process. CPU-seconds of every process each
+    way (each run in a child process of its own, which reaps its own children: getrusage).
+    ``code``: a checkout of another commit whose `angel run` to measure (a baseline);
+    ``patience``: nets stop early after that many epochs without improvement, so they end at
+    different times (the case where the cap's room opens one net at a time)."""
+    import resource
+
+    def cpu_of(cmd: list[str], cwd: Path) -> tuple[float, float, str]:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        env = {**os.environ, **({"PYTHONPATH": str(code)} if code is not None else {})}
+        out = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=1800, env=env)
+        wall = time.perf_counter() - t0
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        if out.returncode != 0:
+            raise SystemExit(f"{cmd}: exit {out.returncode}\n{out.stdout[-2000:]}\n{out.stderr[-2000:]}")
+        return after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime, wall, out.stdout
+
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        _digits_like(root / "digits.npz")
+        desc = _descriptor(root / "digits.yaml", """\
+            name: digits-defaults
+            data:
+              digits: {path: digits.npz}
+            stages:
+              s:
+                kind: plain
+                data: digits
+                hidden: [2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24]
+                repeats: 3
+                train: {max_epochs: 3000, learning_rate: [0.01, 0.03]PATIENCE}
+            """.replace("PATIENCE", f", patience: {patience}" if patience else ""))
+        fused_script = textwrap.dedent("""\
+            import sys
+            import mammoth_core._numerics
+            from angel.descriptor import load
+            from angel.netmaker.maker import Maker
+            from angel.netmaker._staged import StagedChooser
+            from angel.netmaker._base import History
+            from mammoth_core.data.npz import load_npz
+            from mammoth_core.train import train
+            loaded = load(sys.argv[1])
+            nets = Maker(loaded).make_all(StagedChooser(loaded).propose(History(), 1000))
+            print(len(nets), "nets")
+            train([n.job for n in nets], load_npz(sys.argv[2]))
+            """)
+        fused, fused_wall, said = cpu_of([sys.executable, "-c", fused_script, str(desc), str(root / "digits.npz")],
+                                         Path(__file__).resolve().parents[1])
+        farm, farm_wall, _ = cpu_of([sys.executable, "-m", "angel.cli", "run", str(desc), "--workers", str(workers),
+                                     "--runs", str(root / "runs"), "--json"], root)
+        from angel import events as E
+        from angel.store import FileRunStore
+
+        store = FileRunStore(root / "runs" / "runs")
+        (run_id,) = store.runs()
+        events = list(store.replay(run_id))
+        bundles = [len(e.net_ids) for e in events if isinstance(e, E.NetStarted)]
+        snapshots = sum(1 for e in events if isinstance(e, E.NetCheckpointed))
+        store_mb = sum(p.stat().st_size for p in (root / "runs").rglob("*") if p.is_file()) / 1e6
+    return {"nets": float(said.split()[0]), "fused_cpu_s": fused, "fused_wall_s": fused_wall,
+            "farm_cpu_s": farm, "farm_wall_s": farm_wall, "ratio_cpu": farm / fused,
+            "bundles": float(len(bundles)), "bundle_sizes": " ".join(map(str, bundles)),  # type: ignore[dict-item]
+            "checkpoint_events": float(snapshots), "store_mb": store_mb}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("which", choices=["dispatch", "fitness", "sweep", "all"])
+    ap.add_argument("which", choices=["dispatch", "fitness", "sweep", "defaults", "all"])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--repeat", type=int, default=1, help="sweep: rounds of fused and farm runs, best of each")
+    ap.add_argument("--patience", type=int, help="defaults: with this patience (nets end at different times)")
+    ap.add_argument("--code", type=Path, help="defaults: a checkout of another commit whose `angel run` to measure "
+                                              "(`git worktree add /tmp/base <commit>`)")
     args = ap.parse_args()
     out: dict[str, dict[str, float]] = {}
     if args.which in ("dispatch", "all"):
@@ -280,6 +371,8 @@ def main() -> None:
     if args.which in ("sweep", "all"):
         out["sweep_one_bundle"] = sweep(max_bundle=12, repeat=args.repeat)
         out["sweep_two_bundles"] = sweep(max_bundle=6, repeat=args.repeat)
+    if args.which in ("defaults", "all"):
+        out["defaults_digits_like"] = defaults(code=args.code, patience=args.patience)
     for name, figures in out.items():
         print(name)
         for k, v in figures.items():
