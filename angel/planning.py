@@ -167,6 +167,7 @@ class Plan:
     seed: int
     concurrency: int
     max_bundle: int
+    whole_bundle: int  # Header.whole_bundle: nets a bundle starts with while the stage has them
     budget: int | None
     stages: tuple[StagePlan, ...]
     mammoth: tuple[MammothPlan, ...]
@@ -194,7 +195,7 @@ class Plan:
     def to_dict(self) -> dict[str, Any]:
         return {
             "name": self.name, "file": self.file, "seed": self.seed, "concurrency": self.concurrency,
-            "max_bundle": self.max_bundle, "budget": self.budget, "nets": self.nets,
+            "max_bundle": self.max_bundle, "whole_bundle": self.whole_bundle, "budget": self.budget, "nets": self.nets,
             "weight_adjustments": {"total": self.total.to_dict(), "sequential": self.sequential.to_dict()},
             "stages": [s.to_dict() for s in self.stages], "mammoth": [m.to_dict() for m in self.mammoth],
         }
@@ -297,7 +298,7 @@ def make_plan(loaded: LoadedDescriptor) -> Plan:
     mammoth = tuple(_mammoth(loaded, n, stages) for n in loaded.order if isinstance(loaded.stage(n), TaskNetStage))
     d = loaded.descriptor
     return Plan(name=loaded.name, file=loaded.file, seed=d.seed, concurrency=d.concurrency,
-                max_bundle=d.max_bundle, budget=d.budget, stages=tuple(stages.values()), mammoth=mammoth)
+                max_bundle=d.max_bundle, whole_bundle=d.whole_bundle, budget=d.budget, stages=tuple(stages.values()), mammoth=mammoth)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -314,6 +315,8 @@ def render(plan: Plan) -> list[RenderableType]:
         f"  ({plan.file})" if plan.file else "",
         f"\nseed {plan.seed}, up to {plan.concurrency} nets training at once, bundles of up to {plan.max_bundle}",
         "" if plan.budget is None else f", budget {count(plan.budget)} weight adjustments",
+        f"\na stage's nets start {plan.whole_bundle} to a bundle while it has that many left (nets that share data, "
+        "FeNN inputs and shape)",
     )
     out: list[RenderableType] = [head]
     table = Table(title="Nets to train", caption=(

@@ -490,6 +490,16 @@ class Header(_Model):
     budget: Annotated[Whole, Field(ge=1, le=MAX_BUDGET)] | None = None
     max_bundle: Annotated[Whole, Field(ge=1, le=MAX_BUNDLE)] = 64
 
+    @property
+    def whole_bundle(self) -> int:
+        """Nets a bundle is made of when there is room: ``max_bundle``, or all the concurrency cap
+        lets train at once if that is fewer. While nets are still training, the NetMaker makes no
+        smaller bundle when the stage has more nets to give: as the cap's room opens one ended
+        net at a time, every net would otherwise start a bundle of its own, each paying for a
+        Trainer, a data fetch and the engine's per-bundle costs (a 72-net stage ran as 23
+        bundles, most of one net, and cost 2.9x the CPU of the same nets fused)."""
+        return min(self.max_bundle, self.concurrency)
+
 
 class Descriptor(Header):
     """A search: named data sets, named stages, how to choose nets, and limits."""

@@ -182,16 +182,6 @@ class NetMakerState:
     def history(self, run_id: str) -> History:
         return self.runs[run_id].history
 
-    @staticmethod
-    def _whole(run: _Run) -> int:
-        """Nets a bundle is made of when there is room: ``max_bundle``, or all the concurrency cap
-        lets run. While nets are still training, room for fewer is not used when the chooser has
-        more to give: as the cap's room opens one ended net at a time, every net would otherwise
-        start a bundle of its own, each paying a Trainer, a data fetch and the engine's per-bundle
-        costs (a 72-net stage ran as bundles of 1)."""
-        d = run.loaded.descriptor
-        return max(1, min(d.max_bundle, d.concurrency))
-
     def _advance(self, ev: WantNets) -> list[NetMakerCommand]:
         run = self.runs.get(ev.run_id)
         if run is None or (ev.results is not None and ev.results != run.told) \
@@ -207,8 +197,9 @@ class NetMakerState:
                 room -= sum(len(m.made) for m in run.unheld)
         if room > 0:
             choices = run.chooser.propose(run.history, room)
-            if choices and len(choices) < self._whole(run) and run.history.has_pending() \
-                    and len(run.chooser.propose(run.history, self._whole(run))) > len(choices):
+            whole = run.loaded.descriptor.whole_bundle
+            if choices and len(choices) < whole and run.history.has_pending() \
+                    and len(run.chooser.propose(run.history, whole)) > len(choices):
                 choices = []  # room for a sliver of a bundle while more nets are on the way: wait for them
             if choices:
                 run.history = run.history.with_chosen(choices)

@@ -127,6 +127,20 @@ def test_plan_budget_shares():
     assert "Shares, in stage order: monolith 1,358,370,000, range_fenn 141,630,000, colour_fenn 0, task 0" in out
 
 
+@pytest.mark.parametrize(("limits", "whole"), [("concurrency: 8\nmax_bundle: 64", 8),
+                                               ("concurrency: 100\nmax_bundle: 16", 16)])
+def test_plan_says_how_many_nets_a_bundle_starts_with(limits: str, whole: int):
+    """The NetMaker's rule (Header.whole_bundle), as the plan states it."""
+    text = SITE2.read_text().replace("concurrency: 20", limits)
+    loaded = loads(text, base_dir=SITE2.parent)
+    plan = make_plan(loaded)
+    assert plan.whole_bundle == loaded.descriptor.whole_bundle == whole == plan.to_dict()["whole_bundle"]
+    console = Console(record=True, width=200)
+    for part in render(plan):
+        console.print(part)
+    assert f"a stage's nets start {whole} to a bundle while it has that many left" in console.export_text()
+
+
 def test_plan_task_net_winner_combinations():
     plan = make_plan(load(ROOT / "descriptors" / "examples" / "own_npz.yaml"))
     stages = {s.name: s for s in plan.stages}
