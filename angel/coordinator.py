@@ -392,14 +392,15 @@ class Coordinator(RunRecovery):
         which are replaced, never changed); the reply made from them on the asking thread."""
         runs, nets, total = self.monitor.status(msg)
         statuses, heard = list(self.workers.values()), dict(self.heard)
+        now = time.time()
         coord: dict[str, float | int | str] = {
-            "pid": os.getpid(), "host": self.host, "uptime": time.time() - self.started,
+            "pid": os.getpid(), "host": self.host, "uptime": now - self.started,
             "runs_dir": str(self.s.runs), "queued_jobs": self.executor.queued_jobs(), "messages": self.messages,
             "preparing_jobs": self.monitor.preparing_jobs()}
         others = (self.netmaker.module, self.executor.module)  # processes of their own: each reports once a second
-        modules = [r for r in (m.row(time.time()) for m in others) if r is not None]
+        modules = [r for r in (m.row(now) for m in others) if r is not None]
         modules.append(monitor_row(self.monitor, host=self.host, pid=os.getpid(), started=self.started, beat=self._beat,
-                                   messages=self.messages, waits=self.waits, others=others, now=time.time()))
+                                   messages=self.messages, waits=self.waits, others=others, now=now))
 
         def reply() -> bytes:
             return status_json(P.StatusReply(coordinator=coord, runs=runs, workers=[], nets=[], nets_total=total,

@@ -17,7 +17,7 @@ from angel import monitor as M
 from angel import protocol as P
 from angel.module_server import ServingModule
 
-__all__ = ["LAG_WINDOW", "NET_ROW_FIELDS", "QueueWaits", "TIMED", "monitor_row", "status_json", "worker_rows"]
+__all__ = ["LAG_WINDOW", "QueueWaits", "TIMED", "monitor_row", "status_json", "worker_rows"]
 
 Row = dict[str, object]
 
@@ -72,10 +72,6 @@ def monitor_row(mon: M.MonitorState, *, host: str, pid: int, started: float, bea
                        waited_ms=waits.summary(time.monotonic()))
 
 
-NET_ROW_FIELDS = ("net_id", "run_id", "stage", "state", "epoch", "best_test_error", "best_epoch", "test_error",
-                  "worker", "updated", "moves")  # protocol.NetRow's fields, in the order of NetValues
-
-
 def status_json(reply: P.StatusReply, workers: list[Row], nets: list[M.NetValues]) -> bytes:
     """``reply`` (made without worker and net rows) as JSON, with ``workers`` (:func:`worker_rows`)
     and ``nets`` as its rows.
@@ -87,7 +83,7 @@ def status_json(reply: P.StatusReply, workers: list[Row], nets: list[M.NetValues
     agree)."""
     head = reply.model_dump_json(exclude={"workers", "nets"})
     rows = (pydantic_core.to_json(workers, inf_nan_mode="null"),  # as pydantic writes them
-            pydantic_core.to_json([dict(zip(NET_ROW_FIELDS, v)) for v in nets], inf_nan_mode="null"))
+            pydantic_core.to_json([dict(zip(M.NET_ROW_FIELDS, v)) for v in nets], inf_nan_mode="null"))
     return b"".join((head[:-1].encode(), b',"workers":', rows[0], b',"nets":', rows[1], b"}"))
 
 

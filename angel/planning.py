@@ -298,7 +298,8 @@ def make_plan(loaded: LoadedDescriptor) -> Plan:
     mammoth = tuple(_mammoth(loaded, n, stages) for n in loaded.order if isinstance(loaded.stage(n), TaskNetStage))
     d = loaded.descriptor
     return Plan(name=loaded.name, file=loaded.file, seed=d.seed, concurrency=d.concurrency,
-                max_bundle=d.max_bundle, whole_bundle=d.whole_bundle, budget=d.budget, stages=tuple(stages.values()), mammoth=mammoth)
+                max_bundle=d.max_bundle, whole_bundle=d.whole_bundle, budget=d.budget, stages=tuple(stages.values()),
+                mammoth=mammoth)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -147,4 +147,3 @@ class RunRecovery:
                 self._feed(M.ResumeFailed(run_id, str(e) or type(e).__name__, now + self.s.store_retry))
                 continue
             log.info("run %s resumed: its store can be written again", run_id)
-

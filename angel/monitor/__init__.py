@@ -27,8 +27,8 @@ from __future__ import annotations
 
 from angel.monitor._messages import *  # noqa: F403
 from angel.monitor._messages import __all__ as _messages
-from angel.monitor._state import MonitorState, NetValues, net_rows
+from angel.monitor._state import NET_ROW_FIELDS, MonitorState, NetValues
 from angel.monitor._tables import *  # noqa: F403
 from angel.monitor._tables import __all__ as _tables
 
-__all__ = ["MonitorState", "NetValues", "net_rows", *_tables, *_messages]
+__all__ = ["MonitorState", "NET_ROW_FIELDS", "NetValues", *_tables, *_messages]

@@ -65,7 +65,7 @@ from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets, choi
 from angel.store import NetPhase
 from mammoth_core.summary import NetSummary
 
-__all__ = ["MonitorState", "NetValues", "net_rows"]
+__all__ = ["MonitorState", "NET_ROW_FIELDS", "NetValues"]
 
 _PURPOSE: dict[str, Literal["snapshot", "pause", "best"]] = {
     "snapshot": "snapshot", "release": "pause", "requested": "pause", "result": "best"}
@@ -77,13 +77,8 @@ _PURPOSE: dict[str, Literal["snapshot", "pause", "best"]] = {
 # the state machine
 # ----------------------------------------------------------------------------------------------
 NetValues = tuple[str, str, str, str, int, float | None, int | None, float | None, str | None, float | None, int]
-
-
-def net_rows(values: list[NetValues]) -> list[P.NetRow]:
-    """:meth:`MonitorState.status`'s net values as the status reply's rows."""
-    return [P.NetRow(net_id=i, run_id=r, stage=s, state=st, epoch=e, best_test_error=b,
-                     best_epoch=be, test_error=t, worker=w, updated=u, moves=m)
-            for i, r, s, st, e, b, be, t, w, u, m in values]
+NET_ROW_FIELDS = ("net_id", "run_id", "stage", "state", "epoch", "best_test_error", "best_epoch", "test_error",
+                  "worker", "updated", "moves")  # what each of NetValues is: protocol.NetRow's fields, in order
 
 
 class MonitorState:
@@ -119,9 +114,9 @@ class MonitorState:
         return None if book is None or job is None else (book, job)
 
     def status(self, msg: P.StatusRequest) -> tuple[list[P.RunRow], list[NetValues], int]:
-        """The runs (paused and unresumable ones too) and the nets worth a look (their values, as
-        :func:`net_rows` takes them: copying them is all that must happen while the tables hold
-        still; 50,000 rows are made elsewhere), with their total."""
+        """The runs (paused and unresumable ones too) and the nets worth a look (their values, in
+        the order of :data:`NET_ROW_FIELDS`: copying them is all that must happen while the tables
+        hold still; the rows are made elsewhere, ``monitor_view.status_json``), with their total."""
         runs: list[P.RunRow] = []
         rows: list[tuple[RunBook, NetEntry]] = []
         shown = [(b, None) for b in self.runs.values()] + [(p.book, p.why) for p in self.paused.values()]

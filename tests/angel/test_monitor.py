@@ -507,13 +507,17 @@ def test_status_shows_nets_worth_a_look_first() -> None:
     a = farm.start(farm.only_job(), "w1")
     farm.feed(fitness(a, "w1", 3, 0.4))
     runs, values, total = farm.monitor.status(P.StatusRequest(limit=2))
-    nets = M.net_rows(values)
+    nets = [P.NetRow(**dict(zip(M.NET_ROW_FIELDS, v))) for v in values]
     assert total == 3 and len(nets) == 2 and all(n.state == "running" for n in nets)
     assert runs[0].running == 3 and runs[0].best_test_error == 0.4
 
 
 def test_the_status_reply_made_straight_from_values_is_the_reply_the_models_make() -> None:
-    from angel.monitor_view import NET_ROW_FIELDS, status_json, worker_rows
+    from angel.monitor_view import status_json, worker_rows
+
+    def models(values: list[M.NetValues]) -> list[P.NetRow]:  # the rows as the models make them, field by field
+        return [P.NetRow(net_id=i, run_id=r, stage=s, state=st, epoch=e, best_test_error=b, best_epoch=be,
+                         test_error=t, worker=w, updated=u, moves=m) for i, r, s, st, e, b, be, t, w, u, m in values]
 
     farm = Farm()
     farm.submit()
@@ -528,8 +532,8 @@ def test_the_status_reply_made_straight_from_values_is_the_reply_the_models_make
                            for w in ("w1", "w2")], {"w1": 12.5})
     wire = status_json(head, workers, values)
     slow = head.model_copy(update={"workers": [P.WorkerRow(**w) for w in workers],
-                                   "nets": M.net_rows(values)}).model_dump_json()
-    assert NET_ROW_FIELDS == tuple(P.NetRow.model_fields) and tuple(workers[0]) == tuple(P.WorkerRow.model_fields)
+                                   "nets": models(values)}).model_dump_json()
+    assert M.NET_ROW_FIELDS == tuple(P.NetRow.model_fields) and tuple(workers[0]) == tuple(P.WorkerRow.model_fields)
     assert workers[0]["job_threads"] == {"j~1": 2} and workers[0]["seen"] == 12.5
     assert json.loads(wire, parse_constant=lambda c: pytest.fail(f"{c} is not JSON")) == json.loads(slow)
     assert P.StatusReply.model_validate_json(wire) == P.StatusReply.model_validate_json(slow)
