@@ -583,7 +583,8 @@ class Coordinator(RunRecovery):
                 resume_hash = P.sha256(self.store.checkpoint_bytes(c.run_id, c.resume_file))
                 book.remember(resume_hash, c.resume_file)
         assign = P.Assign(run_id=c.run_id, job_id=c.job_id, nets=list(c.nets), data=c.data, resume=resume_hash,
-                          queued=c.queued, snapshot_seconds=self.s.snapshot_seconds)
+                          queued=c.queued, snapshot_seconds=self.s.snapshot_seconds, precision=c.precision,
+                          engine=c.engine)
         self.pool.submit(self._send_assign, c.worker_id, assign)
 
     def _send_assign(self, wid: str, assign: P.Assign) -> None:

@@ -34,6 +34,7 @@ from angel.netmaker import budget_split, make_chooser, stage_space, task_templat
 from angel.netmaker._base import fmt_number
 from angel.tables import ROLE_LABELS, count, percent
 from mammoth_core.accounting import MammothCost, Role, mammoth_cost
+from mammoth_core.bundle import choose_engine
 from mammoth_core.spec import MLPSpec
 
 __all__ = ["Span", "StagePlan", "MammothPlan", "Plan", "make_plan", "render"]
@@ -89,6 +90,15 @@ class StagePlan:
     smallest: str
     largest: str
     budget: int | None  # its share of the descriptor's budget
+    precision: str = "fp32"  # train.precision
+    engine: str = "auto"  # train.engine
+    engines: tuple[str, ...] = ("primal",)  # what ``auto`` comes to on this data (a Task Net: each end of its range)
+
+    @property
+    def engine_text(self) -> str:
+        if self.engine != "auto":
+            return f"{self.engine} engine"
+        return "auto engine: " + " or ".join(dict.fromkeys(self.engines))
 
     @property
     def architecture(self) -> str:
@@ -122,6 +132,7 @@ class StagePlan:
             "chosen_points": self.chosen_points, "repeats": self.repeats, "nets": self.nets,
             "max_epochs": self.max_epochs, "weight_adjustments": self.weight_adjustments.to_dict(),
             "smallest_net": self.smallest, "largest_net": self.largest, "budget": self.budget,
+            "precision": self.precision, "engine": self.engine, "engines": list(dict.fromkeys(self.engines)),
         }
 
 
@@ -234,6 +245,9 @@ def _stage_plan(loaded: LoadedDescriptor, name: str, budget: int | None) -> Stag
     hi_layers = [layers for layers, _ in hi_space.classes()]
     smallest = min(lo_layers, key=lambda ls: (MLPSpec(ls).connections, ls), default=())
     largest = max(hi_layers, key=lambda ls: (MLPSpec(ls).connections, ls), default=())
+    data = loaded.stage_data(name)
+    ins = sorted({ls[0] for ls in lo_layers + hi_layers})
+    engines = tuple(choose_engine(i, data.n_train, data.n_test) for i in (ins[0], ins[-1])) if ins else ("primal",)
     return StagePlan(
         name=name, kind=stage.kind, data=stage.data, chooser=_chooser_text(loaded, name),
         depends_on=loaded.dependencies(name),
@@ -243,7 +257,8 @@ def _stage_plan(loaded: LoadedDescriptor, name: str, budget: int | None) -> Stag
         points=lo_space.size, chosen_points=nets // lo_space.repeats if lo_space.repeats else 0,
         repeats=lo_space.repeats, nets=nets, max_epochs=lo_space.max_epochs,
         weight_adjustments=Span(lo, hi), smallest="-".join(map(str, smallest)),
-        largest="-".join(map(str, largest)), budget=budget,
+        largest="-".join(map(str, largest)), budget=budget, precision=stage.train.precision,
+        engine=stage.train.engine, engines=engines if stage.train.engine == "auto" else (stage.train.engine,),
     )
 
 
@@ -337,7 +352,7 @@ def render(plan: Plan) -> list[RenderableType]:
         table.add_row(
             s.name, ROLE_LABELS[_ROLES[s.kind]], s.data,
             Text.assemble(s.architecture, (f"\n{s.chooser}; lr {_rates(s.learning_rates)}, "
-                                           f"momentum {_rates(s.momenta)}", "dim")),
+                                           f"momentum {_rates(s.momenta)}; {s.precision}, {s.engine_text}", "dim")),
             Text.assemble(count(s.nets), (f"\n{s.formula}", "dim")), count(s.max_epochs), str(s.weight_adjustments),
         )
     table.add_section()

@@ -39,7 +39,9 @@ recent Xeons). Rounding a whole product to bf16 each epoch would add 0.4% noise 
 pre-activation, so bf16 mode keeps the layer-1 pre-activations as a running fp32 sum and adds
 each epoch's *step* (``V X^T``, or ``V_C G`` in exemplar coordinates) computed in bf16 — the
 rounding then scales with the small step, not the whole value — and recomputes them exactly in
-fp32 every ``BF16_REFRESH`` epochs so rounding cannot accumulate.
+fp32 every ``BF16_REFRESH`` epochs so rounding cannot accumulate. A net paused between two
+recomputations carries its running sum in its state (:class:`~mammoth_core.state.Bf16Sum`), so a
+resumed bf16 net, like an fp32 one, continues bit for bit.
 
 Nets stop independently (max epochs, patience, divergence, a kill request); a stopped net's rows
 are dropped from the bundle, so it stops costing compute.
@@ -58,6 +60,7 @@ import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch sta
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.exceptions import SpecError
 from mammoth_core.state import (
+    Bf16Sum,
     Directive,
     DualState,
     EngineMode,
@@ -145,7 +148,8 @@ def _recenter(s: NetState, offset: torch.Tensor | None) -> NetState:
         bias_velocity=[s.bias_velocity[0] + vw @ shift, *s.bias_velocity[1:]],
         best_biases=[s.best_biases[0] + bw @ shift, *s.best_biases[1:]],
         input_offset=None if offset is None else offset.clone(),
-        dual=None,  # exemplar coordinates belong to the old centring
+        dual=None,  # exemplar coordinates and running pre-activations belong to the old centring
+        bf16_sum=None,
     )
 
 
@@ -479,12 +483,16 @@ class Bundle:
                                       st.best_w[j, :o, :i], st.best_b[j, :o, 0])):
                 out.append(cpu(t))
         weights, biases, wv, bv, bw, bb = lists
+        running_sum = None  # at a recomputation epoch the weights alone say it all
+        if self.zc is not None and s.status is NetStatus.RUNNING and net.epoch % BF16_REFRESH != 0:
+            running_sum = Bf16Sum(self.data_hash, cpu(self.zc[r]))
         return NetState(
             job=s.job, epoch=net.epoch, weights=weights, biases=biases, weight_velocity=wv, bias_velocity=bv,
             best_epoch=net.best_epoch, best_test_error=net.best_error, best_weights=bw, best_biases=bb,
             rng_state=s.rng_state, status=s.status, diverged_epoch=s.diverged_epoch,
             train_error=list(s.train_error), test_error=list(s.test_error), dual=dual,
             input_offset=None if self.offset is None else self.offset.detach().to("cpu").clone(),
+            bf16_sum=running_sum,
         )
 
     def states(self) -> list[NetState]:
@@ -509,7 +517,10 @@ class Bundle:
         if self.precision == "bf16":
             nb = self.n_all  # the running pre-activations cover every column
             if self.zc is None or self.nets[0].epoch % BF16_REFRESH == 0:
+                resuming = self.zc is None and self.nets[0].epoch % BF16_REFRESH != 0
                 self.zc = self._exact_z1(nb)
+                if resuming:
+                    self._restore_sums()
             _ACT_OUT[self.acts[0]](self.zc, lay.h1_buf[: lay.h_total, :nb])
         else:
             nb = self.n_all if with_test else self.n_train
@@ -564,6 +575,15 @@ class Bundle:
 
     def _empty(self, *shape: int) -> torch.Tensor:
         return torch.empty(shape, dtype=self.dtype, device=self.device)
+
+    def _restore_sums(self) -> None:
+        """bf16 resume: each net paused between recomputations continues from its running sum."""
+        assert self.zc is not None
+        for j, net in enumerate(self.nets):
+            b = net.state.bf16_sum
+            rows = self.lay.net_rows[j]
+            if b is not None and b.data_hash == self.data_hash and b.z.shape == (len(rows), self.n_all):
+                self.zc[rows] = b.z.to(self.device, self.zc.dtype)
 
     def _exact_z1(self, nb: int, out: torch.Tensor | None = None) -> torch.Tensor:
         """Layer-1 pre-activations of the first ``nb`` exemplars, in the training dtype."""

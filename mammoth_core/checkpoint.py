@@ -30,7 +30,7 @@ import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch sta
 from mammoth_core.atomic import atomic_write
 from mammoth_core.exceptions import CheckpointError
 from mammoth_core.summary import CODES, DUAL, FORMAT, LISTS, NetSummary, read_header, summaries_from_bytes
-from mammoth_core.state import DualState, NetJob, NetState, TrainConfig
+from mammoth_core.state import Bf16Sum, DualState, NetJob, NetState, TrainConfig
 
 __all__ = ["FORMAT", "save_states", "load_states", "states_to_bytes", "states_from_bytes"]
 
@@ -101,6 +101,8 @@ def states_to_bytes(states: Sequence[NetState]) -> bytes:
                 tensors[f"{p}dual.{name}"] = getattr(s.dual, name)
         if s.input_offset is not None:
             tensors[f"{p}input_offset"] = s.input_offset
+        if s.bf16_sum is not None:
+            tensors[f"{p}bf16_sum"] = s.bf16_sum.z
         nets.append({
             "job": _job_dict(s.job),
             "epoch": s.epoch,
@@ -110,6 +112,7 @@ def states_to_bytes(states: Sequence[NetState]) -> bytes:
             "status": s.status.value,
             "diverged_epoch": s.diverged_epoch,
             "dual_data_hash": s.dual.data_hash if s.dual is not None else None,
+            "bf16_sum_data_hash": s.bf16_sum.data_hash if s.bf16_sum is not None else None,
         })
     return _safetensors(tensors, {"format": FORMAT, "nets": json.dumps(nets)})
 
@@ -135,10 +138,14 @@ def _state(i: int, r: NetSummary, n: dict[str, Any], tensors: dict[str, torch.Te
     dual = None
     if n.get("dual_data_hash") is not None:
         dual = DualState(n["dual_data_hash"], *(tensors[f"{p}dual.{name}"] for name in DUAL))
+    bf16_sum = None
+    if n.get("bf16_sum_data_hash") is not None:
+        bf16_sum = Bf16Sum(n["bf16_sum_data_hash"], tensors[f"{p}bf16_sum"])
     return NetState(
         job=r.job, epoch=r.epoch, rng_state=tensors[f"{p}rng_state"], best_epoch=r.best_epoch,
         best_test_error=r.best_test_error, status=r.status, diverged_epoch=r.diverged_epoch,
         train_error=r.train_error, test_error=r.test_error, dual=dual, input_offset=tensors.get(f"{p}input_offset"),
+        bf16_sum=bf16_sum,
         **{name: [tensors[f"{p}{name}.{l}"] for l in range(r.spec.depth)] for name in LISTS},
     )
 

@@ -3,7 +3,8 @@
 * :class:`TrainConfig` — how one net trains; :class:`NetJob` — one net to train (id, architecture,
   seed, config); :class:`NetStatus` — whether it is still running, and if not why it ended.
 * :class:`NetState` — everything about one net in training, enough to resume it exactly anywhere;
-  :class:`DualState` — its first layer in exemplar coordinates (see :mod:`mammoth_core.bundle`).
+  :class:`DualState` — its first layer in exemplar coordinates, :class:`Bf16Sum` — bf16 mode's running
+  pre-activations (see :mod:`mammoth_core.bundle`).
 * :class:`EpochReport` — what one bundle epoch measured; :class:`Directive` — what a caller may ask
   between epochs; ``OnEpoch`` / ``OnCheckpoint`` — the callbacks that carry them.
 * :func:`init_state` (a net's initial weights), :func:`layer_lr` (a layer's step size),
@@ -60,6 +61,7 @@ __all__ = [
     "NetJob",
     "NetStatus",
     "NetState",
+    "Bf16Sum",
     "DualState",
     "EpochReport",
     "Directive",
@@ -93,6 +95,21 @@ class DualState:
 
 
 @dataclass
+class Bf16Sum:
+    """bf16 mode's running fp32 layer-1 pre-activations (see :mod:`mammoth_core.bundle`).
+
+    ``z`` is ``(hidden, n_all)``: ``W1 x + b1`` for the training then the test exemplars, as the
+    running sum holds it between two exact recomputations. It differs from the exact value by the
+    bf16 rounding of the steps since the last one, so a net resumed from the weights alone would
+    take another path; kept in checkpoints so a resumed bf16 net continues bit for bit. Only
+    meaningful on the data set with ``data_hash``.
+    """
+
+    data_hash: str
+    z: torch.Tensor  # (hidden, n_train + n_test)
+
+
+@dataclass
 class NetState(OfJob):
     """Everything about one net in training: enough to resume it exactly, anywhere.
 
@@ -118,6 +135,7 @@ class NetState(OfJob):
     test_error: list[float] = field(default_factory=list)
     dual: DualState | None = None
     input_offset: torch.Tensor | None = None  # (inputs,): training used x - offset; None = raw inputs
+    bf16_sum: Bf16Sum | None = None  # bf16 training paused between exact recomputations
 
     @property
     def weight_adjustments_to_best(self) -> int | None:

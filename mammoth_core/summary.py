@@ -192,6 +192,12 @@ def _check(where: str, r: NetSummary, n: Mapping[str, Any], p: str, tensors: Map
         raise CheckpointError(f"{where}: input_offset has shape {offset.shape}, expected {(layers[0],)}")
     if math.isnan(r.best_test_error):
         raise CheckpointError(f"{where}: best test error is NaN")
+    if n.get("bf16_sum_data_hash") is not None:
+        z = tensors.get(f"{p}bf16_sum")
+        if z is None or len(z.shape) != 2 or z.shape[0] != layers[1] or z.code not in FLOATS:
+            raise CheckpointError(f"{where}: bf16_sum is missing or not a (hidden, exemplars) float matrix")
+        if not is_finite(f"{p}bf16_sum"):
+            raise CheckpointError(f"{where}: bf16_sum contains NaN or Inf")
     if n.get("dual_data_hash") is not None:
         d = {name: tensors[f"{p}dual.{name}"] for name in DUAL}
         h, n_in = layers[1], layers[0]

@@ -234,6 +234,10 @@ class Train(_Model):
     checkpoint_every: Annotated[Whole, Field(ge=0, le=MAX_EPOCHS)] = 0
     patience: Annotated[Whole, Field(ge=1, le=MAX_EPOCHS)] | None = None
     init_scale: Annotated[Real, Field(gt=0, le=MAX_INIT_SCALE)] = 1.0
+    # how the fused engine runs layer 1 (mammoth_core.bundle): bf16 GEMMs with fp32 weights and
+    # running sums, and exemplar coordinates (dual) or the textbook form (primal); auto picks by FLOPs
+    precision: Literal["fp32", "bf16"] = "fp32"
+    engine: Literal["auto", "primal", "dual"] = "auto"
 
     @model_validator(mode="after")
     def _intervals(self) -> Train:

@@ -248,6 +248,8 @@ class SendAssign:
     data: P.DataRef
     resume_file: str | None
     queued: int = 0  # jobs waiting behind it: the worker readies its next Trainer when there are some
+    precision: Literal["fp32", "bf16", "fp64"] = "fp32"  # the nets' stage's train.precision and train.engine
+    engine: Literal["auto", "primal", "dual"] = "auto"
 
 
 @dataclass(frozen=True)

@@ -367,7 +367,9 @@ class MonitorState:
                                    config=self._config(n)) for n in nets)
         data = P.DataRef(hash=job.data_hash, name=nets[0].made.data.name, n_inputs=job.n_inputs,
                          n_outputs=job.n_outputs)
-        self._out.append(SendAssign(ev.worker_id, book.run_id, job.job_id, specs, data, job.resume_file, ev.queued))
+        made = nets[0].made  # a bundle's nets share their precision and engine (Maker.bundles)
+        self._out.append(SendAssign(ev.worker_id, book.run_id, job.job_id, specs, data, job.resume_file, ev.queued,
+                                    made.precision, made.engine))
 
     def _config(self, n: NetEntry) -> dict[str, float | int | str | None]:
         c = n.made.job.config

@@ -12,8 +12,8 @@ by the NPZ file's content hash, or by the descriptor's data name and generator p
 * **Seed**: derived from (run seed, stage, architecture, repeat) only, so it never depends on
   scheduling; nets differing only in learning parameters start from the same weights.
 * **Config**: :class:`~mammoth_core.state.TrainConfig` from the stage's ``train`` block.
-* **Bundles**: nets sharing a data set, FeNN inputs and :func:`~mammoth_core.state.bundle_key`
-  are grouped, at most ``max_bundle`` per bundle, in the order given.
+* **Bundles**: nets sharing a data set, FeNN inputs, :func:`~mammoth_core.state.bundle_key`,
+  precision and engine are grouped, at most ``max_bundle`` per bundle, in the order given.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from angel.exceptions import UsageError
 from angel.netmaker._base import NetChoice, StageSpace, Winner, derive_seed
 from angel.netmaker._staged import stage_space
 from mammoth_core.spec import MLPSpec
-from mammoth_core.state import NetJob, TrainConfig, bundle_key
+from mammoth_core.state import EngineMode, NetJob, Precision, TrainConfig, bundle_key
 
 __all__ = ["DataSource", "FennInput", "MadeNet", "BundlePlan", "Maker", "file_sha256"]
 
@@ -89,6 +89,8 @@ class MadeNet:
     features: tuple[FennInput, ...]  # a Task Net's FeNN inputs, first; then data.modalities raw
     fitness: tuple[str, ...]
     choice: NetChoice
+    precision: Precision = "fp32"  # the stage's train.precision and train.engine: one per bundle
+    engine: EngineMode = "auto"
 
     @property
     def spec(self) -> MLPSpec:
@@ -188,6 +190,8 @@ class Maker:
             features=features,
             fitness=tuple(stage.fitness),
             choice=choice,
+            precision=t.precision,
+            engine=t.engine,
         )
 
     def make_all(self, choices: Iterable[NetChoice]) -> list[MadeNet]:
@@ -208,7 +212,7 @@ class Maker:
         return made, original
 
     def bundles(self, nets: Sequence[MadeNet]) -> list[BundlePlan]:
-        """Group nets for the fused engine: same data and FeNN inputs and ``bundle_key``, at most
+        """Group nets for the fused engine: same data, FeNN inputs, ``bundle_key``, precision and engine, at most
         ``max_bundle`` each; groups in order of first appearance.
 
         A group too big for one bundle is split into bundles of balanced cost (connections x max
@@ -217,7 +221,8 @@ class Maker:
         """
         groups: dict[tuple[object, ...], list[MadeNet]] = {}
         for net in nets:
-            key = (net.data.key, tuple((f.net_id, f.modalities) for f in net.features), bundle_key(net.job))
+            key = (net.data.key, tuple((f.net_id, f.modalities) for f in net.features), bundle_key(net.job),
+                   net.precision, net.engine)
             groups.setdefault(key, []).append(net)
         out: list[BundlePlan] = []
         for members in groups.values():

@@ -120,7 +120,8 @@ def _summary(r: Report) -> str:
         ("Run", r.run_id), ("Descriptor", r.name or "(no name)"), ("Status", fmt.status_text(r)),
         ("Nets", f"{r.nets} ({phases})"),
         ("Stages", "; ".join(f"{s.name}: {s.kind} on {s.data}, {s.nets} nets"
-                             + (f", {s.n_test} test exemplars" if s.n_test else "") for s in r.stages)),
+                             + (f", {s.n_test} test exemplars" if s.n_test else "")
+                             + f", trained {s.precision} ({s.engine} engine)" for s in r.stages)),
         ("Relative error", f"summed squared test error / ({r.relative_to})" if r.relative_to != "none"
          else "plain summed squared error (test-set size unknown)"),
         ("Work seen in the log", f"{count(r.work.weight_adjustments)} weight adjustments, {r.work.workers} workers, "

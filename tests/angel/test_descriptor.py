@@ -87,6 +87,7 @@ def test_defaults():
     assert (d.seed, d.concurrency, d.budget, d.max_bundle, d.chooser.kind) == (0, 20, None, 64, "grid")
     assert (s.repeats, s.train.max_epochs, s.train.learning_rate, s.train.momentum) == (1, 1000, [0.002], [0.5])
     assert (s.train.eval_every, s.train.checkpoint_every, s.train.patience, s.train.lr_scale) == (1, 0, None, "sqrt_fan_in")
+    assert (s.train.precision, s.train.engine) == ("fp32", "auto")
     assert (s.fitness, s.winners.by, s.winners.count, s.extra_layers) == (["sse"], "consistent", 1, [[]])
     assert (s.activations.hidden, s.activations.output, s.connectivity) == ("sigmoid", "sigmoid", "full")
     assert loaded.data["e"].generate is not None and loaded.data["e"].generate.exemplars == 1000
@@ -183,6 +184,16 @@ def test_every_problem_at_once():
     find(found, "stages.mono.repeats", line_of(text, "1000000"), "maximum")
     assert len(found) == 7
     assert [p.line for p in found] == sorted(p.line for p in found if p.line is not None)
+
+
+def test_precision_and_engine_are_checked():
+    text = "data: {e: {generate: {scenario: edges}}}\nstages: {s: {kind: plain, data: e, hidden: 3,\n" \
+           "  train: {precision: fp16,\n    engine: fast}}}\n"
+    found = problems(text)
+    find(found, "stages.s.train.precision", line_of(text, "fp16"), "expected 'fp32' or 'bf16', got 'fp16'")
+    find(found, "stages.s.train.engine", line_of(text, "fast"), "expected 'auto', 'primal' or 'dual', got 'fast'")
+    ok = loads(text.replace("fp16", "bf16").replace("fast", "dual")).stage("s").train
+    assert (ok.precision, ok.engine) == ("bf16", "dual")
 
 
 def test_anchor_merge_problems_point_at_the_anchor():

@@ -348,6 +348,28 @@ def test_bundles_group_same_data_and_key_up_to_max_size():
     assert maker.bundles(nets) == bundles  # stable
 
 
+def test_bundles_never_mix_precisions_or_engines():
+    text = """
+name: mixed
+data:
+  e: {generate: {scenario: edges, exemplars: 50, seed: 1}}
+stages:
+  a: {kind: plain, data: e, hidden: [2, 3], train: {precision: bf16}}
+  b: {kind: plain, data: e, hidden: [2, 3]}
+  c: {kind: plain, data: e, hidden: [2, 3], train: {engine: dual}}
+"""
+    loaded = loads(text)
+    maker = Maker(loaded)
+    nets = maker.make_all(drain(StagedChooser(loaded), lambda c: {"sse": 1.0}).chosen)
+    assert {(n.stage, n.precision, n.engine) for n in nets} == {("a", "bf16", "auto"), ("b", "fp32", "auto"),
+                                                                 ("c", "fp32", "dual")}
+    bundles = maker.bundles(nets)
+    assert sorted(tuple(sorted({n.stage for n in b.nets})) for b in bundles) == [("a",), ("b",), ("c",)]
+    same = loads(text.replace("train: {precision: bf16}", "train: {}").replace("train: {engine: dual}", "train: {}"))
+    maker = Maker(same)
+    assert len(maker.bundles(maker.make_all(drain(StagedChooser(same), lambda c: {"sse": 1.0}).chosen))) == 1
+
+
 def test_maker_refuses_a_foreign_choice():
     from angel.exceptions import UsageError
 

@@ -141,6 +141,21 @@ def test_plan_says_how_many_nets_a_bundle_starts_with(limits: str, whole: int):
     assert f"a stage's nets start {whole} to a bundle while it has that many left" in console.export_text()
 
 
+def test_plan_says_each_stage_s_precision_and_what_auto_picks():
+    """Monolith and FeNNs have more inputs (900-1924) than exemplars (1000 + 1000): exemplar
+    coordinates (dual) cost fewer FLOPs there, and the plan says so before anything runs."""
+    text = SITE2.read_text().replace("max_epochs: 800}", "max_epochs: 800, precision: bf16, engine: primal}", 1)
+    plan = make_plan(loads(text, base_dir=SITE2.parent))
+    got = {s["name"]: (s["precision"], s["engine"], s["engines"]) for s in plan.to_dict()["stages"]}
+    assert got == {"monolith": ("fp32", "auto", ["dual"]), "range_fenn": ("bf16", "primal", ["primal"]),
+                   "colour_fenn": ("fp32", "auto", ["dual"]), "task": ("fp32", "auto", ["primal"])}
+    console = Console(record=True, width=250)
+    for part in render(plan):
+        console.print(part)
+    out = console.export_text()
+    assert "bf16, primal engine" in out and "fp32, auto engine: dual" in out and "fp32, auto engine: primal" in out
+
+
 def test_plan_task_net_winner_combinations():
     plan = make_plan(load(ROOT / "descriptors" / "examples" / "own_npz.yaml"))
     stages = {s.name: s for s in plan.stages}

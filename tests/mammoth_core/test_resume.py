@@ -48,6 +48,9 @@ def assert_identical(a: NetState, b: NetState) -> None:  # noqa: C901
     if a.dual is not None and b.dual is not None:
         for name in ("origin_w", "origin_b", "coeff", "velocity", "best_coeff"):
             assert torch.equal(getattr(a.dual, name), getattr(b.dual, name)), name
+    assert (a.bf16_sum is None) == (b.bf16_sum is None)
+    if a.bf16_sum is not None and b.bf16_sum is not None:
+        assert a.bf16_sum.data_hash == b.bf16_sum.data_hash and torch.equal(a.bf16_sum.z, b.bf16_sum.z)
 
 
 def _pause_at(epoch: int):  # type: ignore[no-untyped-def]
@@ -97,6 +100,47 @@ def test_resume_in_process_after_a_checkpoint_callback() -> None:
     assert len(resumed) == 6  # every net was still running at epoch 30
     for s in uninterrupted:
         assert_identical(s, resumed[s.net_id])
+
+
+@pytest.mark.parametrize("engine", ["primal", "dual"])
+def test_bf16_resume_between_recomputations_is_bit_exact(engine: str) -> None:
+    """bf16 keeps layer 1's pre-activations as a running sum, recomputed exactly every
+    BF16_REFRESH epochs; a net paused in between carries the sum, so it continues bit for bit.
+    Resumed from its weights alone it takes another path: the sum is what makes it exact."""
+    from mammoth_core.bundle import BF16_REFRESH
+
+    data = teacher_data()
+    jobs = _jobs()
+    at = BF16_REFRESH + BF16_REFRESH // 2  # between two recomputations
+    uninterrupted = train(jobs, data, engine=engine, precision="bf16")
+    paused = Bundle([init_state(j) for j in jobs], data, engine=engine, precision="bf16").run(
+        on_epoch=_pause_at(at - 1))
+    assert all(s.epoch == at and s.bf16_sum is not None for s in paused)
+    blob = states_to_bytes(paused)
+    resumed = {s.net_id: s for s in train(states_from_bytes(blob), data, engine=engine, precision="bf16")}
+    for s in uninterrupted:
+        assert_identical(s, resumed[s.net_id])
+    weights_only = [replace(s, bf16_sum=None) for s in states_from_bytes(blob)]
+    other = {s.net_id: s for s in train(weights_only, data, engine=engine, precision="bf16")}
+    assert any(s.train_error != other[s.net_id].train_error for s in uninterrupted)
+    at_refresh = Bundle([init_state(j) for j in jobs], data, engine=engine, precision="bf16").run(
+        on_epoch=_pause_at(2 * BF16_REFRESH - 1))
+    assert all(s.bf16_sum is None for s in at_refresh)  # the weights say it all there
+    ended = [s for s in uninterrupted if s.status.is_finished()]
+    assert ended and all(s.bf16_sum is None for s in ended)
+
+
+def test_a_running_sum_that_does_not_fit_its_net_is_refused() -> None:
+    data = teacher_data()
+    paused = Bundle([init_state(j) for j in _jobs()], data, precision="bf16").run(on_epoch=_pause_at(4))
+    s = paused[0]
+    assert s.bf16_sum is not None
+    bad = replace(s, bf16_sum=replace(s.bf16_sum, z=s.bf16_sum.z[:-1]))
+    with pytest.raises(CheckpointError, match="bf16_sum"):
+        states_from_bytes(states_to_bytes([bad]))
+    nan = replace(s, bf16_sum=replace(s.bf16_sum, z=torch.full_like(s.bf16_sum.z, float("nan"))))
+    with pytest.raises(CheckpointError, match="bf16_sum contains NaN"):
+        states_from_bytes(states_to_bytes([nan]))
 
 
 def test_checkpoint_round_trip_and_damage(tmp_path: Path) -> None:

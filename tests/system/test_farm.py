@@ -19,14 +19,17 @@ import pytest
 
 from angel import events as E
 from angel.local import LocalFarm
+from angel.exceptions import StoreError
 from angel.store import FileRunStore
+from mammoth_core.bundle import BF16_REFRESH
+from mammoth_core.checkpoint import states_from_bytes
 from tests.system.conftest import REPO, wait_for
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(300)]
 
 
 def _descriptor(tmp: Path, name: str, *, hidden: str, repeats: int, epochs: int, exemplars: int = 300,
-                checkpoint_every: int = 50, eval_every: int = 1, max_bundle: int = 4) -> Path:
+                checkpoint_every: int = 50, eval_every: int = 1, max_bundle: int = 4, precision: str = "fp32") -> Path:
     p = tmp / f"{name}.yaml"
     p.write_text(textwrap.dedent(f"""\
         name: {name}
@@ -41,7 +44,8 @@ def _descriptor(tmp: Path, name: str, *, hidden: str, repeats: int, epochs: int,
             data: edges
             hidden: {hidden}
             repeats: {repeats}
-            train: {{max_epochs: {epochs}, learning_rate: 0.1, checkpoint_every: {checkpoint_every}, eval_every: {eval_every}}}
+            train: {{max_epochs: {epochs}, learning_rate: 0.1, checkpoint_every: {checkpoint_every}, eval_every: {eval_every},
+                     precision: {precision}}}
         """))
     return p
 
@@ -224,9 +228,11 @@ def test_a_worker_killed_mid_run_loses_nothing(tmp_path: Path, farms: list[Farm]
 def test_nets_that_set_no_checkpoint_interval_are_snapshotted_by_training_time(tmp_path: Path,
                                                                                farms: list[Farm]) -> None:
     """checkpoint_every 0: the Trainer snapshots every --snapshot-seconds of training (by time,
-    not every N epochs, whose cost varies a thousandfold), and pausing for it changes no curve."""
+    not every N epochs, whose cost varies a thousandfold), and pausing for it changes no curve.
+    The nets train in bf16 (their stage's train.precision), which the snapshots show: they carry
+    the running pre-activation sums that only bf16 training keeps, and resume exactly from them."""
     desc = _descriptor(tmp_path, "timed", hidden="[2, 3]", repeats=1, epochs=8000, exemplars=600,
-                       checkpoint_every=0, eval_every=50, max_bundle=2)
+                       checkpoint_every=0, eval_every=50, max_bundle=2, precision="bf16")
     farm = Farm(tmp_path / "farm", 1, coordinator_args=("--snapshot-seconds", "0.5"))
     farms.append(farm)
     run = farm.submit(desc)
@@ -241,6 +247,16 @@ def test_nets_that_set_no_checkpoint_interval_are_snapshotted_by_training_time(t
     epochs = [max(e.epochs) for e in snaps]
     assert epochs == sorted(epochs) and len(set(epochs)) == len(epochs), epochs
     print(f"\n{len(snaps)} timed snapshots in {(ended - started) / 1e9:.1f} s, at epochs {epochs}")
+    kept = {}  # the store keeps only the latest snapshots
+    for e in snaps:
+        try:
+            kept[max(e.epochs)] = states_from_bytes(farm.store.checkpoint_bytes(run, e.file))
+        except StoreError:
+            pass
+    between = [states for epoch, states in kept.items() if epoch % BF16_REFRESH]
+    assert between, f"no snapshot kept between two bf16 recomputations: {sorted(kept)}"
+    for states in between:
+        assert all(st.bf16_sum is not None for st in states if not st.status.is_finished()), "trained in fp32"
     got = _curves(farm.store, run)
     ref = _reference(tmp_path, farms, desc)  # the default 30 s: this run is over first
     ref_events = list(farms[-1].store.replay(next(iter(farms[-1].store.runs()))))

@@ -31,6 +31,8 @@ class StageRow(ReportModel):
     n_test: int | None
     nets: int
     evaluated: int  # nets with a fitness curve
+    precision: str = "fp32"  # the stage's train.precision and train.engine
+    engine: str = "auto"
 
 
 class Report(ReportModel):
@@ -89,7 +91,8 @@ def build_report(run: RunData, *, throughput: float | None = None, thesis_throug
     stage_names = sorted({v.stage for v in views} | set(info.stages), key=lambda s: (info.stage(s).order, s))
     stages = [StageRow(name=s, kind=info.stage(s).kind, data=info.stage(s).data, n_test=info.stage(s).n_test,
                        nets=sum(1 for v in views if v.stage == s),
-                       evaluated=sum(1 for v in views if v.stage == s and v.curve is not None))
+                       evaluated=sum(1 for v in views if v.stage == s and v.curve is not None),
+                       precision=info.stage(s).precision, engine=info.stage(s).engine)
               for s in stage_names]
     return Report(
         run_id=run.run_id, name=info.name, status=check.status, status_detail=check.status_detail,

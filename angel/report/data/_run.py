@@ -46,6 +46,8 @@ class StageInfo:
     fenns: tuple[str, ...] = ()  # a Task Net's fenn stages (reused FeNNs are not stages here)
     additional_inputs: int | None = 0  # a Task Net's raw input columns (None: unknown)
     order: int = 0
+    precision: str = "fp32"  # train.precision and train.engine: how its bundles trained
+    engine: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -79,7 +81,7 @@ def describe_stages(text: str, base_dir: str | Path | None = None) -> RunInfo:
             fenns = tuple(s.stage for s in loaded.fenn_sources(name) if s.stage is not None)
             extra = sum(m.width for m in loaded.raw_inputs(name))
         stages[name] = StageInfo(name, stage.kind, stage.data, loaded.stage_data(name).n_test, stage.winners.by,
-                                 fenns, extra, i)
+                                 fenns, extra, i, stage.train.precision, stage.train.engine)
     return RunInfo(loaded.descriptor.name, stages)
 
 
@@ -103,9 +105,11 @@ def _from_yaml(text: str, problem: str) -> RunInfo:
         n_test = gen.get("exemplars", 1000) if isinstance(gen, dict) else None
         winners: dict[str, Any] = s["winners"] if isinstance(s.get("winners"), dict) else {}
         fenns = tuple(f for f in s.get("fenns", []) if isinstance(f, str)) if isinstance(s.get("fenns"), list) else ()
+        train: dict[str, Any] = s["train"] if isinstance(s.get("train"), dict) else {}
         stages[str(name)] = StageInfo(str(name), str(s.get("kind", "?")), d,
                                       n_test if isinstance(n_test, int) else None,
-                                      str(winners.get("by", "consistent")), fenns, None, i)
+                                      str(winners.get("by", "consistent")), fenns, None, i,
+                                      str(train.get("precision", "fp32")), str(train.get("engine", "auto")))
     title = doc.get("name")
     return RunInfo(title if isinstance(title, str) else None, stages, problem)
 

@@ -232,6 +232,10 @@ def test_describe_stages_falls_back_to_the_yaml() -> None:
     assert broken.name == "conflicting_random" and broken.stages["task"].kind == "tasknet"
     assert broken.stages["monolith"].n_test == 10 and broken.stages["task"].additional_inputs is None
     assert describe_stages("[1, 2").stages == {}
+    bf16 = DESCRIPTOR.replace("hidden: [4]}", "hidden: [4], train: {precision: bf16, engine: dual}}")
+    for info in (describe_stages(bf16), describe_stages(bf16.replace("hidden: [4],", "hidden: [4], bogus: 1,"))):
+        assert (info.stages["task"].precision, info.stages["task"].engine) == ("bf16", "dual")
+        assert (info.stages["monolith"].precision, info.stages["monolith"].engine) == ("fp32", "auto")
 
 
 def test_a_stage_without_results_and_nets_nobody_evaluated(tmp_path) -> None:  # type: ignore[no-untyped-def]

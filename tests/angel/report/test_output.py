@@ -172,3 +172,4 @@ def test_the_page_without_plotly_keeps_its_tables(written, monkeypatch) -> None:
     page = render_html(report, {k: v for k, v in files.items() if k.endswith(".png")})
     assert "plotly is not installed" in page and 'data-plot="' not in page
     assert "23,220,000" in page and page.count("data:image/png;base64,") == sum(1 for f in files if f.endswith(".png"))
+    assert "monolith: monolith on task, 4 nets, 10 test exemplars, trained fp32 (auto engine)" in page
