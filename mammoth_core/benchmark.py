@@ -16,15 +16,20 @@ Measured in the same run, on the same data, from the same initial weights:
   engine run, so a shared machine's slow and quiet spells weigh on both alike (the headline); the
   *burst* one is the best of three short timings (what a quiet machine can reach).
 
+On a GPU (``device="cuda"``) the same comparison runs on that device, with ``tf32`` (fp32
+tensors, TensorFloat-32 matrix products) as a further precision, and :func:`dense_gemm_gflops`
+gives the device's dense GEMM rate for a reference; ``bench/gpu.py`` drives it.
+
 Nothing here asserts a speed; it measures and reports (``--json`` for machines).
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -40,7 +45,47 @@ from mammoth_core.spec import MLPSpec
 from mammoth_core.state import NetJob, TrainConfig, init_state, layer_lr
 from mammoth_core.train import train
 
-__all__ = ["Variant", "SweepBenchmark", "sweep_jobs", "run_sweep_benchmark", "per_net_loop", "gemm_seconds"]
+__all__ = ["Variant", "SweepBenchmark", "sweep_jobs", "run_sweep_benchmark", "per_net_loop", "gemm_seconds",
+           "dense_gemm_gflops", "sync", "matmul_precision"]
+
+
+def sync(device: str | torch.device) -> None:
+    """Wait for the device's queued work (a GPU runs asynchronously): timings end here."""
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+@contextlib.contextmanager
+def matmul_precision(precision: str) -> Iterator[str]:
+    """``tf32``: fp32 tensors, TensorFloat-32 matrix products (GPUs that have them); yields the
+    precision the engine is given (``fp32`` for ``tf32``). Restores the setting on exit."""
+    before = torch.backends.cuda.matmul.allow_tf32
+    torch.backends.cuda.matmul.allow_tf32 = precision == "tf32"
+    try:
+        yield "fp32" if precision == "tf32" else precision
+    finally:
+        torch.backends.cuda.matmul.allow_tf32 = before
+
+
+def dense_gemm_gflops(device: str | torch.device = "cpu", precision: str = "fp32", n: int = 4096,
+                      reps: int = 10) -> float:
+    """The device's dense GEMM rate: ``n x n`` by ``n x n`` products, the best of three rounds."""
+    dtype = torch.bfloat16 if precision == "bf16" else torch.float32
+    g = torch.Generator().manual_seed(0)
+    a = torch.randn(n, n, generator=g).to(device, dtype)
+    b = torch.randn(n, n, generator=g).to(device, dtype)
+    out = torch.empty(n, n, dtype=dtype, device=device)
+    with matmul_precision(precision):
+        torch.mm(a, b, out=out)
+        sync(device)
+        best = math.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                torch.mm(a, b, out=out)
+            sync(device)
+            best = min(best, (time.perf_counter() - t0) / reps)
+    return 2 * n**3 / best / 1e9
 
 
 @dataclass
@@ -101,13 +146,16 @@ def sweep_jobs(inputs: int, hidden: Sequence[int], seeds: int, epochs: int) -> l
     ]
 
 
-def per_net_loop(jobs: Sequence[NetJob], data: Dataset) -> tuple[float, list[float]]:
+def per_net_loop(jobs: Sequence[NetJob], data: Dataset, device: str | torch.device = "cpu"
+                 ) -> tuple[float, list[float]]:
     """Train each net the plain way; (seconds, best test errors)."""
-    xtr, ttr, xte, tte = data.train_inputs, data.train_targets, data.test_inputs, data.test_targets
+    xtr, ttr, xte, tte = (t.to(device) for t in (data.train_inputs, data.train_targets, data.test_inputs,
+                                                  data.test_targets))
     best_errors = []
+    sync(device)
     start = time.perf_counter()
     for job in jobs:
-        model = build_module(init_state(job))
+        model = build_module(init_state(job)).to(device)
         lin = [m for m in model if isinstance(m, nn.Linear)]
         opt = torch.optim.SGD(
             [{"params": m.parameters(), "lr": layer_lr(job.config, job.spec, l)} for l, m in enumerate(lin)],
@@ -127,20 +175,26 @@ def per_net_loop(jobs: Sequence[NetJob], data: Dataset) -> tuple[float, list[flo
             opt.step()
         assert best_state is not None
         best_errors.append(best)
+    sync(device)
     return time.perf_counter() - start, best_errors
 
 
 def gemm_seconds(engine: str, h_total: int, inputs: int, n_train: int, n_test: int,
-                 dtype: torch.dtype = torch.float32, reps: int = 30, rounds: int = 3) -> float:
+                 dtype: torch.dtype = torch.float32, reps: int = 30, rounds: int = 3,
+                 device: str | torch.device = "cpu") -> float:
     """Seconds per epoch of layer 1's GEMMs alone, for these shapes: ``reps`` epochs' worth timed
     ``rounds`` times, the best round (``reps=epochs, rounds=1`` is the sustained rate)."""
     n_all = n_train + n_test
     g = torch.Generator().manual_seed(0)
+
+    def rand(*shape: int, normal: bool = True) -> torch.Tensor:
+        return (torch.randn if normal else torch.rand)(*shape, generator=g).to(device, dtype)
+
     if engine == "dual":
-        a = torch.randn(h_total, n_train, generator=g).to(dtype)
-        gram = torch.randn(n_train, n_all, generator=g).to(dtype)
-        z0 = torch.randn(h_total, n_all, generator=g).to(dtype)
-        out = torch.empty(h_total, n_all, dtype=dtype)
+        a = rand(h_total, n_train)
+        gram = rand(n_train, n_all)
+        z0 = rand(h_total, n_all)
+        out = torch.empty(h_total, n_all, dtype=dtype, device=device)
 
         def once() -> None:
             if dtype == torch.float32:
@@ -148,13 +202,13 @@ def gemm_seconds(engine: str, h_total: int, inputs: int, n_train: int, n_test: i
             else:
                 torch.mm(a, gram)
     else:
-        w = torch.randn(h_total, inputs, generator=g).to(dtype)
-        xt = torch.rand(inputs, n_all, generator=g).to(dtype)
-        b = torch.zeros(h_total, 1, dtype=dtype)
-        out = torch.empty(h_total, n_all, dtype=dtype)
-        d = torch.randn(h_total, n_train, generator=g).to(dtype)
-        x = torch.rand(n_train, inputs, generator=g).to(dtype)
-        v = torch.zeros(h_total, inputs, dtype=dtype)
+        w = rand(h_total, inputs)
+        xt = rand(inputs, n_all, normal=False)
+        b = torch.zeros(h_total, 1, dtype=dtype, device=device)
+        out = torch.empty(h_total, n_all, dtype=dtype, device=device)
+        d = rand(h_total, n_train)
+        x = rand(n_train, inputs, normal=False)
+        v = torch.zeros(h_total, inputs, dtype=dtype, device=device)
 
         def once() -> None:
             if dtype == torch.float32:
@@ -165,11 +219,13 @@ def gemm_seconds(engine: str, h_total: int, inputs: int, n_train: int, n_test: i
                 torch.mm(d, x)
     for _ in range(3):
         once()
+    sync(device)
     best = math.inf
     for _ in range(rounds):
         t0 = time.perf_counter()
         for _ in range(reps):
             once()
+        sync(device)
         best = min(best, (time.perf_counter() - t0) / reps)
     return best
 
@@ -185,6 +241,7 @@ def run_sweep_benchmark(
     baseline: bool = True,
     data: Dataset | None = None,
     repeat: int = 1,
+    device: str | torch.device = "cpu",
 ) -> SweepBenchmark:
     """Run the workload with each fused variant and (optionally) the per-net loop; measure GEMMs.
 
@@ -199,21 +256,23 @@ def run_sweep_benchmark(
     flops = float(epoch_flops(h_total, data.n_inputs, n_train, n_test, "primal") * epochs)
     wa = sum(j.spec.connections * epochs for j in jobs)
 
-    train(jobs[:2], data, engine="auto")  # warm up the GEMM library and allocator
+    train(jobs[:2], data, engine="auto", device=device)  # warm up the GEMM library and allocator
 
     resolved = [choose_engine(data.n_inputs, n_train, n_test) if e == "auto" else e for e, _ in variants]
-    gemm_dtypes = [torch.bfloat16 if p == "bf16" else torch.float32 for _, p in variants]
-    keys = [(engine, dtype) for engine, dtype in zip(resolved, gemm_dtypes)]
-    floor_key = ("primal", torch.float32)
-    sustained: dict[tuple[str, torch.dtype], float] = {}
-    burst: dict[tuple[str, torch.dtype], float] = {}
+    # a GEMM shape and its matmul precision: fp32, tf32 (fp32 tensors) or bf16
+    keys = [(engine, p if p in ("bf16", "tf32") else "fp32") for engine, (_, p) in zip(resolved, variants)]
+    floor_key = ("primal", "fp32")
+    sustained: dict[tuple[str, str], float] = {}
+    burst: dict[tuple[str, str], float] = {}
 
-    def measure(key: tuple[str, torch.dtype]) -> None:
+    def measure(key: tuple[str, str]) -> None:
         """The GEMM rates of ``key``'s shapes now, keeping the best of the rounds."""
-        engine, dtype = key
-        shape = (engine, h_total, data.n_inputs, n_train, n_test, dtype)
-        burst[key] = min(burst.get(key, math.inf), gemm_seconds(*shape))
-        sustained[key] = min(sustained.get(key, math.inf), gemm_seconds(*shape, reps=epochs, rounds=1))
+        engine, p = key
+        shape = (engine, h_total, data.n_inputs, n_train, n_test, torch.bfloat16 if p == "bf16" else torch.float32)
+        with matmul_precision(p):
+            burst[key] = min(burst.get(key, math.inf), gemm_seconds(*shape, device=device))
+            sustained[key] = min(sustained.get(key, math.inf),
+                                 gemm_seconds(*shape, reps=epochs, rounds=1, device=device))
 
     times: list[list[float]] = [[] for _ in variants]
     best_errors: list[list[float]] = [[] for _ in variants]
@@ -223,9 +282,13 @@ def run_sweep_benchmark(
         for i, ((_, precision), engine) in enumerate(zip(variants, resolved)):
             if keys[i] not in keys[:i]:
                 measure(keys[i])  # right before the run it is compared with
-            t0 = time.perf_counter()
-            states = train(jobs, data, engine=engine, precision=precision)  # type: ignore[arg-type]
-            times[i].append(time.perf_counter() - t0)
+            with matmul_precision(precision) as engine_precision:
+                sync(device)
+                t0 = time.perf_counter()
+                states = train(jobs, data, engine=engine, precision=engine_precision,  # type: ignore[arg-type]
+                               device=device)
+                sync(device)
+                times[i].append(time.perf_counter() - t0)
             best_errors[i] = [s.best_test_error for s in states]
     primal_epoch = epoch_flops(h_total, data.n_inputs, n_train, n_test, "primal")
     gemm_gflops = primal_epoch / sustained[floor_key] / 1e9
@@ -255,7 +318,7 @@ def run_sweep_benchmark(
 
     per_net_seconds = per_net_best = None
     if baseline:
-        per_net_seconds, per_net_best = per_net_loop(jobs, data)
+        per_net_seconds, per_net_best = per_net_loop(jobs, data, device)
         for v in runs:
             v.speedup = per_net_seconds / v.seconds
     head = runs[0]
