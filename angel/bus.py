@@ -308,9 +308,20 @@ class Bus:
         raise BusError(f"{key}: no reply within {timeout:g} s (is the coordinator up?)")
 
     # -- presence --------------------------------------------------------------------------
-    def announce(self, key: str) -> None:
-        """Declare a liveliness token: others see ``key`` alive until this session ends."""
-        self._keep(self._session.liveliness().declare_token(key))
+    def announce(self, key: str) -> Any:
+        """Declare a liveliness token: others see ``key`` alive until this session ends, or until
+        the returned token is given to :meth:`withdraw`."""
+        return self._keep(self._session.liveliness().declare_token(key))
+
+    def withdraw(self, token: Any) -> None:
+        """Undeclare a token from :meth:`announce`: others see its key vanish (never from a callback)."""
+        with self._lock:
+            if token in self._entities:
+                self._entities.remove(token)
+        try:
+            token.undeclare()
+        except zenoh.ZError:
+            pass
 
     def alive(self, pattern: str, timeout: float = 2.0) -> list[str]:
         """Keys of live tokens matching ``pattern`` now."""

@@ -225,6 +225,7 @@ def worker(
     cache_dir: Annotated[Path | None, typer.Option("--cache-dir", help="Data cache and pause flag directory.")] = None,
     speed: Annotated[float | None, typer.Option("--speed", hidden=True, help="Declare a speed instead of measuring.")] = None,
     threads: Annotated[int, typer.Option("--threads", min=0, help="Torch threads per Trainer (0, the default: the cores other processes leave free, shared by the slots, followed as the load changes).")] = 0,
+    trainer_jobs: Annotated[int, typer.Option("--trainer-jobs", min=1, help="Jobs one Trainer process takes before a fresh one replaces it (it also retires once it has grown 1 GiB); 1: a new process for every job.")] = 100,
     tls: Tls = None,
     security: SecurityFile = None,
     user: User = None,
@@ -263,7 +264,7 @@ def worker(
             _fail(str(e))
     settings = WorkerSettings(connect=_endpoints(connect, sec), worker_id=wid, slots=slots, policy=policy,
                               cache_dir=cache_dir or default_cache_dir(), speed=speed, threads=threads,
-                              bus_extra=extra)
+                              trainer_jobs=trainer_jobs, bus_extra=extra)
     try:
         run_worker(settings)
     except AngelError as e:

@@ -1,6 +1,7 @@
 """Benchmarks of the distributed runtime, each against a baseline measured in the same run.
 
-    python bench/runtime.py dispatch     # submit -> first epoch, vs spawning a bare Python+torch process
+    python bench/runtime.py dispatch     # submit -> first epoch (runs 2.5 s apart, and back to back), and the
+                                         # Trainer processes that served them, vs a bare Python+torch start
     python bench/runtime.py fitness      # fitness messages/s the coordinator ingests, vs the bus alone
     python bench/runtime.py sweep        # Figure 4 through a coordinator and 2 workers, vs fused in-process
     python bench/runtime.py sweep --repeat 3   # three rounds of each, the best of each
@@ -35,14 +36,41 @@ def _descriptor(path: Path, text: str) -> Path:
     return path
 
 
-def dispatch(repeats: int = 5) -> dict[str, float]:
-    """Seconds from `submit` to the first reported epoch, with one idle worker waiting (each run
-    submitted a few seconds after the last one ended)."""
+def _trainer_pids(endpoint: str) -> set[int]:
+    """PIDs of the Trainer processes of the farm at ``endpoint`` alive now (from /proc)."""
+    out = set()
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                argv = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"workers.trainer" in argv and endpoint.encode() in argv:
+                out.add(int(d.name))
+    return out
+
+
+def dispatch(repeats: int = 5, gap: float = 2.5, code: Path | None = None) -> dict[str, float]:
+    """Seconds from `submit` to the first reported epoch, one worker, run after run, each submitted
+    ``gap`` seconds after the last one ended (0: back to back); and how many Trainer processes
+    served them (each start costs ~1.2 CPU-seconds). ``code``: a checkout of another commit whose
+    coordinator and worker to measure (a baseline)."""
+    saved = os.environ.get("PYTHONPATH")
+    if code is not None:
+        os.environ["PYTHONPATH"] = str(code)  # the farm's processes run that code; this client ours
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         farm = LocalFarm(root / "farm", 1)
         farm.start()
         client = farm.client()
+        seen: set[int] = set()
+        watching = threading.Event()
+
+        def watch() -> None:
+            while not watching.wait(0.05):
+                seen.update(_trainer_pids(farm.endpoint))
+
+        threading.Thread(target=watch, daemon=True).start()
         try:
             farm.wait_for_workers(client)
             times = []
@@ -63,9 +91,7 @@ def dispatch(repeats: int = 5) -> dict[str, float]:
                         ev.set()
 
                 client.bus.subscribe(P.K_JOB_FITNESS, on_fitness)
-                # let the subscription reach the router, and the worker, idle again after the last
-                # run, start the Trainer it keeps waiting (it starts one only while a slot is free)
-                time.sleep(0.3 if i == 0 else 2.5)
+                time.sleep(0.3 if i == 0 else gap)  # let the subscription reach the router
                 t0 = time.perf_counter()
                 reply = client.submit(desc)
                 assert reply.ok, reply.errors
@@ -75,14 +101,20 @@ def dispatch(repeats: int = 5) -> dict[str, float]:
                 times.append(got[0] - t0)
                 client.wait(reply.run_id or "", timeout=120)
         finally:
+            watching.set()
             client.close()
             farm.stop()
+            if saved is None:
+                os.environ.pop("PYTHONPATH", None)
+            else:
+                os.environ["PYTHONPATH"] = saved
     # baseline: what any scheduler that starts a fresh process per job pays before epoch 0
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", "import torch; x = torch.rand(200, 49) @ torch.rand(49, 3)"], check=True)
     bare = time.perf_counter() - t0
     times.sort()
-    return {"dispatch_median_s": times[len(times) // 2], "dispatch_min_s": times[0], "dispatch_max_s": times[-1],
+    return {"runs": float(repeats), "gap_s": gap, "dispatch_median_s": times[len(times) // 2],
+            "dispatch_min_s": times[0], "dispatch_max_s": times[-1], "trainer_processes": float(len(seen)),
             "fresh_process_s": bare, "ratio_vs_fresh_process": times[len(times) // 2] / bare}
 
 
@@ -360,12 +392,13 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--repeat", type=int, default=1, help="sweep: rounds of fused and farm runs, best of each")
     ap.add_argument("--patience", type=int, help="defaults: with this patience (nets end at different times)")
-    ap.add_argument("--code", type=Path, help="defaults: a checkout of another commit whose `angel run` to measure "
+    ap.add_argument("--code", type=Path, help="dispatch, defaults: a checkout of another commit to measure "
                                               "(`git worktree add /tmp/base <commit>`)")
     args = ap.parse_args()
     out: dict[str, dict[str, float]] = {}
     if args.which in ("dispatch", "all"):
-        out["dispatch"] = dispatch()
+        out["dispatch"] = dispatch(code=args.code)
+        out["dispatch_back_to_back"] = dispatch(gap=0.0, code=args.code)
     if args.which in ("fitness", "all"):
         out["fitness"] = fitness_throughput()
     if args.which in ("sweep", "all"):

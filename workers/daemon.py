@@ -11,6 +11,10 @@ and runs each job it is given in a Trainer child process it supervises:
   their bus sessions alive, so they are not taken for dead); if the owner stays, they
   checkpoint, upload and release their work, which the coordinator restarts elsewhere; if the
   owner leaves again in time they resume.
+* A Trainer that has delivered its job's result says it is ready again and waits as the
+  worker's next Trainer (see :mod:`workers.trainer`), so back-to-back jobs pay no process start;
+  one waits at most (a second one returning is told to exit), and one started with another
+  torch thread count than the worker's current one is not kept.
 * A Trainer that dies is reported to the coordinator as an event with its reason ("Trainer
   exited with signal 9 after epoch 41"); the daemon outlives it.
 * On SIGTERM/SIGINT the daemon releases its jobs (checkpoint and upload), waits for the Trainers,
@@ -71,6 +75,10 @@ class WorkerSettings:
     lease_ms: int = 3000
     release_timeout: float = 60.0
     bus_extra: dict[str, object] = field(default_factory=dict)  # zenoh config: TLS, credentials (passed to Trainers)
+    trainer_jobs: int = 100  # jobs one Trainer process takes before a fresh one replaces it
+
+
+RETURN_WAIT = 2.0  # seconds an assignment waits for a Trainer that has handed in its result to come back
 
 
 def measure_speed(threads: int = 0) -> float:
@@ -112,6 +120,7 @@ class _Job:
     released: bool = False
     done: bool = False
     threads: int = 0  # its Trainer's torch threads
+    nth: int = 1  # this is its Trainer's nth job (it retires after WorkerSettings.trainer_jobs)
 
 
 def choose_threads(free: float | None, cores: int, slots: int) -> int:
@@ -137,6 +146,8 @@ class WorkerDaemon:
         self.state_dir = state_dir(settings.worker_id, settings.cache_dir)
         self.state_dir.mkdir(parents=True, exist_ok=True)
         self._trainer_threads: dict[int, int] = {}  # Trainer pid -> its torch threads
+        self._trainer_jobs: dict[int, int] = {}  # Trainer pid -> jobs it has taken
+        self._back = threading.Condition(self.lock)  # a Trainer came back (or its job ended)
         self._warm: subprocess.Popen[str] | None = None
         self.threads = settings.threads or self._free_threads()
         self.threads_at = time.monotonic()
@@ -221,14 +232,10 @@ class WorkerDaemon:
             jobs = list(self.jobs.values())
             warm, self._warm = self._warm, None
         if warm is not None:
-            try:
-                assert warm.stdin is not None
-                warm.stdin.close()  # no work is coming: the waiting Trainer exits
-                warm.wait(5)
-            except (OSError, subprocess.TimeoutExpired):
-                _kill(warm)
+            _retire(warm)
         for j in jobs:
             self._control(j, P.Control(job_id=j.assign.job_id, action="release", reason="worker stopping"))
+            _close_stdin(j.proc)  # no job follows: the Trainer exits once it has handed this one back
         deadline = time.monotonic() + self.s.release_timeout
         for j in jobs:
             try:
@@ -274,13 +281,15 @@ class WorkerDaemon:
                 assert proc.stdin is not None
                 proc.stdin.write(a.model_dump_json() + "\n")
                 proc.stdin.flush()
-            job = _Job(a, proc, time.time(), threads=self._trainer_threads.pop(proc.pid, self.threads))
+            nth = self._trainer_jobs.pop(proc.pid, 0) + 1
+            job = _Job(a, proc, time.time(), threads=self._trainer_threads.pop(proc.pid, self.threads), nth=nth)
             self.jobs[a.job_id] = job
         log.info("job %s of run %s started: %d net%s%s", a.job_id, a.run_id, len(a.nets), "s" if len(a.nets) != 1 else "",
                  ", resuming from a checkpoint" if a.resume is not None else "")
         threading.Thread(target=self._supervise, args=(job,), daemon=True, name=f"job {a.job_id}").start()
-        if a.queued:  # more work waits: have the next Trainer ready when this job ends
-            threading.Thread(target=self._keep_warm, daemon=True).start()
+        if a.queued and nth >= self.s.trainer_jobs:
+            # more work waits and this Trainer retires after this job: have a fresh one ready by then
+            threading.Thread(target=self._keep_warm, args=(True,), daemon=True).start()
         self._publish_status()
         return P.AssignReply(accepted=True)
 
@@ -288,7 +297,7 @@ class WorkerDaemon:
         proc = subprocess.Popen(
             [sys.executable, "-m", "workers.trainer", *sum((["--connect", c] for c in self.s.connect), []),
              "--worker", self.s.worker_id, "--cache", str(self.s.cache_dir), "--threads", str(self.threads),
-             "--lease-ms", str(self.s.lease_ms), "--parent", str(os.getpid())],
+             "--lease-ms", str(self.s.lease_ms), "--parent", str(os.getpid()), "--max-jobs", str(self.s.trainer_jobs)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, start_new_session=True,
             # credentials go through the environment, not argv (which every user can read in ps)
             env={**os.environ, "ANGEL_BUS_EXTRA": json.dumps(self.s.bus_extra)},
@@ -297,36 +306,45 @@ class WorkerDaemon:
         return proc
 
     def _take_warm(self) -> subprocess.Popen[str]:
-        """The Trainer waiting with its imports done and its session open, or a new one."""
+        """The Trainer waiting with its imports done and its session open, or a new one. One that
+        has just handed in its result is waited for (briefly): the next job often arrives first."""
         with self.lock:
+            deadline = time.monotonic() + RETURN_WAIT
+            while ((self._warm is None or self._warm.poll() is not None)
+                   and any(j.done for j in self.jobs.values()) and time.monotonic() < deadline):
+                self._back.wait(max(0.0, deadline - time.monotonic()))
             warm, self._warm = self._warm, None
         if warm is not None and warm.poll() is None:
             return warm
         if warm is not None:
             self._trainer_threads.pop(warm.pid, None)  # it died waiting
+            self._trainer_jobs.pop(warm.pid, None)
         return self._spawn_trainer()
 
     def _spare_wanted(self) -> bool:
-        """Whether a Trainer should be waiting now: while a slot is free.
+        """Whether a Trainer should be waiting now: while a slot is free and no Trainer that has
+        just handed in its result is about to come back as the waiting one.
 
         Starting one costs about 1.2 CPU-seconds (Python, torch, a Zenoh session). Started while
         every slot trains, it takes them from the running jobs: a 12-net Figure 4 bundle took
-        0.8 s longer on 2 cores. So a busy worker starts it only when the coordinator said more
-        work was queued (``Assign.queued``: the next job then starts at once); otherwise when a
-        slot frees, which costs nothing when no job follows (a run's last bundles).
+        0.8 s longer on 2 cores. A busy worker needs none: the Trainer finishing a job comes back
+        as the waiting one, unless it retires then (see ``_assign``, where ``Assign.queued`` says
+        more work follows).
         """
         with self.lock:
-            return self._slots_busy() < self.s.slots
+            return self._slots_busy() < self.s.slots and not any(j.done for j in self.jobs.values())
 
     def _slots_busy(self) -> int:
         """Slots held by Trainers that have not handed in their result (call with the lock held)."""
         return sum(1 for j in self.jobs.values() if not j.done)
 
-    def _keep_warm(self) -> None:
+    def _keep_warm(self, even_if_busy: bool = False) -> None:
         """Have one Trainer waiting for the next job (started in the background)."""
         with self.lock:
             if self._warm is not None and self._warm.poll() is None or self.stopping.is_set():
                 return
+            if not even_if_busy and not self._spare_wanted():
+                return  # a Trainer came back meanwhile
             self._warm = self._spawn_trainer()
 
     def _control(self, job: _Job, c: P.Control) -> None:
@@ -345,11 +363,15 @@ class WorkerDaemon:
 
     def _supervise(self, job: _Job) -> None:
         assert job.proc.stdout is not None
-        for line in job.proc.stdout:
+        while line := job.proc.stdout.readline():  # the same pipe carries the next job's lines: read no further
             try:
                 msg = json.loads(line)
                 if msg.get("done"):
-                    job.done = True  # its result is stored: the slot is free while it exits
+                    job.done = True  # its result is stored: the slot is free while it exits or returns
+                elif msg.get("ready"):
+                    if job.done:
+                        self._returned(job)
+                        return
                 else:
                     job.epoch = int(msg["epoch"])
             except (ValueError, KeyError, TypeError, AttributeError):
@@ -357,6 +379,8 @@ class WorkerDaemon:
         code = job.proc.wait()
         with self.lock:
             self.jobs.pop(job.assign.job_id, None)
+            self._trainer_threads.pop(job.proc.pid, None)
+            self._back.notify_all()
         if code == 0:
             log.info("job %s %s at epoch %d", job.assign.job_id, "released" if job.released else "done", job.epoch)
         else:
@@ -366,6 +390,25 @@ class WorkerDaemon:
             failed = P.JobFailed(run_id=job.assign.run_id, job_id=job.assign.job_id, worker_id=self.s.worker_id,
                                  reason=reason, last_epoch=job.epoch, exit_code=code)
             self._report(failed)
+        self._publish_status()
+
+    def _returned(self, job: _Job) -> None:
+        """The job's Trainer handed in its work and waits for more: keep it as the waiting
+        Trainer, unless one is waiting already, its thread count is stale, or we are stopping."""
+        proc = job.proc
+        with self.lock:
+            self.jobs.pop(job.assign.job_id, None)
+            keep = (not self.stopping.is_set() and job.threads == self.threads
+                    and (self._warm is None or self._warm.poll() is not None))
+            if keep:
+                self._warm = proc
+                self._trainer_threads[proc.pid] = job.threads
+                self._trainer_jobs[proc.pid] = job.nth
+            self._back.notify_all()
+        log.info("job %s %s at epoch %d; its Trainer %s", job.assign.job_id, "released" if job.released else "done",
+                 job.epoch, "waits for the next job" if keep else "exits")
+        if not keep:
+            threading.Thread(target=_retire, args=(proc,), daemon=True).start()
         self._publish_status()
 
     def _report(self, msg: P.JobFailed) -> None:
@@ -436,6 +479,23 @@ def _signal(proc: subprocess.Popen[str], sig: int) -> None:
         os.killpg(proc.pid, sig)
     except ProcessLookupError:
         pass
+
+
+def _close_stdin(proc: subprocess.Popen[str]) -> None:
+    try:
+        assert proc.stdin is not None
+        proc.stdin.close()
+    except (OSError, ValueError):
+        pass
+
+
+def _retire(proc: subprocess.Popen[str], patience: float = 5.0) -> None:
+    """End a waiting Trainer: EOF on its stdin (it leaves its session cleanly), else SIGKILL."""
+    _close_stdin(proc)
+    try:
+        proc.wait(patience)
+    except subprocess.TimeoutExpired:
+        _kill(proc)
 
 
 def _kill(proc: subprocess.Popen[str]) -> None:

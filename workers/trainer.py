@@ -1,12 +1,19 @@
-"""The Trainer: a child process that trains one job (a bundle of nets) and reports as it goes.
+"""The Trainer: a child process that trains jobs (bundles of nets), one at a time, and reports as it goes.
 
 Started by the worker daemon with ``subprocess`` (never ``fork`` after zenoh opened)::
 
     python -m workers.trainer --connect tcp/127.0.0.1:7447 --worker WID --cache DIR [--threads N]
 
-Its first stdin line is the :class:`~angel.protocol.Assign` message; later stdin lines are
-:class:`~angel.protocol.Control` messages relayed by the daemon (stop some nets, checkpoint, release,
-kill). Its stdout carries one JSON progress line per epoch (``{"epoch": e}``) for the daemon.
+It opens its bus session, wakes torch and says ``{"ready": true}`` on stdout; then each
+:class:`~angel.protocol.Assign` line on stdin is a job, and :class:`~angel.protocol.Control` lines
+relayed by the daemon steer the job they name (stop some nets, checkpoint, release, kill). Its
+stdout carries progress lines for the daemon (``{"epoch": e}``), ``{"done": true}`` once a job's
+result or release is stored, and ``{"ready": true}`` again when it waits for the next job: a
+*warm* Trainer, its imports done and its session open, so back-to-back jobs pay no process start.
+Every job is a fresh :class:`_Trainer` (its own controls, liveliness token and upload keys, the
+job id naming the attempt). A Trainer retires (exits 0 after a job) after ``--max-jobs`` jobs, when
+its resident memory has grown ``MAX_GROWTH`` bytes past what it had when first ready, after a
+SIGTERM, or once its daemon is gone; EOF on stdin ends a waiting Trainer.
 
 It fetches the data set (and the checkpoint to resume from) by content hash from the coordinator,
 checks the hashes, trains with the fused engine, publishes fitness every evaluated epoch, uploads
@@ -25,6 +32,7 @@ import json
 import logging
 import math
 import os
+import queue
 import signal
 import sys
 import threading
@@ -51,6 +59,7 @@ __all__ = ["Controls", "job_from_spec", "fetch_blob", "main"]
 log = logging.getLogger("workers.trainer")
 
 UPLOAD_PATIENCE_S = 600.0  # keep retrying an upload this long while the coordinator is away
+MAX_GROWTH = 1 << 30  # bytes of resident memory gained since first ready, past which it retires
 FITNESS_EVERY_S = 0.1  # live fitness messages at most this often per job
 
 
@@ -135,22 +144,61 @@ class Controls:
             return out
 
 
-def _read_controls(controls: Controls) -> None:
-    for line in sys.stdin:
-        try:
-            c = P.Control.model_validate_json(line)
-        except ValueError:
-            continue
-        if c.action == "kill":
-            os._exit(3)
-        controls.apply(c)
+class _Stdin:
+    """Every stdin line, read on one thread: assignments queue up for the main loop, a control
+    goes to the job it names (one for a job already over is dropped), ``kill`` ends the process,
+    and EOF queues None (no more work)."""
+
+    def __init__(self) -> None:
+        self.assigns: queue.Queue[P.Assign | str | None] = queue.Queue()
+        self.lock = threading.Lock()
+        self.job: tuple[str, Controls] | None = None  # the job training now and its controls
+
+    def attach(self, job_id: str | None, controls: Controls | None = None) -> None:
+        with self.lock:
+            self.job = None if job_id is None or controls is None else (job_id, controls)
+
+    def read(self) -> None:
+        for line in sys.stdin:
+            try:
+                msg = P.parse(P.WorkerRequest, line.encode())
+            except ValueError as e:
+                with self.lock:
+                    idle = self.job is None
+                if idle:
+                    self.assigns.put(str(e))  # garbage where work was due: the main loop says so
+                continue
+            if isinstance(msg, P.Assign):
+                self.assigns.put(msg)
+            elif isinstance(msg, P.Control):
+                if msg.action == "kill":
+                    os._exit(3)
+                with self.lock:
+                    job = self.job
+                if job is not None and job[0] == msg.job_id:
+                    job[1].apply(msg)
+        self.assigns.put(None)
+
+
+def _resident_bytes() -> int:
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0  # not Linux: the job cap alone retires Trainers
+
+
+_DATA: dict[str, Dataset] = {}  # the last data set, by content hash: the next job often wants it again
 
 
 class _Trainer:
+    """One job (one attempt of a bundle) in this process."""
+
     def __init__(self, bus: Bus, assign: P.Assign, worker: str, cache: Path, parent: int) -> None:
         self.bus, self.a, self.worker, self.cache = bus, assign, worker, cache
         self.controls = Controls()
         self.released = False
+        self.leaving = False  # told to stop (SIGTERM) or orphaned: no further job after this one
         self.last_epoch = 0
         self.parent = parent  # the worker daemon's PID; if it dies we are re-parented
         self.last_fitness = -1e9
@@ -188,12 +236,16 @@ class _Trainer:
     def fetch_data(self) -> Dataset:
         """The job's data set by content hash: the worker's cache, else the coordinator (re-fetched if damaged)."""
         ref = self.a.data
+        if ref.hash in _DATA:
+            return _DATA[ref.hash]
         path = self.cache / "data" / f"{ref.hash}.npz"
         for _ in range(2):
             fetch_blob(self.bus, P.coord_data(ref.hash), None, path)
             try:
                 data = load_npz(path)
                 if data.content_hash() == ref.hash:
+                    _DATA.clear()
+                    _DATA[ref.hash] = data
                     return data
             except DataError:
                 pass
@@ -233,6 +285,7 @@ class _Trainer:
                 break  # the daemon died while we were suspended: carry on and release below
         if os.getppid() != self.parent and not self.released:
             self.controls.release = True  # orphaned: our worker daemon is gone, hand the work back
+            self.leaving = True
         stop, release, checkpoint = self.controls.take()
         if release:
             self.released = True
@@ -254,7 +307,6 @@ class _Trainer:
             states = [by_id.get(j.net_id) or init_state(j, dtype) for j in jobs]
         else:
             states = [init_state(j, dtype) for j in jobs]
-        threading.Thread(target=_read_controls, args=(self.controls,), daemon=True).start()
         self.snapshot_at = time.monotonic() + self.a.snapshot_seconds
         while True:
             running = [s for s in states if not s.status.is_finished()]
@@ -296,6 +348,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--lease-ms", type=int, default=3000)
     ap.add_argument("--parent", type=int, default=0, help="the worker daemon's PID (default: our parent now)")
+    ap.add_argument("--max-jobs", type=int, default=100, help="jobs to take before retiring (a fresh Trainer follows)")
     args = ap.parse_args(argv)
     parent = args.parent or os.getppid()  # given by the daemon: it may die before we get here
     if args.threads > 0:
@@ -317,28 +370,39 @@ def main(argv: list[str] | None = None) -> int:
     with Bus(BusConfig(connect=tuple(args.connect), lease_ms=args.lease_ms, extra=extra)) as bus:
         x = torch.rand(256, 256)
         _ = x @ x
-        print(json.dumps({"ready": True}), flush=True)
-        line = sys.stdin.readline()
-        if not line:
-            return 0  # the daemon went away before giving us work
-        try:
-            assign = P.Assign.model_validate_json(line)
-        except ValueError as e:
-            print(f"trainer: bad assignment: {e}", file=sys.stderr)
-            return 2
-        trainer = _Trainer(bus, assign, args.worker, Path(args.cache), parent)
+        stdin = _Stdin()
+        threading.Thread(target=stdin.read, daemon=True, name="stdin").start()
+        first = _resident_bytes()
+        for _ in range(max(1, args.max_jobs)):
+            print(json.dumps({"ready": True}), flush=True)
+            assign = stdin.assigns.get()
+            if assign is None:
+                return 0  # the daemon closed our stdin: no more work
+            if isinstance(assign, str):
+                print(f"trainer: bad assignment: {assign}", file=sys.stderr)
+                return 2
+            trainer = _Trainer(bus, assign, args.worker, Path(args.cache), parent)
 
-        def _term(*_: object) -> None:
-            # asked to stop: hand the work back (checkpoint, upload, exit) at the next epoch. No
-            # lock: this runs on the main thread, which may hold it in Controls.take() right now;
-            # a flag store and an Event.set() are safe without it
-            trainer.controls.release = True
-            trainer.controls.running.set()
+            def _term(*_: object, trainer: _Trainer = trainer) -> None:
+                # asked to stop: hand the work back (checkpoint, upload, exit) at the next epoch. No
+                # lock: this runs on the main thread, which may hold it in Controls.take() right now;
+                # a flag store and an Event.set() are safe without it
+                trainer.controls.release = True
+                trainer.controls.running.set()
+                trainer.leaving = True
 
-        signal.signal(signal.SIGTERM, _term)
-        waiting.clear()  # from here an orphaned Trainer releases its job at the next epoch
-        bus.announce(P.alive_trainer(args.worker, assign.job_id))
-        return trainer.run()
+            signal.signal(signal.SIGTERM, _term)
+            waiting.clear()  # from here an orphaned Trainer releases its job at the next epoch
+            stdin.attach(assign.job_id, trainer.controls)
+            token = bus.announce(P.alive_trainer(args.worker, assign.job_id))
+            code = trainer.run()
+            stdin.attach(None)
+            bus.withdraw(token)  # the job is over (its result or release stored): its token goes
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)  # waiting again: nothing to hand back
+            if code or trainer.leaving or os.getppid() != parent or _resident_bytes() - first > MAX_GROWTH:
+                return code
+            waiting.set()
+        return 0  # served --max-jobs jobs: a fresh Trainer takes the next
 
 
 def _follow_parent(parent: int, waiting: threading.Event) -> None:

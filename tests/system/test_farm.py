@@ -265,6 +265,34 @@ def test_nets_that_set_no_checkpoint_interval_are_snapshotted_by_training_time(t
         assert _same(got[net_id], ref[net_id]), f"{net_id}: curve differs from a run that never paused"
 
 
+def test_back_to_back_jobs_reuse_the_waiting_trainer(tmp_path: Path, farms: list[Farm]) -> None:
+    """A Trainer that has handed in its result waits as the worker's next one: the next run's job
+    starts in the same process (no Python, torch and session start), as its PID shows; its curves
+    are those the fresh Trainer computed for the same nets."""
+    farm = Farm(tmp_path / "farm", 1)
+    farms.append(farm)
+    worker = "local-1"
+    pids: list[set[int]] = []
+    runs = []
+    for name in ("first", "second"):
+        desc = _descriptor(tmp_path, name, hidden="[2, 3]", repeats=1, epochs=20000, exemplars=300,
+                           checkpoint_every=20000, eval_every=50)
+        run = farm.submit(desc)
+        seen: set[int] = set()
+        wait_for(lambda seen=seen: seen.update(_trainer_pids(farm, worker)) or seen, timeout=60,
+                 what=f"a Trainer of run {name}")
+        farm.wait(run)
+        _assert_complete(farm.store, run, 2)
+        pids.append(seen)
+        runs.append(run)
+    assert pids[0] == pids[1] and len(pids[0]) == 1, f"the second run's Trainer was a new process: {pids}"
+    log = (farm.f.log_dir / "worker-1.log").read_text()
+    assert "its Trainer waits for the next job" in log
+    first, second = _curves(farm.store, runs[0]), _curves(farm.store, runs[1])
+    for net_id in first:  # same nets, same seeds: a reused Trainer computes what a fresh one did
+        assert _same(first[net_id], second[net_id]), net_id
+
+
 def test_a_trainer_sent_sigterm_hands_its_work_back(tmp_path: Path, farms: list[Farm]) -> None:
     """SIGTERM (a machine shutting down, a scheduler's polite kill) makes a Trainer checkpoint and
     release at the next epoch: the job continues from that exact state, nothing is counted as lost."""
@@ -438,30 +466,28 @@ def _trainer_processes(farm: Farm, wid: str) -> list[int]:
     return out
 
 
-def test_a_busy_worker_starts_its_next_trainer_only_when_more_work_waits(tmp_path: Path, farms: list[Farm]) -> None:
-    """A waiting Trainer costs a core-second to start: while the only slot trains, the worker starts
-    one only if the coordinator said more jobs were queued (``Assign.queued``)."""
+def test_a_busy_worker_starts_no_trainer_beside_its_job(tmp_path: Path, farms: list[Farm]) -> None:
+    """A Trainer costs a core-second to start: while the only slot trains, no other starts, even
+    with more work queued (``Assign.queued``), because the Trainer training now comes back as the
+    waiting one and takes the next job itself."""
     farm = Farm(tmp_path / "farm", 1)
     farms.append(farm)
     wid = farm.client.status().workers[0].worker_id
-
-    def job_running(run: str) -> None:
-        wait_for(lambda: any(n.state == "running" and n.epoch >= 200 for n in farm.client.status(run).nets),
-                 timeout=120, what="a job under way")
-
-    alone = farm.submit(_descriptor(tmp_path, "alone", hidden="[2]", repeats=1, epochs=200000, eval_every=50,
-                                    checkpoint_every=200000))
-    job_running(alone)
-    (first,) = _trainer_processes(farm, wid)
-    deadline = time.monotonic() + 3
-    while time.monotonic() < deadline:  # the last job: no Trainer starts beside it
-        assert _trainer_processes(farm, wid) == [first]
-        time.sleep(0.2)
-    (net,) = farm.client.status(alone).nets
-    assert farm.client.kill(net.net_id, run_id=alone).ok
-    farm.wait(alone)
     two = farm.submit(_descriptor(tmp_path, "two", hidden="[2, 3]", repeats=1, epochs=200000, eval_every=50,
                                   checkpoint_every=200000, max_bundle=1))
-    job_running(two)  # the other bundle is queued: the next Trainer is started now
-    wait_for(lambda: len([p for p in _trainer_processes(farm, wid) if p != first]) == 2, timeout=30,
-             what="a Trainer waiting beside the job")
+
+    def running() -> list[object]:
+        return [n for n in farm.client.status(two).nets if n.state == "running" and n.epoch >= 200]
+
+    first_net = wait_for(lambda: (running() or [None])[0], timeout=120, what="a job under way")
+    (first,) = _trainer_processes(farm, wid)
+    deadline = time.monotonic() + 3
+    while time.monotonic() < deadline:  # the other bundle waits in the queue: still no spare
+        assert _trainer_processes(farm, wid) == [first]
+        time.sleep(0.2)
+    assert farm.client.kill(first_net.net_id, run_id=two).ok  # type: ignore[attr-defined]
+    second_net = wait_for(lambda: next((n for n in running() if n.net_id != first_net.net_id), None),  # type: ignore[attr-defined]
+                          timeout=60, what="the second job under way")
+    assert _trainer_processes(farm, wid) == [first], "the second job did not go to the Trainer that came back"
+    assert farm.client.kill(second_net.net_id, run_id=two).ok
+    farm.wait(two)
