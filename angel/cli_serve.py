@@ -225,6 +225,8 @@ def worker(
     cache_dir: Annotated[Path | None, typer.Option("--cache-dir", help="Data cache and pause flag directory.")] = None,
     speed: Annotated[float | None, typer.Option("--speed", hidden=True, help="Declare a speed instead of measuring.")] = None,
     threads: Annotated[int, typer.Option("--threads", min=0, help="Torch threads per Trainer (0, the default: the cores other processes leave free, shared by the slots, followed as the load changes).")] = 0,
+    device: Annotated[list[str] | None, typer.Option("--device", help="A device to train on, its own slots and speed: cpu, cuda:0, ... (repeat; default: the CPU and every CUDA GPU).")] = None,
+    fake_device: Annotated[list[str] | None, typer.Option("--fake-device", hidden=True, metavar="NAME:SPEED", help="Tests: a slot named NAME that trains on the CPU at a declared speed.")] = None,
     trainer_jobs: Annotated[int, typer.Option("--trainer-jobs", min=1, help="Jobs one Trainer process takes before a fresh one replaces it (it also retires once it has grown 1 GiB); 1: a new process for every job.")] = 100,
     tls: Tls = None,
     security: SecurityFile = None,
@@ -262,12 +264,27 @@ def worker(
             extra = client_config(sec, "worker", wid)
         except AngelError as e:
             _fail(str(e))
+    fakes: list[tuple[str, float]] = []
+    for f in fake_device or []:
+        name, _, value = f.partition(":")
+        try:
+            fakes.append((name, float(value)))
+        except ValueError:
+            _fail(f"--fake-device {f!r}: expected NAME:SPEED")
+    from angel.protocol import DeviceSlot
+
+    for name in [*(device or []), *(n for n, _ in fakes)]:
+        try:
+            DeviceSlot(device=name, speed=1.0, slots=1)
+        except ValueError:
+            _fail(f"--device {name!r}: a device is cpu, cuda:N or another lower-case name")
     settings = WorkerSettings(connect=_endpoints(connect, sec), worker_id=wid, slots=slots, policy=policy,
                               cache_dir=cache_dir or default_cache_dir(), speed=speed, threads=threads,
-                              trainer_jobs=trainer_jobs, bus_extra=extra)
+                              trainer_jobs=trainer_jobs, devices=tuple(device or ()), fake_devices=tuple(fakes),
+                              bus_extra=extra)
     try:
         run_worker(settings)
-    except AngelError as e:
+    except (AngelError, ValueError) as e:
         _fail(str(e))
 
 

@@ -470,7 +470,7 @@ class Coordinator(RunRecovery):
             return
         for d in msg.decisions:
             if d.op == "place" and d.job is not None:
-                self._feed(M.Placed(d.job, d.worker, d.queued))
+                self._feed(M.Placed(d.job, d.worker, d.queued, d.device))
             elif d.op == "release" and d.job is not None:
                 self._feed(M.ReleaseAsked(d.job, d.worker, d.reason))
             elif d.op == "worker_gone":
@@ -584,7 +584,7 @@ class Coordinator(RunRecovery):
                 book.remember(resume_hash, c.resume_file)
         assign = P.Assign(run_id=c.run_id, job_id=c.job_id, nets=list(c.nets), data=c.data, resume=resume_hash,
                           queued=c.queued, snapshot_seconds=self.s.snapshot_seconds, precision=c.precision,
-                          engine=c.engine)
+                          engine=c.engine, device=c.device)
         self.pool.submit(self._send_assign, c.worker_id, assign)
 
     def _send_assign(self, wid: str, assign: P.Assign) -> None:

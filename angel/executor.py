@@ -4,8 +4,11 @@ Pure state: :class:`ExecutorState` takes what the coordinator observed (worker s
 workers and Trainers appearing and vanishing, jobs queued, started, refused, finished) and returns
 the commands to carry out. It owns every placement decision:
 
-* start each queued job on the **fastest available** machine with a free slot; the worker
-  double-checks its owner's availability just before starting and may refuse;
+* a *machine* is one device of a worker (its CPU, each GPU) with its own measured speed and
+  slots: a worker with a GPU is two machines, placed and moved between like any others;
+* start each queued job on the **fastest available** machine with a free slot, the biggest of
+  the jobs placed in a tick on the fastest of the free machines; the worker double-checks its
+  owner's availability just before starting and may refuse;
 * machines that are unavailable are rechecked at **randomised intervals** (no thundering herd);
 * when a machine faster than one running a job frees up, ask the slow one to **checkpoint and
   release** the job when the expected gain beats the cost of moving — the job then starts from
@@ -19,12 +22,22 @@ Time is passed in (``now``), never read, so every decision is reproducible in te
 from __future__ import annotations
 
 import random
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
-__all__ = ["Machine", "Placement", "StartJob", "ReleaseJob", "ProbeWorker", "Command", "ExecutorState"]
+__all__ = ["DEFAULT_DEVICE", "machine_key", "Machine", "Placement", "StartJob", "ReleaseJob", "ProbeWorker",
+           "Command", "ExecutorState"]
 
 JobState = Literal["queued", "starting", "running", "releasing"]
+
+DEFAULT_DEVICE = "cpu"  # a worker that names no devices offers this one
+
+
+def machine_key(worker_id: str, device: str = DEFAULT_DEVICE) -> str:
+    """A machine's name: the worker's id for its CPU, ``worker@device`` for another device (worker
+    ids have no ``@``)."""
+    return worker_id if device == DEFAULT_DEVICE else f"{worker_id}@{device}"
 
 
 @dataclass
@@ -38,21 +51,26 @@ class Machine:
     next_probe: float | None = None  # when to recheck an unavailable machine
     reserved_for: str | None = None  # a job moving here
     hold_until: float = 0.0  # said its slots were full: no new start before then
+    device: str = DEFAULT_DEVICE  # which of the worker's devices this is
 
     @property
     def free(self) -> int:
         return self.slots - len(self.jobs)
+
+    @property
+    def key(self) -> str:
+        return machine_key(self.worker_id, self.device)
 
 
 @dataclass
 class Placement:
     job_id: str
     state: JobState
-    worker_id: str | None
+    worker_id: str | None  # the machine's key (see machine_key): the worker, and which of its devices
     since: float
     work_left: float  # weight adjustments still to do (an estimate: nets x connections x epochs left)
     prefer: str | None = None  # a faster machine reserved for this job's next start
-    refused_by: set[str] = field(default_factory=set)
+    refused_by: set[str] = field(default_factory=set)  # workers (not devices) that turned it down
     no_move_before: float = 0.0  # after a move is called off, leave the job alone for a while
 
 
@@ -60,6 +78,7 @@ class Placement:
 class StartJob:
     job_id: str
     worker_id: str
+    device: str = DEFAULT_DEVICE
 
 
 @dataclass(frozen=True)
@@ -98,27 +117,51 @@ class ExecutorState:
         self._queued: set[str] = set(self.queue)  # membership of ``queue``, in O(1)
 
     # -- observations ----------------------------------------------------------------------
-    def worker_status(self, worker_id: str, speed: float, slots: int, available: bool, now: float) -> None:
-        m = self.machines.get(worker_id)
-        if m is None:
-            m = self.machines[worker_id] = Machine(worker_id, speed, slots, available, seen=now)
-        m.speed, m.slots, m.available, m.seen = speed, slots, available, now
-        m.next_probe = None if available else now + self._rng.uniform(*self.probe_interval)
+    def worker_status(self, worker_id: str, speed: float, slots: int, available: bool, now: float,
+                      devices: Sequence[tuple[str, float, int]] = ()) -> None:
+        """A worker's report: its devices as (name, speed, slots), or none (one CPU of ``speed``
+        and ``slots``). A device it no longer offers takes no new work; it is forgotten once idle."""
+        offered = list(devices) or [(DEFAULT_DEVICE, speed, slots)]
+        probe = None if available else now + self._rng.uniform(*self.probe_interval)
+        keys = set()
+        for device, dev_speed, dev_slots in offered:
+            key = machine_key(worker_id, device)
+            keys.add(key)
+            m = self.machines.get(key)
+            if m is None:
+                m = self.machines[key] = Machine(worker_id, dev_speed, dev_slots, available, seen=now, device=device)
+            m.speed, m.slots, m.available, m.seen, m.next_probe = dev_speed, dev_slots, available, now, probe
+        for m in self._of(worker_id):
+            if m.key not in keys:
+                m.available, m.next_probe = False, None
+                if not m.jobs:
+                    self._forget(m.key)
 
-    def worker_gone(self, worker_id: str) -> list[str]:
-        """A machine vanished: forget it. Returns its jobs (the caller requeues them)."""
-        m = self.machines.pop(worker_id, None)
+    def _of(self, worker_id: str) -> list[Machine]:
+        return [m for m in self.machines.values() if m.worker_id == worker_id]
+
+    def _forget(self, key: str) -> list[str]:
+        m = self.machines.pop(key, None)
         if m is None:
             return []
         lost = sorted(m.jobs)
         for j in lost:
             p = self.jobs.get(j)
-            if p is not None and p.worker_id == worker_id:
+            if p is not None and p.worker_id == key:
                 p.worker_id, p.state = None, "queued"
         for p in self.jobs.values():
-            if p.prefer == worker_id:
+            if p.prefer == key:
                 p.prefer = None
         return lost
+
+    def worker_gone(self, worker_id: str) -> list[str]:
+        """A worker vanished: forget its machines. Returns their jobs (the caller requeues them)."""
+        return sorted(j for m in self._of(worker_id) for j in self._forget(m.key))
+
+    def _on(self, p: Placement, worker_id: str) -> Machine | None:
+        """The machine ``p`` is placed on if it is one of ``worker_id``'s (else None)."""
+        m = self.machines.get(p.worker_id or "")
+        return m if m is not None and m.worker_id == worker_id else None
 
     def enqueue(self, job_id: str, work_left: float, now: float, front: bool = False) -> None:
         p = self.jobs.get(job_id)
@@ -133,16 +176,17 @@ class ExecutorState:
         self.queue.insert(0, job_id) if front else self.queue.append(job_id)
         self._queued.add(job_id)
 
-    def adopt(self, job_id: str, worker_id: str, work_left: float, now: float) -> None:
+    def adopt(self, job_id: str, worker_id: str, work_left: float, now: float, device: str = DEFAULT_DEVICE) -> None:
         """A job found running (a restarted coordinator adopting a live Trainer)."""
-        if worker_id not in self.machines:  # until its first status report says otherwise
-            self.worker_status(worker_id, 1.0, 1, True, now)
-        p = self.jobs[job_id] = Placement(job_id, "running", worker_id, now, work_left)
-        self.machines[worker_id].jobs.add(p.job_id)
+        key = machine_key(worker_id, device)
+        if key not in self.machines:  # until its first status report says otherwise
+            self.machines[key] = Machine(worker_id, 1.0, 1, True, seen=now, device=device)
+        p = self.jobs[job_id] = Placement(job_id, "running", key, now, work_left)
+        self.machines[key].jobs.add(p.job_id)
 
     def started(self, job_id: str, worker_id: str, now: float) -> None:
         p = self.jobs.get(job_id)
-        if p is not None and p.worker_id == worker_id and p.state == "starting":
+        if p is not None and p.state == "starting" and self._on(p, worker_id) is not None:
             p.state, p.since = "running", now
 
     def refused(self, job_id: str, worker_id: str, now: float, busy: bool = False) -> None:
@@ -151,17 +195,16 @@ class ExecutorState:
         machine alone for ``busy_hold`` seconds; otherwise (its owner is back) it is unavailable
         until its next status or probe."""
         p = self.jobs.get(job_id)
-        if p is None or p.worker_id != worker_id:
+        m = None if p is None else self._on(p, worker_id)
+        if p is None or m is None:
             return
-        m = self.machines.get(worker_id)
         if busy:
-            if m is not None:
-                m.hold_until = now + self.busy_hold
+            m.hold_until = now + self.busy_hold
         else:
             p.refused_by.add(worker_id)
-            if m is not None:
-                m.available = False
-                m.next_probe = now + self._rng.uniform(*self.probe_interval)
+            probe = now + self._rng.uniform(*self.probe_interval)
+            for other in self._of(worker_id):  # its owner is back: every device of it
+                other.available, other.next_probe = False, probe
         self.enqueue(job_id, p.work_left, now, front=True)
 
     def progress(self, job_id: str, work_left: float) -> None:
@@ -190,19 +233,23 @@ class ExecutorState:
 
     # -- decisions -------------------------------------------------------------------------
     def ranked(self) -> list[Machine]:
-        """Machines fastest first (ties by id, for determinism)."""
-        return sorted(self.machines.values(), key=lambda m: (-m.speed, m.worker_id))
+        """Machines fastest first (ties by name, for determinism)."""
+        return sorted(self.machines.values(), key=lambda m: (-m.speed, m.key))
 
     def tick(self, now: float) -> list[Command]:
         cmds: list[Command] = []
         ranked = self.ranked()
+        probed: set[str] = set()
         for m in ranked:
             if not m.available and m.next_probe is not None and now >= m.next_probe:
                 m.next_probe = now + self._rng.uniform(*self.probe_interval)
-                cmds.append(ProbeWorker(m.worker_id))
+                if m.worker_id not in probed:  # one probe a worker, whatever its devices
+                    probed.add(m.worker_id)
+                    cmds.append(ProbeWorker(m.worker_id))
         for p in list(self.jobs.values()):
             if p.state == "starting" and now - p.since > self.start_timeout and p.worker_id is not None:
-                p.refused_by.add(p.worker_id)  # a start never confirmed: try elsewhere
+                on = self.machines.get(p.worker_id)
+                p.refused_by.add(on.worker_id if on is not None else p.worker_id)  # never confirmed: try elsewhere
                 self.enqueue(p.job_id, p.work_left, now, front=True)
             elif p.state == "releasing" and now - p.since > self.release_timeout:
                 p.state, p.since = "running", now  # the move never happened: call it off
@@ -215,7 +262,11 @@ class ExecutorState:
         # is left: O(queue + machines) a tick, however long the queue
         free = [m for m in ranked if m.available and m.free > 0 and m.hold_until <= now]
         placed: set[str] = set()
-        for job_id in self.queue:
+        # the jobs at the front that this tick's free slots can take, biggest first, so the
+        # biggest go to the fastest machines (a queue's order still says who starts first)
+        room = sum(m.free for m in free)
+        batch = sorted(self.queue[:room], key=lambda j: -self.jobs[j].work_left) if len(free) > 1 else self.queue
+        for job_id in batch:
             if not free:
                 break
             p = self.jobs[job_id]
@@ -224,7 +275,7 @@ class ExecutorState:
                 continue
             m = chosen
             placed.add(job_id)
-            p.state, p.worker_id, p.since = "starting", m.worker_id, now
+            p.state, p.worker_id, p.since = "starting", m.key, now
             m.jobs.add(job_id)
             if m.free <= 0:
                 free.remove(m)
@@ -232,7 +283,7 @@ class ExecutorState:
                 if r is not None and r.reserved_for == job_id:
                     r.reserved_for = None
             p.prefer = None
-            cmds.append(StartJob(job_id, m.worker_id))
+            cmds.append(StartJob(job_id, m.worker_id, m.device))
         if placed:
             self.queue = [j for j in self.queue if j not in placed]
             self._queued -= placed
@@ -250,7 +301,7 @@ class ExecutorState:
         for m in candidates:
             if m.reserved_for is not None and m.reserved_for != p.job_id:
                 continue
-            if m.worker_id not in p.refused_by:
+            if m.worker_id not in p.refused_by and m.key not in p.refused_by:
                 return m
             fallback = fallback or m
         return fallback
@@ -275,9 +326,9 @@ class ExecutorState:
             if best is None:
                 continue
             gain, p, slow = best
-            p.state, p.prefer, p.since = "releasing", fast.worker_id, now
+            p.state, p.prefer, p.since = "releasing", fast.key, now
             fast.reserved_for = p.job_id
             cmds.append(ReleaseJob(p.job_id, slow.worker_id,
-                                   f"moving to {fast.worker_id} ({fast.speed / slow.speed:.1f}x faster, "
+                                   f"moving to {fast.key} ({fast.speed / slow.speed:.1f}x faster, "
                                    f"saves ~{gain:.0f} s)"))
         return cmds

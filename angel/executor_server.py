@@ -78,7 +78,8 @@ class ExecutorServer(ModuleServer):
             return
         now = time.time()
         self.heard[wid] = now
-        self.state.worker_status(wid, st.speed, st.slots, st.available, now)
+        self.state.worker_status(wid, st.speed, st.slots, st.available, now,
+                                 [(d.device, d.speed, d.slots) for d in st.devices])
 
     def _on_worker_alive(self, data: tuple[str, bool]) -> None:
         key, alive = data
@@ -128,7 +129,7 @@ class ExecutorServer(ModuleServer):
         commands = self.state.tick(now)
         for cmd in commands:
             if isinstance(cmd, StartJob):  # with the queue as it is after this tick's placements
-                self._out.append(P.Decision(op="place", worker=cmd.worker_id, job=cmd.job_id,
+                self._out.append(P.Decision(op="place", worker=cmd.worker_id, device=cmd.device, job=cmd.job_id,
                                             queued=len(self.state.queue)))
             elif isinstance(cmd, ReleaseJob):
                 self._out.append(P.Decision(op="release", worker=cmd.worker_id, job=cmd.job_id, reason=cmd.reason))

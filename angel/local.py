@@ -417,9 +417,11 @@ class LocalFarm:
 
     def __init__(self, runs: Path, workers: int, endpoint: str | None = None, policy: str = "always",
                  log_dir: Path | None = None, speeds: list[float] | None = None, threads: int | None = None,
-                 data_roots: tuple[Path, ...] = (), coordinator_args: tuple[str, ...] = ()) -> None:
+                 data_roots: tuple[Path, ...] = (), coordinator_args: tuple[str, ...] = (),
+                 worker_args: tuple[str, ...] = ()) -> None:
         self.runs = runs
         self.coordinator_args = coordinator_args  # extra ``angel up`` options
+        self.worker_args = worker_args  # extra ``angel worker`` options, for every worker
         self.endpoint = endpoint or free_endpoint()
         self.n_workers = workers
         self.policy = policy
@@ -448,6 +450,7 @@ class LocalFarm:
                     "--cache-dir", str(self.runs / "worker-cache" / f"local-{i + 1}"), "--threads", str(self.threads)]
             if self.speeds is not None:
                 args += ["--speed", str(self.speeds[i])]
+            args += self.worker_args
             self._spawn(f"worker-{i + 1}", *args)
 
     def client(self, timeout: float = 60.0) -> Client:

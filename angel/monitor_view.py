@@ -93,5 +93,7 @@ def worker_rows(statuses: list[P.WorkerStatus], heard: dict[str, float]) -> list
     return [{"worker_id": w.worker_id, "host": w.host, "speed": w.speed, "available": w.available, "action": w.action,
              "reason": w.reason, "slots": w.slots, "jobs": [j.job_id for j in w.jobs],
              "seen": heard.get(w.worker_id, w.sent), "threads": w.threads,
-             "job_threads": {j.job_id: j.threads for j in w.jobs if j.threads}}
+             "job_threads": {j.job_id: j.threads for j in w.jobs if j.threads},
+             "devices": [d.model_dump() for d in w.devices],
+             "job_devices": {j.job_id: j.device for j in w.jobs if j.device != "cpu"}}
             for w in statuses]

@@ -53,7 +53,7 @@ __all__ = [
     "alive_worker", "alive_trainer", "worker_rpc", "worker_status", "job_fitness", "coord_report", "coord_data",
     "coord_ckpt", "key_worker", "key_trainer", "key_hash", "key_ckpt", "is_id", "is_job_id",
     "MAX_MESSAGE_BYTES", "MAX_TEXT", "Id", "JobId", "NetId", "Sha256", "Text", "Msg", "NetJobSpec", "DataRef", "Assign", "AssignReply", "Control", "ControlReply",
-    "WorkerStatusRequest", "JobInfo", "WorkerStatus", "FitnessReport", "BlobMeta", "Upload", "UploadReply", "JobFailed",
+    "WorkerStatusRequest", "JobInfo", "DeviceSlot", "WorkerStatus", "FitnessReport", "BlobMeta", "Upload", "UploadReply", "JobFailed",
     "Submit", "SubmitReply", "StatusRequest", "NetRow", "RunRow", "WorkerRow", "ModuleRow", "StatusReply", "Kill", "Restart",
     "SimpleReply", "Runs", "Shutdown", "CoordRequest", "WorkerRequest", "ReportRequest", "parse", "new_id",
     "sha256", "now",
@@ -101,6 +101,8 @@ Text = Annotated[str, BeforeValidator(_clip)]  # free text: never refused for it
 Error = Annotated[float, Field(ge=0, allow_inf_nan=False)]  # a summed squared error
 Epoch = Annotated[int, Field(ge=0, le=1_000_000_000)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+# a worker's device slot: ``cpu``, ``cuda:0``, ... (a worker's own name for it; the Trainer maps it to torch)
+Device = Annotated[str, StringConstraints(max_length=32, pattern=r"^[a-z][a-z0-9_]*(?::[0-9]{1,3})?$")]
 
 
 def is_id(text: str) -> bool:
@@ -256,6 +258,7 @@ class Assign(Msg):
     nets: list[NetJobSpec] = Field(min_length=1, max_length=100_000)
     data: DataRef
     resume: Sha256 | None = None  # content hash of a checkpoint of this run holding these nets' states
+    device: Device = "cpu"  # which of the worker's devices (WorkerStatus.devices) trains it
     precision: Literal["fp32", "bf16", "fp64"] = "fp32"
     engine: Literal["auto", "primal", "dual"] = "auto"
     checkpoint_every: int = 0  # epochs between uploaded snapshots (0: the nets' own config)
@@ -305,6 +308,18 @@ class JobInfo(BaseModel):
     suspended: bool = False
     started: Finite
     threads: int = Field(default=0, ge=0, le=4096)  # its Trainer's torch threads (0: not said)
+    device: Device = "cpu"
+
+
+class DeviceSlot(BaseModel):
+    """One device a worker trains on, with its own speed and slots."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    device: Device
+    speed: float = Field(gt=0, allow_inf_nan=False)  # weight adjustments per second, as WorkerStatus.speed
+    slots: int = Field(ge=1, le=1024)
+    memory: int | None = Field(default=None, ge=0)  # bytes, where the device has its own (a GPU)
 
 
 class WorkerStatus(Msg):
@@ -323,6 +338,9 @@ class WorkerStatus(Msg):
     reason: Text = ""
     jobs: list[JobInfo] = Field(default=[], max_length=1024)
     cached_data: list[Sha256] = Field(default=[], max_length=1000)
+    # every device it offers (none said: one CPU of ``speed`` and ``slots``); ``speed`` and ``slots``
+    # are then its CPU's, or its first device's
+    devices: list[DeviceSlot] = Field(default=[], max_length=64)
 
 
 class FitnessReport(Msg):
@@ -472,6 +490,8 @@ class WorkerRow(BaseModel):
     seen: float
     threads: int = 0  # torch threads per Trainer now
     job_threads: dict[str, int] = {}  # each job's Trainer's torch threads, where the worker said
+    devices: list[DeviceSlot] = []  # what it offers, where it named its devices
+    job_devices: dict[str, str] = {}  # each job's device, where not the CPU
 
 
 class ModuleRow(BaseModel):
@@ -531,6 +551,7 @@ class Decision(BaseModel):
 
     op: Literal["place", "release", "worker_gone"]
     worker: Id
+    device: Device = "cpu"  # for ``place``: which of the worker's devices
     job: JobKey | None = None
     reason: Text = ""
     jobs: list[JobKey] = []

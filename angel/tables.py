@@ -222,8 +222,12 @@ def status_tables(st: StatusReply, nets: bool = True, workers: bool = True) -> l
                     "Seen"):
             w.add_column(col)
         for x in sorted(st.workers, key=lambda x: -x.speed):
-            jobs = [f"{j} ({x.job_threads[j]} thr.)" if j in x.job_threads else j for j in x.jobs]
-            w.add_row(x.worker_id, x.host, f"{x.speed / 1e6:,.1f}", "yes" if x.available else "no", x.action,
+            jobs = [j + "".join(f" ({t})" for t in (x.job_devices.get(j), x.job_threads.get(j) and
+                                                     f"{x.job_threads[j]} thr.") if t) for j in x.jobs]
+            speed = f"{x.speed / 1e6:,.1f}"
+            if len(x.devices) > 1:  # each device's own speed and slots
+                speed = ", ".join(f"{d.device} {d.speed / 1e6:,.1f} x{d.slots}" for d in x.devices)
+            w.add_row(x.worker_id, x.host, speed, "yes" if x.available else "no", x.action,
                       str(x.slots), str(x.threads) if x.threads else "—", ", ".join(jobs) or "—", x.reason,
                       _ago(x.seen))
         out.append(w)

@@ -55,9 +55,10 @@ def dispatch(repeats: int = 5, gap: float = 2.5, code: Path | None = None) -> di
     ``gap`` seconds after the last one ended (0: back to back); and how many Trainer processes
     served them (each start costs ~1.2 CPU-seconds). ``code``: a checkout of another commit whose
     coordinator and worker to measure (a baseline)."""
-    saved = os.environ.get("PYTHONPATH")
-    if code is not None:
-        os.environ["PYTHONPATH"] = str(code)  # the farm's processes run that code; this client ours
+    saved, cwd = os.environ.get("PYTHONPATH"), os.getcwd()
+    if code is not None:  # the farm's processes run that code (``python -m`` looks in its folder first); this client ours
+        os.environ["PYTHONPATH"] = str(code)
+        os.chdir(code)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         farm = LocalFarm(root / "farm", 1)
@@ -104,6 +105,7 @@ def dispatch(repeats: int = 5, gap: float = 2.5, code: Path | None = None) -> di
             watching.set()
             client.close()
             farm.stop()
+            os.chdir(cwd)
             if saved is None:
                 os.environ.pop("PYTHONPATH", None)
             else:

@@ -11,6 +11,9 @@ and runs each job it is given in a Trainer child process it supervises:
   their bus sessions alive, so they are not taken for dead); if the owner stays, they
   checkpoint, upload and release their work, which the coordinator restarts elsewhere; if the
   owner leaves again in time they resume.
+* It offers each device it has as slots of their own, with their own measured speeds: the CPU
+  (``--slots``) and each CUDA GPU (one slot each), or the ``--device`` list it is given; the
+  Executor places each job on one of them (``Assign.device``).
 * A Trainer that has delivered its job's result says it is ready again and waits as the
   worker's next Trainer (see :mod:`workers.trainer`), so back-to-back jobs pay no process start;
   one waits at most (a second one returning is told to exit), and one started with another
@@ -76,12 +79,28 @@ class WorkerSettings:
     release_timeout: float = 60.0
     bus_extra: dict[str, object] = field(default_factory=dict)  # zenoh config: TLS, credentials (passed to Trainers)
     trainer_jobs: int = 100  # jobs one Trainer process takes before a fresh one replaces it
+    devices: tuple[str, ...] = ()  # torch devices to offer (cpu, cuda:0, ...); () = the CPU and every CUDA GPU
+    # tests and simulations: extra slots that train on the CPU under a name and a declared speed,
+    # so placement by device can be tested on machines without a GPU
+    fake_devices: tuple[tuple[str, float], ...] = ()
+
+
+@dataclass
+class Device:
+    """One device slot group this worker offers."""
+
+    name: str  # as offered on the wire (Assign.device)
+    torch: str  # what the Trainer trains on
+    slots: int
+    speed: float
+    memory: int | None = None
+    declared: bool = False  # speed given, not measured
 
 
 RETURN_WAIT = 2.0  # seconds an assignment waits for a Trainer that has handed in its result to come back
 
 
-def measure_speed(threads: int = 0) -> float:
+def measure_speed(threads: int = 0, device: str = "cpu") -> float:
     """Weight adjustments per second of the fused engine on a reference bundle (1024-H-11, H=2,4,6,8)."""
     import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
     import torch
@@ -101,9 +120,9 @@ def measure_speed(threads: int = 0) -> float:
         data = Dataset(x[:500], t[:500], x[500:], t[500:], name="speed-probe")
         cfg = TrainConfig(max_epochs=40)
         jobs = [NetJob(f"probe{h}", MLPSpec((1024, h, 11)), h, cfg) for h in (2, 4, 6, 8)]
-        train(jobs[:1], data)  # warm-up
+        train(jobs[:1], data, device=device)  # warm-up
         t0 = time.perf_counter()
-        states = train(jobs, data)
+        states = train(jobs, data, device=device)  # (its states come back to the CPU: the device is done)
         seconds = time.perf_counter() - t0
         return sum(s.weight_adjustments for s in states) / seconds
     finally:
@@ -121,6 +140,7 @@ class _Job:
     done: bool = False
     threads: int = 0  # its Trainer's torch threads
     nth: int = 1  # this is its Trainer's nth job (it retires after WorkerSettings.trainer_jobs)
+    device: str = "cpu"
 
 
 def choose_threads(free: float | None, cores: int, slots: int) -> int:
@@ -152,6 +172,7 @@ class WorkerDaemon:
         self.threads = settings.threads or self._free_threads()
         self.threads_at = time.monotonic()
         self.speed = settings.speed if settings.speed is not None else measure_speed(self.threads)
+        self.devices = self._find_devices()
         self.speed_at = time.monotonic()
         from workers import idle
 
@@ -173,6 +194,9 @@ class WorkerDaemon:
                  "policy %s, cache %s", self.s.worker_id, ", ".join(self.s.connect), self.s.slots,
                  "s" if self.s.slots != 1 else "", self.threads, "s" if self.threads != 1 else "", self.speed / 1e6,
                  "declared" if self.s.speed is not None else "measured", self.s.policy, self.s.cache_dir)
+        if list(self.devices) != ["cpu"]:
+            log.info("devices offered: %s", ", ".join(f"{d.name} ({d.slots} slot{'s' if d.slots != 1 else ''}, "
+                                                      f"{d.speed / 1e6:.1f} M/s)" for d in self.devices.values()))
         self._keep_warm()
         self._publish_status()
         next_status = next_policy = time.monotonic()
@@ -191,10 +215,43 @@ class WorkerDaemon:
                 self.threads_at = time.monotonic()
             if (not self.jobs and self.s.speed is None and t - self.speed_at > self.s.speed_every):
                 self.speed, self.speed_at = measure_speed(self.threads), t
+                for d in self.devices.values():
+                    if not d.declared:
+                        d.speed = self.speed if d.torch == "cpu" else measure_speed(self.threads, d.torch)
         self._shutdown()
 
     def stop(self) -> None:
         self.stopping.set()
+
+    def _find_devices(self) -> dict[str, Device]:
+        """The devices offered: the CPU (``slots``, this worker's speed), each GPU (one slot,
+        measured), the fakes (one slot each, declared)."""
+        names = list(self.s.devices)
+        if not names:
+            names = ["cpu"]
+            try:
+                import torch
+
+                names += [f"cuda:{i}" for i in range(torch.cuda.device_count())]
+            except (ImportError, RuntimeError):
+                pass
+        out: dict[str, Device] = {}
+        for name in names:
+            if name == "cpu":
+                out[name] = Device(name, "cpu", self.s.slots, self.speed, declared=self.s.speed is not None)
+                continue
+            import torch
+
+            try:
+                dev = torch.device(name)
+                memory = torch.cuda.get_device_properties(dev).total_memory if dev.type == "cuda" else None
+                speed = self.s.speed if self.s.speed is not None else measure_speed(self.threads, name)
+            except (RuntimeError, AssertionError, ValueError) as e:
+                raise ValueError(f"--device {name}: cannot train on it ({e})") from None
+            out[name] = Device(name, name, 1, speed, memory, declared=self.s.speed is not None)
+        for name, speed in self.s.fake_devices:
+            out[name] = Device(name, "cpu", 1, speed, declared=True)
+        return out
 
     # -- threads ---------------------------------------------------------------------------
     def _own_pids(self) -> list[int]:
@@ -266,23 +323,28 @@ class WorkerDaemon:
         with self.lock:
             if a.job_id in self.jobs:
                 return P.AssignReply(accepted=True, reason="already running")
-            if self._slots_busy() >= self.s.slots:
-                return P.AssignReply(accepted=False, reason=f"all {self.s.slots} slots busy", busy=True)
+            device = self.devices.get(a.device)
+            if device is None:
+                return P.AssignReply(accepted=False, reason=f"no device {a.device} here: {', '.join(self.devices)}")
+            if self._slots_busy(a.device) >= device.slots:
+                return P.AssignReply(accepted=False, reason=f"all {device.slots} {a.device} slots busy", busy=True)
             self._apply_policy()  # double-check availability just before starting
             if not self.policy_state.may_start:
                 return P.AssignReply(accepted=False, reason=f"unavailable: {self.policy_state.reason}")
             proc = self._take_warm()
+            line = a.model_copy(update={"device": device.torch}).model_dump_json() + "\n"  # what it trains on
             try:
                 assert proc.stdin is not None
-                proc.stdin.write(a.model_dump_json() + "\n")
+                proc.stdin.write(line)
                 proc.stdin.flush()
             except (BrokenPipeError, OSError):  # the waiting Trainer died: start a fresh one
                 proc = self._spawn_trainer()
                 assert proc.stdin is not None
-                proc.stdin.write(a.model_dump_json() + "\n")
+                proc.stdin.write(line)
                 proc.stdin.flush()
             nth = self._trainer_jobs.pop(proc.pid, 0) + 1
-            job = _Job(a, proc, time.time(), threads=self._trainer_threads.pop(proc.pid, self.threads), nth=nth)
+            job = _Job(a, proc, time.time(), threads=self._trainer_threads.pop(proc.pid, self.threads), nth=nth,
+                       device=a.device)
             self.jobs[a.job_id] = job
         log.info("job %s of run %s started: %d net%s%s", a.job_id, a.run_id, len(a.nets), "s" if len(a.nets) != 1 else "",
                  ", resuming from a checkpoint" if a.resume is not None else "")
@@ -332,11 +394,13 @@ class WorkerDaemon:
         more work follows).
         """
         with self.lock:
-            return self._slots_busy() < self.s.slots and not any(j.done for j in self.jobs.values())
+            return (self._slots_busy() < sum(d.slots for d in self.devices.values())
+                    and not any(j.done for j in self.jobs.values()))
 
-    def _slots_busy(self) -> int:
-        """Slots held by Trainers that have not handed in their result (call with the lock held)."""
-        return sum(1 for j in self.jobs.values() if not j.done)
+    def _slots_busy(self, device: str | None = None) -> int:
+        """Slots (of ``device``, or all) held by Trainers that have not handed in their result
+        (call with the lock held)."""
+        return sum(1 for j in self.jobs.values() if not j.done and device in (None, j.device))
 
     def _keep_warm(self, even_if_busy: bool = False) -> None:
         """Have one Trainer waiting for the next job (started in the background)."""
@@ -457,7 +521,8 @@ class WorkerDaemon:
     def _status(self) -> P.WorkerStatus:
         with self.lock:
             jobs = [P.JobInfo(job_id=j.assign.job_id, run_id=j.assign.run_id, pid=j.proc.pid, epoch=j.epoch,
-                              nets=len(j.assign.nets), suspended=j.suspended, started=j.started, threads=j.threads)
+                              nets=len(j.assign.nets), suspended=j.suspended, started=j.started, threads=j.threads,
+                              device=j.device)
                     for j in self.jobs.values()]
         data_dir = self.s.cache_dir / "data"
         # data sets are cached by content hash: anything else in the folder is not ours to list
@@ -465,7 +530,10 @@ class WorkerDaemon:
         st = self.policy_state
         return P.WorkerStatus(worker_id=self.s.worker_id, host=socket.gethostname(), pid=os.getpid(),
                               slots=self.s.slots, threads=self.threads, speed=self.speed, available=bool(st.may_start),
-                              action=st.action.value, reason=st.reason, jobs=jobs, cached_data=cached[:1000])
+                              action=st.action.value, reason=st.reason, jobs=jobs, cached_data=cached[:1000],
+                              devices=[] if list(self.devices) == ["cpu"] else  # a CPU alone: as before
+                              [P.DeviceSlot(device=d.name, speed=d.speed, slots=d.slots, memory=d.memory)
+                               for d in self.devices.values()])
 
     def _publish_status(self) -> None:
         try:

@@ -128,6 +128,7 @@ class Placed:
     job: str
     worker_id: str
     queued: int = 0
+    device: str = "cpu"  # which of the worker's devices
 
 
 @dataclass(frozen=True)
@@ -250,6 +251,7 @@ class SendAssign:
     queued: int = 0  # jobs waiting behind it: the worker readies its next Trainer when there are some
     precision: Literal["fp32", "bf16", "fp64"] = "fp32"  # the nets' stage's train.precision and train.engine
     engine: Literal["auto", "primal", "dual"] = "auto"
+    device: str = "cpu"  # which of the worker's devices (the Executor's choice)
 
 
 @dataclass(frozen=True)

@@ -369,7 +369,7 @@ class MonitorState:
                          n_outputs=job.n_outputs)
         made = nets[0].made  # a bundle's nets share their precision and engine (Maker.bundles)
         self._out.append(SendAssign(ev.worker_id, book.run_id, job.job_id, specs, data, job.resume_file, ev.queued,
-                                    made.precision, made.engine))
+                                    made.precision, made.engine, ev.device))
 
     def _config(self, n: NetEntry) -> dict[str, float | int | str | None]:
         c = n.made.job.config

@@ -101,3 +101,56 @@ def test_a_move_that_never_happens_is_called_off() -> None:
     assert isinstance(ex.tick(3)[0], ReleaseJob)
     ex.tick(100)
     assert ex.jobs["a"].state == "running" and ex.machines["fast"].reserved_for is None
+
+
+def test_a_worker_s_devices_are_machines_of_their_own_placed_by_speed() -> None:
+    """A worker with a CPU (1 M/s, 2 slots) and a GPU (20 M/s): the biggest of the jobs placed at
+    once goes to the GPU, whatever the queue order; the GPU is its own machine, named worker@device."""
+    ex = ExecutorState()
+    ex.worker_status("w", speed=1e6, slots=2, available=True, now=0,
+                     devices=[("cpu", 1e6, 2), ("cuda:0", 2e7, 1)])
+    assert sorted(ex.machines) == ["w", "w@cuda:0"] and ex.machines["w@cuda:0"].device == "cuda:0"
+    for j, work in (("small", 1e6), ("big", 1e9), ("mid", 1e7)):
+        ex.enqueue(j, work_left=work, now=0)
+    cmds = ex.tick(1)
+    assert cmds == [StartJob("big", "w", "cuda:0"), StartJob("mid", "w", "cpu"), StartJob("small", "w", "cpu")]
+    ex.started("big", "w", 2)
+    assert ex.jobs["big"].state == "running" and ex.jobs["big"].worker_id == "w@cuda:0"
+    ex.started("mid", "someone-else", 2)  # only the worker it runs on confirms it
+    assert ex.jobs["mid"].state == "starting"
+
+
+def test_a_gpu_frees_up_and_a_long_cpu_job_moves_to_it() -> None:
+    ex = ExecutorState(move_cost=10)
+    ex.worker_status("w", speed=1e6, slots=1, available=True, now=0, devices=[("cpu", 1e6, 1), ("cuda:0", 2e7, 1)])
+    ex.enqueue("gpu-job", 1e9, now=0)
+    ex.enqueue("cpu-job", 1e8, now=0)
+    assert ex.tick(1) == [StartJob("gpu-job", "w", "cuda:0"), StartJob("cpu-job", "w", "cpu")]
+    for j in ("gpu-job", "cpu-job"):
+        ex.started(j, "w", 2)
+    ex.finished("gpu-job")
+    (release,) = ex.tick(3)  # 100 s left on the CPU, 5 s on the GPU: worth the move
+    assert release == ReleaseJob("cpu-job", "w", release.reason) and "w@cuda:0" in release.reason
+    assert ex.jobs["cpu-job"].prefer == "w@cuda:0"
+    ex.enqueue("cpu-job", 1e8, now=4, front=True)  # released: queued again, the GPU kept for it
+    assert ex.tick(5) == [StartJob("cpu-job", "w", "cuda:0")]
+
+
+def test_a_refusal_or_a_vanishing_worker_takes_every_device_of_it() -> None:
+    ex = ExecutorState(seed=1)
+    ex.worker_status("w", speed=1e6, slots=1, available=True, now=0, devices=[("cpu", 1e6, 1), ("cuda:0", 2e7, 1)])
+    ex.worker_status("other", speed=5e5, slots=1, available=True, now=0)
+    ex.enqueue("a", 1e9, now=0)
+    assert ex.tick(1) == [StartJob("a", "w", "cuda:0")]
+    ex.refused("a", "w", now=2)  # its owner is back: the CPU is not free either
+    assert not ex.machines["w"].available and not ex.machines["w@cuda:0"].available
+    assert ex.tick(3) == [StartJob("a", "other")]
+    ticks = [[c for c in ex.tick(t) if isinstance(c, ProbeWorker)] for t in range(4, 40)]
+    assert any(ticks) and all(probes in ([], [ProbeWorker("w")]) for probes in ticks)  # one a worker, not a device
+    ex.worker_status("w", speed=1e6, slots=1, available=True, now=50, devices=[("cpu", 1e6, 1), ("cuda:0", 2e7, 1)])
+    ex.enqueue("b", 1e6, now=50)
+    assert ex.tick(51) == [StartJob("b", "w", "cuda:0")]
+    assert ex.worker_gone("w") == ["b"] and not [k for k in ex.machines if k.startswith("w")]
+    ex.worker_status("w", speed=1e6, slots=1, available=True, now=60, devices=[("cpu", 1e6, 1), ("cuda:0", 2e7, 1)])
+    ex.worker_status("w", speed=1e6, slots=1, available=True, now=61)  # the GPU is no longer offered
+    assert sorted(k for k in ex.machines if k.startswith("w")) == ["w"]

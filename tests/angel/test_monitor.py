@@ -526,17 +526,29 @@ def test_the_status_reply_made_straight_from_values_is_the_reply_the_models_make
     runs, values, total = farm.monitor.status(P.StatusRequest())
     values = [*values, ("n-odd", RUN, "s", "failed", 0, None, None, math.inf, "w\"1", None, 2)]
     head = P.StatusReply(coordinator={"pid": 1, "host": 'h"ost'}, runs=runs, workers=[], nets=[], nets_total=total)
-    job = P.JobInfo(job_id="j~1", run_id=RUN, pid=7, epoch=3, nets=2, started=1.5, threads=2)
+    job = P.JobInfo(job_id="j~1", run_id=RUN, pid=7, epoch=3, nets=2, started=1.5, threads=2, device="cuda:0")
+    gpu = [P.DeviceSlot(device="cpu", speed=1e6, slots=2), P.DeviceSlot(device="cuda:0", speed=3e7, slots=1, memory=8 << 30)]
     workers = worker_rows([P.WorkerStatus(worker_id=w, host="h", pid=1, slots=2, speed=1e6, available=w == "w1",
-                                          reason="" if w == "w1" else "owner back", jobs=[job] if w == "w1" else [])
+                                          reason="" if w == "w1" else "owner back", jobs=[job] if w == "w1" else [],
+                                          devices=gpu if w == "w1" else [])
                            for w in ("w1", "w2")], {"w1": 12.5})
     wire = status_json(head, workers, values)
     slow = head.model_copy(update={"workers": [P.WorkerRow(**w) for w in workers],
                                    "nets": models(values)}).model_dump_json()
     assert M.NET_ROW_FIELDS == tuple(P.NetRow.model_fields) and tuple(workers[0]) == tuple(P.WorkerRow.model_fields)
     assert workers[0]["job_threads"] == {"j~1": 2} and workers[0]["seen"] == 12.5
+    assert workers[0]["job_devices"] == {"j~1": "cuda:0"} and workers[1]["devices"] == []
     assert json.loads(wire, parse_constant=lambda c: pytest.fail(f"{c} is not JSON")) == json.loads(slow)
     assert P.StatusReply.model_validate_json(wire) == P.StatusReply.model_validate_json(slow)
+    from rich.console import Console
+
+    from angel.tables import status_tables
+
+    out = Console(record=True, width=250)
+    for t in status_tables(P.StatusReply.model_validate_json(wire)):
+        out.print(t)
+    text = out.export_text()
+    assert "cpu 1.0 x2, cuda:0 30.0 x1" in text and "j~1 (cuda:0) (2 thr.)" in text
 
 
 # ----------------------------------------------------------------------------------------------

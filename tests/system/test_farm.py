@@ -293,6 +293,31 @@ def test_back_to_back_jobs_reuse_the_waiting_trainer(tmp_path: Path, farms: list
         assert _same(first[net_id], second[net_id]), net_id
 
 
+def test_a_worker_s_devices_are_slots_of_their_own_placed_by_speed(tmp_path: Path, farms: list[Farm]) -> None:
+    """A worker offering its CPU and a second device (a fake one: it trains on the CPU under a
+    declared speed far above the CPU's) runs a job on each at once; the faster device takes the
+    first job placed, and the status says which job trains where."""
+    farm = Farm(tmp_path / "farm", 1, worker_args=("--fake-device", "fast:1e12"))
+    farms.append(farm)
+    (row,) = farm.client.status().workers
+    assert {d.device: d.slots for d in row.devices} == {"cpu": 1, "fast": 1} and row.devices[1].speed == 1e12
+    run = farm.submit(_descriptor(tmp_path, "devices", hidden="[2, 8]", repeats=1, epochs=20000, eval_every=50,
+                                  checkpoint_every=20000, max_bundle=1))
+
+    def both() -> dict[str, str] | None:
+        (w,) = farm.client.status(run).workers
+        return dict(w.job_devices) if len(w.jobs) == 2 else None
+
+    placed = wait_for(both, timeout=60, what="a job on each device")
+    assert list(placed.values()) == ["fast"], placed  # the other job on the CPU (not listed: the default)
+    farm.wait(run)
+    _assert_complete(farm.store, run, 2)
+    ref = _reference(tmp_path, farms, tmp_path / "devices.yaml")
+    got = _curves(farm.store, run)
+    for net_id in ref:  # a device is where a job trains, not what it computes
+        assert _same(got[net_id], ref[net_id]), net_id
+
+
 def test_a_trainer_sent_sigterm_hands_its_work_back(tmp_path: Path, farms: list[Farm]) -> None:
     """SIGTERM (a machine shutting down, a scheduler's polite kill) makes a Trainer checkpoint and
     release at the next epoch: the job continues from that exact state, nothing is counted as lost."""
