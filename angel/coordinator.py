@@ -198,6 +198,7 @@ class Coordinator(RunRecovery):
         try:
             out = getattr(self, f"_on_{ev.kind}")(ev.data)
             self.netmaker.flush()  # what the event made the Monitor ask the NetMaker, at once
+            self.executor.flush_new_work(time.monotonic(), self.s.tick)  # a lone job: placed now, not next tick
             if ev.reply is not None:
                 self._reply_when_durable(ev.reply, out if isinstance(out, bytes) or callable(out) else b"")
         except Exception as e:  # one bad message must not stop the coordinator

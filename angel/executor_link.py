@@ -5,7 +5,9 @@ link turns the Monitor's executor commands into ``ExecutorOrders`` messages and 
 Executor serves. Rules that make the two agree:
 
 * orders are gathered and sent once a tick, in order, keeping only each job's latest progress
-  (every fitness message makes one: a fleet's worth would be a message each);
+  (every fitness message makes one: a fleet's worth would be a message each); new work after
+  a quiet tick goes at once (:meth:`ExecutorLink.flush_new_work`), so a lone submission is not
+  held back by the batching;
 * an Executor that begins to serve is sent the Monitor's whole table (``resync``): the jobs given
   to workers as ``adopt``, the jobs waiting for a worker as ``enqueue``; it replaces what it had,
   and the orders gathered before it are dropped (the table supersedes them);
@@ -15,6 +17,7 @@ Executor serves. Rules that make the two agree:
 from __future__ import annotations
 
 import logging
+import time
 
 from angel import monitor as M
 from angel import protocol as P
@@ -49,6 +52,8 @@ class ExecutorLink:
         self.bus = bus
         self.module = ServingModule("executor", log, "nothing is placed")
         self.orders: list[M.ExecutorOrder] = []  # gathered since the last flush
+        self.flushed = -float("inf")  # time.monotonic() of the last flush
+        self.new_work = False  # an enqueue is among the orders gathered
 
     @property
     def serving(self) -> str | None:
@@ -61,10 +66,17 @@ class ExecutorLink:
 
     def order(self, c: M.ExecutorOrder) -> None:
         self.orders.append(c)  # made into messages at the next flush
+        self.new_work |= isinstance(c, M.Enqueue)
+
+    def flush_new_work(self, now: float, gap: float) -> None:
+        """Flush now if work waits to be placed and nothing was flushed for ``gap`` seconds."""
+        if self.new_work and now - self.flushed >= gap:
+            self.flush()
 
     def flush(self) -> None:
         """Send the orders gathered since the last flush, in order, with only the latest progress
         of each job."""
+        self.flushed, self.new_work = time.monotonic(), False
         if not self.orders:
             return
         latest = {o.job: i for i, o in enumerate(self.orders) if isinstance(o, M.Progress)}
@@ -85,6 +97,7 @@ class ExecutorLink:
                 elif job.state == "waiting" and not job.preparing and job.nets:
                     orders.append(P.Order(op="enqueue", job=job.key, work=work))
         self.orders.clear()  # superseded by the table itself
+        self.new_work = False
         for i in range(0, max(1, len(orders)), ORDERS_PER_MESSAGE):  # the first replaces, the rest add
             self._send(P.ExecutorOrders(orders=orders[i:i + ORDERS_PER_MESSAGE], resync=i == 0))
 

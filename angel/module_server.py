@@ -42,6 +42,8 @@ class ModuleServer:
         self.started = time.time()
         self._beat = time.time()  # when the loop last went round
         self._settled = float("inf")
+        self._soon = False  # tick at once, not at the next tick (see tick_soon)
+        self._last_tick = -float("inf")
 
     @property
     def serving(self) -> bool:
@@ -54,6 +56,12 @@ class ModuleServer:
 
     def tick(self, now: float) -> None:
         """Every ``tick`` seconds."""
+
+    def tick_soon(self) -> None:
+        """Tick as soon as this message is handled if the last tick was a tick period ago: the
+        first work after a quiet spell is decided at once, work arriving in a stream still once
+        a tick."""
+        self._soon = True
 
     def publish(self) -> None:
         """After every turn of the loop: send what it decided."""
@@ -97,7 +105,9 @@ class ModuleServer:
                         self.serves()
                         self.heartbeat()  # the Monitor sends what it holds when it hears this
                 now = time.monotonic()
-                if now >= next_tick:
+                if now >= next_tick or (self._soon and now - self._last_tick >= self.tick_every):
+                    self._soon = False
+                    self._last_tick = now
                     self.tick(time.time())
                     next_tick = now + self.tick_every
                 if now >= next_beat:
