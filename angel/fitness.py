@@ -38,7 +38,6 @@ import numpy as np
 import numpy.typing as npt
 
 from angel.exceptions import UsageError
-from mammoth_core import steering
 
 __all__ = [
     "ENTRY_POINT_GROUP", "FitnessFn", "FitnessRoutine", "BUILTIN", "sse", "steering_deviation",
@@ -94,6 +93,8 @@ def steering_deviation(outputs: Array, targets: Array) -> float:
     """Mean steering deviation, percent of the full steering range (0 perfect, 100 opposite hard turns)."""
     if outputs.shape[0] == 0:
         return 0.0
+    from mammoth_core import steering  # here, not at import: checking a descriptor needs no torch
+
     dev = steering.deviation_percent(steering.decode(outputs), steering.decode(targets))
     return float(np.mean(dev))
 

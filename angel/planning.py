@@ -34,7 +34,7 @@ from angel.netmaker import budget_split, make_chooser, stage_space, task_templat
 from angel.netmaker._base import fmt_number
 from angel.tables import ROLE_LABELS, count, percent
 from mammoth_core.accounting import MammothCost, Role, mammoth_cost
-from mammoth_core.bundle import choose_engine
+from mammoth_core.engines import choose_engine
 from mammoth_core.spec import MLPSpec
 
 __all__ = ["Span", "StagePlan", "MammothPlan", "Plan", "make_plan", "render"]

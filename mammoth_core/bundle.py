@@ -58,6 +58,7 @@ import torch
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset
+from mammoth_core.engines import GRAM_MEMORY_LIMIT, choose_engine, epoch_flops
 from mammoth_core.exceptions import SpecError
 from mammoth_core.state import (
     Bf16Sum,
@@ -75,27 +76,7 @@ from mammoth_core.state import (
     layer_lr,
 )
 
-__all__ = ["Bundle", "choose_engine", "epoch_flops"]
-
-GRAM_MEMORY_LIMIT = 1 << 30  # bytes: above this the dual engine's Gram matrix is not worth it
-
-
-def epoch_flops(hidden_total: int, inputs: int, n_train: int, n_test: int, engine: str) -> int:
-    """FLOPs of layer 1's GEMMs in one evaluated epoch (what dominates the cost)."""
-    n_all = n_train + n_test
-    if engine == "dual":
-        return 2 * hidden_total * n_train * n_all
-    return 2 * hidden_total * inputs * (n_all + n_train)
-
-
-def choose_engine(inputs: int, n_train: int, n_test: int, itemsize: int = 4) -> str:
-    """``dual`` when it needs clearly fewer FLOPs per epoch and its Gram matrix fits, else ``primal``."""
-    gram_bytes = n_train * (n_train + n_test) * itemsize
-    cheaper = epoch_flops(1, inputs, n_train, n_test, "dual") < 0.8 * epoch_flops(
-        1, inputs, n_train, n_test, "primal"
-    )
-    return "dual" if cheaper and gram_bytes <= GRAM_MEMORY_LIMIT else "primal"
-
+__all__ = ["Bundle", "choose_engine", "epoch_flops", "GRAM_MEMORY_LIMIT"]
 
 # bf16 mode: epochs between exact fp32 recomputations of layer-1 pre-activations. On the Figure 4
 # sweep at 1924 inputs (60 nets), the worst net's best test error moved 0.36% from fp32's at 50,

@@ -12,7 +12,7 @@ from typing import Literal
 from mammoth_core.exceptions import SpecError
 from mammoth_core.spec import MLPSpec
 
-__all__ = ["TrainConfig", "NetJob", "NetStatus", "OfJob", "Precision", "EngineMode", "LrScale"]
+__all__ = ["TrainConfig", "NetJob", "NetStatus", "OfJob", "Precision", "EngineMode", "LrScale", "bundle_key"]
 
 Precision = Literal["fp32", "bf16", "fp64"]
 EngineMode = Literal["auto", "primal", "dual"]
@@ -92,3 +92,10 @@ class OfJob:
     def weight_adjustments(self) -> int:
         """Weight adjustments performed so far: connections x epochs trained."""
         return self.spec.connections * self.epoch
+
+
+def bundle_key(job: NetJob) -> tuple[object, ...]:
+    """Nets with equal keys can share one fused bundle."""
+    c = job.config
+    return (job.spec.inputs, job.spec.outputs, job.spec.depth, job.spec.activations, c.eval_every,
+            c.center_inputs)

@@ -53,7 +53,7 @@ import torch
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset
-from mammoth_core.job import EngineMode, LrScale, NetJob, NetStatus, OfJob, Precision, TrainConfig
+from mammoth_core.job import EngineMode, LrScale, NetJob, NetStatus, OfJob, Precision, TrainConfig, bundle_key
 from mammoth_core.spec import MLPSpec
 
 __all__ = [
@@ -234,13 +234,6 @@ def init_state(job: NetJob, dtype: torch.dtype = torch.float32) -> NetState:
 def input_mean(data: Dataset, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """Mean of the training inputs per column (computed in float64, then cast): the input offset."""
     return data.train_inputs.double().mean(dim=0).to(dtype)
-
-
-def bundle_key(job: NetJob) -> tuple[object, ...]:
-    """Nets with equal keys can share one fused bundle."""
-    c = job.config
-    return (job.spec.inputs, job.spec.outputs, job.spec.depth, job.spec.activations, c.eval_every,
-            c.center_inputs)
 
 
 def with_config(job: NetJob, **changes: object) -> NetJob:

@@ -44,6 +44,7 @@ import torch
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.exceptions import DataError, SpecError
+from mammoth_core.sim.names import STEERING_BINS
 
 __all__ = [
     "BINS",
@@ -58,7 +59,7 @@ __all__ = [
     "from_bin",
 ]
 
-BINS = 11
+BINS = STEERING_BINS
 """Steering units in the thesis's nets and steering choices of the simulated vehicle."""
 SIGMA = 1.0
 """Default width of the target hill, in units (bins)."""

@@ -79,6 +79,22 @@ def test_every_mammoth_module_that_imports_torch_flushes_denormals_first() -> No
     assert not {n for n in init if n.split(".")[0] == "torch" or n == "mammoth_core._numerics"}
 
 
+def test_checking_and_planning_a_descriptor_imports_no_torch() -> None:
+    """`angel validate` and `angel plan` read descriptors and data headers only: they start in a
+    fraction of a second, without torch's 1.5-2.5 s import (a data file's values are checked
+    without it too)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from typer.testing import CliRunner; from angel.cli import app; "
+            "codes = [CliRunner().invoke(app, a).exit_code for a in sys.argv[1:]]; print(codes, 'torch' in sys.modules)")
+    argv = ["validate descriptors/default.yaml", "plan descriptors/thesis/conflicting_site2.yaml",
+            "validate descriptors/examples/own_npz.yaml", "plan --json descriptors/examples/genetic.yaml"]
+    out = subprocess.run([sys.executable, "-c", code.replace("sys.argv[1:]", repr([a.split() for a in argv]))],
+                         capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert out.stdout.split() == ["[0,", "0,", "0,", "0]", "False"], out.stdout + out.stderr[-2000:]
+
+
 _IMPORT_CYCLES_ALLOWED: set[frozenset[str]] = set()  # none: every import circle is a bug
 
 

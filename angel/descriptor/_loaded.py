@@ -15,8 +15,8 @@ from angel.descriptor._models import (
     Stage,
     TaskNetStage,
 )
-from mammoth_core import steering
-from mammoth_core.data.dataset import Modality
+from mammoth_core.sim.names import STEERING_BINS  # not mammoth_core.steering: checking a descriptor needs no torch
+from mammoth_core.data.modality import Modality
 
 __all__ = ["DataInfo", "FennSource", "LoadedDescriptor", "generated_info", "SIMULATOR_MODALITIES",
            "EDGE_MODALITIES"]
@@ -68,7 +68,7 @@ def generated_info(name: str, gen: Generate) -> DataInfo:
     """The shape a built-in generator gives: the edge images, or any simulator scenario."""
     if gen.scenario == "edges":
         return DataInfo(name, EDGE_MODALITIES, 1, gen.exemplars, gen.exemplars, generate=gen)
-    return DataInfo(name, SIMULATOR_MODALITIES, steering.BINS, gen.exemplars, gen.exemplars, generate=gen)
+    return DataInfo(name, SIMULATOR_MODALITIES, STEERING_BINS, gen.exemplars, gen.exemplars, generate=gen)
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from angel.exceptions import UsageError
 from angel.netmaker._base import NetChoice, StageSpace, Winner, derive_seed
 from angel.netmaker._staged import stage_space
 from mammoth_core.spec import MLPSpec
-from mammoth_core.state import EngineMode, NetJob, Precision, TrainConfig, bundle_key
+from mammoth_core.job import EngineMode, NetJob, Precision, TrainConfig, bundle_key
 
 __all__ = ["DataSource", "FennInput", "MadeNet", "BundlePlan", "Maker", "file_sha256"]
 

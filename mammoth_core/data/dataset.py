@@ -17,17 +17,10 @@ import numpy as np
 import torch
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
+from mammoth_core.data.modality import Modality
 from mammoth_core.exceptions import DataError
 
 __all__ = ["Modality", "Dataset"]
-
-
-@dataclass(frozen=True)
-class Modality:
-    """A named block of input columns, e.g. ``Modality("range", 1024)``."""
-
-    name: str
-    width: int
 
 
 @dataclass(frozen=True, eq=False)

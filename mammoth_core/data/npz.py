@@ -41,15 +41,18 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
-import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.atomic import atomic_write
-from mammoth_core.data.dataset import Dataset, Modality
+from mammoth_core.data.modality import Modality
 from mammoth_core.exceptions import DataError
+
+if TYPE_CHECKING:  # reading headers and checking values needs no torch: a descriptor check stays light
+    import torch
+
+    from mammoth_core.data.dataset import Dataset
 
 __all__ = ["FORMAT", "MAX_DATA_BYTES", "NpzInfo", "balance_summary", "inspect_npz", "load_npz", "save_npz",
            "verify_npz"]
@@ -179,6 +182,11 @@ def load_npz(
     Goes through :func:`inspect_npz`'s checks first, so it never allocates more than the file holds
     or than ``max_bytes``; arrays are read in chunks straight into float32.
     """
+    import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
+    import torch
+
+    from mammoth_core.data.dataset import Dataset
+
     src = str(path)
     with _open_zip(path, src) as zf:
         info, arrays = _inspect(zf, src, max_bytes)

@@ -5,7 +5,9 @@ Kept apart from the simulator itself so descriptors can be validated without bui
 
 from __future__ import annotations
 
-__all__ = ["SCENARIO_NAMES", "SCENARIO_HELP"]
+__all__ = ["SCENARIO_NAMES", "SCENARIO_HELP", "STEERING_BINS"]
+
+STEERING_BINS = 11  # the simulator's output units: steering bins (mammoth_core.steering.BINS)
 
 SCENARIO_HELP: dict[str, str] = {
     "road_obstacles": "7.5.1: road with a centre line, black block obstacles on the road and a pit",
