@@ -453,6 +453,23 @@ class LocalFarm:
             args += self.worker_args
             self._spawn(f"worker-{i + 1}", *args)
 
+    def trainer_pids(self, worker_id: str | None = None) -> list[int]:
+        """PIDs of this farm's Trainer processes (of ``worker_id``'s only, if given), running a
+        job or waiting for one: from /proc, by their command line, which names the worker and
+        this farm's endpoint (Linux; elsewhere none are found)."""
+        out = []
+        proc = Path("/proc")
+        for d in proc.iterdir() if proc.is_dir() else ():
+            if d.name.isdigit():
+                try:
+                    argv = (d / "cmdline").read_bytes().split(b"\0")
+                except OSError:
+                    continue
+                if (b"workers.trainer" in argv and self.endpoint.encode() in argv
+                        and (worker_id is None or worker_id.encode() in argv)):
+                    out.append(int(d.name))
+        return sorted(out)
+
     def client(self, timeout: float = 60.0) -> Client:
         c = Client((self.endpoint,), timeout=timeout)
         c.wait_for_coordinator(timeout)

@@ -36,20 +36,6 @@ def _descriptor(path: Path, text: str) -> Path:
     return path
 
 
-def _trainer_pids(endpoint: str) -> set[int]:
-    """PIDs of the Trainer processes of the farm at ``endpoint`` alive now (from /proc)."""
-    out = set()
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                argv = (d / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if b"workers.trainer" in argv and endpoint.encode() in argv:
-                out.add(int(d.name))
-    return out
-
-
 def dispatch(repeats: int = 5, gap: float = 2.5, code: Path | None = None) -> dict[str, float]:
     """Seconds from `submit` to the first reported epoch, one worker, run after run, each submitted
     ``gap`` seconds after the last one ended (0: back to back); and how many Trainer processes
@@ -69,7 +55,7 @@ def dispatch(repeats: int = 5, gap: float = 2.5, code: Path | None = None) -> di
 
         def watch() -> None:
             while not watching.wait(0.05):
-                seen.update(_trainer_pids(farm.endpoint))
+                seen.update(farm.trainer_pids())
 
         threading.Thread(target=watch, daemon=True).start()
         try:

@@ -477,18 +477,8 @@ def test_a_malformed_descriptor_is_refused_and_the_coordinator_keeps_serving(tmp
 
 
 def _trainer_processes(farm: Farm, wid: str) -> list[int]:
-    """PIDs of every Trainer process of ``farm``'s worker ``wid`` (running a job or waiting for
-    one), from /proc: by their command line, which names the worker and the farm's endpoint."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                argv = (d / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if b"workers.trainer" in argv and wid.encode() in argv and farm.f.endpoint.encode() in argv:
-                out.append(int(d.name))
-    return out
+    """PIDs of every Trainer process of ``farm``'s worker ``wid`` (running a job or waiting for one)."""
+    return farm.f.trainer_pids(wid)
 
 
 def test_a_busy_worker_starts_no_trainer_beside_its_job(tmp_path: Path, farms: list[Farm]) -> None:
