@@ -145,18 +145,25 @@ class Controls:
 
 
 class _Stdin:
-    """Every stdin line, read on one thread: assignments queue up for the main loop, a control
-    goes to the job it names (one for a job already over is dropped), ``kill`` ends the process,
-    and EOF queues None (no more work)."""
+    """Every stdin line, read on one thread: an assignment is given its controls at once (so a
+    control that follows it before its training starts is kept) and queued for the main loop, a
+    control goes to the job it names (one for a job already over is dropped), ``kill`` ends the
+    process, and EOF queues None (no more work)."""
 
     def __init__(self) -> None:
-        self.assigns: queue.Queue[P.Assign | str | None] = queue.Queue()
+        self.assigns: queue.Queue[tuple[P.Assign, Controls] | str | None] = queue.Queue()
         self.lock = threading.Lock()
         self.job: tuple[str, Controls] | None = None  # the job training now and its controls
 
-    def attach(self, job_id: str | None, controls: Controls | None = None) -> None:
+    def attach(self, job_id: str, controls: Controls) -> None:
         with self.lock:
-            self.job = None if job_id is None or controls is None else (job_id, controls)
+            self.job = (job_id, controls)
+
+    def detach(self, job_id: str) -> None:
+        """The job is over: later controls naming it are dropped."""
+        with self.lock:
+            if self.job is not None and self.job[0] == job_id:
+                self.job = None
 
     def read(self) -> None:
         for line in sys.stdin:
@@ -169,7 +176,9 @@ class _Stdin:
                     self.assigns.put(str(e))  # garbage where work was due: the main loop says so
                 continue
             if isinstance(msg, P.Assign):
-                self.assigns.put(msg)
+                controls = Controls()
+                self.attach(msg.job_id, controls)
+                self.assigns.put((msg, controls))
             elif isinstance(msg, P.Control):
                 if msg.action == "kill":
                     os._exit(3)
@@ -194,9 +203,10 @@ _DATA: dict[str, Dataset] = {}  # the last data set, by content hash: the next j
 class _Trainer:
     """One job (one attempt of a bundle) in this process."""
 
-    def __init__(self, bus: Bus, assign: P.Assign, worker: str, cache: Path, parent: int) -> None:
+    def __init__(self, bus: Bus, assign: P.Assign, worker: str, cache: Path, parent: int,
+                 controls: Controls | None = None) -> None:
         self.bus, self.a, self.worker, self.cache = bus, assign, worker, cache
-        self.controls = Controls()
+        self.controls = controls or Controls()
         self.released = False
         self.leaving = False  # told to stop (SIGTERM) or orphaned: no further job after this one
         self.last_epoch = 0
@@ -375,13 +385,14 @@ def main(argv: list[str] | None = None) -> int:
         first = _resident_bytes()
         for _ in range(max(1, args.max_jobs)):
             print(json.dumps({"ready": True}), flush=True)
-            assign = stdin.assigns.get()
-            if assign is None:
+            got = stdin.assigns.get()
+            if got is None:
                 return 0  # the daemon closed our stdin: no more work
-            if isinstance(assign, str):
-                print(f"trainer: bad assignment: {assign}", file=sys.stderr)
+            if isinstance(got, str):
+                print(f"trainer: bad assignment: {got}", file=sys.stderr)
                 return 2
-            trainer = _Trainer(bus, assign, args.worker, Path(args.cache), parent)
+            assign, controls = got
+            trainer = _Trainer(bus, assign, args.worker, Path(args.cache), parent, controls)
 
             def _term(*_: object, trainer: _Trainer = trainer) -> None:
                 # asked to stop: hand the work back (checkpoint, upload, exit) at the next epoch. No
@@ -393,10 +404,9 @@ def main(argv: list[str] | None = None) -> int:
 
             signal.signal(signal.SIGTERM, _term)
             waiting.clear()  # from here an orphaned Trainer releases its job at the next epoch
-            stdin.attach(assign.job_id, trainer.controls)
             token = bus.announce(P.alive_trainer(args.worker, assign.job_id))
             code = trainer.run()
-            stdin.attach(None)
+            stdin.detach(assign.job_id)
             bus.withdraw(token)  # the job is over (its result or release stored): its token goes
             signal.signal(signal.SIGTERM, signal.SIG_DFL)  # waiting again: nothing to hand back
             if code or trainer.leaving or os.getppid() != parent or _resident_bytes() - first > MAX_GROWTH:
