@@ -239,13 +239,13 @@ class ExecutorState:
     def tick(self, now: float) -> list[Command]:
         cmds: list[Command] = []
         ranked = self.ranked()
-        probed: set[str] = set()
+        probed: dict[str, float] = {}  # worker -> its devices' next probe: one probe a worker, kept in step
         for m in ranked:
             if not m.available and m.next_probe is not None and now >= m.next_probe:
-                m.next_probe = now + self._rng.uniform(*self.probe_interval)
-                if m.worker_id not in probed:  # one probe a worker, whatever its devices
-                    probed.add(m.worker_id)
+                if m.worker_id not in probed:
+                    probed[m.worker_id] = now + self._rng.uniform(*self.probe_interval)
                     cmds.append(ProbeWorker(m.worker_id))
+                m.next_probe = probed[m.worker_id]
         for p in list(self.jobs.values()):
             if p.state == "starting" and now - p.since > self.start_timeout and p.worker_id is not None:
                 on = self.machines.get(p.worker_id)

@@ -92,13 +92,13 @@ class StagePlan:
     budget: int | None  # its share of the descriptor's budget
     precision: str = "fp32"  # train.precision
     engine: str = "auto"  # train.engine
-    engines: tuple[str, ...] = ("primal",)  # what ``auto`` comes to on this data (a Task Net: each end of its range)
+    engines: tuple[str, ...] = ("primal",)  # what ``auto`` comes to on this data (a Task Net: at either end of its range)
 
     @property
     def engine_text(self) -> str:
         if self.engine != "auto":
             return f"{self.engine} engine"
-        return "auto engine: " + " or ".join(dict.fromkeys(self.engines))
+        return "auto engine: " + " or ".join(self.engines)
 
     @property
     def architecture(self) -> str:
@@ -132,7 +132,7 @@ class StagePlan:
             "chosen_points": self.chosen_points, "repeats": self.repeats, "nets": self.nets,
             "max_epochs": self.max_epochs, "weight_adjustments": self.weight_adjustments.to_dict(),
             "smallest_net": self.smallest, "largest_net": self.largest, "budget": self.budget,
-            "precision": self.precision, "engine": self.engine, "engines": list(dict.fromkeys(self.engines)),
+            "precision": self.precision, "engine": self.engine, "engines": list(self.engines),
         }
 
 
@@ -247,7 +247,8 @@ def _stage_plan(loaded: LoadedDescriptor, name: str, budget: int | None) -> Stag
     largest = max(hi_layers, key=lambda ls: (MLPSpec(ls).connections, ls), default=())
     data = loaded.stage_data(name)
     ins = sorted({ls[0] for ls in lo_layers + hi_layers})
-    engines = tuple(choose_engine(i, data.n_train, data.n_test) for i in (ins[0], ins[-1])) if ins else ("primal",)
+    engines = tuple(dict.fromkeys(choose_engine(i, data.n_train, data.n_test) for i in (ins[0], ins[-1]))) if ins \
+        else ("primal",)
     return StagePlan(
         name=name, kind=stage.kind, data=stage.data, chooser=_chooser_text(loaded, name),
         depends_on=loaded.dependencies(name),

@@ -165,8 +165,9 @@ class WorkerDaemon:
         self.stopping = threading.Event()
         self.state_dir = state_dir(settings.worker_id, settings.cache_dir)
         self.state_dir.mkdir(parents=True, exist_ok=True)
-        self._trainer_threads: dict[int, int] = {}  # Trainer pid -> its torch threads
-        self._trainer_jobs: dict[int, int] = {}  # Trainer pid -> jobs it has taken
+        # a Trainer not running a job (the waiting one, or one being started): pid -> (its torch
+        # threads, jobs it has taken)
+        self._idle_trainers: dict[int, tuple[int, int]] = {}
         self._back = threading.Condition(self.lock)  # a Trainer came back (or its job ended)
         self._warm: subprocess.Popen[str] | None = None
         self.threads = settings.threads or self._free_threads()
@@ -279,7 +280,7 @@ class WorkerDaemon:
         with self.lock:
             warm, self._warm = self._warm, None
         if warm is not None:
-            self._trainer_threads.pop(warm.pid, None)  # it will take no job
+            self._idle_trainers.pop(warm.pid, None)  # it will take no job
             if warm.poll() is None:
                 _kill(warm)
         self.speed_at = -math.inf  # measured again once idle
@@ -342,9 +343,9 @@ class WorkerDaemon:
                 assert proc.stdin is not None
                 proc.stdin.write(line)
                 proc.stdin.flush()
-            nth = self._trainer_jobs.pop(proc.pid, 0) + 1
-            job = _Job(a, proc, time.time(), threads=self._trainer_threads.pop(proc.pid, self.threads), nth=nth,
-                       device=a.device)
+            threads, taken = self._idle_trainers.pop(proc.pid, (self.threads, 0))
+            nth = taken + 1
+            job = _Job(a, proc, time.time(), threads=threads, nth=nth, device=a.device)
             self.jobs[a.job_id] = job
         log.info("job %s of run %s started: %d net%s%s", a.job_id, a.run_id, len(a.nets), "s" if len(a.nets) != 1 else "",
                  ", resuming from a checkpoint" if a.resume is not None else "")
@@ -364,7 +365,7 @@ class WorkerDaemon:
             # credentials go through the environment, not argv (which every user can read in ps)
             env={**os.environ, "ANGEL_BUS_EXTRA": json.dumps(self.s.bus_extra)},
         )
-        self._trainer_threads[proc.pid] = self.threads
+        self._idle_trainers[proc.pid] = (self.threads, 0)
         return proc
 
     def _take_warm(self) -> subprocess.Popen[str]:
@@ -379,8 +380,7 @@ class WorkerDaemon:
         if warm is not None and warm.poll() is None:
             return warm
         if warm is not None:
-            self._trainer_threads.pop(warm.pid, None)  # it died waiting
-            self._trainer_jobs.pop(warm.pid, None)
+            self._idle_trainers.pop(warm.pid, None)  # it died waiting
         return self._spawn_trainer()
 
     def _spare_wanted(self) -> bool:
@@ -443,7 +443,6 @@ class WorkerDaemon:
         code = job.proc.wait()
         with self.lock:
             self.jobs.pop(job.assign.job_id, None)
-            self._trainer_threads.pop(job.proc.pid, None)
             self._back.notify_all()
         if code == 0:
             log.info("job %s %s at epoch %d", job.assign.job_id, "released" if job.released else "done", job.epoch)
@@ -466,8 +465,7 @@ class WorkerDaemon:
                     and (self._warm is None or self._warm.poll() is not None))
             if keep:
                 self._warm = proc
-                self._trainer_threads[proc.pid] = job.threads
-                self._trainer_jobs[proc.pid] = job.nth
+                self._idle_trainers[proc.pid] = (job.threads, job.nth)
             self._back.notify_all()
         log.info("job %s %s at epoch %d; its Trainer %s", job.assign.job_id, "released" if job.released else "done",
                  job.epoch, "waits for the next job" if keep else "exits")

@@ -203,10 +203,9 @@ _DATA: dict[str, Dataset] = {}  # the last data set, by content hash: the next j
 class _Trainer:
     """One job (one attempt of a bundle) in this process."""
 
-    def __init__(self, bus: Bus, assign: P.Assign, worker: str, cache: Path, parent: int,
-                 controls: Controls | None = None) -> None:
+    def __init__(self, bus: Bus, assign: P.Assign, worker: str, cache: Path, parent: int, controls: Controls) -> None:
         self.bus, self.a, self.worker, self.cache = bus, assign, worker, cache
-        self.controls = controls or Controls()
+        self.controls = controls  # made when its Assign was read (_Stdin)
         self.released = False
         self.leaving = False  # told to stop (SIGTERM) or orphaned: no further job after this one
         self.last_epoch = 0
