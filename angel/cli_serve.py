@@ -242,6 +242,28 @@ def worker(
     from workers import idle
     from workers.daemon import WorkerSettings, default_cache_dir, main as run_worker
 
+    fakes: list[tuple[str, float]] = []
+    for f in fake_device or []:
+        name, _, value = f.partition(":")
+        try:
+            fakes.append((name, float(value)))
+        except ValueError:
+            _fail(f"--fake-device {f!r}: expected NAME:SPEED")
+    from angel.protocol import DeviceSlot
+
+    for name in [*(device or []), *(n for n, _ in fakes)]:
+        try:
+            DeviceSlot(device=name, speed=1.0, slots=1)
+        except ValueError:
+            _fail(f"--device {name!r}: a device is cpu, cuda:N or another lower-case name")
+    if device:  # a typo is told now, not once the bus is up and the speed measured
+        import torch
+
+        for name in device:
+            try:
+                torch.device(name)
+            except RuntimeError:
+                _fail(f"--device {name!r}: torch knows no such device (cpu, cuda:0, ...)")
     _logging(log_level, log_file, log_json)
     try:
         idle.parse_policy(policy)
@@ -264,20 +286,6 @@ def worker(
             extra = client_config(sec, "worker", wid)
         except AngelError as e:
             _fail(str(e))
-    fakes: list[tuple[str, float]] = []
-    for f in fake_device or []:
-        name, _, value = f.partition(":")
-        try:
-            fakes.append((name, float(value)))
-        except ValueError:
-            _fail(f"--fake-device {f!r}: expected NAME:SPEED")
-    from angel.protocol import DeviceSlot
-
-    for name in [*(device or []), *(n for n, _ in fakes)]:
-        try:
-            DeviceSlot(device=name, speed=1.0, slots=1)
-        except ValueError:
-            _fail(f"--device {name!r}: a device is cpu, cuda:N or another lower-case name")
     settings = WorkerSettings(connect=_endpoints(connect, sec), worker_id=wid, slots=slots, policy=policy,
                               cache_dir=cache_dir or default_cache_dir(), speed=speed, threads=threads,
                               trainer_jobs=trainer_jobs, devices=tuple(device or ()), fake_devices=tuple(fakes),

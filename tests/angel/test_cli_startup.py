@@ -54,3 +54,17 @@ def test_a_command_pointed_at_nothing_says_so_in_one_line() -> None:
         assert r.exit_code == 2, r.output
         lines = [line for line in r.output.splitlines() if line.strip()]
         assert lines == [f"error: nothing answers at tcp/127.0.0.1:{port} — is `angel up` running there?"], lines
+
+
+def test_a_worker_given_a_device_it_cannot_name_says_so_before_it_starts() -> None:
+    """A typo in --device is one error line at once, not an error after the bus and the speed probe."""
+    from typer.testing import CliRunner
+
+    from angel.cli import app
+
+    where = ["--connect", "tcp/127.0.0.1:1"]  # never reached
+    for args, words in ((["--device", "gpu0"], "torch knows no such device"),
+                        (["--device", "CUDA:0"], "a device is cpu, cuda:N"),
+                        (["--fake-device", "fast"], "expected NAME:SPEED")):
+        r = CliRunner().invoke(app, ["worker", *where, *args])
+        assert r.exit_code == 2 and words in r.output, r.output
