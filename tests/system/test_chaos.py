@@ -36,7 +36,7 @@ DESCRIPTOR = """\
         data: edges
         hidden: {from: 1, to: 10}
         repeats: 10
-        train: {max_epochs: 1500, learning_rate: 0.1, checkpoint_every: 100, eval_every: 10}
+        train: {max_epochs: 3000, learning_rate: 0.1, checkpoint_every: 100, eval_every: 10}
     """
 
 
@@ -82,7 +82,7 @@ def _run(root: Path, desc: Path, workers: int, chaos: bool, seen_pids: set[int])
         deadline = time.monotonic() + 420
         step = 0
         while chaos and time.monotonic() < deadline:
-            time.sleep(rng.uniform(1.0, 2.5))
+            time.sleep(rng.uniform(0.5, 1.5))
             try:
                 st = client.status(run_id, nets=False)
             except Exception:  # the coordinator may be restarting
@@ -135,6 +135,7 @@ def _run(root: Path, desc: Path, workers: int, chaos: bool, seen_pids: set[int])
                 farm._spawn("coordinator", "up", "--listen", farm.endpoint, "--runs", str(farm.runs))
                 client.wait_for_coordinator(60)
         if chaos:
+            assert step >= 10, f"the run finished at chaos step {step} of 10: lengthen the run, not the test's patience"
             assert all(kills[k] >= 1 for k in ("trainer", "worker", "hang", "netmaker", "executor")), kills
             assert kills["coordinator"] == 2, kills
         client.wait(run_id, timeout=420)
