@@ -59,7 +59,8 @@ def _run_progress(console: Console, disable: bool):  # type: ignore[no-untyped-d
                     return
                 stages = " ".join(f"{s} {d / p:.0%}" for s, (d, p) in r.stages.items() if p)
                 best = "" if r.best_test_error is None else f"; best {r.best_test_error:.4g} ({r.best})"
-                detail = (f"nets {r.done}/{r.nets} done, {r.running} running, {r.queued} queued"
+                detail = (f"nets {r.done}/{r.nets} done" + (f" ({r.pruned} pruned)" if r.pruned else "")
+                          + f", {r.running} running, {r.queued} queued"
                           + (f", {r.failed} failed" if r.failed else "") + (f"; {stages}" if stages else "") + best)
                 if r.work_planned:
                     progress.update(task, total=r.work_planned, completed=r.work_done, detail=detail)

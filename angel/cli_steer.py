@@ -160,7 +160,7 @@ def restart_command(
     user: User = None,
     password_file: PasswordFile = None,
 ) -> None:
-    """Queue a killed or failed net again (from its last checkpoint), or a finished one from scratch."""
+    """Queue a killed, pruned or failed net again (from its last checkpoint), or a finished one from scratch."""
     _steer(lambda c: c.restart(net, run), connect, _security(tls, security, user, password_file))
 
 

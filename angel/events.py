@@ -21,7 +21,8 @@ net_started         a bundle of nets started on a worker, from some epoch       
 fitness             one bundle epoch: train/test error, weight adjustments         no
 net_checkpointed    a checkpoint file (several nets) was written                   yes
 net_moved           nets moved from one machine to another                         yes
-net_stopped         a stop rule ended nets: patience, max epochs, kill, halving    yes
+net_stopped         a stop rule ended nets: patience, max epochs, kill, a pruner   yes
+net_judged          nets' best test errors at an epoch their stage's pruner judges  no
 net_finished        nets' final results: outcome, best epoch and error             yes
 net_failed          nets failed: reason text ("Trainer exited with signal 9 ...")  yes
 net_restarted       nets were re-queued, from a checkpoint or from scratch         yes
@@ -63,6 +64,7 @@ __all__ = [
     "NetDiverged",
     "NetFailed",
     "NetFinished",
+    "NetJudged",
     "NetMoved",
     "NetQueued",
     "NetRestarted",
@@ -87,7 +89,7 @@ NetId = Annotated[str, StringConstraints(min_length=1, max_length=256, pattern=r
 Sha256 = Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{64}$")]
 Scalar = str | int | float | bool | None
 Activation = Literal["sigmoid", "tanh", "relu", "linear"]  # as mammoth_core.spec.Activation
-StopReason = Literal["patience", "max_epochs", "killed", "halving"]
+StopReason = Literal["patience", "max_epochs", "killed", "pruned"]
 CheckpointPurpose = Literal["snapshot", "best", "pause"]
 
 
@@ -292,6 +294,21 @@ class NetStopped(_NetsEvent):
         return self
 
 
+class NetJudged(_NetsEvent):
+    """What a stage's pruner was told (:mod:`angel.pruning`): each net's best test error up to
+    the epoch it is judged at, as its Trainer reported it (None: never finite). Replayed in order
+    with the nets' results, it asks a restarted Monitor's pruner the same questions."""
+
+    kind: Literal["net_judged"] = "net_judged"
+    epochs: list[Annotated[int, Field(ge=0)]]
+    values: list[float | None]
+
+    @model_validator(mode="after")
+    def _check(self) -> NetJudged:
+        self._aligned(epochs=self.epochs, values=self.values)
+        return self
+
+
 class NetResult(_Model):
     net_id: NetId
     outcome: Outcome
@@ -355,6 +372,7 @@ EVENT_TYPES: tuple[type[_EventBase], ...] = (
     NetFailed,
     NetRestarted,
     NetDiverged,
+    NetJudged,
 )
 
 Event = Annotated[
@@ -371,7 +389,8 @@ Event = Annotated[
     | NetFinished
     | NetFailed
     | NetRestarted
-    | NetDiverged,
+    | NetDiverged
+    | NetJudged,
     Field(discriminator="kind"),
 ]
 

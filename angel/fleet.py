@@ -294,10 +294,12 @@ class _SimJob:
                         bus.put(P.job_fitness(w.wid, self.a.job_id), msg.model_dump_json().encode())
                     except BusError:
                         pass  # live fitness is best effort, as the Trainer's
-            stop, release, checkpoint = self.controls.take()
+            stop, prune, release, checkpoint = self.controls.take()
             for n in running:
                 if n.status == "running" and n.net_id in stop:
                     n.status = "killed"
+                elif n.status == "running" and n.net_id in prune:
+                    n.status = "pruned"
             finished += [n for n in running if n.status != "running"]
             running = [n for n in running if n.status == "running"]
             for n in running:

@@ -13,7 +13,9 @@ Totals: *total* is all the work; *sequential* is the longest chain of stages tha
 other (stages that do not wait run side by side), e.g. ``max(monolith, slowest FeNN stage +
 Task Net)``. For each Task Net, the MAMMOTH figures: FeNN stages (trained in parallel) + Task
 Net, sequential = slowest FeNN stage + Task Net stage (thesis 7.7); with a monolith stage on the
-same data, its cost and the ratio. All figures are maxima: nets stopping early cost less.
+same data, its cost and the ratio. All figures are maxima: nets stopping early cost less. A
+stage with a ``pruner`` also gets the least and the most it can spend under it
+(:func:`angel.pruning.cost_bounds`).
 
 Compute, then draw: :func:`make_plan` builds a :class:`Plan` (``to_dict`` for ``--json``);
 :func:`render` draws it with rich.
@@ -32,6 +34,7 @@ from rich.text import Text
 from angel.descriptor import GeneticChooser, LoadedDescriptor, RandomChooser, TaskNetStage
 from angel.netmaker import budget_split, make_chooser, stage_space, task_template
 from angel.netmaker._base import fmt_number
+from angel.pruning import cost_bounds
 from angel.tables import ROLE_LABELS, count, percent
 from mammoth_core.accounting import MammothCost, Role, mammoth_cost
 from mammoth_core.engines import choose_engine
@@ -93,6 +96,8 @@ class StagePlan:
     precision: str = "fp32"  # train.precision
     engine: str = "auto"  # train.engine
     engines: tuple[str, ...] = ("primal",)  # what ``auto`` comes to on this data (a Task Net: at either end of its range)
+    pruner: str = "none"  # its pruner, in words
+    pruned: Span | None = None  # the least and the most it can spend under its pruner (None: no pruner)
 
     @property
     def engine_text(self) -> str:
@@ -133,6 +138,8 @@ class StagePlan:
             "max_epochs": self.max_epochs, "weight_adjustments": self.weight_adjustments.to_dict(),
             "smallest_net": self.smallest, "largest_net": self.largest, "budget": self.budget,
             "precision": self.precision, "engine": self.engine, "engines": list(self.engines),
+            "pruner": None if self.pruned is None else {"text": self.pruner,
+                                                         "weight_adjustments": self.pruned.to_dict()},
         }
 
 
@@ -249,18 +256,47 @@ def _stage_plan(loaded: LoadedDescriptor, name: str, budget: int | None) -> Stag
     ins = sorted({ls[0] for ls in lo_layers + hi_layers})
     engines = tuple(dict.fromkeys(choose_engine(i, data.n_train, data.n_test) for i in (ins[0], ins[-1]))) if ins \
         else ("primal",)
+    chosen = nets // lo_space.repeats if lo_space.repeats else 0
+    pruner, pruned = _pruned(stage, lo_space, hi_space, chosen, seed)
     return StagePlan(
         name=name, kind=stage.kind, data=stage.data, chooser=_chooser_text(loaded, name),
         depends_on=loaded.dependencies(name),
         inputs=Span(min((ls[0] for ls in lo_layers), default=0), max((ls[0] for ls in hi_layers), default=0)),
         outputs=loaded.outputs(name), hidden=lo_space.hidden, extra_layers=lo_space.extra,
         learning_rates=lo_space.learning_rates, momenta=lo_space.momenta, combinations=len(lo_space.combos),
-        points=lo_space.size, chosen_points=nets // lo_space.repeats if lo_space.repeats else 0,
+        points=lo_space.size, chosen_points=chosen,
         repeats=lo_space.repeats, nets=nets, max_epochs=lo_space.max_epochs,
         weight_adjustments=Span(lo, hi), smallest="-".join(map(str, smallest)),
         largest="-".join(map(str, largest)), budget=budget, precision=stage.train.precision,
         engine=stage.train.engine, engines=engines if stage.train.engine == "auto" else (stage.train.engine,),
+        pruner=pruner, pruned=pruned,
     )
+
+
+def _pruned(stage: Any, lo_space: Any, hi_space: Any, chosen: int, seed: int) -> tuple[str, Span | None]:
+    """The stage's pruner in words, and the least and most it can spend under it: units are its
+    points (winners by consistent: a point's repeats are judged together) or its nets; a chooser
+    that trains some of the points spends least on the cheapest, most on the dearest."""
+    p = stage.pruner
+    if p.kind == "none":
+        return "none", None
+    cfg = p.config(stage.train.max_epochs, seed)
+    together = stage.winners.by == "consistent"
+    reps = lo_space.repeats
+
+    def units(space: Any) -> list[int]:
+        out = []
+        for layers, per in space.classes():
+            c = MLPSpec(layers).connections
+            out += [c * reps] * per if together else [c] * (per * reps)
+        return sorted(out)
+
+    take = chosen if together else chosen * reps
+    lo, hi = units(lo_space)[:take], units(hi_space)[::-1][:take]
+    words = f"{p.kind} from epoch {cfg.min_epochs}"
+    words += f", every {cfg.every}" if p.kind == "median" else f", eta {cfg.eta}"
+    words += ", points judged on their repeats' mean" if together and reps > 1 else ""
+    return words, Span(cost_bounds(cfg, lo)[0], cost_bounds(cfg, hi)[1])
 
 
 def _mammoth(loaded: LoadedDescriptor, task: str, stages: dict[str, StagePlan]) -> MammothPlan:
@@ -340,7 +376,8 @@ def render(plan: Plan) -> list[RenderableType]:
         "Weight adjustments at max epochs (connections × epochs, biases not counted): the most each stage "
         "can cost; nets that stop early cost less. A Task Net's inputs are its FeNN winners' hidden units, "
         "known once its FeNN stages are done: its range spans the smallest to the largest winners. "
-        "Sequential: the longest chain of stages that wait for each other; the rest run side by side."),
+        "Sequential: the longest chain of stages that wait for each other; the rest run side by side. "
+        "Pruned: the least and the most a stage's pruner lets it spend."),
         caption_justify="left")
     table.add_column("Stage")
     table.add_column("Kind")
@@ -353,8 +390,11 @@ def render(plan: Plan) -> list[RenderableType]:
         table.add_row(
             s.name, ROLE_LABELS[_ROLES[s.kind]], s.data,
             Text.assemble(s.architecture, (f"\n{s.chooser}; lr {_rates(s.learning_rates)}, "
-                                           f"momentum {_rates(s.momenta)}; {s.precision}, {s.engine_text}", "dim")),
-            Text.assemble(count(s.nets), (f"\n{s.formula}", "dim")), count(s.max_epochs), str(s.weight_adjustments),
+                                           f"momentum {_rates(s.momenta)}; {s.precision}, {s.engine_text}"
+                                           + ("" if s.pruned is None else f"\npruner {s.pruner}"), "dim")),
+            Text.assemble(count(s.nets), (f"\n{s.formula}", "dim")), count(s.max_epochs),
+            Text.assemble(str(s.weight_adjustments), ("" if s.pruned is None else
+                                                       f"\n\npruned: {s.pruned}", "dim")),
         )
     table.add_section()
     table.add_row("Total", "", "", "", count(plan.nets), "", str(plan.total), style="bold")

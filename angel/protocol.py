@@ -41,6 +41,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StringConstr
 
 from angel._ids import random_id
 from angel.outcomes import Ending
+from angel.pruning import MAX_JUDGED_EPOCHS
 
 __all__ = [
     "K_ALIVE_COORDINATOR", "K_ALIVE_WORKER", "K_ALIVE_TRAINER", "K_COORD_RPC", "K_COORD_REPORT",
@@ -267,6 +268,12 @@ class Assign(Msg):
     snapshot_seconds: float = Field(default=30.0, gt=0, allow_inf_nan=False)
     queued: int = Field(default=0, ge=0)  # jobs still waiting for a machine when this one was sent:
     # more work may follow, so the worker starts its next Trainer now rather than when a slot frees
+    # epochs its stage's pruner judges nets at (angel.pruning): the Trainer reports its nets' best
+    # test errors at each, whatever its live fitness stream's rate
+    judge_epochs: list[Epoch] = Field(default=[], max_length=MAX_JUDGED_EPOCHS)
+    # nets its pruner ended while they waited for this attempt: they end ``pruned`` at its first
+    # epoch, before any weight changes, and hand back their states (curves, best weights)
+    prune_nets: list[NetId] = Field(default=[], max_length=100_000)
 
 
 class AssignReply(Msg):
@@ -277,12 +284,13 @@ class AssignReply(Msg):
 
 
 class Control(Msg):
-    """About a running job (coordinator → worker → Trainer): stop some nets, upload a checkpoint,
-    checkpoint and release, suspend/resume between epochs (the owner is back), or kill."""
+    """About a running job (coordinator → worker → Trainer): stop some nets (``prune_nets``: their
+    outcome is ``pruned``), upload a checkpoint, checkpoint and release, suspend/resume between
+    epochs (the owner is back), or kill."""
 
     kind: Literal["control"] = "control"
     job_id: JobId
-    action: Literal["stop_nets", "release", "checkpoint", "suspend", "resume", "kill"]
+    action: Literal["stop_nets", "prune_nets", "release", "checkpoint", "suspend", "resume", "kill"]
     net_ids: list[NetId] = Field(default=[], max_length=100_000)
     reason: Text = ""
 
@@ -356,12 +364,15 @@ class FitnessReport(Msg):
     train_error: list[Error | None]
     test_error: list[Error | None] | None
     ended: list[tuple[NetId, Annotated[str, Field(max_length=16)]]] = []  # (net id, status)
+    # at an epoch a pruner judges: each net's best test error so far (None: none finite yet)
+    best_test_error: list[Error | None] | None = None
 
     @model_validator(mode="after")
     def _aligned(self) -> FitnessReport:
         n = len(self.net_ids)
         lists: dict[str, list[object]] = {"epochs": list(self.epochs), "train_error": list(self.train_error),
-                                          "test_error": list(self.test_error or [None] * n)}
+                                          "test_error": list(self.test_error or [None] * n),
+                                          "best_test_error": list(self.best_test_error or [None] * n)}
         for name, values in lists.items():
             if len(values) != n:
                 raise ValueError(f"{name} has {len(values)} entries for {n} net_ids")
@@ -468,6 +479,7 @@ class RunRow(BaseModel):
     best: str | None
     best_test_error: float | None
     created: float
+    pruned: int = 0  # of ``done``: ended by their stage's pruner
     message: str = ""  # why a run is paused (its store cannot be written)
     # progress in weight adjustments (connections x epochs): done (an ended net counts in full) and
     # planned (every net chosen so far, to its max_epochs); by stage: [done, planned]

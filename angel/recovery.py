@@ -124,7 +124,7 @@ class RunRecovery:
         self.netmaker.open(run_id, maker, rec.text)
         created = state.created_ns / 1e9 if state.created_ns else time.time()
         self._feed(M.RunRecovered(run_id, rec.loaded, created, handle.segment, tuple(made), original,
-                                  dict(state.nets), frozenset(self.monitor.trainers)))
+                                  dict(state.nets), frozenset(self.monitor.trainers), tuple(state.judgements)))
         self.netmaker.resume(self.monitor.runs[run_id])  # with the results known so far
 
     # -- a run whose store cannot be written (disk full, I/O error) ------------------------

@@ -213,7 +213,8 @@ def status_tables(st: StatusReply, nets: bool = True, workers: bool = True) -> l
         runs.add_column(col, no_wrap=col in ("Run", "Best net"))
     for r in st.runs:
         state = f"{r.state}: {r.message}" if r.message else r.state
-        runs.add_row(r.run_id, r.name, state, str(r.nets), str(r.done), str(r.running), str(r.queued),
+        done = f"{r.done} ({r.pruned} pruned)" if r.pruned else str(r.done)
+        runs.add_row(r.run_id, r.name, state, str(r.nets), done, str(r.running), str(r.queued),
                      str(r.failed), r.best or "—", _err(r.best_test_error, 4))
     out.append(runs)
     if workers:

@@ -755,12 +755,15 @@ class Bundle:
             test_error=tuple(te) if any(due) else None,
             ended=tuple(ended),
             epochs=epochs,
+            best_test_error=tuple(net.best_error for net in self.nets),
         )
         directive = on_epoch(report) if on_epoch is not None else None
-        if directive is not None and directive.stop:
+        if directive is not None and (directive.stop or directive.prune):
             for j, net in enumerate(self.nets):
                 if j not in gone and net.state.net_id in directive.stop:
                     self._end(j, NetStatus.KILLED, [], gone)
+                elif j not in gone and net.state.net_id in directive.prune:
+                    self._end(j, NetStatus.PRUNED, [], gone)
         if grads is not None and len(gone) < len(self.nets):
             self._apply(grads[0], grads[1])
             for j, net in enumerate(self.nets):

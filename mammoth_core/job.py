@@ -68,6 +68,7 @@ class NetStatus(StrEnum):
     STOPPED = "stopped"  # test error stopped improving for `patience` epochs
     DIVERGED = "diverged"  # error or gradient became NaN/Inf
     KILLED = "killed"  # stopped on request (Directive.stop)
+    PRUNED = "pruned"  # ended early by a pruner, its fitness poor (Directive.prune)
 
     def is_finished(self) -> bool:
         return self is not NetStatus.RUNNING

@@ -175,18 +175,20 @@ class EpochReport:
     test_error: tuple[float, ...] | None
     ended: tuple[tuple[str, NetStatus], ...] = ()
     epochs: tuple[int, ...] = ()  # per net (equal unless nets resumed from different epochs)
+    best_test_error: tuple[float, ...] = ()  # per net: its lowest test error so far, this epoch's included (inf: none)
 
 
 @dataclass(frozen=True)
 class Directive:
     """What a caller may ask between epochs (returned from ``on_epoch``).
 
-    ``stop``: net ids to end now with status ``killed``. ``pause``: end training of every running
+    ``stop``: net ids to end now with status ``killed``; ``prune``: with status ``pruned``. ``pause``: end training of every running
     net now, leaving them ``running`` so their states can be checkpointed and resumed elsewhere.
     """
 
     stop: frozenset[str] = frozenset()
     pause: bool = False
+    prune: frozenset[str] = frozenset()
 
 
 OnEpoch = Callable[[EpochReport], "Directive | None"]

@@ -104,6 +104,7 @@ class Controls:
     """Requests from the daemon, read on a thread from stdin, consumed between epochs."""
 
     stop: set[str] = field(default_factory=set)
+    prune: set[str] = field(default_factory=set)
     release: bool = False
     checkpoint: bool = False
     running: threading.Event = field(default_factory=threading.Event)  # cleared while suspended
@@ -117,6 +118,8 @@ class Controls:
         with self.lock:
             if c.action == "stop_nets":
                 self.stop.update(c.net_ids)
+            elif c.action == "prune_nets":
+                self.prune.update(c.net_ids)
             elif c.action == "release":
                 self.release = True
                 self.running.set()
@@ -134,12 +137,14 @@ class Controls:
     @property
     def pending(self) -> bool:
         """A control waits to be taken at the next epoch boundary."""
-        return bool(self.stop) or self.release or self.checkpoint
+        return bool(self.stop) or bool(self.prune) or self.release or self.checkpoint
 
-    def take(self) -> tuple[frozenset[str], bool, bool]:
+    def take(self) -> tuple[frozenset[str], frozenset[str], bool, bool]:
+        """(nets to stop, nets to prune, release, checkpoint), cleared."""
         with self.lock:
-            out = (frozenset(self.stop), self.release, self.checkpoint)
+            out = (frozenset(self.stop), frozenset(self.prune), self.release, self.checkpoint)
             self.stop.clear()
+            self.prune.clear()
             self.checkpoint = False
             return out
 
@@ -176,7 +181,7 @@ class _Stdin:
                     self.assigns.put(str(e))  # garbage where work was due: the main loop says so
                 continue
             if isinstance(msg, P.Assign):
-                controls = Controls()
+                controls = Controls(prune=set(msg.prune_nets))  # pruned already: end them at the first epoch
                 self.attach(msg.job_id, controls)
                 self.assigns.put((msg, controls))
             elif isinstance(msg, P.Control):
@@ -216,6 +221,7 @@ class _Trainer:
         self.timed = any(not n.config.get("checkpoint_every") for n in assign.nets)
         self.snapshot_at = math.inf  # when the next timed snapshot is due (set once training starts)
         self.asked = False  # the coordinator asked for a checkpoint: the pause's upload says so
+        self.judged = frozenset(assign.judge_epochs)  # epochs its stage's pruner judges nets at
 
     def upload(self, states: list[NetState], reason: str, epoch: int) -> None:
         blob = states_to_bytes(states)
@@ -276,7 +282,9 @@ class _Trainer:
         # live fitness is for people watching: at most every FITNESS_EVERY_S (and whenever nets end);
         # the complete curves travel with the snapshots and the result
         due = report.test_error is not None and now - self.last_fitness >= FITNESS_EVERY_S
-        if due or report.ended:
+        # an epoch the stage's pruner judges at: its nets' best errors, exactly, whatever the rate
+        judged = bool(self.judged) and any(e in self.judged for e in report.epochs)
+        if due or report.ended or judged:
             self.last_fitness = now
             msg = P.FitnessReport(
                 run_id=self.a.run_id, job_id=self.a.job_id, worker_id=self.worker, epoch=report.epoch,
@@ -284,6 +292,7 @@ class _Trainer:
                 train_error=[_finite(v) for v in report.train_error],
                 test_error=None if report.test_error is None else [_finite(v) for v in report.test_error],
                 ended=[(n, s.value) for n, s in report.ended],
+                best_test_error=[_finite(v) for v in report.best_test_error] if judged else None,
             )
             try:
                 self.bus.put(P.job_fitness(self.worker, self.a.job_id), msg.model_dump_json().encode())
@@ -295,11 +304,11 @@ class _Trainer:
         if os.getppid() != self.parent and not self.released:
             self.controls.release = True  # orphaned: our worker daemon is gone, hand the work back
             self.leaving = True
-        stop, release, checkpoint = self.controls.take()
+        stop, prune, release, checkpoint = self.controls.take()
         if release:
             self.released = True
         self.asked |= checkpoint
-        return Directive(stop=stop, pause=release or checkpoint or (self.timed and now >= self.snapshot_at))
+        return Directive(stop=stop, prune=prune, pause=release or checkpoint or (self.timed and now >= self.snapshot_at))
 
     def on_checkpoint(self, states: list[NetState]) -> None:
         self.upload(states, "snapshot", states[0].epoch)

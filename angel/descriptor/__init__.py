@@ -63,6 +63,7 @@ from angel.descriptor._models import (
     HiddenRange,
     MonolithStage,
     PlainStage,
+    PrunerSpec,
     RandomChooser,
     Reuse,
     ReuseEntry,
@@ -83,7 +84,7 @@ __all__ = [
     "LoadedDescriptor", "DataInfo", "FennSource", "generated_info", "SIMULATOR_MODALITIES", "EDGE_MODALITIES",
     "Descriptor", "Header", "DataSpec", "FileData", "GeneratedData", "Generate", "Stage", "StageKind",
     "FennStage", "TaskNetStage", "MonolithStage", "PlainStage", "Reuse", "ReuseEntry", "HiddenRange",
-    "Activations", "Train", "Winners", "WinnersBy", "ChooserSpec", "ChooserKind", "GridChooser",
+    "Activations", "Train", "Winners", "WinnersBy", "PrunerSpec", "ChooserSpec", "ChooserKind", "GridChooser",
     "RandomChooser", "GeneticChooser", "LIMITS", "SCENARIOS", "chooser_points",
 ]
 

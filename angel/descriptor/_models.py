@@ -23,13 +23,14 @@ from pydantic import (
     model_validator,
 )
 
+from angel.pruning import MAX_JUDGED_EPOCHS, PrunerConfig, PrunerKind, judged_epochs
 from mammoth_core.exceptions import SpecError
 from mammoth_core.sim.names import SCENARIO_NAMES
 from mammoth_core.spec import Activation, MLPSpec
 
 __all__ = [
     "LIMITS", "SCENARIOS", "StageKind", "ChooserKind", "WinnersBy",
-    "HiddenRange", "Activations", "Train", "Winners", "GridChooser", "RandomChooser", "GeneticChooser",
+    "HiddenRange", "Activations", "Train", "Winners", "PrunerSpec", "GridChooser", "RandomChooser", "GeneticChooser",
     "ChooserSpec", "Generate", "GeneratedData", "FileData", "DataSpec", "Reuse", "ReuseEntry",
     "FennStage", "TaskNetStage", "MonolithStage", "PlainStage", "Stage", "Header", "Descriptor",
     "check_name", "UNION_TAGS", "FIELD_NAMES",
@@ -263,6 +264,29 @@ class Winners(_Model):
     fitness: str | None = None
 
 
+class PrunerSpec(_Model):
+    """``pruner: {kind: asha, min_epochs: 50, eta: 3}``: the Monitor ends a stage's poor nets early
+    (:mod:`angel.pruning`), judged on their best test error so far; none before ``min_epochs``.
+
+    ``eta`` (halving, asha, hyperband): keep the best 1/eta at each rung, rungs at min_epochs x
+    eta^k. ``interval`` and ``startup`` (median): epochs between judgements (default min_epochs),
+    and how many other nets need a value at that epoch before any is pruned."""
+
+    kind: PrunerKind = "none"
+    min_epochs: Annotated[Whole, Field(ge=1, le=MAX_EPOCHS)] | None = None  # default: max_epochs // 10
+    eta: Annotated[Whole, Field(ge=2, le=100)] = 3
+    interval: Annotated[Whole, Field(ge=1, le=MAX_EPOCHS)] | None = None
+    startup: Annotated[Whole, Field(ge=1, le=MAX_NETS_PER_STAGE)] = 5
+
+    def config(self, max_epochs: int, seed: int) -> PrunerConfig:
+        first = self.min_epochs if self.min_epochs is not None else max(1, max_epochs // 10)
+        return PrunerConfig(self.kind, first, max_epochs, self.eta, self.interval or 0, self.startup, seed)
+
+
+def _pruner_shorthand(v: Any) -> Any:
+    return {"kind": v} if isinstance(v, str) else v
+
+
 # ------------------------------------------------------------------------------------------------
 # Choosers
 # ------------------------------------------------------------------------------------------------
@@ -367,6 +391,7 @@ class _Stage(_Model):
                        AfterValidator(_fitness_names)] = ["sse"]
     winners: Winners = Winners()
     chooser: ChooserSpec | None = None
+    pruner: Annotated[PrunerSpec, BeforeValidator(_pruner_shorthand)] = PrunerSpec()
     after: Annotated[list[str], Field(max_length=MAX_STAGES), AfterValidator(_unique)] = []
     description: Text = ""
 
@@ -382,6 +407,21 @@ class _Stage(_Model):
     def points(self) -> int:
         """Distinct (hidden layers, learning rate, momentum) points of the stage's space."""
         return len(self.hidden_layers()) * len(self.train.learning_rate) * len(self.train.momentum)
+
+    @model_validator(mode="after")
+    def _pruner_fits(self) -> _Stage:
+        p = self.pruner
+        if p.kind == "none":
+            return self
+        cfg = p.config(self.train.max_epochs, 0)
+        if cfg.min_epochs >= self.train.max_epochs:
+            raise ValueError(f"pruner min_epochs {cfg.min_epochs} is not below max_epochs {self.train.max_epochs}: "
+                             "no net would ever be judged")
+        n = len(judged_epochs(cfg))
+        if n > MAX_JUDGED_EPOCHS:
+            raise ValueError(f"the pruner would judge nets at {n} epochs; at most {MAX_JUDGED_EPOCHS} "
+                             "(raise interval or min_epochs)")
+        return self
 
     @property
     def winners_fitness(self) -> str:
@@ -528,7 +568,7 @@ def _field_names(*models: type[BaseModel]) -> frozenset[str]:
 
 
 FIELD_NAMES = _field_names(
-    HiddenRange, Activations, Train, Winners, GridChooser, RandomChooser, GeneticChooser, Generate,
+    HiddenRange, Activations, Train, Winners, PrunerSpec, GridChooser, RandomChooser, GeneticChooser, Generate,
     GeneratedData, FileData, Reuse, ReuseEntry, FennStage, TaskNetStage, MonolithStage, PlainStage, Descriptor,
 )
 """Every field name a descriptor may use (for "did you mean" hints)."""

@@ -17,6 +17,10 @@ What it decides:
 * **Lost work.** A job whose Trainer or machine vanished without handing its work back is logged
   as failed and queued again from the bundle's latest checkpoint, or split by checkpoint when its
   nets' differ; after too many restarts or crashes its nets fail (``angel restart`` can retry).
+* **Pruning.** Each stage's pruner (:mod:`angel.pruning`) hears the best test errors its nets'
+  Trainers report at the epochs it judges (logged as ``net_judged`` first) and their endings; the
+  nets it ends are told to their Trainers (``prune_nets``, or in the next attempt's Assign when
+  their job waits for a machine) and end ``pruned`` with their curves and best weights.
 * **Endings.** A net's whole fitness curve and its outcome are logged from its final state,
   exactly once, whichever messages the live stream lost.
 * **Recovery.** A run reopened from its record (:class:`RunRecovered`) gets back every net and

@@ -58,6 +58,8 @@ class RunRecovered:
     original: dict[str, BundlePlan]
     records: dict[str, NetRecord]
     trainers: frozenset[tuple[str, str]]
+    # what the stages' pruners were told, in log order (RunState.judgements)
+    judgements: tuple[tuple[str, tuple[tuple[str, int, float], ...]], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -252,6 +254,8 @@ class SendAssign:
     precision: Literal["fp32", "bf16", "fp64"] = "fp32"  # the nets' stage's train.precision and train.engine
     engine: Literal["auto", "primal", "dual"] = "auto"
     device: str = "cpu"  # which of the worker's devices (the Executor's choice)
+    judge_epochs: tuple[int, ...] = ()  # where the stage's pruner judges its nets
+    prune_nets: tuple[str, ...] = ()  # nets it pruned while they waited: ended at the first epoch
 
 
 @dataclass(frozen=True)

@@ -62,6 +62,8 @@ from angel.monitor._tables import (
     job_key,
 )
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets, choice_to_json
+from angel.outcomes import OK
+from angel.pruning import Verdict
 from angel.store import NetPhase
 from mammoth_core.summary import NetSummary
 
@@ -81,6 +83,9 @@ NET_ROW_FIELDS = ("net_id", "run_id", "stage", "state", "epoch", "best_test_erro
                   "worker", "updated", "moves")  # what each of NetValues is: protocol.NetRow's fields, in order
 
 
+PRUNE_AGAIN_S = 5.0  # a pruned net still heard training this long after its Trainer was told: tell it again
+
+
 class MonitorState:
     """Every run's nets and jobs. See the module's contract."""
 
@@ -93,6 +98,7 @@ class MonitorState:
         self.unresumable: dict[str, str] = {}  # runs this start could not resume -> why (shown as failed)
         self.trainers: set[tuple[str, str]] = set()  # (worker, job id) alive
         self._killed: dict[tuple[str, str], float] = {}  # (worker, superseded attempt) -> when told to kill it
+        self._prune_sent: dict[tuple[str, str], float] = {}  # (attempt, net) -> when told to prune it
         self._out: list[Command] = []
         self.now = 0.0
 
@@ -136,7 +142,8 @@ class MonitorState:
                                  message=why or book.failed or "", nets=len(book.nets), done=counts["done"],
                                  running=counts["running"], queued=counts["queued"], failed=counts["failed"],
                                  best=best[1] if best else None, best_test_error=best[0] if best else None,
-                                 created=book.created, work_done=sum(w[0] for w in stages.values()),
+                                 created=book.created, pruned=held.get("pruned", 0),
+                                 work_done=sum(w[0] for w in stages.values()),
                                  work_planned=sum(w[1] for w in stages.values()), stages=stages))
         for run_id, why in self.unresumable.items():
             if msg.run_id is None or msg.run_id == run_id:
@@ -168,7 +175,7 @@ class MonitorState:
             self._out.append(Refused(what, sender, f"{job_id} was not given to it"))
         return book, job, voice
 
-    def _control(self, worker: str, job_id: str, action: Literal["kill", "release", "stop_nets"], reason: str,
+    def _control(self, worker: str, job_id: str, action: Literal["kill", "release", "stop_nets", "prune_nets"], reason: str,
                  net_ids: list[str] | None = None) -> None:
         self._out.append(SendControl(worker, P.Control(job_id=job_id, action=action, reason=reason,
                                                        net_ids=net_ids or [])))
@@ -367,9 +374,13 @@ class MonitorState:
                                    config=self._config(n)) for n in nets)
         data = P.DataRef(hash=job.data_hash, name=nets[0].made.data.name, n_inputs=job.n_inputs,
                          n_outputs=job.n_outputs)
-        made = nets[0].made  # a bundle's nets share their precision and engine (Maker.bundles)
+        made = nets[0].made  # a bundle's nets share their stage, precision and engine (Maker.bundles)
+        judge = book.judge(made.stage)
+        pruned = tuple(n.made.net_id for n in nets if n.pruning is not None)
+        self._prune_sent.update(((job.job_id, n), self.now) for n in pruned)
         self._out.append(SendAssign(ev.worker_id, book.run_id, job.job_id, specs, data, job.resume_file, ev.queued,
-                                    made.precision, made.engine, ev.device))
+                                    made.precision, made.engine, ev.device,
+                                    tuple(sorted(judge.epochs)) if judge is not None else (), pruned))
 
     def _config(self, n: NetEntry) -> dict[str, float | int | str | None]:
         c = n.made.job.config
@@ -469,10 +480,14 @@ class MonitorState:
             return
         book, job, _ = heard
         given = job.attempts[f.job_id].nets
+        judged: list[tuple[str, int, float]] = []
         for i, net_id in enumerate(f.net_ids):
             n = book.nets.get(net_id) if net_id in given else None
             if n is None or n.state not in LIVE:
                 continue
+            if f.best_test_error is not None:
+                b = f.best_test_error[i]
+                judged.append((net_id, f.epochs[i], math.inf if b is None else b))
             n.epoch = f.epochs[i]
             n.updated, n.worker = self.now, f.worker_id
             n.state = "running"
@@ -484,7 +499,64 @@ class MonitorState:
         if not job.heard:
             job.heard = True
             self._out.append(Started(job.key, f.worker_id))
+        if judged:
+            self._judged(book, judged)
+        pending = [n for n in f.net_ids if n in given and book.nets[n].pruning is not None
+                   and book.nets[n].state in LIVE
+                   and self.now - self._prune_sent.get((f.job_id, n), -1e18) > PRUNE_AGAIN_S]
+        if pending:  # pruned while its job was elsewhere, or the control was lost: tell this attempt
+            self._send_prune(book, job, pending)
         self._out.append(Progress(job.key, self.work_left(book, job)))
+
+    # -- pruning (angel.pruning): the stages' judges decide, the Trainers end the nets -------------
+    def _judged(self, book: RunBook, judged: list[tuple[str, int, float]]) -> None:
+        """Best test errors at epochs a pruner judges (logged first: a restart replays them)."""
+        heard = [(n, e, v) for n, e, v in judged  # each (net, epoch) once, however often reported
+                 if (j := book.judge(book.nets[n].made.stage)) is not None and j.wants(n, e)]
+        if not heard:
+            return
+        self._log(book, E.NetJudged(run_id=book.run_id, net_ids=[n for n, _, _ in heard], epochs=[e for _, e, _ in heard],
+                                    values=[v if math.isfinite(v) else None for _, _, v in heard]))
+        judge = book.judge(book.nets[heard[0][0]].made.stage)  # a bundle's nets share their stage
+        assert judge is not None
+        for verdict in judge.heard(heard):
+            self._prune(book, verdict)
+
+    def _prune(self, book: RunBook, verdict: Verdict) -> None:
+        """A pruner's verdict: each net is ended by its Trainer (it keeps its curve and best weights)."""
+        by_job: dict[str, list[str]] = {}
+        for net_id in verdict.net_ids:
+            n = book.nets[net_id]
+            if n.state not in LIVE or n.pruning is not None:
+                continue
+            n.pruning = verdict.reason
+            if n.job is not None:
+                by_job.setdefault(n.job, []).append(net_id)
+        for bid, nets in by_job.items():
+            job = book.jobs[bid]
+            if job.state == "given" and job.worker:
+                self._send_prune(book, job, nets)
+            # a job waiting for a machine: its next attempt ends them at once (SendAssign.prune_nets)
+
+    def _send_prune(self, book: RunBook, job: JobEntry, nets: list[str]) -> None:
+        if job.worker is None:
+            return
+        if len(self._prune_sent) > 100_000:
+            self._prune_sent.clear()
+        self._prune_sent.update(((job.job_id, n), self.now) for n in nets)
+        reason = book.nets[nets[0]].pruning or "pruned"
+        self._control(job.worker, job.job_id, "prune_nets", reason, net_ids=nets)
+
+    def _tell_ended(self, book: RunBook, told: tuple[EndedNet, ...]) -> None:
+        """Nets that have a result: the NetMaker learns them, and so do their stages' pruners."""
+        self._out.append(Ended(book.run_id, told))
+        for e in told:
+            judge = book.judge(e.made.stage)
+            if judge is None:
+                continue
+            value = e.best_test_error if e.status in OK and e.best_test_error is not None else math.inf
+            for verdict in judge.ended(e.made.net_id, value):
+                self._prune(book, verdict)
 
     # -- reports: failures and uploads ---------------------------------------------------------
     def _on_JobFailedHeard(self, ev: JobFailedHeard) -> None:
@@ -617,7 +689,7 @@ class MonitorState:
             self._log(book, E.Fitness(run_id=book.run_id, net_ids=list(net_ids), bundle_id=job.bundle_id,
                                       epochs=list(epochs), train_error=list(train), test_error=list(test),
                                       weight_adjustments=list(wa)))
-        results, stopped, diverged, told = [], [], [], []
+        results, stopped, diverged, pruned, told = [], [], [], [], []
         for s in ended:
             n = book.nets[s.net_id]
             e = EndedNet.of(n.made, s)  # its outcome and finite best error, as the chooser learns them
@@ -628,6 +700,8 @@ class MonitorState:
                 stopped.append(s)
             if e.status == "diverged":
                 diverged.append(s)
+            if e.status == "pruned":
+                pruned.append((s, n.pruning or "pruned"))
             n.state, n.epoch = e.status, s.epoch
             n.best_file = file
             n.best_test_error, n.best_epoch = e.best_test_error, s.best_epoch
@@ -637,12 +711,16 @@ class MonitorState:
         if stopped:
             self._log(book, E.NetStopped(run_id=book.run_id, net_ids=[s.net_id for s in stopped], reason="patience",
                                          by="trainer", epochs=[s.epoch for s in stopped]))
+        for detail in sorted({why for _, why in pruned}):
+            these = [s for s, why in pruned if why == detail]
+            self._log(book, E.NetStopped(run_id=book.run_id, net_ids=[s.net_id for s in these], reason="pruned",
+                                         by="monitor", epochs=[s.epoch for s in these], detail=detail))
         if diverged:
             self._log(book, E.NetDiverged(run_id=book.run_id, net_ids=[s.net_id for s in diverged],
                                           bundle_id=job.bundle_id, epochs=[s.diverged_epoch or s.epoch for s in diverged],
                                           values=["nan"] * len(diverged)))
         self._log(book, E.NetFinished(run_id=book.run_id, results=results))
-        self._out.append(Ended(book.run_id, tuple(told)))
+        self._tell_ended(book, tuple(told))
 
     # -- losing and ending work ----------------------------------------------------------------
     def _lost(self, book: RunBook, job: JobEntry, reason: str) -> None:
@@ -691,8 +769,8 @@ class MonitorState:
                                         worker_id="", bundle_id=job.bundle_id))
         for nid in job.nets:
             book.nets[nid].state = "failed"
-        self._out.append(Ended(book.run_id, tuple(EndedNet(book.nets[nid].made, "failed", book.nets[nid].epoch,
-                                                           reason=reason) for nid in job.nets)))
+        self._tell_ended(book, tuple(EndedNet(book.nets[nid].made, "failed", book.nets[nid].epoch, reason=reason)
+                                     for nid in job.nets))
         self._job_done(job)
         self._advance(book)
 
@@ -730,7 +808,7 @@ class MonitorState:
             self._log(book, E.NetFinished(run_id=book.run_id, results=[E.NetResult(
                 net_id=net.made.net_id, outcome="killed", epochs=net.epoch, best_epoch=net.best_epoch,
                 best_test_error=net.best_test_error, weight_adjustments=net.made.spec.connections * net.epoch)]))
-            self._out.append(Ended(book.run_id, (EndedNet(net.made, "killed", net.epoch),)))
+            self._tell_ended(book, (EndedNet(net.made, "killed", net.epoch),))
             if not job.nets:
                 self._job_done(job)
             self._answer(True, f"{msg.net_id} killed before it started")
@@ -752,10 +830,10 @@ class MonitorState:
         if net.state in LIVE:
             self._answer(False, f"{msg.net_id} is {net.state}")
             return
-        resume = net.resume_file if net.state in ("killed", "failed") else None
+        resume = net.resume_file if net.state in ("killed", "pruned", "failed") else None
         self._log(book, E.NetRestarted(run_id=book.run_id, net_ids=[msg.net_id], reason="restarted by user",
                                        by="user", checkpoint=resume))
-        net.state, net.best_file = "queued", None
+        net.state, net.best_file, net.pruning = "queued", None, None  # a pruned net trains on when asked
         self._out.append(NetsReopened(book.run_id, (net.made.choice,)))
         if resume is None:
             net.epoch = 0
@@ -793,7 +871,7 @@ class MonitorState:
                     ended.append(EndedNet(m, n.state, rec.epoch, best_test_error=rec.best_test_error,
                                           best_epoch=rec.best_epoch, weight_adjustments=rec.weight_adjustments))
                 else:
-                    ended.append(EndedNet(m, "failed" if n.state == "failed" else "killed", rec.epoch))
+                    ended.append(EndedNet(m, n.state if n.state in ("failed", "pruned") else "killed", rec.epoch))
             else:
                 if rec.bundle_id is None and m.net_id not in ev.original:
                     book.made_jobs += 1
@@ -802,6 +880,7 @@ class MonitorState:
                 by_bundle.setdefault(bid, []).append(n)
         if ended:
             self._out.append(Ended(ev.run_id, tuple(ended)))
+        self._replay_judgements(book, ev)
         in_bundle: dict[str, set[str]] = {}  # every net the record says each bundle has held
         for net_id, rec in ev.records.items():
             if rec.bundle_id is not None:
@@ -832,6 +911,32 @@ class MonitorState:
         done = sum(1 for n in book.nets.values() if n.state not in LIVE)
         self._out.append(Note("info", f"resumed run {ev.run_id}: {len(book.nets)} nets, {done} finished"))
         self._advance(book)
+
+
+    def _replay_judgements(self, book: RunBook, ev: RunRecovered) -> None:
+        """The stages' pruners asked again what the record says they were asked, in its order:
+        the same answers, so a net they pruned that is still training is pruned once heard from."""
+        told: set[str] = set()
+        for what, reports in ev.judgements:
+            n = book.nets.get(reports[0][0]) if reports else None
+            judge = book.judge(n.made.stage) if n is not None else None
+            if judge is None:
+                continue
+            if what == "judged":
+                verdicts = judge.heard(reports)
+            elif what == "restarted":
+                book.nets[reports[0][0]].pruning = None
+                continue
+            else:
+                told.add(reports[0][0])
+                verdicts = judge.ended(reports[0][0], reports[0][2])
+            for verdict in verdicts:
+                self._prune(book, verdict)
+        for n in book.nets.values():  # nets given up on are not in the record's results
+            judge = book.judge(n.made.stage)
+            if judge is not None and n.state == "failed" and n.made.net_id not in told:
+                for verdict in judge.ended(n.made.net_id, math.inf):
+                    self._prune(book, verdict)
 
 
 def _common_resume(nets: list[NetEntry]) -> str | None:

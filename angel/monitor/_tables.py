@@ -9,6 +9,7 @@ from typing import Any, Literal
 from angel.descriptor import LoadedDescriptor
 from angel.netmaker.maker import MadeNet
 from angel.outcomes import NetCondition
+from angel.pruning import Judge, make_pruner
 
 __all__ = ["NetEntry", "Voice", "Attempt", "JobEntry", "RunBook", "Paused", "NetCondition", "LIVE",
            "FITNESS_ROWS_PER_EVENT", "ATTEMPTS_PER_SEGMENT", "job_key", "attempt_of"]
@@ -64,6 +65,7 @@ class NetEntry:
     resume_epoch: int = 0
     moves: int = 0
     best_file: str | None = None  # the checkpoint holding its final state (its best weights), once it ended
+    pruning: str | None = None  # its stage's pruner ended it (why), until its Trainer hands back its state
     tally: LiveTally | None = field(default=None, repr=False, compare=False)
     # its weight adjustments per epoch (connections) and its epoch cap, for progress in weight adjustments
     conns: int = field(default=0, init=False, repr=False, compare=False)
@@ -218,6 +220,22 @@ class RunBook:
     blobs: dict[str, list[str]] = field(default_factory=dict)  # checkpoint sha256 -> files holding it
     sha: dict[str, str] = field(default_factory=dict)  # checkpoint file -> its sha256
     made_jobs: int = 0  # jobs made in this opening (their ids are unique per segment)
+    judges: dict[str, Judge | None] = field(default_factory=dict)  # stage -> its pruner (None: none)
+
+    def judge(self, stage: str) -> Judge | None:
+        """The pruner of a stage (made on first use), None where the stage has none."""
+        if stage not in self.judges:
+            desc = self.loaded.descriptor
+            st = desc.stages[stage]
+            pruner = make_pruner(st.pruner.config(st.train.max_epochs, desc.seed))
+            self.judges[stage] = Judge(pruner) if pruner is not None else None
+        return self.judges[stage]
+
+    def judge_unit(self, made: MadeNet) -> str:
+        """What a net is judged as: itself, or (winners by consistent) its point, with its repeats."""
+        if self.loaded.descriptor.stages[made.stage].winners.by == "consistent":
+            return repr(made.choice.point)
+        return made.net_id
     @property
     def floor(self) -> int:
         return ATTEMPTS_PER_SEGMENT * (self.segment - 1)
@@ -232,8 +250,11 @@ class RunBook:
     _tally: LiveTally = field(default_factory=LiveTally, init=False, repr=False)
 
     def add(self, made: MadeNet) -> NetEntry:
-        """A new net of this run (queued), counted among the live ones."""
+        """A new net of this run (queued), counted among the live ones (and by its stage's pruner)."""
         entry = self.nets[made.net_id] = NetEntry(made, tally=self._tally)
+        judge = self.judge(made.stage)
+        if judge is not None:
+            judge.add(made.net_id, self.judge_unit(made))
         return entry
 
     def live(self) -> int:

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from angel.report import tables as fmt
-from angel.report.data import ClosedLoop, CostTable, FitnessSurface, Report, StageBest
+from angel.report.data import ClosedLoop, CostTable, FitnessSurface, Report, StageBest, StageRow
 from angel.report.thesis import ThesisCheck, ThesisExperiment
 from angel.tables import count
 
@@ -114,6 +114,16 @@ def _fig_block(fig: Any, div: str) -> str:
             f'<script type="application/json" data-plot="{div}">{text}</script>')
 
 
+def _pruning_text(s: StageRow) -> str:
+    if s.pruner == "none":
+        return ""
+    full = (f" of the {count(s.weight_adjustments_full)} every net to max_epochs would have"
+            + (f" ({s.weight_adjustments_spent / s.weight_adjustments_full:.0%})" if s.weight_adjustments_full else "")
+            if s.weight_adjustments_full is not None else "")
+    return (f", pruner {s.pruner}: {len(s.pruned)} nets pruned, "
+            f"{count(s.weight_adjustments_spent)} weight adjustments spent{full}")
+
+
 def _summary(r: Report) -> str:
     phases = ", ".join(f"{v} {k}" for k, v in sorted(r.phases.items())) or "none"
     rows = [
@@ -121,7 +131,7 @@ def _summary(r: Report) -> str:
         ("Nets", f"{r.nets} ({phases})"),
         ("Stages", "; ".join(f"{s.name}: {s.kind} on {s.data}, {s.nets} nets"
                              + (f", {s.n_test} test exemplars" if s.n_test else "")
-                             + f", trained {s.precision} ({s.engine} engine)" for s in r.stages)),
+                             + f", trained {s.precision} ({s.engine} engine)" + _pruning_text(s) for s in r.stages)),
         ("Relative error", f"summed squared test error / ({r.relative_to})" if r.relative_to != "none"
          else "plain summed squared error (test-set size unknown)"),
         ("Work seen in the log", f"{count(r.work.weight_adjustments)} weight adjustments, {r.work.workers} workers, "

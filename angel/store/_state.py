@@ -10,6 +10,7 @@ never silently re-run.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
@@ -22,6 +23,7 @@ from angel.events import (
     NetDiverged,
     NetFailed,
     NetFinished,
+    NetJudged,
     NetMoved,
     NetQueued,
     NetRestarted,
@@ -33,6 +35,7 @@ from angel.events import (
     RunFinished,
     RunResumed,
 )
+from angel.outcomes import OK
 
 __all__ = ["CheckpointRef", "NetPhase", "NetRecord", "RunState", "RunStatus"]
 
@@ -52,7 +55,7 @@ class NetPhase(StrEnum):
     CHOSEN = "chosen"
     QUEUED = "queued"
     RUNNING = "running"
-    STOPPED = "stopped"  # a stop rule ended it (patience, max epochs, kill, halving)
+    STOPPED = "stopped"  # a stop rule ended it (patience, max epochs, kill, a pruner)
     DIVERGED = "diverged"
     FINISHED = "finished"  # final result recorded
     FAILED = "failed"  # a recorded outcome; only an explicit restart re-queues it
@@ -112,6 +115,7 @@ class NetRecord:
     checkpoints: list[CheckpointRef] = field(default_factory=list)
     outcome: str | None = None  # from net_finished
     stop_reason: str | None = None
+    stop_detail: str = ""  # net_stopped's detail (a pruner's: the epoch it judged the net at, and why)
     failure: str | None = None  # reason text of the last failure
     diverged_epoch: int | None = None
     restarts: int = 0
@@ -137,6 +141,10 @@ class RunState:
     events: int = 0
     last_event_id: str | None = None
     anomalies: list[str] = field(default_factory=list)
+    # what the stages' pruners were told, in order (angel.pruning): ("judged", ((net, epoch, best
+    # test error), ...)) from each net_judged, ("ended", ((net, 0, best test error or inf),)) for
+    # each result of a net_finished, ("restarted", ((net, 0, 0.0),)) for a user's restart
+    judgements: list[tuple[str, tuple[tuple[str, int, float], ...]]] = field(default_factory=list)
 
     @classmethod
     def fold(cls, events: Iterable[Event]) -> RunState:
@@ -148,7 +156,7 @@ class RunState:
     def copy(self) -> RunState:
         """An independent copy (specs and checkpoint refs are immutable and shared)."""
         nets = {n: replace(r, checkpoints=list(r.checkpoints)) for n, r in self.nets.items()}
-        return replace(self, nets=nets, anomalies=list(self.anomalies))
+        return replace(self, nets=nets, anomalies=list(self.anomalies), judgements=list(self.judgements))
 
     # ----------------------------------------------------------------- queries
 
@@ -223,6 +231,7 @@ class RunState:
                 for n, ep in zip(event.net_ids, event.epochs):
                     if (r := self._move(event, n)) is not None:
                         r.stop_reason = event.reason
+                        r.stop_detail = event.detail
                         r.epoch = max(r.epoch, ep)
             case NetDiverged():
                 for n, ep in zip(event.net_ids, event.epochs):
@@ -239,12 +248,21 @@ class RunState:
                         r.resume_from = event.checkpoint
                         r.failure = None
                         r.stop_reason = None
+                        r.stop_detail = ""
                         r.outcome = None
+                if event.by == "user":  # a net the user restarts trains on, whatever a pruner said
+                    self.judgements += [("restarted", ((n, 0, 0.0),)) for n in event.net_ids]
+            case NetJudged():
+                self.judgements.append(("judged", tuple((n, e, math.inf if v is None else v)
+                                                        for n, e, v in zip(event.net_ids, event.epochs, event.values))))
             case NetFinished():
                 for res in event.results:
                     r = self._net(event.event_id, res.net_id)
                     if self._transition(event.event_id, event.kind, r) is None:
                         continue
+                    ok = res.outcome in OK and res.best_test_error is not None
+                    value = res.best_test_error if ok and res.best_test_error is not None else math.inf
+                    self.judgements.append(("ended", ((res.net_id, 0, value),)))
                     r.outcome = res.outcome
                     r.epoch = res.epochs
                     r.weight_adjustments = res.weight_adjustments

@@ -61,6 +61,7 @@ def one_of_each() -> list[ev.Event]:
         NetFailed(run_id=R, net_ids=["n2"], reason="Trainer exited with signal 9 after epoch 41", epoch=41, worker_id="ws-12", bundle_id="b1", details={"signal": 9}),
         NetRestarted(run_id=R, net_ids=["n2"], reason="angel restart", by="user", checkpoint="checkpoints/x.safetensors"),
         NetDiverged(run_id=R, net_ids=["n2"], epochs=[50], values=["nan"]),
+        ev.NetJudged(run_id=R, net_ids=["n1", "n2"], epochs=[30, 30], values=[0.25, None]),
     ]
 
 

@@ -5,6 +5,7 @@ multicast scouting off and explicit endpoints. Faults are real signals sent by P
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -506,3 +507,74 @@ def test_a_busy_worker_starts_no_trainer_beside_its_job(tmp_path: Path, farms: l
     assert _trainer_processes(farm, wid) == [first], "the second job did not go to the Trainer that came back"
     assert farm.client.kill(second_net.net_id, run_id=two).ok
     farm.wait(two)
+
+
+def test_pruned_nets_leave_a_running_bundle_which_trains_on(tmp_path: Path, farms: list[Farm]) -> None:
+    """An asha pruner on one bundle of 12 nets: at epoch 100 the worst 8 are pruned, at 300 three of
+    the other 4; each leaves the bundle at once with its curve and best weights, the last one trains
+    on to max_epochs in the same bundle, and its curve is the one it has without a pruner."""
+    text = textwrap.dedent("""\
+        name: pruned
+        concurrency: 100
+        data:
+          edges:
+            generate: {scenario: edges, exemplars: 600, seed: 3}
+        stages:
+          edges:
+            kind: plain
+            data: edges
+            hidden: [1, 2, 3, 4, 6, 8]
+            repeats: 2
+            winners: {by: best}
+            pruner: {kind: asha, min_epochs: 100, eta: 3}
+            train: {max_epochs: 3000, learning_rate: 0.1, eval_every: 10}
+        """)
+    desc = tmp_path / "pruned.yaml"
+    desc.write_text(text)
+    farm = Farm(tmp_path / "farm", 1)
+    farms.append(farm)
+    run = farm.submit(desc)
+    farm.wait(run)
+    _assert_complete(farm.store, run, 12)
+    state = farm.store.state(run)
+    outcomes = Counter(r.outcome for r in state.nets.values())
+    assert outcomes == {"pruned": 11, "finished": 1}, outcomes
+    events = list(farm.store.replay(run))
+    bundles = {b for e in events if isinstance(e, E.NetStarted) for b in [e.bundle_id]}
+    assert len(bundles) == 1, f"the nets did not train as one bundle: {bundles}"
+    stops = [e for e in events if isinstance(e, E.NetStopped) and e.reason == "pruned"]
+    at = {n: (ep, e.detail) for e in stops for n, ep in zip(e.net_ids, e.epochs)}
+    assert len(at) == 11 and all("asha at epoch" in d for _, d in at.values())
+    first = [n for n, (_, d) in at.items() if "epoch 100:" in d]
+    assert len(first) == 8, at
+    judged = [e for e in events if isinstance(e, E.NetJudged)]
+    assert [sorted(set(e.epochs)) for e in judged][:2] == [[100], [300]]
+    curves = _curves(farm.store, run)
+    for n, (ep, _) in at.items():  # each keeps its curve (to its last evaluation) and best weights
+        assert len(curves[n][0]) == ep + 1 and 100 <= ep < 3000
+        assert any(c.purpose == "best" for c in state.nets[n].checkpoints)
+    (winner,) = [n for n, r in state.nets.items() if r.outcome == "finished"]
+    assert state.nets[winner].epoch == 3000
+    spent = sum(r.weight_adjustments for r in state.nets.values())
+    grid = sum(r.spec.connections * 3000 for r in state.nets.values() if r.spec is not None)
+    assert spent < 0.5 * grid, (spent, grid)
+    from angel.report.data import build_report
+    from angel.report.data._run import read_run
+
+    report = build_report(read_run(farm.store, run))
+    (row,) = report.stages
+    assert row.pruner == "asha" and {p.net_id for p in row.pruned} == set(at)
+    assert row.weight_adjustments_spent == report.weight_adjustments_spent == spent
+    assert row.weight_adjustments_full == grid
+    assert all("asha at epoch" in p.detail for p in row.pruned)
+    desc.write_text(text.replace("pruner: {kind: asha, min_epochs: 100, eta: 3}", "pruner: none"))
+    ref = _reference(tmp_path, farms, desc)
+    for n, (ep, _) in at.items():  # the pruned ones are the unpruned run's, bit for bit, to where they stopped
+        assert _same((curves[n][0], curves[n][1]), (ref[n][0][:ep + 1], ref[n][1][:ep + 1])), n
+    # the survivor trains on in a bundle of one: other GEMM shapes, other rounding (measured: at
+    # most 2.2e-6 relative over 3,000 epochs), the same curve within float32 tolerance
+    got, want = curves[winner], ref[winner]
+    pairs = [(x, y) for x, y in zip(got[0] + got[1], want[0] + want[1]) if not (math.isnan(x) and math.isnan(y))]
+    assert len(got[0]) == len(want[0]) == 3001 and pairs
+    worst = max(abs(x - y) / abs(y) for x, y in pairs)
+    assert worst < 1e-4, f"the survivor's curve moved {worst:.2g} (relative) when its bundle shrank"

@@ -38,6 +38,8 @@ class NetView:
     outcome: str | None
     epochs: int
     curve: NetCurve | None = field(default=None, repr=False)
+    weight_adjustments: int = 0  # trained: connections x epochs, as far as its record goes (a restart from scratch counts once)
+    stop_detail: str = ""  # why a stop rule ended it (a pruner: when it judged it, and on what)
     # a Task Net's FeNN winners as its choice names them: (source, rank, net id, layers)
     winners: tuple[tuple[str, int, str, tuple[int, ...]], ...] = ()
 
@@ -111,6 +113,8 @@ def net_views(nets: Sequence[ChosenNet], fitness: FitnessTable, state: RunState)
             momentum=_float(hp.get("momentum", choice.get("m"))), parents=tuple(c.parents),
             phase=rec.phase.value if rec is not None else "chosen",
             outcome=rec.outcome if rec is not None else None, epochs=rec.epoch if rec is not None else 0,
+            weight_adjustments=(rec.weight_adjustments or connections(tuple(c.spec.layers)) * rec.epoch)
+            if rec is not None else 0, stop_detail=rec.stop_detail if rec is not None else "",
             curve=fitness.curve(c.net_id) if c.net_id in have else None,
             winners=_winners(winners) if isinstance(winners, list) else (),
         ))

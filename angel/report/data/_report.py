@@ -14,14 +14,14 @@ from angel.report.data._best import StageBest, best_nets
 from angel.report.data._cautions import Caution, cautions
 from angel.report.data._closed_loop import ClosedLoop, closed_loop
 from angel.report.data._costs import CostTable, cost_tables
-from angel.report.data._nets import net_views
-from angel.report.data._run import RunData, describe_stages
+from angel.report.data._nets import NetView, net_views
+from angel.report.data._run import RunData, StageInfo, describe_stages
 from angel.report.data._surfaces import RELATIVE_TO, FitnessSurface, fitness_surfaces
 from angel.report.data._throughput import MeasuredWork, Throughput, resolve_throughput
 from angel.report.integrity import RecordCheck, RecordWarning
 from angel.report.thesis import ThesisExperiment, thesis_experiment
 
-__all__ = ["Report", "StageRow", "build_report"]
+__all__ = ["Report", "StageRow", "PrunedNet", "build_report"]
 
 
 class StageRow(ReportModel):
@@ -33,6 +33,20 @@ class StageRow(ReportModel):
     evaluated: int  # nets with a fitness curve
     precision: str = "fp32"  # the stage's train.precision and train.engine
     engine: str = "auto"
+    # trained (connections x epochs of every net, as far as each went) and what every net to its
+    # max_epochs would have cost (the exhaustive grid of the nets chosen; None: max_epochs unknown)
+    weight_adjustments_spent: int = 0
+    weight_adjustments_full: int | None = None
+    pruner: str = "none"
+    pruned: list[PrunedNet] = Field(default_factory=list)
+
+
+class PrunedNet(ReportModel):
+    """A net its stage's pruner ended: when it stopped, and why."""
+
+    net_id: str
+    epochs: int
+    detail: str
 
 
 class Report(ReportModel):
@@ -52,6 +66,7 @@ class Report(ReportModel):
     descriptor_problem: str | None
     relative_to: str
     stages: list[StageRow]
+    weight_adjustments_spent: int = 0  # every stage's, summed
     surfaces: list[FitnessSurface]
     best: list[StageBest]
     work: MeasuredWork
@@ -62,6 +77,18 @@ class Report(ReportModel):
     thesis: ThesisExperiment | None
     closed_loop: ClosedLoop | None
     notes: list[str]
+
+
+def _stage_row(st: StageInfo, views: list[NetView]) -> StageRow:
+    top = st.max_epochs
+    return StageRow(
+        name=st.name, kind=st.kind, data=st.data, n_test=st.n_test, nets=len(views),
+        evaluated=sum(1 for v in views if v.curve is not None), precision=st.precision, engine=st.engine,
+        weight_adjustments_spent=sum(v.weight_adjustments for v in views),
+        weight_adjustments_full=sum(v.connections * top for v in views) if top is not None else None,
+        pruner=st.pruner, pruned=[PrunedNet(net_id=v.net_id, epochs=v.epochs, detail=v.stop_detail)
+                                  for v in views if v.outcome == "pruned"],
+    )
 
 
 def build_report(run: RunData, *, throughput: float | None = None, thesis_throughput: bool = False,
@@ -89,16 +116,12 @@ def build_report(run: RunData, *, throughput: float | None = None, thesis_throug
     for v in views:
         phases[v.phase] = phases.get(v.phase, 0) + 1
     stage_names = sorted({v.stage for v in views} | set(info.stages), key=lambda s: (info.stage(s).order, s))
-    stages = [StageRow(name=s, kind=info.stage(s).kind, data=info.stage(s).data, n_test=info.stage(s).n_test,
-                       nets=sum(1 for v in views if v.stage == s),
-                       evaluated=sum(1 for v in views if v.stage == s and v.curve is not None),
-                       precision=info.stage(s).precision, engine=info.stage(s).engine)
-              for s in stage_names]
+    stages = [_stage_row(info.stage(s), [v for v in views if v.stage == s]) for s in stage_names]
     return Report(
         run_id=run.run_id, name=info.name, status=check.status, status_detail=check.status_detail,
         warnings=list(check.warnings), cautions=cautions(best, views, run.constant_sse), nets=len(views), phases=phases,
         anomalies=len(run.state.anomalies), descriptor_problem=info.problem,
         relative_to=RELATIVE_TO if all(s.n_test for s in info.stages.values()) and info.stages else "none",
-        stages=stages, surfaces=surfaces, best=best, work=run.work, throughput=rate, overhead_hours=overhead_hours,
+        stages=stages, weight_adjustments_spent=sum(s.weight_adjustments_spent for s in stages), surfaces=surfaces, best=best, work=run.work, throughput=rate, overhead_hours=overhead_hours,
         networks=networks, costs=costs, thesis=thesis_experiment(info.name), closed_loop=loop, notes=notes,
     )

@@ -48,6 +48,8 @@ class StageInfo:
     order: int = 0
     precision: str = "fp32"  # train.precision and train.engine: how its bundles trained
     engine: str = "auto"
+    max_epochs: int | None = None  # train.max_epochs (None: unknown)
+    pruner: str = "none"  # pruner.kind
 
 
 @dataclass(frozen=True)
@@ -81,7 +83,8 @@ def describe_stages(text: str, base_dir: str | Path | None = None) -> RunInfo:
             fenns = tuple(s.stage for s in loaded.fenn_sources(name) if s.stage is not None)
             extra = sum(m.width for m in loaded.raw_inputs(name))
         stages[name] = StageInfo(name, stage.kind, stage.data, loaded.stage_data(name).n_test, stage.winners.by,
-                                 fenns, extra, i, stage.train.precision, stage.train.engine)
+                                 fenns, extra, i, stage.train.precision, stage.train.engine, stage.train.max_epochs,
+                                 stage.pruner.kind)
     return RunInfo(loaded.descriptor.name, stages)
 
 
@@ -109,9 +112,16 @@ def _from_yaml(text: str, problem: str) -> RunInfo:
         stages[str(name)] = StageInfo(str(name), str(s.get("kind", "?")), d,
                                       n_test if isinstance(n_test, int) else None,
                                       str(winners.get("by", "consistent")), fenns, None, i,
-                                      str(train.get("precision", "fp32")), str(train.get("engine", "auto")))
+                                      str(train.get("precision", "fp32")), str(train.get("engine", "auto")),
+                                      train["max_epochs"] if isinstance(train.get("max_epochs"), int) else None,
+                                      _pruner_kind(s.get("pruner")))
     title = doc.get("name")
     return RunInfo(title if isinstance(title, str) else None, stages, problem)
+
+
+def _pruner_kind(raw: Any) -> str:
+    kind = raw.get("kind") if isinstance(raw, dict) else raw
+    return kind if isinstance(kind, str) else "none"
 
 
 @dataclass(frozen=True)
