@@ -31,7 +31,7 @@ from rich.console import RenderableType
 from rich.table import Table
 from rich.text import Text
 
-from angel.descriptor import GeneticChooser, LoadedDescriptor, RandomChooser, TaskNetStage
+from angel.descriptor import GeneticChooser, LoadedDescriptor, OptunaChooser, RandomChooser, TaskNetStage
 from angel.netmaker import budget_split, make_chooser, stage_space, task_template
 from angel.netmaker._base import fmt_number
 from angel.pruning import cost_bounds
@@ -235,6 +235,8 @@ def _chooser_text(loaded: LoadedDescriptor, name: str) -> str:
         return f"random ({spec.samples} samples)"
     if isinstance(spec, GeneticChooser):
         return f"genetic ({spec.population} × {spec.generations} generations)"
+    if isinstance(spec, OptunaChooser):
+        return f"optuna {spec.sampler} ({spec.trials} trials, {spec.batch} at a time)"
     return "grid"
 
 

@@ -62,6 +62,7 @@ from angel.descriptor._models import (
     Header,
     HiddenRange,
     MonolithStage,
+    OptunaChooser,
     PlainStage,
     PrunerSpec,
     RandomChooser,
@@ -85,7 +86,7 @@ __all__ = [
     "Descriptor", "Header", "DataSpec", "FileData", "GeneratedData", "Generate", "Stage", "StageKind",
     "FennStage", "TaskNetStage", "MonolithStage", "PlainStage", "Reuse", "ReuseEntry", "HiddenRange",
     "Activations", "Train", "Winners", "WinnersBy", "PrunerSpec", "ChooserSpec", "ChooserKind", "GridChooser",
-    "RandomChooser", "GeneticChooser", "LIMITS", "SCENARIOS", "chooser_points",
+    "RandomChooser", "GeneticChooser", "OptunaChooser", "LIMITS", "SCENARIOS", "chooser_points",
 ]
 
 MAX_FILE_BYTES = 1_000_000
@@ -93,7 +94,7 @@ MAX_FILE_BYTES = 1_000_000
 _DATA = TypeAdapter[Any](DataSpec)
 _STAGE = TypeAdapter[Any](Stage)
 _STAGE_KINDS = "fenn, tasknet, monolith or plain"
-_CHOOSER_KINDS = "grid, random or genetic"
+_CHOOSER_KINDS = "grid, random, genetic or optuna"
 
 
 def load(path: str | os.PathLike[str], *, verify_data: bool = True) -> LoadedDescriptor:

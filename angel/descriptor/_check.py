@@ -22,6 +22,7 @@ from angel.descriptor._models import (
     FennStage,
     FileData,
     GeneticChooser,
+    OptunaChooser,
     RandomChooser,
     ReuseEntry,
     Stage,
@@ -42,6 +43,8 @@ def chooser_points(chooser: ChooserSpec, space: int) -> int:
         return min(chooser.samples, space)
     if isinstance(chooser, GeneticChooser):
         return min(chooser.population * chooser.generations, space)
+    if isinstance(chooser, OptunaChooser):
+        return min(chooser.trials, space)
     return space
 
 

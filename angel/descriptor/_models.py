@@ -31,7 +31,7 @@ from mammoth_core.spec import Activation, MLPSpec
 __all__ = [
     "LIMITS", "SCENARIOS", "StageKind", "ChooserKind", "WinnersBy",
     "HiddenRange", "Activations", "Train", "Winners", "PrunerSpec", "GridChooser", "RandomChooser", "GeneticChooser",
-    "ChooserSpec", "Generate", "GeneratedData", "FileData", "DataSpec", "Reuse", "ReuseEntry",
+    "OptunaChooser", "ChooserSpec", "Generate", "GeneratedData", "FileData", "DataSpec", "Reuse", "ReuseEntry",
     "FennStage", "TaskNetStage", "MonolithStage", "PlainStage", "Stage", "Header", "Descriptor",
     "check_name", "UNION_TAGS", "FIELD_NAMES",
 ]
@@ -97,7 +97,7 @@ SCENARIOS: tuple[str, ...] = (*SCENARIO_NAMES, "edges")
 """What ``generate.scenario`` may name: the driving simulator's scenarios and the edge images."""
 
 StageKind = Literal["fenn", "tasknet", "monolith", "plain"]
-ChooserKind = Literal["grid", "random", "genetic"]
+ChooserKind = Literal["grid", "random", "genetic", "optuna"]
 WinnersBy = Literal["best", "consistent"]
 
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,63}$")
@@ -313,12 +313,31 @@ class GeneticChooser(_Model):
     crossover: Annotated[Real, Field(ge=0, le=1)] = 0.7
 
 
+class OptunaChooser(_Model):
+    """``trials`` points asked of one of Optuna's samplers, ``batch`` at a time (angel.netmaker._optuna);
+    needs the optional extra ``angel-mammoth[optuna]``."""
+
+    kind: Literal["optuna"] = "optuna"
+    sampler: Literal["tpe", "cmaes", "gp", "nsga2"] = "tpe"
+    trials: Annotated[Whole, Field(ge=1, le=MAX_SAMPLES)] = 20
+    batch: Annotated[Whole, Field(ge=1, le=MAX_POPULATION)] = 4
+
+    @model_validator(mode="after")
+    def _installed(self) -> OptunaChooser:
+        try:
+            import optuna  # noqa: F401
+        except ImportError:
+            raise ValueError("the optuna chooser needs Optuna where the coordinator runs: "
+                             "pip install 'angel-mammoth[optuna]'") from None
+        return self
+
+
 def _chooser_shorthand(v: Any) -> Any:
     return {"kind": v} if isinstance(v, str) else v
 
 
 ChooserSpec = Annotated[
-    GridChooser | RandomChooser | GeneticChooser,
+    GridChooser | RandomChooser | GeneticChooser | OptunaChooser,
     Field(discriminator="kind"),
     BeforeValidator(_chooser_shorthand),
 ]
@@ -553,7 +572,7 @@ class Descriptor(Header):
 
 
 UNION_TAGS: frozenset[str] = frozenset(
-    {"fenn", "tasknet", "monolith", "plain", "grid", "random", "genetic", "path", "generate", "list", "range",
+    {"fenn", "tasknet", "monolith", "plain", "grid", "random", "genetic", "optuna", "path", "generate", "list", "range",
      "named", "reused"}
 )
 """Tags pydantic puts in error locations for the unions above (they are not document keys)."""
@@ -568,7 +587,7 @@ def _field_names(*models: type[BaseModel]) -> frozenset[str]:
 
 
 FIELD_NAMES = _field_names(
-    HiddenRange, Activations, Train, Winners, PrunerSpec, GridChooser, RandomChooser, GeneticChooser, Generate,
+    HiddenRange, Activations, Train, Winners, PrunerSpec, GridChooser, RandomChooser, GeneticChooser, OptunaChooser, Generate,
     GeneratedData, FileData, Reuse, ReuseEntry, FennStage, TaskNetStage, MonolithStage, PlainStage, Descriptor,
 )
 """Every field name a descriptor may use (for "did you mean" hints)."""

@@ -23,6 +23,7 @@ from angel.descriptor import (
     ChooserSpec,
     GeneticChooser as GeneticSpec,
     LoadedDescriptor,
+    OptunaChooser as OptunaSpec,
     RandomChooser as RandomSpec,
     TaskNetStage,
 )
@@ -30,6 +31,7 @@ from angel.fitness import BUILTIN
 from angel.netmaker._base import Chooser, History, NetChoice, StageChooser, StageSpace, Winner, select_winners
 from angel.netmaker._genetic import GeneticChooser
 from angel.netmaker._grid import GridChooser
+from angel.netmaker._optuna import OptunaChooser
 from angel.netmaker._random import RandomChooser
 
 __all__ = ["CHOOSERS", "StagedChooser", "make_chooser", "stage_space", "task_template", "budget_split"]
@@ -52,7 +54,13 @@ def _genetic(spec: ChooserSpec, space: StageSpace, seed: int, budget: int | None
                           mutation=spec.mutation, crossover=spec.crossover)
 
 
-CHOOSERS: Mapping[str, ChooserFactory] = MappingProxyType({"grid": _grid, "random": _random, "genetic": _genetic})
+def _optuna(spec: ChooserSpec, space: StageSpace, seed: int, budget: int | None) -> StageChooser:
+    assert isinstance(spec, OptunaSpec)
+    return OptunaChooser(space, seed, budget, sampler=spec.sampler, trials=spec.trials, batch=spec.batch)
+
+
+CHOOSERS: Mapping[str, ChooserFactory] = MappingProxyType({"grid": _grid, "random": _random, "genetic": _genetic,
+                                                           "optuna": _optuna})
 """The descriptor's ``chooser.kind`` -> how to build that chooser for one stage."""
 
 

@@ -20,6 +20,7 @@ from angel.netmaker import (
     GridChooser,
     History,
     NetChoice,
+    OptunaChooser,
     RandomChooser,
     StagedChooser,
     StageSpace,
@@ -71,6 +72,9 @@ FACTORIES: dict[str, Callable[[int, int | None], Chooser]] = {
     "random": lambda seed, budget: RandomChooser(SPACE, seed, budget, samples=10),
     "genetic": lambda seed, budget: GeneticChooser(SPACE, seed, budget, population=4, generations=3),
     "staged": _staged,
+    **{f"optuna-{s}": (lambda s: lambda seed, budget: OptunaChooser(SPACE, seed, budget, sampler=s,
+                                                                     trials=9 if s == "gp" else 12, batch=3))(s)
+       for s in ("tpe", "cmaes", "gp", "nsga2")},
 }
 
 
@@ -128,6 +132,20 @@ def test_a_fresh_chooser_replays_a_history(make: Callable[[int, int | None], Cho
     replay = make(3, None)
     assert replay.done(h)
     assert replay.propose(h, 100) == []
+
+
+def test_a_fresh_chooser_mid_run_proposes_what_the_first_would(make: Callable[[int, int | None], Chooser]):
+    """A restarted NetMaker rebuilds its chooser from the record: the same next nets."""
+    first = make(7, None)
+    h = History()
+    for step in range(40):
+        new = first.propose(h, 3)
+        h = h.with_chosen(new)
+        pending = sorted(h.pending(), key=repr)[: 2 if step % 2 else 5]  # some results back, some not
+        h = h.with_results(ChoiceResult(c, "finished", {"sse": fitness(c)}) for c in pending)
+        if step in (5, 17):
+            fresh = make(7, None)
+            assert fresh.propose(h, 100) == first.propose(h, 100)
 
 
 def test_never_reproposes_and_respects_n(make: Callable[[int, int | None], Chooser]):

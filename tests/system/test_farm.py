@@ -121,6 +121,14 @@ def _finished_once(store: FileRunStore, run_id: str) -> Counter[str]:
     return finished
 
 
+def _readable_finished(store: FileRunStore, run_id: str) -> Counter[str]:
+    """The results a run's log holds so far, read while its writer is at work (empty while unreadable)."""
+    try:
+        return _finished_once(store, run_id)
+    except StoreError:
+        return Counter()
+
+
 def _assert_complete(store: FileRunStore, run_id: str, n: int) -> None:
     state = store.state(run_id)
     assert len(state.nets) == n
@@ -387,8 +395,10 @@ def test_the_coordinator_killed_and_restarted_finishes_the_run(tmp_path: Path, f
     farm = Farm(tmp_path / "farm", 2)
     farms.append(farm)
     run = farm.submit(desc)
-    wait_for(lambda: sum(1 for n in farm.nets(run).values() if n.state == "finished") >= 2,  # type: ignore[attr-defined]
-             timeout=120, what="two finished nets")
+    # two results on disk (not merely in the Monitor's table, which shows a result before the
+    # store has written it: a coordinator killed in between loses it from the log, and its Trainer,
+    # never told it was stored, uploads it again to the next one)
+    wait_for(lambda: len(_readable_finished(farm.store, run)) >= 2, timeout=120, what="two results on disk")
     coord = farm.f.procs["coordinator"]
     os.kill(coord.pid, signal.SIGKILL)
     coord.wait(10)

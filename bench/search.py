@@ -1,0 +1,248 @@
+"""Search that spends less: weight adjustments spent, and the consistent winner found, by the
+exhaustive grid, each pruner and the Optuna chooser through a real farm, against Optuna's own TPE +
+median pruner driving a per-net PyTorch loop, on the same sweep.
+
+    python bench/search.py                       # Figure 4's range-FeNN sweep (1-12 hidden x 3 repeats, 800 epochs)
+    python bench/search.py --workload site2      # the Site-2 conflicting monolith sweep (1924-H-11, 3000 epochs)
+    python bench/search.py --quick               # a small version (fewer exemplars and epochs), for a smoke test
+    python bench/search.py --json
+
+The baseline is the grid, in the same run. A variant's pick is graded on the grid's own results:
+the mean, over its repeats, of the best test error its architecture reached when every net trained
+to the end; "within 2%" compares that with the grid's winner's. Ray Tune's ASHA peer is not
+written yet: Ray is not in the package registries this project builds from, and the table says so.
+Real processes on 127.0.0.1 (a router, a coordinator, 2 workers); nothing here asserts a result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import textwrap
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
+from angel.local import LocalFarm
+
+WORKLOADS: dict[str, dict[str, Any]] = {
+    # thesis Figure 4: a range FeNN on an obstacle world, 1024-H-11
+    "fig4": {"kind": "fenn", "scenario": "fenn_obstacles", "inputs": "[range]", "epochs": 800, "patience": None,
+             "eval_every": 1, "pruner_min": 40},
+    # thesis 7.6.2.4: the conflicting Site-2 monolith, 1924-H-11, peak near 2150 epochs
+    "site2": {"kind": "monolith", "scenario": "conflicting_site2", "inputs": None, "epochs": 3000, "patience": 500,
+              "eval_every": 10, "pruner_min": 150},
+}
+
+VARIANTS: dict[str, tuple[str, str]] = {  # name -> (chooser, pruner), YAML flow mappings
+    "grid": ("grid", "none"),
+    "median": ("grid", "{kind: median, min_epochs: MIN, startup: 5}"),
+    "halving": ("grid", "{kind: halving, min_epochs: MIN, eta: 3}"),
+    "asha": ("grid", "{kind: asha, min_epochs: MIN, eta: 3}"),
+    "hyperband": ("grid", "{kind: hyperband, min_epochs: MIN, eta: 3}"),
+    "optuna-tpe": ("{kind: optuna, sampler: tpe, trials: 6, batch: 2}", "none"),
+    "optuna-tpe+asha": ("{kind: optuna, sampler: tpe, trials: 6, batch: 2}", "{kind: asha, min_epochs: MIN, eta: 3}"),
+}
+
+
+@dataclass
+class Row:
+    variant: str
+    nets: int
+    weight_adjustments: int
+    of_grid: float
+    winner: int | None  # hidden units of the consistent (or best) pick
+    winner_grid_error: float | None  # that architecture's mean best test error in the grid run
+    within_2pct: bool
+    seconds: float
+    note: str = ""
+
+
+def _descriptor(w: dict[str, Any], exemplars: int, epochs: int, chooser: str, pruner: str) -> str:
+    inputs = f"\n            inputs: {w['inputs']}" if w["inputs"] else ""
+    patience = f", patience: {w['patience']}" if w["patience"] and w["patience"] < epochs else ""
+    return textwrap.dedent(f"""\
+        name: search
+        seed: 0
+        concurrency: 100
+        data:
+          world: {{generate: {{scenario: {w['scenario']}, exemplars: {exemplars}, seed: 0}}}}
+        stages:
+          sweep:
+            kind: {w['kind']}
+            data: world{inputs}
+            hidden: {{from: 1, to: 12}}
+            repeats: 3
+            chooser: {chooser}
+            pruner: {pruner}
+            winners: {{by: consistent}}
+            train: {{max_epochs: {epochs}, eval_every: {w['eval_every']}, learning_rate: 0.002, momentum: 0.5{patience}}}
+        """)
+
+
+def _farm_run(root: Path, text: str) -> tuple[Any, float]:
+    from angel.report.data import build_report
+    from angel.report.data._run import read_run
+    from angel.store import FileRunStore
+
+    desc = root / "search.yaml"
+    desc.write_text(text)
+    farm = LocalFarm(root / "farm", 2, threads=1)
+    farm.start()
+    client = farm.client(timeout=60)
+    try:
+        farm.wait_for_workers(client, timeout=90)
+        t0 = time.perf_counter()
+        reply = client.submit(desc)
+        assert reply.ok and reply.run_id, reply.errors
+        client.wait(reply.run_id, every=0.2, timeout=3600)
+        seconds = time.perf_counter() - t0
+        return build_report(read_run(FileRunStore(root / "farm" / "runs"), reply.run_id)), seconds
+    finally:
+        client.close()
+        farm.stop()
+
+
+def _grade(report: Any, truth: dict[int, float], best: float) -> tuple[int | None, float | None, bool]:
+    (stage,) = report.best
+    pick = stage.chosen
+    if pick is None:
+        return None, None, False
+    err = truth.get(pick.hidden)
+    return pick.hidden, err, err is not None and err <= best * 1.02
+
+
+def _optuna_peer(w: dict[str, Any], exemplars: int, epochs: int, truth: dict[int, float], best: float,
+                 trials: int) -> Row:
+    """Optuna's TPE + MedianPruner, each trial one net trained by a plain per-net PyTorch loop
+    (the same maths: sigmoid MLP, summed squared error, 1/sqrt(fan_in) steps, momentum)."""
+    import optuna
+    import torch
+    from torch import nn
+
+    from mammoth_core.reference import build_module
+    from mammoth_core.sim.data import make_dataset
+    from mammoth_core.spec import MLPSpec
+    from mammoth_core.state import NetJob, TrainConfig, init_state, layer_lr
+
+    data = make_dataset(w["scenario"], exemplars=exemplars, seed=0)
+    if w["inputs"]:
+        data = data.select(["range"])
+    xtr, ttr, xte, tte = data.train_inputs, data.train_targets, data.test_inputs, data.test_targets
+    n_in, n_out = xtr.shape[1], ttr.shape[1]
+    spent = [0]
+
+    def objective(trial: optuna.Trial) -> float:
+        h = trial.suggest_int("hidden", 1, 12)
+        job = NetJob(f"t{trial.number}", MLPSpec((n_in, h, n_out)), seed=trial.number,
+                     config=TrainConfig(max_epochs=epochs, learning_rate=0.002, momentum=0.5))
+        model = build_module(init_state(job))
+        lin = [m for m in model if isinstance(m, nn.Linear)]
+        opt = torch.optim.SGD([{"params": m.parameters(), "lr": layer_lr(job.config, job.spec, i)}
+                               for i, m in enumerate(lin)], lr=0.002, momentum=0.5)
+        best_err, since = math.inf, 0
+        for epoch in range(epochs):
+            opt.zero_grad()
+            loss = 0.5 * ((model(xtr) - ttr) ** 2).sum()
+            with torch.no_grad():
+                test = float(((model(xte) - tte) ** 2).sum())
+            best_err, since = (test, 0) if test < best_err else (best_err, since + 1)
+            loss.backward()
+            opt.step()
+            spent[0] += job.spec.connections
+            if epoch % w["eval_every"] == 0:
+                trial.report(best_err, epoch)
+                if trial.should_prune():
+                    raise optuna.TrialPruned()
+            if w["patience"] and since >= w["patience"]:
+                break
+        return best_err
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=0),
+                                pruner=optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=w["pruner_min"]))
+    t0 = time.perf_counter()
+    torch.set_num_threads(2)
+    study.optimize(objective, n_trials=trials)
+    seconds = time.perf_counter() - t0
+    # its pick, graded like ANGEL's: the hidden size with the best mean over its completed trials
+    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    by_h: dict[int, list[float]] = {}
+    for t in done:
+        by_h.setdefault(int(t.params["hidden"]), []).append(float(t.value))  # type: ignore[arg-type]
+    pick = min(by_h, key=lambda h: (sum(by_h[h]) / len(by_h[h]), h)) if by_h else None
+    err = truth.get(pick) if pick is not None else None
+    grid = sum(MLPSpec((n_in, h, n_out)).connections for h in range(1, 13)) * 3 * epochs
+    return Row("optuna TPE + median, per-net loop", len(study.trials), spent[0], spent[0] / grid, pick, err,
+               err is not None and err <= best * 1.02, seconds,
+               f"{len(done)} trials completed, {trials - len(done)} pruned")
+
+
+def run(workload: str, quick: bool, variants: list[str], peer_trials: int) -> list[Row]:
+    w = WORKLOADS[workload]
+    exemplars, epochs = (300, max(200, w["epochs"] // 4)) if quick else (1000, w["epochs"])
+    minimum = max(10, w["pruner_min"] // (4 if quick else 1))
+    rows: list[Row] = []
+    truth: dict[int, float] = {}
+    best = math.inf
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, name in enumerate(["grid", *[v for v in variants if v != "grid"]]):
+            chooser, pruner = VARIANTS[name]
+            text = _descriptor(w, exemplars, epochs, chooser, pruner.replace("MIN", str(minimum)))
+            report, seconds = _farm_run(Path(tmp) / f"v{i}", text)
+            (stage,) = report.stages
+            if name == "grid":
+                (sb,) = report.best
+                truth = {p.hidden: p.mean_best_test_error for p in sb.points if p.mean_best_test_error is not None}
+                best = min(truth.values())
+                grid_wa = stage.weight_adjustments_spent
+            hidden, err, ok = _grade(report, truth, best)
+            rows.append(Row(name, stage.nets, stage.weight_adjustments_spent, stage.weight_adjustments_spent / grid_wa,
+                            hidden, err, ok, seconds, f"{len(stage.pruned)} pruned" if stage.pruned else ""))
+            print(_line(rows[-1]), flush=True)
+    try:
+        rows.append(_optuna_peer(w, exemplars, epochs, truth, best, peer_trials))
+        print(_line(rows[-1]), flush=True)
+    except ImportError as e:
+        print(f"optuna peer not run: {e}", flush=True)
+    try:
+        import ray.tune  # type: ignore[import-not-found]  # noqa: F401
+    except ImportError:
+        rows.append(Row("Ray Tune ASHA, per-net loop", 0, 0, math.nan, None, None, False, 0.0,
+                        "not run: Ray is not installed (the peer is not written)"))
+        print(_line(rows[-1]), flush=True)
+    return rows
+
+
+def _line(r: Row) -> str:
+    err = "—" if r.winner_grid_error is None else f"{r.winner_grid_error:.5g}"
+    share = "—" if math.isnan(r.of_grid) else f"{r.of_grid:6.1%}"
+    return (f"  {r.variant:34s} nets {r.nets:3d}  w.a. {r.weight_adjustments:14,d} ({share} of the grid)  "
+            f"winner H={r.winner}  its grid error {err}  within 2%: {'yes' if r.within_2pct else 'no':3s}  "
+            f"{r.seconds:6.1f} s  {r.note}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--workload", choices=[*WORKLOADS, "both"], default="fig4")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--variant", action="append", choices=list(VARIANTS), help="(repeatable) default: all")
+    ap.add_argument("--peer-trials", type=int, default=36, help="trials of Optuna's own TPE + median (default 36, the grid's nets)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    out = {}
+    for wl in (list(WORKLOADS) if args.workload == "both" else [args.workload]):
+        print(f"{wl}{' (quick)' if args.quick else ''}:", flush=True)
+        out[wl] = [asdict(r) for r in run(wl, args.quick, args.variant or list(VARIANTS), args.peer_trials)]
+    if args.json:
+        json.dump(out, sys.stdout, indent=2, default=str)
+        print()
+
+
+if __name__ == "__main__":
+    main()
