@@ -120,8 +120,9 @@ def _pruning_text(s: StageRow) -> str:
     full = (f" of the {count(s.weight_adjustments_full)} every net to max_epochs would have"
             + (f" ({s.weight_adjustments_spent / s.weight_adjustments_full:.0%})" if s.weight_adjustments_full else "")
             if s.weight_adjustments_full is not None else "")
+    rungs = "; ".join(f"epoch {r.epoch}: {r.pruned} of {r.judged} pruned" for r in s.rungs)
     return (f", pruner {s.pruner}: {len(s.pruned)} nets pruned, "
-            f"{count(s.weight_adjustments_spent)} weight adjustments spent{full}")
+            f"{count(s.weight_adjustments_spent)} weight adjustments spent{full}" + (f" ({rungs})" if rungs else ""))
 
 
 def _summary(r: Report) -> str:

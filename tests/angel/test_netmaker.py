@@ -69,7 +69,11 @@ def test_grid_covers_every_axis():
 
 
 def test_choosers_dict_selects_by_kind():
-    assert set(CHOOSERS) == {"grid", "random", "genetic"}
+    from typing import get_args
+
+    from angel.descriptor import ChooserKind
+
+    assert set(CHOOSERS) == set(get_args(ChooserKind)) == {"grid", "random", "genetic", "optuna"}
 
 
 # ------------------------------------------------------------------------------------------------

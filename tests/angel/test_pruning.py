@@ -346,3 +346,16 @@ def test_the_plan_says_what_a_pruner_may_save() -> None:
     assert stage.pruned.lo == 2 * 50 * 1 * 90 + 2 * 50 * sum(range(2, 10)) * 10
     assert make_plan(loads(PRUNED_RUN.replace("pruner: {kind: asha, min_epochs: 10, eta: 3}", ""))
                      ).stages[0].to_dict()["pruner"] is None
+
+
+def test_the_report_marks_the_pareto_front_of_error_and_cost() -> None:
+    from angel.report.data._best import PointRow, _mark_pareto
+
+    def row(h: int, err: float | None, wa: float) -> PointRow:
+        return PointRow(net=f"9-{h}-1", hidden=h, extra_layers=[], learning_rate=0.1, momentum=0.5, parents=[],
+                        nets=1, failed=0 if err is not None else 1, mean_best_test_error=err,
+                        std_best_test_error=None, min_best_test_error=err, mean_best_epoch=None,
+                        relative_mean_best_test_error=None, connections=10 * h, mean_weight_adjustments=wa)
+
+    rows = _mark_pareto([row(1, 0.9, 100), row(2, 0.5, 200), row(3, 0.6, 300), row(4, 0.4, 400), row(5, None, 1)])
+    assert [r.hidden for r in rows if r.pareto] == [1, 2, 4]  # 3 is beaten by 2 on both; 5 failed

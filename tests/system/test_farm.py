@@ -577,6 +577,8 @@ def test_pruned_nets_leave_a_running_bundle_which_trains_on(tmp_path: Path, farm
     assert row.weight_adjustments_spent == report.weight_adjustments_spent == spent
     assert row.weight_adjustments_full == grid
     assert all("asha at epoch" in p.detail for p in row.pruned)
+    assert [(r.epoch, r.judged, r.pruned) for r in row.rungs][:2] == [(100, 12, 8), (300, 4, 3)]
+    assert sorted(p.judged_at for p in row.pruned if p.judged_at is not None) == [100] * 8 + [300] * 3
     desc.write_text(text.replace("pruner: {kind: asha, min_epochs: 100, eta: 3}", "pruner: none"))
     ref = _reference(tmp_path, farms, desc)
     for n, (ep, _) in at.items():  # the pruned ones are the unpruned run's, bit for bit, to where they stopped

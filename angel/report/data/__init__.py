@@ -66,7 +66,7 @@ from angel.report.data._closed_loop import ClosedLoop, DriveRow, ZRow, closed_lo
 from angel.report.data._costs import CostRow, CostTable, cost_tables, pick_inputs
 from angel.report.data._find import find_run, submitted_base_dir
 from angel.report.data._nets import NetView, net_views
-from angel.report.data._report import PrunedNet, Report, StageRow, build_report
+from angel.report.data._report import PrunedNet, Report, Rung, StageRow, build_report
 from angel.report.data._run import RunData, RunInfo, StageInfo, describe_stages, read_run
 from angel.report.data._surfaces import RELATIVE_TO, BestCell, FitnessSurface, MeanCell, fitness_surfaces
 from angel.report.data._throughput import MeasuredWork, Throughput, measure_throughput, resolve_throughput
@@ -77,6 +77,6 @@ __all__ = [
     "NetPick", "PointRow", "StageBest", "CostRow", "CostTable", "MeasuredWork", "Throughput", "DriveRow",
     "ZRow", "ClosedLoop", "Report", "describe_stages", "read_run", "net_views", "fitness_surfaces",
     "best_nets", "cost_tables", "measure_throughput", "resolve_throughput", "closed_loop", "build_report",
-    "Savings", "time_savings", "NETWORKS", "StageRow", "PrunedNet", "find_run", "submitted_base_dir", "pick_inputs",
+    "Savings", "time_savings", "NETWORKS", "StageRow", "PrunedNet", "Rung", "find_run", "submitted_base_dir", "pick_inputs",
     "RecordCheck", "RecordWarning", "CHANCE", "Caution", "cautions",
 ]

@@ -57,6 +57,11 @@ class PointRow(ReportModel):
     mean_best_epoch: float | None
     relative_mean_best_test_error: float | None
     connections: int
+    # weight adjustments its repeats trained (connections x epochs), their mean; and whether it is on
+    # the stage's Pareto front of (mean best test error, that cost): no other point is at least as
+    # good on both and better on one (what an nsga2 chooser searches for)
+    mean_weight_adjustments: float = 0.0
+    pareto: bool = False
 
 
 class StageBest(ReportModel):
@@ -124,7 +129,21 @@ def _point_row(p: Point[NetView], divisor: float) -> PointRow:
         std_best_test_error=float(np.std(finite, ddof=1)) if len(finite) > 1 and not failed else None,
         min_best_test_error=p.best, mean_best_epoch=math.fsum(epochs) / len(epochs) if epochs else None,
         relative_mean_best_test_error=None if mean is None else mean / divisor, connections=m0.connections,
+        mean_weight_adjustments=math.fsum(r.net.weight_adjustments for r in p.repeats) / len(p.repeats),
     )
+
+
+def _mark_pareto(rows: Sequence[PointRow]) -> list[PointRow]:
+    """The rows, those on the Pareto front of (mean best test error, mean weight adjustments) marked."""
+    scored = [r for r in rows if r.mean_best_test_error is not None]
+    front = set()
+    for r in scored:
+        a = (r.mean_best_test_error, r.mean_weight_adjustments)
+        if not any((o.mean_best_test_error, o.mean_weight_adjustments) != a
+                   and o.mean_best_test_error <= a[0] and o.mean_weight_adjustments <= a[1]  # type: ignore[operator]
+                   for o in scored):
+            front.add(id(r))
+    return [r.model_copy(update={"pareto": True}) if id(r) in front else r for r in rows]
 
 
 def best_nets(views: Sequence[NetView], info: RunInfo, descriptor_name: str | None = None) -> list[StageBest]:
@@ -152,7 +171,8 @@ def best_nets(views: Sequence[NetView], info: RunInfo, descriptor_name: str | No
             groups.setdefault((v.layers, v.learning_rate, v.momentum, v.parents), []).append(v)
         points = [_score_point(members) for members in groups.values()]
         by_best, by_mean = rank(points, "best"), rank(points, "consistent")
-        rows = {id(p): _point_row(p, divisor) for p in by_best}
+        made = _mark_pareto([_point_row(p, divisor) for p in by_best])
+        rows = {id(p): row for p, row in zip(by_best, made)}
         shown = sorted(rows.values(), key=lambda r: (r.hidden, r.net, r.learning_rate or 0, r.momentum or 0))
         best = _pick(by_best[0].top.net, divisor) if by_best else None
         consistent = _pick(by_mean[0].top.net, divisor) if by_mean else None

@@ -21,7 +21,7 @@ from angel.report.data._throughput import MeasuredWork, Throughput, resolve_thro
 from angel.report.integrity import RecordCheck, RecordWarning
 from angel.report.thesis import ThesisExperiment, thesis_experiment
 
-__all__ = ["Report", "StageRow", "PrunedNet", "build_report"]
+__all__ = ["Report", "StageRow", "PrunedNet", "Rung", "build_report"]
 
 
 class StageRow(ReportModel):
@@ -39,14 +39,24 @@ class StageRow(ReportModel):
     weight_adjustments_full: int | None = None
     pruner: str = "none"
     pruned: list[PrunedNet] = Field(default_factory=list)
+    rungs: list[Rung] = Field(default_factory=list)  # each epoch its pruner judged nets at
 
 
 class PrunedNet(ReportModel):
-    """A net its stage's pruner ended: when it stopped, and why."""
+    """A net its stage's pruner ended: the epoch it was judged at, when it stopped, and why."""
 
     net_id: str
+    judged_at: int | None  # the last epoch its Trainer reported it at before it stopped
     epochs: int
     detail: str
+
+
+class Rung(ReportModel):
+    """An epoch a stage's pruner judged nets at: how many were judged there, how many pruned."""
+
+    epoch: int
+    judged: int
+    pruned: int
 
 
 class Report(ReportModel):
@@ -79,15 +89,23 @@ class Report(ReportModel):
     notes: list[str]
 
 
-def _stage_row(st: StageInfo, views: list[NetView]) -> StageRow:
+def _stage_row(st: StageInfo, views: list[NetView], judged: dict[str, list[int]]) -> StageRow:
     top = st.max_epochs
+    pruned = []
+    for v in views:
+        if v.outcome == "pruned":
+            at = [e for e in judged.get(v.net_id, []) if e <= v.epochs]
+            pruned.append(PrunedNet(net_id=v.net_id, judged_at=max(at) if at else None, epochs=v.epochs,
+                                    detail=v.stop_detail))
+    epochs = sorted({e for v in views for e in judged.get(v.net_id, [])})
+    rungs = [Rung(epoch=e, judged=sum(1 for v in views if e in judged.get(v.net_id, ())),
+                  pruned=sum(1 for p in pruned if p.judged_at == e)) for e in epochs]
     return StageRow(
         name=st.name, kind=st.kind, data=st.data, n_test=st.n_test, nets=len(views),
         evaluated=sum(1 for v in views if v.curve is not None), precision=st.precision, engine=st.engine,
         weight_adjustments_spent=sum(v.weight_adjustments for v in views),
         weight_adjustments_full=sum(v.connections * top for v in views) if top is not None else None,
-        pruner=st.pruner, pruned=[PrunedNet(net_id=v.net_id, epochs=v.epochs, detail=v.stop_detail)
-                                  for v in views if v.outcome == "pruned"],
+        pruner=st.pruner, pruned=pruned, rungs=rungs,
     )
 
 
@@ -116,7 +134,12 @@ def build_report(run: RunData, *, throughput: float | None = None, thesis_throug
     for v in views:
         phases[v.phase] = phases.get(v.phase, 0) + 1
     stage_names = sorted({v.stage for v in views} | set(info.stages), key=lambda s: (info.stage(s).order, s))
-    stages = [_stage_row(info.stage(s), [v for v in views if v.stage == s]) for s in stage_names]
+    judged: dict[str, list[int]] = {}  # net -> the epochs it was judged at, from the record
+    for what, reports in run.state.judgements:
+        if what == "judged":
+            for net_id, epoch, _ in reports:
+                judged.setdefault(net_id, []).append(epoch)
+    stages = [_stage_row(info.stage(s), [v for v in views if v.stage == s], judged) for s in stage_names]
     return Report(
         run_id=run.run_id, name=info.name, status=check.status, status_detail=check.status_detail,
         warnings=list(check.warnings), cautions=cautions(best, views, run.constant_sse), nets=len(views), phases=phases,
