@@ -90,6 +90,7 @@ def _farm_run(root: Path, text: str) -> tuple[Any, float]:
     from angel.report.data._run import read_run
     from angel.store import FileRunStore
 
+    root.mkdir(parents=True, exist_ok=True)
     desc = root / "search.yaml"
     desc.write_text(text)
     farm = LocalFarm(root / "farm", 2, threads=1)
@@ -118,7 +119,7 @@ def _grade(report: Any, truth: dict[int, float], best: float) -> tuple[int | Non
 
 
 def _optuna_peer(w: dict[str, Any], exemplars: int, epochs: int, truth: dict[int, float], best: float,
-                 trials: int) -> Row:
+                 trials: int, warmup: int) -> Row:
     """Optuna's TPE + MedianPruner, each trial one net trained by a plain per-net PyTorch loop
     (the same maths: sigmoid MLP, summed squared error, 1/sqrt(fan_in) steps, momentum)."""
     import optuna
@@ -165,7 +166,7 @@ def _optuna_peer(w: dict[str, Any], exemplars: int, epochs: int, truth: dict[int
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(sampler=optuna.samplers.TPESampler(seed=0),
-                                pruner=optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=w["pruner_min"]))
+                                pruner=optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=warmup))
     t0 = time.perf_counter()
     torch.set_num_threads(2)
     study.optimize(objective, n_trials=trials)
@@ -183,10 +184,11 @@ def _optuna_peer(w: dict[str, Any], exemplars: int, epochs: int, truth: dict[int
                f"{len(done)} trials completed, {trials - len(done)} pruned")
 
 
-def run(workload: str, quick: bool, variants: list[str], peer_trials: int) -> list[Row]:
+def run(workload: str, quick: bool, variants: list[str], peer_trials: int, min_epochs: int | None = None,
+        peers: bool = True) -> list[Row]:
     w = WORKLOADS[workload]
     exemplars, epochs = (300, max(200, w["epochs"] // 4)) if quick else (1000, w["epochs"])
-    minimum = max(10, w["pruner_min"] // (4 if quick else 1))
+    minimum = min_epochs or max(10, w["pruner_min"] // (4 if quick else 1))
     rows: list[Row] = []
     truth: dict[int, float] = {}
     best = math.inf
@@ -205,8 +207,10 @@ def run(workload: str, quick: bool, variants: list[str], peer_trials: int) -> li
             rows.append(Row(name, stage.nets, stage.weight_adjustments_spent, stage.weight_adjustments_spent / grid_wa,
                             hidden, err, ok, seconds, f"{len(stage.pruned)} pruned" if stage.pruned else ""))
             print(_line(rows[-1]), flush=True)
+    if not peers:
+        return rows
     try:
-        rows.append(_optuna_peer(w, exemplars, epochs, truth, best, peer_trials))
+        rows.append(_optuna_peer(w, exemplars, epochs, truth, best, peer_trials, minimum))
         print(_line(rows[-1]), flush=True)
     except ImportError as e:
         print(f"optuna peer not run: {e}", flush=True)
@@ -233,12 +237,15 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--variant", action="append", choices=list(VARIANTS), help="(repeatable) default: all")
     ap.add_argument("--peer-trials", type=int, default=36, help="trials of Optuna's own TPE + median (default 36, the grid's nets)")
+    ap.add_argument("--min-epochs", type=int, help="the pruners' grace period (default: the workload's, 40 / 150)")
+    ap.add_argument("--no-peers", action="store_true", help="ANGEL's variants only")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     out = {}
     for wl in (list(WORKLOADS) if args.workload == "both" else [args.workload]):
         print(f"{wl}{' (quick)' if args.quick else ''}:", flush=True)
-        out[wl] = [asdict(r) for r in run(wl, args.quick, args.variant or list(VARIANTS), args.peer_trials)]
+        out[wl] = [asdict(r) for r in run(wl, args.quick, args.variant or list(VARIANTS), args.peer_trials,
+                                          args.min_epochs, not args.no_peers)]
     if args.json:
         json.dump(out, sys.stdout, indent=2, default=str)
         print()

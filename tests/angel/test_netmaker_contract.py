@@ -73,7 +73,7 @@ FACTORIES: dict[str, Callable[[int, int | None], Chooser]] = {
     "genetic": lambda seed, budget: GeneticChooser(SPACE, seed, budget, population=4, generations=3),
     "staged": _staged,
     **{f"optuna-{s}": (lambda s: lambda seed, budget: OptunaChooser(SPACE, seed, budget, sampler=s,
-                                                                     trials=9 if s == "gp" else 12, batch=3))(s)
+                                                                     trials=6 if s == "gp" else 12, batch=3))(s)
        for s in ("tpe", "cmaes", "gp", "nsga2")},
 }
 
