@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Iterable
 from typing import Literal
 
 from angel import events as E
@@ -374,7 +375,7 @@ class MonitorState:
                                    config=self._config(n)) for n in nets)
         data = P.DataRef(hash=job.data_hash, name=nets[0].made.data.name, n_inputs=job.n_inputs,
                          n_outputs=job.n_outputs)
-        made = nets[0].made  # a bundle's nets share their stage, precision and engine (Maker.bundles)
+        made = nets[0].made  # a bundle's nets share precision, engine and judged epochs (Maker.bundles)
         judge = book.judge(made.stage)
         pruned = tuple(n.made.net_id for n in nets if n.pruning is not None)
         self._prune_sent.update(((job.job_id, n), self.now) for n in pruned)
@@ -517,10 +518,20 @@ class MonitorState:
             return
         self._log(book, E.NetJudged(run_id=book.run_id, net_ids=[n for n, _, _ in heard], epochs=[e for _, e, _ in heard],
                                     values=[v if math.isfinite(v) else None for _, _, v in heard]))
-        judge = book.judge(book.nets[heard[0][0]].made.stage)  # a bundle's nets share their stage
-        assert judge is not None
-        for verdict in judge.heard(heard):
-            self._prune(book, verdict)
+        self._judge(book, heard)
+
+    def _judge(self, book: RunBook, reports: Iterable[tuple[str, int, float]]) -> None:
+        """One report's values to their stages' judges (a bundle may hold two stages' nets)."""
+        by_stage: dict[str, list[tuple[str, int, float]]] = {}
+        for item in reports:
+            n = book.nets.get(item[0])
+            if n is not None:
+                by_stage.setdefault(n.made.stage, []).append(item)
+        for stage, items in by_stage.items():
+            judge = book.judge(stage)
+            if judge is not None:
+                for verdict in judge.heard(items):
+                    self._prune(book, verdict)
 
     def _prune(self, book: RunBook, verdict: Verdict) -> None:
         """A pruner's verdict: each net is ended by its Trainer (it keeps its curve and best weights)."""
@@ -918,19 +929,18 @@ class MonitorState:
         the same answers, so a net they pruned that is still training is pruned once heard from."""
         told: set[str] = set()
         for what, reports in ev.judgements:
+            if what == "judged":
+                self._judge(book, reports)
+                continue
             n = book.nets.get(reports[0][0]) if reports else None
             judge = book.judge(n.made.stage) if n is not None else None
-            if judge is None:
+            if n is None or judge is None:
                 continue
-            if what == "judged":
-                verdicts = judge.heard(reports)
-            elif what == "restarted":
-                book.nets[reports[0][0]].pruning = None
+            if what == "restarted":
+                n.pruning = None
                 continue
-            else:
-                told.add(reports[0][0])
-                verdicts = judge.ended(reports[0][0], reports[0][2])
-            for verdict in verdicts:
+            told.add(n.made.net_id)
+            for verdict in judge.ended(n.made.net_id, reports[0][2]):
                 self._prune(book, verdict)
         for n in book.nets.values():  # nets given up on are not in the record's results
             judge = book.judge(n.made.stage)

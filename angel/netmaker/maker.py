@@ -28,6 +28,7 @@ from angel.descriptor import LoadedDescriptor, StageKind, TaskNetStage
 from angel.exceptions import UsageError
 from angel.netmaker._base import NetChoice, StageSpace, Winner, derive_seed
 from angel.netmaker._staged import stage_space
+from angel.pruning import judged_epochs
 from mammoth_core.spec import MLPSpec
 from mammoth_core.job import EngineMode, NetJob, Precision, TrainConfig, bundle_key
 
@@ -131,6 +132,10 @@ class Maker:
             self._spaces[stage] = space
         return self._spaces[stage]
 
+    def _judged(self, stage: str) -> tuple[int, ...]:
+        st = self.loaded.stage(stage)
+        return judged_epochs(st.pruner.config(st.train.max_epochs, self.loaded.descriptor.seed))
+
     def net_id(self, choice: NetChoice) -> str:
         return self._space(choice.stage, choice).net_id(choice)
 
@@ -212,8 +217,9 @@ class Maker:
         return made, original
 
     def bundles(self, nets: Sequence[MadeNet]) -> list[BundlePlan]:
-        """Group nets for the fused engine: same data, FeNN inputs, ``bundle_key``, precision and engine, at most
-        ``max_bundle`` each; groups in order of first appearance.
+        """Group nets for the fused engine: same data, FeNN inputs, ``bundle_key``, precision, engine and
+        pruner's judged epochs (a Trainer reports one set of them), at most ``max_bundle`` each; groups
+        in order of first appearance.
 
         A group too big for one bundle is split into bundles of balanced cost (connections x max
         epochs), so bundles running side by side on different machines finish together: nets are
@@ -222,7 +228,7 @@ class Maker:
         groups: dict[tuple[object, ...], list[MadeNet]] = {}
         for net in nets:
             key = (net.data.key, tuple((f.net_id, f.modalities) for f in net.features), bundle_key(net.job),
-                   net.precision, net.engine)
+                   net.precision, net.engine, self._judged(net.stage))
             groups.setdefault(key, []).append(net)
         out: list[BundlePlan] = []
         for members in groups.values():

@@ -359,3 +359,37 @@ def test_the_report_marks_the_pareto_front_of_error_and_cost() -> None:
 
     rows = _mark_pareto([row(1, 0.9, 100), row(2, 0.5, 200), row(3, 0.6, 300), row(4, 0.4, 400), row(5, None, 1)])
     assert [r.hidden for r in rows if r.pareto] == [1, 2, 4]  # 3 is beaten by 2 on both; 5 failed
+
+
+def test_stages_with_different_pruners_never_share_a_bundle_and_each_is_judged_by_its_own() -> None:
+    two = PRUNED_RUN + """
+  other:
+    kind: plain
+    data: edges
+    hidden: {from: 1, to: 9}
+    winners: {by: best}
+    train: {max_epochs: 90}
+"""
+    farm = Farm()
+    farm.submit(two)
+    jobs = list(farm.book.jobs.values())
+    stages = [{farm.book.nets[n].made.stage for n in j.nets} for j in jobs]
+    assert sorted(map(sorted, stages)) == [["edges"], ["other"]]  # same data and shape, apart
+    farm2 = Farm()  # both stages with the same pruner...
+    farm2.submit(PRUNED_RUN + """
+  other:
+    kind: plain
+    data: edges
+    hidden: {from: 1, to: 9}
+    winners: {by: best}
+    pruner: {kind: asha, min_epochs: 10, eta: 3}
+    train: {max_epochs: 90}
+""")
+    (job,) = farm2.book.jobs.values()  # ...share one bundle, and each stage's judge hears its own nets
+    a = farm2.start(job, "w1")
+    farm2.feed(judged(a, "w1", 10, {n.net_id: 0.1 * (i % 9 + 1) for i, n in enumerate(a.nets)}))
+    for stage in ("edges", "other"):
+        judge = farm2.book.judge(stage)
+        assert judge is not None and len(judge.pruner.recorded[10]) == 9
+    pruned = [c for _, c in farm2.controls if c.action == "prune_nets"]
+    assert sum(len(c.net_ids) for c in pruned) == 12  # 6 of each stage's 9
