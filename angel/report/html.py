@@ -170,13 +170,17 @@ def _points(b: StageBest) -> str:
              fmt.err(p.relative_mean_best_test_error),
              fmt.err(p.std_best_test_error / b.divisor if p.std_best_test_error is not None else None, 3),
              fmt.err(p.min_best_test_error / b.divisor if p.min_best_test_error is not None else None),
-             f"{p.mean_best_epoch:.0f}" if p.mean_best_epoch is not None else "—", count(p.connections))
+             f"{p.mean_best_epoch:.0f}" if p.mean_best_epoch is not None else "—", count(p.connections),
+             count(round(p.mean_weight_adjustments)), "yes" if p.pareto else "")
             for p in b.points]
     marks = ["total" if b.consistent_point is not None and p == b.consistent_point else "" for p in b.points]
     return (f"<details><summary>{_e(b.stage)}: every architecture across repeats</summary>"
             + _table(("Net", "lr", "momentum", "FeNN inputs", "Repeats", "Failed", "Mean best", "Std", "Min",
-                      "Mean best epoch", "Weights"), rows, numeric=(4, 5, 6, 7, 8, 9, 10), row_class=marks,
-                     caption="Bold: the consistent architecture.") + "</details>")
+                      "Mean best epoch", "Weights", "Mean w.a. trained", "Pareto"), rows,
+                     numeric=(4, 5, 6, 7, 8, 9, 10, 11), row_class=marks,
+                     caption="Bold: the consistent architecture. Mean w.a. trained: weight adjustments its repeats "
+                             "trained (connections x epochs), their mean; Pareto: no other architecture is as good on "
+                             "both mean best error and that cost and better on one.") + "</details>")
 
 
 def _cost(c: CostTable, thesis: ThesisExperiment | None, pngs: Mapping[str, Path]) -> str:

@@ -151,6 +151,16 @@ def test_the_minimal_example_learns(tmp_path: Path) -> None:
     run.check({"edges": WIDE})
 
 
+def test_the_pruned_example_learns(tmp_path: Path) -> None:
+    """``pruned.yaml``: its 36 nets (edges 49-{1..12}-1 x 3 repeats), each to the end here (the
+    pruner is the Monitor's: tests/system/test_farm.py prunes on a real farm)."""
+    run = Run(EXAMPLES / "pruned.yaml", tmp_path)
+    assert run.loaded.stage("edges").pruner.kind == "asha"
+    run.run()
+    assert len(run.history) == 36
+    run.check({"edges": WIDE})
+
+
 def test_the_quick_demo_learns(tmp_path: Path) -> None:
     """``demo/edges.yaml`` (``angel demo --quick``): all 10 nets (49-{1,2,4,8,12}-1 x 2 repeats).
     Measured 0.04."""
