@@ -361,30 +361,27 @@ def test_the_report_marks_the_pareto_front_of_error_and_cost() -> None:
     assert [r.hidden for r in rows if r.pareto] == [1, 2, 4]  # 3 is beaten by 2 on both; 5 failed
 
 
-def test_stages_with_different_pruners_never_share_a_bundle_and_each_is_judged_by_its_own() -> None:
-    two = PRUNED_RUN + """
+def _with_other_stage(pruner: str) -> str:
+    """PRUNED_RUN and a second stage on the same data and shape, with its own ``pruner`` line."""
+    return PRUNED_RUN + f"""
   other:
     kind: plain
     data: edges
-    hidden: {from: 1, to: 9}
-    winners: {by: best}
-    train: {max_epochs: 90}
+    hidden: {{from: 1, to: 9}}
+    winners: {{by: best}}
+    {pruner}
+    train: {{max_epochs: 90}}
 """
+
+
+def test_stages_with_different_pruners_never_share_a_bundle_and_each_is_judged_by_its_own() -> None:
     farm = Farm()
-    farm.submit(two)
+    farm.submit(_with_other_stage("pruner: none"))
     jobs = list(farm.book.jobs.values())
     stages = [{farm.book.nets[n].made.stage for n in j.nets} for j in jobs]
     assert sorted(map(sorted, stages)) == [["edges"], ["other"]]  # same data and shape, apart
     farm2 = Farm()  # both stages with the same pruner...
-    farm2.submit(PRUNED_RUN + """
-  other:
-    kind: plain
-    data: edges
-    hidden: {from: 1, to: 9}
-    winners: {by: best}
-    pruner: {kind: asha, min_epochs: 10, eta: 3}
-    train: {max_epochs: 90}
-""")
+    farm2.submit(_with_other_stage("pruner: {kind: asha, min_epochs: 10, eta: 3}"))
     (job,) = farm2.book.jobs.values()  # ...share one bundle, and each stage's judge hears its own nets
     a = farm2.start(job, "w1")
     farm2.feed(judged(a, "w1", 10, {n.net_id: 0.1 * (i % 9 + 1) for i, n in enumerate(a.nets)}))
