@@ -282,7 +282,7 @@ def _pruned(stage: Any, lo_space: Any, hi_space: Any, chosen: int, seed: int) ->
     p = stage.pruner
     if p.kind == "none":
         return "none", None
-    cfg = p.config(stage.train.max_epochs, seed)
+    cfg = stage.pruner_config(seed)
     together = stage.winners.by == "consistent"
     reps = lo_space.repeats
 

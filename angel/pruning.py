@@ -99,6 +99,7 @@ class Pruner(ABC):
     """One stage's pruning rule over units (opaque keys) and their values at judged epochs."""
 
     kind: ClassVar[PrunerKind]
+    waits: ClassVar[bool] = False  # judges a rung only once no live unit is still to reach it
 
     def __init__(self, cfg: PrunerConfig) -> None:
         self.cfg = cfg
@@ -161,6 +162,7 @@ class AshaPruner(Pruner):
 
 class HalvingPruner(Pruner):
     kind = "halving"
+    waits = True
 
     def __init__(self, cfg: PrunerConfig) -> None:
         super().__init__(cfg)
@@ -305,7 +307,7 @@ class Judge:
                 v = self._decide(epoch, {unit: mean})
                 if v is not None:
                     out.append(v)
-        if isinstance(self.pruner, HalvingPruner):  # one fewer to wait for
+        if self.pruner.waits:  # one fewer to wait for
             for epoch in sorted(self.epochs):
                 v = self._decide(epoch, {})
                 if v is not None:

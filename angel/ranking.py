@@ -60,7 +60,7 @@ def repeat_value(value: float | None, ok: bool = True, lower_is_better: bool = T
 
 
 def status_value(value: float | None, status: str, lower_is_better: bool = True) -> float | None:
-    """Rule 1 from a net's status (``finished``, ``stopped``, ``diverged``, ``killed``, ``failed``, or
+    """Rule 1 from a net's status (``finished``, ``stopped``, ``diverged``, ``killed``, ``pruned``, ``failed``, or
     a live one: ``chosen``, ``queued``, ``running``) and the best value it reached: None (not
     counted) for a live net with no finite value yet, its value so far for a live one that has one."""
     if status in LIVE_STATUSES:

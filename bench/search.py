@@ -124,12 +124,11 @@ def _optuna_peer(w: dict[str, Any], exemplars: int, epochs: int, truth: dict[int
     (the same maths: sigmoid MLP, summed squared error, 1/sqrt(fan_in) steps, momentum)."""
     import optuna
     import torch
-    from torch import nn
 
-    from mammoth_core.reference import build_module
+    from mammoth_core.reference import plain_net
     from mammoth_core.sim.data import make_dataset
     from mammoth_core.spec import MLPSpec
-    from mammoth_core.state import NetJob, TrainConfig, init_state, layer_lr
+    from mammoth_core.state import NetJob, TrainConfig
 
     data = make_dataset(w["scenario"], exemplars=exemplars, seed=0)
     if w["inputs"]:
@@ -142,10 +141,7 @@ def _optuna_peer(w: dict[str, Any], exemplars: int, epochs: int, truth: dict[int
         h = trial.suggest_int("hidden", 1, 12)
         job = NetJob(f"t{trial.number}", MLPSpec((n_in, h, n_out)), seed=trial.number,
                      config=TrainConfig(max_epochs=epochs, learning_rate=0.002, momentum=0.5))
-        model = build_module(init_state(job))
-        lin = [m for m in model if isinstance(m, nn.Linear)]
-        opt = torch.optim.SGD([{"params": m.parameters(), "lr": layer_lr(job.config, job.spec, i)}
-                               for i, m in enumerate(lin)], lr=0.002, momentum=0.5)
+        _, model, opt = plain_net(job)
         best_err, since = math.inf, 0
         for epoch in range(epochs):
             opt.zero_grad()

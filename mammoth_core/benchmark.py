@@ -40,9 +40,9 @@ import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch sta
 from mammoth_core.bundle import choose_engine, epoch_flops
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.data.synthetic import steering_blobs
-from mammoth_core.reference import build_module
+from mammoth_core.reference import plain_net
 from mammoth_core.spec import MLPSpec
-from mammoth_core.state import NetJob, TrainConfig, init_state, layer_lr
+from mammoth_core.state import NetJob, TrainConfig
 from mammoth_core.train import train
 
 __all__ = ["Variant", "SweepBenchmark", "sweep_jobs", "run_sweep_benchmark", "per_net_loop", "gemm_seconds",
@@ -155,12 +155,7 @@ def per_net_loop(jobs: Sequence[NetJob], data: Dataset, device: str | torch.devi
     sync(device)
     start = time.perf_counter()
     for job in jobs:
-        model = build_module(init_state(job)).to(device)
-        lin = [m for m in model if isinstance(m, nn.Linear)]
-        opt = torch.optim.SGD(
-            [{"params": m.parameters(), "lr": layer_lr(job.config, job.spec, l)} for l, m in enumerate(lin)],
-            lr=job.config.learning_rate, momentum=job.config.momentum,
-        )
+        _, model, opt = plain_net(job, device=device)
         best, best_state = math.inf, None
         for epoch in range(job.config.max_epochs + 1):
             opt.zero_grad()

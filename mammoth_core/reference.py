@@ -21,7 +21,7 @@ import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch sta
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.state import NetJob, NetState, NetStatus, init_state, input_mean, layer_lr
 
-__all__ = ["build_module", "train_reference"]
+__all__ = ["build_module", "plain_net", "train_reference"]
 
 _MODULES = {"sigmoid": nn.Sigmoid, "tanh": nn.Tanh, "relu": nn.ReLU, "linear": nn.Identity}
 
@@ -38,20 +38,27 @@ def build_module(state: NetState, dtype: torch.dtype = torch.float32) -> nn.Sequ
     return nn.Sequential(*layers)
 
 
+def plain_net(job: NetJob, dtype: torch.dtype = torch.float32, device: str | torch.device = "cpu"
+              ) -> tuple[NetState, nn.Sequential, torch.optim.SGD]:
+    """A net's initial state, that state as an ``nn.Module`` on ``device``, and ``torch.optim.SGD``
+    over it with each layer's step (``layer_lr``) and the net's momentum."""
+    state = init_state(job, dtype)
+    net = build_module(state, dtype).to(device)
+    linears = [m for m in net if isinstance(m, nn.Linear)]
+    groups = [
+        {"params": list(lin.parameters()), "lr": layer_lr(job.config, job.spec, l)} for l, lin in enumerate(linears)
+    ]
+    return state, net, torch.optim.SGD(groups, lr=job.config.learning_rate, momentum=job.config.momentum)
+
+
 def train_reference(job: NetJob, data: Dataset, dtype: torch.dtype = torch.float32) -> NetState:
     """Train one net the plain way. Returns a NetState with history, best epoch and best weights.
 
     Follows the same semantics as the fused engine (epoch numbering, evaluation schedule,
     patience, max epochs); divergence ends the net as ``diverged``.
     """
-    state = init_state(job, dtype)
+    state, net, opt = plain_net(job, dtype)
     cfg = job.config
-    net = build_module(state, dtype)
-    linears = [m for m in net if isinstance(m, nn.Linear)]
-    groups = [
-        {"params": list(lin.parameters()), "lr": layer_lr(cfg, job.spec, l)} for l, lin in enumerate(linears)
-    ]
-    opt = torch.optim.SGD(groups, lr=cfg.learning_rate, momentum=cfg.momentum)
     xtr, ttr = data.train_inputs.to(dtype), data.train_targets.to(dtype)
     xte, tte = data.test_inputs.to(dtype), data.test_targets.to(dtype)
     if cfg.center_inputs:  # the same convention as the engine: train on x - mean(x_train)
@@ -89,6 +96,7 @@ def train_reference(job: NetJob, data: Dataset, dtype: torch.dtype = torch.float
         opt.step()
         epoch += 1
     state.epoch = epoch
+    linears = [m for m in net if isinstance(m, nn.Linear)]
     state.weights = [lin.weight.detach().clone() for lin in linears]
     state.biases = [lin.bias.detach().clone() for lin in linears]
     if best is not None:

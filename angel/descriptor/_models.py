@@ -429,10 +429,9 @@ class _Stage(_Model):
 
     @model_validator(mode="after")
     def _pruner_fits(self) -> _Stage:
-        p = self.pruner
-        if p.kind == "none":
+        if self.pruner.kind == "none":
             return self
-        cfg = p.config(self.train.max_epochs, 0)
+        cfg = self.pruner_config(0)
         if cfg.min_epochs >= self.train.max_epochs:
             raise ValueError(f"pruner min_epochs {cfg.min_epochs} is not below max_epochs {self.train.max_epochs}: "
                              "no net would ever be judged")
@@ -441,6 +440,10 @@ class _Stage(_Model):
             raise ValueError(f"the pruner would judge nets at {n} epochs; at most {MAX_JUDGED_EPOCHS} "
                              "(raise interval or min_epochs)")
         return self
+
+    def pruner_config(self, seed: int) -> PrunerConfig:
+        """Its pruner with the defaults filled in (``seed``: the run's, for hyperband's brackets)."""
+        return self.pruner.config(self.train.max_epochs, seed)
 
     @property
     def winners_fitness(self) -> str:

@@ -65,6 +65,7 @@ from angel.monitor._tables import (
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets, choice_to_json
 from angel.outcomes import OK
 from angel.pruning import Verdict
+from angel.ranking import repeat_value
 from angel.store import NetPhase
 from mammoth_core.summary import NetSummary
 
@@ -565,8 +566,7 @@ class MonitorState:
             judge = book.judge(e.made.stage)
             if judge is None:
                 continue
-            value = e.best_test_error if e.status in OK and e.best_test_error is not None else math.inf
-            for verdict in judge.ended(e.made.net_id, value):
+            for verdict in judge.ended(e.made.net_id, repeat_value(e.best_test_error, e.status in OK)):
                 self._prune(book, verdict)
 
     # -- reports: failures and uploads ---------------------------------------------------------
@@ -922,7 +922,6 @@ class MonitorState:
         done = sum(1 for n in book.nets.values() if n.state not in LIVE)
         self._out.append(Note("info", f"resumed run {ev.run_id}: {len(book.nets)} nets, {done} finished"))
         self._advance(book)
-
 
     def _replay_judgements(self, book: RunBook, ev: RunRecovered) -> None:
         """The stages' pruners asked again what the record says they were asked, in its order:

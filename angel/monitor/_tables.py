@@ -226,8 +226,7 @@ class RunBook:
         """The pruner of a stage (made on first use), None where the stage has none."""
         if stage not in self.judges:
             desc = self.loaded.descriptor
-            st = desc.stages[stage]
-            pruner = make_pruner(st.pruner.config(st.train.max_epochs, desc.seed))
+            pruner = make_pruner(desc.stages[stage].pruner_config(desc.seed))
             self.judges[stage] = Judge(pruner) if pruner is not None else None
         return self.judges[stage]
 

@@ -133,8 +133,7 @@ class Maker:
         return self._spaces[stage]
 
     def _judged(self, stage: str) -> tuple[int, ...]:
-        st = self.loaded.stage(stage)
-        return judged_epochs(st.pruner.config(st.train.max_epochs, self.loaded.descriptor.seed))
+        return judged_epochs(self.loaded.stage(stage).pruner_config(self.loaded.descriptor.seed))
 
     def net_id(self, choice: NetChoice) -> str:
         return self._space(choice.stage, choice).net_id(choice)

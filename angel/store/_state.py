@@ -36,6 +36,7 @@ from angel.events import (
     RunResumed,
 )
 from angel.outcomes import OK
+from angel.ranking import repeat_value
 
 __all__ = ["CheckpointRef", "NetPhase", "NetRecord", "RunState", "RunStatus"]
 
@@ -260,8 +261,7 @@ class RunState:
                     r = self._net(event.event_id, res.net_id)
                     if self._transition(event.event_id, event.kind, r) is None:
                         continue
-                    ok = res.outcome in OK and res.best_test_error is not None
-                    value = res.best_test_error if ok and res.best_test_error is not None else math.inf
+                    value = repeat_value(res.best_test_error, res.outcome in OK)  # angel.ranking, rule 1
                     self.judgements.append(("ended", ((res.net_id, 0, value),)))
                     r.outcome = res.outcome
                     r.epoch = res.epochs
