@@ -390,3 +390,23 @@ def test_stages_with_different_pruners_never_share_a_bundle_and_each_is_judged_b
         assert judge is not None and len(judge.pruner.recorded[10]) == 9
     pruned = [c for _, c in farm2.controls if c.action == "prune_nets"]
     assert sum(len(c.net_ids) for c in pruned) == 12  # 6 of each stage's 9
+
+
+def test_a_stranger_or_a_net_outside_the_attempt_cannot_move_a_pruner() -> None:
+    """Well-formed lies: a worker that was not given the attempt, and the right worker speaking for
+    nets its attempt does not hold, are heard by no judge and logged nowhere."""
+    farm = Farm()
+    farm.submit(PRUNED_RUN + "max_bundle: 5\n")  # two bundles: two attempts
+    first, second = list(farm.book.jobs.values())[:2]
+    a = farm.start(first, "w1")
+    farm.start(second, "w2")
+    farm.feed(judged(a, "mallory", 10, rung_values(a)))  # a stranger, about a real attempt
+    b = farm.assigns[-1]
+    lie = M.FitnessHeard(P.FitnessReport(run_id=RUN, job_id=a.job_id, worker_id="w1",
+                                         net_ids=[n.net_id for n in b.nets], epoch=10, epochs=[10] * len(b.nets),
+                                         train_error=[1.0] * len(b.nets), test_error=[9.0] * len(b.nets),
+                                         best_test_error=[9.0] * len(b.nets)))
+    farm.feed(lie)  # the right worker, naming another attempt's nets
+    judge = farm.book.judge("edges")
+    assert judge is not None and judge.pruner.recorded[10] == {}
+    assert not farm.events(E.NetJudged) and not [c for _, c in farm.controls if c.action == "prune_nets"]
