@@ -608,7 +608,8 @@ def load_driver(path: str | os.PathLike[str]) -> Driver:
     if "mammoth" in meta:
         bundle = _bundle(source, states, meta["mammoth"])
         net = bundle.net
-        if bundle.layout != MODALITIES or net.task.spec.outputs != BINS:
+        if [(m.name, m.width) for m in bundle.layout] != [(m.name, m.width) for m in MODALITIES] \
+                or net.task.spec.outputs != BINS:
             raise CheckpointError(f"{source}: the MAMMOTH net reads {[(m.name, m.width) for m in bundle.layout]} "
                                   f"and gives {net.task.spec.outputs} outputs; the simulator gives "
                                   f"{[(m.name, m.width) for m in MODALITIES]} and steers with {BINS}")

@@ -98,6 +98,8 @@ class StagePlan:
     engines: tuple[str, ...] = ("primal",)  # what ``auto`` comes to on this data (a Task Net: at either end of its range)
     pruner: str = "none"  # its pruner, in words
     pruned: Span | None = None  # the least and the most it can spend under its pruner (None: no pruner)
+    input_sets: tuple[tuple[str, ...], ...] = ((),)  # raw-input alternatives, where the stage chooses them
+    resolutions: tuple[int, ...] = (1,)  # reduction factors of its raw images
 
     @property
     def engine_text(self) -> str:
@@ -118,6 +120,10 @@ class StagePlan:
         if self.combinations > 1:
             parts.append(f"{self.combinations} winner combinations")
         parts.append(f"{len(self.hidden) * len(self.extra_layers)} architectures")
+        if len(self.input_sets) > 1:
+            parts.append(f"{len(self.input_sets)} input sets")
+        if len(self.resolutions) > 1:
+            parts.append(f"{len(self.resolutions)} resolutions")
         if len(self.learning_rates) > 1:
             parts.append(f"{len(self.learning_rates)} learning rates")
         if len(self.momenta) > 1:
@@ -138,6 +144,7 @@ class StagePlan:
             "max_epochs": self.max_epochs, "weight_adjustments": self.weight_adjustments.to_dict(),
             "smallest_net": self.smallest, "largest_net": self.largest, "budget": self.budget,
             "precision": self.precision, "engine": self.engine, "engines": list(self.engines),
+            "input_sets": [list(s) for s in self.input_sets], "resolutions": list(self.resolutions),
             "pruner": None if self.pruned is None else {"text": self.pruner,
                                                          "weight_adjustments": self.pruned.to_dict()},
         }
@@ -271,7 +278,7 @@ def _stage_plan(loaded: LoadedDescriptor, name: str, budget: int | None) -> Stag
         weight_adjustments=Span(lo, hi), smallest="-".join(map(str, smallest)),
         largest="-".join(map(str, largest)), budget=budget, precision=stage.train.precision,
         engine=stage.train.engine, engines=engines if stage.train.engine == "auto" else (stage.train.engine,),
-        pruner=pruner, pruned=pruned,
+        pruner=pruner, pruned=pruned, input_sets=lo_space.input_sets, resolutions=lo_space.resolutions,
     )
 
 

@@ -34,6 +34,7 @@ from safetensors.torch import save as st_save
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.atomic import atomic_write
 from mammoth_core.data.dataset import Dataset, Modality
+from mammoth_core.data.modality import decimate
 from mammoth_core.exceptions import DataError, SpecError
 from mammoth_core.mlp import hidden_activations
 from mammoth_core.spec import MLPSpec
@@ -45,13 +46,16 @@ __all__ = ["FrozenNet", "ActivationCache", "HarvestStats", "harvest", "task_data
 
 @dataclass(frozen=True, eq=False)
 class FrozenNet:
-    """A trained net whose weights never change again, and the input modalities it reads."""
+    """A trained net whose weights never change again, the input modalities it reads, and the
+    resolution it reads them at (``resolution`` f: each image modality's f x f blocks averaged,
+    :func:`~mammoth_core.data.modality.decimate`), so it always runs from full-resolution raw rows."""
 
     name: str
     spec: MLPSpec
     weights: tuple[torch.Tensor, ...]
     biases: tuple[torch.Tensor, ...]
     modalities: tuple[str, ...]
+    resolution: int = 1
 
     def __post_init__(self) -> None:
         if len(self.weights) != self.spec.depth or len(self.biases) != self.spec.depth:
@@ -66,10 +70,10 @@ class FrozenNet:
 
     @classmethod
     def from_state(cls, state: NetState, modalities: Sequence[str], name: str | None = None,
-                   best: bool = True) -> FrozenNet:
+                   best: bool = True, resolution: int = 1) -> FrozenNet:
         """Freeze a trained net at its best epoch (or its current weights with ``best=False``)."""
         w, b = state.best_model() if best else (state.weights, state.biases)
-        return cls(name or state.net_id, state.spec, tuple(w), tuple(b), tuple(modalities))
+        return cls(name or state.net_id, state.spec, tuple(w), tuple(b), tuple(modalities), resolution)
 
     @property
     def hidden_units(self) -> int:
@@ -83,7 +87,8 @@ class FrozenNet:
         cached = self.__dict__.get("_hash")
         if cached is not None:
             return str(cached)
-        h = hashlib.sha256(f"{self.spec}|{','.join(self.spec.activations)}|{','.join(self.modalities)}".encode())
+        text = f"{self.spec}|{','.join(self.spec.activations)}|{','.join(self.modalities)}"
+        h = hashlib.sha256((text + (f"|1/{self.resolution}" if self.resolution != 1 else "")).encode())
         for t in (*self.weights, *self.biases):
             h.update(str(t.dtype).encode())
             h.update(t.contiguous().numpy().tobytes())
@@ -95,13 +100,20 @@ class FrozenNet:
         """This net's input columns out of raw rows laid out as ``layout`` (modality blocks)."""
         starts, start = {}, 0
         for m in layout:
-            starts[m.name] = (start, m.width)
+            starts[m.name] = (start, m)
             start += m.width
         try:
-            cols = [x[:, s : s + w] for s, w in (starts[n] for n in self.modalities)]
+            blocks = [starts[n] for n in self.modalities]
         except KeyError as e:
             raise DataError(f"{self.name} reads modality {e.args[0]!r}, which the inputs do not have "
                             f"(they have {', '.join(starts)})") from None
+        if self.resolution == 1:
+            cols = [x[:, s : s + m.width] for s, m in blocks]
+        else:
+            try:
+                cols = [torch.from_numpy(decimate(x[:, s : s + m.width].numpy(), m, self.resolution)) for s, m in blocks]
+            except ValueError as e:
+                raise DataError(f"{self.name} reads at 1/{self.resolution} resolution: {e}") from None
         out = torch.cat(cols, dim=1) if len(cols) > 1 else cols[0]
         if out.shape[1] != self.spec.inputs:
             raise DataError(f"{self.name} takes {self.spec.inputs} inputs, its modalities give {out.shape[1]}")

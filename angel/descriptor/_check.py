@@ -14,6 +14,7 @@ from pathlib import Path
 from angel import fitness as fitness_routines
 from angel.descriptor._loaded import DataInfo, generated_info
 from angel.descriptor._models import (
+    InputChoice,
     MAX_NETS,
     MAX_NETS_PER_STAGE,
     MAX_POINTS_PER_STAGE,
@@ -109,6 +110,22 @@ def _modalities_in(info: DataInfo, names: list[str], path: DocPath, report: Repo
     return ok
 
 
+def _resolution_fits(name: str, stage: Stage, info: DataInfo, report: Report) -> None:
+    """A stage reads its raw inputs at a lower resolution only where every one is an image."""
+    here: DocPath = ("stages", name, "resolution")
+    if isinstance(stage, TaskNetStage):
+        report(here, "a Task Net reads its FeNNs' hidden units, not images: give resolution to its fenn stages "
+               "(a Task Net's additional raw inputs are read at full resolution)")
+        return
+    names = stage.input_names()
+    mods = [info.modality(n) for n in names] if names is not None else list(info.modalities)
+    flat = [m.name for m in mods if m is not None and not m.shape]
+    if flat:
+        report(here, f"modalit{'ies' if len(flat) > 1 else 'y'} {_names(flat)} of data set {info.name!r} "
+               f"{'have' if len(flat) > 1 else 'has'} no image shape, so cannot be read at lower resolution "
+               "(an NPZ gives one as meta.modalities [name, width, [rows, cols]])")
+
+
 def check_stages(
     stages: Mapping[str, Stage],
     stage_names: list[str],
@@ -137,7 +154,15 @@ def check_stages(
         outputs = stage.outputs if ok(name, "outputs") else None
         if info is not None:
             if not isinstance(stage, TaskNetStage) and stage.inputs is not None and ok(name, "inputs"):
-                _modalities_in(info, stage.inputs, (*here, "inputs"), report)
+                if isinstance(stage.inputs, InputChoice):
+                    key = "any_of" if stage.inputs.any_of is not None else "one_of"
+                    for i, names in enumerate(stage.inputs.alternatives() if key == "one_of" else [stage.inputs.names()]):
+                        _modalities_in(info, list(names), (*here, "inputs", key, *((i,) if key == "one_of" else ())),
+                                       report)
+                else:
+                    _modalities_in(info, stage.inputs, (*here, "inputs"), report)
+            if ok(name, "resolution", "inputs", "additional_inputs") and max(stage.resolution) > 1:
+                _resolution_fits(name, stage, info, report)
             if outputs is not None and outputs != info.n_outputs:
                 report((*here, "outputs"), f"{outputs} outputs, but data set {info.name!r} has "
                        f"{info.n_outputs} target columns")
@@ -216,7 +241,11 @@ def _check_task_net(name: str, stage: TaskNetStage, stages: Mapping[str, Stage],
                 report(at, f"FeNN {key} is listed twice")
             seen.append(key)
             if info is not None and _modalities_in(info, reuse.inputs, (*at, "reuse", "inputs"), report):
-                width = info.width(reuse.inputs)
+                try:
+                    width = sum(m.at(reuse.resolution).width for m in (info.modality(n) for n in reuse.inputs) if m)
+                except ValueError as e:
+                    report((*at, "reuse", "resolution"), f"{e} (data set {info.name!r})")
+                    continue
                 if width != reuse.layers[0]:
                     report((*at, "reuse", "inputs"), f"modalities {'+'.join(reuse.inputs)} of data set "
                            f"{info.name!r} are {width} wide, but FeNN {reuse.net} takes {reuse.layers[0]} inputs")
@@ -242,8 +271,9 @@ def _check_task_net(name: str, stage: TaskNetStage, stages: Mapping[str, Stage],
         fenn_data = data.get(fenn.data) if ok(ref, "data", "inputs") else None
         if info is None or fenn_data is None:
             continue
-        # The FeNN runs on the Task Net's raw data to make its inputs: it needs the same modalities.
-        wanted = fenn.inputs if fenn.inputs is not None else [m.name for m in fenn_data.modalities]
+        # The FeNN runs on the Task Net's raw data to make its inputs: it needs the same modalities
+        # (and, read at lower resolution, the same image shapes).
+        wanted = fenn.input_names() or [m.name for m in fenn_data.modalities]
         for m in wanted:
             theirs = fenn_data.modality(m)
             ours = info.modality(m)
@@ -255,6 +285,9 @@ def _check_task_net(name: str, stage: TaskNetStage, stages: Mapping[str, Stage],
             elif ours.width != theirs.width:
                 report(at, f"modality {m!r} is {theirs.width} wide in {fenn_data.name!r} (FeNN stage {ref!r}) "
                        f"but {ours.width} in {info.name!r} (the Task Net's)")
+            elif max(fenn.resolution) > 1 and ours.shape != theirs.shape:
+                report(at, f"FeNN stage {ref!r} reads modality {m!r} at lower resolution as a {theirs.shape} image, "
+                       f"but data set {info.name!r} (the Task Net's) gives it shape {ours.shape or 'none'}")
     return combos
 
 

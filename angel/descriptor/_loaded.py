@@ -11,6 +11,7 @@ from angel.descriptor._models import (
     Descriptor,
     Generate,
     Reuse,
+    InputChoice,
     ReuseEntry,
     Stage,
     TaskNetStage,
@@ -21,9 +22,10 @@ from mammoth_core.data.modality import Modality
 __all__ = ["DataInfo", "FennSource", "LoadedDescriptor", "generated_info", "SIMULATOR_MODALITIES",
            "EDGE_MODALITIES"]
 
-SIMULATOR_MODALITIES: tuple[Modality, ...] = (Modality("range", 16 * 64), Modality("colour", 3 * 15 * 20))
+SIMULATOR_MODALITIES: tuple[Modality, ...] = (Modality("range", 16 * 64, (16, 64)),
+                                              Modality("colour", 3 * 15 * 20, (3, 15, 20)))
 """Every simulator scenario's inputs: a 16 x 64 range image and a 15 x 20 RGB image (thesis 7.4)."""
-EDGE_MODALITIES: tuple[Modality, ...] = (Modality("retina", 7 * 7),)
+EDGE_MODALITIES: tuple[Modality, ...] = (Modality("retina", 7 * 7, (7, 7)),)
 """The edge images' inputs: one 7 x 7 retina (thesis 6.4.1.3)."""
 
 
@@ -114,18 +116,28 @@ class LoadedDescriptor:
     def stage_data(self, name: str) -> DataInfo:
         return self.data[self.stage(name).data]
 
-    def raw_inputs(self, name: str) -> tuple[Modality, ...]:
-        """Raw input modalities: a Task Net's additional inputs, else the stage's inputs (default all)."""
+    def input_sets(self, name: str) -> tuple[tuple[Modality, ...], ...]:
+        """The raw-input alternatives the stage tries, in canonical order: one (a Task Net's additional
+        inputs, else the stage's inputs, default all the data's) unless its ``inputs`` are a choice."""
         stage = self.stage(name)
         info = self.stage_data(name)
         if isinstance(stage, TaskNetStage):
-            chosen: list[str] | None = stage.additional_inputs
+            sets: tuple[tuple[str, ...], ...] = (tuple(stage.additional_inputs),)
+        elif isinstance(stage.inputs, InputChoice):
+            sets = stage.inputs.alternatives()
+        elif stage.inputs is not None:
+            sets = (tuple(stage.inputs),)
         else:
-            chosen = stage.inputs
-        if chosen is None:
-            return info.modalities
-        mods = [info.modality(n) for n in chosen]
-        return tuple(m for m in mods if m is not None)
+            return (info.modalities,)
+        return tuple(tuple(m for m in (info.modality(n) for n in names) if m is not None) for names in sets)
+
+    def raw_inputs(self, name: str) -> tuple[Modality, ...]:
+        """Raw input modalities of a stage that reads one set of them (see :meth:`input_sets`); of
+        one with alternatives, every modality any alternative reads."""
+        sets = self.input_sets(name)
+        if len(sets) == 1:
+            return sets[0]
+        return tuple({m.name: m for s in sets for m in s}.values())
 
     def outputs(self, name: str) -> int:
         stage = self.stage(name)

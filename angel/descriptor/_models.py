@@ -8,6 +8,7 @@ repeats -- before anything is allocated; ``docs/descriptors.md`` lists them.
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 from typing import Annotated, Any, Literal
@@ -24,6 +25,7 @@ from pydantic import (
 )
 
 from angel.pruning import MAX_JUDGED_EPOCHS, PrunerConfig, PrunerKind, judged_epochs
+from mammoth_core.data.modality import MAX_RESOLUTION
 from mammoth_core.exceptions import SpecError
 from mammoth_core.sim.names import SCENARIO_NAMES
 from mammoth_core.spec import Activation, MLPSpec
@@ -32,7 +34,7 @@ __all__ = [
     "LIMITS", "SCENARIOS", "StageKind", "ChooserKind", "WinnersBy",
     "HiddenRange", "Activations", "Train", "Winners", "PrunerSpec", "GridChooser", "RandomChooser", "GeneticChooser",
     "OptunaChooser", "ChooserSpec", "Generate", "GeneratedData", "FileData", "DataSpec", "Reuse", "ReuseEntry",
-    "FennStage", "TaskNetStage", "MonolithStage", "PlainStage", "Stage", "Header", "Descriptor",
+    "InputChoice", "FennStage", "TaskNetStage", "MonolithStage", "PlainStage", "Stage", "Header", "Descriptor",
     "check_name", "UNION_TAGS", "FIELD_NAMES",
 ]
 
@@ -65,6 +67,9 @@ MAX_BUNDLE = 10_000
 MAX_BUDGET = 10**18
 MAX_SEED = 2**63 - 1
 MAX_TEXT = 10_000
+MAX_RESOLUTIONS = 8  # resolutions per stage
+MAX_ANY_OF = 8  # modalities an any_of may combine (255 subsets)
+MAX_INPUT_SETS = 64  # input alternatives per stage
 
 LIMITS: dict[str, int | float] = {
     "hidden units per layer": MAX_HIDDEN_UNITS,
@@ -91,6 +96,10 @@ LIMITS: dict[str, int | float] = {
     "max_bundle": MAX_BUNDLE,
     "budget (weight adjustments)": MAX_BUDGET,
     "seed": MAX_SEED,
+    "resolution factor": MAX_RESOLUTION,
+    "resolutions per stage": MAX_RESOLUTIONS,
+    "modalities in inputs.any_of": MAX_ANY_OF,
+    "input alternatives per stage": MAX_INPUT_SETS,
 }
 
 SCENARIOS: tuple[str, ...] = (*SCENARIO_NAMES, "edges")
@@ -393,6 +402,48 @@ def _fitness_names(v: list[str]) -> list[str]:
     return _unique(v)
 
 
+Resolutions = Annotated[list[Annotated[Whole, Field(ge=1, le=MAX_RESOLUTION)]], BeforeValidator(_one_or_many),
+                        Field(min_length=1, max_length=MAX_RESOLUTIONS), AfterValidator(_unique)]
+
+
+class InputChoice(_Model):
+    """Which modalities feed the stage's nets, as a gene of the search ("automatic FeNN generation",
+    appendix B 2.1.6): ``{any_of: [range, colour]}`` tries every non-empty subset (range; colour;
+    range + colour), ``{one_of: [[range], [range, colour]]}`` these alternatives."""
+
+    any_of: Annotated[Modalities, Field(max_length=MAX_ANY_OF)] | None = None
+    one_of: Annotated[list[Modalities], Field(min_length=1, max_length=MAX_INPUT_SETS),
+                      AfterValidator(_unique)] | None = None
+
+    @model_validator(mode="after")
+    def _one_way(self) -> InputChoice:
+        if (self.any_of is None) == (self.one_of is None):
+            raise ValueError("give exactly one of any_of: [MODALITY, ...] or one_of: [[MODALITY, ...], ...]")
+        return self
+
+    def alternatives(self) -> tuple[tuple[str, ...], ...]:
+        """The input sets, in canonical order: any_of's subsets smallest first, each in the order
+        written; one_of's as written."""
+        if self.one_of is not None:
+            return tuple(tuple(a) for a in self.one_of)
+        names = self.any_of or []
+        return tuple(tuple(c) for k in range(1, len(names) + 1) for c in itertools.combinations(names, k))
+
+    def names(self) -> list[str]:
+        """Every modality named, once, in the order first written."""
+        return list(dict.fromkeys(n for a in self.alternatives() for n in a))
+
+
+def _inputs_tag(v: Any) -> str:
+    return "choice" if isinstance(v, dict) else "list"
+
+
+InputsSpec = Annotated[
+    Annotated[Modalities, Tag("list")] | Annotated[InputChoice, Tag("choice")],
+    Discriminator(_inputs_tag),
+]
+
+
 class _Stage(_Model):
     data: str
     outputs: Annotated[Whole, Field(ge=1, le=1_000_000)] | None = None
@@ -411,6 +462,8 @@ class _Stage(_Model):
     winners: Winners = Winners()
     chooser: ChooserSpec | None = None
     pruner: Annotated[PrunerSpec, BeforeValidator(_pruner_shorthand)] = PrunerSpec()
+    # reduce every raw image input by these factors (block means), a gene of the search
+    resolution: Resolutions = [1]
     after: Annotated[list[str], Field(max_length=MAX_STAGES), AfterValidator(_unique)] = []
     description: Text = ""
 
@@ -423,9 +476,18 @@ class _Stage(_Model):
         """Every hidden-layer stack the stage tries: first-layer size x extra-layer alternative."""
         return tuple((h, *extra) for extra in self.extra_layers for h in self.hidden_values())
 
+    def resolutions(self) -> tuple[int, ...]:
+        """Input resolutions tried (reduction factors), ascending."""
+        return tuple(sorted(self.resolution))
+
+    def input_sets(self) -> int:
+        """How many alternatives of raw inputs the stage tries."""
+        return 1
+
     def points(self) -> int:
-        """Distinct (hidden layers, learning rate, momentum) points of the stage's space."""
-        return len(self.hidden_layers()) * len(self.train.learning_rate) * len(self.train.momentum)
+        """Distinct (hidden layers, learning rate, momentum, inputs, resolution) points of the stage's space."""
+        return (len(self.hidden_layers()) * len(self.train.learning_rate) * len(self.train.momentum)
+                * self.input_sets() * len(self.resolution))
 
     @model_validator(mode="after")
     def _pruner_fits(self) -> _Stage:
@@ -451,7 +513,14 @@ class _Stage(_Model):
 
 
 class _RawInputs(_Stage):
-    inputs: Modalities | None = None  # modality names; default: all the data set's
+    inputs: InputsSpec | None = None  # modality names, or alternatives of them; default: all the data set's
+
+    def input_sets(self) -> int:
+        return len(self.inputs.alternatives()) if isinstance(self.inputs, InputChoice) else 1
+
+    def input_names(self) -> list[str] | None:
+        """Every modality the stage may read (None: the data set's all)."""
+        return self.inputs.names() if isinstance(self.inputs, InputChoice) else self.inputs
 
 
 class FennStage(_RawInputs):
@@ -479,6 +548,7 @@ class Reuse(_Model):
     net: Annotated[str, Field(min_length=1, max_length=256, pattern=r"^\S+$")]
     inputs: Modalities
     spec: str | None = None  # e.g. 1024-7-11; may be left out when the net id names it
+    resolution: Annotated[Whole, Field(ge=1, le=MAX_RESOLUTION)] = 1  # the factor its images were reduced by
 
     @model_validator(mode="after")
     def _layers_known(self) -> Reuse:
@@ -576,7 +646,7 @@ class Descriptor(Header):
 
 UNION_TAGS: frozenset[str] = frozenset(
     {"fenn", "tasknet", "monolith", "plain", "grid", "random", "genetic", "optuna", "path", "generate", "list", "range",
-     "named", "reused"}
+     "named", "reused", "choice"}
 )
 """Tags pydantic puts in error locations for the unions above (they are not document keys)."""
 
@@ -591,6 +661,6 @@ def _field_names(*models: type[BaseModel]) -> frozenset[str]:
 
 FIELD_NAMES = _field_names(
     HiddenRange, Activations, Train, Winners, PrunerSpec, GridChooser, RandomChooser, GeneticChooser, OptunaChooser, Generate,
-    GeneratedData, FileData, Reuse, ReuseEntry, FennStage, TaskNetStage, MonolithStage, PlainStage, Descriptor,
+    GeneratedData, FileData, Reuse, ReuseEntry, InputChoice, FennStage, TaskNetStage, MonolithStage, PlainStage, Descriptor,
 )
 """Every field name a descriptor may use (for "did you mean" hints)."""

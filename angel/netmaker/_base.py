@@ -40,9 +40,10 @@ __all__ = [
     "derive_seed", "select_winners", "fmt_number", "OK_STATUSES",
 ]
 
-Index = tuple[int, int, int, int, int]
+Index = tuple[int, int, int, int, int, int, int]
 """A point of a stage's space by axis: (winner combination, extra-layer alternative, first-hidden-layer
-size, learning rate, momentum) -- each an index into the space's list for that axis."""
+size, learning rate, momentum, raw-input alternative, resolution) -- each an index into the space's
+list for that axis."""
 
 
 
@@ -62,13 +63,17 @@ class Winner:
     """A trained FeNN a Task Net reads: where it came from, its rank there, its net id and layers.
 
     ``source`` is the fenn stage's name, or ``run:RUN_ID`` for a FeNN reused from an earlier run.
-    Its last hidden layer's units are the Task Net inputs it gives.
+    Its last hidden layer's units are the Task Net inputs it gives. ``inputs`` are the modalities it
+    reads where its stage chose them (empty: its stage's only set), ``resolution`` the factor its
+    images are reduced by.
     """
 
     source: str
     rank: int
     net_id: str
     layers: tuple[int, ...]
+    inputs: tuple[str, ...] = ()
+    resolution: int = 1
 
     @property
     def hidden(self) -> int:
@@ -81,7 +86,9 @@ class NetChoice:
 
     Frozen, hashable and ordered: the field order is the canonical order choices sort in.
     ``layers`` runs inputs first; a Task Net's inputs are its winners' hidden units plus its
-    additional raw inputs. Repeats of one point differ only in ``repeat`` (their initial weights).
+    additional raw inputs. ``inputs`` names the raw modalities read where the stage chooses among
+    alternatives (empty: the stage's only set); ``resolution`` is the factor its raw images are
+    reduced by. Repeats of one point differ only in ``repeat`` (their initial weights).
     """
 
     stage: str
@@ -91,6 +98,8 @@ class NetChoice:
     winners: tuple[Winner, ...]
     repeat: int
     max_epochs: int = field(compare=False)
+    inputs: tuple[str, ...] = ()
+    resolution: int = 1
 
     @property
     def architecture(self) -> str:
@@ -103,7 +112,7 @@ class NetChoice:
     @property
     def point(self) -> tuple[object, ...]:
         """Everything but the repeat: what repeats of one architecture share."""
-        return (self.stage, self.layers, self.learning_rate, self.momentum, self.winners)
+        return (self.stage, self.layers, self.learning_rate, self.momentum, self.winners, self.inputs, self.resolution)
 
     @property
     def connections(self) -> int:
@@ -346,8 +355,11 @@ class StageSpace:
 
     Axes (see :data:`Index`): ``combos`` (a Task Net's FeNN-winner combinations; ``((),)``
     otherwise), ``extra`` (hidden layers after the first), ``hidden`` (first-hidden-layer sizes,
-    ascending), ``learning_rates``, ``momenta``. Each point trains ``repeats`` times. ``inputs`` are
-    raw inputs; a Task Net adds its combination's FeNN hidden units.
+    ascending), ``learning_rates``, ``momenta``, ``input_sets`` (alternatives of raw modalities;
+    ``((),)``: the stage's one set) and ``resolutions`` (reduction factors, ascending). Each point
+    trains ``repeats`` times. ``inputs`` is the raw inputs' width; where the stage has more than one
+    input set or resolution, ``input_widths[s][r]`` is set ``s``'s width at resolution ``r``. A Task
+    Net adds its combination's FeNN hidden units.
     """
 
     stage: str
@@ -365,19 +377,28 @@ class StageSpace:
     fitness: str = "sse"
     lower_is_better: bool = True
     combos: tuple[tuple[Winner, ...], ...] = ((),)
+    input_sets: tuple[tuple[str, ...], ...] = ((),)
+    resolutions: tuple[int, ...] = (1,)
+    input_widths: tuple[tuple[int, ...], ...] = ()
+
+    def __post_init__(self) -> None:
+        want = (len(self.input_sets), len(self.resolutions))
+        if want != (1, 1) and (len(self.input_widths) != want[0] or any(len(w) != want[1] for w in self.input_widths)):
+            raise ValueError(f"input_widths must be {want[0]} x {want[1]} (input sets x resolutions)")
 
     @property
-    def dims(self) -> tuple[int, int, int, int, int]:
-        return (len(self.combos), len(self.extra), len(self.hidden), len(self.learning_rates), len(self.momenta))
+    def dims(self) -> tuple[int, int, int, int, int, int, int]:
+        return (len(self.combos), len(self.extra), len(self.hidden), len(self.learning_rates), len(self.momenta),
+                len(self.input_sets), len(self.resolutions))
 
     @property
     def size(self) -> int:
         return math.prod(self.dims)
 
     def indices(self) -> Iterator[Index]:
-        """Every point in canonical order (combination, extra layers, hidden units, rate, momentum)."""
-        c, e, h, lr, m = self.dims
-        yield from itertools.product(range(c), range(e), range(h), range(lr), range(m))
+        """Every point in canonical order (combination, extra layers, hidden units, rate, momentum,
+        inputs, resolution)."""
+        yield from itertools.product(*(range(d) for d in self.dims))  # type: ignore[misc]
 
     def unravel(self, flat: int) -> Index:
         out = []
@@ -386,21 +407,27 @@ class StageSpace:
             out.append(r)
         return tuple(reversed(out))  # type: ignore[return-value]
 
+    def raw_width(self, s: int, r: int) -> int:
+        """Raw inputs of input set ``s`` at resolution ``r`` (indices)."""
+        return self.input_widths[s][r] if self.input_widths else self.inputs
+
     def layers(self, idx: Index) -> tuple[int, ...]:
-        c, e, h, _, _ = idx
+        c, e, h, _, _, s, r = idx
         fed = sum(w.hidden for w in self.combos[c])
-        return (self.inputs + fed, self.hidden[h], *self.extra[e], self.outputs)
+        return (self.raw_width(s, r) + fed, self.hidden[h], *self.extra[e], self.outputs)
 
     def choice(self, idx: Index, repeat: int) -> NetChoice:
-        c, _, _, lr, m = idx
+        c, _, _, lr, m, s, r = idx
         return NetChoice(self.stage, self.layers(idx), self.learning_rates[lr], self.momenta[m],
-                         self.combos[c], repeat, self.max_epochs)
+                         self.combos[c], repeat, self.max_epochs, self.input_sets[s], self.resolutions[r])
 
     def classes(self) -> Iterator[tuple[tuple[int, ...], int]]:
-        """Each distinct architecture (layers) with how many points share it (rates x momenta)."""
+        """Each architecture (layers) of the space, per input set and resolution, with how many
+        points share it (rates x momenta)."""
         per = len(self.learning_rates) * len(self.momenta)
-        for c, e, h in itertools.product(range(len(self.combos)), range(len(self.extra)), range(len(self.hidden))):
-            yield self.layers((c, e, h, 0, 0)), per
+        c, e, h, _, _, s, r = self.dims
+        for ci, ei, hi, si, ri in itertools.product(range(c), range(e), range(h), range(s), range(r)):
+            yield self.layers((ci, ei, hi, 0, 0, si, ri)), per
 
     def cost(self, idx: Index) -> int:
         return connections(self.layers(idx)) * self.max_epochs
@@ -409,11 +436,17 @@ class StageSpace:
         """Stable, readable: ``range_fenn/1024-9-11/lr0.002/r2``.
 
         Momentum appears when the stage sweeps it (``/m0.9``); Task Nets whose FeNN stages give
-        more than one winner name the winners' ranks (``/w0.1``, in ``fenns`` order).
+        more than one winner name the winners' ranks (``/w0.1``, in ``fenns`` order); a stage that
+        chooses its raw inputs names them (``/range+colour``), one that sweeps resolution the
+        reduction (``/res2``).
         """
         parts = [choice.stage]
         if len(self.combos) > 1:
             parts.append("w" + ".".join(str(w.rank) for w in choice.winners))
+        if len(self.input_sets) > 1:
+            parts.append("+".join(choice.inputs))
+        if len(self.resolutions) > 1:
+            parts.append(f"res{choice.resolution}")
         parts += [choice.architecture, f"lr{fmt_number(choice.learning_rate)}"]
         if len(self.momenta) > 1:
             parts.append(f"m{fmt_number(choice.momentum)}")
@@ -450,7 +483,8 @@ def select_winners(space: StageSpace, history: History, count: int | None = None
     """
     ranked = rank(_point_scores(space, history), space.winners_by)
     n = space.winners_count if count is None else count
-    return tuple(Winner(space.stage, i, space.net_id(p.top.net), p.top.net.layers) for i, p in enumerate(ranked[:n]))
+    return tuple(Winner(space.stage, i, space.net_id(p.top.net), p.top.net.layers, p.top.net.inputs,
+                        p.top.net.resolution) for i, p in enumerate(ranked[:n]))
 
 
 class Chooser(ABC):

@@ -4,8 +4,10 @@
 just on the network architecture, but also on a whole range of parameters" (appendix B 2.1.6).
 
 An individual is a point of the stage's space -- genes: FeNN-winner combination, extra hidden
-layers, first-hidden-layer size, learning rate, momentum, each an index into the stage's sorted
-choices -- and its fitness aggregates its ``repeats`` nets as the stage's ``winners.by`` says
+layers, first-hidden-layer size, learning rate, momentum, which raw modalities feed the net
+(automatic FeNN generation) and the resolution they are read at, each an index into the stage's
+sorted choices; a net's cost (connections x epochs) follows its genes, so a half-resolution net
+costs what its fewer inputs cost -- and its fitness aggregates its ``repeats`` nets as the stage's ``winners.by`` says
 (``consistent``: the mean, ``best``: the minimum; a failed net counts as infinitely bad).
 
 * Generation 0: ``population`` distinct points drawn at random.
@@ -113,7 +115,7 @@ class GeneticChooser(StageChooser):
             for _ in range(_BREED_TRIES):
                 a = self._tournament(rng, pool, rank)
                 b = self._tournament(rng, pool, rank)
-                c = self._cross(rng, a, b) if rng.random() < self.crossover else a
+                c = self._cross(rng, a, b, self._genes) if rng.random() < self.crossover else a
                 c = self._mutate(rng, c, spread)
                 if c not in seen:
                     child = c
@@ -132,9 +134,15 @@ class GeneticChooser(StageChooser):
         i, j = (int(x) for x in rng.integers(len(pool), size=2))
         return min(pool[i], pool[j], key=rank.__getitem__)
 
+    @property
+    def _genes(self) -> int:
+        """Genes crossed: the first five axes, and inputs and resolution where the stage varies them
+        (so a space without those axes breeds as it did before they existed)."""
+        return len(self.space.dims) if any(d > 1 for d in self.space.dims[5:]) else 5
+
     @staticmethod
-    def _cross(rng: np.random.Generator, a: Index, b: Index) -> Index:
-        take = rng.random(len(a)) < 0.5
+    def _cross(rng: np.random.Generator, a: Index, b: Index, genes: int) -> Index:
+        take = list(rng.random(genes) < 0.5) + [True] * (len(a) - genes)
         return tuple(x if t else y for x, y, t in zip(a, b, take))  # type: ignore[return-value]
 
     def _mutate(self, rng: np.random.Generator, p: Index, spread: list[float]) -> Index:

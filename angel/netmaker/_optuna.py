@@ -42,7 +42,7 @@ __all__ = ["OptunaChooser", "SAMPLERS", "optuna_missing"]
 Sampler = Literal["tpe", "cmaes", "gp", "nsga2"]
 SAMPLERS: tuple[Sampler, ...] = ("tpe", "cmaes", "gp", "nsga2")
 _ASK_TRIES = 10  # asks that repeat a point, before a random unseen one stands in (a GP fit costs ~0.1 s an ask)
-_AXES = ("combo", "extra", "hidden", "lr", "momentum")  # Index order
+_AXES = ("combo", "extra", "hidden", "lr", "momentum", "inputs", "resolution")  # Index order
 
 
 def optuna_missing() -> str | None:
@@ -181,7 +181,7 @@ class OptunaChooser(StageChooser):
                 study.tell(trial, state=optuna.trial.TrialState.FAIL)
         fill = sample_points(self.space, 1, rng, exclude=seen)
         if not fill:
-            return None, (0, 0, 0, 0, 0)
+            return None, (0, 0, 0, 0, 0, 0, 0)
         p = fill[0]
         study.enqueue_trial({name: v for name, v, d in zip(_AXES, p, self.space.dims) if d > 1})
         return study.ask(dists), p

@@ -38,8 +38,7 @@ def sample_points(space: StageSpace, k: int, rng: np.random.Generator,
     seen = set(exclude)
     picked: list[Index] = []
     while len(picked) < k:  # a huge space: rejection sampling hits a free point almost always
-        c, e, h, lr, m = (int(rng.integers(d)) for d in space.dims)
-        drawn: Index = (c, e, h, lr, m)
+        drawn: Index = tuple(int(rng.integers(d)) for d in space.dims)  # type: ignore[assignment]
         if drawn not in seen:
             seen.add(drawn)
             picked.append(drawn)

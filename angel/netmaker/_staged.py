@@ -21,6 +21,7 @@ from types import MappingProxyType
 
 from angel.descriptor import (
     ChooserSpec,
+    FennSource,
     GeneticChooser as GeneticSpec,
     LoadedDescriptor,
     OptunaChooser as OptunaSpec,
@@ -73,10 +74,17 @@ def stage_space(loaded: LoadedDescriptor, name: str,
     """A stage's search space; a Task Net's with the given FeNN-winner combinations."""
     stage = loaded.stage(name)
     routine = BUILTIN.get(stage.winners_fitness)
+    sets = loaded.input_sets(name)
+    resolutions = stage.resolutions()
+    chosen = len(sets) > 1
     return StageSpace(
         stage=name,
         kind=stage.kind,
-        inputs=sum(m.width for m in loaded.raw_inputs(name)),
+        inputs=sum(m.width for m in sets[0]),
+        input_sets=tuple(tuple(m.name for m in ms) for ms in sets) if chosen else ((),),
+        resolutions=resolutions,
+        input_widths=(tuple(tuple(sum(m.at(f).width for m in ms) for f in resolutions) for ms in sets)
+                      if chosen or len(resolutions) > 1 else ()),
         outputs=loaded.outputs(name),
         hidden=stage.hidden_values(),
         extra=tuple(tuple(e) for e in stage.extra_layers),
@@ -92,6 +100,13 @@ def stage_space(loaded: LoadedDescriptor, name: str,
     )
 
 
+def _reused(src: FennSource) -> Winner:
+    """A reused FeNN as the one winner of its source."""
+    assert src.reuse is not None
+    r = src.reuse
+    return Winner(f"run:{r.run}", 0, r.net, r.layers, (), r.resolution)  # its inputs: the source's
+
+
 def _last_hidden(loaded: LoadedDescriptor, fenn: str) -> tuple[int, int]:
     """The fewest and most units a fenn stage's nets can have in their last hidden layer."""
     stage = loaded.stage(fenn)
@@ -105,7 +120,7 @@ def task_template(loaded: LoadedDescriptor, name: str, which: str) -> StageSpace
     per_source: list[list[Winner]] = []
     for src in loaded.fenn_sources(name):
         if src.reuse is not None:
-            per_source.append([Winner(f"run:{src.reuse.run}", 0, src.reuse.net, src.reuse.layers)])
+            per_source.append([_reused(src)])
             continue
         assert src.stage is not None
         lo, hi = _last_hidden(loaded, src.stage)
@@ -177,7 +192,7 @@ class StagedChooser(Chooser):
         per_source: list[tuple[Winner, ...]] = []
         for src in self.loaded.fenn_sources(name):
             if src.reuse is not None:
-                per_source.append((Winner(f"run:{src.reuse.run}", 0, src.reuse.net, src.reuse.layers),))
+                per_source.append((_reused(src),))
             else:
                 assert src.stage is not None
                 per_source.append(select_winners(self._spaces[src.stage], history))

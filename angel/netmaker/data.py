@@ -83,7 +83,8 @@ class DataService:
         FeNNs' hidden activations and additional inputs."""
         raw = self.raw(made.data)
         if not made.features:
-            return raw.select(list(made.data.modalities)) if made.data.modalities else raw
+            picked = raw.select(list(made.data.modalities)) if made.data.modalities else raw
+            return picked.at_resolution(made.data.resolution)
         wanted: dict[str, list[str]] = {}  # run -> the FeNNs of it this net reads
         for f in made.features:
             wanted.setdefault(f.source[4:] if f.source.startswith("run:") else run_id, []).append(f.net_id)
@@ -93,7 +94,8 @@ class DataService:
             state = states[f.source[4:] if f.source.startswith("run:") else run_id].get(f.net_id)
             if state is None:
                 raise StoreError(f"FeNN {f.net_id} has no final state")
-            frozen.append(FrozenNet.from_state(state, f.modalities, name=f.net_id.replace("/", ":")))
+            frozen.append(FrozenNet.from_state(state, f.modalities, name=f.net_id.replace("/", ":"),
+                                               resolution=f.resolution))
         with self.harvesting:
             return task_dataset(frozen, raw, additional=list(made.data.modalities), cache=self.harvests)
 

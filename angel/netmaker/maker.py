@@ -55,12 +55,14 @@ class DataSource:
     scenario: str | None = None
     exemplars: int | None = None  # per split
     seed: int | None = None
+    resolution: int = 1  # the modalities' images reduced by this factor
 
     @property
     def key(self) -> str:
-        """The data's identity: its content hash, or its generator and parameters; plus the columns."""
+        """The data's identity: its content hash, or its generator and parameters; plus the columns
+        and the resolution they are read at."""
         base = f"npz:{self.sha256}" if self.source == "npz" else f"generate:{self.scenario}:{self.exemplars}:{self.seed}"
-        return f"{base}[{'+'.join(self.modalities)}]"
+        return f"{base}[{'+'.join(self.modalities)}]" + (f"@1/{self.resolution}" if self.resolution != 1 else "")
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,7 @@ class FennInput:
     net_id: str
     layers: tuple[int, ...]
     modalities: tuple[str, ...]  # what the FeNN reads from the Task Net's data
+    resolution: int = 1  # and the factor it reduces their images by
 
     @property
     def units(self) -> int:
@@ -142,10 +145,16 @@ class Maker:
         """The net's initial-weights seed: (run seed, stage, architecture, repeat) -> 63 bits."""
         return derive_seed(self.seed, choice.stage, choice.architecture, choice.repeat)
 
-    def data_source(self, stage: str) -> DataSource:
+    def data_source(self, stage: str, choice: NetChoice | None = None) -> DataSource:
+        """Where a stage's nets' raw inputs come from; a choice's own inputs and resolution where its
+        stage chooses them."""
         loaded = self.loaded
         info = loaded.stage_data(stage)
-        mods = tuple(m.name for m in loaded.raw_inputs(stage))
+        if choice is not None and choice.inputs:
+            mods = choice.inputs
+        else:
+            mods = tuple(m.name for m in loaded.input_sets(stage)[0])
+        res = choice.resolution if choice is not None else 1
         if info.path is not None:
             path = info.path.resolve()
             if path not in self._hashes:
@@ -153,16 +162,26 @@ class Maker:
                     self._hashes[path] = file_sha256(path)
                 except OSError as e:
                     raise UsageError(f"data set {info.name!r}: cannot read {path}: {e}") from None
-            return DataSource(info.name, "npz", mods, path=str(path), sha256=self._hashes[path])
+            return DataSource(info.name, "npz", mods, path=str(path), sha256=self._hashes[path], resolution=res)
         gen = info.generate
         assert gen is not None
-        return DataSource(info.name, "generate", mods, scenario=gen.scenario, exemplars=gen.exemplars, seed=gen.seed)
+        return DataSource(info.name, "generate", mods, scenario=gen.scenario, exemplars=gen.exemplars, seed=gen.seed,
+                          resolution=res)
+
+    def _raw_width(self, source: DataSource, stage: str) -> int:
+        info = self.loaded.stage_data(stage)
+        try:
+            mods = [info.modality(n) for n in source.modalities]
+            return sum(m.at(source.resolution).width for m in mods if m is not None)
+        except ValueError as e:
+            raise UsageError(f"stage {stage!r}: {e}") from None
 
     def _features(self, stage: str, winners: tuple[Winner, ...]) -> tuple[FennInput, ...]:
         sources = self.loaded.fenn_sources(stage)
         if len(sources) != len(winners):
             raise UsageError(f"Task Net stage {stage!r} reads {len(sources)} FeNNs, the choice names {len(winners)}")
-        return tuple(FennInput(w.source, w.net_id, w.layers, src.modalities) for src, w in zip(sources, winners))
+        return tuple(FennInput(w.source, w.net_id, w.layers, w.inputs or src.modalities, w.resolution)
+                     for src, w in zip(sources, winners))
 
     def make(self, choice: NetChoice) -> MadeNet:
         """The concrete net for one choice. Raises :class:`UsageError` for a choice not of this descriptor."""
@@ -171,8 +190,8 @@ class Maker:
             raise UsageError(f"no stage {choice.stage!r} in descriptor {loaded.name!r}")
         stage = loaded.stage(choice.stage)
         features = self._features(choice.stage, choice.winners) if isinstance(stage, TaskNetStage) else ()
-        raw = sum(m.width for m in loaded.raw_inputs(choice.stage))
-        expected = raw + sum(f.units for f in features)
+        data = self.data_source(choice.stage, choice)
+        expected = self._raw_width(data, choice.stage) + sum(f.units for f in features)
         if choice.layers[0] != expected or choice.layers[-1] != loaded.outputs(choice.stage):
             raise UsageError(f"choice {choice.architecture} does not fit stage {choice.stage!r}: it takes "
                              f"{expected} inputs and gives {loaded.outputs(choice.stage)} outputs")
@@ -190,7 +209,7 @@ class Maker:
             stage_index=loaded.order.index(choice.stage),
             kind=stage.kind,
             job=NetJob(net_id, MLPSpec(choice.layers, acts), self.seed_of(choice), config),
-            data=self.data_source(choice.stage),
+            data=data,
             features=features,
             fitness=tuple(stage.fitness),
             choice=choice,
@@ -226,7 +245,7 @@ class Maker:
         """
         groups: dict[tuple[object, ...], list[MadeNet]] = {}
         for net in nets:
-            key = (net.data.key, tuple((f.net_id, f.modalities) for f in net.features), bundle_key(net.job),
+            key = (net.data.key, tuple((f.net_id, f.modalities, f.resolution) for f in net.features), bundle_key(net.job),
                    net.precision, net.engine, self._judged(net.stage))
             groups.setdefault(key, []).append(net)
         out: list[BundlePlan] = []

@@ -216,16 +216,36 @@ class NetMakerState:
 
 
 # -- a choice survives restarts: serialised into its net's record ---------------------------------
+# Inputs and resolution are written only where they differ from the defaults, so records made
+# before those genes existed read back as the same choices.
+def _winner_to_json(w: Winner) -> list[object]:
+    out: list[object] = [w.source, w.rank, w.net_id, list(w.layers)]
+    if w.inputs or w.resolution != 1:
+        out += [list(w.inputs), w.resolution]
+    return out
+
+
+def _winner_from_json(v: list[object]) -> Winner:
+    s, r, n, ls, *rest = v
+    inputs, res = (tuple(rest[0]), int(rest[1])) if rest else ((), 1)  # type: ignore[arg-type, call-overload]
+    return Winner(str(s), int(r), str(n), tuple(ls), inputs, res)  # type: ignore[arg-type, call-overload]
+
+
 def choice_to_json(c: NetChoice) -> str:
-    return json.dumps({
+    d: dict[str, object] = {
         "stage": c.stage, "layers": list(c.layers), "lr": c.learning_rate, "m": c.momentum,
-        "winners": [[w.source, w.rank, w.net_id, list(w.layers)] for w in c.winners],
+        "winners": [_winner_to_json(w) for w in c.winners],
         "repeat": c.repeat, "max_epochs": c.max_epochs,
-    })
+    }
+    if c.inputs:
+        d["inputs"] = list(c.inputs)
+    if c.resolution != 1:
+        d["resolution"] = c.resolution
+    return json.dumps(d)
 
 
 def choice_from_json(text: str) -> NetChoice:
     d = json.loads(text)
     return NetChoice(d["stage"], tuple(d["layers"]), float(d["lr"]), float(d["m"]),
-                     tuple(Winner(s, int(r), n, tuple(ls)) for s, r, n, ls in d["winners"]),
-                     int(d["repeat"]), int(d["max_epochs"]))
+                     tuple(_winner_from_json(w) for w in d["winners"]),
+                     int(d["repeat"]), int(d["max_epochs"]), tuple(d.get("inputs", ())), int(d.get("resolution", 1)))

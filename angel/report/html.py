@@ -166,7 +166,8 @@ def _repeats(r: Report, pngs: Mapping[str, Path]) -> str:
 
 
 def _points(b: StageBest) -> str:
-    rows = [(p.net, p.learning_rate, p.momentum, " + ".join(p.parents) or "", p.nets, p.failed,
+    rows = [(p.net, p.learning_rate, p.momentum, " + ".join(p.parents) or " + ".join(p.inputs),
+             "" if p.resolution == 1 else f"1/{p.resolution}", p.nets, p.failed,
              fmt.err(p.relative_mean_best_test_error),
              fmt.err(p.std_best_test_error / b.divisor if p.std_best_test_error is not None else None, 3),
              fmt.err(p.min_best_test_error / b.divisor if p.min_best_test_error is not None else None),
@@ -175,10 +176,12 @@ def _points(b: StageBest) -> str:
             for p in b.points]
     marks = ["total" if b.consistent_point is not None and p == b.consistent_point else "" for p in b.points]
     return (f"<details><summary>{_e(b.stage)}: every architecture across repeats</summary>"
-            + _table(("Net", "lr", "momentum", "FeNN inputs", "Repeats", "Failed", "Mean best", "Std", "Min",
+            + _table(("Net", "lr", "momentum", "Inputs", "Resolution", "Repeats", "Failed", "Mean best", "Std", "Min",
                       "Mean best epoch", "Weights", "Mean w.a. trained", "Pareto"), rows,
-                     numeric=(4, 5, 6, 7, 8, 9, 10, 11), row_class=marks,
-                     caption="Bold: the consistent architecture. Mean w.a. trained: weight adjustments its repeats "
+                     numeric=(5, 6, 7, 8, 9, 10, 11, 12), row_class=marks,
+                     caption="Bold: the consistent architecture. Inputs: a Task Net's FeNNs, or the raw "
+                             "modalities where the stage chooses them; resolution: the factor its images were "
+                             "reduced by. Mean w.a. trained: weight adjustments its repeats "
                              "trained (connections x epochs), their mean; Pareto: no other architecture is as good on "
                              "both mean best error and that cost and better on one.") + "</details>")
 

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
-from mammoth_core.data.modality import Modality
+from mammoth_core.data.modality import Modality, decimate
 from mammoth_core.exceptions import DataError
 
 __all__ = ["Modality", "Dataset"]
@@ -116,6 +116,29 @@ class Dataset:
             name=f"{self.name}[{'+'.join(modalities)}]", source=self.source,
             modalities=tuple(m for n in modalities for m in self.modalities if m.name == n),
             metadata=dict(self.metadata),
+        )
+
+    def at_resolution(self, factor: int) -> Dataset:
+        """Every modality at ``1/factor`` of its resolution (:func:`~mammoth_core.data.modality.decimate`:
+        block means), same targets. Raises :class:`DataError` for a modality without an image shape."""
+        if factor == 1:
+            return self
+        try:
+            mods = tuple(m.at(factor) for m in self.modalities)
+        except ValueError as e:
+            raise DataError(str(e), source=self.source) from None
+
+        def reduce(x: torch.Tensor) -> torch.Tensor:
+            blocks, start = [], 0
+            for m in self.modalities:
+                blocks.append(decimate(x[:, start : start + m.width].numpy(), m, factor))
+                start += m.width
+            return torch.from_numpy(np.concatenate(blocks, axis=1))
+
+        return Dataset(
+            reduce(self.train_inputs), self.train_targets, reduce(self.test_inputs), self.test_targets,
+            name=f"{self.name}@1/{factor}", source=self.source, modalities=mods,
+            metadata={**self.metadata, "resolution": factor},
         )
 
     # -- identity --------------------------------------------------------------------------

@@ -172,7 +172,7 @@ def make_edges(
         test_targets=torch.from_numpy(test.targets[:, None]),
         name="edges",
         source=f"builtin:edges(seed={seed})",
-        modalities=(Modality("retina", size * size),),
+        modalities=(Modality("retina", size * size, (size, size)),),
         metadata={
             "seed": seed,
             "recipe": {

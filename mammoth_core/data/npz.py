@@ -10,6 +10,10 @@ Layout (all arrays float32, rows are exemplars)::
                        {"format": "angel-dataset/1", "name": ..., "modalities": [[name, width], ...],
                         "metadata": {...}}
 
+A modality may give its image shape as a third element, ``[name, width, [rows, cols]]`` or
+``[name, width, [channels, rows, cols]]`` (row-major, product ``width``); a stage may then read it
+at a lower ``resolution``.
+
 A net's inputs are its modalities' columns concatenated in that order (a monolith takes all of
 them; a range FeNN takes ``range`` only). Files are read with ``allow_pickle=False``: nothing in a
 data file can execute. Three readers, each doing all the checks of the one before:
@@ -95,7 +99,8 @@ def save_npz(dataset: Dataset, path: str | os.PathLike[str], compress: bool = Fa
             arrays[f"{split}/{m.name}"] = x[:, start : start + m.width].numpy()
             start += m.width
         arrays[f"{split}/targets"] = t.numpy()
-    meta = {"format": FORMAT, "name": dataset.name, "modalities": [[m.name, m.width] for m in dataset.modalities],
+    meta = {"format": FORMAT, "name": dataset.name, "modalities": [[m.name, m.width, *([list(m.shape)] if m.shape else [])]
+                                                         for m in dataset.modalities],
             "metadata": dataset.metadata}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
     save = np.savez_compressed if compress else np.savez
@@ -112,12 +117,23 @@ def _meta(raw: bytes, source: str) -> dict[str, Any]:
                         f"expected {FORMAT!r})", source=source, array="meta")
     mods = meta.get("modalities")
     if (not isinstance(mods, list) or not mods
-            or not all(isinstance(m, list) and len(m) == 2 and isinstance(m[0], str) and isinstance(m[1], int)
-                       and m[1] > 0 for m in mods)):
-        raise DataError("meta.modalities must be a non-empty list of [name, width]", source=source, array="meta")
+            or not all(isinstance(m, list) and len(m) in (2, 3) and isinstance(m[0], str) and _count(m[1])
+                       and (len(m) == 2 or (isinstance(m[2], list) and all(_count(d) for d in m[2])))
+                       for m in mods)):
+        raise DataError("meta.modalities must be a non-empty list of [name, width] or [name, width, image shape]",
+                        source=source, array="meta")
     if len({m[0] for m in mods}) != len(mods) or any(m[0] == "targets" for m in mods):
         raise DataError("modality names must be unique and not 'targets'", source=source, array="meta")
+    for m in mods:
+        try:
+            Modality(*m)
+        except ValueError as e:
+            raise DataError(f"meta.modalities: {e}", source=source, array="meta") from None
     return meta
+
+
+def _count(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v > 0
 
 
 def inspect_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_DATA_BYTES) -> NpzInfo:
@@ -350,7 +366,7 @@ def _inspect(zf: zipfile.ZipFile, src: str, max_bytes: int) -> tuple[NpzInfo, di
         raise DataError("missing array 'meta' (is this an ANGEL data set?)", source=src)
     headers = {key: _read_header(zf, key, member, src) for key, member in members.items()}
     meta = _meta(_read_meta(zf, headers["meta"], src), src)
-    mods = tuple(Modality(n, w) for n, w in meta["modalities"])
+    mods = tuple(Modality(*m) for m in meta["modalities"])
     keys = [f"{split}/{name}" for split in ("train", "test") for name in [*(m.name for m in mods), "targets"]]
     shapes = {k: a.shape for k, a in headers.items() if k != "meta"}
     for split in ("train", "test"):

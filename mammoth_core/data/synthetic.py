@@ -79,8 +79,8 @@ def steering_blobs(
             x = x[:, 1024:]
         splits.append((torch.from_numpy(np.ascontiguousarray(x)), torch.from_numpy(encode(d).astype(np.float32)), d, count))
     (xtr, ttr, dtr, ctr), (xte, tte, dte, cte) = splits
-    mods = {1924: (Modality("range", 1024), Modality("colour", 900)), 1024: (Modality("range", 1024),),
-            900: (Modality("colour", 900),)}[inputs]
+    range_, colour = Modality("range", 1024, RANGE_SHAPE), Modality("colour", 900, COLOUR_SHAPE)
+    mods = {1924: (range_, colour), 1024: (range_,), 900: (colour,)}[inputs]
     return Dataset(
         xtr, ttr, xte, tte, name="steering_blobs", source=f"builtin:steering_blobs(seed={seed})",
         modalities=mods,

@@ -40,7 +40,7 @@ from mammoth_core.exceptions import DataError, SpecError
 from mammoth_core.sim.fleet import Fleet, world_of
 from mammoth_core.sim.scenarios import Scenario
 from mammoth_core.sim.scenarios import scenario as find_scenario
-from mammoth_core.sim.sensors import COLOUR_INPUTS, RANGE_INPUTS, render
+from mammoth_core.sim.sensors import COLOUR_INPUTS, COLOUR_SHAPE, RANGE_INPUTS, RANGE_SHAPE, render
 from mammoth_core.sim.vehicle import Poses
 from mammoth_core.sim.world import WorldSpec
 
@@ -60,7 +60,7 @@ OVERSAMPLE = 3
 """Candidates collected per exemplar of each class before sampling to the quotas."""
 WARMUP = 3
 """Cycles after a (re)start that are not recorded, so the IODA's rate limit has settled."""
-MODALITIES = (Modality("range", RANGE_INPUTS), Modality("colour", COLOUR_INPUTS))
+MODALITIES = (Modality("range", RANGE_INPUTS, RANGE_SHAPE), Modality("colour", COLOUR_INPUTS, COLOUR_SHAPE))
 _MAX_CYCLES_PER_EXEMPLAR = 400
 
 

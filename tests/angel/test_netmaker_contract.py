@@ -29,6 +29,10 @@ from angel.netmaker import (
 
 SPACE = StageSpace(stage="s", kind="plain", inputs=20, outputs=3, hidden=tuple(range(1, 13)), extra=((), (4,)),
                    learning_rates=(0.01, 0.1), momenta=(0.5,), repeats=2, max_epochs=100)
+GENES = StageSpace(stage="s", kind="plain", inputs=20, outputs=3, hidden=tuple(range(1, 9)), extra=((),),
+                   learning_rates=(0.01, 0.1), momenta=(0.5,), repeats=2, max_epochs=100,
+                   input_sets=(("a",), ("b",), ("a", "b")), resolutions=(1, 2),
+                   input_widths=((16, 4), (20, 5), (36, 9)))  # the wider search: inputs and resolution as genes
 
 STAGED = """
 seed: {seed}
@@ -71,6 +75,8 @@ FACTORIES: dict[str, Callable[[int, int | None], Chooser]] = {
     "grid": lambda seed, budget: GridChooser(SPACE, seed, budget),
     "random": lambda seed, budget: RandomChooser(SPACE, seed, budget, samples=10),
     "genetic": lambda seed, budget: GeneticChooser(SPACE, seed, budget, population=4, generations=3),
+    "genetic-genes": lambda seed, budget: GeneticChooser(GENES, seed, budget, population=4, generations=3),
+    "optuna-tpe-genes": lambda seed, budget: OptunaChooser(GENES, seed, budget, sampler="tpe", trials=12, batch=3),
     "staged": _staged,
     **{f"optuna-{s}": (lambda s: lambda seed, budget: OptunaChooser(SPACE, seed, budget, sampler=s,
                                                                      trials=6 if s == "gp" else 12, batch=3))(s)
@@ -83,9 +89,15 @@ def make(request: pytest.FixtureRequest) -> Callable[[int, int | None], Chooser]
     return FACTORIES[request.param]
 
 
+def _key(c: NetChoice) -> tuple[object, ...]:
+    """What a simulated outcome hangs on: the net's fields as the first choosers knew them."""
+    return (c.stage, c.layers, c.learning_rate, c.momentum, tuple((w.source, w.rank, w.net_id, w.layers)
+                                                                  for w in c.winners), c.repeat, c.max_epochs)
+
+
 def fitness(c: NetChoice) -> float:
     """A deterministic fitness of a choice: best near 5 hidden units, plus per-net noise."""
-    noise = (derive_seed("noise", c) % 1000) / 1000
+    noise = (derive_seed("noise", _key(c)) % 1000) / 1000
     return abs(c.hidden[0] - 5) + 0.3 * len(c.hidden) + noise
 
 
@@ -103,7 +115,7 @@ def run(chooser: Chooser, order_seed: int, *, max_calls: int = 10_000) -> Histor
         pending = list(h.pending())
         rng.shuffle(pending)
         back = pending[: rng.randint(0, len(pending))]
-        failed = {c for c in back if order_seed == -1 and derive_seed("fail", c) % 10 == 0}
+        failed = {c for c in back if order_seed == -1 and derive_seed("fail", _key(c)) % 10 == 0}
         h = h.with_results(ChoiceResult(c, "diverged" if c in failed else "finished", {"sse": fitness(c)})
                            for c in back)
         if chooser.done(h):

@@ -42,6 +42,8 @@ class NetView:
     stop_detail: str = ""  # why a stop rule ended it (a pruner: when it judged it, and on what)
     # a Task Net's FeNN winners as its choice names them: (source, rank, net id, layers)
     winners: tuple[tuple[str, int, str, tuple[int, ...]], ...] = ()
+    inputs: tuple[str, ...] = ()  # the raw modalities it read, where its stage chose them
+    resolution: int = 1  # the factor its raw images were reduced by
 
     @property
     def hidden(self) -> int:
@@ -117,15 +119,17 @@ def net_views(nets: Sequence[ChosenNet], fitness: FitnessTable, state: RunState)
             if rec is not None else 0, stop_detail=rec.stop_detail if rec is not None else "",
             curve=fitness.curve(c.net_id) if c.net_id in have else None,
             winners=_winners(winners) if isinstance(winners, list) else (),
+            inputs=tuple(str(n) for n in choice.get("inputs", ()) if isinstance(n, str)),
+            resolution=int(r) if isinstance(r := choice.get("resolution", 1), int) else 1,
         ))
     return out
 
 
 def _winners(raw: list[Any]) -> tuple[tuple[str, int, str, tuple[int, ...]], ...]:
-    """A choice's ``winners`` (``[[source, rank, net id, layers], ...]``); () where it is not that."""
+    """A choice's ``winners`` (``[[source, rank, net id, layers, ...], ...]``); () where it is not that."""
     out = []
     for w in raw:
-        if not (isinstance(w, list) and len(w) == 4 and isinstance(w[0], str) and isinstance(w[1], int)
+        if not (isinstance(w, list) and len(w) in (4, 6) and isinstance(w[0], str) and isinstance(w[1], int)
                 and isinstance(w[2], str) and isinstance(w[3], list) and all(isinstance(n, int) for n in w[3])):
             return ()
         out.append((w[0], w[1], w[2], tuple(w[3])))

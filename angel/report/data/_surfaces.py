@@ -111,7 +111,7 @@ def _fmt(x: float | None) -> str:
 
 
 def _group_key(v: NetView) -> tuple[object, ...]:
-    return (v.extra, v.learning_rate, v.momentum, v.parents, v.layers[0], v.layers[-1])
+    return (v.extra, v.learning_rate, v.momentum, v.parents, v.layers[0], v.layers[-1], v.inputs, v.resolution)
 
 
 def fitness_surfaces(views: Sequence[NetView], info: RunInfo) -> list[FitnessSurface]:
@@ -129,7 +129,9 @@ def fitness_surfaces(views: Sequence[NetView], info: RunInfo) -> list[FitnessSur
         keys = list(groups)
         several = {
             "extra": len({k[0] for k in keys}) > 1, "lr": len({k[1] for k in keys}) > 1,
-            "m": len({k[2] for k in keys}) > 1, "parents": len({(k[3], k[4]) for k in keys}) > 1,
+            "m": len({k[2] for k in keys}) > 1,
+            "parents": len({(k[3], k[4]) for k in keys if not k[6] and k[7] == 1}) > 1,
+            "inputs": len({k[6] for k in keys}) > 1, "resolution": len({k[7] for k in keys}) > 1,
         }
         parent_index = {p: i for i, p in enumerate(dict.fromkeys((k[3], k[4]) for k in keys))}
         for key in keys:
@@ -148,6 +150,12 @@ def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[st
     if several["parents"]:
         slug += f"-w{parent_no}"
         label += f", Task Net inputs {first.layers[0]} from {' + '.join(first.parents) or 'raw inputs'}"
+    if several["inputs"]:
+        slug += "-" + "_".join(first.inputs)
+        label += f", inputs {' + '.join(first.inputs)}"
+    if several["resolution"]:
+        slug += f"-res{first.resolution}"
+        label += f", images at 1/{first.resolution} resolution ({first.layers[0]} inputs)"
     if first.extra or several["extra"]:
         slug += "-x" + ("-".join(map(str, first.extra)) or "0")
         label += f", extra hidden layers {list(first.extra)}"
