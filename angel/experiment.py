@@ -28,7 +28,7 @@ Files, so ``angel drive`` can replay the winners:
       {"format": "angel-mammoth/1",
        "fenns": [{"net_id": "...", "name": "range_fenn", "modalities": ["range"]}, ...],
        "task": "<net_id of the Task Net>",
-       "layout": [["range", 1024], ["colour", 900]],   # the raw input rows it runs on
+       "layout": [["range", 1024, [16, 64]], ["colour", 900, [3, 15, 20]]],   # the raw input rows it runs on (image shapes optional)
        "additional": []}                                # raw modalities fed to the Task Net too
 
   Each FeNN is frozen at its best epoch (``NetState.best_model``: raw-input weights); the Task
@@ -522,7 +522,7 @@ def save_mammoth(path: str | os.PathLike[str], fenns: Sequence[tuple[str, NetSta
     meta["mammoth"] = json.dumps({
         "format": BUNDLE_FORMAT,
         "fenns": [{"net_id": s.net_id, "name": n, "modalities": list(m)} for n, s, m in fenns],
-        "task": task.net_id, "layout": [[m.name, m.width] for m in layout], "additional": list(additional)})
+        "task": task.net_id, "layout": [[m.name, m.width, *([list(m.shape)] if m.shape else [])] for m in layout], "additional": list(additional)})
     return atomic_write(path, bytes(st_save(st_load(blob), metadata=meta)))
 
 
@@ -554,7 +554,8 @@ def _bundle(source: str, states: list[NetState], raw: str) -> MammothBundle:
                                   f"{meta.get('format') if isinstance(meta, dict) else None!r}, "
                                   f"expected {BUNDLE_FORMAT!r}")
         by_id = {s.net_id: s for s in states}
-        layout = tuple(Modality(str(n), int(w)) for n, w in meta["layout"])
+        layout = tuple(Modality(str(m[0]), int(m[1]), tuple(int(d) for d in m[2]) if len(m) > 2 else ())
+                       for m in meta["layout"])
         additional = tuple(str(a) for a in meta.get("additional", []))
         fenn_states, frozen = [], []
         for f in meta["fenns"]:

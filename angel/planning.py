@@ -305,6 +305,8 @@ def _pruned(stage: Any, lo_space: Any, hi_space: Any, chosen: int, seed: int) ->
     words = f"{p.kind} from epoch {cfg.min_epochs}"
     words += f", every {cfg.every}" if p.kind == "median" else f", eta {cfg.eta}"
     words += ", points judged on their repeats' mean" if together and reps > 1 else ""
+    if p.shadow:  # it judges, it ends nothing: every net costs what it would without it
+        return words + "; shadow: judges every net and prunes none (angel report says what it would have)", None
     return words, Span(cost_bounds(cfg, lo)[0], cost_bounds(cfg, hi)[1])
 
 

@@ -31,12 +31,13 @@ from __future__ import annotations
 import hashlib
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import ClassVar, Final, Literal
 
 __all__ = ["PrunerKind", "PrunerConfig", "Pruner", "MedianPruner", "AshaPruner", "HalvingPruner", "HyperbandPruner",
-           "make_pruner", "Judge", "Verdict", "MAX_JUDGED_EPOCHS", "judged_epochs", "cost_bounds"]
+           "make_pruner", "Judge", "Verdict", "MAX_JUDGED_EPOCHS", "judged_epochs", "cost_bounds", "Judgement",
+           "replay"]
 
 PrunerKind = Literal["none", "median", "halving", "asha", "hyperband"]
 MAX_JUDGED_EPOCHS: Final = 1000  # epochs a stage's nets are judged at (each one a fitness report per bundle)
@@ -354,6 +355,47 @@ class Judge:
         cfg = self.pruner.cfg
         return Verdict(tuple(nets), epoch, f"{cfg.kind} at epoch {epoch}: best test error "
                                            f"{_fmt(values)} against the stage's others")
+
+
+Judgement = tuple[str, tuple[tuple[str, int, float], ...]]
+"""One entry of a run's record as the pruners read it (the store's fold, ``RunState.judgements``):
+``("judged", ((net, epoch, best test error), ...))`` for one Trainer report, ``("ended", ((net, 0,
+value),))`` for a net's result, ``("restarted", ((net, 0, 0.0),))`` for a net a user restarted."""
+
+
+def replay(record: Iterable[Judgement], judge_of: Callable[[str], Judge | None],
+           failed: Iterable[str] = ()) -> Iterator[tuple[str, str, Verdict | None]]:
+    """The stages' judges asked again what a run's record says they were asked, in its order:
+    ``("pruned", net, verdict)`` for each verdict (``net``: a net it was about), ``("restarted", net,
+    None)`` for a restart. ``judge_of``: a net's stage's judge (None: no pruner, or no such net);
+    ``failed``: nets given up on, which the record's results do not hold (they end at ``inf``).
+    A restarted Monitor and ``angel report`` replay through this one rule."""
+    told: set[str] = set()
+    for what, reports in record:
+        if what == "judged":
+            by_judge: dict[int, tuple[Judge, list[tuple[str, int, float]]]] = {}
+            for item in reports:
+                j = judge_of(item[0])
+                if j is not None:
+                    by_judge.setdefault(id(j), (j, []))[1].append(item)
+            for j, items in by_judge.values():
+                for v in j.heard(items):
+                    yield "pruned", v.net_ids[0], v
+            continue
+        net = reports[0][0] if reports else None
+        j = judge_of(net) if net is not None else None
+        if net is None or j is None:
+            continue
+        if what == "restarted":
+            yield "restarted", net, None
+            continue
+        told.add(net)
+        for v in j.ended(net, reports[0][2]):
+            yield "pruned", net, v
+    for net in failed:
+        if net not in told and (j := judge_of(net)) is not None:
+            for v in j.ended(net, math.inf):
+                yield "pruned", net, v
 
 
 def _fmt(values: list[float]) -> str:

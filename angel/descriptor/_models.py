@@ -279,9 +279,13 @@ class PrunerSpec(_Model):
 
     ``eta`` (halving, asha, hyperband): keep the best 1/eta at each rung, rungs at min_epochs x
     eta^k. ``interval`` and ``startup`` (median): epochs between judgements (default min_epochs),
-    and how many other nets need a value at that epoch before any is pruned."""
+    and how many other nets need a value at that epoch before any is pruned. ``shadow``: judge
+    every net as the pruner would, but prune none: every net trains to its end, and ``angel report``
+    says which the pruner would have ended, what that would have saved, and whether one of them
+    would have won."""
 
     kind: PrunerKind = "none"
+    shadow: bool = False
     min_epochs: Annotated[Whole, Field(ge=1, le=MAX_EPOCHS)] | None = None  # default: max_epochs // 10
     eta: Annotated[Whole, Field(ge=2, le=100)] = 3
     interval: Annotated[Whole, Field(ge=1, le=MAX_EPOCHS)] | None = None

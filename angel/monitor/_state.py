@@ -64,7 +64,7 @@ from angel.monitor._tables import (
 )
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets, choice_to_json
 from angel.outcomes import OK
-from angel.pruning import Verdict
+from angel.pruning import Judge, Verdict, replay
 from angel.ranking import repeat_value
 from angel.store import NetPhase
 from mammoth_core.summary import NetSummary
@@ -535,7 +535,10 @@ class MonitorState:
                     self._prune(book, verdict)
 
     def _prune(self, book: RunBook, verdict: Verdict) -> None:
-        """A pruner's verdict: each net is ended by its Trainer (it keeps its curve and best weights)."""
+        """A pruner's verdict: each net is ended by its Trainer (it keeps its curve and best weights).
+        A shadow pruner's verdicts end nothing: the report replays them from the record."""
+        if verdict.net_ids and book.shadow(book.nets[verdict.net_ids[0]].made.stage):
+            return
         by_job: dict[str, list[str]] = {}
         for net_id in verdict.net_ids:
             n = book.nets[net_id]
@@ -924,28 +927,20 @@ class MonitorState:
         self._advance(book)
 
     def _replay_judgements(self, book: RunBook, ev: RunRecovered) -> None:
-        """The stages' pruners asked again what the record says they were asked, in its order:
-        the same answers, so a net they pruned that is still training is pruned once heard from."""
-        told: set[str] = set()
-        for what, reports in ev.judgements:
-            if what == "judged":
-                self._judge(book, reports)
-                continue
-            n = book.nets.get(reports[0][0]) if reports else None
-            judge = book.judge(n.made.stage) if n is not None else None
-            if n is None or judge is None:
-                continue
+        """The stages' pruners asked again what the record says they were asked, in its order
+        (:func:`angel.pruning.replay`): the same answers, so a net they pruned that is still
+        training is pruned once heard from."""
+
+        def judge_of(net_id: str) -> Judge | None:
+            n = book.nets.get(net_id)
+            return book.judge(n.made.stage) if n is not None else None
+
+        failed = [n.made.net_id for n in book.nets.values() if n.state == "failed"]
+        for what, net_id, verdict in replay(ev.judgements, judge_of, failed):
             if what == "restarted":
-                n.pruning = None
-                continue
-            told.add(n.made.net_id)
-            for verdict in judge.ended(n.made.net_id, reports[0][2]):
+                book.nets[net_id].pruning = None
+            elif verdict is not None:
                 self._prune(book, verdict)
-        for n in book.nets.values():  # nets given up on are not in the record's results
-            judge = book.judge(n.made.stage)
-            if judge is not None and n.state == "failed" and n.made.net_id not in told:
-                for verdict in judge.ended(n.made.net_id, math.inf):
-                    self._prune(book, verdict)
 
 
 def _common_resume(nets: list[NetEntry]) -> str | None:

@@ -230,6 +230,10 @@ class RunBook:
             self.judges[stage] = Judge(pruner) if pruner is not None else None
         return self.judges[stage]
 
+    def shadow(self, stage: str) -> bool:
+        """Whether the stage's pruner only judges (``pruner.shadow``): its verdicts end no net."""
+        return self.loaded.descriptor.stages[stage].pruner.shadow
+
     def judge_unit(self, made: MadeNet) -> str:
         """What a net is judged as: itself, or (winners by consistent) its point, with its repeats."""
         if self.loaded.descriptor.stages[made.stage].winners.by == "consistent":

@@ -398,7 +398,7 @@ class StageSpace:
     def indices(self) -> Iterator[Index]:
         """Every point in canonical order (combination, extra layers, hidden units, rate, momentum,
         inputs, resolution)."""
-        yield from itertools.product(*(range(d) for d in self.dims))  # type: ignore[misc]
+        yield from itertools.product(*(range(d) for d in self.dims))
 
     def unravel(self, flat: int) -> Index:
         out = []

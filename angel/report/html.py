@@ -117,6 +117,13 @@ def _fig_block(fig: Any, div: str) -> str:
 def _pruning_text(s: StageRow) -> str:
     if s.pruner == "none":
         return ""
+    if s.shadow:
+        full = s.weight_adjustments_full
+        saved = f" ({s.would_save / full:.0%} of every net to max_epochs)" if full else ""
+        won = (f"; it would have pruned the chosen net {s.pruned_winner}" if s.pruned_winner
+               else "; the chosen net is not among them")
+        return (f", shadow pruner {s.pruner}: would have pruned {len(s.would_prune)} of {s.nets} nets, saving "
+                f"{count(s.would_save)} weight adjustments{saved}{won}")
     full = (f" of the {count(s.weight_adjustments_full)} every net to max_epochs would have"
             + (f" ({s.weight_adjustments_spent / s.weight_adjustments_full:.0%})" if s.weight_adjustments_full else "")
             if s.weight_adjustments_full is not None else "")

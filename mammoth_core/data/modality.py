@@ -70,4 +70,5 @@ def decimate(x: npt.NDArray[np.floating], modality: Modality, factor: int) -> np
     starts_r, starts_c = np.arange(0, rows, factor), np.arange(0, cols, factor)
     sums = np.add.reduceat(np.add.reduceat(img, starts_r, axis=2), starts_c, axis=3)
     counts = np.outer(np.diff(np.append(starts_r, rows)), np.diff(np.append(starts_c, cols)))
-    return (sums / counts).reshape(x.shape[0], small.width).astype(np.float32)
+    out: npt.NDArray[np.float32] = (sums / counts).reshape(x.shape[0], small.width).astype(np.float32)
+    return out

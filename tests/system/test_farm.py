@@ -579,8 +579,25 @@ def test_pruned_nets_leave_a_running_bundle_which_trains_on(tmp_path: Path, farm
     assert all("asha at epoch" in p.detail for p in row.pruned)
     assert [(r.epoch, r.judged, r.pruned) for r in row.rungs][:2] == [(100, 12, 8), (300, 4, 3)]
     assert sorted(p.judged_at for p in row.pruned if p.judged_at is not None) == [100] * 8 + [300] * 3
-    desc.write_text(text.replace("pruner: {kind: asha, min_epochs: 100, eta: 3}", "pruner: none"))
-    ref = _reference(tmp_path, farms, desc)
+    # the reference run judges with the same pruner in shadow: it prunes nothing (so its curves are
+    # an unpruned run's), and its report names the nets the pruner ended here, at the same epochs
+    desc.write_text(text.replace("pruner: {kind: asha, min_epochs: 100, eta: 3}",
+                                 "pruner: {kind: asha, min_epochs: 100, eta: 3, shadow: true}"))
+    ref_farm = Farm(tmp_path / "ref", 1)
+    farms.append(ref_farm)
+    ref_run = ref_farm.submit(desc)
+    ref_farm.wait(ref_run)
+    ref = _curves(ref_farm.store, ref_run)
+    assert Counter(r.outcome for r in ref_farm.store.state(ref_run).nets.values()) == {"finished": 12}
+    shadow = build_report(read_run(ref_farm.store, ref_run))
+    (srow,) = shadow.stages
+    assert srow.shadow and not srow.pruned
+    assert {p.net_id: p.judged_at for p in srow.would_prune} == {n: (100 if "epoch 100:" in d else 300)
+                                                                 for n, (_, d) in at.items()}
+    assert srow.would_save == sum(state.nets[n].spec.connections * (3000 - p.judged_at)  # type: ignore[union-attr, operator]
+                                  for p in srow.would_prune for n in [p.net_id])
+    (chosen,) = [b.chosen.net_id for b in shadow.best if b.chosen is not None]
+    assert srow.pruned_winner == (chosen if chosen in at else None)
     for n, (ep, _) in at.items():  # the pruned ones are the unpruned run's, bit for bit, to where they stopped
         assert _same((curves[n][0], curves[n][1]), (ref[n][0][:ep + 1], ref[n][1][:ep + 1])), n
     # the survivor trains on in a bundle of one: other GEMM shapes, other rounding (measured: at

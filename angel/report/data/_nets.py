@@ -43,6 +43,7 @@ class NetView:
     # a Task Net's FeNN winners as its choice names them: (source, rank, net id, layers)
     winners: tuple[tuple[str, int, str, tuple[int, ...]], ...] = ()
     inputs: tuple[str, ...] = ()  # the raw modalities it read, where its stage chose them
+    point: str = ""  # its choice's point as the Monitor's pruners key it (repr of NetChoice.point)
     resolution: int = 1  # the factor its raw images were reduced by
 
     @property
@@ -120,9 +121,23 @@ def net_views(nets: Sequence[ChosenNet], fitness: FitnessTable, state: RunState)
             curve=fitness.curve(c.net_id) if c.net_id in have else None,
             winners=_winners(winners) if isinstance(winners, list) else (),
             inputs=tuple(str(n) for n in choice.get("inputs", ()) if isinstance(n, str)),
+            point=_point(hp.get("choice")),
             resolution=int(r) if isinstance(r := choice.get("resolution", 1), int) else 1,
         ))
     return out
+
+
+def _point(text: object) -> str:
+    """A choice's point as the Monitor's pruners key a unit (``repr(NetChoice.point)``), "" where
+    the record holds no readable choice."""
+    from angel.netmaker.state import choice_from_json
+
+    if not isinstance(text, str):
+        return ""
+    try:
+        return repr(choice_from_json(text).point)
+    except (ValueError, KeyError, TypeError):
+        return ""
 
 
 def _winners(raw: list[Any]) -> tuple[tuple[str, int, str, tuple[int, ...]], ...]:

@@ -9,6 +9,7 @@ from typing import Any
 
 from pydantic import Field
 
+from angel.pruning import Judge, Judgement, make_pruner, replay
 from angel.report._common import NETWORKS, ReportModel
 from angel.report.data._best import StageBest, best_nets
 from angel.report.data._cautions import Caution, cautions
@@ -40,6 +41,13 @@ class StageRow(ReportModel):
     pruner: str = "none"
     pruned: list[PrunedNet] = Field(default_factory=list)
     rungs: list[Rung] = Field(default_factory=list)  # each epoch its pruner judged nets at
+    # a shadow pruner (pruner.shadow) judged every net and pruned none: the nets it would have
+    # ended (judged_at: the epoch of its verdict), the weight adjustments that would have saved,
+    # and the stage's chosen net if it is one of them (a winner the pruner would have lost)
+    shadow: bool = False
+    would_prune: list[PrunedNet] = Field(default_factory=list)
+    would_save: int = 0
+    pruned_winner: str | None = None
 
 
 class PrunedNet(ReportModel):
@@ -89,7 +97,27 @@ class Report(ReportModel):
     notes: list[str]
 
 
-def _stage_row(st: StageInfo, views: list[NetView], judged: dict[str, list[int]]) -> StageRow:
+def _shadow(st: StageInfo, views: list[NetView], record: list[Judgement]) -> list[PrunedNet]:
+    """What a shadow pruner would have ended: its verdicts replayed from the record, as a restarted
+    Monitor replays them (:func:`angel.pruning.replay`)."""
+    pruner = make_pruner(st.pruner_config) if st.pruner_config is not None else None
+    if pruner is None:
+        return []
+    judge = Judge(pruner)
+    by_id = {v.net_id: v for v in views}
+    for v in views:
+        judge.add(v.net_id, (v.point or v.net_id) if st.winners_by == "consistent" else v.net_id)
+    failed = [v.net_id for v in views if v.outcome == "failed"]
+    out = []
+    for what, _, verdict in replay(record, lambda n: judge if n in by_id else None, failed):
+        if what == "pruned" and verdict is not None:
+            out += [PrunedNet(net_id=n, judged_at=verdict.epoch, epochs=by_id[n].epochs, detail=verdict.reason)
+                    for n in verdict.net_ids]
+    return out
+
+
+def _stage_row(st: StageInfo, views: list[NetView], judged: dict[str, list[int]], record: list[Judgement],
+               chosen: str | None) -> StageRow:
     top = st.max_epochs
     pruned = []
     for v in views:
@@ -105,8 +133,19 @@ def _stage_row(st: StageInfo, views: list[NetView], judged: dict[str, list[int]]
         evaluated=sum(1 for v in views if v.curve is not None), precision=st.precision, engine=st.engine,
         weight_adjustments_spent=sum(v.weight_adjustments for v in views),
         weight_adjustments_full=sum(v.connections * top for v in views) if top is not None else None,
-        pruner=st.pruner, pruned=pruned, rungs=rungs,
+        pruner=st.pruner, pruned=pruned, rungs=rungs, **_shadow_fields(st, views, record, chosen),
     )
+
+
+def _shadow_fields(st: StageInfo, views: list[NetView], record: list[Judgement], chosen: str | None
+                   ) -> dict[str, Any]:
+    if not st.shadow:
+        return {}
+    would = _shadow(st, views, record)
+    by_id = {v.net_id: v for v in views}
+    save = sum(by_id[p.net_id].connections * max(0, p.epochs - (p.judged_at or 0)) for p in would)
+    hit = chosen if chosen is not None and any(p.net_id == chosen for p in would) else None
+    return {"shadow": True, "would_prune": would, "would_save": save, "pruned_winner": hit}
 
 
 def build_report(run: RunData, *, throughput: float | None = None, thesis_throughput: bool = False,
@@ -139,7 +178,9 @@ def build_report(run: RunData, *, throughput: float | None = None, thesis_throug
         if what == "judged":
             for net_id, epoch, _ in reports:
                 judged.setdefault(net_id, []).append(epoch)
-    stages = [_stage_row(info.stage(s), [v for v in views if v.stage == s], judged) for s in stage_names]
+    chosen = {b.stage: b.chosen.net_id for b in best if b.chosen is not None}
+    stages = [_stage_row(info.stage(s), [v for v in views if v.stage == s], judged, list(run.state.judgements),
+                         chosen.get(s)) for s in stage_names]
     return Report(
         run_id=run.run_id, name=info.name, status=check.status, status_detail=check.status_detail,
         warnings=list(check.warnings), cautions=cautions(best, views, run.constant_sse), nets=len(views), phases=phases,

@@ -12,6 +12,7 @@ from typing import Any
 
 from angel.events import ChosenNet, Event, Fitness, NetsChosen, NetStarted, RunResumed, SegmentRepair
 from angel.exceptions import StoreError
+from angel.pruning import PrunerConfig
 from angel.report.data._throughput import MeasuredWork, _WorkMeter
 from angel.report.integrity import (
     RecordCheck,
@@ -50,6 +51,8 @@ class StageInfo:
     engine: str = "auto"
     max_epochs: int | None = None  # train.max_epochs (None: unknown)
     pruner: str = "none"  # pruner.kind
+    pruner_config: PrunerConfig | None = None  # with its defaults filled in (None: the descriptor did not load)
+    shadow: bool = False  # pruner.shadow: judged, nothing pruned
 
 
 @dataclass(frozen=True)
@@ -84,7 +87,7 @@ def describe_stages(text: str, base_dir: str | Path | None = None) -> RunInfo:
             extra = sum(m.width for m in loaded.raw_inputs(name))
         stages[name] = StageInfo(name, stage.kind, stage.data, loaded.stage_data(name).n_test, stage.winners.by,
                                  fenns, extra, i, stage.train.precision, stage.train.engine, stage.train.max_epochs,
-                                 stage.pruner.kind)
+                                 stage.pruner.kind, stage.pruner_config(loaded.descriptor.seed), stage.pruner.shadow)
     return RunInfo(loaded.descriptor.name, stages)
 
 
