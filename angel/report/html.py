@@ -118,8 +118,8 @@ def _pruning_text(s: StageRow) -> str:
     if s.pruner == "none":
         return ""
     if s.shadow:
-        full = s.weight_adjustments_full
-        saved = f" ({s.would_save / full:.0%} of every net to max_epochs)" if full else ""
+        grid = s.weight_adjustments_full
+        saved = f" ({s.would_save / grid:.0%} of every net to max_epochs)" if grid else ""
         won = (f"; it would have pruned the chosen net {s.pruned_winner}" if s.pruned_winner
                else "; the chosen net is not among them")
         return (f", shadow pruner {s.pruner}: would have pruned {len(s.would_prune)} of {s.nets} nets, saving "
@@ -167,9 +167,19 @@ def _best(r: Report) -> str:
         "repeat. Errors are relative; weight adjustments to peak = connections x best epoch."))
 
 
-def _repeats(r: Report, pngs: Mapping[str, Path]) -> str:
+def _repeats(r: Report, pngs: Mapping[str, Path], interactive: bool) -> str:
     images = "".join(_png(pngs.get(f"best-{b.stage}.png"), f"best test error per net of {b.stage}") for b in r.best)
-    return f'<div class="pngs">{images}</div>' + "".join(_points(b) for b in r.best)
+    return f'<div class="pngs">{images}</div>' + "".join(_pareto(b, k, interactive) + _points(b)
+                                                         for k, b in enumerate(r.best))
+
+
+def _pareto(b: StageBest, k: int, interactive: bool) -> str:
+    """The stage's points, error against cost, with their Pareto front (two ranked points or more)."""
+    if not interactive or sum(p.relative_mean_best_test_error is not None for p in b.points) < 2:
+        return ""
+    from angel.report.plots import pareto_figure
+
+    return _fig_block(pareto_figure(b), f"pareto-{k}")
 
 
 def _points(b: StageBest) -> str:
@@ -354,7 +364,7 @@ def render_html(report: Report, pngs: Mapping[str, str | Path] | None = None) ->
                     "(PNG) or are left empty (interactive).</div>")
         body += [_surface(s, k, files, interactive) for k, s in enumerate(report.surfaces)]
     if report.best:
-        body += ["<h2>Consistency across repeats</h2>", _repeats(report, files)]
+        body += ["<h2>Consistency across repeats</h2>", _repeats(report, files, interactive)]
     body.append('<pre id="report-errors"></pre>')
     scripts = [f"<script>{_BOOT}</script>"]
     if interactive:

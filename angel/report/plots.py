@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from angel.report.data import CostTable, FitnessSurface, StageBest
+from angel.report.data import CostTable, FitnessSurface, PointRow, StageBest
 
 __all__ = [
     "MAX_SURFACE_EPOCHS", "surface_png", "best_png", "cost_png", "surface_figure", "heatmap_figure",
@@ -366,4 +366,38 @@ def heatmap_figure(s: FitnessSurface) -> Any:
                       legend={"orientation": "h", "y": -0.2})
     fig.update_xaxes(title_text="epochs")
     fig.update_yaxes(title_text="hidden units", dtick=1, row=1, col=1)
+    return fig
+
+
+def pareto_figure(b: StageBest) -> Any:
+    """Each ranked point of a stage: its mean best test error against the weight adjustments its
+    repeats trained, the Pareto front drawn as a line (what an ``nsga2`` chooser searches for), the
+    stage's chosen point marked. A ``plotly`` Figure."""
+    go = _go()
+    rows = [p for p in b.points if p.relative_mean_best_test_error is not None]
+    front = sorted((p for p in rows if p.pareto), key=lambda p: p.mean_weight_adjustments)
+
+    def text(p: PointRow) -> str:
+        extra = (f" ({' + '.join(p.inputs)})" if p.inputs else "") + (f" 1/{p.resolution}" if p.resolution != 1 else "")
+        return f"{p.net}{extra} lr {p.learning_rate:g}" if p.learning_rate is not None else f"{p.net}{extra}"
+
+    fig = go.Figure()
+    fig.add_trace(go.Scatter(x=[p.mean_weight_adjustments for p in rows],
+                             y=[p.relative_mean_best_test_error for p in rows], mode="markers",
+                             marker={"size": 8, "color": "#9aa5b1"}, name="points", text=[text(p) for p in rows],
+                             hovertemplate="%{text}: %{y:.4g} for %{x:.3s} w.a.<extra></extra>"))
+    fig.add_trace(go.Scatter(x=[p.mean_weight_adjustments for p in front],
+                             y=[p.relative_mean_best_test_error for p in front], mode="lines+markers",
+                             line={"shape": "hv", "color": _BEST}, marker={"size": 9, "color": _BEST},
+                             name="Pareto front", text=[text(p) for p in front],
+                             hovertemplate="%{text}: %{y:.4g} for %{x:.3s} w.a.<extra>front</extra>"))
+    c = b.consistent_point
+    if c is not None and c.relative_mean_best_test_error is not None:
+        fig.add_trace(go.Scatter(x=[c.mean_weight_adjustments], y=[c.relative_mean_best_test_error], mode="markers",
+                                 marker={"size": 13, "color": _MEAN, "symbol": "diamond-open"},
+                                 name=f"consistent: {text(c)}"))
+    fig.update_layout(title={"text": f"{b.stage}: error against cost", "font": {"size": 13}}, height=420,
+                      margin={"l": 60, "r": 10, "t": 40, "b": 90}, legend={"orientation": "h", "y": -0.25},
+                      xaxis={"title": {"text": "mean weight adjustments trained"}, "type": "log"},
+                      yaxis={"title": {"text": "mean best test error (relative)"}})
     return fig

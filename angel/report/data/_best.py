@@ -139,6 +139,21 @@ def _point_row(p: Point[NetView], divisor: float) -> PointRow:
     )
 
 
+def _unranked_row(members: Sequence[NetView]) -> PointRow:
+    """A point none of whose repeats has a finite value yet (every one pruned, failed or not yet
+    evaluated): listed with what it cost, ranked nowhere."""
+    m0 = members[0]
+    counted = [v for v in members if v.rank_value() is not None]
+    return PointRow(
+        net="-".join(map(str, m0.layers)), hidden=m0.hidden, extra_layers=list(m0.extra),
+        learning_rate=m0.learning_rate, momentum=m0.momentum, parents=list(m0.parents), nets=len(counted),
+        failed=len(counted), mean_best_test_error=None, std_best_test_error=None, min_best_test_error=None,
+        mean_best_epoch=None, relative_mean_best_test_error=None, connections=m0.connections,
+        mean_weight_adjustments=math.fsum(v.weight_adjustments for v in members) / len(members),
+        inputs=list(m0.inputs), resolution=m0.resolution,
+    )
+
+
 def _mark_pareto(rows: Sequence[PointRow]) -> list[PointRow]:
     """The rows, those on the Pareto front of (mean best test error, mean weight adjustments) marked."""
     scored = [r for r in rows if r.mean_best_test_error is not None]
@@ -179,8 +194,10 @@ def best_nets(views: Sequence[NetView], info: RunInfo, descriptor_name: str | No
         by_best, by_mean = rank(points, "best"), rank(points, "consistent")
         made = _mark_pareto([_point_row(p, divisor) for p in by_best])
         rows = {id(p): row for p, row in zip(by_best, made)}
-        shown = sorted(rows.values(), key=lambda r: (r.hidden, r.net, r.learning_rate or 0, r.momentum or 0,
-                                                     r.inputs, r.resolution))
+        unranked = [_unranked_row(members) for members, p in zip(groups.values(), points)
+                    if p is None and any(v.rank_value() is not None for v in members)]
+        shown = sorted([*rows.values(), *unranked], key=lambda r: (r.hidden, r.net, r.learning_rate or 0,
+                                                                   r.momentum or 0, r.inputs, r.resolution))
         best = _pick(by_best[0].top.net, divisor) if by_best else None
         consistent = _pick(by_mean[0].top.net, divisor) if by_mean else None
         out.append(StageBest(

@@ -75,7 +75,7 @@ def _segments(dom: str) -> dict[str, str]:
             for k, (start, name) in enumerate(marks)}
 
 
-def _check_dom(dom: str, plots: int) -> list[str]:
+def _check_dom(dom: str, plots: int, surfaces: int) -> list[str]:
     problems = []
     body = dom[dom.index("<body"):]
     rendered = re.search(r'data-plots-rendered="(\d+)"', body)
@@ -87,8 +87,10 @@ def _check_dom(dom: str, plots: int) -> list[str]:
     if errors is None or errors.group(1).strip():
         problems.append(f"report-errors: {errors.group(1).strip() if errors else 'missing'}")
     seg = _segments(dom)
-    if len(seg) != plots:
-        problems.append(f"{len(seg)} plot containers, expected {plots}")
+    if len(seg) != surfaces:
+        problems.append(f"{len(seg)} surface and heat-map containers, expected {surfaces}")
+    if len(re.findall(r'<div id="pareto-\d+"[^>]*class="[^"]*js-plotly-plot', body)) != plots - surfaces:
+        problems.append(f"plotly did not take every Pareto container (expected {plots - surfaces})")
     for name, markup in seg.items():
         if "js-plotly-plot" not in markup[:200]:
             problems.append(f"{name}: plotly did not take the container")
@@ -108,16 +110,19 @@ def test_report_renders_in_headless_chromium_without_network(tmp_path: Path) -> 
     write_run(store)
     report, files = make_report(tmp_path / "runs", RUN, tmp_path / "out", overhead_hours=2.0)
     page = files["report.html"].resolve().as_uri()
-    plots = 2 * len(report.surfaces)
-    assert plots == 8
+    surfaces = 2 * len(report.surfaces)
+    assert surfaces == 8
+    paretos = files["report.html"].read_text().count('data-plot="pareto-')  # a stage with 2 ranked points or more
+    assert paretos >= 1
+    plots = surfaces + paretos
 
     extra: tuple[str, ...] = ()
     dom = _run(browser, tmp_path / "profile-1", "--virtual-time-budget=30000", "--dump-dom", page)
-    problems = _check_dom(dom.stdout, plots)
+    problems = _check_dom(dom.stdout, plots, surfaces)
     if any("WebGL" in p for p in problems):  # this Chromium no longer falls back by itself
         extra = SOFTWARE_WEBGL
         dom = _run(browser, tmp_path / "profile-2", "--virtual-time-budget=30000", "--dump-dom", page, extra=extra)
-        problems = _check_dom(dom.stdout, plots)
+        problems = _check_dom(dom.stdout, plots, surfaces)
     assert dom.returncode == 0, dom.stderr[-2000:]
     assert not problems, problems
     console = [line for line in dom.stderr.splitlines() if "CONSOLE" in line]
