@@ -4,6 +4,7 @@ median pruner driving a per-net PyTorch loop, on the same sweep.
 
     python bench/search.py                       # Figure 4's range-FeNN sweep (1-12 hidden x 3 repeats, 800 epochs)
     python bench/search.py --workload site2      # the Site-2 conflicting monolith sweep (1924-H-11, 3000 epochs)
+    python bench/search.py --workload genes      # the wider genetic search's FeNN: inputs x resolution x hidden x rate
     python bench/search.py --quick               # a small version (fewer exemplars and epochs), for a smoke test
     python bench/search.py --json
 
@@ -37,6 +38,11 @@ WORKLOADS: dict[str, dict[str, Any]] = {
     # thesis 7.6.2.4: the conflicting Site-2 monolith, 1924-H-11, peak near 2150 epochs
     "site2": {"kind": "monolith", "scenario": "conflicting_site2", "inputs": None, "epochs": 3000, "patience": 500,
               "eval_every": 10, "pruner_min": 150},
+    # the wider genetic search (descriptors/examples/wider_genetic.yaml's FeNN): which sensors feed it
+    # and their resolution are genes beside hidden units and the learning rate (216 points)
+    "genes": {"kind": "fenn", "scenario": "conflicting_site2", "inputs": "{any_of: [range, colour]}", "epochs": 1000,
+              "patience": None, "eval_every": 1, "pruner_min": 100, "exemplars": 500, "repeats": 2,
+              "learning_rate": "[0.005, 0.02]", "more": "resolution: [1, 2, 4]"},
 }
 
 VARIANTS: dict[str, tuple[str, str]] = {  # name -> (chooser, pruner), YAML flow mappings
@@ -47,7 +53,12 @@ VARIANTS: dict[str, tuple[str, str]] = {  # name -> (chooser, pruner), YAML flow
     "hyperband": ("grid", "{kind: hyperband, min_epochs: MIN, eta: 3}"),
     "optuna-tpe": ("{kind: optuna, sampler: tpe, trials: 6, batch: 2}", "none"),
     "optuna-tpe+asha": ("{kind: optuna, sampler: tpe, trials: 6, batch: 2}", "{kind: asha, min_epochs: MIN, eta: 3}"),
+    "genetic": ("{kind: genetic, population: 8, generations: 5}", "none"),
+    "genetic+asha": ("{kind: genetic, population: 8, generations: 5}", "{kind: asha, min_epochs: MIN, eta: 3}"),
+    "optuna-tpe-40": ("{kind: optuna, sampler: tpe, trials: 40, batch: 8}", "none"),
 }
+DEFAULT_VARIANTS = [v for v in VARIANTS if not v.startswith("genetic") and v != "optuna-tpe-40"]
+GENES_VARIANTS = ["grid", "genetic", "genetic+asha", "optuna-tpe-40", "asha"]
 
 
 @dataclass
@@ -56,7 +67,7 @@ class Row:
     nets: int
     weight_adjustments: int
     of_grid: float
-    winner: int | None  # hidden units of the consistent (or best) pick
+    winner: int | str | None  # hidden units of the consistent (or best) pick (genes: its net id's point)
     winner_grid_error: float | None  # that architecture's mean best test error in the grid run
     within_2pct: bool
     seconds: float
@@ -66,6 +77,7 @@ class Row:
 def _descriptor(w: dict[str, Any], exemplars: int, epochs: int, chooser: str, pruner: str) -> str:
     inputs = f"\n            inputs: {w['inputs']}" if w["inputs"] else ""
     patience = f", patience: {w['patience']}" if w["patience"] and w["patience"] < epochs else ""
+    more = f"\n            {w['more']}" if w.get("more") else ""
     return textwrap.dedent(f"""\
         name: search
         seed: 0
@@ -75,13 +87,13 @@ def _descriptor(w: dict[str, Any], exemplars: int, epochs: int, chooser: str, pr
         stages:
           sweep:
             kind: {w['kind']}
-            data: world{inputs}
+            data: world{inputs}{more}
             hidden: {{from: 1, to: 12}}
-            repeats: 3
+            repeats: {w.get('repeats', 3)}
             chooser: {chooser}
             pruner: {pruner}
             winners: {{by: consistent}}
-            train: {{max_epochs: {epochs}, eval_every: {w['eval_every']}, learning_rate: 0.002, momentum: 0.5{patience}}}
+            train: {{max_epochs: {epochs}, eval_every: {w['eval_every']}, learning_rate: {w.get('learning_rate', 0.002)}, momentum: 0.5{patience}}}
         """)
 
 
@@ -109,13 +121,26 @@ def _farm_run(root: Path, text: str) -> tuple[Any, float]:
         farm.stop()
 
 
-def _grade(report: Any, truth: dict[int, float], best: float) -> tuple[int | None, float | None, bool]:
+def _key(p: Any, genes: bool) -> Any:
+    """What a pick is graded by: its hidden units, or (genes) its whole point."""
+    return (p.net, p.learning_rate, tuple(p.inputs), p.resolution) if genes else p.hidden
+
+
+def _label(key: Any, genes: bool) -> int | str:
+    if not genes:
+        return int(key)
+    net, lr, inputs, res = key
+    return f"{'+'.join(inputs)}/res{res}/{net}/lr{lr:g}"
+
+
+def _grade(report: Any, truth: dict[Any, float], best: float, genes: bool = False
+           ) -> tuple[int | str | None, float | None, bool]:
     (stage,) = report.best
     pick = stage.chosen
     if pick is None:
         return None, None, False
-    err = truth.get(pick.hidden)
-    return pick.hidden, err, err is not None and err <= best * 1.02
+    err = truth.get(_key(pick, genes))
+    return _label(_key(pick, genes), genes), err, err is not None and err <= best * 1.02
 
 
 def _optuna_peer(w: dict[str, Any], exemplars: int, epochs: int, truth: dict[int, float], best: float,
@@ -183,7 +208,8 @@ def _optuna_peer(w: dict[str, Any], exemplars: int, epochs: int, truth: dict[int
 def run(workload: str, quick: bool, variants: list[str], peer_trials: int, min_epochs: int | None = None,
         peers: bool = True) -> list[Row]:
     w = WORKLOADS[workload]
-    exemplars, epochs = (300, max(200, w["epochs"] // 4)) if quick else (1000, w["epochs"])
+    exemplars, epochs = (300, max(200, w["epochs"] // 4)) if quick else (w.get("exemplars", 1000), w["epochs"])
+    genes = workload == "genes"
     minimum = min_epochs or max(10, w["pruner_min"] // (4 if quick else 1))
     rows: list[Row] = []
     truth: dict[int, float] = {}
@@ -196,14 +222,14 @@ def run(workload: str, quick: bool, variants: list[str], peer_trials: int, min_e
             (stage,) = report.stages
             if name == "grid":
                 (sb,) = report.best
-                truth = {p.hidden: p.mean_best_test_error for p in sb.points if p.mean_best_test_error is not None}
+                truth = {_key(p, genes): p.mean_best_test_error for p in sb.points if p.mean_best_test_error is not None}
                 best = min(truth.values())
                 grid_wa = stage.weight_adjustments_spent
-            hidden, err, ok = _grade(report, truth, best)
+            hidden, err, ok = _grade(report, truth, best, genes)
             rows.append(Row(name, stage.nets, stage.weight_adjustments_spent, stage.weight_adjustments_spent / grid_wa,
                             hidden, err, ok, seconds, f"{len(stage.pruned)} pruned" if stage.pruned else ""))
             print(_line(rows[-1]), flush=True)
-    if not peers:
+    if not peers or genes:
         return rows
     try:
         rows.append(_optuna_peer(w, exemplars, epochs, truth, best, peer_trials, minimum))
@@ -229,7 +255,7 @@ def _line(r: Row) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--workload", choices=[*WORKLOADS, "both"], default="fig4")
+    ap.add_argument("--workload", choices=[*WORKLOADS, "both"], default="fig4", help="both: fig4 and site2")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--variant", action="append", choices=list(VARIANTS), help="(repeatable) default: all")
     ap.add_argument("--peer-trials", type=int, default=36, help="trials of Optuna's own TPE + median (default 36, the grid's nets)")
@@ -238,9 +264,9 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     out = {}
-    for wl in (list(WORKLOADS) if args.workload == "both" else [args.workload]):
+    for wl in (["fig4", "site2"] if args.workload == "both" else [args.workload]):
         print(f"{wl}{' (quick)' if args.quick else ''}:", flush=True)
-        out[wl] = [asdict(r) for r in run(wl, args.quick, args.variant or list(VARIANTS), args.peer_trials,
+        out[wl] = [asdict(r) for r in run(wl, args.quick, args.variant or (GENES_VARIANTS if wl == "genes" else DEFAULT_VARIANTS), args.peer_trials,
                                           args.min_epochs, not args.no_peers)]
     if args.json:
         json.dump(out, sys.stdout, indent=2, default=str)

@@ -257,3 +257,21 @@ def test_a_task_net_is_fed_by_a_fenn_read_at_lower_resolution(tmp_path: Path):
     assert len(task) == 1 and task[0].features[0].resolution == 4
     assert task[0].features[0].net_id.startswith("fenn/res4/64-3-11/")
     assert task[0].spec.inputs == 3  # the winner's hidden units
+
+
+def test_a_reused_fenn_says_the_resolution_it_was_trained_at():
+    text = """
+data: {site: {generate: {scenario: conflicting_site2, exemplars: 60}}}
+stages:
+  task:
+    kind: tasknet
+    data: site
+    fenns: [{reuse: {run: earlier, net: fenn/res2/256-3-11/lr0.02/r0, inputs: [range], resolution: RES}}]
+    hidden: [2]
+"""
+    with pytest.raises(DescriptorError, match="256-3-11 takes 256 inputs|1024 wide, but FeNN"):
+        loads(text.replace("RES", "1"))  # at full resolution the range image is 1024 wide
+    loaded = loads(text.replace("RES", "2"))
+    (choice,) = StagedChooser(loaded).propose(History(), 10)
+    (feature,) = Maker(loaded).make(choice).features
+    assert (feature.net_id, feature.modalities, feature.resolution) == ("fenn/res2/256-3-11/lr0.02/r0", ("range",), 2)
