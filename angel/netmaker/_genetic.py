@@ -21,12 +21,16 @@ costs what its fewer inputs cost -- and its fitness aggregates its ``repeats`` n
   that keeps failing, a random unseen point takes its place. Every generation thus trains
   ``population`` new points, so the search costs what a random search of
   ``population x generations`` samples costs.
+* **FeNN mutation.** A Task Net that reads several FeNN stages has one gene per FeNN (which of
+  that stage's winners, best first): a child takes each FeNN from one parent or the other, and a
+  mutation moves one FeNN to a neighbouring winner of its stage.
 * Each generation's randomness comes from a generator seeded by (run seed, stage, generation):
   the same results give the same next generation, in whatever order they arrived.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterator
 
@@ -50,6 +54,7 @@ class GeneticChooser(StageChooser):
         self.mutation = mutation
         self.crossover = crossover
         self._bred: dict[int, list[Index]] = {}  # generation -> its points (fixed once bred)
+        self._digit_spread: list[float] = []  # the parents' spread on each FeNN's winners (FeNN mutation)
 
     def planned(self) -> tuple[int, int, int]:
         """What it breeds is unknown before results: its ``population x generations`` cheapest
@@ -107,6 +112,7 @@ class GeneticChooser(StageChooser):
         pool = [p for p, _ in ranked[: self.population]]
         rank = {p: i for i, p in enumerate(pool)}
         spread = [float(np.std([p[axis] for p in pool])) for axis in range(len(self.space.dims))]
+        self._digit_spread = [float(np.std([self._digits(p[0])[i] for p in pool])) for i in range(len(self._radices))]
         seen = set(evaluated)
         want = min(self.population, self.space.size - len(seen))
         children: list[Index] = []
@@ -140,10 +146,38 @@ class GeneticChooser(StageChooser):
         (so a space without those axes breeds as it did before they existed)."""
         return len(self.space.dims) if any(d > 1 for d in self.space.dims[5:]) else 5
 
-    @staticmethod
-    def _cross(rng: np.random.Generator, a: Index, b: Index, genes: int) -> Index:
+    @functools.cached_property
+    def _radices(self) -> tuple[int, ...]:
+        """FeNN mutation: a Task Net reading several FeNN stages has its winner combination as one
+        gene per FeNN (that stage's winners, best first), so breeding swaps one FeNN at a time and
+        a child can take one parent's range FeNN and the other's colour FeNN. () for one FeNN."""
+        combos = self.space.combos
+        if len(combos) < 2 or len(combos[0]) < 2:
+            return ()
+        radices = tuple(len(dict.fromkeys(c[i] for c in combos)) for i in range(len(combos[0])))
+        return radices if math.prod(radices) == len(combos) else ()
+
+    def _digits(self, flat: int) -> list[int]:
+        """A combination's index as one winner index per FeNN (itertools.product order)."""
+        out = []
+        for d in reversed(self._radices):
+            flat, r = divmod(flat, d)
+            out.append(r)
+        return out[::-1]
+
+    def _flat(self, digits: list[int]) -> int:
+        flat = 0
+        for x, d in zip(digits, self._radices):
+            flat = flat * d + x
+        return flat
+
+    def _cross(self, rng: np.random.Generator, a: Index, b: Index, genes: int) -> Index:
         take = list(rng.random(genes) < 0.5) + [True] * (len(a) - genes)
-        return tuple(x if t else y for x, y, t in zip(a, b, take))  # type: ignore[return-value]
+        child = [x if t else y for x, y, t in zip(a, b, take)]
+        if self._radices:  # FeNN by FeNN
+            pick = rng.random(len(self._radices)) < 0.5
+            child[0] = self._flat([x if t else y for x, y, t in zip(self._digits(a[0]), self._digits(b[0]), pick)])
+        return tuple(child)  # type: ignore[return-value]
 
     def _mutate(self, rng: np.random.Generator, p: Index, spread: list[float]) -> Index:
         out = list(p)
@@ -151,12 +185,23 @@ class GeneticChooser(StageChooser):
         moved_any = False
         for axis in axes:
             if rng.random() < self.mutation:
-                out[axis] = self._step(rng, out[axis], self.space.dims[axis], spread[axis])
+                out[axis] = self._move(rng, axis, out[axis], spread[axis])
                 moved_any = True
         if axes and not moved_any:  # every child differs from its parents somewhere
             axis = axes[int(rng.integers(len(axes)))]
-            out[axis] = self._step(rng, out[axis], self.space.dims[axis], spread[axis])
+            out[axis] = self._move(rng, axis, out[axis], spread[axis])
         return tuple(out)  # type: ignore[return-value]
+
+    def _move(self, rng: np.random.Generator, axis: int, at: int, spread: float) -> int:
+        """One gene moved; a Task Net's FeNN combination by one of its FeNNs, along that stage's
+        winners (FeNN mutation)."""
+        if axis != 0 or not self._radices:
+            return self._step(rng, at, self.space.dims[axis], spread)
+        digits = self._digits(at)
+        movable = [i for i, d in enumerate(self._radices) if d > 1]
+        i = movable[int(rng.integers(len(movable)))]
+        digits[i] = self._step(rng, digits[i], self._radices[i], self._digit_spread[i])
+        return self._flat(digits)
 
     @staticmethod
     def _step(rng: np.random.Generator, at: int, d: int, spread: float) -> int:

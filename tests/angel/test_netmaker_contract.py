@@ -6,6 +6,7 @@ never re-proposes a net; at most n per call; within budget; done once everything
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
 from collections.abc import Callable
@@ -24,6 +25,7 @@ from angel.netmaker import (
     RandomChooser,
     StagedChooser,
     StageSpace,
+    Winner,
     derive_seed,
 )
 
@@ -33,6 +35,10 @@ GENES = StageSpace(stage="s", kind="plain", inputs=20, outputs=3, hidden=tuple(r
                    learning_rates=(0.01, 0.1), momenta=(0.5,), repeats=2, max_epochs=100,
                    input_sets=(("a",), ("b",), ("a", "b")), resolutions=(1, 2),
                    input_widths=((16, 4), (20, 5), (36, 9)))  # the wider search: inputs and resolution as genes
+FENNS = StageSpace(stage="t", kind="tasknet", inputs=0, outputs=3, hidden=(2, 4, 6), extra=((),),
+                   learning_rates=(0.01,), momenta=(0.5,), repeats=2, max_epochs=100,
+                   combos=tuple(itertools.product(*[[Winner(src, r, f"{src}/{r}", (9, h, 3)) for r, h in enumerate((3, 5, 7))]
+                                                    for src in ("a", "b")])))  # FeNN mutation: one gene per FeNN
 
 STAGED = """
 seed: {seed}
@@ -76,6 +82,7 @@ FACTORIES: dict[str, Callable[[int, int | None], Chooser]] = {
     "random": lambda seed, budget: RandomChooser(SPACE, seed, budget, samples=10),
     "genetic": lambda seed, budget: GeneticChooser(SPACE, seed, budget, population=4, generations=3),
     "genetic-genes": lambda seed, budget: GeneticChooser(GENES, seed, budget, population=4, generations=3),
+    "genetic-fenns": lambda seed, budget: GeneticChooser(FENNS, seed, budget, population=4, generations=3),
     "optuna-tpe-genes": lambda seed, budget: OptunaChooser(GENES, seed, budget, sampler="tpe", trials=12, batch=3),
     "staged": _staged,
     **{f"optuna-{s}": (lambda s: lambda seed, budget: OptunaChooser(SPACE, seed, budget, sampler=s,

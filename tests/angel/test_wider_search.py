@@ -20,6 +20,7 @@ from angel.netmaker import (
     Maker,
     RandomChooser,
     StagedChooser,
+    StageSpace,
     Winner,
     stage_space,
 )
@@ -275,3 +276,27 @@ stages:
     (choice,) = StagedChooser(loaded).propose(History(), 10)
     (feature,) = Maker(loaded).make(choice).features
     assert (feature.net_id, feature.modalities, feature.resolution) == ("fenn/res2/256-3-11/lr0.02/r0", ("range",), 2)
+
+
+def test_fenn_mutation_breeds_a_task_net_one_fenn_at_a_time():
+    """A Task Net reading two FeNN stages of 4 winners each: its combination is one gene per FeNN,
+    so children take each FeNN from one parent and mutations move one FeNN at a time."""
+    winners = [[Winner(src, r, f"{src}/{r}", (9, 3 + r, 3)) for r in range(4)] for src in ("a", "b")]
+    import itertools
+
+    space = StageSpace(stage="t", kind="tasknet", inputs=0, outputs=3, hidden=(2,), extra=((),),
+                       learning_rates=(0.01,), momenta=(0.5,), repeats=1, max_epochs=10,
+                       combos=tuple(itertools.product(*winners)))
+    chooser = GeneticChooser(space, seed=1, population=4, generations=4, mutation=0.0, crossover=0.0)
+    assert chooser._radices == (4, 4)
+    assert [chooser._digits(i) for i in (0, 3, 4, 15)] == [[0, 0], [0, 3], [1, 0], [3, 3]]
+    assert all(chooser._flat(chooser._digits(i)) == i for i in range(16))
+    h = History()
+    while not chooser.done(h):
+        h = h.with_chosen(chooser.propose(h, 100))
+        h = h.with_results(ChoiceResult(c, "finished", {"sse": float(c.repeat)}) for c in h.pending())
+    gens = [list(dict.fromkeys(c.winners for c in h.chosen))[k:k + 4] for k in range(0, 16, 4)]
+    for parents, children in zip(gens, gens[1:]):
+        pool = {w for g in gens[: gens.index(parents) + 1] for w in g}  # every point evaluated so far
+        for child in children:  # no crossover: a parent with exactly one FeNN moved
+            assert any(sum(x != y for x, y in zip(child, p)) == 1 for p in pool), (child, pool)
