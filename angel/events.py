@@ -53,6 +53,7 @@ from pydantic import (
 from angel._ids import random_id
 from angel.exceptions import StoreError
 from angel.outcomes import Outcome
+from mammoth_core.spec import MLPSpec
 
 __all__ = [
     "Activation",
@@ -171,6 +172,8 @@ class NetSpec(_Model):
 
     layers: list[Annotated[int, Field(ge=1)]] = Field(min_length=2)
     activations: list[Activation] = []
+    # each first-hidden-layer unit's receptive field, [start, stop) input column ranges (empty: dense)
+    fields: list[list[Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=2, max_length=2)]]] = []
 
     @model_validator(mode="after")
     def _one_activation_per_layer(self) -> NetSpec:
@@ -180,8 +183,17 @@ class NetSpec(_Model):
 
     @property
     def connections(self) -> int:
-        """Weights between layers, biases not counted (the thesis's count)."""
-        return sum(a * b for a, b in zip(self.layers, self.layers[1:]))
+        """Weights between layers, biases not counted (the thesis's count); a first layer with
+        receptive fields counts the weights its units have."""
+        full = sum(a * b for a, b in zip(self.layers, self.layers[1:]))
+        if not self.fields:
+            return full
+        return full - self.layers[0] * self.layers[1] + sum(b - a for f in self.fields for a, b in f)
+
+    def mlp(self) -> MLPSpec:
+        """As :class:`mammoth_core.spec.MLPSpec` (raises :class:`~mammoth_core.exceptions.SpecError`)."""
+        return MLPSpec(tuple(self.layers), tuple(self.activations),
+                       tuple(tuple((a, b) for a, b in f) for f in self.fields))
 
     def __str__(self) -> str:
         return "-".join(str(n) for n in self.layers)

@@ -100,6 +100,7 @@ class StagePlan:
     pruned: Span | None = None  # the least and the most it can spend under its pruner (None: no pruner)
     input_sets: tuple[tuple[str, ...], ...] = ((),)  # raw-input alternatives, where the stage chooses them
     resolutions: tuple[int, ...] = (1,)  # reduction factors of its raw images
+    connectivities: tuple[str, ...] = ("full",)  # first-layer connectivities tried
 
     @property
     def engine_text(self) -> str:
@@ -124,6 +125,8 @@ class StagePlan:
             parts.append(f"{len(self.input_sets)} input sets")
         if len(self.resolutions) > 1:
             parts.append(f"{len(self.resolutions)} resolutions")
+        if len(self.connectivities) > 1:
+            parts.append(f"{len(self.connectivities)} connectivities")
         if len(self.learning_rates) > 1:
             parts.append(f"{len(self.learning_rates)} learning rates")
         if len(self.momenta) > 1:
@@ -145,6 +148,7 @@ class StagePlan:
             "smallest_net": self.smallest, "largest_net": self.largest, "budget": self.budget,
             "precision": self.precision, "engine": self.engine, "engines": list(self.engines),
             "input_sets": [list(s) for s in self.input_sets], "resolutions": list(self.resolutions),
+            "connectivities": list(self.connectivities),
             "pruner": None if self.pruned is None else {"text": self.pruner,
                                                          "weight_adjustments": self.pruned.to_dict()},
         }
@@ -257,10 +261,11 @@ def _stage_plan(loaded: LoadedDescriptor, name: str, budget: int | None) -> Stag
         lo_space = hi_space = stage_space(loaded, name)
     nets, lo, _ = make_chooser(spec, lo_space, seed).planned()
     _, _, hi = make_chooser(spec, hi_space, seed).planned()
-    lo_layers = [layers for layers, _ in lo_space.classes()]
-    hi_layers = [layers for layers, _ in hi_space.classes()]
-    smallest = min(lo_layers, key=lambda ls: (MLPSpec(ls).connections, ls), default=())
-    largest = max(hi_layers, key=lambda ls: (MLPSpec(ls).connections, ls), default=())
+    lo_classes = [(conns, layers) for layers, _, conns in lo_space.classes()]
+    hi_classes = [(conns, layers) for layers, _, conns in hi_space.classes()]
+    lo_layers, hi_layers = [ls for _, ls in lo_classes], [ls for _, ls in hi_classes]
+    smallest = min(lo_classes, default=(0, ()))[1]
+    largest = max(hi_classes, default=(0, ()))[1]
     data = loaded.stage_data(name)
     ins = sorted({ls[0] for ls in lo_layers + hi_layers})
     engines = tuple(dict.fromkeys(choose_engine(i, data.n_train, data.n_test) for i in (ins[0], ins[-1]))) if ins \
@@ -279,6 +284,7 @@ def _stage_plan(loaded: LoadedDescriptor, name: str, budget: int | None) -> Stag
         largest="-".join(map(str, largest)), budget=budget, precision=stage.train.precision,
         engine=stage.train.engine, engines=engines if stage.train.engine == "auto" else (stage.train.engine,),
         pruner=pruner, pruned=pruned, input_sets=lo_space.input_sets, resolutions=lo_space.resolutions,
+        connectivities=lo_space.connectivities,
     )
 
 
@@ -295,8 +301,7 @@ def _pruned(stage: Any, lo_space: Any, hi_space: Any, chosen: int, seed: int) ->
 
     def units(space: Any) -> list[int]:
         out = []
-        for layers, per in space.classes():
-            c = MLPSpec(layers).connections
+        for _, per, c in space.classes():
             out += [c * reps] * per if together else [c] * (per * reps)
         return sorted(out)
 

@@ -237,6 +237,10 @@ class NetJobSpec(BaseModel):
     seed: int
     config: dict[Annotated[str, Field(max_length=64)], bool | int | float | Annotated[str, Field(max_length=64)] | None] = (
         Field(max_length=64))
+    # each first-hidden-layer unit's receptive field: [start, stop) input column ranges (empty: dense)
+    fields: list[Annotated[list[Annotated[list[Annotated[int, Field(ge=0, le=1_000_000)]],
+                                          Field(min_length=2, max_length=2)]], Field(max_length=64)]] = (
+        Field(default_factory=list, max_length=4096))
 
 
 class DataRef(BaseModel):

@@ -77,7 +77,10 @@ def _name(net: Net) -> str:
 
 
 def connections(net: Net) -> int:
-    """Weights between layers, biases not counted: ``connections([1924, 7, 11]) == 13545``."""
+    """Weights between layers, biases not counted: ``connections([1924, 7, 11]) == 13545`` (an
+    :class:`MLPSpec` with receptive fields counts the weights its first-layer units have)."""
+    if isinstance(net, MLPSpec):
+        return net.connections
     layers = _layers(net)
     return sum(a * b for a, b in zip(layers, layers[1:]))
 
@@ -87,8 +90,7 @@ def parameters(net: Net) -> int:
 
     Not the thesis's count; given for comparison with frameworks that count this way.
     """
-    layers = _layers(net)
-    return connections(layers) + sum(layers[1:])
+    return connections(net) + sum(_layers(net)[1:])
 
 
 def weight_adjustments(net: Net, epochs: int) -> int:

@@ -74,7 +74,9 @@ from mammoth_core.state import (
     bundle_key,
     input_mean,
     layer_lr,
+    unit_lr,
 )
+from mammoth_core.state import field_mask as mask_of
 
 __all__ = ["Bundle", "choose_engine", "epoch_flops", "GRAM_MEMORY_LIMIT"]
 
@@ -228,6 +230,7 @@ class _Layout:
     neg_lr: list[torch.Tensor]  # per stacked layer: (N, 1, 1)
     mom: torch.Tensor  # (N, 1, 1)
     masks: list[torch.Tensor | None]  # per stacked layer: zero out padded units of unequal hidden layers
+    field_mask: torch.Tensor | None  # (H, k1): 0 outside each layer-1 unit's receptive field (None: all dense)
     max_epochs: list[int]
     patience: list[int | None]
     checkpoint_every: list[int]
@@ -276,6 +279,8 @@ class Bundle:
             engine_ = choose_engine(data.n_inputs, self.n_train, self.n_test, self.dtype.itemsize)  # type: ignore[assignment]
         if engine_ == "dual" and not all(self._dual_representable(s) for s in states):
             engine_ = "primal"  # a state resumed from primal training has no exemplar coordinates
+        if engine_ == "dual" and any(s.spec.fields for s in states):
+            engine_ = "primal"  # a receptive field's weights do not stay in the span of the exemplars
         self.engine: str = engine_
 
         dev, dt = self.device, self.dtype
@@ -339,6 +344,15 @@ class Bundle:
         cfgs = [s.job.config for s in states]
         mom = [c.momentum for c in cfgs]
         lr1 = [-layer_lr(c, s.spec, 0) for c, s in zip(cfgs, states)]
+        fielded = any(s.spec.fields for s in states)
+        field_mask_ = None
+        if fielded:  # each unit its own step (its fan-in), and its weights outside its field held at 0
+            field_mask_ = torch.ones(h_total, self.k1, dtype=dt)
+            for j, s in enumerate(states):
+                m = mask_of(s.spec, dt)
+                if m is not None:
+                    field_mask_[offs[j]:offs[j + 1], : m.shape[1]] = m
+            field_mask_ = field_mask_.to(dev)
         masks: list[torch.Tensor | None] = []
         for l in range(2, depth + 1):  # output of stacked layer l-1 is layer l of the sizes
             if l < depth and len({sz[l] for sz in sizes}) > 1:
@@ -353,14 +367,17 @@ class Bundle:
             pad=pad, h_total=h_total, offs=offs,
             net_rows=[torch.arange(offs[j], offs[j + 1], device=dev) for j in range(n)],
             gather=gather.flatten().to(dev), scatter=scatter.to(dev),
-            neg_lr1=torch.cat([torch.full((h, 1), lr, dtype=dt) for h, lr in zip(h1, lr1)]).to(dev),
-            uniform_neg_lr1=lr1[0] if len(set(lr1)) == 1 else None,
+            neg_lr1=(torch.cat([torch.tensor([-x for x in unit_lr(c, s.spec)], dtype=dt).view(-1, 1)
+                                for c, s in zip(cfgs, states)]) if fielded
+                     else torch.cat([torch.full((h, 1), lr, dtype=dt) for h, lr in zip(h1, lr1)])).to(dev),
+            uniform_neg_lr1=lr1[0] if len(set(lr1)) == 1 and not fielded else None,
             mom1=torch.cat([torch.full((h, 1), m, dtype=dt) for h, m in zip(h1, mom)]).to(dev),
             uniform_momentum=mom[0] if len(set(mom)) == 1 else None,
             neg_lr=[torch.tensor([-layer_lr(c, s.spec, l) for c, s in zip(cfgs, states)], dtype=dt)
                     .view(n, 1, 1).to(dev) for l in range(1, depth)],
             mom=torch.tensor(mom, dtype=dt).view(n, 1, 1).to(dev),
             masks=masks,
+            field_mask=field_mask_,
             max_epochs=[c.max_epochs for c in cfgs],
             patience=[c.patience for c in cfgs],
             checkpoint_every=[c.checkpoint_every for c in cfgs],
@@ -626,6 +643,8 @@ class Bundle:
             else:
                 step = d1.to(torch.bfloat16) @ self.xa_train_bf16
                 (p.v.mul_(m) if m is not None else p.v.mul_(lay.mom1)).add_(step, alpha=lr)
+            if lay.field_mask is not None:  # no step outside a receptive field: those weights stay 0
+                p.v.mul_(lay.field_mask)
             p.w, p.best = self._step(p.w, p.v, p.best)
             if self.zc is not None and self.xa_t_bf16 is not None:
                 self.zc.add_(p.v.to(torch.bfloat16) @ self.xa_t_bf16)

@@ -39,13 +39,16 @@ _CONFIG_FIELDS = tuple(f.name for f in fields(TrainConfig))  # flat values: no d
 
 
 def _job_dict(job: NetJob) -> dict[str, Any]:
-    return {
+    out = {
         "net_id": job.net_id,
         "layers": list(job.spec.layers),
         "activations": list(job.spec.activations),
         "seed": job.seed,
         "config": {name: getattr(job.config, name) for name in _CONFIG_FIELDS},
     }
+    if job.spec.fields:  # receptive fields; absent for a dense first layer (files from before read the same)
+        out["fields"] = [[list(r) for r in f] for f in job.spec.fields]
+    return out
 
 
 _CODE = {torch.float64: "F64", torch.float32: "F32", torch.float16: "F16", torch.bfloat16: "BF16",

@@ -19,7 +19,7 @@ from torch import nn
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset
-from mammoth_core.state import NetJob, NetState, NetStatus, init_state, input_mean, layer_lr
+from mammoth_core.state import NetJob, NetState, NetStatus, field_mask, init_state, input_mean, layer_lr, unit_lr
 
 __all__ = ["build_module", "plain_net", "train_reference"]
 
@@ -48,6 +48,13 @@ def plain_net(job: NetJob, dtype: torch.dtype = torch.float32, device: str | tor
     groups = [
         {"params": list(lin.parameters()), "lr": layer_lr(job.config, job.spec, l)} for l, lin in enumerate(linears)
     ]
+    mask = field_mask(job.spec, dtype)
+    if mask is not None:  # receptive fields: no gradient outside them, and each unit its own step
+        scale = (torch.tensor(unit_lr(job.config, job.spec), dtype=torch.float64)
+                 / layer_lr(job.config, job.spec, 0)).to(device, dtype)
+        w_scale = (mask.to(device) * scale[:, None])
+        linears[0].weight.register_hook(lambda g: g * w_scale)  # type: ignore[no-untyped-call]
+        linears[0].bias.register_hook(lambda g: g * scale)  # type: ignore[no-untyped-call]
     return state, net, torch.optim.SGD(groups, lr=job.config.learning_rate, momentum=job.config.momentum)
 
 

@@ -1,7 +1,12 @@
-"""Network specifications: fully connected feed-forward MLPs, as the thesis uses them.
+"""Network specifications: feed-forward MLPs, fully connected as the thesis uses them, or with
+receptive fields on the first layer.
 
 An :class:`MLPSpec` is frozen and hashable. ``MLPSpec.parse("1924-7-11")`` is the thesis's
-monolith: 1924 inputs, 7 sigmoid hidden units, 11 sigmoid outputs.
+monolith: 1924 inputs, 7 sigmoid hidden units, 11 sigmoid outputs. ``fields`` (optional) gives
+each first-hidden-layer unit the input columns it connects to -- its receptive field, as sorted,
+disjoint ``(start, stop)`` column ranges -- for the "patterns of connectivity" the thesis names as
+a search axis (3.3, appendix B 2.1.6); every other layer is fully connected. A unit's fan-in is its
+field's size: its initial weights and its step scale by that, as a dense unit's do by all inputs.
 """
 
 from __future__ import annotations
@@ -11,7 +16,7 @@ from typing import Literal, get_args
 
 from mammoth_core.exceptions import SpecError
 
-__all__ = ["Activation", "ACTIVATIONS", "MLPSpec"]
+__all__ = ["Activation", "ACTIVATIONS", "MLPSpec", "row_fields"]
 
 Activation = Literal["sigmoid", "tanh", "relu", "linear"]
 ACTIVATIONS: tuple[Activation, ...] = get_args(Activation)
@@ -27,6 +32,7 @@ class MLPSpec:
 
     layers: tuple[int, ...]
     activations: tuple[Activation, ...] = field(default=())
+    fields: tuple[tuple[tuple[int, int], ...], ...] = field(default=())
 
     def __post_init__(self) -> None:
         layers = tuple(int(n) for n in self.layers)
@@ -44,6 +50,17 @@ class MLPSpec:
             if a not in ACTIVATIONS:
                 raise SpecError(f"unknown activation {a!r}; choose from {', '.join(ACTIVATIONS)}")
         object.__setattr__(self, "activations", acts)
+        fields = tuple(tuple((int(a), int(b)) for a, b in f) for f in self.fields)
+        object.__setattr__(self, "fields", fields)
+        if fields:
+            if len(layers) < 3 or len(fields) != layers[1]:
+                raise SpecError(f"receptive fields are given per first-hidden-layer unit: {layers} needs "
+                                f"{layers[1] if len(layers) > 2 else 0}, got {len(fields)}")
+            for j, f in enumerate(fields):
+                ends = [x for r in f for x in r]
+                if not f or ends != sorted(ends) or any(a >= b for a, b in f) or ends[0] < 0 or ends[-1] > layers[0]:
+                    raise SpecError(f"unit {j}'s receptive field {[list(r) for r in f]} is not sorted, disjoint, "
+                                    f"non-empty column ranges within the {layers[0]} inputs")
 
     @classmethod
     def parse(cls, text: str, activations: tuple[Activation, ...] = ()) -> MLPSpec:
@@ -74,8 +91,18 @@ class MLPSpec:
 
     @property
     def connections(self) -> int:
-        """Weights between layers, biases not counted (the thesis's weight count)."""
-        return sum(a * b for a, b in zip(self.layers, self.layers[1:]))
+        """Weights between layers, biases not counted (the thesis's weight count); a first layer
+        with receptive fields counts the weights its units have."""
+        full = sum(a * b for a, b in zip(self.layers, self.layers[1:]))
+        if not self.fields:
+            return full
+        return full - self.layers[0] * self.layers[1] + sum(self.fan_ins())
+
+    def fan_ins(self) -> tuple[int, ...]:
+        """Each first-hidden-layer unit's inputs: its receptive field's size (all inputs without fields)."""
+        if not self.fields:
+            return (self.layers[0],) * self.layers[1]
+        return tuple(sum(b - a for a, b in f) for f in self.fields)
 
     @property
     def parameters(self) -> int:
@@ -84,3 +111,36 @@ class MLPSpec:
 
     def __str__(self) -> str:
         return "-".join(str(n) for n in self.layers)
+
+
+def row_fields(layout: tuple[tuple[int, tuple[int, ...]], ...], hidden: int) -> tuple[tuple[tuple[int, int], ...], ...]:
+    """Receptive fields over image rows, as Navlab's nets looked at bands of their road images: each
+    of ``hidden`` first-layer units sees one band of every image's rows -- unit ``j`` of ``H`` the
+    rows ``[floor(j R / H), ceil((j + 1) R / H))`` widened by a row on each side, so neighbouring
+    bands overlap -- in every channel; an input block without an image shape is seen whole.
+
+    ``layout``: the inputs' blocks in order, each ``(width, shape)`` with ``shape`` ``(rows, cols)``,
+    ``(channels, rows, cols)`` or ``()``."""
+    out = []
+    for j in range(hidden):
+        ranges: list[tuple[int, int]] = []
+        start = 0
+        for width, shape in layout:
+            if not shape:
+                ranges.append((start, start + width))
+            else:
+                *channels, rows, cols = shape
+                lo = max(0, j * rows // hidden - 1)
+                hi = min(rows, max(j * rows // hidden + 1, -(-(j + 1) * rows // hidden)) + 1)
+                for c in range(channels[0] if channels else 1):
+                    base = start + c * rows * cols
+                    ranges.append((base + lo * cols, base + hi * cols))
+            start += width
+        merged: list[tuple[int, int]] = []
+        for a, b in ranges:  # adjacent blocks become one range
+            if merged and merged[-1][1] == a:
+                merged[-1] = (merged[-1][0], b)
+            else:
+                merged.append((a, b))
+        out.append(tuple(merged))
+    return tuple(out)

@@ -58,6 +58,8 @@ from mammoth_core.spec import MLPSpec
 
 __all__ = [
     "TrainConfig",
+    "unit_lr",
+    "field_mask",
     "NetJob",
     "NetStatus",
     "NetState",
@@ -198,10 +200,31 @@ by the final states of every net of the bundle that has already ended."""
 
 
 def layer_lr(config: TrainConfig, spec: MLPSpec, layer: int) -> float:
-    """The step size of one weight layer under the configured learning-rate convention."""
+    """The step size of one weight layer under the configured learning-rate convention (of a first
+    layer with receptive fields, what a dense unit would take: see :func:`unit_lr`)."""
     if config.lr_scale == "none":
         return config.learning_rate
     return config.learning_rate / math.sqrt(spec.layers[layer])
+
+
+def unit_lr(config: TrainConfig, spec: MLPSpec) -> list[float]:
+    """Each first-hidden-layer unit's step (its weights' and its bias's): ``lr / sqrt(fan-in)``, the
+    fan-in its receptive field's size (:meth:`MLPSpec.fan_ins`); every unit's the layer's when dense."""
+    if config.lr_scale == "none":
+        return [config.learning_rate] * spec.layers[1]
+    return [config.learning_rate / math.sqrt(n) for n in spec.fan_ins()]
+
+
+def field_mask(spec: MLPSpec, dtype: torch.dtype = torch.float32) -> torch.Tensor | None:
+    """``(hidden, inputs)``: 1 where a first-layer weight exists, 0 outside a unit's receptive
+    field; None for a dense first layer."""
+    if not spec.fields:
+        return None
+    m = torch.zeros(spec.layers[1], spec.layers[0], dtype=dtype)
+    for j, f in enumerate(spec.fields):
+        for a, b in f:
+            m[j, a:b] = 1
+    return m
 
 
 def init_state(job: NetJob, dtype: torch.dtype = torch.float32) -> NetState:
@@ -212,10 +235,14 @@ def init_state(job: NetJob, dtype: torch.dtype = torch.float32) -> NetState:
     """
     gen = torch.Generator().manual_seed(job.seed)
     weights, biases = [], []
-    for fan_in, fan_out in zip(job.spec.layers, job.spec.layers[1:]):
-        bound = job.config.init_scale / math.sqrt(fan_in)
-        w = (torch.rand(fan_out, fan_in, generator=gen, dtype=torch.float64) * 2 - 1) * bound
+    for l, (fan_in, fan_out) in enumerate(zip(job.spec.layers, job.spec.layers[1:])):
+        bound: float | torch.Tensor = job.config.init_scale / math.sqrt(fan_in)
+        mask = field_mask(job.spec, torch.float64) if l == 0 else None
+        if mask is not None:  # each unit's own fan-in: its receptive field's
+            bound = job.config.init_scale / torch.tensor(job.spec.fan_ins(), dtype=torch.float64).sqrt()
+        w = (torch.rand(fan_out, fan_in, generator=gen, dtype=torch.float64) * 2 - 1)
         b = (torch.rand(fan_out, generator=gen, dtype=torch.float64) * 2 - 1) * bound
+        w = w * bound if mask is None else w * bound[:, None] * mask  # type: ignore[index]
         weights.append(w.to(dtype))
         biases.append(b.to(dtype))
     return NetState(

@@ -145,7 +145,8 @@ def _summary(i: int, n: dict[str, Any], h: Header, blob: bytes, source: str, fin
     try:
         j = n["job"]
         where = f"{source}: net {j['net_id']!r}"
-        spec = MLPSpec(tuple(j["layers"]), tuple(j["activations"]))
+        spec = MLPSpec(tuple(j["layers"]), tuple(j["activations"]),
+                       tuple(tuple((int(a), int(b)) for a, b in f) for f in j.get("fields", ())))
         job = NetJob(j["net_id"], spec, int(j["seed"]), TrainConfig(**j["config"]))
         absent = [name for name in (f"{p}rng_state", f"{p}train_error", f"{p}test_error") if name not in h.tensors]
         if absent:

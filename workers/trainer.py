@@ -64,7 +64,8 @@ FITNESS_EVERY_S = 0.1  # live fitness messages at most this often per job
 
 
 def job_from_spec(n: P.NetJobSpec) -> NetJob:
-    return NetJob(n.net_id, MLPSpec(tuple(n.layers), tuple(n.activations)), n.seed,
+    fields = tuple(tuple((a, b) for a, b in f) for f in n.fields)
+    return NetJob(n.net_id, MLPSpec(tuple(n.layers), tuple(n.activations), fields), n.seed,
                   TrainConfig(**n.config))  # type: ignore[arg-type]
 
 

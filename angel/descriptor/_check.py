@@ -126,6 +126,20 @@ def _resolution_fits(name: str, stage: Stage, info: DataInfo, report: Report) ->
                "(an NPZ gives one as meta.modalities [name, width, [rows, cols]])")
 
 
+def _rows_fit(name: str, stage: Stage, info: DataInfo, report: Report) -> None:
+    """Receptive fields over image rows need images to read (a Task Net reads FeNN hidden units)."""
+    here: DocPath = ("stages", name, "connectivity")
+    if isinstance(stage, TaskNetStage):
+        report(here, "a Task Net reads its FeNNs' hidden units, not images: connectivity rows is for stages "
+               "that read raw images")
+        return
+    names = stage.input_names()
+    mods = [info.modality(n) for n in names] if names is not None else list(info.modalities)
+    if not any(m is not None and m.shape for m in mods):
+        report(here, f"connectivity rows gives units bands of image rows, but no modality the stage reads in data "
+               f"set {info.name!r} has an image shape (an NPZ gives one as meta.modalities [name, width, [rows, cols]])")
+
+
 def check_stages(
     stages: Mapping[str, Stage],
     stage_names: list[str],
@@ -163,6 +177,8 @@ def check_stages(
                     _modalities_in(info, stage.inputs, (*here, "inputs"), report)
             if ok(name, "resolution", "inputs", "additional_inputs") and max(stage.resolution) > 1:
                 _resolution_fits(name, stage, info, report)
+            if ok(name, "connectivity", "inputs") and "rows" in stage.connectivity:
+                _rows_fit(name, stage, info, report)
             if outputs is not None and outputs != info.n_outputs:
                 report((*here, "outputs"), f"{outputs} outputs, but data set {info.name!r} has "
                        f"{info.n_outputs} target columns")

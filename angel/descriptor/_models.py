@@ -452,7 +452,10 @@ class _Stage(_Model):
     data: str
     outputs: Annotated[Whole, Field(ge=1, le=1_000_000)] | None = None
     activations: Annotated[Activations, BeforeValidator(_activations)] = Activations()
-    connectivity: Literal["full"] = "full"
+    # how the first layer connects, a gene where several are given: full, or receptive fields over
+    # bands of each image's rows (mammoth_core.spec.row_fields)
+    connectivity: Annotated[list[Literal["full", "rows"]], BeforeValidator(_one_or_many), Field(min_length=1, max_length=2),
+                            AfterValidator(_unique)] = ["full"]
     hidden: HiddenSpec
     extra_layers: Annotated[
         list[Annotated[list[HiddenUnits], Field(max_length=MAX_EXTRA_LAYERS)]],
@@ -488,10 +491,14 @@ class _Stage(_Model):
         """How many alternatives of raw inputs the stage tries."""
         return 1
 
+    def connectivities(self) -> tuple[str, ...]:
+        """First-layer connectivities tried, ``full`` first."""
+        return tuple(c for c in ("full", "rows") if c in self.connectivity)
+
     def points(self) -> int:
         """Distinct (hidden layers, learning rate, momentum, inputs, resolution) points of the stage's space."""
         return (len(self.hidden_layers()) * len(self.train.learning_rate) * len(self.train.momentum)
-                * self.input_sets() * len(self.resolution))
+                * self.input_sets() * len(self.resolution) * len(self.connectivity))
 
     @model_validator(mode="after")
     def _pruner_fits(self) -> _Stage:

@@ -238,7 +238,8 @@ class MonitorState:
         if not made:
             return
         self._log(book, E.NetsChosen(run_id=book.run_id, chooser=ev.chooser, nets=[
-            E.ChosenNet(net_id=m.net_id, spec=E.NetSpec(layers=list(m.spec.layers), activations=list(m.spec.activations)),
+            E.ChosenNet(net_id=m.net_id, spec=E.NetSpec(layers=list(m.spec.layers), activations=list(m.spec.activations),
+                                                       fields=[[list(r) for r in f] for f in m.spec.fields]),
                         seed=m.job.seed, stage=m.stage_index,
                         hyperparameters={"choice": choice_to_json(m.choice), "stage_name": m.stage,
                                          "learning_rate": m.job.config.learning_rate,
@@ -373,7 +374,8 @@ class MonitorState:
         nets = [book.nets[n] for n in job.nets]
         specs = tuple(P.NetJobSpec(net_id=n.made.net_id, layers=list(n.made.spec.layers),
                                    activations=list(n.made.spec.activations), seed=n.made.job.seed,
-                                   config=self._config(n)) for n in nets)
+                                   config=self._config(n),
+                                   fields=[[list(r) for r in f] for f in n.made.spec.fields]) for n in nets)
         data = P.DataRef(hash=job.data_hash, name=nets[0].made.data.name, n_inputs=job.n_inputs,
                          n_outputs=job.n_outputs)
         made = nets[0].made  # a bundle's nets share precision, engine and judged epochs (Maker.bundles)

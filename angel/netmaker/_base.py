@@ -34,16 +34,17 @@ from typing import Literal
 from angel.outcomes import Ending
 from angel.ranking import OK_STATUSES, Point, Repeat, rank, repeat_value, score
 from mammoth_core.accounting import connections
+from mammoth_core.spec import MLPSpec, row_fields
 
 __all__ = [
     "Index", "Winner", "NetChoice", "ChoiceResult", "History", "StageSpace", "Chooser", "StageChooser",
     "derive_seed", "select_winners", "fmt_number", "OK_STATUSES",
 ]
 
-Index = tuple[int, int, int, int, int, int, int]
+Index = tuple[int, int, int, int, int, int, int, int]
 """A point of a stage's space by axis: (winner combination, extra-layer alternative, first-hidden-layer
-size, learning rate, momentum, raw-input alternative, resolution) -- each an index into the space's
-list for that axis."""
+size, learning rate, momentum, raw-input alternative, resolution, connectivity) -- each an index into
+the space's list for that axis."""
 
 
 
@@ -100,6 +101,8 @@ class NetChoice:
     max_epochs: int = field(compare=False)
     inputs: tuple[str, ...] = ()
     resolution: int = 1
+    connectivity: str = "full"  # or "rows": receptive fields over bands of image rows
+    weights: int = field(default=0, compare=False)  # its connections where not dense (0: dense)
 
     @property
     def architecture(self) -> str:
@@ -112,11 +115,12 @@ class NetChoice:
     @property
     def point(self) -> tuple[object, ...]:
         """Everything but the repeat: what repeats of one architecture share."""
-        return (self.stage, self.layers, self.learning_rate, self.momentum, self.winners, self.inputs, self.resolution)
+        return (self.stage, self.layers, self.learning_rate, self.momentum, self.winners, self.inputs, self.resolution,
+                self.connectivity)
 
     @property
     def connections(self) -> int:
-        return connections(self.layers)
+        return self.weights or connections(self.layers)
 
     @property
     def cost(self) -> int:
@@ -380,16 +384,22 @@ class StageSpace:
     input_sets: tuple[tuple[str, ...], ...] = ((),)
     resolutions: tuple[int, ...] = (1,)
     input_widths: tuple[tuple[int, ...], ...] = ()
+    connectivities: tuple[str, ...] = ("full",)
+    # [input set][resolution]: the raw inputs' blocks, each (width, image shape), where rows is tried
+    input_layouts: tuple[tuple[tuple[tuple[int, tuple[int, ...]], ...], ...], ...] = ()
 
     def __post_init__(self) -> None:
         want = (len(self.input_sets), len(self.resolutions))
         if want != (1, 1) and (len(self.input_widths) != want[0] or any(len(w) != want[1] for w in self.input_widths)):
             raise ValueError(f"input_widths must be {want[0]} x {want[1]} (input sets x resolutions)")
+        if "rows" in self.connectivities and (len(self.input_layouts) != want[0]
+                                               or any(len(x) != want[1] for x in self.input_layouts)):
+            raise ValueError(f"input_layouts must be {want[0]} x {want[1]} (input sets x resolutions) where rows is tried")
 
     @property
-    def dims(self) -> tuple[int, int, int, int, int, int, int]:
+    def dims(self) -> tuple[int, int, int, int, int, int, int, int]:
         return (len(self.combos), len(self.extra), len(self.hidden), len(self.learning_rates), len(self.momenta),
-                len(self.input_sets), len(self.resolutions))
+                len(self.input_sets), len(self.resolutions), len(self.connectivities))
 
     @property
     def size(self) -> int:
@@ -412,25 +422,41 @@ class StageSpace:
         return self.input_widths[s][r] if self.input_widths else self.inputs
 
     def layers(self, idx: Index) -> tuple[int, ...]:
-        c, e, h, _, _, s, r = idx
+        c, e, h, _, _, s, r, _ = idx
         fed = sum(w.hidden for w in self.combos[c])
         return (self.raw_width(s, r) + fed, self.hidden[h], *self.extra[e], self.outputs)
 
-    def choice(self, idx: Index, repeat: int) -> NetChoice:
-        c, _, _, lr, m, s, r = idx
-        return NetChoice(self.stage, self.layers(idx), self.learning_rates[lr], self.momenta[m],
-                         self.combos[c], repeat, self.max_epochs, self.input_sets[s], self.resolutions[r])
+    def fields(self, idx: Index) -> tuple[tuple[tuple[int, int], ...], ...]:
+        """The first layer's receptive fields at this point (() where it is dense)."""
+        _, _, h, _, _, s, r, k = idx
+        if self.connectivities[k] == "full":
+            return ()
+        return row_fields(self.input_layouts[s][r], self.hidden[h])
 
-    def classes(self) -> Iterator[tuple[tuple[int, ...], int]]:
-        """Each architecture (layers) of the space, per input set and resolution, with how many
-        points share it (rates x momenta)."""
+    def connections(self, idx: Index) -> int:
+        """Its weights (biases not counted): a first layer with receptive fields counts its own."""
+        layers = self.layers(idx)
+        f = self.fields(idx)
+        return MLPSpec(layers, fields=f).connections if f else connections(layers)
+
+    def choice(self, idx: Index, repeat: int) -> NetChoice:
+        c, _, _, lr, m, s, r, k = idx
+        rows = self.connectivities[k] != "full"
+        return NetChoice(self.stage, self.layers(idx), self.learning_rates[lr], self.momenta[m],
+                         self.combos[c], repeat, self.max_epochs, self.input_sets[s], self.resolutions[r],
+                         self.connectivities[k], self.connections(idx) if rows else 0)
+
+    def classes(self) -> Iterator[tuple[tuple[int, ...], int, int]]:
+        """Each architecture of the space (layers, per input set, resolution and connectivity) with
+        how many points share it (rates x momenta) and its connections."""
         per = len(self.learning_rates) * len(self.momenta)
-        c, e, h, _, _, s, r = self.dims
-        for ci, ei, hi, si, ri in itertools.product(range(c), range(e), range(h), range(s), range(r)):
-            yield self.layers((ci, ei, hi, 0, 0, si, ri)), per
+        c, e, h, _, _, s, r, k = self.dims
+        for ci, ei, hi, si, ri, ki in itertools.product(range(c), range(e), range(h), range(s), range(r), range(k)):
+            idx = (ci, ei, hi, 0, 0, si, ri, ki)
+            yield self.layers(idx), per, self.connections(idx)
 
     def cost(self, idx: Index) -> int:
-        return connections(self.layers(idx)) * self.max_epochs
+        return self.connections(idx) * self.max_epochs
 
     def net_id(self, choice: NetChoice) -> str:
         """Stable, readable: ``range_fenn/1024-9-11/lr0.002/r2``.
@@ -447,6 +473,8 @@ class StageSpace:
             parts.append("+".join(choice.inputs))
         if len(self.resolutions) > 1:
             parts.append(f"res{choice.resolution}")
+        if len(self.connectivities) > 1 or choice.connectivity != "full":
+            parts.append(choice.connectivity)
         parts += [choice.architecture, f"lr{fmt_number(choice.learning_rate)}"]
         if len(self.momenta) > 1:
             parts.append(f"m{fmt_number(choice.momentum)}")

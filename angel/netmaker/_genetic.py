@@ -38,7 +38,6 @@ import numpy as np
 
 from angel.netmaker._base import History, Index, NetChoice, StageChooser, StageSpace, derive_seed
 from angel.netmaker._random import sample_points
-from mammoth_core.accounting import connections
 
 __all__ = ["GeneticChooser"]
 
@@ -60,7 +59,7 @@ class GeneticChooser(StageChooser):
         """What it breeds is unknown before results: its ``population x generations`` cheapest
         points to its dearest."""
         k = min(self.population * self.generations, self.space.size)
-        classes = sorted((connections(layers) * self.space.max_epochs, n) for layers, n in self.space.classes())
+        classes = sorted((conns * self.space.max_epochs, n) for _, n, conns in self.space.classes())
 
         def take(items: list[tuple[int, int]]) -> int:
             left, total = k, 0
@@ -142,8 +141,8 @@ class GeneticChooser(StageChooser):
 
     @property
     def _genes(self) -> int:
-        """Genes crossed: the first five axes, and inputs and resolution where the stage varies them
-        (so a space without those axes breeds as it did before they existed)."""
+        """Genes crossed: the first five axes, and inputs, resolution and connectivity where the stage
+        varies them (so a space without those axes breeds as it did before they existed)."""
         return len(self.space.dims) if any(d > 1 for d in self.space.dims[5:]) else 5
 
     @functools.cached_property

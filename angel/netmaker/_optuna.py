@@ -32,7 +32,6 @@ import numpy as np
 
 from angel.netmaker._base import History, Index, NetChoice, StageChooser, StageSpace, derive_seed
 from angel.netmaker._random import sample_points
-from mammoth_core.accounting import connections
 
 if TYPE_CHECKING:
     import optuna
@@ -42,7 +41,7 @@ __all__ = ["OptunaChooser", "SAMPLERS", "optuna_missing"]
 Sampler = Literal["tpe", "cmaes", "gp", "nsga2"]
 SAMPLERS: tuple[Sampler, ...] = ("tpe", "cmaes", "gp", "nsga2")
 _ASK_TRIES = 10  # asks that repeat a point, before a random unseen one stands in (a GP fit costs ~0.1 s an ask)
-_AXES = ("combo", "extra", "hidden", "lr", "momentum", "inputs", "resolution")  # Index order
+_AXES = ("combo", "extra", "hidden", "lr", "momentum", "inputs", "resolution", "connectivity")  # Index order
 
 
 def optuna_missing() -> str | None:
@@ -69,8 +68,7 @@ class OptunaChooser(StageChooser):
     def planned(self) -> tuple[int, int, int]:
         """Which points it asks for is unknown before results: its ``trials`` cheapest points to its dearest."""
         k = self.trials
-        costs = sorted(c for layers, n in self.space.classes()
-                       for c in [connections(layers) * self.space.max_epochs] * n)
+        costs = sorted(c for _, n, conns in self.space.classes() for c in [conns * self.space.max_epochs] * n)
         r = self.space.repeats
         return k * r, sum(costs[:k]) * r, sum(costs[::-1][:k]) * r
 
@@ -181,7 +179,7 @@ class OptunaChooser(StageChooser):
                 study.tell(trial, state=optuna.trial.TrialState.FAIL)
         fill = sample_points(self.space, 1, rng, exclude=seen)
         if not fill:
-            return None, (0, 0, 0, 0, 0, 0, 0)
+            return None, (0, 0, 0, 0, 0, 0, 0, 0)
         p = fill[0]
         study.enqueue_trial({name: v for name, v, d in zip(_AXES, p, self.space.dims) if d > 1})
         return study.ask(dists), p

@@ -85,6 +85,9 @@ def stage_space(loaded: LoadedDescriptor, name: str,
         resolutions=resolutions,
         input_widths=(tuple(tuple(sum(m.at(f).width for m in ms) for f in resolutions) for ms in sets)
                       if chosen or len(resolutions) > 1 else ()),
+        connectivities=stage.connectivities(),
+        input_layouts=(tuple(tuple(tuple((m.at(f).width, m.at(f).shape) for m in ms) for f in resolutions) for ms in sets)
+                       if "rows" in stage.connectivity else ()),
         outputs=loaded.outputs(name),
         hidden=stage.hidden_values(),
         extra=tuple(tuple(e) for e in stage.extra_layers),

@@ -29,7 +29,7 @@ from angel.exceptions import UsageError
 from angel.netmaker._base import NetChoice, StageSpace, Winner, derive_seed
 from angel.netmaker._staged import stage_space
 from angel.pruning import judged_epochs
-from mammoth_core.spec import MLPSpec
+from mammoth_core.spec import MLPSpec, row_fields
 from mammoth_core.job import EngineMode, NetJob, Precision, TrainConfig, bundle_key
 
 __all__ = ["DataSource", "FennInput", "MadeNet", "BundlePlan", "Maker", "file_sha256"]
@@ -168,13 +168,23 @@ class Maker:
         return DataSource(info.name, "generate", mods, scenario=gen.scenario, exemplars=gen.exemplars, seed=gen.seed,
                           resolution=res)
 
-    def _raw_width(self, source: DataSource, stage: str) -> int:
+    def _raw_layout(self, source: DataSource, stage: str) -> tuple[tuple[int, tuple[int, ...]], ...]:
+        """The net's raw inputs as blocks (width, image shape), at its resolution."""
         info = self.loaded.stage_data(stage)
         try:
             mods = [info.modality(n) for n in source.modalities]
-            return sum(m.at(source.resolution).width for m in mods if m is not None)
+            return tuple((m.at(source.resolution).width, m.at(source.resolution).shape) for m in mods if m is not None)
         except ValueError as e:
             raise UsageError(f"stage {stage!r}: {e}") from None
+
+    def _fields(self, choice: NetChoice, layout: tuple[tuple[int, tuple[int, ...]], ...]
+                ) -> tuple[tuple[tuple[int, int], ...], ...]:
+        if choice.connectivity == "full":
+            return ()
+        if choice.connectivity != "rows" or len(choice.layers) < 3:
+            raise UsageError(f"choice {choice.architecture} of stage {choice.stage!r}: no connectivity "
+                             f"{choice.connectivity!r} for it")
+        return row_fields(layout, choice.layers[1])
 
     def _features(self, stage: str, winners: tuple[Winner, ...]) -> tuple[FennInput, ...]:
         sources = self.loaded.fenn_sources(stage)
@@ -191,11 +201,16 @@ class Maker:
         stage = loaded.stage(choice.stage)
         features = self._features(choice.stage, choice.winners) if isinstance(stage, TaskNetStage) else ()
         data = self.data_source(choice.stage, choice)
-        expected = self._raw_width(data, choice.stage) + sum(f.units for f in features)
+        layout = self._raw_layout(data, choice.stage)
+        expected = sum(w for w, _ in layout) + sum(f.units for f in features)
         if choice.layers[0] != expected or choice.layers[-1] != loaded.outputs(choice.stage):
             raise UsageError(f"choice {choice.architecture} does not fit stage {choice.stage!r}: it takes "
                              f"{expected} inputs and gives {loaded.outputs(choice.stage)} outputs")
         acts = (stage.activations.hidden,) * (len(choice.layers) - 2) + (stage.activations.output,)
+        spec = MLPSpec(choice.layers, acts, self._fields(choice, layout))
+        if spec.connections != choice.connections:
+            raise UsageError(f"choice {choice.architecture} of stage {choice.stage!r} says {choice.connections} "
+                             f"weights; its receptive fields give {spec.connections}")
         t = stage.train
         config = TrainConfig(
             max_epochs=t.max_epochs, learning_rate=choice.learning_rate, momentum=choice.momentum,
@@ -208,7 +223,7 @@ class Maker:
             stage=choice.stage,
             stage_index=loaded.order.index(choice.stage),
             kind=stage.kind,
-            job=NetJob(net_id, MLPSpec(choice.layers, acts), self.seed_of(choice), config),
+            job=NetJob(net_id, spec, self.seed_of(choice), config),
             data=data,
             features=features,
             fitness=tuple(stage.fitness),

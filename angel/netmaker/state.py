@@ -241,6 +241,8 @@ def choice_to_json(c: NetChoice) -> str:
         d["inputs"] = list(c.inputs)
     if c.resolution != 1:
         d["resolution"] = c.resolution
+    if c.connectivity != "full":
+        d["connectivity"], d["weights"] = c.connectivity, c.weights
     return json.dumps(d)
 
 
@@ -248,4 +250,5 @@ def choice_from_json(text: str) -> NetChoice:
     d = json.loads(text)
     return NetChoice(d["stage"], tuple(d["layers"]), float(d["lr"]), float(d["m"]),
                      tuple(_winner_from_json(w) for w in d["winners"]),
-                     int(d["repeat"]), int(d["max_epochs"]), tuple(d.get("inputs", ())), int(d.get("resolution", 1)))
+                     int(d["repeat"]), int(d["max_epochs"]), tuple(d.get("inputs", ())), int(d.get("resolution", 1)),
+                     str(d.get("connectivity", "full")), int(d.get("weights", 0)))

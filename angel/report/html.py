@@ -183,7 +183,8 @@ def _pareto(b: StageBest, k: int, interactive: bool) -> str:
 
 
 def _points(b: StageBest) -> str:
-    rows = [(p.net, p.learning_rate, p.momentum, " + ".join(p.parents) or " + ".join(p.inputs),
+    rows = [(p.net + (f" ({p.connectivity})" if p.connectivity != "full" else ""), p.learning_rate, p.momentum,
+             " + ".join(p.parents) or " + ".join(p.inputs),
              "" if p.resolution == 1 else f"1/{p.resolution}", p.nets, p.failed,
              fmt.err(p.relative_mean_best_test_error),
              fmt.err(p.std_best_test_error / b.divisor if p.std_best_test_error is not None else None, 3),

@@ -379,6 +379,7 @@ def pareto_figure(b: StageBest) -> Any:
 
     def text(p: PointRow) -> str:
         extra = (f" ({' + '.join(p.inputs)})" if p.inputs else "") + (f" 1/{p.resolution}" if p.resolution != 1 else "")
+        extra += f" {p.connectivity}" if p.connectivity != "full" else ""
         return f"{p.net}{extra} lr {p.learning_rate:g}" if p.learning_rate is not None else f"{p.net}{extra}"
 
     fig = go.Figure()

@@ -1,7 +1,8 @@
 # The thesis's wider genetic search (appendix B 2.1.6): besides hidden units and learning
-# parameters, which sensors feed a FeNN ("automatic FeNN generation") and the resolution it reads
-# them at are genes. A net read at half resolution has a quarter of the inputs, so it costs a
-# quarter of the weight adjustments: the search pays for what it tries.
+# parameters, which sensors feed a FeNN ("automatic FeNN generation"), the resolution it reads
+# them at and its pattern of connectivity are genes. A net read at half resolution has a quarter
+# of the inputs, one with receptive fields only the weights its fields hold, so each costs what it
+# trains: the search pays for what it tries.
 name: wider_genetic
 seed: 3
 
@@ -15,6 +16,7 @@ stages:
     data: site2
     inputs: {any_of: [range, colour]}   # range; colour; range + colour
     resolution: [1, 2, 4]               # 16 x 64 range -> 8 x 32 -> 4 x 16; 3 x 15 x 20 colour -> 3 x 8 x 10 -> 3 x 4 x 5
+    connectivity: [full, rows]          # rows: each hidden unit sees one band of every image's rows (Navlab's receptive fields)
     hidden: {from: 1, to: 12}
     repeats: 2
     train: {max_epochs: 1000, learning_rate: [0.005, 0.02]}

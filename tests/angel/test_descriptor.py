@@ -89,7 +89,7 @@ def test_defaults():
     assert (s.train.eval_every, s.train.checkpoint_every, s.train.patience, s.train.lr_scale) == (1, 0, None, "sqrt_fan_in")
     assert (s.train.precision, s.train.engine) == ("fp32", "auto")
     assert (s.fitness, s.winners.by, s.winners.count, s.extra_layers) == (["sse"], "consistent", 1, [[]])
-    assert (s.activations.hidden, s.activations.output, s.connectivity) == ("sigmoid", "sigmoid", "full")
+    assert (s.activations.hidden, s.activations.output, s.connectivity) == ("sigmoid", "sigmoid", ["full"])
     assert loaded.data["e"].generate is not None and loaded.data["e"].generate.exemplars == 1000
     assert loaded.data["e"].n_inputs == 49 and loaded.data["e"].n_outputs == 1
 

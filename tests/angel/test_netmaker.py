@@ -175,7 +175,7 @@ def _figure4_history(by: str) -> tuple[StageSpace, History]:
     """9 hidden units consistently good; 12 has the single best net but is erratic (Figure 4)."""
     space = StageSpace("f", "fenn", 1024, 11, (9, 12), ((),), (0.002,), (0.5,), 3, 800, winners_by=by)  # type: ignore[arg-type]
     errors = {9: [10.0, 10.5, 11.0], 12: [9.0, 15.0, 16.0]}
-    chosen = [space.choice((0, 0, h, 0, 0, 0, 0), r) for h in range(2) for r in range(3)]
+    chosen = [space.choice((0, 0, h, 0, 0, 0, 0, 0), r) for h in range(2) for r in range(3)]
     results = [ChoiceResult(c, "finished", {"sse": errors[c.hidden[0]][c.repeat]}) for c in chosen]
     return space, History(chosen, results)
 
@@ -284,7 +284,7 @@ def test_maker_makes_what_the_thesis_would_train():
     loaded = load(SITE2)
     maker = Maker(loaded)
     space = stage_space(loaded, "range_fenn")
-    choice = space.choice((0, 0, space.hidden.index(9), 0, 0, 0, 0), 2)
+    choice = space.choice((0, 0, space.hidden.index(9), 0, 0, 0, 0, 0), 2)
     net = maker.make(choice)
     assert net.net_id == "range_fenn/1024-9-11/lr0.002/r2"
     assert net.spec == MLPSpec((1024, 9, 11), ("sigmoid", "sigmoid"))
@@ -299,10 +299,10 @@ def test_maker_makes_what_the_thesis_would_train():
 def test_seed_depends_on_run_stage_architecture_and_repeat_only():
     loaded = load(SITE2)
     space = stage_space(loaded, "range_fenn")
-    a = space.choice((0, 0, 3, 0, 0, 0, 0), 1)
+    a = space.choice((0, 0, 3, 0, 0, 0, 0, 0), 1)
     maker = Maker(loaded)
     assert maker.seed_of(a) == Maker(loaded).seed_of(a) == derive_seed(0, "range_fenn", "1024-4-11", 1)
-    assert maker.seed_of(a) != maker.seed_of(space.choice((0, 0, 3, 0, 0, 0, 0), 2))
+    assert maker.seed_of(a) != maker.seed_of(space.choice((0, 0, 3, 0, 0, 0, 0, 0), 2))
     assert maker.seed_of(a) != Maker(loaded, seed=1).seed_of(a)
     # a different learning rate trains from the same initial weights
     other = NetChoice(a.stage, a.layers, 0.01, a.momentum, a.winners, a.repeat, a.max_epochs)

@@ -31,6 +31,7 @@ from mammoth_core.data.modality import Modality, decimate
 from mammoth_core.data.npz import load_npz, save_npz
 from mammoth_core.exceptions import DataError
 from mammoth_core.mammoth import FrozenNet, task_dataset
+from mammoth_core.spec import row_fields
 from mammoth_core.state import NetState
 from mammoth_core.train import train
 
@@ -152,7 +153,7 @@ def test_inputs_any_of_tries_every_subset_at_every_resolution():
     # range 16 x 64 -> 8 x 32 -> 4 x 16; colour 3 x 15 x 20 -> 3 x 8 x 10 -> 3 x 4 x 5
     assert space.input_widths == ((1024, 256, 64), (900, 240, 60), (1924, 496, 124))
     assert space.size == 2 * 3 * 3
-    c = space.choice((0, 0, 1, 0, 0, 2, 1), 1)
+    c = space.choice((0, 0, 1, 0, 0, 2, 1, 0), 1)
     assert (c.inputs, c.resolution, c.layers) == (("range", "colour"), 2, (496, 3, 11))
     assert c.cost == (496 * 3 + 3 * 11) * 30  # the reduced net's connections x max epochs
     assert Maker(loaded).net_id(c) == "fenn/range+colour/res2/496-3-11/lr0.02/r1"
@@ -217,7 +218,7 @@ def test_the_genetic_chooser_breeds_inputs_and_resolution():
 
 def test_choices_with_genes_survive_the_record_and_old_records_read_the_same():
     space = stage_space(loads(_wide()), "fenn")
-    c = space.choice((0, 0, 0, 0, 0, 1, 2), 0)
+    c = space.choice((0, 0, 0, 0, 0, 1, 2, 0), 0)
     assert choice_from_json(choice_to_json(c)) == c
     w = Winner("fenn", 0, "fenn/colour/res4/60-2-11/lr0.02/r0", (60, 2, 11), ("colour",), 4)
     t = type(c)("task", (2, 2, 11), 0.02, 0.5, (w,), 0, 30)
@@ -300,3 +301,30 @@ def test_fenn_mutation_breeds_a_task_net_one_fenn_at_a_time():
         pool = {w for g in gens[: gens.index(parents) + 1] for w in g}  # every point evaluated so far
         for child in children:  # no crossover: a parent with exactly one FeNN moved
             assert any(sum(x != y for x, y in zip(child, p)) == 1 for p in pool), (child, pool)
+
+
+def test_connectivity_rows_gives_receptive_fields_and_counts_their_weights(tmp_path: Path):
+    text = _wide("[range, colour]").replace("    resolution: [4, 1, 2]", "    resolution: [1, 2]\n    connectivity: [rows, full]")
+    loaded = loads(text)
+    space = stage_space(loaded, "fenn")
+    assert space.connectivities == ("full", "rows") and space.size == 2 * 2 * 2
+    c = space.choice((0, 0, 1, 0, 0, 0, 1, 1), 0)  # 3 hidden units on half-resolution images, rows
+    assert (c.connectivity, c.resolution, c.layers) == ("rows", 2, (496, 3, 11))
+    net = Maker(loaded).make(c)
+    assert net.net_id == "fenn/res2/rows/496-3-11/lr0.02/r0"
+    want = row_fields(((256, (8, 32)), (240, (3, 8, 10))), 3)
+    assert net.spec.fields == want and net.spec.connections == c.connections == c.cost // 30
+    assert c.connections == sum(b - a for f in want for a, b in f) + 3 * 11 < 496 * 3 + 3 * 11
+    assert choice_from_json(choice_to_json(c)) == c and choice_from_json(choice_to_json(c)).connections == c.connections
+    dense = space.choice((0, 0, 1, 0, 0, 0, 1, 0), 0)
+    assert dense.connectivity == "full" and Maker(loaded).make(dense).spec.fields == ()
+    save_npz(_images(6, 2).select(["imu"]), tmp_path / "imu.npz")
+    flat = f"""
+data: {{d: {{path: {tmp_path / 'imu.npz'}}}}}
+stages:
+  s: {{kind: plain, data: d, hidden: [2], connectivity: rows}}
+"""
+    with pytest.raises(DescriptorError, match="no modality the stage reads in data set 'd' has an image shape"):
+        loads(flat)
+    with pytest.raises(DescriptorError, match="connectivity rows is for stages that read raw images"):
+        loads(_wide().replace("    fenns: [fenn]", "    fenns: [fenn]\n    connectivity: rows"))

@@ -609,3 +609,49 @@ def test_pruned_nets_leave_a_running_bundle_which_trains_on(tmp_path: Path, farm
     assert len(got[0]) == len(want[0]) == 3001 and pairs
     worst = max(abs(x - y) / abs(y) for x, y in pairs)
     assert worst < 1e-4, f"the survivor's curve moved {worst:.2g} (relative) when its bundle shrank"
+
+
+def test_the_wider_genes_train_on_a_real_worker(tmp_path: Path, farms: list[Farm]) -> None:
+    """Resolution and receptive fields reach the Trainer: each net trains on its own data at its
+    resolution, a net with receptive fields keeps every weight outside them at 0, and each costs
+    the weights it has (connections x epochs, as its record and the report count them)."""
+    from angel.report.data import build_report
+    from angel.report.data._run import read_run
+    from mammoth_core.state import field_mask
+
+    desc = tmp_path / "genes.yaml"
+    desc.write_text(textwrap.dedent("""\
+        name: genes
+        data:
+          edges: {generate: {scenario: edges, exemplars: 300, seed: 1}}
+        stages:
+          edges:
+            kind: plain
+            data: edges
+            hidden: [2, 3]
+            resolution: [1, 2]
+            connectivity: [full, rows]
+            train: {max_epochs: 60, learning_rate: 0.1, checkpoint_every: 60}
+        """))
+    farm = Farm(tmp_path / "farm", 1)
+    farms.append(farm)
+    run = farm.submit(desc)
+    farm.wait(run)
+    _assert_complete(farm.store, run, 8)
+    state = farm.store.state(run)
+    assert sorted(state.nets) == sorted(f"edges/res{r}/{c}/{i}-{h}-1/lr0.1/r0" for r, i in ((1, 49), (2, 16))
+                                        for c in ("full", "rows") for h in (2, 3))
+    for net_id, rec in state.nets.items():
+        assert rec.spec is not None and rec.weight_adjustments == rec.spec.connections * 60, net_id
+        (best,) = [c.file for c in rec.checkpoints if c.purpose == "best"][-1:]
+        (s,) = [x for x in farm.store.load_checkpoint(run, best) if x.net_id == net_id]
+        mask = field_mask(s.spec)
+        assert (mask is not None) == ("/rows/" in net_id), net_id
+        if mask is not None:
+            assert s.spec.connections < s.spec.layers[0] * s.spec.layers[1] + s.spec.layers[1]
+            assert bool((s.weights[0][mask == 0] == 0).all()) and bool((s.best_weights[0][mask == 0] == 0).all())
+    report = build_report(read_run(farm.store, run))
+    (row,) = report.stages
+    assert row.weight_adjustments_spent == sum(r.weight_adjustments for r in state.nets.values())
+    assert {(p.resolution, p.connectivity) for p in report.best[0].points} == {(1, "full"), (1, "rows"), (2, "full"),
+                                                                               (2, "rows")}

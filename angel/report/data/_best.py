@@ -40,6 +40,7 @@ class NetPick(ReportModel):
     weight_adjustments_to_peak: int | None
     inputs: list[str] = []  # the raw modalities it read, where its stage chose them
     resolution: int = 1  # the factor its raw images were reduced by
+    connectivity: str = "full"  # or rows: receptive fields over bands of image rows
 
 
 class PointRow(ReportModel):
@@ -61,6 +62,7 @@ class PointRow(ReportModel):
     connections: int
     inputs: list[str] = []
     resolution: int = 1
+    connectivity: str = "full"
     # weight adjustments its repeats trained (connections x epochs), their mean; and whether it is on
     # the stage's Pareto front of (mean best test error, that cost): no other point is at least as
     # good on both and better on one (what an nsga2 chooser searches for)
@@ -96,8 +98,8 @@ def _pick(v: NetView, divisor: float) -> NetPick:
         outcome=v.outcome or v.phase, epochs=v.epochs, best_epoch=epoch, best_test_error=err,
         relative_best_test_error=None if err is None else err / divisor, train_error_at_best=tr,
         connections=v.connections,
-        weight_adjustments_to_peak=None if epoch is None else weight_adjustments(v.layers, epoch),
-        inputs=list(v.inputs), resolution=v.resolution,
+        weight_adjustments_to_peak=None if epoch is None else weight_adjustments(v.spec, epoch),
+        inputs=list(v.inputs), resolution=v.resolution, connectivity=v.connectivity,
     )
 
 
@@ -109,7 +111,7 @@ def _point_order(v: NetView) -> tuple[object, ...]:
     """The canonical order of a net's point, as the NetMaker's (:class:`~angel.netmaker.NetChoice`):
     layers, learning rate, momentum, FeNN winners (by source, rank, net id, layers), inputs, resolution."""
     winners = v.winners or tuple(("", 0, p, ()) for p in v.parents)
-    return (v.layers, _num(v.learning_rate), _num(v.momentum), winners, v.inputs, v.resolution)
+    return (v.layers, _num(v.learning_rate), _num(v.momentum), winners, v.inputs, v.resolution, v.connectivity)
 
 
 def _score_point(members: Sequence[NetView]) -> Point[NetView] | None:
@@ -135,7 +137,7 @@ def _point_row(p: Point[NetView], divisor: float) -> PointRow:
         min_best_test_error=p.best, mean_best_epoch=math.fsum(epochs) / len(epochs) if epochs else None,
         relative_mean_best_test_error=None if mean is None else mean / divisor, connections=m0.connections,
         mean_weight_adjustments=math.fsum(r.net.weight_adjustments for r in p.repeats) / len(p.repeats),
-        inputs=list(m0.inputs), resolution=m0.resolution,
+        inputs=list(m0.inputs), resolution=m0.resolution, connectivity=m0.connectivity,
     )
 
 
@@ -150,7 +152,7 @@ def _unranked_row(members: Sequence[NetView]) -> PointRow:
         failed=len(counted), mean_best_test_error=None, std_best_test_error=None, min_best_test_error=None,
         mean_best_epoch=None, relative_mean_best_test_error=None, connections=m0.connections,
         mean_weight_adjustments=math.fsum(v.weight_adjustments for v in members) / len(members),
-        inputs=list(m0.inputs), resolution=m0.resolution,
+        inputs=list(m0.inputs), resolution=m0.resolution, connectivity=m0.connectivity,
     )
 
 
@@ -189,7 +191,8 @@ def best_nets(views: Sequence[NetView], info: RunInfo, descriptor_name: str | No
         divisor = float(si.n_test * first.layers[-1]) if si.n_test else 1.0
         groups: dict[tuple[object, ...], list[NetView]] = {}
         for v in nets:
-            groups.setdefault((v.layers, v.learning_rate, v.momentum, v.parents, v.inputs, v.resolution), []).append(v)
+            groups.setdefault((v.layers, v.learning_rate, v.momentum, v.parents, v.inputs, v.resolution,
+                               v.connectivity), []).append(v)
         points = [_score_point(members) for members in groups.values()]
         by_best, by_mean = rank(points, "best"), rank(points, "consistent")
         made = _mark_pareto([_point_row(p, divisor) for p in by_best])
@@ -197,7 +200,8 @@ def best_nets(views: Sequence[NetView], info: RunInfo, descriptor_name: str | No
         unranked = [_unranked_row(members) for members, p in zip(groups.values(), points)
                     if p is None and any(v.rank_value() is not None for v in members)]
         shown = sorted([*rows.values(), *unranked], key=lambda r: (r.hidden, r.net, r.learning_rate or 0,
-                                                                   r.momentum or 0, r.inputs, r.resolution))
+                                                                   r.momentum or 0, r.inputs, r.resolution,
+                                                                   r.connectivity))
         best = _pick(by_best[0].top.net, divisor) if by_best else None
         consistent = _pick(by_mean[0].top.net, divisor) if by_mean else None
         out.append(StageBest(

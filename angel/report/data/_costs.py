@@ -94,7 +94,7 @@ def cost_tables(best: Sequence[StageBest], views: Sequence[NetView], info: RunIn
         for _, v in fenns:
             peak = v.best()
             assert peak is not None
-            fenn_epochs.append((MLPSpec(v.layers), peak[0]))
+            fenn_epochs.append((v.spec, peak[0]))
         try:
             cost = mammoth_cost(fenn_epochs, (MLPSpec(tuple(int(x) for x in pick.net.split("-"))), pick.best_epoch),
                                 (MLPSpec(tuple(int(x) for x in mono.chosen.net.split("-"))), mono.chosen.best_epoch),

@@ -16,6 +16,7 @@ from angel.events import ChosenNet
 from angel.ranking import status_value
 from angel.store import FitnessTable, NetCurve, RunState
 from mammoth_core.accounting import connections
+from mammoth_core.spec import MLPSpec
 
 __all__ = ["NetView", "net_views"]
 
@@ -44,6 +45,8 @@ class NetView:
     winners: tuple[tuple[str, int, str, tuple[int, ...]], ...] = ()
     inputs: tuple[str, ...] = ()  # the raw modalities it read, where its stage chose them
     point: str = ""  # its choice's point as the Monitor's pruners key it (repr of NetChoice.point)
+    connectivity: str = "full"  # or rows: receptive fields over bands of image rows
+    fields: tuple[tuple[tuple[int, int], ...], ...] = field(default=(), repr=False)  # its first layer's (() dense)
     resolution: int = 1  # the factor its raw images were reduced by
 
     @property
@@ -57,8 +60,12 @@ class NetView:
         return self.layers[2:-1]
 
     @property
+    def spec(self) -> MLPSpec:
+        return MLPSpec(self.layers, fields=self.fields)
+
+    @property
     def connections(self) -> int:
-        return connections(self.layers)
+        return self.spec.connections if self.fields else connections(self.layers)
 
     def best(self) -> tuple[int, float] | None:
         """(epoch, test error) of its lowest test error."""
@@ -116,12 +123,14 @@ def net_views(nets: Sequence[ChosenNet], fitness: FitnessTable, state: RunState)
             momentum=_float(hp.get("momentum", choice.get("m"))), parents=tuple(c.parents),
             phase=rec.phase.value if rec is not None else "chosen",
             outcome=rec.outcome if rec is not None else None, epochs=rec.epoch if rec is not None else 0,
-            weight_adjustments=(rec.weight_adjustments or connections(tuple(c.spec.layers)) * rec.epoch)
+            weight_adjustments=(rec.weight_adjustments or c.spec.connections * rec.epoch)
             if rec is not None else 0, stop_detail=rec.stop_detail if rec is not None else "",
             curve=fitness.curve(c.net_id) if c.net_id in have else None,
             winners=_winners(winners) if isinstance(winners, list) else (),
             inputs=tuple(str(n) for n in choice.get("inputs", ()) if isinstance(n, str)),
             point=_point(hp.get("choice")),
+            connectivity=str(choice.get("connectivity", "full")),
+            fields=tuple(tuple((a, b) for a, b in f) for f in c.spec.fields),
             resolution=int(r) if isinstance(r := choice.get("resolution", 1), int) else 1,
         ))
     return out

@@ -111,7 +111,8 @@ def _fmt(x: float | None) -> str:
 
 
 def _group_key(v: NetView) -> tuple[object, ...]:
-    return (v.extra, v.learning_rate, v.momentum, v.parents, v.layers[0], v.layers[-1], v.inputs, v.resolution)
+    return (v.extra, v.learning_rate, v.momentum, v.parents, v.layers[0], v.layers[-1], v.inputs, v.resolution,
+            v.connectivity)
 
 
 def fitness_surfaces(views: Sequence[NetView], info: RunInfo) -> list[FitnessSurface]:
@@ -132,6 +133,7 @@ def fitness_surfaces(views: Sequence[NetView], info: RunInfo) -> list[FitnessSur
             "m": len({k[2] for k in keys}) > 1,
             "parents": len({(k[3], k[4]) for k in keys if not k[6] and k[7] == 1}) > 1,
             "inputs": len({k[6] for k in keys}) > 1, "resolution": len({k[7] for k in keys}) > 1,
+            "connectivity": len({k[8] for k in keys}) > 1 or any(k[8] != "full" for k in keys),
         }
         parent_index = {p: i for i, p in enumerate(dict.fromkeys((k[3], k[4]) for k in keys))}
         for key in keys:
@@ -156,6 +158,9 @@ def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[st
     if several["resolution"]:
         slug += f"-res{first.resolution}"
         label += f", images at 1/{first.resolution} resolution ({first.layers[0]} inputs)"
+    if several["connectivity"]:
+        slug += f"-{first.connectivity}"
+        label += ", receptive fields over image rows" if first.connectivity == "rows" else ", fully connected"
     if first.extra or several["extra"]:
         slug += "-x" + ("-".join(map(str, first.extra)) or "0")
         label += f", extra hidden layers {list(first.extra)}"
