@@ -39,10 +39,10 @@ WORKLOADS: dict[str, dict[str, Any]] = {
     "site2": {"kind": "monolith", "scenario": "conflicting_site2", "inputs": None, "epochs": 3000, "patience": 500,
               "eval_every": 10, "pruner_min": 150},
     # the wider genetic search (descriptors/examples/wider_genetic.yaml's FeNN): which sensors feed it
-    # and their resolution are genes beside hidden units and the learning rate (216 points)
+    # their resolution and connectivity are genes beside hidden units and the learning rate (432 points)
     "genes": {"kind": "fenn", "scenario": "conflicting_site2", "inputs": "{any_of: [range, colour]}", "epochs": 1000,
               "patience": None, "eval_every": 1, "pruner_min": 100, "exemplars": 500, "repeats": 2,
-              "learning_rate": "[0.005, 0.02]", "more": "resolution: [1, 2, 4]"},
+              "learning_rate": "[0.005, 0.02]", "more": "resolution: [1, 2, 4]\n            connectivity: [full, rows]"},
 }
 
 VARIANTS: dict[str, tuple[str, str]] = {  # name -> (chooser, pruner), YAML flow mappings

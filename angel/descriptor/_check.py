@@ -30,6 +30,7 @@ from angel.descriptor._models import (
     TaskNetStage,
 )
 from angel.descriptor._yaml import Path as DocPath
+from mammoth_core.data.modality import Modality
 from mammoth_core.data.npz import inspect_npz, verify_npz
 from mammoth_core.exceptions import DataError
 
@@ -110,34 +111,37 @@ def _modalities_in(info: DataInfo, names: list[str], path: DocPath, report: Repo
     return ok
 
 
-def _resolution_fits(name: str, stage: Stage, info: DataInfo, report: Report) -> None:
-    """A stage reads its raw inputs at a lower resolution only where every one is an image."""
-    here: DocPath = ("stages", name, "resolution")
+_SHAPE_HINT = "(an NPZ gives one as meta.modalities [name, width, [rows, cols]])"
+
+
+def _images_read(name: str, stage: Stage, info: DataInfo, report: Report, key: str, why: str) -> list[Modality] | None:
+    """The modalities a stage reads, for a gene that reads images (``key``: its field); None, and
+    reported, for a Task Net, which reads FeNN hidden units."""
     if isinstance(stage, TaskNetStage):
-        report(here, "a Task Net reads its FeNNs' hidden units, not images: give resolution to its fenn stages "
-               "(a Task Net's additional raw inputs are read at full resolution)")
-        return
+        report(("stages", name, key), f"a Task Net reads its FeNNs' hidden units, not images: {why}")
+        return None
     names = stage.input_names()
     mods = [info.modality(n) for n in names] if names is not None else list(info.modalities)
-    flat = [m.name for m in mods if m is not None and not m.shape]
+    return [m for m in mods if m is not None]
+
+
+def _resolution_fits(name: str, stage: Stage, info: DataInfo, report: Report) -> None:
+    """A stage reads its raw inputs at a lower resolution only where every one is an image."""
+    mods = _images_read(name, stage, info, report, "resolution", "give resolution to its fenn stages "
+                        "(a Task Net's additional raw inputs are read at full resolution)")
+    flat = [m.name for m in mods or [] if not m.shape]
     if flat:
-        report(here, f"modalit{'ies' if len(flat) > 1 else 'y'} {_names(flat)} of data set {info.name!r} "
-               f"{'have' if len(flat) > 1 else 'has'} no image shape, so cannot be read at lower resolution "
-               "(an NPZ gives one as meta.modalities [name, width, [rows, cols]])")
+        report(("stages", name, "resolution"), f"modalit{'ies' if len(flat) > 1 else 'y'} {_names(flat)} of data set "
+               f"{info.name!r} {'have' if len(flat) > 1 else 'has'} no image shape, so cannot be read at lower "
+               f"resolution {_SHAPE_HINT}")
 
 
 def _rows_fit(name: str, stage: Stage, info: DataInfo, report: Report) -> None:
-    """Receptive fields over image rows need images to read (a Task Net reads FeNN hidden units)."""
-    here: DocPath = ("stages", name, "connectivity")
-    if isinstance(stage, TaskNetStage):
-        report(here, "a Task Net reads its FeNNs' hidden units, not images: connectivity rows is for stages "
-               "that read raw images")
-        return
-    names = stage.input_names()
-    mods = [info.modality(n) for n in names] if names is not None else list(info.modalities)
-    if not any(m is not None and m.shape for m in mods):
-        report(here, f"connectivity rows gives units bands of image rows, but no modality the stage reads in data "
-               f"set {info.name!r} has an image shape (an NPZ gives one as meta.modalities [name, width, [rows, cols]])")
+    """Receptive fields over image rows need images to read."""
+    mods = _images_read(name, stage, info, report, "connectivity", "connectivity rows is for stages that read raw images")
+    if mods is not None and not any(m.shape for m in mods):
+        report(("stages", name, "connectivity"), f"connectivity rows gives units bands of image rows, but no modality "
+               f"the stage reads in data set {info.name!r} has an image shape {_SHAPE_HINT}")
 
 
 def check_stages(
