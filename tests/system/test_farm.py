@@ -574,8 +574,10 @@ def test_pruned_nets_leave_a_running_bundle_which_trains_on(tmp_path: Path, farm
     report = build_report(read_run(farm.store, run))
     (row,) = report.stages
     assert row.pruner == "asha" and {p.net_id for p in row.pruned} == set(at)
-    # every point is in the architecture table, the pruned ones (infinitely bad) unranked
-    assert len(report.best[0].points) == 12 and sum(p.mean_best_test_error is None for p in report.best[0].points) == 11
+    # every point (6 sizes, each of 2 repeats) is in the architecture table: the 5 whose repeats were
+    # all pruned (infinitely bad) unranked, the survivor's beside them
+    points = report.best[0].points
+    assert len(points) == 6 and sum(p.failed == p.nets == 2 and p.min_best_test_error is None for p in points) == 5
     assert row.weight_adjustments_spent == report.weight_adjustments_spent == spent
     assert row.weight_adjustments_full == grid
     assert all("asha at epoch" in p.detail for p in row.pruned)
