@@ -1,6 +1,6 @@
 """Search that spends less: weight adjustments spent, and the consistent winner found, by the
 exhaustive grid, each pruner and the Optuna chooser through a real farm, against Optuna's own TPE +
-median pruner driving a per-net PyTorch loop, on the same sweep.
+median pruner and Ray Tune's ASHA each driving a per-net PyTorch loop, on the same sweep.
 
     python bench/search.py                       # Figure 4's range-FeNN sweep (1-12 hidden x 3 repeats, 800 epochs)
     python bench/search.py --workload site2      # the Site-2 conflicting monolith sweep (1924-H-11, 3000 epochs)
@@ -10,8 +10,9 @@ median pruner driving a per-net PyTorch loop, on the same sweep.
 
 The baseline is the grid, in the same run. A variant's pick is graded on the grid's own results:
 the mean, over its repeats, of the best test error its architecture reached when every net trained
-to the end; "within 2%" compares that with the grid's winner's. Ray Tune's ASHA peer is not
-written yet: Ray is not in the package registries this project builds from, and the table says so.
+to the end; "within 2%" compares that with the grid's winner's. Ray Tune's ASHA peer
+(``bench/ray_peer.py``) runs in a Python that has Ray (``--ray-python``; Ray is installed for the
+benchmark only, not a dependency); the table says so where it could not run.
 Real processes on 127.0.0.1 (a router, a coordinator, 2 workers); nothing here asserts a result.
 """
 
@@ -206,7 +207,7 @@ def _optuna_peer(w: dict[str, Any], exemplars: int, epochs: int, truth: dict[int
 
 
 def run(workload: str, quick: bool, variants: list[str], peer_trials: int, min_epochs: int | None = None,
-        peers: bool = True) -> list[Row]:
+        peers: bool = True, ray_python: str = sys.executable) -> list[Row]:
     w = WORKLOADS[workload]
     exemplars, epochs = (300, max(200, w["epochs"] // 4)) if quick else (w.get("exemplars", 1000), w["epochs"])
     genes = workload == "genes"
@@ -236,13 +237,40 @@ def run(workload: str, quick: bool, variants: list[str], peer_trials: int, min_e
         print(_line(rows[-1]), flush=True)
     except ImportError as e:
         print(f"optuna peer not run: {e}", flush=True)
-    try:
-        import ray.tune  # type: ignore[import-not-found]  # noqa: F401
-    except ImportError:
-        rows.append(Row("Ray Tune ASHA, per-net loop", 0, 0, math.nan, None, None, False, 0.0,
-                        "not run: Ray is not installed (the peer is not written)"))
-        print(_line(rows[-1]), flush=True)
+    rows.append(_ray_peer(w, exemplars, epochs, truth, best, minimum, ray_python))
+    print(_line(rows[-1]), flush=True)
     return rows
+
+
+def _ray_peer(w: dict[str, Any], exemplars: int, epochs: int, truth: dict[Any, float], best: float,
+              warmup: int, python: str) -> Row:
+    """Ray Tune's ASHA over the grid's 36 nets, each a per-net loop (``bench/ray_peer.py``, run by a
+    Python that has Ray); its pick graded like the Optuna peer's: the hidden size with the best mean
+    over its trials that ASHA let finish."""
+    import subprocess
+
+    cmd = [python, str(Path(__file__).with_name("ray_peer.py")), "--scenario", w["scenario"], "--exemplars",
+           str(exemplars), "--epochs", str(epochs), "--grace", str(warmup), "--every", str(w["eval_every"]),
+           "--patience", str(w["patience"] or 0)]
+    if w["inputs"]:
+        cmd += ["--inputs", "range"]
+    out = subprocess.run(cmd, capture_output=True, text=True)
+    if out.returncode != 0:
+        why = "Ray is not installed there" if "No module named 'ray'" in out.stderr else out.stderr.strip()[-300:]
+        return Row("Ray Tune ASHA, per-net loop", 0, 0, math.nan, None, None, False, 0.0,
+                   f"not run ({python}): {why}")
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    trials = r["trials"]
+    by_h: dict[int, list[float]] = {}
+    for t in trials:
+        if t["ended"]:  # by its own stop rule: ASHA let it finish
+            by_h.setdefault(int(t["hidden"]), []).append(float(t["best"]))
+    pick = min(by_h, key=lambda h: (sum(by_h[h]) / len(by_h[h]), h)) if by_h else None
+    err = truth.get(pick) if pick is not None else None
+    grid = sum(t["connections"] for t in trials) * epochs
+    return Row("Ray Tune ASHA, per-net loop", len(trials), int(r["weight_adjustments"]), r["weight_adjustments"] / grid,
+               pick, err, err is not None and err <= best * 1.02, float(r["seconds"]),
+               f"{len(trials) - r['stopped_by_asha']} trials completed, {r['stopped_by_asha']} stopped by ASHA")
 
 
 def _line(r: Row) -> str:
@@ -261,13 +289,15 @@ def main() -> None:
     ap.add_argument("--peer-trials", type=int, default=36, help="trials of Optuna's own TPE + median (default 36, the grid's nets)")
     ap.add_argument("--min-epochs", type=int, help="the pruners' grace period (default: the workload's, 40 / 150)")
     ap.add_argument("--no-peers", action="store_true", help="ANGEL's variants only")
+    ap.add_argument("--ray-python", default=sys.executable,
+                    help="a Python with Ray Tune installed, for the ASHA peer (default: this one)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     out = {}
     for wl in (["fig4", "site2"] if args.workload == "both" else [args.workload]):
         print(f"{wl}{' (quick)' if args.quick else ''}:", flush=True)
         out[wl] = [asdict(r) for r in run(wl, args.quick, args.variant or (GENES_VARIANTS if wl == "genes" else DEFAULT_VARIANTS), args.peer_trials,
-                                          args.min_epochs, not args.no_peers)]
+                                          args.min_epochs, not args.no_peers, args.ray_python)]
     if args.json:
         json.dump(out, sys.stdout, indent=2, default=str)
         print()
