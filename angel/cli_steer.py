@@ -190,13 +190,14 @@ def run_command(
     from angel.local import local_farm
     from angel.tables import status_tables
 
-    try:
-        load(file)
+    roots = (file.resolve().parent, Path.cwd())  # the folders its coordinator will read data from
+    try:  # checked here, before a farm starts, as its coordinator will check it
+        load(file, data_roots=roots)
     except DescriptorError as e:
         _print_problems(e)
         raise typer.Exit(2) from None
     try:
-        with local_farm(runs, workers, data_roots=(file.resolve().parent, Path.cwd())) as farm:
+        with local_farm(runs, workers, data_roots=roots) as farm:
             client = farm.client()
             try:
                 farm.wait_for_workers(client)

@@ -26,10 +26,14 @@ __all__ = ["build_module", "plain_net", "train_reference"]
 _MODULES = {"sigmoid": nn.Sigmoid, "tanh": nn.Tanh, "relu": nn.ReLU, "linear": nn.Identity}
 
 
-def build_module(state: NetState, dtype: torch.dtype = torch.float32) -> nn.Sequential:
-    """An ``nn.Sequential`` of Linear + activation layers holding the state's current weights."""
+def build_module(state: NetState, dtype: torch.dtype = torch.float32, *, best: bool = True) -> nn.Sequential:
+    """An ``nn.Sequential`` of Linear + activation layers that runs on raw inputs: the state's weights
+    at its best test error (``best=False``: its current ones), with the input centring it trained
+    with folded into the first layer's biases (:meth:`NetState.best_model`). A fresh state's are its
+    initial weights either way."""
+    weights, biases = state.best_model() if best else state.model()
     layers: list[nn.Module] = []
-    for w, b, act in zip(state.weights, state.biases, state.spec.activations):
+    for w, b, act in zip(weights, biases, state.spec.activations):
         lin = nn.Linear(w.shape[1], w.shape[0], dtype=dtype)
         with torch.no_grad():
             lin.weight.copy_(w)

@@ -97,11 +97,13 @@ _STAGE_KINDS = "fenn, tasknet, monolith or plain"
 _CHOOSER_KINDS = "grid, random, genetic or optuna"
 
 
-def load(path: str | os.PathLike[str], *, verify_data: bool = True) -> LoadedDescriptor:
+def load(path: str | os.PathLike[str], *, verify_data: bool = True,
+         data_roots: tuple[str | os.PathLike[str], ...] | None = None) -> LoadedDescriptor:
     """Read, validate and resolve a descriptor file; relative data paths resolve against its folder.
 
     ``verify_data``: read every value of its data files too (NaN, Inf, a file cut short), not just
-    their headers; see :func:`loads`.
+    their headers; ``data_roots``: the only folders its data files may come from, as a coordinator's
+    ``--data-root`` folders; see :func:`loads`.
     """
     p = Path(path)
     file = str(path)
@@ -122,7 +124,7 @@ def load(path: str | os.PathLike[str], *, verify_data: bool = True) -> LoadedDes
     except UnicodeDecodeError as e:
         raise DescriptorError([DescriptorProblem(file, None, "", f"not UTF-8 text ({e.reason} at byte {e.start})")]
                               ) from None
-    return loads(text, file=file, base_dir=p.parent, verify_data=verify_data)
+    return loads(text, file=file, base_dir=p.parent, verify_data=verify_data, data_roots=data_roots)
 
 
 def loads(text: str, *, file: str | None = None, base_dir: str | os.PathLike[str] | None = None,

@@ -59,3 +59,25 @@ def test_bench_rejects_a_bad_variant() -> None:
     result = runner.invoke(app, ["bench", "sweep", "--variant", "fast/fp8"])
     assert result.exit_code == 2
     assert "error: --variant fast/fp8" in result.output and "Traceback" not in result.output
+
+
+def test_angel_run_refuses_data_outside_its_folders_before_starting_a_farm(tmp_path, monkeypatch) -> None:  # noqa: ANN001
+    """``angel run`` serves data from the descriptor's folder and the working directory only: a
+    file elsewhere is refused at once, with the folders it may use, as its coordinator would refuse
+    it after starting."""
+    import shutil
+    from pathlib import Path
+
+    ROOT = Path(__file__).resolve().parents[2]
+    (tmp_path / "data").mkdir()
+    (tmp_path / "search").mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    shutil.copy(ROOT / "descriptors" / "examples" / "tiny_sensors.npz", tmp_path / "data" / "d.npz")
+    desc = tmp_path / "search" / "s.yaml"
+    desc.write_text(f"data: {{d: {{path: {tmp_path / 'data' / 'd.npz'}}}}}\n"
+                    "stages: {s: {kind: plain, data: d, hidden: [2], train: {max_epochs: 5}}}\n")
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    result = runner.invoke(app, ["run", str(desc), "--workers", "1", "--runs", str(tmp_path / "runs")])
+    assert result.exit_code == 2, result.output
+    assert "outside the folders" in result.output and str(tmp_path / "search") in result.output
+    assert not (tmp_path / "runs").exists()  # no farm was started

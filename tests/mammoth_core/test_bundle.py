@@ -253,3 +253,19 @@ def test_net_that_does_not_fit_the_data_is_refused() -> None:
     (job,) = sweep(21, 5, [3])
     with pytest.raises(ValueError, match="takes 21 inputs"):
         train([job], data)
+
+
+def test_build_module_runs_the_best_weights_on_raw_inputs():
+    """The module a user takes out scores the net's best test error on the raw test inputs (the
+    centring it trained with is folded in), not its final weights in centred coordinates."""
+    from mammoth_core.reference import build_module
+
+    data = teacher_data(dtype=torch.float64)
+    (s,) = train([NetJob("n", MLPSpec((20, 4, 5)), 3, TrainConfig(max_epochs=200, learning_rate=0.5, patience=20))],
+                 data, precision="fp64")
+    assert s.best_epoch is not None and s.best_epoch < s.epoch and s.input_offset is not None
+    with torch.no_grad():
+        sse = float(((build_module(s, torch.float64)(data.test_inputs.double()) - data.test_targets.double()) ** 2).sum())
+        final = float(((build_module(s, torch.float64, best=False)(data.test_inputs.double()) - data.test_targets.double()) ** 2).sum())
+    assert abs(sse - s.best_test_error) < 1e-9 * s.best_test_error
+    assert final > sse
