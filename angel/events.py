@@ -53,7 +53,7 @@ from pydantic import (
 from angel._ids import random_id
 from angel.exceptions import StoreError
 from angel.outcomes import Outcome
-from mammoth_core.spec import MLPSpec
+from mammoth_core.spec import count_connections
 
 __all__ = [
     "Activation",
@@ -185,15 +185,7 @@ class NetSpec(_Model):
     def connections(self) -> int:
         """Weights between layers, biases not counted (the thesis's count); a first layer with
         receptive fields counts the weights its units have."""
-        full = sum(a * b for a, b in zip(self.layers, self.layers[1:]))
-        if not self.fields:
-            return full
-        return full - self.layers[0] * self.layers[1] + sum(b - a for f in self.fields for a, b in f)
-
-    def mlp(self) -> MLPSpec:
-        """As :class:`mammoth_core.spec.MLPSpec` (raises :class:`~mammoth_core.exceptions.SpecError`)."""
-        return MLPSpec(tuple(self.layers), tuple(self.activations),
-                       tuple(tuple((a, b) for a, b in f) for f in self.fields))
+        return count_connections(self.layers, self.fields)
 
     def __str__(self) -> str:
         return "-".join(str(n) for n in self.layers)

@@ -11,12 +11,27 @@ field's size: its initial weights and its step scale by that, as a dense unit's 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal, get_args
 
 from mammoth_core.exceptions import SpecError
 
-__all__ = ["Activation", "ACTIVATIONS", "MLPSpec", "row_fields"]
+__all__ = ["Activation", "ACTIVATIONS", "MLPSpec", "Fields", "Layout", "count_connections", "row_fields", "fields_for"]
+
+Fields = tuple[tuple[tuple[int, int], ...], ...]
+"""Per first-hidden-layer unit, the ``(start, stop)`` input column ranges it connects to."""
+Layout = tuple[tuple[int, tuple[int, ...]], ...]
+"""A net's raw inputs as blocks in order, each ``(width, image shape)`` (shape ``()``: not an image)."""
+
+
+def count_connections(layers: Sequence[int], fields: Sequence[Sequence[Sequence[int]]] = ()) -> int:
+    """Weights between layers, biases not counted (the thesis's count); a first layer with receptive
+    ``fields`` counts the weights its units have. The one rule, for specs and for records of them."""
+    full = sum(a * b for a, b in zip(layers, layers[1:]))
+    if not fields:
+        return full
+    return full - layers[0] * layers[1] + sum(b - a for f in fields for a, b in f)
 
 Activation = Literal["sigmoid", "tanh", "relu", "linear"]
 ACTIVATIONS: tuple[Activation, ...] = get_args(Activation)
@@ -93,10 +108,7 @@ class MLPSpec:
     def connections(self) -> int:
         """Weights between layers, biases not counted (the thesis's weight count); a first layer
         with receptive fields counts the weights its units have."""
-        full = sum(a * b for a, b in zip(self.layers, self.layers[1:]))
-        if not self.fields:
-            return full
-        return full - self.layers[0] * self.layers[1] + sum(self.fan_ins())
+        return count_connections(self.layers, self.fields)
 
     def fan_ins(self) -> tuple[int, ...]:
         """Each first-hidden-layer unit's inputs: its receptive field's size (all inputs without fields)."""
@@ -113,7 +125,16 @@ class MLPSpec:
         return "-".join(str(n) for n in self.layers)
 
 
-def row_fields(layout: tuple[tuple[int, tuple[int, ...]], ...], hidden: int) -> tuple[tuple[tuple[int, int], ...], ...]:
+def fields_for(connectivity: str, layout: Layout, hidden: int) -> Fields:
+    """A first layer's receptive fields under a descriptor's ``connectivity`` (``full``: none)."""
+    if connectivity == "full":
+        return ()
+    if connectivity == "rows":
+        return row_fields(layout, hidden)
+    raise SpecError(f"unknown connectivity {connectivity!r}; choose full or rows")
+
+
+def row_fields(layout: Layout, hidden: int) -> Fields:
     """Receptive fields over image rows, as Navlab's nets looked at bands of their road images: each
     of ``hidden`` first-layer units sees one band of every image's rows -- unit ``j`` of ``H`` the
     rows ``[floor(j R / H), ceil((j + 1) R / H))`` widened by a row on each side, so neighbouring

@@ -34,7 +34,7 @@ from typing import Literal
 from angel.outcomes import Ending
 from angel.ranking import OK_STATUSES, Point, Repeat, rank, repeat_value, score
 from mammoth_core.accounting import connections
-from mammoth_core.spec import MLPSpec, row_fields
+from mammoth_core.spec import Fields, Layout, count_connections, fields_for
 
 __all__ = [
     "Index", "Winner", "NetChoice", "ChoiceResult", "History", "StageSpace", "Chooser", "StageChooser",
@@ -386,7 +386,7 @@ class StageSpace:
     input_widths: tuple[tuple[int, ...], ...] = ()
     connectivities: tuple[str, ...] = ("full",)
     # [input set][resolution]: the raw inputs' blocks, each (width, image shape), where rows is tried
-    input_layouts: tuple[tuple[tuple[tuple[int, tuple[int, ...]], ...], ...], ...] = ()
+    input_layouts: tuple[tuple[Layout, ...], ...] = ()
 
     def __post_init__(self) -> None:
         want = (len(self.input_sets), len(self.resolutions))
@@ -426,18 +426,16 @@ class StageSpace:
         fed = sum(w.hidden for w in self.combos[c])
         return (self.raw_width(s, r) + fed, self.hidden[h], *self.extra[e], self.outputs)
 
-    def fields(self, idx: Index) -> tuple[tuple[tuple[int, int], ...], ...]:
+    def fields(self, idx: Index) -> Fields:
         """The first layer's receptive fields at this point (() where it is dense)."""
         _, _, h, _, _, s, r, k = idx
         if self.connectivities[k] == "full":
             return ()
-        return row_fields(self.input_layouts[s][r], self.hidden[h])
+        return fields_for(self.connectivities[k], self.input_layouts[s][r], self.hidden[h])
 
     def connections(self, idx: Index) -> int:
         """Its weights (biases not counted): a first layer with receptive fields counts its own."""
-        layers = self.layers(idx)
-        f = self.fields(idx)
-        return MLPSpec(layers, fields=f).connections if f else connections(layers)
+        return count_connections(self.layers(idx), self.fields(idx))
 
     def choice(self, idx: Index, repeat: int) -> NetChoice:
         c, _, _, lr, m, s, r, k = idx

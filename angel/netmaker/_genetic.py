@@ -53,7 +53,6 @@ class GeneticChooser(StageChooser):
         self.mutation = mutation
         self.crossover = crossover
         self._bred: dict[int, list[Index]] = {}  # generation -> its points (fixed once bred)
-        self._digit_spread: list[float] = []  # the parents' spread on each FeNN's winners (FeNN mutation)
 
     def planned(self) -> tuple[int, int, int]:
         """What it breeds is unknown before results: its ``population x generations`` cheapest
@@ -111,7 +110,8 @@ class GeneticChooser(StageChooser):
         pool = [p for p, _ in ranked[: self.population]]
         rank = {p: i for i, p in enumerate(pool)}
         spread = [float(np.std([p[axis] for p in pool])) for axis in range(len(self.space.dims))]
-        self._digit_spread = [float(np.std([self._digits(p[0])[i] for p in pool])) for i in range(len(self._radices))]
+        # FeNN mutation: the parents' spread on each FeNN's winners
+        digit_spread = [float(np.std([self._digits(p[0])[i] for p in pool])) for i in range(len(self._radices))]
         seen = set(evaluated)
         want = min(self.population, self.space.size - len(seen))
         children: list[Index] = []
@@ -121,7 +121,7 @@ class GeneticChooser(StageChooser):
                 a = self._tournament(rng, pool, rank)
                 b = self._tournament(rng, pool, rank)
                 c = self._cross(rng, a, b, self._genes) if rng.random() < self.crossover else a
-                c = self._mutate(rng, c, spread)
+                c = self._mutate(rng, c, spread, digit_spread)
                 if c not in seen:
                     child = c
                     break
@@ -178,20 +178,20 @@ class GeneticChooser(StageChooser):
             child[0] = self._flat([x if t else y for x, y, t in zip(self._digits(a[0]), self._digits(b[0]), pick)])
         return tuple(child)  # type: ignore[return-value]
 
-    def _mutate(self, rng: np.random.Generator, p: Index, spread: list[float]) -> Index:
+    def _mutate(self, rng: np.random.Generator, p: Index, spread: list[float], digit_spread: list[float]) -> Index:
         out = list(p)
         axes = [a for a, d in enumerate(self.space.dims) if d > 1]
         moved_any = False
         for axis in axes:
             if rng.random() < self.mutation:
-                out[axis] = self._move(rng, axis, out[axis], spread[axis])
+                out[axis] = self._move(rng, axis, out[axis], spread[axis], digit_spread)
                 moved_any = True
         if axes and not moved_any:  # every child differs from its parents somewhere
             axis = axes[int(rng.integers(len(axes)))]
-            out[axis] = self._move(rng, axis, out[axis], spread[axis])
+            out[axis] = self._move(rng, axis, out[axis], spread[axis], digit_spread)
         return tuple(out)  # type: ignore[return-value]
 
-    def _move(self, rng: np.random.Generator, axis: int, at: int, spread: float) -> int:
+    def _move(self, rng: np.random.Generator, axis: int, at: int, spread: float, digit_spread: list[float]) -> int:
         """One gene moved; a Task Net's FeNN combination by one of its FeNNs, along that stage's
         winners (FeNN mutation)."""
         if axis != 0 or not self._radices:
@@ -199,7 +199,7 @@ class GeneticChooser(StageChooser):
         digits = self._digits(at)
         movable = [i for i, d in enumerate(self._radices) if d > 1]
         i = movable[int(rng.integers(len(movable)))]
-        digits[i] = self._step(rng, digits[i], self._radices[i], self._digit_spread[i])
+        digits[i] = self._step(rng, digits[i], self._radices[i], digit_spread[i])
         return self._flat(digits)
 
     @staticmethod

@@ -34,6 +34,7 @@ from angel.netmaker._genetic import GeneticChooser
 from angel.netmaker._grid import GridChooser
 from angel.netmaker._optuna import OptunaChooser
 from angel.netmaker._random import RandomChooser
+from mammoth_core.data.modality import layout_at
 
 __all__ = ["CHOOSERS", "StagedChooser", "make_chooser", "stage_space", "task_template", "budget_split"]
 
@@ -77,17 +78,18 @@ def stage_space(loaded: LoadedDescriptor, name: str,
     sets = loaded.input_sets(name)
     resolutions = stage.resolutions()
     chosen = len(sets) > 1
+    layouts = tuple(tuple(layout_at(ms, f) for f in resolutions) for ms in sets) \
+        if chosen or len(resolutions) > 1 or "rows" in stage.connectivity else ()
     return StageSpace(
         stage=name,
         kind=stage.kind,
         inputs=sum(m.width for m in sets[0]),
         input_sets=tuple(tuple(m.name for m in ms) for ms in sets) if chosen else ((),),
         resolutions=resolutions,
-        input_widths=(tuple(tuple(sum(m.at(f).width for m in ms) for f in resolutions) for ms in sets)
+        input_widths=(tuple(tuple(sum(w for w, _ in lay) for lay in per) for per in layouts)
                       if chosen or len(resolutions) > 1 else ()),
         connectivities=stage.connectivities(),
-        input_layouts=(tuple(tuple(tuple((m.at(f).width, m.at(f).shape) for m in ms) for f in resolutions) for ms in sets)
-                       if "rows" in stage.connectivity else ()),
+        input_layouts=layouts if "rows" in stage.connectivity else (),
         outputs=loaded.outputs(name),
         hidden=stage.hidden_values(),
         extra=tuple(tuple(e) for e in stage.extra_layers),

@@ -29,7 +29,9 @@ from angel.exceptions import UsageError
 from angel.netmaker._base import NetChoice, StageSpace, Winner, derive_seed
 from angel.netmaker._staged import stage_space
 from angel.pruning import judged_epochs
-from mammoth_core.spec import MLPSpec, row_fields
+from mammoth_core.data.modality import layout_at
+from mammoth_core.exceptions import SpecError
+from mammoth_core.spec import Fields, Layout, MLPSpec, fields_for
 from mammoth_core.job import EngineMode, NetJob, Precision, TrainConfig, bundle_key
 
 __all__ = ["DataSource", "FennInput", "MadeNet", "BundlePlan", "Maker", "file_sha256"]
@@ -168,23 +170,23 @@ class Maker:
         return DataSource(info.name, "generate", mods, scenario=gen.scenario, exemplars=gen.exemplars, seed=gen.seed,
                           resolution=res)
 
-    def _raw_layout(self, source: DataSource, stage: str) -> tuple[tuple[int, tuple[int, ...]], ...]:
+    def _raw_layout(self, source: DataSource, stage: str) -> Layout:
         """The net's raw inputs as blocks (width, image shape), at its resolution."""
         info = self.loaded.stage_data(stage)
         try:
-            mods = [info.modality(n) for n in source.modalities]
-            return tuple((m.at(source.resolution).width, m.at(source.resolution).shape) for m in mods if m is not None)
+            return layout_at((m for m in (info.modality(n) for n in source.modalities) if m is not None),
+                             source.resolution)
         except ValueError as e:
             raise UsageError(f"stage {stage!r}: {e}") from None
 
-    def _fields(self, choice: NetChoice, layout: tuple[tuple[int, tuple[int, ...]], ...]
-                ) -> tuple[tuple[tuple[int, int], ...], ...]:
-        if choice.connectivity == "full":
-            return ()
-        if choice.connectivity != "rows" or len(choice.layers) < 3:
-            raise UsageError(f"choice {choice.architecture} of stage {choice.stage!r}: no connectivity "
-                             f"{choice.connectivity!r} for it")
-        return row_fields(layout, choice.layers[1])
+    def _fields(self, choice: NetChoice, layout: Layout) -> Fields:
+        if choice.connectivity != "full" and len(choice.layers) < 3:
+            raise UsageError(f"choice {choice.architecture} of stage {choice.stage!r} has no hidden layer for "
+                             f"connectivity {choice.connectivity!r}")
+        try:
+            return fields_for(choice.connectivity, layout, choice.layers[1])
+        except SpecError as e:
+            raise UsageError(f"choice {choice.architecture} of stage {choice.stage!r}: {e}") from None
 
     def _features(self, stage: str, winners: tuple[Winner, ...]) -> tuple[FennInput, ...]:
         sources = self.loaded.fenn_sources(stage)

@@ -10,12 +10,15 @@ resolution to 64 x 60", section 6.4).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Modality", "MAX_RESOLUTION", "decimate", "reduced_shape"]
+from mammoth_core.spec import Layout
+
+__all__ = ["Modality", "MAX_RESOLUTION", "decimate", "reduced_shape", "layout_at"]
 
 MAX_RESOLUTION = 64
 """The largest factor an image may be reduced by."""
@@ -57,6 +60,12 @@ class Modality:
             raise ValueError(f"modality {self.name!r} has no image shape, so it cannot be reduced by {factor}")
         shape = reduced_shape(self.shape, factor)
         return Modality(self.name, math.prod(shape), shape)
+
+
+def layout_at(modalities: Iterable[Modality], factor: int) -> Layout:
+    """These modalities, in order, as a net reads them at ``1/factor`` resolution: each block's
+    ``(width, image shape)``. Raises ValueError for one without an image shape (a factor of 1 needs none)."""
+    return tuple((m.at(factor).width, m.at(factor).shape) for m in modalities)
 
 
 def decimate(x: npt.NDArray[np.floating], modality: Modality, factor: int) -> npt.NDArray[np.float32]:

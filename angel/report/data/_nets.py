@@ -16,7 +16,7 @@ from angel.events import ChosenNet
 from angel.ranking import status_value
 from angel.store import FitnessTable, NetCurve, RunState
 from mammoth_core.accounting import connections
-from mammoth_core.spec import MLPSpec
+from mammoth_core.spec import MLPSpec, count_connections
 
 __all__ = ["NetView", "net_views"]
 
@@ -65,7 +65,7 @@ class NetView:
 
     @property
     def connections(self) -> int:
-        return self.spec.connections if self.fields else connections(self.layers)
+        return count_connections(self.layers, self.fields)
 
     def best(self) -> tuple[int, float] | None:
         """(epoch, test error) of its lowest test error."""
