@@ -33,29 +33,13 @@ def _trial(config: dict[str, Any]) -> None:
     import torch
     from ray import tune  # type: ignore[import-not-found,unused-ignore]
 
-    from mammoth_core.reference import plain_net
-    from mammoth_core.sim.data import make_dataset
-    from mammoth_core.spec import MLPSpec
-    from mammoth_core.state import NetJob, TrainConfig
+    from _peer_loop import peer_data, peer_job, per_net_epochs
 
     torch.set_num_threads(1)
-    data = make_dataset(config["scenario"], exemplars=config["exemplars"], seed=0)
-    if config["inputs"]:
-        data = data.select([config["inputs"]])
-    xtr, ttr, xte, tte = data.train_inputs, data.train_targets, data.test_inputs, data.test_targets
+    data = peer_data(config["scenario"], config["exemplars"], config["inputs"])
     h, repeat, epochs = config["hidden"], config["repeat"], config["epochs"]
-    job = NetJob(f"ray-h{h}-r{repeat}", MLPSpec((xtr.shape[1], h, ttr.shape[1])), seed=1000 * h + repeat,
-                 config=TrainConfig(max_epochs=epochs, learning_rate=0.002, momentum=0.5))
-    _, model, opt = plain_net(job)
-    best, since = math.inf, 0
-    for epoch in range(1, epochs + 1):
-        opt.zero_grad()
-        loss = 0.5 * ((model(xtr) - ttr) ** 2).sum()
-        with torch.no_grad():
-            test = float(((model(xte) - tte) ** 2).sum())
-        best, since = (test, 0) if test < best else (best, since + 1)
-        loss.backward()
-        opt.step()
+    job = peer_job(f"ray-h{h}-r{repeat}", data, h, 1000 * h + repeat, epochs)
+    for epoch, best, since in per_net_epochs(job, data):
         stop = bool(config["patience"]) and since >= config["patience"]
         if epoch % config["every"] == 0 or epoch == epochs or stop:
             tune.report({"best": best, "epoch": epoch, "connections": job.spec.connections,
@@ -80,7 +64,10 @@ def main() -> None:
     from ray import tune  # type: ignore[import-not-found,unused-ignore]
     from ray.tune.schedulers import ASHAScheduler  # type: ignore[import-not-found,unused-ignore]
 
-    ray.init(num_cpus=args.cpus, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    here = Path(__file__).resolve().parent  # Ray's workers import mammoth_core and _peer_loop from here
+    path = os.pathsep.join([str(here.parent), str(here), os.environ.get("PYTHONPATH", "")])
+    ray.init(num_cpus=args.cpus, include_dashboard=False, log_to_driver=False, logging_level="ERROR",
+             runtime_env={"env_vars": {"PYTHONPATH": path}})
     space = {"hidden": tune.grid_search(list(range(1, 13))), "repeat": tune.grid_search([0, 1, 2]),
              "scenario": args.scenario, "inputs": args.inputs, "exemplars": args.exemplars, "epochs": args.epochs,
              "every": args.every, "patience": args.patience}
@@ -95,6 +82,10 @@ def main() -> None:
                            run_config=tune.RunConfig(storage_path=tmp, name="ray_peer", verbose=0))
         results = tuner.fit()
     seconds = time.perf_counter() - t0
+    failed = [r.error for r in results if r.error is not None]
+    if failed:  # a trial that crashed is not one ASHA stopped
+        ray.shutdown()
+        sys.exit(f"{len(failed)} of {len(results)} trials failed; the first: {failed[0]}")
     trials = []
     for r in results:
         m = r.metrics or {}

@@ -151,32 +151,19 @@ def _optuna_peer(w: dict[str, Any], exemplars: int, epochs: int, truth: dict[int
     import optuna
     import torch
 
-    from mammoth_core.reference import plain_net
-    from mammoth_core.sim.data import make_dataset
+    from _peer_loop import peer_data, peer_job, per_net_epochs
     from mammoth_core.spec import MLPSpec
-    from mammoth_core.state import NetJob, TrainConfig
 
-    data = make_dataset(w["scenario"], exemplars=exemplars, seed=0)
-    if w["inputs"]:
-        data = data.select(["range"])
-    xtr, ttr, xte, tte = data.train_inputs, data.train_targets, data.test_inputs, data.test_targets
-    n_in, n_out = xtr.shape[1], ttr.shape[1]
+    data = peer_data(w["scenario"], exemplars, "range" if w["inputs"] else "")
+    n_in, n_out = data.n_inputs, data.n_outputs
     spent = [0]
 
     def objective(trial: optuna.Trial) -> float:
         h = trial.suggest_int("hidden", 1, 12)
-        job = NetJob(f"t{trial.number}", MLPSpec((n_in, h, n_out)), seed=trial.number,
-                     config=TrainConfig(max_epochs=epochs, learning_rate=0.002, momentum=0.5))
-        _, model, opt = plain_net(job)
-        best_err, since = math.inf, 0
-        for epoch in range(epochs):
-            opt.zero_grad()
-            loss = 0.5 * ((model(xtr) - ttr) ** 2).sum()
-            with torch.no_grad():
-                test = float(((model(xte) - tte) ** 2).sum())
-            best_err, since = (test, 0) if test < best_err else (best_err, since + 1)
-            loss.backward()
-            opt.step()
+        job = peer_job(f"t{trial.number}", data, h, trial.number, epochs)
+        best_err = math.inf
+        for trained, best_err, since in per_net_epochs(job, data):
+            epoch = trained - 1
             spent[0] += job.spec.connections
             if epoch % w["eval_every"] == 0:
                 trial.report(best_err, epoch)
