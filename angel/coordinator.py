@@ -198,7 +198,8 @@ class Coordinator(RunRecovery):
         try:
             out = getattr(self, f"_on_{ev.kind}")(ev.data)
             self.netmaker.flush()  # what the event made the Monitor ask the NetMaker, at once
-            self.executor.flush_new_work(time.monotonic(), self.s.tick)  # a lone job: placed now, not next tick
+            # new work goes to the Executor once the events waiting now are handled, not next tick
+            self.executor.flush_new_work(time.monotonic(), self.s.tick, self.inbox.empty() and self.urgent.empty())
             if ev.reply is not None:
                 self._reply_when_durable(ev.reply, out if isinstance(out, bytes) or callable(out) else b"")
         except Exception as e:  # one bad message must not stop the coordinator
@@ -561,7 +562,7 @@ class Coordinator(RunRecovery):
             self.fenced = why
             self.stop()
             return
-        self.executor.flush()  # the Executor ticks at this rate too: sooner would buy nothing
+        self.executor.flush()  # progress and the rest: new work went at once (see _dispatch)
         self.netmaker.expire(now)
         self._check_stores(now)
         if self._held:

@@ -5,9 +5,9 @@ link turns the Monitor's executor commands into ``ExecutorOrders`` messages and 
 Executor serves. Rules that make the two agree:
 
 * orders are gathered and sent once a tick, in order, keeping only each job's latest progress
-  (every fitness message makes one: a fleet's worth would be a message each); new work after
-  a quiet tick goes at once (:meth:`ExecutorLink.flush_new_work`), so a lone submission is not
-  held back by the batching;
+  (every fitness message makes one: a fleet's worth would be a message each); new work goes as
+  soon as the Monitor has no more events waiting (:meth:`ExecutorLink.flush_new_work`), so a
+  submission is not held back for a tick, and a burst of events still makes one message;
 * an Executor that begins to serve is sent the Monitor's whole table (``resync``): the jobs given
   to workers as ``adopt``, the jobs waiting for a worker as ``enqueue``; it replaces what it had,
   and the orders gathered before it are dropped (the table supersedes them);
@@ -68,9 +68,10 @@ class ExecutorLink:
         self.orders.append(c)  # made into messages at the next flush
         self.new_work |= isinstance(c, M.Enqueue)
 
-    def flush_new_work(self, now: float, gap: float) -> None:
-        """Flush now if work waits to be placed and nothing was flushed for ``gap`` seconds."""
-        if self.new_work and now - self.flushed >= gap:
+    def flush_new_work(self, now: float, gap: float, idle: bool) -> None:
+        """Flush now if work waits to be placed and either the Monitor has nothing more to handle
+        (``idle``) or nothing was flushed for ``gap`` seconds."""
+        if self.new_work and (idle or now - self.flushed >= gap):
             self.flush()
 
     def flush(self) -> None:

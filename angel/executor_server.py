@@ -108,7 +108,7 @@ class ExecutorServer(ModuleServer):
         for o in msg.orders:
             if o.op == "enqueue":
                 st.enqueue(o.job, o.work, now, front=o.front)
-                self.tick_soon()  # new work: place it now if the last tick was a while ago
+                self.tick_soon()  # new work: place it once the orders waiting now are in
             elif o.op == "unplace":
                 st.finished(o.job)
             elif o.op == "started" and o.worker is not None:

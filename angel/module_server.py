@@ -58,9 +58,9 @@ class ModuleServer:
         """Every ``tick`` seconds."""
 
     def tick_soon(self) -> None:
-        """Tick as soon as this message is handled if the last tick was a tick period ago: the
-        first work after a quiet spell is decided at once, work arriving in a stream still once
-        a tick."""
+        """Tick once the messages waiting now are handled (or a tick period after the last tick,
+        if they keep coming): work is decided as soon as it is all in, not at the next tick, and
+        a stream of it is still decided in batches."""
         self._soon = True
 
     def publish(self) -> None:
@@ -105,7 +105,7 @@ class ModuleServer:
                         self.serves()
                         self.heartbeat()  # the Monitor sends what it holds when it hears this
                 now = time.monotonic()
-                if now >= next_tick or (self._soon and now - self._last_tick >= self.tick_every):
+                if now >= next_tick or (self._soon and (self.inbox.empty() or now - self._last_tick >= self.tick_every)):
                     self._soon = False
                     self._last_tick = now
                     self.tick(time.time())

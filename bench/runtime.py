@@ -36,6 +36,35 @@ def _descriptor(path: Path, text: str) -> Path:
     return path
 
 
+def _farm_cpu(farm: LocalFarm) -> float:
+    """CPU-seconds used so far by the farm's processes (those whose command line names its
+    endpoint or its run store: the modules, the router, the workers, their Trainers)."""
+    marks, total = (farm.endpoint.encode(), str(farm.runs).encode()), 0.0
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if any(m in (d / "cmdline").read_bytes() for m in marks):
+                    fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+                    total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+            except (OSError, ValueError, IndexError):
+                continue
+    return total
+
+
+def _settled(farm: LocalFarm, timeout: float = 60.0) -> None:
+    """Wait until the farm is warm: every worker has a Trainer waiting (imports done, session
+    open) and its processes use under 5% of a core for a second (the workers' speed probes and
+    the Trainers' start are over). A farm is a long-running service; what a submission meets is
+    a warm one."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        before = _farm_cpu(farm)
+        time.sleep(1.0)
+        if _farm_cpu(farm) - before < 0.05 and len(farm.trainer_pids()) >= farm.n_workers:
+            return
+    raise RuntimeError(f"the farm did not settle within {timeout:g} s; logs in {farm.log_dir}")
+
+
 def dispatch(repeats: int = 5, gap: float = 2.5, code: Path | None = None) -> dict[str, float]:
     """Seconds from `submit` to the first reported epoch, one worker, run after run, each submitted
     ``gap`` seconds after the last one ended (0: back to back); and how many Trainer processes
@@ -60,6 +89,7 @@ def dispatch(repeats: int = 5, gap: float = 2.5, code: Path | None = None) -> di
         threading.Thread(target=watch, daemon=True).start()
         try:
             farm.wait_for_workers(client)
+            _settled(farm)
             times = []
             for i in range(repeats):
                 desc = _descriptor(root / f"d{i}.yaml", f"""\
@@ -265,6 +295,7 @@ def sweep(workers: int = 2, max_bundle: int = 12, threads: int | None = None, re
             client = farm.client()
             try:
                 farm.wait_for_workers(client)
+                _settled(farm)
                 t0 = time.perf_counter()
                 reply = client.submit(desc)
                 sub = time.perf_counter() - t0

@@ -790,8 +790,9 @@ class Bundle:
                     net.epoch += 1
         self._compact([j for j in range(len(self.nets)) if j not in gone])
         if on_checkpoint is not None:
-            snap = [j for j, net in enumerate(self.nets)
-                    if self.lay.checkpoint_every[j] and net.epoch % self.lay.checkpoint_every[j] == 0]
+            # (not at max_epochs: the net ends at its next evaluation, and its result holds that state)
+            snap = [j for j, net in enumerate(self.nets) if self.lay.checkpoint_every[j]
+                    and net.epoch % self.lay.checkpoint_every[j] == 0 and net.epoch < self.lay.max_epochs[j]]
             if snap:  # the due nets, and the final states of those that ended, so nothing is lost
                 on_checkpoint([self._extract(j) for j in snap] + list(self._finished))
         return report, directive

@@ -19,6 +19,7 @@ beside it as ``events-NNNN.mcap.torn-tail``).
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import os
@@ -107,6 +108,14 @@ class SegmentScan:
 # --------------------------------------------------------------------------- writing
 
 
+
+@functools.cache
+def _schema_json(t: type) -> bytes:
+    """An event type's JSON schema as each segment records it (made once: ~1.5 ms a type, and a
+    run's creation waits on its first segment)."""
+    return json.dumps(event_schema(t), separators=(",", ":")).encode()
+
+
 class SegmentWriter:
     """Writes one segment. Not thread-safe: one thread owns it."""
 
@@ -123,8 +132,7 @@ class SegmentWriter:
         self._channels: dict[str, int] = {}
         for t in EVENT_TYPES:
             kind = kind_of(t)
-            schema = json.dumps(event_schema(t), separators=(",", ":")).encode()
-            sid = self._w.register_schema(f"angel.{t.__name__}", "jsonschema", schema)
+            sid = self._w.register_schema(f"angel.{t.__name__}", "jsonschema", _schema_json(t))
             self._channels[kind] = self._w.register_channel(TOPIC_PREFIX + kind, "json", sid)
         self._w.add_metadata(
             "angel.segment",

@@ -92,7 +92,7 @@ def test_resume_in_process_after_a_checkpoint_callback() -> None:
         assert all(s.status.is_finished() for s in states[len(running):])  # ended nets come last
 
     uninterrupted = train(jobs, data, engine="dual", on_checkpoint=keep)
-    assert sorted(snapshots) == [10, 20, 30, 40, 50, 60]
+    assert sorted(snapshots) == [10, 20, 30, 40, 50]  # none at max_epochs (60): the result holds that state
     assert all(len(v) == 6 for e, v in snapshots.items() if e <= 30)
     for s in snapshots[30]:
         assert s.epoch == 30 and len(s.train_error) == 30  # weights w_30, not yet evaluated
