@@ -195,9 +195,15 @@ class ExecutorState:
         machine alone for ``busy_hold`` seconds; otherwise (its owner is back) it is unavailable
         until its next status or probe."""
         p = self.jobs.get(job_id)
-        m = None if p is None else self._on(p, worker_id)
-        if p is None or m is None:
+        if p is None:
             return
+        m = self._on(p, worker_id)
+        if m is None:
+            if p.worker_id is None and job_id not in self._queued:
+                # its worker vanished first (worker_gone forgot the placement and left the requeue to
+                # the Monitor, which counts a refused job as waiting): queue it, or nothing ever places it
+                self.enqueue(job_id, p.work_left, now, front=True)
+            return  # else a stale refusal: the job is queued or placed elsewhere already
         if busy:
             m.hold_until = now + self.busy_hold
         else:

@@ -4,7 +4,7 @@
                                          # Trainer processes that served them, vs a bare Python+torch start
     python bench/runtime.py fitness      # fitness messages/s the coordinator ingests, vs the bus alone
     python bench/runtime.py sweep        # Figure 4 through a coordinator and 2 workers, vs fused in-process
-    python bench/runtime.py sweep --repeat 3   # three rounds of each, the best of each
+    python bench/runtime.py sweep --repeat 3   # three rounds: the median round and the best
     python bench/runtime.py defaults     # 72 digits-like nets, default settings, `angel run`, vs fused
     python bench/runtime.py all [--json]
 
@@ -255,9 +255,13 @@ def sweep(workers: int = 2, max_bundle: int = 12, threads: int | None = None, re
     against the same nets fused in one process on the same data.
 
     ``max_bundle=12``: the 12 nets are one bundle, trained by one worker with all cores (the other
-    idles); ``max_bundle=6``: two balanced bundles, one per worker, a core each. ``repeat``: that
-    many rounds of both, one after the other, each reporting its best (a shared machine's slow
-    spells last seconds)."""
+    idles); ``max_bundle=6``: two balanced bundles, one per worker, a core each. Each of ``repeat``
+    rounds runs the fused nets, then a fresh farm (once warm) twice: the first submission makes
+    the data (the NetMaker generates it, the Trainer fetches it), the second finds it made (the
+    same descriptor again: the data set is the NetMaker's and the worker's by its hash), then the
+    fused nets again. A round's ratios are against the mean of its two fused runs (a shared
+    machine's speed drifts by tens of percent for seconds at a time); the figures are the median
+    round's and the best of each."""
     from mammoth_core.sim.data import make_dataset
     from mammoth_core.spec import MLPSpec
     from mammoth_core.state import NetJob, TrainConfig
@@ -285,37 +289,57 @@ def sweep(workers: int = 2, max_bundle: int = 12, threads: int | None = None, re
         train(jobs[:1], data)  # warm up
         if threads is None:
             threads = max(1, (os.cpu_count() or 1) // (12 // max_bundle))
-        fused = total = submitted = float("inf")
-        for r in range(repeat):
+
+        def fused_run() -> float:
             t0 = time.perf_counter()
             train(jobs, data)
-            fused = min(fused, time.perf_counter() - t0)
+            return time.perf_counter() - t0
+
+        rounds: list[dict[str, float]] = []
+        timeline: list[tuple[str, float]] = []
+        for r in range(repeat):
+            fused = [fused_run()]
             farm = LocalFarm(root / f"farm{r}", workers, threads=threads)
             farm.start()
             client = farm.client()
+            took = []
             try:
                 farm.wait_for_workers(client)
                 _settled(farm)
-                t0 = time.perf_counter()
-                reply = client.submit(desc)
-                sub = time.perf_counter() - t0
-                client.wait(reply.run_id or "", every=0.05, timeout=600)
-                if time.perf_counter() - t0 < total:
-                    total, submitted = time.perf_counter() - t0, sub
+                for _ in range(2):  # data made by this run, then already made
+                    t0 = time.perf_counter()
+                    reply = client.submit(desc)
+                    client.wait(reply.run_id or "", every=0.05, timeout=600)
+                    took.append(time.perf_counter() - t0)
                     from angel.store import FileRunStore
 
                     events = list(FileRunStore(root / f"farm{r}" / "runs").replay(reply.run_id or ""))
-                    first = events[0].time_ns
-                    timeline = [(e.kind, (e.time_ns - first) / 1e9) for e in events if e.kind != "fitness"]
+                    if not timeline or len(took) == 2:
+                        timeline = [(e.kind, (e.time_ns - events[0].time_ns) / 1e9) for e in events if e.kind != "fitness"]
             finally:
                 client.close()
                 farm.stop()
+            fused.append(fused_run())
+            base = sum(fused) / 2
+            rounds.append({"fused": base, "cold": took[0], "warm": took[1],
+                           "ratio_excluding_data_generation": (took[0] - gen) / base, "ratio_data_made": took[1] / base})
+            print(f"  round {r + 1}: fused {fused[0]:.3f} / {fused[1]:.3f} s; farm {took[0]:.3f} s "
+                  f"(data made in it), {took[1]:.3f} s (data made already)", flush=True)
+    print("  the last round's second run:")
     for kind, t in timeline:
         print(f"    {t:7.3f} s  {kind}")
-    return {"bundles": 12 // max_bundle, "threads_per_trainer": threads,
-            "fused_in_process_s": fused, "data_generation_s": gen, "farm_total_s": total,
-            "farm_submit_s": submitted, "farm_minus_data_s": total - gen, "ratio_total": total / fused,
-            "ratio_excluding_data_generation": (total - gen) / fused}
+
+    def median(key: str) -> float:
+        values = sorted(rd[key] for rd in rounds)
+        return values[len(values) // 2]
+
+    return {"bundles": 12 // max_bundle, "threads_per_trainer": threads, "rounds": len(rounds),
+            "data_generation_s": gen, "fused_in_process_best_s": min(rd["fused"] for rd in rounds),
+            "farm_best_s": min(rd["cold"] for rd in rounds), "farm_data_made_best_s": min(rd["warm"] for rd in rounds),
+            "ratio_total_best": min(rd["cold"] for rd in rounds) / min(rd["fused"] for rd in rounds),
+            "ratio_excluding_data_generation_median": median("ratio_excluding_data_generation"),
+            "ratio_data_made_median": median("ratio_data_made"),
+            "ratio_data_made_best": min(rd["warm"] for rd in rounds) / min(rd["fused"] for rd in rounds)}
 
 
 def _digits_like(path: Path, seed: int = 0) -> None:

@@ -44,6 +44,23 @@ def test_a_refusal_sends_the_job_elsewhere_first() -> None:
     assert ex.tick(3) == [StartJob("a", "mid")]
 
 
+def test_a_refusal_heard_after_its_worker_vanished_still_queues_the_job() -> None:
+    """The worker dies while its Assign is in flight: the Executor hears it vanish first (and
+    forgets the job's placement, leaving the requeue to the Monitor), then the Monitor's order
+    that the Assign was refused (the Monitor had settled the job as refused, so its list of the
+    dead worker's jobs left it out). The job must be queued again, not lost: with nothing
+    placing it, a run waited forever."""
+    ex = _ex()
+    ex.enqueue("a", 1e7, now=0)
+    assert ex.tick(1) == [StartJob("a", "fast")]
+    assert ex.worker_gone("fast") == ["a"]
+    ex.refused("a", "fast", now=2)
+    assert ex.queue == ["a"]
+    assert ex.tick(3) == [StartJob("a", "mid")]
+    ex.refused("a", "fast", now=4)  # a stale refusal from the dead worker: the job stays where it is
+    assert ex.queue == [] and ex.tick(5) == []
+
+
 def test_start_never_confirmed_is_retried_elsewhere() -> None:
     ex = _ex(start_timeout=30)
     ex.enqueue("a", 1e7, now=0)
