@@ -2,7 +2,8 @@
 
 It hears every worker's status and liveliness (the machine queue: speed, slots, availability),
 takes the Monitor's orders on ``angel/executor/orders`` (jobs to place, jobs started, refused,
-ended), ticks its state machine five times a second, and publishes what it decided on
+ended), ticks its state machine five times a second (and as soon as orders bring new work and
+those waiting are in), and publishes what it decided on
 ``angel/executor/decisions``: start this job on that machine, release that one for a move, this
 machine is gone (with the jobs it had). It probes unavailable machines itself. Its state is soft:
 a restarted Executor rebuilds the machines from liveliness and statuses, and the jobs from the
