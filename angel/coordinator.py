@@ -550,8 +550,8 @@ class Coordinator(RunRecovery):
             else:
                 made |= isinstance(a, NetsMade)
                 self._feed(a)
-        if made:
-            self._feed(M.Advance())  # more room may be left: ask again at once
+        if self.netmaker.wants_again() or made:
+            self._feed(M.Advance())  # more room may be left, or a want came due meanwhile: ask again at once
 
     # -- placing work ----------------------------------------------------------------------
     def _on_tick(self, _: object) -> None:

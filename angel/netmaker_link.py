@@ -6,7 +6,9 @@ events, and keeps what a NetMaker that starts to serve must be told (every open 
 has it: its descriptor, the nets chosen, the results told). Rules that make two processes agree:
 
 * at most one ``want`` per run is unanswered at a time (another would make more nets than there
-  is room for); one unanswered for :data:`WANT_TIMEOUT` seconds is given up and asked again;
+  is room for); a want due meanwhile (a result told, room opened) is asked as soon as the
+  answer comes (see :meth:`NetMakerLink.wants_again`), not at the next periodic ask; one
+  unanswered for :data:`WANT_TIMEOUT` seconds is given up and asked again;
 * only the serving NetMaker (the lowest live instance) is heeded, and only once it has been told
   the run (a ``resume``); a NetMaker that starts to serve is told every run again (``resync``);
 * a made net is re-made here from its choice with the run's own :class:`~angel.netmaker.maker.Maker`:
@@ -59,6 +61,8 @@ class NetMakerLink:
         self.told: dict[str, dict[str, P.ToldResult]] = {}  # run -> net id -> the result told
         self.preparing: dict[str, dict[str, str]] = {}  # run -> bundle -> its first net's choice: data asked for
         self.wanted: dict[str, tuple[int, float]] = {}  # run -> (seq, when) of its unanswered want
+        self.again: set[str] = set()  # runs whose want came due while one was unanswered
+        self._again_due = False  # such a want was answered: the Monitor asks again at once
         self.resumed: set[str] = set()  # runs the serving NetMaker has been told
         self.asks: list[P.Ask] = []
         self.prepares: list[P.PrepareAsk] = []
@@ -75,6 +79,7 @@ class NetMakerLink:
         self.makers[run_id], self.texts[run_id], self.told[run_id], self.preparing[run_id] = maker, text, {}, {}
         self.resumed.discard(run_id)
         self.wanted.pop(run_id, None)
+        self.again.discard(run_id)
 
     def close(self, run_id: str) -> None:
         if run_id in self.resumed:
@@ -84,6 +89,7 @@ class NetMakerLink:
         self.told.pop(run_id, None)
         self.preparing.pop(run_id, None)
         self.wanted.pop(run_id, None)
+        self.again.discard(run_id)
         self.resumed.discard(run_id)
 
     def resume(self, book: RunBook) -> None:
@@ -101,6 +107,7 @@ class NetMakerLink:
         self.prepares += [P.PrepareAsk(run_id=run_id, bundle_id=b, choice=c) for b, c in self.preparing[run_id].items()]
         self.resumed.add(run_id)
         self.wanted.pop(run_id, None)
+        self.again.discard(run_id)
 
     def resync(self, books: list[RunBook]) -> None:
         """A NetMaker serves now: it is told every open run (and forgets any other)."""
@@ -108,6 +115,7 @@ class NetMakerLink:
         self.prepares.clear()
         self.resumed.clear()
         self.wanted.clear()
+        self.again.clear()
         self._resync = True
         for book in books:
             self.resume(book)
@@ -117,7 +125,8 @@ class NetMakerLink:
         if book is None or c.run_id not in self.resumed:
             return  # told once it is resumed there
         if c.run_id in self.wanted:
-            return  # answered first (or given up on: see expire)
+            self.again.add(c.run_id)  # asked once the one in flight is answered (its answer may
+            return  # predate what made this one due: the last result of a stage, say)
         self._seq += 1
         self.wanted[c.run_id] = (self._seq, now)
         self.asks.append(P.Ask(op="want", run_id=c.run_id, seq=self._seq,
@@ -177,6 +186,9 @@ class NetMakerLink:
                 continue
             if a.seq and self.wanted.get(a.run_id, (0, 0.0))[0] == a.seq:
                 del self.wanted[a.run_id]
+                if a.run_id in self.again:
+                    self.again.discard(a.run_id)
+                    self._again_due = True
             if a.op == "made" and a.choices:
                 try:
                     out.append(made_from_wire(a, self.makers[a.run_id]))
@@ -192,6 +204,12 @@ class NetMakerLink:
                 out.append(Unresumable(a.run_id, a.reason))
         return out
 
+    def wants_again(self) -> bool:
+        """Whether a want came due while another was unanswered, and that one has been answered
+        now (the Monitor then asks for nets again at once; taking it clears it)."""
+        due, self._again_due = self._again_due, False
+        return due
+
     def expire(self, now: float) -> None:
         for run_id, (_, at) in list(self.wanted.items()):
             if now - at >= WANT_TIMEOUT:
@@ -204,6 +222,7 @@ class NetMakerLink:
         if self.module.alive(key, alive):
             self.resumed.clear()
             self.wanted.clear()
+            self.again.clear()
             self.asks.clear()
             self.prepares.clear()
 

@@ -256,12 +256,12 @@ def sweep(workers: int = 2, max_bundle: int = 12, threads: int | None = None, re
 
     ``max_bundle=12``: the 12 nets are one bundle, trained by one worker with all cores (the other
     idles); ``max_bundle=6``: two balanced bundles, one per worker, a core each. Each of ``repeat``
-    rounds runs the fused nets, then a fresh farm (once warm) twice: the first submission makes
-    the data (the NetMaker generates it, the Trainer fetches it), the second finds it made (the
-    same descriptor again: the data set is the NetMaker's and the worker's by its hash), then the
-    fused nets again. A round's ratios are against the mean of its two fused runs (a shared
-    machine's speed drifts by tens of percent for seconds at a time); the figures are the median
-    round's and the best of each."""
+    rounds starts a fresh farm and, once it is warm, submits the descriptor twice: the first run
+    makes the data (the NetMaker generates it, the Trainer fetches it), the second finds it made
+    (the same data set again, the NetMaker's and the worker's by its hash). Each farm run comes
+    between two fused runs, and its ratio is against their mean (a shared machine's speed drifts
+    by tens of percent for seconds at a time); the figures are the median round's and the best
+    of each."""
     from mammoth_core.sim.data import make_dataset
     from mammoth_core.spec import MLPSpec
     from mammoth_core.state import NetJob, TrainConfig
@@ -298,19 +298,21 @@ def sweep(workers: int = 2, max_bundle: int = 12, threads: int | None = None, re
         rounds: list[dict[str, float]] = []
         timeline: list[tuple[str, float]] = []
         for r in range(repeat):
-            fused = [fused_run()]
             farm = LocalFarm(root / f"farm{r}", workers, threads=threads)
             farm.start()
             client = farm.client()
-            took = []
+            took, fused = [], []
             try:
                 farm.wait_for_workers(client)
                 _settled(farm)
+                # each farm run between two fused runs (the farm idle meanwhile: it costs them nothing)
+                fused.append(fused_run())
                 for _ in range(2):  # data made by this run, then already made
                     t0 = time.perf_counter()
                     reply = client.submit(desc)
                     client.wait(reply.run_id or "", every=0.05, timeout=600)
                     took.append(time.perf_counter() - t0)
+                    fused.append(fused_run())
                     from angel.store import FileRunStore
 
                     events = list(FileRunStore(root / f"farm{r}" / "runs").replay(reply.run_id or ""))
@@ -319,12 +321,12 @@ def sweep(workers: int = 2, max_bundle: int = 12, threads: int | None = None, re
             finally:
                 client.close()
                 farm.stop()
-            fused.append(fused_run())
-            base = sum(fused) / 2
-            rounds.append({"fused": base, "cold": took[0], "warm": took[1],
-                           "ratio_excluding_data_generation": (took[0] - gen) / base, "ratio_data_made": took[1] / base})
-            print(f"  round {r + 1}: fused {fused[0]:.3f} / {fused[1]:.3f} s; farm {took[0]:.3f} s "
-                  f"(data made in it), {took[1]:.3f} s (data made already)", flush=True)
+            cold_base, warm_base = (fused[0] + fused[1]) / 2, (fused[1] + fused[2]) / 2
+            rounds.append({"fused": min(fused), "cold": took[0], "warm": took[1],
+                           "ratio_excluding_data_generation": (took[0] - gen) / cold_base,
+                           "ratio_data_made": took[1] / warm_base})
+            print(f"  round {r + 1}: fused {fused[0]:.3f} s, farm {took[0]:.3f} s (data made in it), fused "
+                  f"{fused[1]:.3f} s, farm {took[1]:.3f} s (data made already), fused {fused[2]:.3f} s", flush=True)
     print("  the last round's second run:")
     for kind, t in timeline:
         print(f"    {t:7.3f} s  {kind}")
