@@ -199,7 +199,7 @@ class Coordinator(RunRecovery):
             out = getattr(self, f"_on_{ev.kind}")(ev.data)
             self.netmaker.flush()  # what the event made the Monitor ask the NetMaker, at once
             # new work goes to the Executor once the events waiting now are handled, not next tick
-            self.executor.flush_new_work(time.monotonic(), self.s.tick, self.inbox.empty() and self.urgent.empty())
+            self.executor.flush_new_work(self.inbox.empty() and self.urgent.empty())
             if ev.reply is not None:
                 self._reply_when_durable(ev.reply, out if isinstance(out, bytes) or callable(out) else b"")
         except Exception as e:  # one bad message must not stop the coordinator

@@ -17,7 +17,6 @@ Executor serves. Rules that make the two agree:
 from __future__ import annotations
 
 import logging
-import time
 
 from angel import monitor as M
 from angel import protocol as P
@@ -52,7 +51,6 @@ class ExecutorLink:
         self.bus = bus
         self.module = ServingModule("executor", log, "nothing is placed")
         self.orders: list[M.ExecutorOrder] = []  # gathered since the last flush
-        self.flushed = -float("inf")  # time.monotonic() of the last flush
         self.new_work = False  # an enqueue is among the orders gathered
 
     @property
@@ -68,16 +66,16 @@ class ExecutorLink:
         self.orders.append(c)  # made into messages at the next flush
         self.new_work |= isinstance(c, M.Enqueue)
 
-    def flush_new_work(self, now: float, gap: float, idle: bool) -> None:
-        """Flush now if work waits to be placed and either the Monitor has nothing more to handle
-        (``idle``) or nothing was flushed for ``gap`` seconds."""
-        if self.new_work and (idle or now - self.flushed >= gap):
+    def flush_new_work(self, idle: bool) -> None:
+        """Flush now if work waits to be placed and the Monitor has nothing more to handle
+        (``idle``); a Monitor never idle flushes at its tick, as it does the rest."""
+        if self.new_work and idle:
             self.flush()
 
     def flush(self) -> None:
         """Send the orders gathered since the last flush, in order, with only the latest progress
         of each job."""
-        self.flushed, self.new_work = time.monotonic(), False
+        self.new_work = False
         if not self.orders:
             return
         latest = {o.job: i for i, o in enumerate(self.orders) if isinstance(o, M.Progress)}

@@ -43,7 +43,6 @@ class ModuleServer:
         self._beat = time.time()  # when the loop last went round
         self._settled = float("inf")
         self._soon = False  # tick at once, not at the next tick (see tick_soon)
-        self._last_tick = -float("inf")
 
     @property
     def serving(self) -> bool:
@@ -58,9 +57,9 @@ class ModuleServer:
         """Every ``tick`` seconds."""
 
     def tick_soon(self) -> None:
-        """Tick once the messages waiting now are handled (or a tick period after the last tick,
-        if they keep coming): work is decided as soon as it is all in, not at the next tick, and
-        a stream of it is still decided in batches."""
+        """Tick once the messages waiting now are handled (if they keep coming, the periodic tick
+        decides them): work is decided as soon as it is all in, not at the next tick, and a stream
+        of it is still decided in batches."""
         self._soon = True
 
     def publish(self) -> None:
@@ -105,9 +104,8 @@ class ModuleServer:
                         self.serves()
                         self.heartbeat()  # the Monitor sends what it holds when it hears this
                 now = time.monotonic()
-                if now >= next_tick or (self._soon and (self.inbox.empty() or now - self._last_tick >= self.tick_every)):
+                if now >= next_tick or (self._soon and self.inbox.empty()):
                     self._soon = False
-                    self._last_tick = now
                     self.tick(time.time())
                     next_tick = now + self.tick_every
                 if now >= next_beat:

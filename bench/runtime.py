@@ -39,16 +39,17 @@ def _descriptor(path: Path, text: str) -> Path:
 def _farm_cpu(farm: LocalFarm) -> float:
     """CPU-seconds used so far by the farm's processes (those whose command line names its
     endpoint or its run store: the modules, the router, the workers, their Trainers)."""
-    marks, total = (farm.endpoint.encode(), str(farm.runs).encode()), 0.0
-    for d in Path("/proc").iterdir():
+    from workers.probes import PROC, _cpu_ticks
+
+    marks, pids = (farm.endpoint.encode(), str(farm.runs).encode()), []
+    for d in PROC.iterdir():
         if d.name.isdigit():
             try:
                 if any(m in (d / "cmdline").read_bytes() for m in marks):
-                    fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
-                    total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-            except (OSError, ValueError, IndexError):
+                    pids.append(int(d.name))
+            except OSError:
                 continue
-    return total
+    return sum(_cpu_ticks(pids, PROC).values()) / os.sysconf("SC_CLK_TCK")
 
 
 def _settled(farm: LocalFarm, timeout: float = 60.0) -> None:

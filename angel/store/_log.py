@@ -108,7 +108,6 @@ class SegmentScan:
 # --------------------------------------------------------------------------- writing
 
 
-
 @functools.cache
 def _schema_json(t: type) -> bytes:
     """An event type's JSON schema as each segment records it (made once: ~1.5 ms a type, and a
