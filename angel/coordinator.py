@@ -102,6 +102,7 @@ class Coordinator(RunRecovery):
         self.store = FileRunStore(self.s.runs / "runs", fence=settings.fence)
         self.fenced: str | None = None  # why this Monitor stopped serving: another holds the store
         self._held: dict[str, float] = {}  # runs another writer still held at recovery -> next try
+        self._held_since: dict[str, float] = {}  # those runs -> when last said to be held
         self.bus = bus or Bus(BusConfig(connect=settings.connect, lease_ms=settings.lease_ms,
                                         extra=dict(settings.bus_extra)))
         self.inbox: queue.Queue[_Ev] = queue.Queue()
@@ -403,8 +404,15 @@ class Coordinator(RunRecovery):
         modules = [r for r in (m.row(now) for m in others) if r is not None]
         modules.append(monitor_row(self.monitor, host=self.host, pid=os.getpid(), started=self.started, beat=self._beat,
                                    messages=self.messages, waits=self.waits, others=others, now=now))
+        # a run said to be over is over on disk too: `angel report` right after reads all of it
+        ended = [self.handles[r.run_id] for r in runs if r.state in ("finished", "failed") and r.run_id in self.handles]
 
         def reply() -> bytes:
+            for handle in ended:  # on the asking thread: the loop does not wait for the disk
+                try:
+                    handle.flush(timeout=30)
+                except StoreError:
+                    pass  # closed since (all written), or its store failed (the run pauses): answer anyway
             return status_json(P.StatusReply(coordinator=coord, runs=runs, workers=[], nets=[], nets_total=total,
                                              modules=modules), worker_rows(statuses, heard), nets)
 

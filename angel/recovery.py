@@ -37,6 +37,7 @@ __all__ = ["HELD_RETRY", "RunRecovery"]
 log = logging.getLogger("angel.coordinator")
 
 HELD_RETRY = 1.0  # seconds between tries to open a run another writer holds
+HELD_TOLD = 30.0  # seconds between log lines saying a run is still held
 
 
 class RunRecovery:
@@ -48,6 +49,7 @@ class RunRecovery:
     netmaker: NetMakerLink
     handles: dict[str, RunHandle]
     _held: dict[str, float]  # runs another writer still held at recovery -> next try
+    _held_since: dict[str, float]  # those runs -> when last said to be held
 
     if TYPE_CHECKING:
         def _feed(self, *events: M.MonitorEvent) -> bytes: ...
@@ -76,7 +78,9 @@ class RunRecovery:
                     self._unresumable(run_id, e)
                     continue
                 # a Monitor that has just lost the lease to this one closes its runs within a tick
+                log.warning("run %s: %s; trying again every %g s", run_id, e, HELD_RETRY)
                 self._held[run_id] = time.time() + HELD_RETRY
+                self._held_since[run_id] = time.time()
                 self._close_run(run_id)
                 self._feed(M.Unresumable(run_id, f"{e}: trying again every {HELD_RETRY:g} s"))
             except Exception as e:  # whatever one run's record holds, the others resume
@@ -97,22 +101,30 @@ class RunRecovery:
         for run_id, at in list(self._held.items()):
             if now < at:
                 continue
+            since = self._held_since.get(run_id, now)
             try:
                 self._resume_run(run_id, self.store.state(run_id))
             except StoreError as e:
                 self._close_run(run_id)
                 if e.holder_pid is not None:
                     self._held[run_id] = now + HELD_RETRY
+                    if now - since >= HELD_TOLD:  # said again now and then: a stuck holder is seen
+                        self._held_since[run_id] = now
+                        log.warning("run %s: %s, still after %.0f s", run_id, e, now - since)
                     continue
-                del self._held[run_id]
+                self._forget_held(run_id)
                 self._unresumable(run_id, e)
                 continue
             except Exception as e:
-                del self._held[run_id]
+                self._forget_held(run_id)
                 self._unresumable(run_id, e)
                 continue
-            del self._held[run_id]
+            self._forget_held(run_id)
             log.info("run %s resumed: its store was let go by the writer that held it", run_id)
+
+    def _forget_held(self, run_id: str) -> None:
+        self._held.pop(run_id, None)
+        self._held_since.pop(run_id, None)
 
     def _resume_run(self, run_id: str, state: RunState) -> None:
         """Reopen a run (a new log segment): the NetMaker re-makes its recorded choices, the

@@ -349,17 +349,23 @@ def test_a_lock_file_deleted_lets_a_second_angel_up_in_and_the_first_steps_down_
         assert lease["pid"] == second.pid and lease["token"] == 2
         assert router is not None and alive(router) and reachable(endpoint)  # the second's router now
 
+        last: list[str] = ["nothing asked yet"]
+
         def answered_by_second() -> bool:
             try:
                 st = client.status()
-            except Exception:
+            except Exception as e:
+                last[0] = f"status failed: {type(e).__name__}: {e}"
                 return False
+            last[0] = f"answered by pid {st.coordinator['pid']}, runs {[(r.run_id, r.state) for r in st.runs]}"
             return st.coordinator["pid"] == second.pid and [r.run_id for r in st.runs] == [run.run_id]  # type: ignore[union-attr]
 
         try:
             wait_for(answered_by_second, timeout=90, what="the second to serve the run")
-        except AssertionError as e:
-            raise AssertionError(f"{e}\n--- second:\n" + (tmp_path / "second.log").read_text()[-6000:]) from None
+        except AssertionError as e:  # say why: this failed twice in the full suite, never alone
+            raise AssertionError(f"{e}; last: {last[0]} (second pid {second.pid})\n--- first:\n"
+                                 + (tmp_path / "first.log").read_text()[-3000:] + "\n--- second:\n"
+                                 + (tmp_path / "second.log").read_text()[-6000:]) from None
         final = client.wait(run.run_id, timeout=300)
         assert [r.state for r in final.runs if r.run_id == run.run_id] == ["finished"]
         once = _finished_once(runs, run.run_id)
