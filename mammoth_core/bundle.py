@@ -16,9 +16,10 @@ operations, and each net still follows exactly the trajectory it would follow al
   and its weight gradient are one batched matmul each.
 * **No allocation in the loop.** Every epoch writes into the same buffers; layer 1's best-so-far
   weights, while every net keeps improving, are kept by swapping tensors rather than copying.
-* **Train and test in one pass.** The training and test inputs are one matrix. The forward pass
-  at epoch ``e`` gives the training error (and the gradient) and the test error of the same
-  weights at once.
+* **Train and test in one pass.** The training, validation (where the data has a split) and test
+  inputs are one matrix. The forward pass at epoch ``e`` gives the training error (and the
+  gradient) and the held-out errors of the same weights at once; the validation error, where
+  there is one, selects the best epoch (see :mod:`mammoth_core.state`, "Selection").
 
 Two algebraically identical ways to run layer 1 (``engine``):
 
@@ -144,7 +145,9 @@ class _Net:
     sizes: tuple[int, ...]  # layer sizes
     epoch: int
     best_epoch: int | None
-    best_error: float
+    best_error: float  # the selection error at best_epoch: validation where the data has a split, else test
+    best_test: float  # the test error at best_epoch
+    best_validation: float  # the validation error at best_epoch (inf: no split, or none yet)
 
 
 @dataclass
@@ -266,8 +269,9 @@ class Bundle:
         self.acts = spec0.activations
         self.eval_every = states[0].job.config.eval_every
         self.n_inputs = data.n_inputs
-        self.n_train, self.n_test = data.n_train, data.n_test
-        self.n_all = self.n_train + self.n_test
+        # columns: training, then validation (none without a split), then test exemplars
+        self.n_train, self.n_val, self.n_test = data.n_train, data.n_validation, data.n_test
+        self.n_all = self.n_train + self.n_val + self.n_test
         self.data_hash = data.content_hash()
 
         self.center = states[0].job.config.center_inputs
@@ -276,7 +280,8 @@ class Bundle:
 
         engine_ = engine
         if engine == "auto":
-            engine_ = choose_engine(data.n_inputs, self.n_train, self.n_test, self.dtype.itemsize)  # type: ignore[assignment]
+            engine_ = choose_engine(data.n_inputs, self.n_train, self.n_val + self.n_test,  # type: ignore[assignment]
+                                    self.dtype.itemsize)
         if engine_ == "dual" and not all(self._dual_representable(s) for s in states):
             engine_ = "primal"  # a state resumed from primal training has no exemplar coordinates
         if engine_ == "dual" and any(s.spec.fields for s in states):
@@ -284,11 +289,11 @@ class Bundle:
         self.engine: str = engine_
 
         dev, dt = self.device, self.dtype
-        x_all = torch.cat([data.train_inputs, data.test_inputs]).to(dev, dt)  # (n_all, in)
+        x_all = torch.cat([x for _, x, _ in data.splits()]).to(dev, dt)  # (n_all, in)
         if self.offset is not None:  # train on x - mean(x_train); NetStates record the offset
             x_all -= self.offset.to(dev)
         self.x_train = x_all[: self.n_train].contiguous()  # (n_train, in)
-        self.targets = torch.cat([data.train_targets, data.test_targets]).t().contiguous().to(dev, dt)  # (out, n_all)
+        self.targets = torch.cat([t for _, _, t in data.splits()]).t().contiguous().to(dev, dt)  # (out, n_all)
         bf16 = precision == "bf16"
         if self.engine == "dual":
             self.x_all_t = x_all.t().contiguous()  # (in, n_all), to form Z0 at packing time
@@ -322,12 +327,15 @@ class Bundle:
             return s.dual.data_hash == self.data_hash
         return s.epoch == 0 and s.best_epoch is None  # fresh: exemplar coordinates start at 0
 
-    def _layout(self, states: list[NetState], epochs: list[tuple[int, int | None, float]] | None = None) -> _Layout:
-        """Per-net indices, learning rates, momenta and buffers for ``states`` in this order."""
+    def _layout(self, states: list[NetState], nets: list[_Net] | None = None) -> _Layout:
+        """Per-net indices, learning rates, momenta and buffers for ``states`` in this order (their
+        epochs and best errors those of ``nets``, where given)."""
         dev, dt = self.device, self.dtype
-        if epochs is None:
-            epochs = [(s.epoch, s.best_epoch, s.best_test_error) for s in states]
-        self.nets = [_Net(s, s.spec.layers, e, be, err) for s, (e, be, err) in zip(states, epochs)]
+        if nets is None:
+            nets = [_Net(s, s.spec.layers, s.epoch, s.best_epoch,
+                         s.best_validation_error if self.n_val else s.best_test_error, s.best_test_error,
+                         s.best_validation_error) for s in states]
+        self.nets = [replace(n, state=s) for n, s in zip(nets, states)]
         n, depth = len(states), self.depth
         sizes = [s.spec.layers for s in states]
         pad = [max(sz[l] for sz in sizes) for l in range(depth + 1)]
@@ -442,8 +450,7 @@ class Bundle:
         rows = torch.cat([self.lay.net_rows[j] for j in keep])
         idx = torch.tensor(keep, dtype=torch.long, device=self.device)
         old = self.nets
-        self.lay = self._layout([old[j].state for j in keep],
-                                [(old[j].epoch, old[j].best_epoch, old[j].best_error) for j in keep])
+        self.lay = self._layout([old[j].state for j in keep], [old[j] for j in keep])
         self.l1 = self.l1.select(rows)
         self.stacks = [st.select(idx, self.lay.pad[l + 1], self.lay.pad[l]) for l, st in enumerate(self.stacks, 1)]
         if self.zc is not None:
@@ -486,9 +493,10 @@ class Bundle:
             running_sum = Bf16Sum(self.data_hash, cpu(self.zc[r]))
         return NetState(
             job=s.job, epoch=net.epoch, weights=weights, biases=biases, weight_velocity=wv, bias_velocity=bv,
-            best_epoch=net.best_epoch, best_test_error=net.best_error, best_weights=bw, best_biases=bb,
+            best_epoch=net.best_epoch, best_test_error=net.best_test, best_weights=bw, best_biases=bb,
             rng_state=s.rng_state, status=s.status, diverged_epoch=s.diverged_epoch,
             train_error=list(s.train_error), test_error=list(s.test_error), dual=dual,
+            validation_error=list(s.validation_error), best_validation_error=net.best_validation,
             input_offset=None if self.offset is None else self.offset.detach().to("cpu").clone(),
             bf16_sum=running_sum,
         )
@@ -509,8 +517,10 @@ class Bundle:
     # -------------------------------------------------------------------------------------
     # one epoch
     # -------------------------------------------------------------------------------------
-    def _forward(self, with_test: bool) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor | None]:
-        """Activations of every layer for the training (and test) exemplars, then the error; per-net SSEs."""
+    def _forward(self, with_test: bool) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor | None,
+                                                 torch.Tensor | None]:
+        """Activations of every layer for the training (and held-out) exemplars, then the error;
+        per-net SSEs on the training, validation (None without a split) and test exemplars."""
         lay = self.lay
         if self.precision == "bf16":
             nb = self.n_all  # the running pre-activations cover every column
@@ -548,9 +558,11 @@ class Bundle:
             return torch.bmm(r, r.transpose(1, 2)).view(n, -1).sum(1)
 
         sse_train = sse(slice(0, nt))
-        sse_test = sse(slice(nt, nb)) if with_test else None
+        nv = nt + self.n_val
+        sse_val = sse(slice(nt, nv)) if with_test and self.n_val else None
+        sse_test = sse(slice(nv, nb)) if with_test else None
         acts.append(err)
-        return acts, sse_train, sse_test
+        return acts, sse_train, sse_val, sse_test
 
     def _work(self, nb: int) -> _Work:
         """This layout's forward buffers for ``nb`` columns, made on first use."""
@@ -736,21 +748,29 @@ class Bundle:
         """
         due = [self._due(net, j) for j, net in enumerate(self.nets)]
         epochs = tuple(net.epoch for net in self.nets)
-        acts, sse_train, sse_test = self._forward(with_test=any(due))
+        acts, sse_train, sse_val, sse_test = self._forward(with_test=any(due))
         tr = sse_train.tolist()
         te = sse_test.tolist() if sse_test is not None else [math.nan] * len(tr)
         te = [v if d else math.nan for v, d in zip(te, due)]
+        va = sse_val.tolist() if sse_val is not None else [math.nan] * len(tr)
+        va = [v if d else math.nan for v, d in zip(va, due)]
+        split = self.n_val > 0
+        sel = va if split else te  # what picks the best epoch
         ended: list[tuple[str, NetStatus]] = []
         gone: set[int] = set()
         improved: list[int] = []
         for j, net in enumerate(self.nets):
-            if not math.isfinite(tr[j]) or (due[j] and not math.isfinite(te[j])):
+            if not math.isfinite(tr[j]) or (due[j] and not (math.isfinite(te[j]) and math.isfinite(sel[j]))):
                 self._end(j, NetStatus.DIVERGED, ended, gone)
                 continue
             net.state.train_error.append(tr[j])
             net.state.test_error.append(te[j])
-            if due[j] and te[j] < net.best_error:
-                net.best_error, net.best_epoch = te[j], net.epoch
+            if split:
+                net.state.validation_error.append(va[j])
+            if due[j] and sel[j] < net.best_error:
+                net.best_error, net.best_epoch, net.best_test = sel[j], net.epoch, te[j]
+                if split:
+                    net.best_validation = va[j]
                 improved.append(j)
         self._save_best(improved)
         for j, net in enumerate(self.nets):
@@ -774,7 +794,9 @@ class Bundle:
             test_error=tuple(te) if any(due) else None,
             ended=tuple(ended),
             epochs=epochs,
-            best_test_error=tuple(net.best_error for net in self.nets),
+            best_test_error=tuple(net.best_test for net in self.nets),
+            validation_error=tuple(va) if split and any(due) else None,
+            best_validation_error=tuple(net.best_validation for net in self.nets) if split else (),
         )
         directive = on_epoch(report) if on_epoch is not None else None
         if directive is not None and (directive.stop or directive.prune):

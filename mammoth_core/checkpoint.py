@@ -99,6 +99,8 @@ def states_to_bytes(states: Sequence[NetState]) -> bytes:
         tensors[f"{p}rng_state"] = s.rng_state
         tensors[f"{p}train_error"] = np.asarray(s.train_error, dtype=np.float64)
         tensors[f"{p}test_error"] = np.asarray(s.test_error, dtype=np.float64)
+        if s.validation_error:  # only where its data had a validation split
+            tensors[f"{p}validation_error"] = np.asarray(s.validation_error, dtype=np.float64)
         if s.dual is not None:
             for name in DUAL:
                 tensors[f"{p}dual.{name}"] = getattr(s.dual, name)
@@ -112,6 +114,7 @@ def states_to_bytes(states: Sequence[NetState]) -> bytes:
             "best_epoch": s.best_epoch,
             # repr of a float round-trips exactly; inf/nan are spelled out
             "best_test_error": repr(s.best_test_error),
+            "best_validation_error": repr(s.best_validation_error),
             "status": s.status.value,
             "diverged_epoch": s.diverged_epoch,
             "dual_data_hash": s.dual.data_hash if s.dual is not None else None,
@@ -148,7 +151,7 @@ def _state(i: int, r: NetSummary, n: dict[str, Any], tensors: dict[str, torch.Te
         job=r.job, epoch=r.epoch, rng_state=tensors[f"{p}rng_state"], best_epoch=r.best_epoch,
         best_test_error=r.best_test_error, status=r.status, diverged_epoch=r.diverged_epoch,
         train_error=r.train_error, test_error=r.test_error, dual=dual, input_offset=tensors.get(f"{p}input_offset"),
-        bf16_sum=bf16_sum,
+        bf16_sum=bf16_sum, validation_error=r.validation_error, best_validation_error=r.best_validation_error,
         **{name: [tensors[f"{p}{name}.{l}"] for l in range(r.spec.depth)] for name in LISTS},
     )
 

@@ -37,10 +37,18 @@ described in :mod:`mammoth_core.train`):
 * **Epoch numbering.** Epoch ``e`` means the weights after ``e`` updates; epoch 0 is the initial
   weights. ``train_error[e]`` and ``test_error[e]`` are both measured on those same weights. The
   test set is evaluated at epoch 0, every ``eval_every`` epochs, and at the last epoch.
-* **Stopping.** A net stops at ``max_epochs`` (``finished``), when its test error has not improved
-  for ``patience`` epochs (``stopped``), or when its error or gradient stops being finite
-  (``diverged``, with the epoch). It keeps the weights of its best test error, saved at the epoch
-  of that error ("the weights saved just after the error reached its lower bound").
+* **Selection.** A data set with a validation split (:attr:`Dataset.has_validation
+  <mammoth_core.data.dataset.Dataset.has_validation>`) is evaluated on it whenever the test set is
+  evaluated, and the *validation* error selects: the best epoch, the best weights and patience
+  follow it, and ``best_test_error`` is the test error *at that epoch*, an honest estimate of the
+  selected weights. Without one the test error selects, as in the thesis: ``best_test_error`` is
+  then the lowest test error, an optimistic figure. Training itself uses the training set alone,
+  so a validation split changes no weight: the curves of a net on the remaining training
+  exemplars are the same whether or not its data carries one.
+* **Stopping.** A net stops at ``max_epochs`` (``finished``), when its selection error has not
+  improved for ``patience`` epochs (``stopped``), or when its error or gradient stops being finite
+  (``diverged``, with the epoch). It keeps the weights of its best selection error, saved at the
+  epoch of that error ("the weights saved just after the error reached its lower bound").
 """
 
 from __future__ import annotations
@@ -117,7 +125,11 @@ class NetState(OfJob):
 
     ``weights[l]`` is ``(out, in)`` for layer ``l``; ``biases[l]`` is ``(out,)``. Velocities are the
     momentum buffers. ``history`` holds one row per epoch trained so far: ``train_error[e]`` and
-    ``test_error[e]`` (NaN where the test set was not evaluated that epoch).
+    ``test_error[e]`` (NaN where the test set was not evaluated that epoch), and
+    ``validation_error[e]`` when its data has a validation split (empty otherwise).
+    ``best_epoch`` is the epoch of the lowest selection error (validation where there is a split,
+    else test), ``best_test_error`` the test error at that epoch, ``best_validation_error`` the
+    validation error there (inf: none).
     """
 
     job: NetJob
@@ -138,6 +150,13 @@ class NetState(OfJob):
     dual: DualState | None = None
     input_offset: torch.Tensor | None = None  # (inputs,): training used x - offset; None = raw inputs
     bf16_sum: Bf16Sum | None = None  # bf16 training paused between exact recomputations
+    validation_error: list[float] = field(default_factory=list)  # NaN where not evaluated; empty: no split
+    best_validation_error: float = math.inf
+
+    @property
+    def selection_error(self) -> float:
+        """The error that picked ``best_epoch``: validation where the data had a split, else test."""
+        return self.best_validation_error if self.validation_error else self.best_test_error
 
     @property
     def weight_adjustments_to_best(self) -> int | None:
@@ -167,8 +186,11 @@ class EpochReport:
     """What one bundle epoch measured: per net, in ``net_ids`` order.
 
     ``test_error`` is None on epochs where no net's test set was evaluated (and NaN for a net not
-    due that epoch). ``ended`` lists the nets that ended at this epoch with their final status; a
-    net ended as ``diverged`` reports the non-finite value that ended it.
+    due that epoch); ``validation_error`` likewise, and always None without a validation split.
+    ``ended`` lists the nets that ended at this epoch with their final status; a net ended as
+    ``diverged`` reports the non-finite value that ended it. ``best_test_error`` is each net's test
+    error at its best epoch so far, ``best_validation_error`` its validation error there (empty
+    without a split): the lowest selection error so far is the latter where given, else the former.
     """
 
     epoch: int
@@ -177,7 +199,14 @@ class EpochReport:
     test_error: tuple[float, ...] | None
     ended: tuple[tuple[str, NetStatus], ...] = ()
     epochs: tuple[int, ...] = ()  # per net (equal unless nets resumed from different epochs)
-    best_test_error: tuple[float, ...] = ()  # per net: its lowest test error so far, this epoch's included (inf: none)
+    best_test_error: tuple[float, ...] = ()  # per net: test error at its best epoch so far, this one's included (inf: none)
+    validation_error: tuple[float, ...] | None = None
+    best_validation_error: tuple[float, ...] = ()
+
+    @property
+    def best_selection_error(self) -> tuple[float, ...]:
+        """Per net: its lowest selection error so far (validation where the data has a split)."""
+        return self.best_validation_error or self.best_test_error
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -50,6 +50,8 @@ class NetSummary(OfJob):
     diverged_epoch: int | None
     train_error: list[float]
     test_error: list[float]  # NaN where the test set was not evaluated
+    validation_error: list[float] = field(default_factory=list)  # likewise; empty: its data had no split
+    best_validation_error: float = math.inf  # at best_epoch (inf: no split, or not evaluated yet)
 
 
 @dataclass(frozen=True)
@@ -160,6 +162,8 @@ def _summary(i: int, n: dict[str, Any], h: Header, blob: bytes, source: str, fin
             diverged_epoch=n["diverged_epoch"],
             train_error=h.array(blob, f"{p}train_error").tolist(),
             test_error=h.array(blob, f"{p}test_error").tolist(),
+            validation_error=h.array(blob, f"{p}validation_error").tolist() if f"{p}validation_error" in h.tensors else [],
+            best_validation_error=float(n.get("best_validation_error", "inf")),
         )
         _check(where, summary, n, p, h.tensors, lambda name: h.tensors[name].code in finite or bool(
             np.isfinite(h.array(blob, name)).all()))
@@ -186,6 +190,10 @@ def _check(where: str, r: NetSummary, n: Mapping[str, Any], p: str, tensors: Map
             raise CheckpointError(f"{where}: {name} contain NaN or Inf")
     if len(r.train_error) != len(r.test_error):
         raise CheckpointError(f"{where}: train and test histories differ in length")
+    if r.validation_error and len(r.validation_error) != len(r.train_error):
+        raise CheckpointError(f"{where}: train and validation histories differ in length")
+    if math.isnan(r.best_validation_error):
+        raise CheckpointError(f"{where}: best validation error is NaN")
     if r.epoch < 0 or (r.best_epoch is not None and not 0 <= r.best_epoch <= r.epoch):
         raise CheckpointError(f"{where}: epoch {r.epoch} / best epoch {r.best_epoch} are inconsistent")
     offset = tensors.get(f"{p}input_offset")

@@ -59,6 +59,7 @@ __all__ = ["Controls", "job_from_spec", "fetch_blob", "main"]
 log = logging.getLogger("workers.trainer")
 
 UPLOAD_PATIENCE_S = 600.0  # keep retrying an upload this long while the coordinator is away
+UPLOAD_TOLD_S = 30.0  # a failing upload is said in the worker's log at its first try and this often after
 MAX_GROWTH = 1 << 30  # bytes of resident memory gained since first ready, past which it retires
 FITNESS_EVERY_S = 0.1  # live fitness messages at most this often per job
 
@@ -228,13 +229,18 @@ class _Trainer:
         blob = states_to_bytes(states)
         meta = P.Upload(run_id=self.a.run_id, job_id=self.a.job_id, worker_id=self.worker, reason=reason,  # type: ignore[arg-type]
                         epoch=epoch, sha256=P.sha256(blob), size=len(blob))
-        deadline = time.monotonic() + UPLOAD_PATIENCE_S
-        delay = 0.2
+        start = time.monotonic()
+        deadline, told = start + UPLOAD_PATIENCE_S, start
+        delay, tries = 0.2, 0
         while True:
+            tries += 1
             try:
                 reply = P.UploadReply.model_validate_json(
                     self.bus.ask(P.coord_report(self.worker), blob, attachment=meta.model_dump_json().encode(), timeout=30))
                 if reply.stored:
+                    if tries > 1:
+                        log.warning("%s of %s stored after %d tries (%.0f s)", reason, self.a.job_id, tries,
+                                    time.monotonic() - start)
                     return
                 err = reply.reason
                 if reason == "snapshot" and not reply.resend:
@@ -244,8 +250,13 @@ class _Trainer:
                     return
             except (BusError, ValueError) as e:
                 err = str(e)
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if now > deadline:
                 raise BusError(f"upload of {reason} for {self.a.job_id} never acknowledged: {err}")
+            if tries == 1 or now - told >= UPLOAD_TOLD_S:  # said, not each try: the worker's log stays readable
+                told = now
+                log.warning("%s of %s not stored yet (try %d, %.0f s): %s; trying again for up to %.0f s", reason,
+                            self.a.job_id, tries, now - start, err, deadline - now)
             time.sleep(delay)
             delay = min(delay * 2, 5.0)
 
@@ -369,6 +380,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--parent", type=int, default=0, help="the worker daemon's PID (default: our parent now)")
     ap.add_argument("--max-jobs", type=int, default=100, help="jobs to take before retiring (a fresh Trainer follows)")
     args = ap.parse_args(argv)
+    # what goes wrong reaches the worker's log (our stderr is the daemon's), with the time it did
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     parent = args.parent or os.getppid()  # given by the daemon: it may die before we get here
     if args.threads > 0:
         torch.set_num_threads(args.threads)

@@ -6,6 +6,8 @@ Layout (all arrays float32, rows are exemplars)::
     test/<modality>    (n_test,  width)
     train/targets      (n_train, outputs)
     test/targets       (n_test,  outputs)
+    validation/...     optional, the same arrays for a validation split (n_validation rows): it then
+                       picks each net's best epoch and the winners, the test set only measures them
     meta               uint8 bytes of a UTF-8 JSON object:
                        {"format": "angel-dataset/1", "name": ..., "modalities": [[name, width], ...],
                         "metadata": {...}}
@@ -82,6 +84,11 @@ class NpzInfo:
     n_test: int
     n_outputs: int
     metadata: dict[str, Any]
+    n_validation: int = 0  # 0: no validation split
+
+    @property
+    def splits(self) -> tuple[str, ...]:
+        return ("train", "validation", "test") if self.n_validation else ("train", "test")
 
     @property
     def n_inputs(self) -> int:
@@ -92,8 +99,7 @@ def save_npz(dataset: Dataset, path: str | os.PathLike[str], compress: bool = Fa
     """Write a data set in the documented format (atomically: :func:`mammoth_core.atomic.atomic_write`)."""
     path = Path(path)
     arrays: dict[str, np.ndarray] = {}
-    for split, x, t in (("train", dataset.train_inputs, dataset.train_targets),
-                        ("test", dataset.test_inputs, dataset.test_targets)):
+    for split, x, t in dataset.splits():
         start = 0
         for m in dataset.modalities:
             arrays[f"{split}/{m.name}"] = x[:, start : start + m.width].numpy()
@@ -219,7 +225,9 @@ def load_npz(
                             source=src, array="train/targets")
         xs: dict[str, torch.Tensor] = {}
         ts: dict[str, torch.Tensor] = {}
-        for s, rows in (("train", info.n_train), ("test", info.n_test)):
+        counts = {"train": info.n_train, "validation": info.n_validation, "test": info.n_test}
+        for s in info.splits:
+            rows = counts[s]
             x = np.empty((rows, width), dtype=np.float32)
             col = 0
             for n in chosen:  # each modality's columns go straight into their place in the inputs
@@ -228,7 +236,7 @@ def load_npz(
             t = np.empty((rows, info.n_outputs), dtype=np.float32)
             _read_into(zf, src, arrays[f"{s}/targets"], t)
             xs[s], ts[s] = torch.from_numpy(x), torch.from_numpy(t)
-    for s in ("train", "test"):
+    for s in info.splits:
         for key, arr in ((f"{s}/inputs[{'+'.join(chosen)}]", xs[s]), (f"{s}/targets", ts[s])):
             bad = ~torch.isfinite(arr)
             if bool(bad.any()):
@@ -236,7 +244,8 @@ def load_npz(
                 raise DataError(f"{int(bad.sum())} non-finite value(s) (NaN or Inf); first at exemplar {row}, "
                                 f"column {col}", source=src, array=key)
     return Dataset(xs["train"], ts["train"], xs["test"], ts["test"], name=info.name, source=src,
-                   modalities=tuple(known[n] for n in chosen), metadata=info.metadata)
+                   modalities=tuple(known[n] for n in chosen), metadata=info.metadata,
+                   validation_inputs=xs.get("validation"), validation_targets=ts.get("validation"))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -367,9 +376,10 @@ def _inspect(zf: zipfile.ZipFile, src: str, max_bytes: int) -> tuple[NpzInfo, di
     headers = {key: _read_header(zf, key, member, src) for key, member in members.items()}
     meta = _meta(_read_meta(zf, headers["meta"], src), src)
     mods = tuple(Modality(*m) for m in meta["modalities"])
-    keys = [f"{split}/{name}" for split in ("train", "test") for name in [*(m.name for m in mods), "targets"]]
+    splits = ("train", "validation", "test") if any(k.startswith("validation/") for k in headers) else ("train", "test")
+    keys = [f"{split}/{name}" for split in splits for name in [*(m.name for m in mods), "targets"]]
     shapes = {k: a.shape for k, a in headers.items() if k != "meta"}
-    for split in ("train", "test"):
+    for split in splits:
         for key in [f"{split}/{m.name}" for m in mods] + [f"{split}/targets"]:
             if key not in shapes:
                 raise DataError("missing array", source=src, array=key)
@@ -385,18 +395,20 @@ def _inspect(zf: zipfile.ZipFile, src: str, max_bytes: int) -> tuple[NpzInfo, di
             if width != m.width:
                 raise DataError(f"has {width} columns but meta says modality {m.name!r} is {m.width} wide",
                                 source=src, array=f"{split}/{m.name}")
-    if shapes["train/targets"][1] != shapes["test/targets"][1]:
-        raise DataError(f"test targets have {shapes['test/targets'][1]} columns, training targets "
-                        f"{shapes['train/targets'][1]}", source=src, array="test/targets")
+    for split in splits[1:]:
+        if shapes["train/targets"][1] != shapes[f"{split}/targets"][1]:
+            raise DataError(f"{split} targets have {shapes[f'{split}/targets'][1]} columns, training targets "
+                            f"{shapes['train/targets'][1]}", source=src, array=f"{split}/targets")
     # What a reader will hold: the arrays as float32, whatever dtype the file stores them in.
     size = 4 * sum(headers[k].count for k in keys)
     if size > max_bytes:
-        n_train, n_test = shapes["train/targets"][0], shapes["test/targets"][0]
+        rows = " + ".join(f"{shapes[f'{split}/targets'][0]:,}" for split in splits)
         columns = sum(m.width for m in mods) + shapes["train/targets"][1]
-        raise DataError(f"{_size(size)} as float32 in memory ({n_train:,} + {n_test:,} exemplars x {columns:,} "
+        raise DataError(f"{_size(size)} as float32 in memory ({rows} exemplars x {columns:,} "
                         f"columns); at most {_size(max_bytes)}", source=src)
     info = NpzInfo(src, str(meta.get("name", Path(src).stem)), mods, shapes["train/targets"][0],
-                   shapes["test/targets"][0], shapes["train/targets"][1], dict(meta.get("metadata") or {}))
+                   shapes["test/targets"][0], shapes["train/targets"][1], dict(meta.get("metadata") or {}),
+                   shapes["validation/targets"][0] if "validation" in splits else 0)
     return info, {k: headers[k] for k in keys}
 
 

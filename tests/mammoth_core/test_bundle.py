@@ -130,7 +130,7 @@ def test_gradients_match_finite_differences() -> None:
     job = NetJob("fd", MLPSpec((20, 4, 3, 5)), 7, TrainConfig(max_epochs=1))
     state = init_state(job, torch.float64)
     bundle = Bundle([state], data, precision="fp64", engine="primal")
-    acts, _, _ = bundle._forward(with_test=False)
+    acts, _, _, _ = bundle._forward(with_test=False)
     d1, grads, finite = bundle._gradients(acts)
     assert bool(finite.all())
     analytic_w1 = d1 @ bundle.x_train  # dE/dW1 for the one net

@@ -37,6 +37,7 @@ def assert_identical(a: NetState, b: NetState) -> None:  # noqa: C901
     assert a.best_test_error == b.best_test_error
     assert a.train_error == b.train_error  # floats compared exactly
     assert str(a.test_error) == str(b.test_error)  # NaN-aware exact comparison
+    assert str(a.validation_error) == str(b.validation_error) and a.best_validation_error == b.best_validation_error
     for name in ("weights", "biases", "weight_velocity", "bias_velocity", "best_weights", "best_biases"):
         for x, y in zip(getattr(a, name), getattr(b, name)):
             assert torch.equal(x, y), name
