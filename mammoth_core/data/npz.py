@@ -402,9 +402,9 @@ def _inspect(zf: zipfile.ZipFile, src: str, max_bytes: int) -> tuple[NpzInfo, di
     # What a reader will hold: the arrays as float32, whatever dtype the file stores them in.
     size = 4 * sum(headers[k].count for k in keys)
     if size > max_bytes:
-        rows = " + ".join(f"{shapes[f'{split}/targets'][0]:,}" for split in splits)
+        counts = " + ".join(f"{shapes[f'{split}/targets'][0]:,}" for split in splits)
         columns = sum(m.width for m in mods) + shapes["train/targets"][1]
-        raise DataError(f"{_size(size)} as float32 in memory ({rows} exemplars x {columns:,} "
+        raise DataError(f"{_size(size)} as float32 in memory ({counts} exemplars x {columns:,} "
                         f"columns); at most {_size(max_bytes)}", source=src)
     info = NpzInfo(src, str(meta.get("name", Path(src).stem)), mods, shapes["train/targets"][0],
                    shapes["test/targets"][0], shapes["train/targets"][1], dict(meta.get("metadata") or {}),
