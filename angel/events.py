@@ -318,11 +318,13 @@ class NetResult(_Model):
     outcome: Outcome
     epochs: int = Field(ge=0)
     best_epoch: int | None = Field(default=None, ge=0)
-    best_test_error: float | None = None
+    best_test_error: float | None = None  # at best_epoch
+    # at best_epoch, where its data had a validation set (which then picked best_epoch)
+    best_validation_error: float | None = None
     weight_adjustments: int = Field(default=0, ge=0)
     best_checkpoint: str | None = None
 
-    @field_validator("best_test_error", mode="after")
+    @field_validator("best_test_error", "best_validation_error", mode="after")
     @classmethod
     def _finite(cls, v: float | None) -> float | None:
         return v if v is not None and math.isfinite(v) else None

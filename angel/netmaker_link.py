@@ -46,7 +46,8 @@ def told(e: EndedNet) -> P.ToldResult:
     """A net's ending as its chooser learns it; the fitness routines besides sse (of a net that
     finished or stopped) are named in ``evaluate``: the NetMaker computes them from its best weights."""
     ok = e.status in ("finished", "stopped")
-    fitness = {"sse": math.inf if e.best_test_error is None else e.best_test_error} if ok else {}
+    sse = e.selection_error  # on the validation set where its data had one
+    fitness = {"sse": math.inf if sse is None else sse} if ok else {}
     return result_to_wire(ChoiceResult(e.made.choice, status=e.status, fitness=fitness, best_epoch=e.best_epoch,
                                        epochs=e.epochs, weight_adjustments=e.weight_adjustments, reason=e.reason),
                           evaluate=[f for f in e.made.fitness if f != "sse"] if ok else [])

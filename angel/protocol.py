@@ -368,15 +368,19 @@ class FitnessReport(Msg):
     train_error: list[Error | None]
     test_error: list[Error | None] | None
     ended: list[tuple[NetId, Annotated[str, Field(max_length=16)]]] = []  # (net id, status)
-    # at an epoch a pruner judges: each net's best test error so far (None: none finite yet)
+    # at an epoch a pruner judges: each net's test error at its best epoch so far (None: none
+    # finite yet), and its validation error there where its data has a validation set (which then
+    # picked that epoch: the pruner judges on it)
     best_test_error: list[Error | None] | None = None
+    best_validation_error: list[Error | None] | None = None
 
     @model_validator(mode="after")
     def _aligned(self) -> FitnessReport:
         n = len(self.net_ids)
         lists: dict[str, list[object]] = {"epochs": list(self.epochs), "train_error": list(self.train_error),
                                           "test_error": list(self.test_error or [None] * n),
-                                          "best_test_error": list(self.best_test_error or [None] * n)}
+                                          "best_test_error": list(self.best_test_error or [None] * n),
+                                          "best_validation_error": list(self.best_validation_error or [None] * n)}
         for name, values in lists.items():
             if len(values) != n:
                 raise ValueError(f"{name} has {len(values)} entries for {n} net_ids")

@@ -10,8 +10,10 @@ winners; its *repeats* are its nets, one per seed, numbered 0, 1, ...
 
 **The rule.**
 
-1. *A repeat's value* is its fitness (the winners' fitness routine: SSE test error at its best
-   epoch unless the stage names another), lower better (a higher-is-better routine is negated).
+1. *A repeat's value* is its fitness (the winners' fitness routine: SSE at its best epoch unless
+   the stage names another), lower better (a higher-is-better routine is negated). The SSE is its
+   *selection error* (:func:`selection_error`): on the validation set where its data has one, else
+   on the test set.
    A repeat that failed, diverged or was killed counts as infinitely bad (+inf), whatever it
    reached before; so does one that ended without a value (never evaluated, or NaN). A repeat
    with no result yet is not counted at all.
@@ -40,8 +42,8 @@ from typing import Any, Generic, TypeVar
 
 from angel.outcomes import OK
 
-__all__ = ["OK_STATUSES", "LIVE_STATUSES", "repeat_value", "status_value", "Repeat", "Point", "score", "rank",
-           "rank_key"]
+__all__ = ["OK_STATUSES", "LIVE_STATUSES", "selection_error", "repeat_value", "status_value", "Repeat", "Point",
+           "score", "rank", "rank_key"]
 
 T = TypeVar("T")
 
@@ -49,6 +51,12 @@ OK_STATUSES: frozenset[str] = OK
 """How a repeat may end and count by its value; any other end counts as infinitely bad."""
 LIVE_STATUSES: frozenset[str] = frozenset({"chosen", "queued", "running"})
 """A net without a result yet."""
+
+
+def selection_error(best_test_error: float | None, best_validation_error: float | None) -> float | None:
+    """What picked a net's best epoch, and what it ranks on: its validation error there where its
+    data had a validation set, else its (lowest) test error."""
+    return best_validation_error if best_validation_error is not None else best_test_error
 
 
 def repeat_value(value: float | None, ok: bool = True, lower_is_better: bool = True) -> float:

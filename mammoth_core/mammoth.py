@@ -142,42 +142,42 @@ class ActivationCache:
 
     root: Path | None = None
     stats: HarvestStats = field(default_factory=HarvestStats)
-    _mem: dict[tuple[str, str], tuple[torch.Tensor, torch.Tensor]] = field(default_factory=dict)
+    _mem: dict[tuple[str, str], dict[str, torch.Tensor]] = field(default_factory=dict)
 
     def _path(self, key: tuple[str, str]) -> Path | None:
         return None if self.root is None else self.root / f"harvest-{key[0][:20]}-{key[1][:20]}.safetensors"
 
-    def get(self, fenn: FrozenNet, data: Dataset) -> tuple[torch.Tensor, torch.Tensor]:
-        """(train, test) hidden activations of ``fenn`` on ``data`` (raw rows with its modalities)."""
+    def get(self, fenn: FrozenNet, data: Dataset) -> dict[str, torch.Tensor]:
+        """Hidden activations of ``fenn`` on each split of ``data`` (raw rows with its modalities):
+        ``train``, ``test`` and, where the data has one, ``validation``."""
         key = (fenn.content_hash(), data.content_hash())
         if key in self._mem:
             self.stats.hits += 1
             return self._mem[key]
+        want = {name: (x.shape[0], fenn.hidden_units) for name, x, _ in data.splits()}
         path = self._path(key)
         if path is not None and path.exists():
             try:
                 t = load_file(str(path))
-                pair = (t["train"], t["test"])
-                if pair[0].shape == (data.n_train, fenn.hidden_units) and pair[1].shape == (data.n_test, fenn.hidden_units):
-                    self._mem[key] = pair
+                if set(t) == set(want) and all(t[k].shape == shape for k, shape in want.items()):
+                    self._mem[key] = t
                     self.stats.hits += 1
-                    return pair
+                    return t
             except (SafetensorError, KeyError, OSError):
                 pass  # damaged entry: recompute and overwrite
-        pair = (fenn.hidden(fenn.inputs_of(data.train_inputs, data.modalities)),
-                fenn.hidden(fenn.inputs_of(data.test_inputs, data.modalities)))
+        acts = {name: fenn.hidden(fenn.inputs_of(x, data.modalities)) for name, x, _ in data.splits()}
         self.stats.harvests += 1
-        self.stats.forward_passes += data.n_train + data.n_test
-        self._mem[key] = pair
+        self.stats.forward_passes += sum(shape[0] for shape in want.values())
+        self._mem[key] = acts
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(path, st_save({"train": pair[0].contiguous(), "test": pair[1].contiguous()}))
-        return pair
+            atomic_write(path, st_save({k: v.contiguous() for k, v in acts.items()}))
+        return acts
 
 
 def harvest(fenns: Sequence[FrozenNet], data: Dataset, cache: ActivationCache | None = None
-            ) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """Every FeNN's (train, test) hidden activations on ``data``."""
+            ) -> list[dict[str, torch.Tensor]]:
+    """Every FeNN's hidden activations on each split of ``data`` (see :meth:`ActivationCache.get`)."""
     cache = cache or ActivationCache()
     return [cache.get(f, data) for f in fenns]
 
@@ -194,16 +194,21 @@ def task_dataset(fenns: Sequence[FrozenNet], data: Dataset, additional: Sequence
     names = [f.name for f in fenns]
     if len(set(names)) != len(names):
         raise SpecError(f"FeNN names must be unique, got {names}")
-    pairs = harvest(fenns, data, cache)
+    acts = harvest(fenns, data, cache)
     raw = data.select(list(additional)) if additional else None
-    train = [p[0] for p in pairs] + ([raw.train_inputs] if raw else [])
-    test = [p[1] for p in pairs] + ([raw.test_inputs] if raw else [])
+    extra = {name: x for name, x, _ in raw.splits()} if raw else {}
+
+    def inputs(split: str) -> torch.Tensor:
+        return torch.cat([a[split] for a in acts] + ([extra[split]] if raw else []), dim=1)
+
     mods = tuple(Modality(f.name, f.hidden_units) for f in fenns) + (raw.modalities if raw else ())
     return Dataset(
-        torch.cat(train, dim=1), data.train_targets, torch.cat(test, dim=1), data.test_targets,
+        inputs("train"), data.train_targets, inputs("test"), data.test_targets,
         name=f"{data.name}→[{'+'.join(names)}]", source=data.source, modalities=mods,
         metadata={"harvested_from": data.content_hash(), "fenns": {f.name: f.content_hash() for f in fenns},
                   "additional": list(additional)},
+        validation_inputs=inputs("validation") if data.has_validation else None,
+        validation_targets=data.validation_targets,
     )
 
 

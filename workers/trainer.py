@@ -305,6 +305,8 @@ class _Trainer:
                 test_error=None if report.test_error is None else [_finite(v) for v in report.test_error],
                 ended=[(n, s.value) for n, s in report.ended],
                 best_test_error=[_finite(v) for v in report.best_test_error] if judged else None,
+                best_validation_error=[_finite(v) for v in report.best_validation_error]
+                if judged and report.best_validation_error else None,
             )
             try:
                 self.bus.put(P.job_fitness(self.worker, self.a.job_id), msg.model_dump_json().encode())

@@ -95,7 +95,8 @@ def check_data(data: Mapping[str, DataSpec], base_dir: Path, report: Report,
                 report(("data", name, "path"), f"{path}: needs at least one training and one test exemplar, "
                        f"has {info.n_train} and {info.n_test}")
                 continue
-            out[name] = DataInfo(name, info.modalities, info.n_outputs, info.n_train, info.n_test, path=path)
+            out[name] = DataInfo(name, info.modalities, info.n_outputs, info.n_train, info.n_test, path=path,
+                                 n_validation=info.n_validation)
         else:
             out[name] = generated_info(name, spec.generate)
     return out
@@ -183,6 +184,8 @@ def check_stages(
                 _resolution_fits(name, stage, info, report)
             if ok(name, "connectivity", "inputs") and "rows" in stage.connectivity:
                 _rows_fit(name, stage, info, report)
+            if stage.validation is not None and ok(name, "validation"):
+                _validation_fits(name, stage.validation, info, report)
             if outputs is not None and outputs != info.n_outputs:
                 report((*here, "outputs"), f"{outputs} outputs, but data set {info.name!r} has "
                        f"{info.n_outputs} target columns")
@@ -240,6 +243,23 @@ def check_stages(
                + "; a stage cannot wait for itself")
 
 
+def _fraction(v: float | None) -> str:
+    return "none" if v is None else f"{v:g}"
+
+
+def _validation_fits(name: str, fraction: float, info: DataInfo, report: Report) -> None:
+    """A stage's ``validation`` carves a set from data that has none, leaving some for training."""
+    at: DocPath = ("stages", name, "validation")
+    if info.n_validation:
+        report(at, f"data set {info.name!r} has a validation split of its own ({info.n_validation:,} exemplars); "
+               "drop `validation` to select on it")
+        return
+    carved = round(fraction * info.n_train)
+    if carved < 1 or carved >= info.n_train:
+        report(at, f"{fraction:g} of {info.n_train:,} training exemplars leaves {carved:,} for validation and "
+               f"{info.n_train - carved:,} for training; both need some")
+
+
 def _check_task_net(name: str, stage: TaskNetStage, stages: Mapping[str, Stage], stage_names: list[str],
                     data: Mapping[str, DataInfo], report: Report, ok: Callable[..., bool]) -> int | None:
     """Check a Task Net's FeNNs and additional inputs; return its number of winner combinations.
@@ -288,6 +308,12 @@ def _check_task_net(name: str, stage: TaskNetStage, stages: Mapping[str, Stage],
             combos *= fenn.winners.count
         else:
             combos = None
+        if ok(name, "validation") and ok(ref, "validation") and fenn.validation != stage.validation \
+                and fenn.data == stage.data:
+            # the same carve, or the Task Net would be picked on exemplars its FeNNs trained on
+            report((*here, "validation"), f"validation {_fraction(stage.validation)}, but FeNN stage {ref!r} on the "
+                   f"same data set carves {_fraction(fenn.validation)}: a Task Net selects on the exemplars its "
+                   "FeNNs were selected on, so give both the same")
         fenn_data = data.get(fenn.data) if ok(ref, "data", "inputs") else None
         if info is None or fenn_data is None:
             continue

@@ -40,6 +40,7 @@ class DataInfo:
     n_test: int
     path: Path | None = None  # an NPZ file, resolved
     generate: Generate | None = None  # or a built-in generator
+    n_validation: int = 0  # the file's own validation split (0: none)
 
     @property
     def n_inputs(self) -> int:

@@ -471,6 +471,9 @@ class _Stage(_Model):
     pruner: Annotated[PrunerSpec, BeforeValidator(_pruner_shorthand)] = PrunerSpec()
     # reduce every raw image input by these factors (block means), a gene of the search
     resolution: Resolutions = [1]
+    # a validation set carved from the training exemplars: it picks best epochs and winners, the
+    # test set only measures them (None: the data's own split if it has one, else the test set picks)
+    validation: Annotated[float, Field(gt=0.0, lt=1.0, allow_inf_nan=False)] | None = None
     after: Annotated[list[str], Field(max_length=MAX_STAGES), AfterValidator(_unique)] = []
     description: Text = ""
 

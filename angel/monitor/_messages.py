@@ -19,6 +19,7 @@ from angel.descriptor import LoadedDescriptor
 from angel.netmaker.maker import BundlePlan, MadeNet
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets
 from angel.outcomes import Ending
+from angel.ranking import selection_error
 from angel.store import NetRecord
 from mammoth_core.summary import NetSummary
 
@@ -320,12 +321,19 @@ class EndedNet:
     best_test_error: float | None = None
     best_epoch: int | None = None
     weight_adjustments: int = 0
+    best_validation_error: float | None = None  # where its data had a validation set
+
+    @property
+    def selection_error(self) -> float | None:
+        """What it ranks on (:func:`angel.ranking.selection_error`)."""
+        return selection_error(self.best_test_error, self.best_validation_error)
 
     @classmethod
     def of(cls, made: MadeNet, s: NetSummary) -> EndedNet:
         status = s.status.value if s.status.is_finished() else "killed"
         return cls(made, status, s.epoch, best_test_error=s.best_test_error if math.isfinite(s.best_test_error)  # type: ignore[arg-type]
-                   else None, best_epoch=s.best_epoch, weight_adjustments=s.weight_adjustments)
+                   else None, best_epoch=s.best_epoch, weight_adjustments=s.weight_adjustments,
+                   best_validation_error=s.best_validation_error if math.isfinite(s.best_validation_error) else None)
 
 
 @dataclass(frozen=True)

@@ -65,7 +65,7 @@ from angel.monitor._tables import (
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets, choice_to_json
 from angel.outcomes import OK
 from angel.pruning import Judge, Verdict, replay
-from angel.ranking import repeat_value
+from angel.ranking import repeat_value, selection_error
 from angel.store import NetPhase
 from mammoth_core.summary import NetSummary
 
@@ -489,8 +489,9 @@ class MonitorState:
             n = book.nets.get(net_id) if net_id in given else None
             if n is None or n.state not in LIVE:
                 continue
-            if f.best_test_error is not None:
-                b = f.best_test_error[i]
+            if f.best_test_error is not None:  # an epoch its pruner judges at: on the selection error
+                b = selection_error(f.best_test_error[i],
+                                    f.best_validation_error[i] if f.best_validation_error is not None else None)
                 judged.append((net_id, f.epochs[i], math.inf if b is None else b))
             n.epoch = f.epochs[i]
             n.updated, n.worker = self.now, f.worker_id
@@ -571,7 +572,7 @@ class MonitorState:
             judge = book.judge(e.made.stage)
             if judge is None:
                 continue
-            for verdict in judge.ended(e.made.net_id, repeat_value(e.best_test_error, e.status in OK)):
+            for verdict in judge.ended(e.made.net_id, repeat_value(e.selection_error, e.status in OK)):
                 self._prune(book, verdict)
 
     # -- reports: failures and uploads ---------------------------------------------------------
@@ -711,6 +712,7 @@ class MonitorState:
             e = EndedNet.of(n.made, s)  # its outcome and finite best error, as the chooser learns them
             results.append(E.NetResult(net_id=s.net_id, outcome=e.status, epochs=s.epoch,  # type: ignore[arg-type]
                                        best_epoch=s.best_epoch, best_test_error=e.best_test_error,
+                                       best_validation_error=e.best_validation_error,
                                        weight_adjustments=s.weight_adjustments, best_checkpoint=file))
             if e.status == "stopped":
                 stopped.append(s)
@@ -885,7 +887,8 @@ class MonitorState:
                 n.best_file = best[-1] if best else None  # its final state is there, when asked for
                 if n.state in ("finished", "stopped", "diverged") and best:
                     ended.append(EndedNet(m, n.state, rec.epoch, best_test_error=rec.best_test_error,
-                                          best_epoch=rec.best_epoch, weight_adjustments=rec.weight_adjustments))
+                                          best_epoch=rec.best_epoch, weight_adjustments=rec.weight_adjustments,
+                                          best_validation_error=rec.best_validation_error))
                 else:
                     ended.append(EndedNet(m, n.state if n.state in ("failed", "pruned") else "killed", rec.epoch))
             else:

@@ -24,7 +24,9 @@ from mammoth_core.data.npz import load_npz, save_npz
 from mammoth_core.mammoth import ActivationCache, FrozenNet, task_dataset
 from mammoth_core.state import NetState
 
-__all__ = ["DataService", "constant_sse", "reused_fenn"]
+__all__ = ["VALIDATION_SEED", "DataService", "constant_sse", "reused_fenn"]
+
+VALIDATION_SEED = 0  # a stage's `validation` carve: the same exemplars every run
 
 
 def constant_sse(ds: Dataset) -> float:
@@ -81,6 +83,12 @@ class DataService:
     def job_data(self, made: MadeNet, run_id: str) -> Dataset:
         """A net of run ``run_id``: its data set: its data's modalities, or (a Task Net) its
         FeNNs' hidden activations and additional inputs."""
+        ds = self._job_data(made, run_id)
+        # carved after the columns are chosen, from the targets alone: every net of the stage (and a
+        # Task Net on the same data with the same fraction) validates on the same exemplars
+        return ds if made.data.validation is None else ds.with_validation(made.data.validation, VALIDATION_SEED)
+
+    def _job_data(self, made: MadeNet, run_id: str) -> Dataset:
         raw = self.raw(made.data)
         if not made.features:
             picked = raw.select(list(made.data.modalities)) if made.data.modalities else raw

@@ -58,13 +58,15 @@ class DataSource:
     exemplars: int | None = None  # per split
     seed: int | None = None
     resolution: int = 1  # the modalities' images reduced by this factor
+    validation: float | None = None  # this fraction of the training exemplars carved out to validate on
 
     @property
     def key(self) -> str:
-        """The data's identity: its content hash, or its generator and parameters; plus the columns
-        and the resolution they are read at."""
+        """The data's identity: its content hash, or its generator and parameters; plus the columns,
+        the resolution they are read at and any validation carve."""
         base = f"npz:{self.sha256}" if self.source == "npz" else f"generate:{self.scenario}:{self.exemplars}:{self.seed}"
-        return f"{base}[{'+'.join(self.modalities)}]" + (f"@1/{self.resolution}" if self.resolution != 1 else "")
+        return (f"{base}[{'+'.join(self.modalities)}]" + (f"@1/{self.resolution}" if self.resolution != 1 else "")
+                + (f"~v{self.validation!r}" if self.validation is not None else ""))
 
 
 @dataclass(frozen=True)
@@ -157,6 +159,7 @@ class Maker:
         else:
             mods = tuple(m.name for m in loaded.input_sets(stage)[0])
         res = choice.resolution if choice is not None else 1
+        val = loaded.stage(stage).validation
         if info.path is not None:
             path = info.path.resolve()
             if path not in self._hashes:
@@ -164,11 +167,12 @@ class Maker:
                     self._hashes[path] = file_sha256(path)
                 except OSError as e:
                     raise UsageError(f"data set {info.name!r}: cannot read {path}: {e}") from None
-            return DataSource(info.name, "npz", mods, path=str(path), sha256=self._hashes[path], resolution=res)
+            return DataSource(info.name, "npz", mods, path=str(path), sha256=self._hashes[path], resolution=res,
+                              validation=val)
         gen = info.generate
         assert gen is not None
         return DataSource(info.name, "generate", mods, scenario=gen.scenario, exemplars=gen.exemplars, seed=gen.seed,
-                          resolution=res)
+                          resolution=res, validation=val)
 
     def _raw_layout(self, source: DataSource, stage: str) -> Layout:
         """The net's raw inputs as blocks (width, image shape), at its resolution."""

@@ -36,7 +36,7 @@ from angel.events import (
     RunResumed,
 )
 from angel.outcomes import OK
-from angel.ranking import repeat_value
+from angel.ranking import repeat_value, selection_error
 
 __all__ = ["CheckpointRef", "NetPhase", "NetRecord", "RunState", "RunStatus"]
 
@@ -110,6 +110,7 @@ class NetRecord:
     test_error: float | None = None  # last evaluated
     best_epoch: int | None = None
     best_test_error: float | None = None
+    best_validation_error: float | None = None  # from its result, where its data had a validation set
     weight_adjustments: int = 0
     machine: str | None = None  # last worker it ran on
     bundle_id: str | None = None
@@ -261,7 +262,8 @@ class RunState:
                     r = self._net(event.event_id, res.net_id)
                     if self._transition(event.event_id, event.kind, r) is None:
                         continue
-                    value = repeat_value(res.best_test_error, res.outcome in OK)  # angel.ranking, rule 1
+                    value = repeat_value(selection_error(res.best_test_error, res.best_validation_error),
+                                         res.outcome in OK)  # angel.ranking, rule 1
                     self.judgements.append(("ended", ((res.net_id, 0, value),)))
                     r.outcome = res.outcome
                     r.epoch = res.epochs
@@ -269,6 +271,7 @@ class RunState:
                     if res.best_epoch is not None:
                         r.best_epoch = res.best_epoch
                         r.best_test_error = res.best_test_error
+                        r.best_validation_error = res.best_validation_error
                     if res.best_checkpoint is not None and not any(
                         c.file == res.best_checkpoint for c in r.checkpoints
                     ):

@@ -385,3 +385,48 @@ def test_cli_validate_missing_file():
     assert result.exit_code == 2
     assert "error: /nonexistent/d.yaml: no such file" in result.stderr
     assert "Traceback" not in result.output
+
+
+# ------------------------------------------------------------------------------------------------
+# Validation
+# ------------------------------------------------------------------------------------------------
+def test_a_stage_may_carve_a_validation_set() -> None:
+    text = BASE.replace("    repeats: 2\n", "    repeats: 2\n    validation: 0.2\n")
+    loaded = loads(text, file="d.yaml")
+    assert loaded.stage("rf").validation == 0.2 and loaded.stage("mono").validation is None
+
+
+@pytest.mark.parametrize(("value", "words"), [("0", ["more than 0"]), ("1", ["less than 1"]),
+                                              ("-0.5", ["more than 0"]), (".nan", ["finite"]),
+                                              ("0.001", ["leaves 0 for validation", "both need some"]),
+                                              ("0.999", ["leaves 100 for validation and 0 for training"])])
+def test_a_validation_fraction_must_leave_both_sets_some(value: str, words: list[str]) -> None:
+    text = BASE.replace("    repeats: 2\n", f"    repeats: 2\n    validation: {value}\n")
+    find(problems(text), "stages.rf.validation", line_of(text, "validation:"), *words)
+
+
+def test_a_data_file_with_its_own_validation_split_needs_no_carve(tmp_path: Path) -> None:
+    import torch
+
+    (tmp_path / "data").mkdir()
+    g = torch.Generator().manual_seed(0)
+    ds = Dataset(torch.rand(8, 1024, generator=g), torch.rand(8, 11, generator=g), torch.rand(6, 1024, generator=g),
+                 torch.rand(6, 11, generator=g), name="dirt", modalities=(Modality("range", 1024),),
+                 validation_inputs=torch.rand(3, 1024, generator=g), validation_targets=torch.rand(3, 11, generator=g))
+    save_npz(ds, tmp_path / "data" / "dirt.npz")
+    assert loads(FILE_BASE, file="d.yaml", base_dir=tmp_path).data["dirt"].n_validation == 3
+    text = FILE_BASE.replace("    repeats: 2\n", "    repeats: 2\n    validation: 0.25\n")
+    find(problems(text, tmp_path), "stages.rf.validation", line_of(text, "validation:"),
+         "has a validation split of its own (3 exemplars)")
+
+
+def test_a_task_net_selects_on_what_its_fenns_selected_on() -> None:
+    same = BASE.replace("data: dirt", "data: site2").replace("generate: {scenario: conflicting_site2, exemplars: 100}",
+                                                            "generate: {scenario: conflicting_site2, exemplars: 100}")
+    text = same.replace("    repeats: 2\n", "    repeats: 2\n    validation: 0.2\n")
+    find(problems(text), "stages.task.validation", line_of(text, "  task:"), "validation none",
+         "FeNN stage 'rf' on the same data set carves 0.2")
+    ok = text.replace("    fenns: [rf]\n", "    fenns: [rf]\n    validation: 0.2\n")
+    assert loads(ok, file="d.yaml").stage("task").validation == 0.2
+    # on other data than its FeNNs' (their exemplars are not its), the Task Net chooses its own
+    assert loads(BASE.replace("    repeats: 2\n", "    repeats: 2\n    validation: 0.2\n"), file="d.yaml")

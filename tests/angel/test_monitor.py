@@ -779,3 +779,38 @@ def test_the_run_keeps_its_counts_and_best_net_as_nets_change() -> None:
         errors = [(m.best_test_error, m.made.net_id) for m in nets if m.best_test_error is not None]
         first = min(errors, key=lambda e: e[0]) if errors else None  # min keeps the first of a tie
         assert book.best() == first
+
+
+# ----------------------------------------------------------------------------------------------
+# a validation set: what a net is selected and ranked on
+# ----------------------------------------------------------------------------------------------
+def test_a_net_with_a_validation_set_is_told_and_recorded_by_its_validation_error() -> None:
+    from dataclasses import replace as dc_replace
+
+    from angel.netmaker.wire import result_from_wire
+    from angel.netmaker_link import told
+
+    farm = Farm()
+    farm.submit()
+    a = farm.start(farm.only_job(), "w1")
+    states = tuple(dc_replace(s, validation_error=[2.0] * 20, best_validation_error=0.5 + i)
+                   for i, s in enumerate(states_for(a, error=0.25)))
+    farm.feed(upload(a, "w1", states))
+    (finished,) = farm.events(E.NetFinished)
+    results = {r.net_id: r for r in finished.results}  # type: ignore[attr-defined]
+    assert [(r.best_test_error, r.best_validation_error) for r in results.values()] == [(0.25, 0.5), (0.25, 1.5),
+                                                                                     (0.25, 2.5)]
+    state = RunState(RUN)
+    for e in farm.log:
+        state.apply(e)
+    assert {n: r.best_validation_error for n, r in state.nets.items()} == {n: r.best_validation_error
+                                                                          for n, r in results.items()}
+    ended = [e for e in state.judgements if e[0] == "ended"]
+    assert sorted(v for _, ((_, _, v),) in ended) == [0.5, 1.5, 2.5]  # a pruner resumed ranks them the same
+    # the chooser learns the validation error as the net's sse; without a validation set, the test error
+    [e] = [M.EndedNet.of(farm.book.nets[states[0].net_id].made, states[0])]
+    assert e.best_validation_error == 0.5 and e.selection_error == 0.5
+    assert result_from_wire(told(e)).fitness == {"sse": 0.5}
+    plain = M.EndedNet.of(e.made, states_for(a, error=0.25)[0])
+    assert plain.best_validation_error is None and result_from_wire(told(plain)).fitness == {"sse": 0.25}
+

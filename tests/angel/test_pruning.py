@@ -410,3 +410,20 @@ def test_a_stranger_or_a_net_outside_the_attempt_cannot_move_a_pruner() -> None:
     judge = farm.book.judge("edges")
     assert judge is not None and judge.pruner.recorded[10] == {}
     assert not farm.events(E.NetJudged) and not [c for _, c in farm.controls if c.action == "prune_nets"]
+
+
+def test_a_pruner_judges_on_the_validation_error_where_the_data_has_one() -> None:
+    farm = Farm()
+    farm.submit(PRUNED_RUN)
+    a = farm.start(farm.only_job(), "w1")
+    ids = [n.net_id for n in a.nets]
+    test = {n: 0.1 * (i + 1) for i, n in enumerate(ids)}  # by test error the first nets are best ...
+    val = {n: 0.1 * (len(ids) - i) for i, n in enumerate(ids)}  # ... by validation error the last
+    farm.feed(M.FitnessHeard(P.FitnessReport(
+        run_id=a.run_id, job_id=a.job_id, worker_id="w1", net_ids=ids, epoch=10, epochs=[10] * len(ids),
+        train_error=[1.0] * len(ids), test_error=[test[n] for n in ids], best_test_error=[test[n] for n in ids],
+        best_validation_error=[val[n] for n in ids])))
+    (ev,) = farm.events(E.NetJudged)
+    assert ev.values == [val[n] for n in ids]  # type: ignore[attr-defined]
+    (_, control), = [c for c in farm.controls if c[1].action == "prune_nets"]
+    assert set(control.net_ids) == set(ids[:6])  # the worst by validation go: the first six
