@@ -232,7 +232,8 @@ class NetStarted(_NetsEvent):
 
 class Fitness(_NetsEvent):
     """Fitness rows (net, epoch) of a bundle: one evaluated epoch of its nets as it trains, or a
-    finished net's whole curve. ``None`` in an error list: not evaluated that epoch, or not finite."""
+    finished net's whole curve. ``None`` in an error list: not evaluated that epoch, or not finite.
+    ``validation_error``: where the nets' data has a validation set (None: none has)."""
 
     kind: Literal["fitness"] = "fitness"
     bundle_id: Id
@@ -240,13 +241,14 @@ class Fitness(_NetsEvent):
     train_error: list[float | None]
     test_error: list[float | None]
     weight_adjustments: list[Annotated[int, Field(ge=0)]]
+    validation_error: list[float | None] | None = None
     DURABLE: ClassVar[bool] = False
 
-    @field_validator("train_error", "test_error", mode="after")
+    @field_validator("train_error", "test_error", "validation_error", mode="after")
     @classmethod
-    def _finite_or_none(cls, v: list[float | None]) -> list[float | None]:
+    def _finite_or_none(cls, v: list[float | None] | None) -> list[float | None] | None:
         # JSON has no NaN: a non-finite error becomes null now, so a live event and its replay agree
-        if all(x is not None and math.isfinite(x) for x in v):
+        if v is None or all(x is not None and math.isfinite(x) for x in v):
             return v
         return [x if x is not None and math.isfinite(x) else None for x in v]
 
@@ -257,6 +259,7 @@ class Fitness(_NetsEvent):
             train_error=self.train_error,
             test_error=self.test_error,
             weight_adjustments=self.weight_adjustments,
+            **({} if self.validation_error is None else {"validation_error": self.validation_error}),
         )
         return self
 

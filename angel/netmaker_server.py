@@ -180,7 +180,8 @@ class NetMakerServer(ModuleServer):
 
     def _evaluate(self, run_id: str, maker: Maker, later: list[tuple[ChoiceResult, list[str]]]) -> None:
         """On a data thread: each net's fitness routines besides sse, from its best weights over
-        its test set. A net whose weights or data cannot be had is ranked without them."""
+        the set it is selected on (its validation set where its data has one, else its test set:
+        as its sse). A net whose weights or data cannot be had is ranked without them."""
         done: list[ChoiceResult] = []
         try:
             states = self._finals(run_id, tuple(maker.net_id(r.choice) for r, _ in later))
@@ -195,8 +196,10 @@ class NetMakerServer(ModuleServer):
                 try:
                     data = self.data.job_data(made, run_id)
                     w, b = s.best_model()
-                    y = forward(w, b, s.spec.activations, data.test_inputs).numpy()
-                    values.update(evaluate(names, y, data.test_targets.numpy()))
+                    x, t = ((data.validation_inputs, data.validation_targets) if data.validation_inputs is not None
+                            and data.validation_targets is not None else (data.test_inputs, data.test_targets))
+                    y = forward(w, b, s.spec.activations, x).numpy()
+                    values.update(evaluate(names, y, t.numpy()))
                 except (AngelError, MammothError, ValueError) as err:
                     log.warning("fitness of %s: %s", made.net_id, err)
                 except Exception:  # never lose the endings: rank them without the extra routines

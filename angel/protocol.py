@@ -368,6 +368,8 @@ class FitnessReport(Msg):
     train_error: list[Error | None]
     test_error: list[Error | None] | None
     ended: list[tuple[NetId, Annotated[str, Field(max_length=16)]]] = []  # (net id, status)
+    # where the job's data has a validation set: evaluated with the test set (None: not this epoch)
+    validation_error: list[Error | None] | None = None
     # at an epoch a pruner judges: each net's test error at its best epoch so far (None: none
     # finite yet), and its validation error there where its data has a validation set (which then
     # picked that epoch: the pruner judges on it)
@@ -379,6 +381,7 @@ class FitnessReport(Msg):
         n = len(self.net_ids)
         lists: dict[str, list[object]] = {"epochs": list(self.epochs), "train_error": list(self.train_error),
                                           "test_error": list(self.test_error or [None] * n),
+                                          "validation_error": list(self.validation_error or [None] * n),
                                           "best_test_error": list(self.best_test_error or [None] * n),
                                           "best_validation_error": list(self.best_validation_error or [None] * n)}
         for name, values in lists.items():

@@ -303,6 +303,8 @@ class _Trainer:
                 net_ids=list(report.net_ids), epochs=list(report.epochs),
                 train_error=[_finite(v) for v in report.train_error],
                 test_error=None if report.test_error is None else [_finite(v) for v in report.test_error],
+                validation_error=None if report.validation_error is None
+                else [_finite(v) for v in report.validation_error],
                 ended=[(n, s.value) for n, s in report.ended],
                 best_test_error=[_finite(v) for v in report.best_test_error] if judged else None,
                 best_validation_error=[_finite(v) for v in report.best_validation_error]

@@ -497,8 +497,13 @@ class MonitorState:
             n.updated, n.worker = self.now, f.worker_id
             n.state = "running"
             te = f.test_error[i] if f.test_error is not None else None
+            va = f.validation_error[i] if f.validation_error is not None else None
             if te is not None:
                 n.test_error = te
+            if va is not None:  # the validation error picks; the test error there is what it shows
+                if n.best_validation_error is None or va < n.best_validation_error:
+                    n.best_validation_error, n.best_test_error, n.best_epoch = va, te, n.epoch
+            elif te is not None and n.best_validation_error is None:
                 if n.best_test_error is None or te < n.best_test_error:
                     n.best_test_error, n.best_epoch = te, n.epoch
         if not job.heard:
@@ -696,16 +701,18 @@ class MonitorState:
             return
         # the complete fitness curves, from the states themselves (exactly once per net): rows of
         # (net, epoch), net by net, a few thousand to an event
-        rows: list[tuple[str, int, float, float | None, int]] = []
+        rows: list[tuple[str, int, float, float | None, int, float | None]] = []
         for s in ended:
             c = s.spec.connections
-            rows += [(s.net_id, e, tr, None if math.isnan(te) else te, c * e)
-                     for e, (tr, te) in enumerate(zip(s.train_error, s.test_error))]
+            val = s.validation_error or [math.nan] * len(s.train_error)  # a validation curve where its data had a set
+            rows += [(s.net_id, e, tr, None if math.isnan(te) else te, c * e, None if math.isnan(v) else v)
+                     for e, (tr, te, v) in enumerate(zip(s.train_error, s.test_error, val))]
+        split = any(s.validation_error for s in ended)
         for i in range(0, len(rows), FITNESS_ROWS_PER_EVENT):
-            net_ids, epochs, train, test, wa = zip(*rows[i:i + FITNESS_ROWS_PER_EVENT])
+            net_ids, epochs, train, test, wa, va = zip(*rows[i:i + FITNESS_ROWS_PER_EVENT])
             self._log(book, E.Fitness(run_id=book.run_id, net_ids=list(net_ids), bundle_id=job.bundle_id,
                                       epochs=list(epochs), train_error=list(train), test_error=list(test),
-                                      weight_adjustments=list(wa)))
+                                      weight_adjustments=list(wa), validation_error=list(va) if split else None))
         results, stopped, diverged, pruned, told = [], [], [], [], []
         for s in ended:
             n = book.nets[s.net_id]
@@ -723,6 +730,7 @@ class MonitorState:
             n.state, n.epoch = e.status, s.epoch
             n.best_file = file
             n.best_test_error, n.best_epoch = e.best_test_error, s.best_epoch
+            n.best_validation_error = e.best_validation_error
             if s.net_id in job.nets:
                 job.nets.remove(s.net_id)
             told.append(e)

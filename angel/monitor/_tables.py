@@ -57,8 +57,9 @@ class NetEntry:
     job: str | None = None  # bundle id
     epoch: int = 0
     test_error: float | None = None
-    best_test_error: float | None = None
-    best_epoch: int | None = None
+    best_test_error: float | None = None  # at best_epoch
+    best_epoch: int | None = None  # picked by its validation error where its data has a set, else by test
+    best_validation_error: float | None = None  # at best_epoch, where its data has a validation set
     worker: str | None = None
     updated: float | None = None
     resume_file: str | None = None  # checkpoint file (run-relative) to continue from

@@ -68,16 +68,17 @@ def _wa(p: NetPick | None) -> str:
 
 
 def best_table(report: Report) -> Table:
-    t = Table(title="Best nets per stage", caption=f"Errors: summed squared test error / ({report.relative_to}); "
-              "consistent = lowest mean best test error across repeats. Weight adjustments to peak = "
-              "connections x best epoch.", caption_justify="left")
-    for col in ("Stage", "Nets", "Best net", "WA to peak", "Consistent size", "Its best repeat", "WA to peak",
-                "Thesis"):
+    t = Table(title="Best nets per stage", caption=f"Errors: summed squared test error / ({report.relative_to}) at "
+              "each net's best epoch; picked on: the set that chose best epochs and winners (test: no validation "
+              "set, so those test errors are optimistic); consistent = lowest mean best error across repeats. "
+              "Weight adjustments to peak = connections x best epoch.", caption_justify="left")
+    for col in ("Stage", "Nets", "Picked on", "Best net", "WA to peak", "Consistent size", "Its best repeat",
+                "WA to peak", "Thesis"):
         t.add_column(col, justify="right" if col in ("Nets", "WA to peak") else "left")
     for b in report.best:
         thesis = f"{b.thesis.hidden} hidden @ {b.thesis.epochs} ({b.thesis.section})" if b.thesis else ""
-        t.add_row(escape(f"{b.stage} ({b.kind})"), str(b.nets), net_at(b.best), _wa(b.best), consistent_text(b),
-                  net_at(b.consistent), _wa(b.consistent), escape(thesis))
+        t.add_row(escape(f"{b.stage} ({b.kind})"), str(b.nets), b.selected_on, net_at(b.best), _wa(b.best),
+                  consistent_text(b), net_at(b.consistent), _wa(b.consistent), escape(thesis))
     return t
 
 

@@ -344,7 +344,8 @@ class _Writer:
         seq = self.segment.write(event, time.time_ns())
         if isinstance(event, Fitness):
             self.fitness.append(
-                seq, event.net_ids, event.epochs, event.train_error, event.test_error, event.weight_adjustments
+                seq, event.net_ids, event.epochs, event.train_error, event.test_error, event.weight_adjustments,
+                event.validation_error,
             )
         elif isinstance(event, NetsChosen):
             self.nets.write(b"".join(c.model_dump_json().encode() + b"\n" for c in event.nets))
@@ -727,7 +728,8 @@ def _rebuild_fitness_segment(run_dir: Path, n: int, events: Path) -> None:
         for rec in SegmentReader(events, n):
             e = rec.event
             if isinstance(e, Fitness):
-                w.append(rec.sequence, e.net_ids, e.epochs, e.train_error, e.test_error, e.weight_adjustments)
+                w.append(rec.sequence, e.net_ids, e.epochs, e.train_error, e.test_error, e.weight_adjustments,
+                         e.validation_error)
         w.close()
 
     atomic_write(final, rebuild)

@@ -1,4 +1,5 @@
-"""The fitness table: net x epoch rows (train error, test error, weight adjustments so far).
+"""The fitness table: net x epoch rows (train error, test error, validation error, weight
+adjustments so far).
 
 It is the fast query structure over the log's ``fitness`` events (it can always be rebuilt from
 them: :meth:`angel.store.FileRunStore.rebuild_fitness`). On disk, one append-only binary segment per coordinator
@@ -14,6 +15,8 @@ Segment layout (little-endian)::
     kind 2, ROWS:  `count` rows, one column after another:
                    train_error f64 | test_error f64 | weight_adjustments i64 | net i32 | epoch i32
                    (NaN: not evaluated / not finite); `seq` is the fitness event's MCAP sequence
+    kind 3, ROWS_V: the same with a validation_error f64 column after test_error, for an event of
+                   nets whose data has a validation set (kind 2 rows read with NaN there)
 
 One ROWS block per fitness event (one bundle epoch), so reading is a few numpy ``frombuffer`` calls
 per bundle epoch and one sort, not a parse per row. A reader stops at the first block that is
@@ -43,8 +46,10 @@ FILE_MAGIC = b"ANGLFIT1"
 _FILE_HEADER = struct.Struct("<8sII")
 _BLOCK = struct.Struct("<4sB3xIIII")
 _BLOCK_MAGIC = b"AFB1"
-_NAMES, _ROWS = 1, 2
+_NAMES, _ROWS, _ROWS_V = 1, 2, 3
 _ROW_BYTES = 8 + 8 + 8 + 4 + 4
+_COLUMNS = ("train_error", "test_error", "validation_error", "weight_adjustments", "net", "epoch")
+_DTYPES = ("<f8", "<f8", "<f8", "<i8", "<i4", "<i4")
 
 F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
@@ -86,8 +91,10 @@ class FitnessWriter:
         train_error: Sequence[float | None] | npt.ArrayLike,
         test_error: Sequence[float | None] | npt.ArrayLike,
         weight_adjustments: Sequence[int] | npt.ArrayLike,
+        validation_error: Sequence[float | None] | npt.ArrayLike | None = None,
     ) -> None:
-        """Append one bundle epoch (a NAMES block first if it brings new nets) and flush."""
+        """Append one bundle epoch (a NAMES block first if it brings new nets) and flush; a ROWS_V
+        block where the event has validation errors."""
         index = self._index
         new = [n for n in net_ids if n not in index]
         if new:
@@ -99,11 +106,12 @@ class FitnessWriter:
         cols = (
             _floats(train_error, n),
             _floats(test_error, n),
+            *(() if validation_error is None else (_floats(validation_error, n),)),
             np.asarray(weight_adjustments, dtype="<i8").reshape(n),
             np.fromiter((index[x] for x in net_ids), dtype="<i4", count=n),
             np.asarray(epochs, dtype="<i4").reshape(n),
         )
-        self._write(_ROWS, seq, n, b"".join(c.tobytes() for c in cols))
+        self._write(_ROWS if validation_error is None else _ROWS_V, seq, n, b"".join(c.tobytes() for c in cols))
         self.blocks += 1
         self._f.flush()
 
@@ -142,6 +150,7 @@ class FitnessSegment:
     epoch: I32
     train_error: F64
     test_error: F64
+    validation_error: F64  # NaN where none (rows of nets without a validation set)
     weight_adjustments: I64
     valid_bytes: int
     size: int
@@ -157,7 +166,7 @@ def read_fitness_segment(path: Path) -> FitnessSegment:
     names: list[str] = []
     seqs: list[int] = []
     ends: list[int] = []
-    cols: list[list[np.ndarray]] = [[], [], [], [], []]
+    cols: list[list[np.ndarray]] = [[] for _ in _COLUMNS]
     problem: str | None = None
     pos = 0
     if len(blob) < _FILE_HEADER.size or blob[:8] != FILE_MAGIC:
@@ -172,7 +181,7 @@ def read_fitness_segment(path: Path) -> FitnessSegment:
             magic, kind, seq, count, length, crc = _BLOCK.unpack_from(blob, pos)
             start = pos + _BLOCK.size
             end = start + length
-            if magic != _BLOCK_MAGIC or kind not in (_NAMES, _ROWS):
+            if magic != _BLOCK_MAGIC or kind not in (_NAMES, _ROWS, _ROWS_V):
                 problem = f"bad block at byte {pos}"
                 break
             if end > len(blob):
@@ -190,18 +199,20 @@ def read_fitness_segment(path: Path) -> FitnessSegment:
                     break
                 names.extend(new)
             else:
-                if length < count * _ROW_BYTES:
+                if length < count * (_ROW_BYTES + 8 * (kind == _ROWS_V)):
                     problem = f"short rows block at byte {pos}"
                     break
                 o = start
-                for i, dt in enumerate(("<f8", "<f8", "<i8", "<i4", "<i4")):
+                for i, dt in enumerate(_DTYPES):
+                    if _COLUMNS[i] == "validation_error" and kind == _ROWS:
+                        cols[i].append(np.full(count, np.nan))
+                        continue
                     cols[i].append(np.frombuffer(blob, dtype=dt, count=count, offset=o))
                     o += count * np.dtype(dt).itemsize
                 seqs.append(seq)
                 ends.append(end)
             pos = end
-    dtypes = ("<f8", "<f8", "<i8", "<i4", "<i4")
-    train, test, wadj, net, epoch = (np.concatenate(c) if c else np.empty(0, d) for c, d in zip(cols, dtypes))
+    train, test, val, wadj, net, epoch = (np.concatenate(c) if c else np.empty(0, d) for c, d in zip(cols, _DTYPES))
     return FitnessSegment(
         path=path,
         names=names,
@@ -211,6 +222,7 @@ def read_fitness_segment(path: Path) -> FitnessSegment:
         epoch=epoch,
         train_error=train,
         test_error=test,
+        validation_error=val,
         weight_adjustments=wadj,
         valid_bytes=pos,  # the end of the file, or the start of the first bad block
         size=len(blob),
@@ -227,7 +239,7 @@ class FitnessSegmentBuilder:
         self.path = path  # the segment it stands for
         self._index: dict[str, int] = {}
         self._seqs: list[int] = []
-        self._cols: list[list[np.ndarray]] = [[], [], [], [], []]
+        self._cols: list[list[np.ndarray]] = [[] for _ in _COLUMNS]
 
     def append(
         self,
@@ -237,6 +249,7 @@ class FitnessSegmentBuilder:
         train_error: Sequence[float | None] | npt.ArrayLike,
         test_error: Sequence[float | None] | npt.ArrayLike,
         weight_adjustments: Sequence[int] | npt.ArrayLike,
+        validation_error: Sequence[float | None] | npt.ArrayLike | None = None,
     ) -> None:
         """One bundle epoch, as :meth:`FitnessWriter.append`."""
         n = len(net_ids)
@@ -245,6 +258,7 @@ class FitnessSegmentBuilder:
         cols = (
             _floats(train_error, n),
             _floats(test_error, n),
+            np.full(n, np.nan) if validation_error is None else _floats(validation_error, n),
             np.asarray(weight_adjustments, dtype="<i8").reshape(n),
             np.fromiter((self._index[x] for x in net_ids), dtype="<i4", count=n),
             np.asarray(epochs, dtype="<i4").reshape(n),
@@ -254,11 +268,12 @@ class FitnessSegmentBuilder:
         self._seqs.append(seq)
 
     def segment(self) -> FitnessSegment:
-        dtypes = ("<f8", "<f8", "<i8", "<i4", "<i4")
-        train, test, wadj, net, epoch = (np.concatenate(c) if c else np.empty(0, d) for c, d in zip(self._cols, dtypes))
+        train, test, val, wadj, net, epoch = (np.concatenate(c) if c else np.empty(0, d)
+                                              for c, d in zip(self._cols, _DTYPES))
         return FitnessSegment(
             path=self.path, names=list(self._index), seqs=list(self._seqs), block_ends=[], net=net, epoch=epoch,
-            train_error=train, test_error=test, weight_adjustments=wadj, valid_bytes=0, size=0, problem=None,
+            train_error=train, test_error=test, validation_error=val, weight_adjustments=wadj, valid_bytes=0,
+            size=0, problem=None,
         )
 
 
@@ -271,13 +286,30 @@ class NetCurve:
     train_error: F64
     test_error: F64
     weight_adjustments: I64
+    validation_error: F64 | None = None  # None: its data had no validation set
+
+    @property
+    def selected_on(self) -> str:
+        """The split that picks its best epoch: ``validation`` where its data had one, else ``test``."""
+        return "validation" if self.validation_error is not None else "test"
+
+    def selection(self) -> tuple[int, float] | None:
+        """(epoch, error) of its lowest selection error (:func:`angel.ranking.selection_error`: on
+        validation where there is a set, else on test), the first on a tie; None if never evaluated."""
+        col = self.test_error if self.validation_error is None else self.validation_error
+        if not len(col) or np.isnan(col).all():
+            return None
+        i = int(np.nanargmin(col))
+        return int(self.epochs[i]), float(col[i])
 
     def best(self) -> tuple[int, float] | None:
-        """(epoch, test error) of the lowest test error, or None if never evaluated."""
-        if not len(self.test_error) or np.isnan(self.test_error).all():
+        """(epoch, test error) at its best epoch (the one :meth:`selection` picks: the lowest test
+        error itself where there is no validation set), or None if never evaluated."""
+        picked = self.selection()
+        if picked is None:
             return None
-        i = int(np.nanargmin(self.test_error))
-        return int(self.epochs[i]), float(self.test_error[i])
+        i = int(np.searchsorted(self.epochs, picked[0]))
+        return picked[0], float(self.test_error[i])
 
 
 @dataclass(frozen=True)
@@ -293,6 +325,7 @@ class FitnessTable:
     train_error: F64
     test_error: F64
     weight_adjustments: I64
+    validation_error: F64 | None = None  # NaN where a net has none; None: no net of the run has one
 
     def __len__(self) -> int:
         return len(self.net_ids)
@@ -317,11 +350,16 @@ class FitnessTable:
     def curve(self, net_id: str) -> NetCurve:
         i = self.index(net_id)
         s = slice(int(self.offsets[i]), int(self.offsets[i + 1]))
-        return NetCurve(net_id, self.epoch[s], self.train_error[s], self.test_error[s], self.weight_adjustments[s])
+        val = None if self.validation_error is None else self.validation_error[s]
+        if val is not None and np.isnan(val).all():
+            val = None  # this net's data had no validation set
+        return NetCurve(net_id, self.epoch[s], self.train_error[s], self.test_error[s], self.weight_adjustments[s], val)
 
     def matrix(self, column: str = "test_error") -> F64:
         """``(nets, max epoch + 1)`` array of a column, NaN where a net has no row (surfaces)."""
         values = getattr(self, column)
+        if values is None:  # no validation set in this run
+            values = np.full(self.rows, np.nan)
         out = np.full((len(self.net_ids), int(self.epoch.max()) + 1 if self.rows else 0), np.nan)
         rows = np.repeat(np.arange(len(self.net_ids)), np.diff(self.offsets))
         out[rows, self.epoch] = values
@@ -338,6 +376,7 @@ class FitnessTable:
         epochs: list[I32] = [np.empty(0, np.int32)]
         train: list[F64] = [np.empty(0)]
         test: list[F64] = [np.empty(0)]
+        val: list[F64] = [np.empty(0)]
         wadj: list[I64] = [np.empty(0, np.int64)]
         for seg in segs:
             local = np.fromiter((names.setdefault(n, len(names)) for n in seg.names), np.int64, len(seg.names))
@@ -346,14 +385,16 @@ class FitnessTable:
             epochs.append(seg.epoch[ok])
             train.append(seg.train_error[ok])
             test.append(seg.test_error[ok])
+            val.append(seg.validation_error[ok])
             wadj.append(seg.weight_adjustments[ok])
         return cls._build(
             list(names), np.concatenate(nets), np.concatenate(epochs), np.concatenate(train),
-            np.concatenate(test), np.concatenate(wadj),
+            np.concatenate(test), np.concatenate(wadj), np.concatenate(val),
         )
 
     @classmethod
-    def _build(cls, names: list[str], net: I64, epoch: I32, train: F64, test: F64, wadj: I64) -> FitnessTable:
+    def _build(cls, names: list[str], net: I64, epoch: I32, train: F64, test: F64, wadj: I64,
+               val: F64 | None = None) -> FitnessTable:
         # stable sort by (net, epoch): among duplicates the later row comes last, and is kept
         order = np.lexsort((epoch, net))
         net, epoch = net[order], epoch[order]
@@ -372,8 +413,9 @@ class FitnessTable:
             counts = counts[present]
         offsets = np.zeros(len(names) + 1, np.int64)
         np.cumsum(counts, out=offsets[1:])
+        kept = None if val is None or np.isnan(val).all() else val[keep]
         return cls(
-            tuple(names), offsets, epoch[last].astype(np.int32), train[keep], test[keep], wadj[keep]
+            tuple(names), offsets, epoch[last].astype(np.int32), train[keep], test[keep], wadj[keep], kept
         )
 
 

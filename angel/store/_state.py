@@ -287,7 +287,8 @@ class RunState:
         r.spec, r.seed, r.stage = c.spec, c.seed, c.stage
 
     def _fitness(self, e: Fitness) -> None:
-        for n, ep, tr, te, wa in zip(e.net_ids, e.epochs, e.train_error, e.test_error, e.weight_adjustments):
+        val = e.validation_error or [None] * len(e.net_ids)
+        for n, ep, tr, te, wa, va in zip(e.net_ids, e.epochs, e.train_error, e.test_error, e.weight_adjustments, val):
             r = self._net(e.event_id, n)
             r.epoch = ep
             r.train_error = tr
@@ -295,6 +296,10 @@ class RunState:
             r.bundle_id = e.bundle_id
             if te is not None:
                 r.test_error = te
+            if va is not None:  # its validation error picks its best epoch; the test error there is recorded
+                if r.best_validation_error is None or va < r.best_validation_error:
+                    r.best_validation_error, r.best_test_error, r.best_epoch = va, te, ep
+            elif te is not None and r.best_validation_error is None:
                 if r.best_test_error is None or te < r.best_test_error:
                     r.best_test_error, r.best_epoch = te, ep
 

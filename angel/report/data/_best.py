@@ -33,7 +33,7 @@ class NetPick(ReportModel):
     outcome: str | None
     epochs: int  # trained
     best_epoch: int | None
-    best_test_error: float | None  # SSE
+    best_test_error: float | None  # SSE at its best epoch (picked by validation where there is a set)
     relative_best_test_error: float | None
     train_error_at_best: float | None  # SSE
     connections: int
@@ -41,6 +41,7 @@ class NetPick(ReportModel):
     inputs: list[str] = []  # the raw modalities it read, where its stage chose them
     resolution: int = 1  # the factor its raw images were reduced by
     connectivity: str = "full"  # or rows: receptive fields over bands of image rows
+    best_validation_error: float | None = None  # SSE at its best epoch, which it picked; None: no validation set
 
 
 class PointRow(ReportModel):
@@ -54,6 +55,7 @@ class PointRow(ReportModel):
     parents: list[str]
     nets: int  # repeats counted: every one with a result or a test error so far (angel.ranking)
     failed: int  # repeats that failed, diverged, were killed or never evaluated: they count as infinite
+    # the repeats' test errors at their best epochs (ranked on validation ones where there is a set)
     mean_best_test_error: float | None  # None when a repeat failed (infinite mean)
     std_best_test_error: float | None
     min_best_test_error: float | None
@@ -68,6 +70,7 @@ class PointRow(ReportModel):
     # good on both and better on one (what an nsga2 chooser searches for)
     mean_weight_adjustments: float = 0.0
     pareto: bool = False
+    mean_best_validation_error: float | None = None  # what it ranks on, where its data had a validation set
 
 
 class StageBest(ReportModel):
@@ -86,12 +89,16 @@ class StageBest(ReportModel):
     points: list[PointRow]
     thesis: ThesisStage | None = None
     runner_up_point: PointRow | None = None  # second by the consistent rule (for ties)
+    # what picked best epochs and ranked the nets: `validation` (a validation set), or `test` (none:
+    # the test errors reported are then optimistic, the set that picked also measuring)
+    selected_on: str = "test"
 
 
 def _pick(v: NetView, divisor: float) -> NetPick:
     b = v.best()
     epoch, err = (b if b is not None and math.isfinite(b[1]) else (None, None))
     tr = v.train_at(epoch) if epoch is not None else None
+    sel = v.selection() if v.selected_on == "validation" else None
     return NetPick(
         net_id=v.net_id, net="-".join(map(str, v.layers)), hidden=v.hidden, extra_layers=list(v.extra), seed=v.seed,
         repeat=v.repeat, learning_rate=v.learning_rate, momentum=v.momentum, parents=list(v.parents),
@@ -100,6 +107,7 @@ def _pick(v: NetView, divisor: float) -> NetPick:
         connections=v.connections,
         weight_adjustments_to_peak=None if epoch is None else weight_adjustments(v.spec, epoch),
         inputs=list(v.inputs), resolution=v.resolution, connectivity=v.connectivity,
+        best_validation_error=sel[1] if sel is not None and math.isfinite(sel[1]) else None,
     )
 
 
@@ -125,16 +133,21 @@ def _score_point(members: Sequence[NetView]) -> Point[NetView] | None:
 
 def _point_row(p: Point[NetView], divisor: float) -> PointRow:
     m0 = p.repeats[0].net
-    finite = [r.value for r in p.finite]
     failed = p.failed
-    mean = None if failed else p.mean
+    # ranked on the repeats' selection errors (p.mean, p.best); reported by their test errors at
+    # the epochs those picked (the same numbers where the test set picked)
+    finite = [b[1] for r in p.finite if (b := r.net.best()) is not None and math.isfinite(b[1])]
+    mean = None if failed or len(finite) < len(p.repeats) else math.fsum(finite) / len(finite)
     epochs = [b[0] for r in p.finite if (b := r.net.best()) is not None]
+    validated = m0.selected_on == "validation"
     return PointRow(
         net="-".join(map(str, m0.layers)), hidden=m0.hidden, extra_layers=list(m0.extra),
         learning_rate=m0.learning_rate, momentum=m0.momentum, parents=list(m0.parents), nets=len(p.repeats),
         failed=failed, mean_best_test_error=mean,
         std_best_test_error=float(np.std(finite, ddof=1)) if len(finite) > 1 and not failed else None,
-        min_best_test_error=p.best, mean_best_epoch=math.fsum(epochs) / len(epochs) if epochs else None,
+        min_best_test_error=min(finite) if finite else None,
+        mean_best_epoch=math.fsum(epochs) / len(epochs) if epochs else None,
+        mean_best_validation_error=(None if failed else p.mean) if validated else None,
         relative_mean_best_test_error=None if mean is None else mean / divisor, connections=m0.connections,
         mean_weight_adjustments=math.fsum(r.net.weight_adjustments for r in p.repeats) / len(p.repeats),
         inputs=list(m0.inputs), resolution=m0.resolution, connectivity=m0.connectivity,
@@ -172,8 +185,8 @@ def _mark_pareto(rows: Sequence[PointRow]) -> list[PointRow]:
 def best_nets(views: Sequence[NetView], info: RunInfo, descriptor_name: str | None = None) -> list[StageBest]:
     """Per stage (descriptor order): the best net, the consistent point and its best repeat.
 
-    Ranked by :mod:`angel.ranking`, as the NetMaker ranks its winners, on each net's best test
-    error: ``best`` by a point's best repeat, ``consistent`` by the mean over its repeats (a
+    Ranked by :mod:`angel.ranking`, as the NetMaker ranks its winners, on each net's best
+    selection error (validation where its data had a set, else test): ``best`` by a point's best repeat, ``consistent`` by the mean over its repeats (a
     failed, diverged or killed repeat, or one that ended never evaluated, counting as infinitely
     bad; one not evaluated yet left out); ties to the better best repeat (``consistent``), fewer
     connections, then canonical order. A point's net is its best repeat. ``points`` lists every
@@ -209,5 +222,6 @@ def best_nets(views: Sequence[NetView], info: RunInfo, descriptor_name: str | No
             best=best, consistent=consistent, consistent_point=rows[id(by_mean[0])] if by_mean else None,
             chosen=best if si.winners_by == "best" else consistent, points=shown,
             thesis=refs.get(stage), runner_up_point=rows[id(by_mean[1])] if len(by_mean) > 1 else None,
+            selected_on="validation" if any(v.selected_on == "validation" for v in nets) else "test",
         ))
     return out

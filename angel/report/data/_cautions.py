@@ -1,7 +1,8 @@
 """Cautions: what a reader of the results should know before trusting the winners
 (:func:`cautions`) — a stage whose best net is no better than chance, a best epoch at the last
-epoch trained (still improving when the cap stopped it), and a consistent winner whose lead over
-the runner-up is within their repeats' spread (a tie)."""
+epoch trained (still improving when the cap stopped it), a consistent winner whose lead over
+the runner-up is within their repeats' spread (a tie), and test errors that picked what they
+measure (no validation set: optimistic)."""
 
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ CHANCE = 0.9
 class Caution(ReportModel):
     """One thing to know before trusting a stage's winners."""
 
-    kind: Literal["chance_level", "best_at_last_epoch", "tie"]
+    kind: Literal["chance_level", "best_at_last_epoch", "tie", "selected_on_test"]
     stage: str
     message: str
     nets: list[str] = []
@@ -42,6 +43,14 @@ def cautions(best: Sequence[StageBest], views: Sequence[NetView],
     (the test SSE of the constant predictor on its data, from its ``net_started`` events)."""
     by_id = {v.net_id: v for v in views}
     out: list[Caution] = []
+    unvalidated = [sb.stage for sb in best if sb.selected_on == "test" and sb.best is not None]
+    if unvalidated:  # one caution for them all: every stage of a thesis-style run has it
+        which = f"stage {unvalidated[0]}" if len(unvalidated) == 1 else f"stages {', '.join(unvalidated)}"
+        out.append(Caution(
+            kind="selected_on_test", stage=", ".join(unvalidated),
+            message=f"{which}: no validation set, so the test set picked each net's best epoch and the winners, "
+                    "and measures them too: those test errors are optimistic. Give a stage `validation: 0.2` (or "
+                    "its data file a validation/ split) for an honest figure."))
     for sb in best:
         pick = sb.best
         if pick is not None and pick.best_test_error is not None:

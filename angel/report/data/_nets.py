@@ -68,14 +68,25 @@ class NetView:
         return count_connections(self.layers, self.fields)
 
     def best(self) -> tuple[int, float] | None:
-        """(epoch, test error) of its lowest test error."""
+        """(epoch, test error) at its best epoch: the one its validation set picked where its data
+        had one, else that of its lowest test error."""
         return self.curve.best() if self.curve is not None else None
 
+    def selection(self) -> tuple[int, float] | None:
+        """(epoch, error) of its lowest selection error: validation where its data had a set, else test."""
+        return self.curve.selection() if self.curve is not None else None
+
+    @property
+    def selected_on(self) -> str:
+        """``validation`` where its data had a validation set, else ``test``."""
+        return self.curve.selected_on if self.curve is not None else "test"
+
     def rank_value(self) -> float | None:
-        """What it ranks on (:mod:`angel.ranking`, rule 1): its best test error; infinite when it
-        failed, diverged, was killed or ended never evaluated; None (not counted) while it waits
-        or trains without a test error yet (one training counts with its best so far)."""
-        b = self.best()
+        """What it ranks on (:mod:`angel.ranking`, rule 1): its best selection error (validation
+        where its data had a set, else test); infinite when it failed, diverged, was killed or
+        ended never evaluated; None (not counted) while it waits or trains without one yet (one
+        training counts with its best so far)."""
+        b = self.selection()
         return status_value(None if b is None else b[1], self.outcome or self.phase)
 
     def score(self) -> float:

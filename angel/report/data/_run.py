@@ -239,5 +239,6 @@ def _fitness_from_log(path: Path, segment: int, seqs: Sequence[int]) -> FitnessS
             break
         e = rec.event
         if isinstance(e, Fitness) and rec.sequence in wanted:
-            out.append(rec.sequence, e.net_ids, e.epochs, e.train_error, e.test_error, e.weight_adjustments)
+            out.append(rec.sequence, e.net_ids, e.epochs, e.train_error, e.test_error, e.weight_adjustments,
+                       e.validation_error)
     return out.segment()

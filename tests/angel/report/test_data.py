@@ -307,7 +307,8 @@ def test_cautions_chance_level_still_improving_and_ties() -> None:
     assert b.runner_up_point is not None and b.consistent_point is not None
     got = cautions([b], views, {v.net_id: 6.0 / CHANCE for v in views})
     kinds = {c.kind: c for c in got}
-    assert set(kinds) == {"chance_level", "best_at_last_epoch", "tie"}
+    assert set(kinds) == {"chance_level", "best_at_last_epoch", "tie", "selected_on_test"}
+    assert "optimistic" in kinds["selected_on_test"].message and "validation: 0.2" in kinds["selected_on_test"].message
     assert "a2" in kinds["chance_level"].message and "90% of the constant predictor's" in kinds["chance_level"].message
     assert "still improving" in kinds["best_at_last_epoch"].message and "best epoch 2" in kinds["best_at_last_epoch"].message
     assert "a tie" in kinds["tie"].message
@@ -315,11 +316,34 @@ def test_cautions_chance_level_still_improving_and_ties() -> None:
     views = [_view("a1", (4, 2, 1), [9, 1, 2], repeat=1), _view("a2", (4, 2, 1), [9, 1.1, 2], repeat=2),
              _view("b1", (4, 3, 1), [9, 5, 6], repeat=1), _view("b2", (4, 3, 1), [9, 5.2, 6], repeat=2)]
     (b,) = best_nets(views, info)
-    assert cautions([b], views, {v.net_id: 9.0 for v in views}) == []
+    assert [c.kind for c in cautions([b], views, {v.net_id: 9.0 for v in views})] == ["selected_on_test"]
     # without a chance level (an older log) no chance caution; a net stopped by patience is not capped
     views = [_view("a1", (4, 2, 1), [9, 8, 7], outcome="stopped")]
     (b,) = best_nets(views, RunInfo(None, {"p": StageInfo("p", "plain", "d", None, "best")}))
-    assert cautions([b], views, {}) == []
+    assert [c.kind for c in cautions([b], views, {})] == ["selected_on_test"]
+
+
+def test_nets_with_a_validation_set_rank_on_it_and_report_their_test_error_there() -> None:
+    import numpy as np
+
+    from angel.report.data import cautions
+
+    def view(net_id: str, layers: tuple[int, ...], test: list[float], val: list[float], repeat: int) -> NetView:
+        e = np.arange(len(test), dtype=np.int32)
+        curve = NetCurve(net_id, e, np.array(test) + 1, np.array(test), e.astype(np.int64), np.array(val))
+        return NetView(net_id, "p", layers, repeat, repeat, 0.1, 0.5, (), "finished", "finished", len(test) - 1, curve)
+
+    info = RunInfo(None, {"p": StageInfo("p", "plain", "d", None, "best")})
+    # by test error 4-2-1 wins (1.0 at epoch 2); by validation 4-3-1 (2.0 at epoch 1, where its test error is 3.0)
+    views = [view("a1", (4, 2, 1), [9, 5, 1.0], [9, 6, 4.0], 0), view("b1", (4, 3, 1), [9, 3.0, 2.5], [9, 2.0, 2.2], 0)]
+    (b,) = best_nets(views, info)
+    assert b.selected_on == "validation"
+    assert b.best is not None and b.best.net_id == "b1"
+    assert (b.best.best_epoch, b.best.best_test_error, b.best.best_validation_error) == (1, 3.0, 2.0)
+    rows = {r.net: r for r in b.points}
+    assert (rows["4-3-1"].mean_best_test_error, rows["4-3-1"].mean_best_validation_error) == (3.0, 2.0)
+    assert (rows["4-2-1"].min_best_test_error, rows["4-2-1"].mean_best_validation_error) == (1.0, 4.0)
+    assert "selected_on_test" not in {c.kind for c in cautions([b], views, {})}
 
 
 def test_a_report_carries_its_cautions_from_the_log(tmp_path) -> None:  # type: ignore[no-untyped-def]

@@ -134,3 +134,36 @@ def test_store_fitness_events_to_table(fs_store: FileRunStore) -> None:
     assert table.rows == nets * epochs
     np.testing.assert_array_equal(table.matrix("train_error")[:, 1:], train)
     np.testing.assert_array_equal(table.matrix("test_error")[:, 1:], test)
+
+
+def test_validation_errors_ride_in_their_own_blocks_and_older_rows_read_as_none(fs_store: FileRunStore,
+                                                                                 tmp_path: Path) -> None:
+    """Nets whose data has a validation set log their validation curve; a run mixing them with nets
+    without (or a segment written before validation sets) reads NaN for the latter, and a rebuilt
+    table equals the one written live."""
+    with fs_store.create("r1", "x") as run:
+        run.log(Fitness(run_id="r1", bundle_id="b0", net_ids=["plain"], epochs=[0], train_error=[3.0],
+                        test_error=[2.0], weight_adjustments=[0]))
+        for ep, (te, va) in enumerate([(2.0, 3.0), (1.0, 2.5), (1.5, 1.0)]):
+            run.log(Fitness(run_id="r1", bundle_id="b1", net_ids=["v"], epochs=[ep], train_error=[4.0],
+                            test_error=[te], weight_adjustments=[ep], validation_error=[va]))
+        run.log(Fitness(run_id="r1", bundle_id="b1", net_ids=["v"], epochs=[3], train_error=[4.0],
+                        test_error=[None], weight_adjustments=[3], validation_error=[None]))
+    table = fs_store.fitness("r1")
+    plain, v = table.curve("plain"), table.curve("v")
+    assert plain.validation_error is None and plain.selected_on == "test" and plain.best() == (0, 2.0)
+    assert v.selected_on == "validation" and v.validation_error is not None
+    assert list(v.validation_error[:3]) == [3.0, 2.5, 1.0] and np.isnan(v.validation_error[3])
+    assert v.selection() == (2, 1.0) and v.best() == (2, 1.5)  # picked by validation, measured on test
+    assert np.isnan(table.matrix("validation_error")[0]).all()
+    before = table
+    fs_store.rebuild_fitness("r1")
+    after = fs_store.fitness("r1")
+    for col in ("train_error", "test_error", "validation_error"):
+        np.testing.assert_array_equal(before.matrix(col), after.matrix(col))
+    # a segment of plain rows only (as before validation sets existed) has no validation column
+    w = FitnessWriter(tmp_path / "fitness-0001.bin", 1)
+    w.append(1, ["a"], [0], [1.0], [0.5], [0])
+    w.close()
+    old = read_fitness([tmp_path / "fitness-0001.bin"])
+    assert old.validation_error is None and old.curve("a").validation_error is None

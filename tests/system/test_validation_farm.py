@@ -1,0 +1,57 @@
+"""A stage with a validation set, through a real farm: the Trainer selects on it, the store keeps
+its curve, the results and the report rank on it and report the test error at the epoch it picked."""
+
+from __future__ import annotations
+
+import math
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from angel import events as E
+from angel.report import build_report, read_run
+from tests.system.test_farm import Farm, _assert_complete, farms  # noqa: F401
+
+pytestmark = [pytest.mark.system, pytest.mark.timeout(300)]
+
+
+def test_a_run_with_a_validation_set_selects_and_reports_on_it(tmp_path: Path, farms: list[Farm]) -> None:  # noqa: F811
+    desc = tmp_path / "val.yaml"
+    desc.write_text(textwrap.dedent("""\
+        name: val
+        data:
+          edges: {generate: {scenario: edges, exemplars: 200, seed: 3}}
+        stages:
+          edges:
+            kind: plain
+            data: edges
+            hidden: [2, 6]
+            repeats: 2
+            validation: 0.25
+            train: {max_epochs: 300, learning_rate: 0.3, eval_every: 5}
+        """))
+    farm = Farm(tmp_path / "farm", 1)
+    farms.append(farm)
+    run = farm.submit(desc)
+    farm.wait(run)
+    _assert_complete(farm.store, run, 4)
+    table = farm.store.fitness(run)
+    results = {r.net_id: r for e in farm.store.replay(run) if isinstance(e, E.NetFinished) for r in e.results}
+    for net_id, r in results.items():
+        curve = table.curve(net_id)
+        assert curve.selected_on == "validation" and curve.validation_error is not None
+        evaluated = ~np.isnan(curve.validation_error)
+        assert int(evaluated.sum()) == 61  # epochs 0, 5, ..., 300: with the test set
+        assert np.array_equal(evaluated, ~np.isnan(curve.test_error))
+        epoch, val = curve.selection()  # type: ignore[misc]
+        assert r.best_epoch == epoch and r.best_validation_error == pytest.approx(val, rel=1e-6)
+        assert r.best_test_error == pytest.approx(float(curve.test_error[epoch]), rel=1e-6)
+        assert math.isfinite(r.best_test_error or math.nan)
+    (best,) = build_report(read_run(farm.store, run)).best
+    assert best.selected_on == "validation" and best.best is not None
+    top = results[best.best.net_id]
+    assert best.best.best_validation_error == pytest.approx(min(r.best_validation_error or math.inf
+                                                                for r in results.values()), rel=1e-6)
+    assert best.best.best_test_error == pytest.approx(top.best_test_error, rel=1e-6)
