@@ -34,7 +34,7 @@ from typing import Any
 
 import zenoh
 
-from angel.exceptions import BusError
+from angel.exceptions import BusError, NoReply
 
 __all__ = ["BusConfig", "Bus", "BusError", "Message", "Request", "Response", "run_router", "open_router", "reachable"]
 
@@ -305,7 +305,7 @@ class Bus:
                 return r.payload
         if replies:
             raise BusError(f"{key}: {replies[0].text}")
-        raise BusError(f"{key}: no reply within {timeout:g} s (is the coordinator up?)")
+        raise NoReply(f"{key}: no reply (nobody answered within {timeout:g} s: is the coordinator up?)")
 
     # -- presence --------------------------------------------------------------------------
     def announce(self, key: str) -> Any:

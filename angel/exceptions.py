@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 __all__ = [
-    "AngelError", "UsageError", "DescriptorProblem", "DescriptorError", "BusError", "StoreError",
+    "AngelError", "UsageError", "DescriptorProblem", "DescriptorError", "BusError", "NoReply", "StoreError",
 ]
 
 
@@ -75,6 +75,10 @@ class DescriptorError(AngelError):
 
 class BusError(AngelError):
     """The bus cannot be reached or a peer misbehaves."""
+
+
+class NoReply(BusError):
+    """A question nobody answered (no responder, or none within the timeout)."""
 
 
 class StoreError(AngelError):

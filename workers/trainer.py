@@ -20,7 +20,11 @@ checks the hashes, trains with the fused engine, publishes fitness every evaluat
 snapshots at the configured interval (nets that name none: every ``Assign.snapshot_seconds`` of
 training) and on request, and the final states at the end. Uploads
 are queries the coordinator acknowledges only once stored; they are retried while the
-coordinator is away. Between epochs it obeys stop / checkpoint / release. SIGTERM ends it cleanly: at the next
+coordinator is away, and after ``REOPEN_AFTER`` tries in a row that nobody answered the Trainer
+opens a fresh bus session (its liveliness token declared on the new one before the old one
+closes, so it never vanishes): a farm once had a Trainer whose queries the router delivered to
+every queryable but the coordinator's, for ten minutes, while a fresh session's were answered at
+once. Between epochs it obeys stop / checkpoint / release. SIGTERM ends it cleanly: at the next
 epoch it uploads what it has and releases the job; its liveliness token vanishes with its session.
 It runs at a lower priority (nice 10), so the owner's programs come first.
 """
@@ -37,7 +41,8 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 from pathlib import Path
 
 import mammoth_core._numerics  # noqa: F401  (flush denormals before torch starts its threads)
@@ -45,6 +50,7 @@ import torch
 
 from angel import protocol as P
 from angel.bus import Bus, BusConfig, BusError
+from angel.exceptions import NoReply
 from mammoth_core.atomic import atomic_write
 from mammoth_core.checkpoint import states_from_bytes, states_to_bytes
 from mammoth_core.data.dataset import Dataset
@@ -60,8 +66,55 @@ log = logging.getLogger("workers.trainer")
 
 UPLOAD_PATIENCE_S = 600.0  # keep retrying an upload this long while the coordinator is away
 UPLOAD_TOLD_S = 30.0  # a failing upload is said in the worker's log at its first try and this often after
+REOPEN_AFTER = 3  # upload tries in a row that nobody answered, after which the session is opened afresh
+REOPEN_EVERY_S = 30.0  # and at most this often
 MAX_GROWTH = 1 << 30  # bytes of resident memory gained since first ready, past which it retires
 FITNESS_EVERY_S = 0.1  # live fitness messages at most this often per job
+
+
+class _Link:
+    """The Trainer's bus session and its liveliness token; :meth:`reopen` swaps in a fresh session."""
+
+    def __init__(self, config: BusConfig) -> None:
+        self.config = config
+        self.bus = Bus(config)
+        self._token: Any = None
+        self._key: str | None = None
+        self.reopened = 0
+        self._last_reopen = -math.inf
+
+    def announce(self, key: str) -> None:
+        self._key, self._token = key, self.bus.announce(key)
+
+    def withdraw(self) -> None:
+        if self._token is not None:
+            self.bus.withdraw(self._token)
+        self._key = self._token = None
+
+    def reopen(self, why: str) -> bool:
+        """A fresh session (at most every ``REOPEN_EVERY_S``): the token declared on it first, so
+        the key stays alive, then the old one closed. False when none could be opened now."""
+        now = time.monotonic()
+        if now - self._last_reopen < REOPEN_EVERY_S:
+            return False
+        self._last_reopen = now
+        try:
+            new = Bus(replace(self.config, connect_timeout_ms=5000))
+        except BusError as e:
+            log.warning("cannot open a fresh bus session (%s): keeping the old one", e)
+            return False
+        token = new.announce(self._key) if self._key is not None else None
+        old, self.bus, self._token = self.bus, new, token
+        try:
+            old.close()
+        except Exception:  # a session in trouble may not close cleanly: it is dropped either way
+            pass
+        self.reopened += 1
+        log.warning("opened a fresh bus session (%s)", why)
+        return True
+
+    def close(self) -> None:
+        self.bus.close()
 
 
 def job_from_spec(n: P.NetJobSpec) -> NetJob:
@@ -210,8 +263,8 @@ _DATA: dict[str, Dataset] = {}  # the last data set, by content hash: the next j
 class _Trainer:
     """One job (one attempt of a bundle) in this process."""
 
-    def __init__(self, bus: Bus, assign: P.Assign, worker: str, cache: Path, parent: int, controls: Controls) -> None:
-        self.bus, self.a, self.worker, self.cache = bus, assign, worker, cache
+    def __init__(self, link: _Link, assign: P.Assign, worker: str, cache: Path, parent: int, controls: Controls) -> None:
+        self.link, self.a, self.worker, self.cache = link, assign, worker, cache
         self.controls = controls  # made when its Assign was read (_Stdin)
         self.released = False
         self.leaving = False  # told to stop (SIGTERM) or orphaned: no further job after this one
@@ -225,13 +278,17 @@ class _Trainer:
         self.asked = False  # the coordinator asked for a checkpoint: the pause's upload says so
         self.judged = frozenset(assign.judge_epochs)  # epochs its stage's pruner judges nets at
 
+    @property
+    def bus(self) -> Bus:
+        return self.link.bus  # the current session (see _Link.reopen)
+
     def upload(self, states: list[NetState], reason: str, epoch: int) -> None:
         blob = states_to_bytes(states)
         meta = P.Upload(run_id=self.a.run_id, job_id=self.a.job_id, worker_id=self.worker, reason=reason,  # type: ignore[arg-type]
                         epoch=epoch, sha256=P.sha256(blob), size=len(blob))
         start = time.monotonic()
         deadline, told = start + UPLOAD_PATIENCE_S, start
-        delay, tries = 0.2, 0
+        delay, tries, unanswered = 0.2, 0, 0
         while True:
             tries += 1
             try:
@@ -248,8 +305,16 @@ class _Trainer:
                     # snapshot tries again; a release or a result is kept until it is stored
                     log.warning("snapshot at epoch %d not stored: %s", epoch, err)
                     return
+                unanswered = 0
+            except NoReply as e:  # nobody answered: the coordinator is away, or this session cannot reach it
+                err = str(e)
+                unanswered += 1
+                if unanswered >= REOPEN_AFTER and self.link.reopen(f"{unanswered} tries of the {reason} upload of "
+                                                                   f"{self.a.job_id} unanswered"):
+                    unanswered = 0
             except (BusError, ValueError) as e:
                 err = str(e)
+                unanswered = 0
             now = time.monotonic()
             if now > deadline:
                 raise BusError(f"upload of {reason} for {self.a.job_id} never acknowledged: {err}")
@@ -403,7 +468,8 @@ def main(argv: list[str] | None = None) -> int:
     # Start warm: join the bus and wake torch's thread pool before the work arrives, so a job
     # starts in milliseconds once assigned (the daemon keeps one such Trainer waiting).
     extra = json.loads(os.environ.pop("ANGEL_BUS_EXTRA", "{}") or "{}")  # TLS, credentials (see daemon)
-    with Bus(BusConfig(connect=tuple(args.connect), lease_ms=args.lease_ms, extra=extra)) as bus:
+    link = _Link(BusConfig(connect=tuple(args.connect), lease_ms=args.lease_ms, extra=extra))
+    try:
         x = torch.rand(256, 256)
         _ = x @ x
         stdin = _Stdin()
@@ -418,7 +484,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"trainer: bad assignment: {got}", file=sys.stderr)
                 return 2
             assign, controls = got
-            trainer = _Trainer(bus, assign, args.worker, Path(args.cache), parent, controls)
+            trainer = _Trainer(link, assign, args.worker, Path(args.cache), parent, controls)
 
             def _term(*_: object, trainer: _Trainer = trainer) -> None:
                 # asked to stop: hand the work back (checkpoint, upload, exit) at the next epoch. No
@@ -430,15 +496,17 @@ def main(argv: list[str] | None = None) -> int:
 
             signal.signal(signal.SIGTERM, _term)
             waiting.clear()  # from here an orphaned Trainer releases its job at the next epoch
-            token = bus.announce(P.alive_trainer(args.worker, assign.job_id))
+            link.announce(P.alive_trainer(args.worker, assign.job_id))
             code = trainer.run()
             stdin.detach(assign.job_id)
-            bus.withdraw(token)  # the job is over (its result or release stored): its token goes
+            link.withdraw()  # the job is over (its result or release stored): its token goes
             signal.signal(signal.SIGTERM, signal.SIG_DFL)  # waiting again: nothing to hand back
             if code or trainer.leaving or os.getppid() != parent or _resident_bytes() - first > MAX_GROWTH:
                 return code
             waiting.set()
         return 0  # served --max-jobs jobs: a fresh Trainer takes the next
+    finally:
+        link.close()
 
 
 def _follow_parent(parent: int, waiting: threading.Event) -> None:

@@ -418,6 +418,32 @@ def test_the_coordinator_killed_and_restarted_finishes_the_run(tmp_path: Path, f
     assert not started_after, f"finished nets were run again: {started_after}"
 
 
+def test_a_trainer_whose_uploads_go_unanswered_opens_a_fresh_session_and_delivers(tmp_path: Path,
+                                                                                  farms: list[Farm]) -> None:
+    """While no coordinator answers, a Trainer's uploads get no reply; after a few in a row it
+    opens a fresh bus session (its token handed over, never gone) and delivers once one answers."""
+    desc = _descriptor(tmp_path, "reopen", hidden="[2, 3]", repeats=1, epochs=6000, exemplars=300,
+                       checkpoint_every=500, eval_every=20, max_bundle=2)
+    farm = Farm(tmp_path / "farm", 1)
+    farms.append(farm)
+    run = farm.submit(desc)
+    _running_net(farm, run, 100, 400)
+    coord = farm.f.procs["coordinator"]
+    os.kill(coord.pid, signal.SIGKILL)
+    coord.wait(10)
+    log = farm.f.log_dir / "worker-1.log"
+    wait_for(lambda: "opened a fresh bus session" in log.read_text(errors="replace"), timeout=60,
+             what="the Trainer's fresh session")
+    farm.f._spawn("coordinator", "up", "--listen", farm.f.endpoint, "--runs", str(farm.f.runs))
+    farm.client.wait_for_coordinator(60)
+    farm.wait(run)
+    _assert_complete(farm.store, run, 2)
+    text = log.read_text(errors="replace")
+    assert "unanswered" in text and "not stored yet" in text, text[-2000:]
+    assert not [e for e in farm.store.replay(run) if isinstance(e, (E.NetRestarted, E.NetMoved))], \
+        "the Trainer's work was restarted or moved: its token must have vanished"
+
+
 def test_two_runs_of_one_descriptor_both_finish(tmp_path: Path, farms: list[Farm]) -> None:
     """The same descriptor submitted twice makes the same bundle ids: jobs are keyed by run, so the
     two runs neither collide nor wait for each other, and their curves are the same."""
