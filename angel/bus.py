@@ -171,6 +171,30 @@ class _Drain:
             pass
 
 
+class Unanswered:
+    """Questions in a row that nobody answered, and when that says a session should be opened
+    afresh: after ``after`` of them, at most every ``every`` seconds. A farm once had a session
+    whose queries the router delivered to every queryable but the one that should answer, for
+    ten minutes, while a fresh session's were answered at once; a session whose questions go
+    unanswered is cheap to replace (when the answerer is merely away, a fresh one costs nothing)."""
+
+    def __init__(self, after: int = 3, every: float = 30.0) -> None:
+        self.after, self.every = after, every
+        self.count = 0
+        self._last = -float("inf")
+
+    def answered(self) -> None:
+        self.count = 0
+
+    def missed(self, now: float) -> bool:
+        """One more unanswered; True when the caller should open a fresh session now."""
+        self.count += 1
+        if self.count < self.after or now - self._last < self.every:
+            return False
+        self._last, self.count = now, 0
+        return True
+
+
 class Bus:
     """One zenoh session with ANGEL's rules. Use as a context manager, or call :meth:`close`."""
 

@@ -7,8 +7,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from angel import protocol as P
-from angel.bus import Bus, BusConfig
-from angel.exceptions import BusError, UsageError
+from angel.bus import Bus, BusConfig, Unanswered
+from angel.exceptions import BusError, NoReply, UsageError
 
 __all__ = ["Client", "DEFAULT_ENDPOINT"]
 
@@ -21,9 +21,12 @@ class Client:
         """``timeout``: for each request; ``connect_timeout`` (default ``timeout``): how long to
         wait for a router to answer at all (the command line gives up after a couple of seconds)."""
         wait = timeout if connect_timeout is None else connect_timeout
-        self.bus = Bus(BusConfig(connect=connect, connect_timeout_ms=max(1, int(wait * 1000)), lease_ms=3000,
-                                 extra=dict(extra or {})))
+        self._config = BusConfig(connect=connect, connect_timeout_ms=max(1, int(wait * 1000)), lease_ms=3000,
+                                 extra=dict(extra or {}))
+        self.bus = Bus(self._config)
         self.timeout = timeout
+        self.unanswered = Unanswered()
+        self.reopened = 0
 
     def __enter__(self) -> Client:
         return self
@@ -35,7 +38,29 @@ class Client:
         self.bus.close()
 
     def _rpc(self, msg: P.Msg, timeout: float | None = None) -> bytes:
-        return self.bus.ask(P.K_COORD_RPC, msg.model_dump_json().encode(), timeout=timeout or self.timeout)
+        try:
+            out = self.bus.ask(P.K_COORD_RPC, msg.model_dump_json().encode(), timeout=timeout or self.timeout)
+        except NoReply:
+            if self.unanswered.missed(time.monotonic()):
+                self._reopen()  # the next request goes out on a fresh session (see angel.bus.Unanswered)
+            raise
+        except BusError:
+            self.unanswered.answered()
+            raise
+        self.unanswered.answered()
+        return out
+
+    def _reopen(self) -> None:
+        try:
+            new = Bus(self._config)
+        except BusError:
+            return  # no router now: the old session stays, and so does the retry
+        old, self.bus = self.bus, new
+        self.reopened += 1
+        try:
+            old.close()
+        except Exception:  # a session in trouble may not close cleanly: it is dropped either way
+            pass
 
     def submit(self, path: str | Path) -> P.SubmitReply:
         path = Path(path)

@@ -20,8 +20,8 @@ checks the hashes, trains with the fused engine, publishes fitness every evaluat
 snapshots at the configured interval (nets that name none: every ``Assign.snapshot_seconds`` of
 training) and on request, and the final states at the end. Uploads
 are queries the coordinator acknowledges only once stored; they are retried while the
-coordinator is away, and after ``REOPEN_AFTER`` tries in a row that nobody answered the Trainer
-opens a fresh bus session (its liveliness token declared on the new one before the old one
+coordinator is away, and after a few tries in a row that nobody answered
+(:class:`~angel.bus.Unanswered`) the Trainer opens a fresh bus session (its liveliness token declared on the new one before the old one
 closes, so it never vanishes): a farm once had a Trainer whose queries the router delivered to
 every queryable but the coordinator's, for ten minutes, while a fresh session's were answered at
 once. Between epochs it obeys stop / checkpoint / release. SIGTERM ends it cleanly: at the next
@@ -49,7 +49,7 @@ import mammoth_core._numerics  # noqa: F401  (flush denormals before torch start
 import torch
 
 from angel import protocol as P
-from angel.bus import Bus, BusConfig, BusError
+from angel.bus import Bus, BusConfig, BusError, Unanswered
 from angel.exceptions import NoReply
 from mammoth_core.atomic import atomic_write
 from mammoth_core.checkpoint import states_from_bytes, states_to_bytes
@@ -66,8 +66,6 @@ log = logging.getLogger("workers.trainer")
 
 UPLOAD_PATIENCE_S = 600.0  # keep retrying an upload this long while the coordinator is away
 UPLOAD_TOLD_S = 30.0  # a failing upload is said in the worker's log at its first try and this often after
-REOPEN_AFTER = 3  # upload tries in a row that nobody answered, after which the session is opened afresh
-REOPEN_EVERY_S = 30.0  # and at most this often
 MAX_GROWTH = 1 << 30  # bytes of resident memory gained since first ready, past which it retires
 FITNESS_EVERY_S = 0.1  # live fitness messages at most this often per job
 
@@ -81,7 +79,7 @@ class _Link:
         self._token: Any = None
         self._key: str | None = None
         self.reopened = 0
-        self._last_reopen = -math.inf
+        self.unanswered = Unanswered()
 
     def announce(self, key: str) -> None:
         self._key, self._token = key, self.bus.announce(key)
@@ -92,12 +90,8 @@ class _Link:
         self._key = self._token = None
 
     def reopen(self, why: str) -> bool:
-        """A fresh session (at most every ``REOPEN_EVERY_S``): the token declared on it first, so
-        the key stays alive, then the old one closed. False when none could be opened now."""
-        now = time.monotonic()
-        if now - self._last_reopen < REOPEN_EVERY_S:
-            return False
-        self._last_reopen = now
+        """A fresh session: the token declared on it first, so the key stays alive, then the old
+        one closed. False when none could be opened now."""
         try:
             new = Bus(replace(self.config, connect_timeout_ms=5000))
         except BusError as e:
@@ -288,7 +282,7 @@ class _Trainer:
                         epoch=epoch, sha256=P.sha256(blob), size=len(blob))
         start = time.monotonic()
         deadline, told = start + UPLOAD_PATIENCE_S, start
-        delay, tries, unanswered = 0.2, 0, 0
+        delay, tries = 0.2, 0
         while True:
             tries += 1
             try:
@@ -305,16 +299,14 @@ class _Trainer:
                     # snapshot tries again; a release or a result is kept until it is stored
                     log.warning("snapshot at epoch %d not stored: %s", epoch, err)
                     return
-                unanswered = 0
+                self.link.unanswered.answered()
             except NoReply as e:  # nobody answered: the coordinator is away, or this session cannot reach it
                 err = str(e)
-                unanswered += 1
-                if unanswered >= REOPEN_AFTER and self.link.reopen(f"{unanswered} tries of the {reason} upload of "
-                                                                   f"{self.a.job_id} unanswered"):
-                    unanswered = 0
+                if self.link.unanswered.missed(time.monotonic()):
+                    self.link.reopen(f"tries of the {reason} upload of {self.a.job_id} unanswered")
             except (BusError, ValueError) as e:
                 err = str(e)
-                unanswered = 0
+                self.link.unanswered.answered()
             now = time.monotonic()
             if now > deadline:
                 raise BusError(f"upload of {reason} for {self.a.job_id} never acknowledged: {err}")
