@@ -101,6 +101,7 @@ class StagePlan:
     input_sets: tuple[tuple[str, ...], ...] = ((),)  # raw-input alternatives, where the stage chooses them
     resolutions: tuple[int, ...] = (1,)  # reduction factors of its raw images
     connectivities: tuple[str, ...] = ("full",)  # first-layer connectivities tried
+    selects_on: str = "test"  # what picks best epochs and winners: "validation (25% of training)", "test", ...
 
     @property
     def engine_text(self) -> str:
@@ -148,7 +149,7 @@ class StagePlan:
             "smallest_net": self.smallest, "largest_net": self.largest, "budget": self.budget,
             "precision": self.precision, "engine": self.engine, "engines": list(self.engines),
             "input_sets": [list(s) for s in self.input_sets], "resolutions": list(self.resolutions),
-            "connectivities": list(self.connectivities),
+            "connectivities": list(self.connectivities), "selects_on": self.selects_on,
             "pruner": None if self.pruned is None else {"text": self.pruner,
                                                          "weight_adjustments": self.pruned.to_dict()},
         }
@@ -285,6 +286,9 @@ def _stage_plan(loaded: LoadedDescriptor, name: str, budget: int | None) -> Stag
         engine=stage.train.engine, engines=engines if stage.train.engine == "auto" else (stage.train.engine,),
         pruner=pruner, pruned=pruned, input_sets=lo_space.input_sets, resolutions=lo_space.resolutions,
         connectivities=lo_space.connectivities,
+        selects_on=(f"validation ({stage.validation:.0%} of training)" if stage.validation is not None
+                    else f"validation (the data file's, {data.n_validation:,})" if data.n_validation
+                    else "test (no validation set: optimistic)"),
     )
 
 
@@ -406,7 +410,8 @@ def render(plan: Plan) -> list[RenderableType]:
         table.add_row(
             s.name, ROLE_LABELS[_ROLES[s.kind]], s.data,
             Text.assemble(s.architecture, (f"\n{s.chooser}; lr {_rates(s.learning_rates)}, "
-                                           f"momentum {_rates(s.momenta)}; {s.precision}, {s.engine_text}"
+                                           f"momentum {_rates(s.momenta)}; {s.precision}, {s.engine_text}; "
+                                           f"selects on {s.selects_on}"
                                            + ("" if s.pruned is None else f"\npruner {s.pruner}"), "dim")),
             Text.assemble(count(s.nets), (f"\n{s.formula}", "dim")), count(s.max_epochs),
             Text.assemble(str(s.weight_adjustments), ("" if s.pruned is None else

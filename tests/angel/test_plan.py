@@ -179,3 +179,15 @@ def test_plan_piped_prints_full_width_tables() -> None:
     assert "Weight adjustments" in out.stdout and "colour_fenn" in out.stdout and "Architecture / chooser" in out.stdout
     assert max(len(line) for line in out.stdout.splitlines()) > 80
     assert "\x1b[" not in out.stdout  # no colour codes in a file
+
+
+def test_the_plan_says_what_each_stage_selects_on():
+    text = """
+data: {e: {generate: {scenario: edges, exemplars: 80}}}
+stages:
+  a: {kind: plain, data: e, hidden: [2], validation: 0.25}
+  b: {kind: plain, data: e, hidden: [3]}
+"""
+    plan = make_plan(loads(text))
+    assert [s.selects_on for s in plan.stages] == ["validation (25% of training)", "test (no validation set: optimistic)"]
+    assert plan.to_dict()["stages"][0]["selects_on"] == "validation (25% of training)"
