@@ -152,19 +152,21 @@ def _summary(r: Report) -> str:
 
 
 def _best(r: Report) -> str:
-    heads = ("Stage", "Kind", "Nets", "Best net", "WA to peak", "Consistent size", "Its best repeat",
+    heads = ("Stage", "Kind", "Nets", "Picked on", "Best net", "WA to peak", "Consistent size", "Its best repeat",
              "WA to peak", "Chosen (winners.by)", "Thesis")
     rows = []
     for b in r.best:
-        rows.append((b.stage, f"{b.kind} on {b.data}", b.nets, fmt.net_at(b.best),
+        rows.append((b.stage, f"{b.kind} on {b.data}", b.nets, b.selected_on, fmt.net_at(b.best),
                      count(b.best.weight_adjustments_to_peak) if b.best else "—", fmt.consistent_text(b),
                      fmt.net_at(b.consistent), count(b.consistent.weight_adjustments_to_peak) if b.consistent else "—",
                      f"{b.chosen.net_id if b.chosen else '—'} ({b.winners_by})",
                      b.thesis.text if b.thesis else ""))
-    return _table(heads, rows, numeric=(2, 4, 7), caption=(
-        "Best net: the lowest best test error of any net. Consistent: the architecture with the lowest mean best "
-        "test error across repeats (a failed repeat counts as infinitely bad), and that architecture's best "
-        "repeat. Errors are relative; weight adjustments to peak = connections x best epoch."))
+    return _table(heads, rows, numeric=(2, 5, 8), caption=(
+        "Best net: the lowest best error of any net. Consistent: the architecture with the lowest mean best "
+        "error across repeats (a failed repeat counts as infinitely bad), and that architecture's best repeat. "
+        "Picked on: the set whose error chose best epochs and winners (test: no validation set, so the test "
+        "errors shown are optimistic); the errors shown are test errors at the picked epochs, relative; weight "
+        "adjustments to peak = connections x best epoch."))
 
 
 def _repeats(r: Report, pngs: Mapping[str, Path], interactive: bool) -> str:
