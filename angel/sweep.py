@@ -149,9 +149,11 @@ def _hidden_row(p: Point[NetRow]) -> HiddenRow:
     first = rows[0]
     return HiddenRow(
         hidden=first.hidden, net=first.net, learning_rate=first.learning_rate, momentum=first.momentum,
-        nets=len(rows), failed=failed, mean_best_test_error=None if failed else p.mean,
+        # ranked on the selection error (p.mean, p.best: validation where the data has a set); shown by
+        # the test errors at the epochs it picked (the same numbers without a validation set)
+        nets=len(rows), failed=failed, mean_best_test_error=None if failed else statistics.fmean(errs),
         std_best_test_error=None if failed else statistics.stdev(errs) if len(errs) > 1 else 0.0,
-        min_best_test_error=p.best, mean_best_epoch=statistics.fmean(r.best_epoch or 0 for r in ok),
+        min_best_test_error=min(errs), mean_best_epoch=statistics.fmean(r.best_epoch or 0 for r in ok),
         mean_metric=statistics.fmean(metrics) if metrics else None,
     )
 
@@ -179,8 +181,8 @@ def summarize(states: Sequence[NetState], data: Dataset, seconds: float, **extra
         groups.setdefault(_point_of(s), []).append((r, s))
     points = []
     for key, members in groups.items():
-        counted = [Repeat(r.repeat, v, r) for r, _ in members
-                   if (v := status_value(r.best_test_error, r.status)) is not None]
+        counted = [Repeat(r.repeat, v, r) for r, s in members  # on the validation error where the data has a set
+                   if (v := status_value(s.selection_error, r.status)) is not None]
         points.append(score(key, members[0][1].spec.connections, counted))
     by_best, by_mean = rank(points, "best"), rank(points, "consistent")
     if not by_best:

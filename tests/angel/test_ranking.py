@@ -187,3 +187,23 @@ def test_rank_orders_and_representatives() -> None:
     failed = points[0]
     assert failed is not None and failed.mean == math.inf and failed.failed == 1 and failed.best == 1.0
     assert score((9,), 1, []) is None
+
+
+def test_the_in_process_sweep_ranks_on_the_validation_error_where_the_data_has_a_set() -> None:
+    import math
+
+    from mammoth_core.train import train
+
+    v = teacher_data(n_train=60, n_in=4, n_out=4).with_validation(0.25, seed=1)
+    jobs = [NetJob(f"h{h}-r{r}", MLPSpec((4, h, 4)), seed=10 * h + r, config=TrainConfig(max_epochs=150, learning_rate=1.0,
+                                                                                          eval_every=3))
+            for h in (1, 2, 5) for r in range(2)]
+    states = train(jobs, v)
+    summary = summarize(states, v, seconds=1.0)
+    by_val = min(states, key=lambda s: (s.best_validation_error, s.spec.connections))
+    assert summary.best.net_id == by_val.net_id
+    assert summary.best.best_test_error == by_val.best_test_error  # the test error at the epoch validation picked
+    for row in summary.by_hidden:
+        mine = [s for s in states if s.spec.layers[1] == row.hidden]
+        assert row.min_best_test_error == min(s.best_test_error for s in mine)
+        assert math.isclose(row.mean_best_test_error or math.nan, sum(s.best_test_error for s in mine) / len(mine))
