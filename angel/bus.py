@@ -36,7 +36,8 @@ import zenoh
 
 from angel.exceptions import BusError, NoReply
 
-__all__ = ["BusConfig", "Bus", "BusError", "Message", "Request", "Response", "run_router", "open_router", "reachable"]
+__all__ = ["BusConfig", "Bus", "BusError", "NoReply", "Unanswered", "Message", "Request", "Response", "run_router",
+           "open_router", "reachable"]
 
 log = logging.getLogger("angel.bus")
 

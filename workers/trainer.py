@@ -49,8 +49,7 @@ import mammoth_core._numerics  # noqa: F401  (flush denormals before torch start
 import torch
 
 from angel import protocol as P
-from angel.bus import Bus, BusConfig, BusError, Unanswered
-from angel.exceptions import NoReply
+from angel.bus import Bus, BusConfig, BusError, NoReply, Unanswered
 from mammoth_core.atomic import atomic_write
 from mammoth_core.checkpoint import states_from_bytes, states_to_bytes
 from mammoth_core.data.dataset import Dataset
