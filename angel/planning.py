@@ -102,6 +102,7 @@ class StagePlan:
     resolutions: tuple[int, ...] = (1,)  # reduction factors of its raw images
     connectivities: tuple[str, ...] = ("full",)  # first-layer connectivities tried
     selects_on: str = "test"  # what picks best epochs and winners: "validation (25% of training)", "test", ...
+    optimizer: str = "sgd"  # train.optimizer
 
     @property
     def engine_text(self) -> str:
@@ -149,7 +150,7 @@ class StagePlan:
             "smallest_net": self.smallest, "largest_net": self.largest, "budget": self.budget,
             "precision": self.precision, "engine": self.engine, "engines": list(self.engines),
             "input_sets": [list(s) for s in self.input_sets], "resolutions": list(self.resolutions),
-            "connectivities": list(self.connectivities), "selects_on": self.selects_on,
+            "connectivities": list(self.connectivities), "selects_on": self.selects_on, "optimizer": self.optimizer,
             "pruner": None if self.pruned is None else {"text": self.pruner,
                                                          "weight_adjustments": self.pruned.to_dict()},
         }
@@ -283,7 +284,9 @@ def _stage_plan(loaded: LoadedDescriptor, name: str, budget: int | None) -> Stag
         repeats=lo_space.repeats, nets=nets, max_epochs=lo_space.max_epochs,
         weight_adjustments=Span(lo, hi), smallest="-".join(map(str, smallest)),
         largest="-".join(map(str, largest)), budget=budget, precision=stage.train.precision,
-        engine=stage.train.engine, engines=engines if stage.train.engine == "auto" else (stage.train.engine,),
+        engine=stage.train.engine,
+        engines=("primal",) if stage.train.optimizer == "adam" else engines if stage.train.engine == "auto"
+        else (stage.train.engine,), optimizer=stage.train.optimizer,
         pruner=pruner, pruned=pruned, input_sets=lo_space.input_sets, resolutions=lo_space.resolutions,
         connectivities=lo_space.connectivities,
         selects_on=(f"validation ({stage.validation:.0%} of training)" if stage.validation is not None
@@ -410,7 +413,8 @@ def render(plan: Plan) -> list[RenderableType]:
         table.add_row(
             s.name, ROLE_LABELS[_ROLES[s.kind]], s.data,
             Text.assemble(s.architecture, (f"\n{s.chooser}; lr {_rates(s.learning_rates)}, "
-                                           f"momentum {_rates(s.momenta)}; {s.precision}, {s.engine_text}; "
+                                           + (f"momentum {_rates(s.momenta)}" if s.optimizer == "sgd" else "adam")
+                                           + f"; {s.precision}, {s.engine_text}; "
                                            f"selects on {s.selects_on}"
                                            + ("" if s.pruned is None else f"\npruner {s.pruner}"), "dim")),
             Text.assemble(count(s.nets), (f"\n{s.formula}", "dim")), count(s.max_epochs),

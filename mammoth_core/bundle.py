@@ -155,11 +155,13 @@ class _Primal:
     """Layer 1 in weight coordinates: ``[W1 | b1 | 0]`` rows against inputs ``[x | 1 | 0]``."""
 
     w: torch.Tensor  # (H, k1)
-    v: torch.Tensor  # momentum buffer, (H, k1)
+    v: torch.Tensor  # momentum buffer (adam: the first moment), (H, k1)
     best: torch.Tensor  # (H, k1) at each net's best epoch
+    s: torch.Tensor | None = None  # adam: the second moment, (H, k1)
 
     def select(self, rows: torch.Tensor) -> _Primal:
-        return _Primal(*(t.index_select(0, rows) for t in (self.w, self.v, self.best)))
+        return _Primal(self.w.index_select(0, rows), self.v.index_select(0, rows), self.best.index_select(0, rows),
+                       None if self.s is None else self.s.index_select(0, rows))
 
 
 @dataclass
@@ -188,13 +190,16 @@ class _Stack:
     vb: torch.Tensor
     best_w: torch.Tensor
     best_b: torch.Tensor
+    s: torch.Tensor | None = None  # adam: second moments of w and b
+    sb: torch.Tensor | None = None
 
     def select(self, idx: torch.Tensor, out_pad: int, in_pad: int) -> _Stack:
         def pick(t: torch.Tensor, cols: int) -> torch.Tensor:
             return t.index_select(0, idx)[:, :out_pad, :cols].contiguous()
 
         return _Stack(pick(self.w, in_pad), pick(self.b, 1), pick(self.v, in_pad), pick(self.vb, 1),
-                      pick(self.best_w, in_pad), pick(self.best_b, 1))
+                      pick(self.best_w, in_pad), pick(self.best_b, 1),
+                      None if self.s is None else pick(self.s, in_pad), None if self.sb is None else pick(self.sb, 1))
 
 
 @dataclass
@@ -242,6 +247,14 @@ class _Layout:
     grad_work: _GradWork | None = None
 
 
+def _sq(s: NetState, attr: str, layer: int) -> torch.Tensor:
+    """A state's adam second moment of one layer (zeros where it has none yet: a fresh sgd-shaped state)."""
+    got = getattr(s, attr)
+    if got:
+        return got[layer]  # type: ignore[no-any-return]
+    return torch.zeros_like((s.weights if attr == "weight_sq" else s.biases)[layer])
+
+
 class Bundle:
     """N nets of the same depth, inputs, outputs and activations, trained together on one data set."""
 
@@ -284,6 +297,15 @@ class Bundle:
                                     self.dtype.itemsize)
         if engine_ == "dual" and not all(self._dual_representable(s) for s in states):
             engine_ = "primal"  # a state resumed from primal training has no exemplar coordinates
+        self.adam = states[0].job.config.optimizer == "adam"  # the bundle key keeps a bundle to one optimizer
+        if self.adam:
+            if precision == "bf16":
+                raise SpecError("adam does not train in bf16 (its running pre-activations follow sgd's steps); "
+                                "use fp32")
+            if engine == "dual":
+                raise SpecError("adam's steps leave the span of the training exemplars: the dual engine "
+                                "cannot run it (use auto or primal)")
+            engine_ = "primal"
         if engine_ == "dual" and any(s.spec.fields for s in states):
             engine_ = "primal"  # a receptive field's weights do not stay in the span of the exemplars
         self.engine: str = engine_
@@ -421,6 +443,8 @@ class Bundle:
             w=augmented([s.weights[0] for s in states], [s.biases[0] for s in states]),
             v=augmented([s.weight_velocity[0] for s in states], [s.bias_velocity[0] for s in states]),
             best=augmented([s.best_weights[0] for s in states], [s.best_biases[0] for s in states]),
+            s=augmented([_sq(s, "weight_sq", 0) for s in states], [_sq(s, "bias_sq", 0) for s in states])
+            if self.adam else None,
         )
 
     def _load_stack(self, states: list[NetState], l: int) -> _Stack:
@@ -429,7 +453,7 @@ class Bundle:
         def stack(attr: str, bias: bool) -> torch.Tensor:
             out = torch.zeros((n, pad[l + 1], 1 if bias else pad[l]), dtype=self.dtype)
             for j, s in enumerate(states):
-                t = getattr(s, attr)[l]
+                t = _sq(s, attr, l) if attr.endswith("_sq") else getattr(s, attr)[l]
                 if bias:
                     out[j, : t.shape[0], 0] = t
                 else:
@@ -437,7 +461,8 @@ class Bundle:
             return out.to(self.device)
 
         return _Stack(stack("weights", False), stack("biases", True), stack("weight_velocity", False),
-                      stack("bias_velocity", True), stack("best_weights", False), stack("best_biases", True))
+                      stack("bias_velocity", True), stack("best_weights", False), stack("best_biases", True),
+                      stack("weight_sq", False) if self.adam else None, stack("bias_sq", True) if self.adam else None)
 
     def _compact(self, keep: list[int]) -> None:
         """Drop every net not in ``keep`` (indices in current order). The rest are exact copies."""
@@ -488,6 +513,17 @@ class Bundle:
                                       st.best_w[j, :o, :i], st.best_b[j, :o, 0])):
                 out.append(cpu(t))
         weights, biases, wv, bv, bw, bb = lists
+        wsq: list[torch.Tensor] = []
+        bsq: list[torch.Tensor] = []
+        if self.adam:
+            assert isinstance(self.l1, _Primal) and self.l1.s is not None
+            n_in = self.n_inputs
+            wsq, bsq = [cpu(self.l1.s[r, :n_in])], [cpu(self.l1.s[r, n_in])]
+            for l, st in enumerate(self.stacks, start=1):
+                assert st.s is not None and st.sb is not None
+                o, i = sz[l + 1], sz[l]
+                wsq.append(cpu(st.s[j, :o, :i]))
+                bsq.append(cpu(st.sb[j, :o, 0]))
         running_sum = None  # at a recomputation epoch the weights alone say it all
         if self.zc is not None and s.status is NetStatus.RUNNING and net.epoch % BF16_REFRESH != 0:
             running_sum = Bf16Sum(self.data_hash, cpu(self.zc[r]))
@@ -497,6 +533,7 @@ class Bundle:
             rng_state=s.rng_state, status=s.status, diverged_epoch=s.diverged_epoch,
             train_error=list(s.train_error), test_error=list(s.test_error), dual=dual,
             validation_error=list(s.validation_error), best_validation_error=net.best_validation,
+            weight_sq=wsq, bias_sq=bsq,
             input_offset=None if self.offset is None else self.offset.detach().to("cpu").clone(),
             bf16_sum=running_sum,
         )
@@ -631,7 +668,10 @@ class Bundle:
         return d1, grads, torch.isfinite(check)
 
     def _apply(self, d1: torch.Tensor, grads: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
-        """One momentum step on every packed net."""
+        """One momentum step (or adam step) on every packed net."""
+        if self.adam:
+            self._apply_adam(d1, grads)
+            return
         lay = self.lay
         lr = lay.uniform_neg_lr1  # folded into the step below when every net shares it
         if lr is None:
@@ -665,6 +705,40 @@ class Bundle:
             st.w.add_(st.v)
             st.vb.mul_(lay.mom).addcmul_(gb, neg_lr)
             st.b.add_(st.vb)
+
+    def _apply_adam(self, d1: torch.Tensor, grads: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
+        """One step of torch.optim.Adam (no weight decay, no amsgrad) on every packed net, as it
+        writes it: ``m = b1 m + (1 - b1) g``, ``v = b2 v + (1 - b2) g^2``, ``w -= lr / (1 - b1^t) *
+        m / (sqrt(v) / sqrt(1 - b2^t) + eps)``, with ``t`` each net's own step count (its epoch + 1:
+        a full-batch epoch is one step)."""
+        lay, cfg = self.lay, self.nets[0].state.job.config
+        b1, b2, eps = cfg.beta1, cfg.beta2, cfg.eps
+        dev, dt = self.device, self.dtype
+        steps = [net.epoch + 1 for net in self.nets]
+        # per net: -lr / (1 - b1^t) comes from the layout's -lr; sqrt(1 - b2^t)
+        bc1 = torch.tensor([1.0 - b1 ** t for t in steps], dtype=torch.float64)
+        rbc2 = torch.tensor([math.sqrt(1.0 - b2 ** t) for t in steps], dtype=torch.float64)
+        h1 = torch.tensor([net.sizes[1] for net in self.nets])
+        rows_bc1 = torch.repeat_interleave(bc1, h1).view(-1, 1).to(dev, dt)
+        rows_rbc2 = torch.repeat_interleave(rbc2, h1).view(-1, 1).to(dev, dt)
+        p = self.l1
+        assert isinstance(p, _Primal) and p.s is not None
+        g = torch.mm(d1, self.xa_train)  # dE/dW1 with the bias column, (H, k1)
+        if lay.field_mask is not None:  # no gradient outside a receptive field: those weights stay 0
+            g.mul_(lay.field_mask)
+        p.v.mul_(b1).add_(g, alpha=1.0 - b1)
+        p.s.mul_(b2).addcmul_(g, g, value=1.0 - b2)
+        denom = p.s.sqrt().div_(rows_rbc2).add_(eps)
+        step = (p.v / denom).mul_(lay.neg_lr1 / rows_bc1)  # neg_lr1 is -lr per row
+        p.w, p.best = self._step(p.w, step, p.best)
+        net_bc1 = bc1.view(-1, 1, 1).to(dev, dt)
+        net_rbc2 = rbc2.view(-1, 1, 1).to(dev, dt)
+        for st, (gw, gb), neg_lr in zip(self.stacks, grads, lay.neg_lr):
+            assert st.s is not None and st.sb is not None
+            for w, m, v, gr in ((st.w, st.v, st.s, gw), (st.b, st.vb, st.sb, gb)):
+                m.mul_(b1).add_(gr, alpha=1.0 - b1)
+                v.mul_(b2).addcmul_(gr, gr, value=1.0 - b2)
+                w.add_((m / v.sqrt().div_(net_rbc2).add_(eps)).mul_(neg_lr / net_bc1))
 
     def _step(self, live: torch.Tensor, v: torch.Tensor, best: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(live + v, best) for layer 1. When every net has just improved, the best weights *are*

@@ -29,13 +29,14 @@ from safetensors.torch import load as st_load
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.atomic import atomic_write
 from mammoth_core.exceptions import CheckpointError
-from mammoth_core.summary import CODES, DUAL, FORMAT, LISTS, NetSummary, read_header, summaries_from_bytes
+from mammoth_core.summary import ADAM_LISTS, CODES, DUAL, FORMAT, LISTS, NetSummary, read_header, summaries_from_bytes
 from mammoth_core.state import Bf16Sum, DualState, NetJob, NetState, TrainConfig
 
 __all__ = ["FORMAT", "save_states", "load_states", "states_to_bytes", "states_from_bytes"]
 
 
 _CONFIG_FIELDS = tuple(f.name for f in fields(TrainConfig))  # flat values: no deep copy (asdict's)
+_ADAM_FIELDS = frozenset({"optimizer", "beta1", "beta2", "eps"})
 
 
 def _job_dict(job: NetJob) -> dict[str, Any]:
@@ -44,7 +45,8 @@ def _job_dict(job: NetJob) -> dict[str, Any]:
         "layers": list(job.spec.layers),
         "activations": list(job.spec.activations),
         "seed": job.seed,
-        "config": {name: getattr(job.config, name) for name in _CONFIG_FIELDS},
+        "config": {name: getattr(job.config, name) for name in _CONFIG_FIELDS
+                   if name not in _ADAM_FIELDS or job.config.optimizer == "adam"},  # an sgd net's read as before
     }
     if job.spec.fields:  # receptive fields; absent for a dense first layer (files from before read the same)
         out["fields"] = [[list(r) for r in f] for f in job.spec.fields]
@@ -93,7 +95,7 @@ def states_to_bytes(states: Sequence[NetState]) -> bytes:
     nets: list[dict[str, Any]] = []
     for i, s in enumerate(states):
         p = f"{i}."
-        for name in LISTS:
+        for name in (*LISTS, *ADAM_LISTS):  # (an sgd net has no second moments: empty lists)
             for l, t in enumerate(getattr(s, name)):
                 tensors[f"{p}{name}.{l}"] = t
         tensors[f"{p}rng_state"] = s.rng_state
@@ -153,6 +155,8 @@ def _state(i: int, r: NetSummary, n: dict[str, Any], tensors: dict[str, torch.Te
         train_error=r.train_error, test_error=r.test_error, dual=dual, input_offset=tensors.get(f"{p}input_offset"),
         bf16_sum=bf16_sum, validation_error=r.validation_error, best_validation_error=r.best_validation_error,
         **{name: [tensors[f"{p}{name}.{l}"] for l in range(r.spec.depth)] for name in LISTS},
+        **{name: [tensors[f"{p}{name}.{l}"] for l in range(r.spec.depth)] for name in ADAM_LISTS
+           if f"{p}{name}.0" in tensors},
     )
 
 

@@ -12,11 +12,13 @@ from typing import Literal
 from mammoth_core.exceptions import SpecError
 from mammoth_core.spec import MLPSpec
 
-__all__ = ["TrainConfig", "NetJob", "NetStatus", "OfJob", "Precision", "EngineMode", "LrScale", "bundle_key"]
+__all__ = ["TrainConfig", "NetJob", "NetStatus", "OfJob", "Precision", "EngineMode", "LrScale", "Optimizer",
+           "bundle_key"]
 
 Precision = Literal["fp32", "bf16", "fp64"]
 EngineMode = Literal["auto", "primal", "dual"]
 LrScale = Literal["sqrt_fan_in", "none"]
+Optimizer = Literal["sgd", "adam"]
 
 
 @dataclass(frozen=True)
@@ -32,6 +34,12 @@ class TrainConfig:
     patience: int | None = None  # epochs without test improvement before stopping; None = never
     init_scale: float = 1.0  # initial weights uniform in +-init_scale / sqrt(fan_in)
     center_inputs: bool = True  # train on inputs minus their training-set mean (see module docstring)
+    # sgd: the thesis's rule (momentum on the step). adam: torch.optim.Adam's (beta1, beta2, eps; no
+    # momentum, and every layer steps by learning_rate itself: lr_scale does not apply)
+    optimizer: Optimizer = "sgd"
+    beta1: float = 0.9
+    beta2: float = 0.999
+    eps: float = 1e-8
 
     def __post_init__(self) -> None:
         if self.max_epochs < 0:
@@ -50,6 +58,14 @@ class TrainConfig:
             raise SpecError(f"patience must be >= 1 or None, got {self.patience}")
         if self.lr_scale not in ("sqrt_fan_in", "none"):
             raise SpecError(f"lr_scale must be 'sqrt_fan_in' or 'none', got {self.lr_scale!r}")
+        if self.optimizer not in ("sgd", "adam"):
+            raise SpecError(f"optimizer must be 'sgd' or 'adam', got {self.optimizer!r}")
+        for name in ("beta1", "beta2"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0 <= v < 1):
+                raise SpecError(f"{name} must be in [0, 1), got {v}")
+        if not (math.isfinite(self.eps) and self.eps > 0):
+            raise SpecError(f"eps must be a finite number > 0, got {self.eps}")
 
 
 @dataclass(frozen=True)
@@ -99,4 +115,4 @@ def bundle_key(job: NetJob) -> tuple[object, ...]:
     """Nets with equal keys can share one fused bundle."""
     c = job.config
     return (job.spec.inputs, job.spec.outputs, job.spec.depth, job.spec.activations, c.eval_every,
-            c.center_inputs)
+            c.center_inputs, c.optimizer, *((c.beta1, c.beta2, c.eps) if c.optimizer == "adam" else ()))

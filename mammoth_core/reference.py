@@ -43,9 +43,10 @@ def build_module(state: NetState, dtype: torch.dtype = torch.float32, *, best: b
 
 
 def plain_net(job: NetJob, dtype: torch.dtype = torch.float32, device: str | torch.device = "cpu"
-              ) -> tuple[NetState, nn.Sequential, torch.optim.SGD]:
+              ) -> tuple[NetState, nn.Sequential, torch.optim.Optimizer]:
     """A net's initial state, that state as an ``nn.Module`` on ``device``, and ``torch.optim.SGD``
-    over it with each layer's step (``layer_lr``) and the net's momentum."""
+    over it with each layer's step (``layer_lr``) and the net's momentum (``torch.optim.Adam`` with
+    its betas and eps for an adam net)."""
     state = init_state(job, dtype)
     net = build_module(state, dtype).to(device)
     linears = [m for m in net if isinstance(m, nn.Linear)]
@@ -59,7 +60,10 @@ def plain_net(job: NetJob, dtype: torch.dtype = torch.float32, device: str | tor
         w_scale = (mask.to(device) * scale[:, None])
         linears[0].weight.register_hook(lambda g: g * w_scale)  # type: ignore[no-untyped-call]
         linears[0].bias.register_hook(lambda g: g * scale)  # type: ignore[no-untyped-call]
-    return state, net, torch.optim.SGD(groups, lr=job.config.learning_rate, momentum=job.config.momentum)
+    c = job.config
+    if c.optimizer == "adam":
+        return state, net, torch.optim.Adam(groups, lr=c.learning_rate, betas=(c.beta1, c.beta2), eps=c.eps)
+    return state, net, torch.optim.SGD(groups, lr=c.learning_rate, momentum=c.momentum)
 
 
 def train_reference(job: NetJob, data: Dataset, dtype: torch.dtype = torch.float32) -> NetState:

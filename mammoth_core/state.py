@@ -152,6 +152,9 @@ class NetState(OfJob):
     bf16_sum: Bf16Sum | None = None  # bf16 training paused between exact recomputations
     validation_error: list[float] = field(default_factory=list)  # NaN where not evaluated; empty: no split
     best_validation_error: float = math.inf
+    # adam: the second moments (the first are weight_velocity / bias_velocity); empty for sgd
+    weight_sq: list[torch.Tensor] = field(default_factory=list)
+    bias_sq: list[torch.Tensor] = field(default_factory=list)
 
     @property
     def selection_error(self) -> float:
@@ -230,8 +233,9 @@ by the final states of every net of the bundle that has already ended."""
 
 def layer_lr(config: TrainConfig, spec: MLPSpec, layer: int) -> float:
     """The step size of one weight layer under the configured learning-rate convention (of a first
-    layer with receptive fields, what a dense unit would take: see :func:`unit_lr`)."""
-    if config.lr_scale == "none":
+    layer with receptive fields, what a dense unit would take: see :func:`unit_lr`). Adam's is the
+    learning rate itself: it scales each weight's step by its own gradient's size."""
+    if config.lr_scale == "none" or config.optimizer == "adam":
         return config.learning_rate
     return config.learning_rate / math.sqrt(spec.layers[layer])
 
@@ -239,7 +243,7 @@ def layer_lr(config: TrainConfig, spec: MLPSpec, layer: int) -> float:
 def unit_lr(config: TrainConfig, spec: MLPSpec) -> list[float]:
     """Each first-hidden-layer unit's step (its weights' and its bias's): ``lr / sqrt(fan-in)``, the
     fan-in its receptive field's size (:meth:`MLPSpec.fan_ins`); every unit's the layer's when dense."""
-    if config.lr_scale == "none":
+    if config.lr_scale == "none" or config.optimizer == "adam":
         return [config.learning_rate] * spec.layers[1]
     return [config.learning_rate / math.sqrt(n) for n in spec.fan_ins()]
 
@@ -281,6 +285,8 @@ def init_state(job: NetJob, dtype: torch.dtype = torch.float32) -> NetState:
         biases=biases,
         weight_velocity=[torch.zeros_like(w) for w in weights],
         bias_velocity=[torch.zeros_like(b) for b in biases],
+        weight_sq=[torch.zeros_like(w) for w in weights] if job.config.optimizer == "adam" else [],
+        bias_sq=[torch.zeros_like(b) for b in biases] if job.config.optimizer == "adam" else [],
         best_epoch=None,
         best_test_error=math.inf,
         best_weights=[w.clone() for w in weights],

@@ -25,10 +25,12 @@ from mammoth_core.exceptions import CheckpointError, SpecError
 from mammoth_core.job import NetJob, NetStatus, OfJob, TrainConfig
 from mammoth_core.spec import MLPSpec
 
-__all__ = ["FORMAT", "LISTS", "DUAL", "CODES", "NetSummary", "Header", "read_header", "summaries_from_bytes"]
+__all__ = ["FORMAT", "LISTS", "ADAM_LISTS", "DUAL", "CODES", "NetSummary", "Header", "read_header",
+           "summaries_from_bytes"]
 
 FORMAT = "angel-netstate/1"
 LISTS = ("weights", "biases", "weight_velocity", "bias_velocity", "best_weights", "best_biases")
+ADAM_LISTS = ("weight_sq", "bias_sq")  # an adam net's second moments (its first: the velocities)
 DUAL = ("origin_w", "origin_b", "coeff", "velocity", "best_coeff")
 
 # safetensors dtype codes -> how numpy reads them (BF16 is read as the top half of a float32)
@@ -177,7 +179,10 @@ def _summary(i: int, n: dict[str, Any], h: Header, blob: bytes, source: str, fin
 def _check(where: str, r: NetSummary, n: Mapping[str, Any], p: str, tensors: Mapping[str, _Tensor],
            is_finite: Callable[[str], bool]) -> None:
     layers = r.spec.layers
-    for name in LISTS:
+    adam = [name for name in ADAM_LISTS if f"{p}{name}.0" in tensors]
+    if r.job.config.optimizer == "adam" and len(adam) != len(ADAM_LISTS):
+        raise CheckpointError(f"{where}: an adam net without its second moments")
+    for name in (*LISTS, *adam):
         for l in range(r.spec.depth):
             t = tensors[f"{p}{name}.{l}"]
             want: tuple[int, ...] = (layers[l + 1], layers[l]) if "weight" in name else (layers[l + 1],)

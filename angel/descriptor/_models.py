@@ -248,6 +248,27 @@ class Train(_Model):
     # running sums, and exemplar coordinates (dual) or the textbook form (primal); auto picks by FLOPs
     precision: Literal["fp32", "bf16"] = "fp32"
     engine: Literal["auto", "primal", "dual"] = "auto"
+    # sgd: the thesis's rule; adam: torch.optim.Adam's (betas, eps; no momentum, no lr_scale)
+    optimizer: Literal["sgd", "adam"] = "sgd"
+    betas: Annotated[list[Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)]],
+                     Field(min_length=2, max_length=2)] = [0.9, 0.999]
+    eps: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 1e-8
+
+    @model_validator(mode="after")
+    def _optimizer(self) -> Train:
+        if self.optimizer == "adam":
+            if self.precision == "bf16":
+                raise ValueError("adam trains in fp32 only (bf16's running pre-activations follow sgd's steps)")
+            if self.engine == "dual":
+                raise ValueError("adam's steps leave the span of the training exemplars: the dual engine cannot "
+                                 "run it (use auto or primal)")
+            if "momentum" in self.model_fields_set:
+                raise ValueError("momentum does not apply to adam (its betas do that part); drop momentum")
+            if "lr_scale" in self.model_fields_set:
+                raise ValueError("lr_scale does not apply to adam (it scales each weight's step itself)")
+        elif {"betas", "eps"} & self.model_fields_set:
+            raise ValueError("betas and eps are adam's; this stage trains with sgd (optimizer: adam to use them)")
+        return self
 
     @model_validator(mode="after")
     def _intervals(self) -> Train:

@@ -390,7 +390,9 @@ class MonitorState:
         c = n.made.job.config
         return {"max_epochs": c.max_epochs, "learning_rate": c.learning_rate, "momentum": c.momentum,
                 "lr_scale": c.lr_scale, "eval_every": c.eval_every, "checkpoint_every": c.checkpoint_every,
-                "patience": c.patience, "init_scale": c.init_scale, "center_inputs": c.center_inputs}
+                "patience": c.patience, "init_scale": c.init_scale, "center_inputs": c.center_inputs,
+                **({"optimizer": c.optimizer, "beta1": c.beta1, "beta2": c.beta2, "eps": c.eps}
+                   if c.optimizer != "sgd" else {})}  # an sgd net's as before
 
     def _on_ReleaseAsked(self, ev: ReleaseAsked) -> None:
         found = self.job(ev.job)

@@ -221,7 +221,8 @@ class Maker:
         config = TrainConfig(
             max_epochs=t.max_epochs, learning_rate=choice.learning_rate, momentum=choice.momentum,
             lr_scale=t.lr_scale, eval_every=t.eval_every, checkpoint_every=t.checkpoint_every,
-            patience=t.patience, init_scale=t.init_scale,
+            patience=t.patience, init_scale=t.init_scale, optimizer=t.optimizer, beta1=t.betas[0], beta2=t.betas[1],
+            eps=t.eps,
         )
         net_id = self.net_id(choice)
         return MadeNet(

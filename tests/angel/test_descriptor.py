@@ -430,3 +430,35 @@ def test_a_task_net_selects_on_what_its_fenns_selected_on() -> None:
     assert loads(ok, file="d.yaml").stage("task").validation == 0.2
     # on other data than its FeNNs' (their exemplars are not its), the Task Net chooses its own
     assert loads(BASE.replace("    repeats: 2\n", "    repeats: 2\n    validation: 0.2\n"), file="d.yaml")
+
+
+# ------------------------------------------------------------------------------------------------
+# Optimizers
+# ------------------------------------------------------------------------------------------------
+def test_a_stage_may_train_with_adam() -> None:
+    text = BASE.replace("learning_rate: 0.002", "learning_rate: 0.01\n      optimizer: adam\n      betas: [0.8, 0.99]")
+    t = loads(text, file="d.yaml").stage("rf").train
+    assert (t.optimizer, t.betas, t.eps) == ("adam", [0.8, 0.99], 1e-8)
+    from angel.netmaker.maker import Maker
+    from angel.netmaker import StagedChooser, History
+
+    loaded = loads(text, file="d.yaml")
+    made = Maker(loaded).make_all(StagedChooser(loaded).propose(History(), 100))
+    cfg = next(m.job.config for m in made if m.stage == "rf")
+    assert (cfg.optimizer, cfg.beta1, cfg.beta2, cfg.eps) == ("adam", 0.8, 0.99, 1e-8)
+
+
+@pytest.mark.parametrize(("extra", "words"), [
+    ("optimizer: adam\n      precision: bf16", ["fp32 only"]),
+    ("optimizer: adam\n      engine: dual", ["dual engine cannot"]),
+    ("optimizer: adam\n      momentum: 0.9", ["momentum does not apply to adam"]),
+    ("optimizer: adam\n      lr_scale: none", ["lr_scale does not apply to adam"]),
+    ("betas: [0.9, 0.99]", ["adam's", "trains with sgd"]),
+    ("optimizer: adam\n      betas: [1.0, 0.99]", ["less than 1"]),
+    ("optimizer: adam\n      eps: 0", ["more than 0"]),
+    ("optimizer: rmsprop", ["'sgd' or 'adam'"]),
+])
+def test_what_adam_cannot_do_is_said_before_a_run(extra: str, words: list[str]) -> None:
+    text = BASE.replace("learning_rate: 0.002", f"learning_rate: 0.002\n      {extra}")
+    found = problems(text)
+    assert any(p.path.startswith("stages.rf.train") and all(w in p.message for w in words) for p in found), found

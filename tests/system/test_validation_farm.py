@@ -55,3 +55,41 @@ def test_a_run_with_a_validation_set_selects_and_reports_on_it(tmp_path: Path, f
     assert best.best.best_validation_error == pytest.approx(min(r.best_validation_error or math.inf
                                                                 for r in results.values()), rel=1e-6)
     assert best.best.best_test_error == pytest.approx(top.best_test_error, rel=1e-6)
+
+
+def test_a_stage_trained_with_adam_through_the_farm_is_the_same_as_in_one_process(tmp_path: Path,
+                                                                                    farms: list[Farm]) -> None:  # noqa: F811
+    """The optimizer travels with the nets to the Trainer: the farm's curves are the library's."""
+    from angel.descriptor import load
+    from angel.netmaker import History, Maker, StagedChooser
+    from angel.netmaker.data import DataService
+    from mammoth_core.train import train
+
+    desc = tmp_path / "adam.yaml"
+    desc.write_text(textwrap.dedent("""\
+        name: adam
+        data:
+          edges: {generate: {scenario: edges, exemplars: 200, seed: 3}}
+        stages:
+          edges:
+            kind: plain
+            data: edges
+            hidden: [2, 6]
+            validation: 0.25
+            train: {max_epochs: 200, learning_rate: 0.01, optimizer: adam, eval_every: 5}
+        """))
+    farm = Farm(tmp_path / "farm", 1)
+    farms.append(farm)
+    run = farm.submit(desc)
+    farm.wait(run)
+    _assert_complete(farm.store, run, 2)
+    loaded = load(desc)
+    made = Maker(loaded).make_all(StagedChooser(loaded).propose(History(), 100))
+    data = DataService(tmp_path / "nm", lambda r, i: {}).job_data(made[0], run)
+    local = {s.net_id: s for s in train([m.job for m in made], data)}
+    table = farm.store.fitness(run)
+    for net_id, s in local.items():
+        curve = table.curve(net_id)
+        assert s.job.config.optimizer == "adam"
+        np.testing.assert_allclose(curve.train_error, s.train_error, rtol=1e-5)
+        assert curve.train_error[-1] < 0.9 * curve.train_error[0]  # it learns
