@@ -301,6 +301,8 @@ def bench_sweep(
         "--repeat", min=1, help="Timed runs of each fused variant, interleaved; the best is reported (for shared machines).",
     )] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
+    optimizer: Annotated[str, typer.Option("--optimizer", help="sgd (the thesis's rule) or adam, in both the fused "
+                                                               "runs and the per-net loop (torch.optim's).")] = "sgd",
 ) -> None:
     """The thesis's Figure 4 workload: fused bundle engine vs a plain per-net PyTorch loop.
 
@@ -310,6 +312,8 @@ def bench_sweep(
     from angel.tables import bench_table
     from mammoth_core.benchmark import run_sweep_benchmark
 
+    if optimizer not in ("sgd", "adam"):
+        _fail(f"--optimizer must be sgd or adam, got {optimizer!r}")
     if inputs not in (1024, 1924, 900):
         _fail(f"--inputs must be 1024, 1924 or 900, got {inputs}")
     variants = []
@@ -324,7 +328,7 @@ def bench_sweep(
         console.print(f"Timing {runs}{' and the per-net loop' if baseline else ''}: "
                       f"{12 * seeds} nets x {epochs} epochs at {inputs} inputs ...")
     result = run_sweep_benchmark(inputs=inputs, seeds=seeds, epochs=epochs, variants=variants, baseline=baseline,
-                                 repeat=repeat)
+                                 repeat=repeat, optimizer=optimizer)
     if as_json:
         typer.echo(json.dumps(result.to_dict()))
         return

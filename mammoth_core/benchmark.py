@@ -138,8 +138,8 @@ class SweepBenchmark:
         return asdict(self)
 
 
-def sweep_jobs(inputs: int, hidden: Sequence[int], seeds: int, epochs: int) -> list[NetJob]:
-    cfg = TrainConfig(max_epochs=epochs, eval_every=1)
+def sweep_jobs(inputs: int, hidden: Sequence[int], seeds: int, epochs: int, optimizer: str = "sgd") -> list[NetJob]:
+    cfg = TrainConfig(max_epochs=epochs, eval_every=1, optimizer=optimizer)  # type: ignore[arg-type]
     return [
         NetJob(f"{inputs}-{h}-11/s{s}", MLPSpec((inputs, h, 11)), seed=1000 * s + h, config=cfg)
         for s in range(seeds) for h in hidden
@@ -237,6 +237,7 @@ def run_sweep_benchmark(
     data: Dataset | None = None,
     repeat: int = 1,
     device: str | torch.device = "cpu",
+    optimizer: str = "sgd",
 ) -> SweepBenchmark:
     """Run the workload with each fused variant and (optionally) the per-net loop; measure GEMMs.
 
@@ -245,7 +246,7 @@ def run_sweep_benchmark(
     every round, reports its best too.
     """
     data = data or steering_blobs(n_train, n_test, inputs=inputs, seed=0)
-    jobs = sweep_jobs(data.n_inputs, hidden, seeds, epochs)
+    jobs = sweep_jobs(data.n_inputs, hidden, seeds, epochs, optimizer)
     h_total = sum(j.spec.layers[1] for j in jobs)
     nets = len(jobs)
     flops = float(epoch_flops(h_total, data.n_inputs, n_train, n_test, "primal") * epochs)
@@ -253,7 +254,9 @@ def run_sweep_benchmark(
 
     train(jobs[:2], data, engine="auto", device=device)  # warm up the GEMM library and allocator
 
-    resolved = [choose_engine(data.n_inputs, n_train, n_test) if e == "auto" else e for e, _ in variants]
+    # (adam trains on the primal engine only: auto comes to primal)
+    resolved = [("primal" if optimizer == "adam" else choose_engine(data.n_inputs, n_train, n_test)) if e == "auto"
+                else e for e, _ in variants]
     # a GEMM shape and its matmul precision: fp32, tf32 (fp32 tensors) or bf16
     keys = [(engine, p if p in ("bf16", "tf32") else "fp32") for engine, (_, p) in zip(resolved, variants)]
     floor_key = ("primal", "fp32")

@@ -715,30 +715,45 @@ class Bundle:
         b1, b2, eps = cfg.beta1, cfg.beta2, cfg.eps
         dev, dt = self.device, self.dtype
         steps = [net.epoch + 1 for net in self.nets]
-        # per net: -lr / (1 - b1^t) comes from the layout's -lr; sqrt(1 - b2^t)
-        bc1 = torch.tensor([1.0 - b1 ** t for t in steps], dtype=torch.float64)
-        rbc2 = torch.tensor([math.sqrt(1.0 - b2 ** t) for t in steps], dtype=torch.float64)
-        h1 = torch.tensor([net.sizes[1] for net in self.nets])
-        rows_bc1 = torch.repeat_interleave(bc1, h1).view(-1, 1).to(dev, dt)
-        rows_rbc2 = torch.repeat_interleave(rbc2, h1).view(-1, 1).to(dev, dt)
+        rows_bc1: torch.Tensor | float
+        rows_rbc2: torch.Tensor | float
+        net_bc1: torch.Tensor | float
+        net_rbc2: torch.Tensor | float
+        if len(set(steps)) == 1:  # the usual case: every net at the same step, plain numbers
+            rows_bc1 = net_bc1 = 1.0 - b1 ** steps[0]
+            rows_rbc2 = net_rbc2 = math.sqrt(1.0 - b2 ** steps[0])
+        else:  # nets resumed from different epochs: each its own bias corrections
+            bc1 = torch.tensor([1.0 - b1 ** t for t in steps], dtype=torch.float64)
+            rbc2 = torch.tensor([math.sqrt(1.0 - b2 ** t) for t in steps], dtype=torch.float64)
+            h1 = torch.tensor([net.sizes[1] for net in self.nets])
+            rows_bc1 = torch.repeat_interleave(bc1, h1).view(-1, 1).to(dev, dt)
+            rows_rbc2 = torch.repeat_interleave(rbc2, h1).view(-1, 1).to(dev, dt)
+            net_bc1, net_rbc2 = bc1.view(-1, 1, 1).to(dev, dt), rbc2.view(-1, 1, 1).to(dev, dt)
         p = self.l1
         assert isinstance(p, _Primal) and p.s is not None
-        g = torch.mm(d1, self.xa_train)  # dE/dW1 with the bias column, (H, k1)
+        ws = self._adam_work(p.w)
+        g = torch.mm(d1, self.xa_train, out=ws[0])  # dE/dW1 with the bias column, (H, k1)
         if lay.field_mask is not None:  # no gradient outside a receptive field: those weights stay 0
             g.mul_(lay.field_mask)
         p.v.mul_(b1).add_(g, alpha=1.0 - b1)
         p.s.mul_(b2).addcmul_(g, g, value=1.0 - b2)
-        denom = p.s.sqrt().div_(rows_rbc2).add_(eps)
-        step = (p.v / denom).mul_(lay.neg_lr1 / rows_bc1)  # neg_lr1 is -lr per row
+        denom = torch.sqrt(p.s, out=ws[1]).div_(rows_rbc2).add_(eps)
+        step = torch.div(p.v, denom, out=ws[0]).mul_(lay.neg_lr1).div_(rows_bc1)  # neg_lr1 is -lr per row
         p.w, p.best = self._step(p.w, step, p.best)
-        net_bc1 = bc1.view(-1, 1, 1).to(dev, dt)
-        net_rbc2 = rbc2.view(-1, 1, 1).to(dev, dt)
         for st, (gw, gb), neg_lr in zip(self.stacks, grads, lay.neg_lr):
             assert st.s is not None and st.sb is not None
             for w, m, v, gr in ((st.w, st.v, st.s, gw), (st.b, st.vb, st.sb, gb)):
                 m.mul_(b1).add_(gr, alpha=1.0 - b1)
                 v.mul_(b2).addcmul_(gr, gr, value=1.0 - b2)
-                w.add_((m / v.sqrt().div_(net_rbc2).add_(eps)).mul_(neg_lr / net_bc1))
+                w.add_((m / v.sqrt().div_(net_rbc2).add_(eps)).mul_(neg_lr).div_(net_bc1))
+
+    def _adam_work(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Two layer-1-sized buffers for adam's step, made once per layout."""
+        ws = self.__dict__.get("_adam_ws")
+        if ws is None or ws[0].shape != like.shape:
+            ws = (torch.empty_like(like), torch.empty_like(like))
+            self.__dict__["_adam_ws"] = ws
+        return ws
 
     def _step(self, live: torch.Tensor, v: torch.Tensor, best: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(live + v, best) for layer 1. When every net has just improved, the best weights *are*
