@@ -118,6 +118,31 @@ def data_make(
     typer.echo(f"content hash {summary['content_hash']}  ({summary['seconds']:.1f} s)")
 
 
+@data_app.command("digits")
+def data_digits(
+    out: Annotated[Path, typer.Option("--out", "-o", help="The .npz file to write.", show_default=False)],
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the half-and-half split.")] = 0,
+) -> None:
+    """The UCI handwritten digits from scikit-learn's bundled copy (1,797 8x8 images, 10 classes),
+    half of each class for training and the rest for testing, pixels in [0, 1], one-hot targets.
+
+    Needs scikit-learn. descriptors/examples/digits.npz is this with seed 0.
+    """
+    from mammoth_core.data.digits import digits_dataset
+    from mammoth_core.data.npz import save_npz
+
+    try:
+        data = digits_dataset(seed)
+    except MammothError as exc:
+        _fail(str(exc))
+    try:
+        save_npz(data, out, compress=True)
+    except OSError as exc:
+        _fail(f"{out}: cannot write ({exc.strerror or exc})")
+    typer.echo(f"wrote {out}: digits, {data.n_train} train + {data.n_test} test exemplars, inputs pixels (64), "
+               f"10 one-hot targets; content hash {data.content_hash()}")
+
+
 @data_app.command("show")
 def data_show(
     file: Annotated[Path, typer.Argument(metavar="FILE", help="An .npz data set (angel data make).",

@@ -176,3 +176,17 @@ def test_drive_bad_input_is_one_error_line(nets):
     one_error(run("drive", nets["monolith"], "--scenario", "mars"), "unknown scenario", "conflicting_site2")
     one_error(run("drive", nets["monolith"], "--baseline", "oda"), "--baseline", "straight, ioda")
     one_error(run("drive", nets["monolith"], "--cycles", "0"), "--cycles")
+
+
+def test_data_digits_makes_the_shipped_example_file(tmp_path):
+    """``angel data digits`` (scikit-learn's bundled copy) makes exactly descriptors/examples/digits.npz."""
+    out = tmp_path / "digits.npz"
+    result = run("data", "digits", "--out", str(out))
+    assert result.exit_code == 0, result.output
+    made = load_npz(out)
+    shipped = load_npz(Path(__file__).resolve().parents[2] / "descriptors" / "examples" / "digits.npz")
+    assert made.content_hash() == shipped.content_hash() and made.content_hash() in result.output
+    assert (made.n_train, made.n_test, made.n_inputs, made.n_outputs) == (896, 901, 64, 10)
+    assert made.train_targets.sum(0).min() >= 87 and float(made.train_inputs.max()) == 1.0  # every class, pixels in [0, 1]
+    other = run("data", "digits", "--out", str(tmp_path / "other.npz"), "--seed", "1")
+    assert other.exit_code == 0 and load_npz(tmp_path / "other.npz").content_hash() != made.content_hash()

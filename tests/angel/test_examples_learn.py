@@ -74,9 +74,10 @@ class Run:
 
     ``finals`` plays the Monitor's part: the final states of this run's nets, which
     :class:`DataService` asks for to harvest a Task Net's inputs from its FeNN winners. Results
-    reach the chooser as the coordinator tells them (sse: the best test error, for a net that
-    finished or stopped) with the stage's other fitness routines computed from the net's best
-    weights over its test set, as the NetMaker does before the chooser may rank them.
+    reach the chooser as the coordinator tells them (sse: the selection error, for a net that
+    finished or stopped: on the validation set where its data has one, else the test error) with
+    the stage's other fitness routines computed from the net's best weights over that same set,
+    as the NetMaker does before the chooser may rank them.
     """
 
     RUN_ID = "learns"
@@ -115,12 +116,15 @@ class Run:
                 status = cast(Ending, s.status.value)
                 fitness: dict[str, float] = {}
                 if status in OK:
-                    fitness["sse"] = s.best_test_error
+                    fitness["sse"] = s.selection_error
                     others = [f for f in m.fitness if f != "sse"]
                     if others:
                         w, b = s.best_model()
-                        y = forward(w, b, s.spec.activations, data.test_inputs).numpy()
-                        fitness.update(evaluate(others, y, data.test_targets.numpy()))
+                        x, t = ((data.validation_inputs, data.validation_targets)
+                                if data.validation_inputs is not None and data.validation_targets is not None
+                                else (data.test_inputs, data.test_targets))
+                        y = forward(w, b, s.spec.activations, x).numpy()
+                        fitness.update(evaluate(others, y, t.numpy()))
                     ratio = s.best_test_error / constant
                     self.ratios[m.stage] = min(self.ratios.get(m.stage, ratio), ratio)
                 results.append(ChoiceResult(m.choice, status=status, fitness=fitness, best_epoch=s.best_epoch,
@@ -168,6 +172,29 @@ def test_the_quick_demo_learns(tmp_path: Path) -> None:
     run.run()
     assert len(run.history) == 10
     run.check({"edge_fenn": WIDE})
+
+
+def test_the_digits_example_learns_and_is_picked_on_its_validation_set(tmp_path: Path) -> None:
+    """``digits.yaml``: 12 sgd and 12 adam nets of 64-H-10 on the handwritten digits, a fifth of the
+    training half set aside to validate. Each stage's net picked on validation accuracy reaches at
+    least 95% on the untouched test half (measured: sgd 96.8%, adam 96.2%; scikit-learn's
+    MLPClassifier on the same split: 97.0-97.3%, bench/digits.py)."""
+    run = Run(EXAMPLES / "digits.yaml", tmp_path)
+    run.run()
+    assert len(run.history) == 24
+    run.check({"sgd": WIDE, "adam": WIDE})
+    for stage in ("sgd", "adam"):
+        picked = min((r for r in run.history.results.values() if r.choice.stage == stage),
+                     key=lambda r: (r.fitness.get("classification_error", 1.0), r.fitness.get("sse", 1e9)))
+        made = run.maker.make(picked.choice)
+        s = run.states[made.net_id]
+        data = run.data.job_data(made, run.RUN_ID)
+        assert data.n_validation == 179 and data.n_test == 901
+        w, b = s.best_model()
+        y = forward(w, b, s.spec.activations, data.test_inputs)
+        accuracy = float((y.argmax(1) == data.test_targets.argmax(1)).float().mean())
+        print(f"{stage}: {made.net_id} test accuracy {accuracy:.4f}")
+        assert accuracy >= 0.95, (stage, accuracy)
 
 
 def test_the_own_npz_example_learns(tmp_path: Path) -> None:
