@@ -24,7 +24,7 @@ def digits_dataset(seed: int = 0) -> Dataset:
     """The digits, half of each class for training (the smaller half where a class is odd) and the
     rest for testing, drawn by ``seed``."""
     try:
-        from sklearn.datasets import load_digits
+        from sklearn.datasets import load_digits  # type: ignore[import-untyped]
     except ImportError:
         raise DataError("the digits come from scikit-learn's bundled copy: pip install scikit-learn",
                         source="sklearn.datasets.load_digits") from None
