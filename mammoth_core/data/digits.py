@@ -11,6 +11,8 @@ made with it (``angel data digits``).
 from __future__ import annotations
 
 import numpy as np
+
+import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 import torch
 
 from mammoth_core.data.dataset import Dataset
