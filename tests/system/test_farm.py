@@ -422,12 +422,14 @@ def test_a_trainer_whose_uploads_go_unanswered_opens_a_fresh_session_and_deliver
                                                                                   farms: list[Farm]) -> None:
     """While no coordinator answers, a Trainer's uploads get no reply; after a few in a row it
     opens a fresh bus session (its token handed over, never gone) and delivers once one answers."""
-    desc = _descriptor(tmp_path, "reopen", hidden="[2, 3]", repeats=1, epochs=6000, exemplars=300,
-                       checkpoint_every=500, eval_every=20, max_bundle=2)
+    # long enough that a running net is seen before its first snapshot (epoch 2000) however fast the
+    # machine: that snapshot is the upload that goes unanswered
+    desc = _descriptor(tmp_path, "reopen", hidden="[2, 3]", repeats=1, epochs=10000, exemplars=600,
+                       checkpoint_every=2000, eval_every=20, max_bundle=2)
     farm = Farm(tmp_path / "farm", 1)
     farms.append(farm)
     run = farm.submit(desc)
-    _running_net(farm, run, 100, 400)
+    _running_net(farm, run, 20, 1500)
     coord = farm.f.procs["coordinator"]
     os.kill(coord.pid, signal.SIGKILL)
     coord.wait(10)

@@ -17,7 +17,16 @@ from tests.system.test_farm import Farm, _assert_complete, farms  # noqa: F401
 pytestmark = [pytest.mark.system, pytest.mark.timeout(300)]
 
 
-def test_a_run_with_a_validation_set_selects_and_reports_on_it(tmp_path: Path, farms: list[Farm]) -> None:  # noqa: F811
+def test_a_run_with_a_validation_set_selects_and_reports_on_it_and_adam_trains_as_in_one_process(
+        tmp_path: Path, farms: list[Farm]) -> None:  # noqa: F811
+    """One farm, two runs (a farm's start is most of such a test's time)."""
+    farm = Farm(tmp_path / "farm", 1)
+    farms.append(farm)
+    _validation_run(tmp_path, farm)
+    _adam_run(tmp_path, farm)
+
+
+def _validation_run(tmp_path: Path, farm: Farm) -> None:
     desc = tmp_path / "val.yaml"
     desc.write_text(textwrap.dedent("""\
         name: val
@@ -32,8 +41,6 @@ def test_a_run_with_a_validation_set_selects_and_reports_on_it(tmp_path: Path, f
             validation: 0.25
             train: {max_epochs: 300, learning_rate: 0.3, eval_every: 5}
         """))
-    farm = Farm(tmp_path / "farm", 1)
-    farms.append(farm)
     run = farm.submit(desc)
     farm.wait(run)
     _assert_complete(farm.store, run, 4)
@@ -57,8 +64,7 @@ def test_a_run_with_a_validation_set_selects_and_reports_on_it(tmp_path: Path, f
     assert best.best.best_test_error == pytest.approx(top.best_test_error, rel=1e-6)
 
 
-def test_a_stage_trained_with_adam_through_the_farm_is_the_same_as_in_one_process(tmp_path: Path,
-                                                                                    farms: list[Farm]) -> None:  # noqa: F811
+def _adam_run(tmp_path: Path, farm: Farm) -> None:
     """The optimizer travels with the nets to the Trainer: the farm's curves are the library's."""
     from angel.descriptor import load
     from angel.netmaker import History, Maker, StagedChooser
@@ -78,8 +84,6 @@ def test_a_stage_trained_with_adam_through_the_farm_is_the_same_as_in_one_proces
             validation: 0.25
             train: {max_epochs: 200, learning_rate: 0.01, optimizer: adam, eval_every: 5}
         """))
-    farm = Farm(tmp_path / "farm", 1)
-    farms.append(farm)
     run = farm.submit(desc)
     farm.wait(run)
     _assert_complete(farm.store, run, 2)
