@@ -26,22 +26,27 @@ def test_a_run_with_a_validation_set_selects_and_reports_on_it_and_adam_trains_a
     _adam_run(tmp_path, farm)
 
 
-def _validation_run(tmp_path: Path, farm: Farm) -> None:
-    desc = tmp_path / "val.yaml"
-    desc.write_text(textwrap.dedent("""\
-        name: val
+def _descriptor(tmp_path: Path, name: str, repeats: int, train: str) -> Path:
+    """One plain stage of 49-2-1 and 49-6-1 nets on the edge images, a quarter of training validating."""
+    desc = tmp_path / f"{name}.yaml"
+    desc.write_text(textwrap.dedent(f"""\
+        name: {name}
         data:
-          edges: {generate: {scenario: edges, exemplars: 200, seed: 3}}
+          edges: {{generate: {{scenario: edges, exemplars: 200, seed: 3}}}}
         stages:
           edges:
             kind: plain
             data: edges
             hidden: [2, 6]
-            repeats: 2
+            repeats: {repeats}
             validation: 0.25
-            train: {max_epochs: 300, learning_rate: 0.3, eval_every: 5}
+            train: {train}
         """))
-    run = farm.submit(desc)
+    return desc
+
+
+def _validation_run(tmp_path: Path, farm: Farm) -> None:
+    run = farm.submit(_descriptor(tmp_path, "val", 2, "{max_epochs: 300, learning_rate: 0.3, eval_every: 5}"))
     farm.wait(run)
     _assert_complete(farm.store, run, 4)
     table = farm.store.fitness(run)
@@ -71,19 +76,7 @@ def _adam_run(tmp_path: Path, farm: Farm) -> None:
     from angel.netmaker.data import DataService
     from mammoth_core.train import train
 
-    desc = tmp_path / "adam.yaml"
-    desc.write_text(textwrap.dedent("""\
-        name: adam
-        data:
-          edges: {generate: {scenario: edges, exemplars: 200, seed: 3}}
-        stages:
-          edges:
-            kind: plain
-            data: edges
-            hidden: [2, 6]
-            validation: 0.25
-            train: {max_epochs: 200, learning_rate: 0.01, optimizer: adam, eval_every: 5}
-        """))
+    desc = _descriptor(tmp_path, "adam", 1, "{max_epochs: 200, learning_rate: 0.01, optimizer: adam, eval_every: 5}")
     run = farm.submit(desc)
     farm.wait(run)
     _assert_complete(farm.store, run, 2)
