@@ -36,7 +36,7 @@ import zenoh
 
 from angel.exceptions import BusError, NoReply
 
-__all__ = ["BusConfig", "Bus", "BusError", "NoReply", "Unanswered", "Message", "Request", "Response", "run_router",
+__all__ = ["BusConfig", "Bus", "BusError", "NoReply", "Unanswered", "swap_session", "Message", "Request", "Response", "run_router",
            "open_router", "reachable"]
 
 log = logging.getLogger("angel.bus")
@@ -194,6 +194,20 @@ class Unanswered:
             return False
         self._last, self.count = now, 0
         return True
+
+
+def swap_session(old: Bus, config: BusConfig, carry: Callable[[Bus], Any] | None = None) -> tuple[Bus, Any]:
+    """A fresh session in ``old``'s place (see :class:`Unanswered`): opened (BusError where it cannot
+    be, ``old`` left as it was), given what must outlive the swap (``carry(new)``, e.g. a liveliness
+    token declared before the old one goes: the router keeps its key alive across), then ``old``
+    closed. Returns the new session and what ``carry`` returned."""
+    new = Bus(config)
+    carried = carry(new) if carry is not None else None
+    try:
+        old.close()
+    except Exception:  # a session in trouble may not close cleanly: it is dropped either way
+        pass
+    return new, carried
 
 
 class Bus:

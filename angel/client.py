@@ -7,7 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from angel import protocol as P
-from angel.bus import Bus, BusConfig, Unanswered
+from angel.bus import Bus, BusConfig, Unanswered, swap_session
 from angel.exceptions import BusError, NoReply, UsageError
 
 __all__ = ["Client", "DEFAULT_ENDPOINT"]
@@ -52,15 +52,10 @@ class Client:
 
     def _reopen(self) -> None:
         try:
-            new = Bus(self._config)
+            self.bus, _ = swap_session(self.bus, self._config)
         except BusError:
             return  # no router now: the old session stays, and so does the retry
-        old, self.bus = self.bus, new
         self.reopened += 1
-        try:
-            old.close()
-        except Exception:  # a session in trouble may not close cleanly: it is dropped either way
-            pass
 
     def submit(self, path: str | Path) -> P.SubmitReply:
         path = Path(path)

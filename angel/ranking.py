@@ -42,7 +42,7 @@ from typing import Any, Generic, TypeVar
 
 from angel.outcomes import OK
 
-__all__ = ["OK_STATUSES", "LIVE_STATUSES", "selection_error", "repeat_value", "status_value", "Repeat", "Point",
+__all__ = ["OK_STATUSES", "LIVE_STATUSES", "selection_error", "new_best", "repeat_value", "status_value", "Repeat", "Point",
            "score", "rank", "rank_key"]
 
 T = TypeVar("T")
@@ -57,6 +57,15 @@ def selection_error(best_test_error: float | None, best_validation_error: float 
     """What picked a net's best epoch, and what it ranks on: its validation error there where its
     data had a validation set, else its (lowest) test error."""
     return best_validation_error if best_validation_error is not None else best_test_error
+
+
+def new_best(test: float | None, validation: float | None, best_test: float | None,
+             best_validation: float | None) -> bool:
+    """Whether an evaluated epoch (its errors, None where not evaluated) is a net's new best epoch,
+    as the engine picks it: by the validation error where there is one, else by the test error."""
+    if validation is not None:
+        return best_validation is None or validation < best_validation
+    return test is not None and best_validation is None and (best_test is None or test < best_test)
 
 
 def repeat_value(value: float | None, ok: bool = True, lower_is_better: bool = True) -> float:

@@ -49,7 +49,7 @@ import mammoth_core._numerics  # noqa: F401  (flush denormals before torch start
 import torch
 
 from angel import protocol as P
-from angel.bus import Bus, BusConfig, BusError, NoReply, Unanswered
+from angel.bus import Bus, BusConfig, BusError, NoReply, Unanswered, swap_session
 from mammoth_core.atomic import atomic_write
 from mammoth_core.checkpoint import states_from_bytes, states_to_bytes
 from mammoth_core.data.dataset import Dataset
@@ -91,17 +91,13 @@ class _Link:
     def reopen(self, why: str) -> bool:
         """A fresh session: the token declared on it first, so the key stays alive, then the old
         one closed. False when none could be opened now."""
+        key = self._key
         try:
-            new = Bus(replace(self.config, connect_timeout_ms=5000))
+            self.bus, self._token = swap_session(self.bus, replace(self.config, connect_timeout_ms=5000),
+                                                 None if key is None else lambda new: new.announce(key))
         except BusError as e:
             log.warning("cannot open a fresh bus session (%s): keeping the old one", e)
             return False
-        token = new.announce(self._key) if self._key is not None else None
-        old, self.bus, self._token = self.bus, new, token
-        try:
-            old.close()
-        except Exception:  # a session in trouble may not close cleanly: it is dropped either way
-            pass
         self.reopened += 1
         log.warning("opened a fresh bus session (%s)", why)
         return True

@@ -65,7 +65,7 @@ from angel.monitor._tables import (
 from angel.netmaker.state import NetsMade, NetsReopened, RunDone, WantNets, choice_to_json
 from angel.outcomes import OK
 from angel.pruning import Judge, Verdict, replay
-from angel.ranking import repeat_value, selection_error
+from angel.ranking import new_best, repeat_value, selection_error
 from angel.store import NetPhase
 from mammoth_core.summary import NetSummary
 
@@ -502,12 +502,10 @@ class MonitorState:
             va = f.validation_error[i] if f.validation_error is not None else None
             if te is not None:
                 n.test_error = te
-            if va is not None:  # the validation error picks; the test error there is what it shows
-                if n.best_validation_error is None or va < n.best_validation_error:
-                    n.best_validation_error, n.best_test_error, n.best_epoch = va, te, n.epoch
-            elif te is not None and n.best_validation_error is None:
-                if n.best_test_error is None or te < n.best_test_error:
-                    n.best_test_error, n.best_epoch = te, n.epoch
+            if new_best(te, va, n.best_test_error, n.best_validation_error):  # the test error there is what it shows
+                n.best_test_error, n.best_epoch = te, n.epoch
+                if va is not None:
+                    n.best_validation_error = va
         if not job.heard:
             job.heard = True
             self._out.append(Started(job.key, f.worker_id))

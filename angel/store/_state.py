@@ -36,7 +36,7 @@ from angel.events import (
     RunResumed,
 )
 from angel.outcomes import OK
-from angel.ranking import repeat_value, selection_error
+from angel.ranking import new_best, repeat_value, selection_error
 
 __all__ = ["CheckpointRef", "NetPhase", "NetRecord", "RunState", "RunStatus"]
 
@@ -296,12 +296,10 @@ class RunState:
             r.bundle_id = e.bundle_id
             if te is not None:
                 r.test_error = te
-            if va is not None:  # its validation error picks its best epoch; the test error there is recorded
-                if r.best_validation_error is None or va < r.best_validation_error:
-                    r.best_validation_error, r.best_test_error, r.best_epoch = va, te, ep
-            elif te is not None and r.best_validation_error is None:
-                if r.best_test_error is None or te < r.best_test_error:
-                    r.best_test_error, r.best_epoch = te, ep
+            if new_best(te, va, r.best_test_error, r.best_validation_error):  # the test error there is recorded
+                r.best_test_error, r.best_epoch = te, ep
+                if va is not None:
+                    r.best_validation_error = va
 
     def _net(self, event_id: str, net_id: str) -> NetRecord:
         r = self.nets.get(net_id)
