@@ -102,10 +102,13 @@ def test_a_torn_fitness_segment_loses_at_most_the_block_being_written(fitness_bl
         cut = data.draw(st.integers(0, len(fitness_blob)), label="cut")
         garbage = data.draw(st.binary(max_size=64), label="garbage")
         torn = d / "torn.bin"
-        torn.write_bytes(fitness_blob[:cut] + garbage)
+        blob = fitness_blob[:cut] + garbage
+        torn.write_bytes(blob)
         seg = read_fitness_segment(torn)  # never raises
-        k = sum(1 for e in whole.block_ends if e <= cut)
-        assert seg.seqs == list(range(1, k + 1))  # garbage cannot complete a block: each has a crc32
+        # the blocks whole in the torn file: those before the cut, and one the "garbage" happened to
+        # complete with exactly its missing bytes (a zero byte where the block ended in one)
+        k = sum(1 for e in whole.block_ends if e <= cut or (e <= len(blob) and blob[:e] == fitness_blob[:e]))
+        assert seg.seqs == list(range(1, k + 1))  # other garbage cannot complete a block: each has a crc32
         table = read_fitness([torn])
         assert table.rows == 5 * k
         np.testing.assert_array_equal(np.sort(table.train_error), np.sort(whole.train_error[: 5 * k]))
