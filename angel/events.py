@@ -89,7 +89,7 @@ Id = Annotated[str, StringConstraints(min_length=1, max_length=128, pattern=r"^[
 NetId = Annotated[str, StringConstraints(min_length=1, max_length=256, pattern=r"^\S+$")]
 Sha256 = Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{64}$")]
 Scalar = str | int | float | bool | None
-Activation = Literal["sigmoid", "tanh", "relu", "linear"]  # as mammoth_core.spec.Activation
+Activation = Literal["sigmoid", "tanh", "relu", "linear", "softmax"]  # as mammoth_core.spec.Activation
 StopReason = Literal["patience", "max_epochs", "killed", "pruned"]
 CheckpointPurpose = Literal["snapshot", "best", "pause"]
 

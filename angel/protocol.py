@@ -233,7 +233,7 @@ class NetJobSpec(BaseModel):
 
     net_id: NetId
     layers: list[Annotated[int, Field(ge=1, le=1_000_000)]] = Field(min_length=2, max_length=64)
-    activations: list[Literal["sigmoid", "tanh", "relu", "linear"]] = Field(max_length=64)
+    activations: list[Literal["sigmoid", "tanh", "relu", "linear", "softmax"]] = Field(max_length=64)
     seed: int
     config: dict[Annotated[str, Field(max_length=64)], bool | int | float | Annotated[str, Field(max_length=64)] | None] = (
         Field(max_length=64))

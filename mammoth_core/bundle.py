@@ -72,10 +72,14 @@ from mammoth_core.state import (
     OnCheckpoint,
     OnEpoch,
     Precision,
+    batch_order,
     bundle_key,
     input_mean,
     layer_lr,
+    lr_factor,
     unit_lr,
+    updates_per_epoch,
+    with_config,
 )
 from mammoth_core.state import field_mask as mask_of
 
@@ -92,12 +96,15 @@ _ACT_OUT: dict[str, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]] = {  #
     "relu": lambda z, out: torch.clamp_min(z, 0.0, out=out),
     "linear": lambda z, out: out.copy_(z),
 }
+# softmax outputs keep their logits through the layer loop: the cross-entropy block of
+# Bundle._forward turns them into probabilities and log-probabilities at once
 
 _ACT: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {  # z = f(z) in place
     "sigmoid": torch.sigmoid_,
     "tanh": torch.tanh_,
     "relu": torch.relu_,
     "linear": lambda t: t,
+    "softmax": lambda t: t,
 }
 
 
@@ -109,6 +116,7 @@ def _act_grad(delta: torch.Tensor, y: torch.Tensor, act: str, out: torch.Tensor)
         return cast(torch.Tensor, torch.ops.aten.tanh_backward.grad_input(delta, y, grad_input=out))
     if act == "relu":
         return torch.mul(delta, y > 0, out=out)
+    # linear, and softmax under cross-entropy: the error y - t already is dE/dz
     return out if out is delta else out.copy_(delta)
 
 
@@ -237,6 +245,8 @@ class _Layout:
     uniform_momentum: float | None  # the momentum when every net shares it (faster path)
     neg_lr: list[torch.Tensor]  # per stacked layer: (N, 1, 1)
     mom: torch.Tensor  # (N, 1, 1)
+    decay1: torch.Tensor | None  # (H, 1): each row's weight decay (None: no net decays)
+    decay: torch.Tensor | None  # (N, 1, 1)
     masks: list[torch.Tensor | None]  # per stacked layer: zero out padded units of unequal hidden layers
     field_mask: torch.Tensor | None  # (H, k1): 0 outside each layer-1 unit's receptive field (None: all dense)
     max_epochs: list[int]
@@ -244,7 +254,8 @@ class _Layout:
     checkpoint_every: list[int]
     h1_buf: torch.Tensor  # (H + 2, n_all): layer-1 activations, then a row of zeros and a row of ones
     work: dict[int, _Work] = field(default_factory=dict)  # by the number of columns evaluated
-    grad_work: _GradWork | None = None
+    grad_work: dict[int, _GradWork] = field(default_factory=dict)  # by the number of training columns
+    scheduled: bool = False  # some net's learning rate follows a schedule
 
 
 def _sq(s: NetState, attr: str, layer: int) -> torch.Tensor:
@@ -308,6 +319,35 @@ class Bundle:
             engine_ = "primal"
         if engine_ == "dual" and any(s.spec.fields for s in states):
             engine_ = "primal"  # a receptive field's weights do not stay in the span of the exemplars
+        cfg0 = states[0].job.config
+        self.loss = cfg0.loss  # the bundle key keeps a bundle to one loss and one batching
+        softmax = [s.spec.activations[-1] == "softmax" for s in states]
+        if self.loss == "cross_entropy" and not all(softmax):
+            raise SpecError("loss cross_entropy needs softmax outputs (output activation softmax)")
+        if self.loss == "sse" and any(softmax):
+            raise SpecError("softmax outputs train with loss cross_entropy (sse through a softmax is not supported)")
+        if self.loss == "cross_entropy":
+            t = torch.cat([t for _, _, t in data.splits()]).double()
+            if (t < 0).any() or not torch.allclose(t.sum(1), torch.ones(len(t), dtype=torch.float64), atol=1e-6):
+                raise SpecError(f"loss cross_entropy needs targets that are class probabilities (each exemplar's "
+                                f"{data.n_outputs} targets >= 0 summing to 1, e.g. one-hot); data set {data.name!r} "
+                                "has others")
+        self.batch = cfg0.batch
+        self.updates = updates_per_epoch(cfg0, self.n_train)
+        if self.batch is not None:
+            if precision == "bf16":
+                raise SpecError("mini-batches train in fp32 (bf16's running pre-activations follow full-batch steps)")
+            if len({s.epoch for s in states}) > 1:
+                raise SpecError("nets trained in mini-batches share a bundle only at the same epoch (they share "
+                                "each epoch's order of exemplars)")
+        decay = any(s.job.config.weight_decay for s in states)
+        if self.batch is not None or decay:
+            if engine == "dual":
+                raise SpecError("mini-batches and weight decay train on the primal engine (their steps are not "
+                                "those exemplar coordinates follow); use auto or primal")
+            engine_ = "primal"
+        states = [s if s.job.config.updates_per_epoch == self.updates
+                  else replace(s, job=with_config(s.job, updates_per_epoch=self.updates)) for s in states]
         self.engine: str = engine_
 
         dev, dt = self.device, self.dtype
@@ -333,6 +373,10 @@ class Bundle:
             self.xa_t = xa.t().contiguous()  # (k1, n_all)
             self.xa_t_bf16 = self.xa_t.to(torch.bfloat16) if bf16 else None
             self.xa_train_bf16 = self.xa_train.to(torch.bfloat16) if bf16 else None
+        if self.batch is not None:
+            self.targets_train = self.targets[:, : self.n_train].contiguous()
+            self.shuffle_seed = cfg0.shuffle_seed
+        self._batch_inputs: dict[int, torch.Tensor] = {}  # (nb, k1) buffers of a mini-batch's inputs
         self._finished: list[NetState] = []
         self._best_is_live = False  # layer 1's best weights are the live ones (until the next step)
         self.zc: torch.Tensor | None = None  # bf16 mode: running fp32 layer-1 pre-activations
@@ -406,11 +450,16 @@ class Bundle:
             neg_lr=[torch.tensor([-layer_lr(c, s.spec, l) for c, s in zip(cfgs, states)], dtype=dt)
                     .view(n, 1, 1).to(dev) for l in range(1, depth)],
             mom=torch.tensor(mom, dtype=dt).view(n, 1, 1).to(dev),
+            decay1=torch.cat([torch.full((h, 1), c.weight_decay, dtype=dt) for h, c in zip(h1, cfgs)]).to(dev)
+            if any(c.weight_decay for c in cfgs) else None,
+            decay=torch.tensor([c.weight_decay for c in cfgs], dtype=dt).view(n, 1, 1).to(dev)
+            if any(c.weight_decay for c in cfgs) else None,
             masks=masks,
             field_mask=field_mask_,
             max_epochs=[c.max_epochs for c in cfgs],
             patience=[c.patience for c in cfgs],
             checkpoint_every=[c.checkpoint_every for c in cfgs],
+            scheduled=any(c.schedule != "constant" for c in cfgs),
             h1_buf=torch.cat([torch.zeros(h_total + 1, self.n_all, dtype=dt),
                               torch.ones(1, self.n_all, dtype=dt)]).to(dev),
         )
@@ -571,6 +620,30 @@ class Bundle:
             nb = self.n_all if with_test else self.n_train
             z1 = self._exact_z1(nb, out=lay.h1_buf[: lay.h_total, :nb])
             _ACT[self.acts[0]](z1)
+        acts, loss = self._upper(nb, self.targets[:, :nb], with_loss=True)
+        nt, nv = self.n_train, self.n_train + self.n_val
+        sse_train = loss(slice(0, nt))
+        sse_val = loss(slice(nt, nv)) if with_test and self.n_val else None
+        sse_test = loss(slice(nv, nb)) if with_test else None
+        return acts, sse_train, sse_val, sse_test
+
+    def _forward_batch(self, idx: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """The activations of one mini-batch (training exemplars ``idx``), and its inputs ``(nb, k1)``."""
+        nb, lay = len(idx), self.lay
+        assert isinstance(self.l1, _Primal)
+        xb = self._batch_inputs.get(nb)
+        if xb is None:
+            xb = self._batch_inputs[nb] = self._empty(nb, self.k1)
+        torch.index_select(self.xa_train, 0, idx, out=xb)
+        _ACT[self.acts[0]](torch.mm(self.l1.w, xb.t(), out=lay.h1_buf[: lay.h_total, :nb]))
+        acts, _ = self._upper(nb, self.targets_train.index_select(1, idx), with_loss=False)
+        return acts, xb
+
+    def _upper(self, nb: int, targets: torch.Tensor, with_loss: bool
+               ) -> tuple[list[torch.Tensor], Callable[[slice], torch.Tensor]]:
+        """Layers 2.. on the layer-1 activations in ``h1_buf[:, :nb]``: every layer's activations, the
+        error ``y - t`` last, and (``with_loss``) a function giving each net's loss over some columns."""
+        lay = self.lay
         n, ws = len(self.nets), self._work(nb)
         a = ws.a1  # (N, H1max + 1, nb), its last row all ones
         torch.index_select(lay.h1_buf[:, :nb], 0, lay.gather, out=a.view(-1, nb))
@@ -585,21 +658,26 @@ class Bundle:
                 out.mul_(mask)
             acts.append(out)
             a = out
-        err = torch.sub(a, self.targets[:, :nb], out=ws.err)  # (N, out, nb)
-        # each net's squared error, training and test columns apart: a dot product per output row
-        rows = err.view(-1, 1, nb)
-        nt = self.n_train
+        loss: Callable[[slice], torch.Tensor]
+        if self.loss == "cross_entropy":  # a holds the logits: log-probabilities, probabilities, then y - t
+            logp = torch.log_softmax(a, 1, out=ws.err)
+            per_col = torch.einsum("jon,on->jn", logp, targets).neg_() if with_loss else None  # (N, nb)
+            torch.exp(logp, out=a)
+            err = torch.sub(a, targets, out=ws.err)
 
-        def sse(cols: slice) -> torch.Tensor:
-            r = rows[:, :, cols]
-            return torch.bmm(r, r.transpose(1, 2)).view(n, -1).sum(1)
+            def loss(cols: slice) -> torch.Tensor:
+                assert per_col is not None
+                return per_col[:, cols].sum(1)
+        else:
+            err = torch.sub(a, targets, out=ws.err)  # (N, out, nb)
+            # each net's squared error over some columns: a dot product per output row
+            rows = err.view(-1, 1, nb)
 
-        sse_train = sse(slice(0, nt))
-        nv = nt + self.n_val
-        sse_val = sse(slice(nt, nv)) if with_test and self.n_val else None
-        sse_test = sse(slice(nv, nb)) if with_test else None
+            def loss(cols: slice) -> torch.Tensor:
+                r = rows[:, :, cols]
+                return torch.bmm(r, r.transpose(1, 2)).view(n, -1).sum(1)
         acts.append(err)
-        return acts, sse_train, sse_val, sse_test
+        return acts, loss
 
     def _work(self, nb: int) -> _Work:
         """This layout's forward buffers for ``nb`` columns, made on first use."""
@@ -611,13 +689,14 @@ class Bundle:
             self.lay.work[nb] = ws
         return ws
 
-    def _grad_work(self) -> _GradWork:
-        gw = self.lay.grad_work
+    def _grad_work(self, nt: int) -> _GradWork:
+        """This layout's backward buffers for ``nt`` training columns, made on first use."""
+        gw = self.lay.grad_work.get(nt)
         if gw is None:
-            n, pad, nt, empty = len(self.nets), self.lay.pad, self.n_train, self._empty
+            n, pad, empty = len(self.nets), self.lay.pad, self._empty
             gw = _GradWork(delta_out=empty(n, pad[-1], nt), back=[empty(n, pad[l], nt) for l in range(1, self.depth)],
                            d1=empty(self.lay.h_total, nt))
-            self.lay.grad_work = gw
+            self.lay.grad_work[nt] = gw
         return gw
 
     def _empty(self, *shape: int) -> torch.Tensor:
@@ -638,13 +717,16 @@ class Bundle:
             return torch.addmm(self.l1.z0[:, :nb], self.l1.coeff, self.gram[:, :nb], out=out)
         return torch.mm(self.l1.w, self.xa_t[:, :nb], out=out)
 
-    def _gradients(self, acts: list[torch.Tensor]) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
-        """Gradients of SSE/2 on the training exemplars.
+    def _gradients(self, acts: list[torch.Tensor], nt: int | None = None
+                   ) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]], torch.Tensor]:
+        """Gradients of the loss (SSE/2, or the cross-entropy) on the first ``nt`` columns of ``acts``
+        (training exemplars: the whole set, the default, or one mini-batch).
 
-        Returns the layer-1 delta ``dE/dZ1`` as concatenated rows ``(H, n_train)``, ``(dW, db)`` of
+        Returns the layer-1 delta ``dE/dZ1`` as concatenated rows ``(H, nt)``, ``(dW, db)`` of
         each stacked layer, and a per-net flag that every gradient is finite.
         """
-        nt, gw, pad = self.n_train, self._grad_work(), self.lay.pad
+        nt = self.n_train if nt is None else nt
+        gw, pad = self._grad_work(nt), self.lay.pad
         outs, err = acts[:-1], acts[-1][:, :, :nt]
         delta = _act_grad(err, outs[-1][:, :, :nt], self.acts[-1], gw.delta_out)  # (N, out, nt)
         grads: list[tuple[torch.Tensor, torch.Tensor]] = []
@@ -667,16 +749,38 @@ class Bundle:
         d1 = torch.index_select(delta.view(-1, nt), 0, self.lay.scatter, out=gw.d1)  # concatenated rows
         return d1, grads, torch.isfinite(check)
 
-    def _apply(self, d1: torch.Tensor, grads: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
-        """One momentum step (or adam step) on every packed net."""
+    def _factors(self) -> tuple[float | torch.Tensor, float | torch.Tensor]:
+        """This epoch's schedule multiplier of every step, for layer-1 rows ``(H, 1)`` and for nets
+        ``(N, 1, 1)``: one plain number when the nets share it (1.0 without a schedule)."""
+        if not self.lay.scheduled:
+            return 1.0, 1.0
+        fs = [lr_factor(net.state.job.config, net.epoch) for net in self.nets]
+        if len(set(fs)) == 1:
+            return fs[0], fs[0]
+        f = torch.tensor(fs, dtype=torch.float64)
+        rows = torch.repeat_interleave(f, torch.tensor([net.sizes[1] for net in self.nets])).view(-1, 1)
+        return rows.to(self.device, self.dtype), f.view(-1, 1, 1).to(self.device, self.dtype)
+
+    def _apply(self, d1: torch.Tensor, grads: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor,
+               update: int = 0) -> None:
+        """One momentum step (or adam step) on every packed net, from the gradients of the training
+        exemplars ``x`` ``(nt, k1)`` (primal; the exemplar-coordinate engine needs none); ``update``
+        counts this epoch's mini-batches."""
+        f1, fn = self._factors()
         if self.adam:
-            self._apply_adam(d1, grads)
+            self._apply_adam(d1, grads, x, update, f1, fn)
             return
         lay = self.lay
-        lr = lay.uniform_neg_lr1  # folded into the step below when every net shares it
-        if lr is None:
+        lr: float | None = lay.uniform_neg_lr1  # folded into the step below when every net shares it
+        if lr is not None and isinstance(f1, float):
+            lr *= f1
+        else:
             d1.mul_(lay.neg_lr1)  # now -lr * dE/dZ1, row by row
             lr = 1.0
+            if isinstance(f1, float):
+                lr = f1
+            else:
+                d1.mul_(f1)
         m = lay.uniform_momentum
         if isinstance(self.l1, _Dual):
             # in exemplar coordinates the step of W1 is (step of C) @ X_train
@@ -689,32 +793,40 @@ class Bundle:
             p = self.l1  # the bias column rides along: its gradient is d1 @ 1
             if self.xa_train_bf16 is None:
                 if m is not None:
-                    p.v.addmm_(d1, self.xa_train, beta=m, alpha=lr)
+                    p.v.addmm_(d1, x, beta=m, alpha=lr)
                 else:
-                    p.v.mul_(lay.mom1).addmm_(d1, self.xa_train, alpha=lr)
+                    p.v.mul_(lay.mom1).addmm_(d1, x, alpha=lr)
             else:
                 step = d1.to(torch.bfloat16) @ self.xa_train_bf16
                 (p.v.mul_(m) if m is not None else p.v.mul_(lay.mom1)).add_(step, alpha=lr)
+            if lay.decay1 is not None:  # V -= lr * decay * W, on the weights (not the bias column)
+                n_in = self.n_inputs
+                p.v[:, :n_in].addcmul_(p.w[:, :n_in], lay.neg_lr1 * lay.decay1 * f1)
             if lay.field_mask is not None:  # no step outside a receptive field: those weights stay 0
                 p.v.mul_(lay.field_mask)
             p.w, p.best = self._step(p.w, p.v, p.best)
             if self.zc is not None and self.xa_t_bf16 is not None:
                 self.zc.add_(p.v.to(torch.bfloat16) @ self.xa_t_bf16)
         for st, (gw, gb), neg_lr in zip(self.stacks, grads, lay.neg_lr):
-            st.v.mul_(lay.mom).addcmul_(gw, neg_lr)
+            rate = neg_lr if isinstance(fn, float) and fn == 1.0 else neg_lr * fn
+            st.v.mul_(lay.mom).addcmul_(gw, rate)
+            if lay.decay is not None:
+                st.v.addcmul_(st.w, rate * lay.decay)
             st.w.add_(st.v)
-            st.vb.mul_(lay.mom).addcmul_(gb, neg_lr)
+            st.vb.mul_(lay.mom).addcmul_(gb, rate)
             st.b.add_(st.vb)
 
-    def _apply_adam(self, d1: torch.Tensor, grads: list[tuple[torch.Tensor, torch.Tensor]]) -> None:
-        """One step of torch.optim.Adam (no weight decay, no amsgrad) on every packed net, as it
-        writes it: ``m = b1 m + (1 - b1) g``, ``v = b2 v + (1 - b2) g^2``, ``w -= lr / (1 - b1^t) *
-        m / (sqrt(v) / sqrt(1 - b2^t) + eps)``, with ``t`` each net's own step count (its epoch + 1:
-        a full-batch epoch is one step)."""
+    def _apply_adam(self, d1: torch.Tensor, grads: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor,
+                    update: int, f1: float | torch.Tensor, fn: float | torch.Tensor) -> None:
+        """One step of torch.optim.Adam (no amsgrad; its L2 ``weight_decay``, on weights only) on every
+        packed net, as it writes it: ``g += decay w``, ``m = b1 m + (1 - b1) g``, ``v = b2 v + (1 - b2)
+        g^2``, ``w -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)``, with ``t`` each net's
+        own step count (``epoch * updates_per_epoch + update + 1``) and ``lr`` scaled by the schedule
+        (``f1``, ``fn``)."""
         lay, cfg = self.lay, self.nets[0].state.job.config
         b1, b2, eps = cfg.beta1, cfg.beta2, cfg.eps
         dev, dt = self.device, self.dtype
-        steps = [net.epoch + 1 for net in self.nets]
+        steps = [net.epoch * self.updates + update + 1 for net in self.nets]
         rows_bc1: torch.Tensor | float
         rows_rbc2: torch.Tensor | float
         net_bc1: torch.Tensor | float
@@ -732,20 +844,40 @@ class Bundle:
         p = self.l1
         assert isinstance(p, _Primal) and p.s is not None
         ws = self._adam_work(p.w)
-        g = torch.mm(d1, self.xa_train, out=ws[0])  # dE/dW1 with the bias column, (H, k1)
+        g = torch.mm(d1, x, out=ws[0])  # dE/dW1 with the bias column, (H, k1)
+        if lay.decay1 is not None:  # L2 on the weights, not the bias column
+            g[:, : self.n_inputs].addcmul_(p.w[:, : self.n_inputs], lay.decay1)
         if lay.field_mask is not None:  # no gradient outside a receptive field: those weights stay 0
             g.mul_(lay.field_mask)
         p.v.mul_(b1).add_(g, alpha=1.0 - b1)
         p.s.mul_(b2).addcmul_(g, g, value=1.0 - b2)
         denom = torch.sqrt(p.s, out=ws[1]).div_(rows_rbc2).add_(eps)
         step = torch.div(p.v, denom, out=ws[0]).mul_(lay.neg_lr1).div_(rows_bc1)  # neg_lr1 is -lr per row
+        if not (isinstance(f1, float) and f1 == 1.0):
+            step.mul_(f1)
         p.w, p.best = self._step(p.w, step, p.best)
         for st, (gw, gb), neg_lr in zip(self.stacks, grads, lay.neg_lr):
             assert st.s is not None and st.sb is not None
+            rate = neg_lr if isinstance(fn, float) and fn == 1.0 else neg_lr * fn
+            if lay.decay is not None:
+                gw = gw + lay.decay * st.w
             for w, m, v, gr in ((st.w, st.v, st.s, gw), (st.b, st.vb, st.sb, gb)):
                 m.mul_(b1).add_(gr, alpha=1.0 - b1)
                 v.mul_(b2).addcmul_(gr, gr, value=1.0 - b2)
-                w.add_((m / v.sqrt().div_(net_rbc2).add_(eps)).mul_(neg_lr).div_(net_bc1))
+                w.add_((m / v.sqrt().div_(net_rbc2).add_(eps)).mul_(rate).div_(net_bc1))
+
+    def _batch_steps(self) -> None:
+        """One epoch of mini-batches: the training exemplars in this epoch's order, a step per batch.
+
+        A net whose step goes non-finite is found diverged at the next epoch's evaluation (its
+        training error is then not finite)."""
+        assert self.batch is not None
+        order = batch_order(self.shuffle_seed, self.nets[0].epoch, self.n_train).to(self.device)
+        for i in range(self.updates):
+            idx = order[i * self.batch:(i + 1) * self.batch]
+            acts, xb = self._forward_batch(idx)
+            d1, grads, _ = self._gradients(acts, len(idx))
+            self._apply(d1, grads, xb, i)
 
     def _adam_work(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Two layer-1-sized buffers for adam's step, made once per layout."""
@@ -871,8 +1003,8 @@ class Bundle:
             elif pat is not None and due[j] and net.best_epoch is not None and net.epoch - net.best_epoch >= pat:
                 self._end(j, NetStatus.STOPPED, ended, gone)
         grads = None
-        if len(gone) < len(self.nets):
-            grads = self._gradients(acts)
+        if len(gone) < len(self.nets) and self.batch is None:
+            grads = self._gradients(acts, self.n_train)
             for j, ok in enumerate(grads[2].tolist()):
                 if not ok and j not in gone:
                     self._end(j, NetStatus.DIVERGED, ended, gone)
@@ -894,8 +1026,11 @@ class Bundle:
                     self._end(j, NetStatus.KILLED, [], gone)
                 elif j not in gone and net.state.net_id in directive.prune:
                     self._end(j, NetStatus.PRUNED, [], gone)
-        if grads is not None and len(gone) < len(self.nets):
-            self._apply(grads[0], grads[1])
+        if len(gone) < len(self.nets) and (grads is not None or self.batch is not None):
+            if grads is not None:
+                self._apply(grads[0], grads[1], self.xa_train if self.engine == "primal" else self.x_train)
+            else:
+                self._batch_steps()
             for j, net in enumerate(self.nets):
                 if j not in gone:
                     net.epoch += 1

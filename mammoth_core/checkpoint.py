@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
-from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -29,14 +28,13 @@ from safetensors.torch import load as st_load
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.atomic import atomic_write
 from mammoth_core.exceptions import CheckpointError
+from mammoth_core.job import config_record
 from mammoth_core.summary import ADAM_LISTS, CODES, DUAL, FORMAT, LISTS, NetSummary, read_header, summaries_from_bytes
-from mammoth_core.state import Bf16Sum, DualState, NetJob, NetState, TrainConfig
+from mammoth_core.state import Bf16Sum, DualState, NetJob, NetState
 
 __all__ = ["FORMAT", "save_states", "load_states", "states_to_bytes", "states_from_bytes"]
 
 
-_CONFIG_FIELDS = tuple(f.name for f in fields(TrainConfig))  # flat values: no deep copy (asdict's)
-_ADAM_FIELDS = frozenset({"optimizer", "beta1", "beta2", "eps"})
 
 
 def _job_dict(job: NetJob) -> dict[str, Any]:
@@ -45,8 +43,7 @@ def _job_dict(job: NetJob) -> dict[str, Any]:
         "layers": list(job.spec.layers),
         "activations": list(job.spec.activations),
         "seed": job.seed,
-        "config": {name: getattr(job.config, name) for name in _CONFIG_FIELDS
-                   if name not in _ADAM_FIELDS or job.config.optimizer == "adam"},  # an sgd net's read as before
+        "config": config_record(job.config),  # a net of the thesis's rules written as before
     }
     if job.spec.fields:  # receptive fields; absent for a dense first layer (files from before read the same)
         out["fields"] = [[list(r) for r in f] for f in job.spec.fields]

@@ -18,8 +18,12 @@ def _linear(t: torch.Tensor) -> torch.Tensor:
     return t
 
 
+def _softmax(t: torch.Tensor) -> torch.Tensor:
+    return torch.softmax(t, dim=-1)
+
+
 _F: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
-    "sigmoid": torch.sigmoid, "tanh": torch.tanh, "relu": torch.relu, "linear": _linear}
+    "sigmoid": torch.sigmoid, "tanh": torch.tanh, "relu": torch.relu, "linear": _linear, "softmax": _softmax}
 
 
 def hidden_activations(

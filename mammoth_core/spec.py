@@ -33,7 +33,7 @@ def count_connections(layers: Sequence[int], fields: Sequence[Sequence[Sequence[
         return full
     return full - layers[0] * layers[1] + sum(b - a for f in fields for a, b in f)
 
-Activation = Literal["sigmoid", "tanh", "relu", "linear"]
+Activation = Literal["sigmoid", "tanh", "relu", "linear", "softmax"]  # softmax: the output layer's only
 ACTIVATIONS: tuple[Activation, ...] = get_args(Activation)
 
 
@@ -64,6 +64,9 @@ class MLPSpec:
         for a in acts:
             if a not in ACTIVATIONS:
                 raise SpecError(f"unknown activation {a!r}; choose from {', '.join(ACTIVATIONS)}")
+        if "softmax" in acts[:-1] or (acts[-1] == "softmax" and layers[-1] < 2):
+            raise SpecError("softmax is an output activation of 2 or more outputs (a distribution over classes), "
+                            f"got activations {acts} for layers {layers}")
         object.__setattr__(self, "activations", acts)
         fields = tuple(tuple((int(a), int(b)) for a, b in f) for f in self.fields)
         object.__setattr__(self, "fields", fields)

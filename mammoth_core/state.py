@@ -57,11 +57,13 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
+import numpy as np
 import torch
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset
-from mammoth_core.job import EngineMode, LrScale, NetJob, NetStatus, OfJob, Precision, TrainConfig, bundle_key
+from mammoth_core.job import (EngineMode, LrScale, NetJob, NetStatus, OfJob, Precision, TrainConfig, adjustments,
+                              bundle_key, lr_factor)
 from mammoth_core.spec import MLPSpec
 
 __all__ = [
@@ -85,6 +87,9 @@ __all__ = [
     "input_mean",
     "bundle_key",
     "with_config",
+    "batch_order",
+    "updates_per_epoch",
+    "lr_factor",
 ]
 
 @dataclass
@@ -164,7 +169,7 @@ class NetState(OfJob):
     @property
     def weight_adjustments_to_best(self) -> int | None:
         """The thesis's cost to peak: connections x epochs to the best test error."""
-        return None if self.best_epoch is None else self.spec.connections * self.best_epoch
+        return None if self.best_epoch is None else adjustments(self.job, self.best_epoch)
 
     def model(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """Current weights and biases, for raw inputs (any input offset folded into the biases)."""
@@ -304,3 +309,16 @@ def with_config(job: NetJob, **changes: object) -> NetJob:
     """A copy of a job with some TrainConfig fields changed."""
     return replace(job, config=replace(job.config, **changes))  # type: ignore[arg-type]
 
+
+
+def updates_per_epoch(config: TrainConfig, n_train: int) -> int:
+    """Weight updates in one epoch over ``n_train`` exemplars: one at full batch, else one per mini-batch."""
+    return 1 if config.batch is None else max(1, -(-n_train // config.batch))
+
+
+def batch_order(shuffle_seed: int, epoch: int, n_train: int) -> torch.Tensor:
+    """The order of the training exemplars in epoch ``epoch``'s mini-batches: a permutation drawn from
+    ``(shuffle_seed, epoch)`` alone, so it is the same for a net alone, bundled or resumed."""
+    # torch's generator keeps 32 bits of a seed: the pair is mixed into one by numpy's SeedSequence
+    gen = torch.Generator().manual_seed(int(np.random.SeedSequence([shuffle_seed, epoch]).generate_state(1)[0]))
+    return torch.randperm(n_train, generator=gen)

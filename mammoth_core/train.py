@@ -8,6 +8,16 @@ Semantics (thesis section 3.3.3, "Completing Training"):
   ``l``'s step size (:func:`~mammoth_core.state.layer_lr`).
 * **Error.** The error of a set is the *summed squared output error*
   ``SSE = sum_exemplars sum_outputs (y - t)^2``. The gradient step descends ``SSE / 2``.
+  With ``loss="cross_entropy"`` (softmax outputs, targets each exemplar's class probabilities) it is
+  the summed cross-entropy ``-sum_exemplars sum_outputs t log y`` in nats, descended as it is.
+* **Beyond the thesis (opt in; each fused, each checked against autograd and torch.optim in
+  float64 by the tests).** ``optimizer="adam"``; ``batch=N``: mini-batches of N training exemplars
+  in an order drawn every epoch from ``(shuffle_seed, epoch)`` (:func:`~mammoth_core.state.batch_order`),
+  a step per batch, the error still summed over each batch (not averaged), and one epoch counting
+  ``updates_per_epoch`` weight adjustments per weight; ``weight_decay``: torch.optim's L2 term on the
+  weights, not the biases; ``schedule``: the learning rate of epoch ``e``'s steps times
+  :func:`~mammoth_core.state.lr_factor` (``cosine`` to 0 at ``max_epochs``, or ``step``). The
+  errors of epoch ``e`` are still those of the weights after ``e`` epochs, on the whole of each set.
 
 The types training works on and returns (:class:`~mammoth_core.state.TrainConfig`,
 :class:`~mammoth_core.state.NetJob`, :class:`~mammoth_core.state.NetState`, ...) live in
@@ -49,8 +59,8 @@ def train(
 ) -> list[NetState]:
     """Train nets (fresh jobs or resumed states) on one data set; return their final states.
 
-    Compatible nets (same inputs, outputs, depth, activations and eval interval) train together
-    in fused bundles; each follows the trajectory it would follow alone. Returned states are in
+    Compatible nets (same inputs, outputs, depth, activations, eval interval, optimizer kind, loss
+    and mini-batching; mini-batch nets also at the same epoch) train together in fused bundles; each follows the trajectory it would follow alone. Returned states are in
     the order given.
     """
     dtype = torch.float64 if precision == "fp64" else torch.float32
@@ -60,7 +70,8 @@ def train(
     groups: dict[tuple[object, ...], list[NetState]] = {}
     for s in states:
         if not s.status.is_finished():
-            groups.setdefault(bundle_key(s.job), []).append(s)
+            # mini-batch nets share each epoch's order of exemplars: a bundle of them is at one epoch
+            groups.setdefault((*bundle_key(s.job), s.epoch if s.job.config.batch is not None else None), []).append(s)
     done: dict[str, NetState] = {s.net_id: s for s in states if s.status.is_finished()}
     for group in groups.values():
         size = max_bundle or len(group)

@@ -67,6 +67,7 @@ from angel.outcomes import OK
 from angel.pruning import Judge, Verdict, replay
 from angel.ranking import new_best, repeat_value, selection_error
 from angel.store import NetPhase
+from mammoth_core.job import config_record
 from mammoth_core.summary import NetSummary
 
 __all__ = ["MonitorState", "NET_ROW_FIELDS", "NetValues"]
@@ -386,13 +387,8 @@ class MonitorState:
                                     made.precision, made.engine, ev.device,
                                     tuple(sorted(judge.epochs)) if judge is not None else (), pruned))
 
-    def _config(self, n: NetEntry) -> dict[str, float | int | str | None]:
-        c = n.made.job.config
-        return {"max_epochs": c.max_epochs, "learning_rate": c.learning_rate, "momentum": c.momentum,
-                "lr_scale": c.lr_scale, "eval_every": c.eval_every, "checkpoint_every": c.checkpoint_every,
-                "patience": c.patience, "init_scale": c.init_scale, "center_inputs": c.center_inputs,
-                **({"optimizer": c.optimizer, "beta1": c.beta1, "beta2": c.beta2, "eps": c.eps}
-                   if c.optimizer != "sgd" else {})}  # an sgd net's as before
+    def _config(self, n: NetEntry) -> dict[str, float | int | str | bool | None]:
+        return config_record(n.made.job.config)  # an sgd net's as before the newer rules existed
 
     def _on_ReleaseAsked(self, ev: ReleaseAsked) -> None:
         found = self.job(ev.job)
