@@ -103,6 +103,8 @@ class StagePlan:
     connectivities: tuple[str, ...] = ("full",)  # first-layer connectivities tried
     selects_on: str = "test"  # what picks best epochs and winners: "validation (25% of training)", "test", ...
     optimizer: str = "sgd"  # train.optimizer
+    rules: str = ""  # the training rules beyond the thesis's, in words ("" : none)
+    updates_per_epoch: int = 1  # weight updates an epoch (mini-batches); weight adjustments count them
 
     @property
     def engine_text(self) -> str:
@@ -151,6 +153,7 @@ class StagePlan:
             "precision": self.precision, "engine": self.engine, "engines": list(self.engines),
             "input_sets": [list(s) for s in self.input_sets], "resolutions": list(self.resolutions),
             "connectivities": list(self.connectivities), "selects_on": self.selects_on, "optimizer": self.optimizer,
+            "rules": self.rules, "updates_per_epoch": self.updates_per_epoch,
             "pruner": None if self.pruned is None else {"text": self.pruner,
                                                          "weight_adjustments": self.pruned.to_dict()},
         }
@@ -274,6 +277,18 @@ def _stage_plan(loaded: LoadedDescriptor, name: str, budget: int | None) -> Stag
         else ("primal",)
     chosen = nets // lo_space.repeats if lo_space.repeats else 0
     pruner, pruned = _pruned(stage, lo_space, hi_space, chosen, seed)
+    t = stage.train
+    n_train = data.n_train - (round(stage.validation * data.n_train) if stage.validation is not None else 0)
+    updates = 1 if t.batch is None else max(1, -(-n_train // t.batch))
+    if updates > 1:  # a mini-batch epoch adjusts each weight once per batch
+        lo, hi = lo * updates, hi * updates
+        pruned = None if pruned is None else Span(pruned.lo * updates, pruned.hi * updates)
+    rules = ", ".join(x for x in (
+        "cross-entropy" if t.loss == "cross_entropy" else "",
+        f"batch {t.batch} ({updates} updates an epoch)" if t.batch is not None else "",
+        f"weight decay {t.weight_decay:g}" if t.weight_decay else "",
+        {"constant": "", "cosine": "cosine schedule",
+         "step": f"rate × {t.step_gamma:g} every {t.step_every} epochs"}[t.schedule]) if x)
     return StagePlan(
         name=name, kind=stage.kind, data=stage.data, chooser=_chooser_text(loaded, name),
         depends_on=loaded.dependencies(name),
@@ -285,8 +300,9 @@ def _stage_plan(loaded: LoadedDescriptor, name: str, budget: int | None) -> Stag
         weight_adjustments=Span(lo, hi), smallest="-".join(map(str, smallest)),
         largest="-".join(map(str, largest)), budget=budget, precision=stage.train.precision,
         engine=stage.train.engine,
-        engines=("primal",) if stage.train.optimizer == "adam" else engines if stage.train.engine == "auto"
-        else (stage.train.engine,), optimizer=stage.train.optimizer,
+        engines=("primal",) if t.optimizer == "adam" or t.batch is not None or t.weight_decay
+        else engines if t.engine == "auto" else (t.engine,), optimizer=t.optimizer, rules=rules,
+        updates_per_epoch=updates,
         pruner=pruner, pruned=pruned, input_sets=lo_space.input_sets, resolutions=lo_space.resolutions,
         connectivities=lo_space.connectivities,
         selects_on=(f"validation ({stage.validation:.0%} of training)" if stage.validation is not None
@@ -396,7 +412,7 @@ def render(plan: Plan) -> list[RenderableType]:
     )
     out: list[RenderableType] = [head]
     table = Table(title="Nets to train", caption=(
-        "Weight adjustments at max epochs (connections × epochs, biases not counted): the most each stage "
+        "Weight adjustments at max epochs (connections × epochs × updates an epoch, biases not counted): the most each stage "
         "can cost; nets that stop early cost less. A Task Net's inputs are its FeNN winners' hidden units, "
         "known once its FeNN stages are done: its range spans the smallest to the largest winners. "
         "Sequential: the longest chain of stages that wait for each other; the rest run side by side. "
@@ -414,6 +430,7 @@ def render(plan: Plan) -> list[RenderableType]:
             s.name, ROLE_LABELS[_ROLES[s.kind]], s.data,
             Text.assemble(s.architecture, (f"\n{s.chooser}; lr {_rates(s.learning_rates)}, "
                                            + (f"momentum {_rates(s.momenta)}" if s.optimizer == "sgd" else "adam")
+                                           + (f", {s.rules}" if s.rules else "")
                                            + f"; {s.precision}, {s.engine_text}; "
                                            f"selects on {s.selects_on}"
                                            + ("" if s.pruned is None else f"\npruner {s.pruner}"), "dim")),

@@ -112,10 +112,12 @@ def sklearn_baseline(whole: Dataset, carved: Dataset, seeds: int = 3) -> dict[st
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--descriptor", type=Path, default=EXAMPLE, help="a variant of the example (same data)")
+    ap.add_argument("--no-sklearn", action="store_true", help="skip the MLPClassifier baseline")
     args = ap.parse_args()
     torch.set_num_threads(1)  # small nets: one thread is faster (and the baseline is single-threaded too)
-    figures, raw, carved = angel_example()
-    base = sklearn_baseline(raw, carved)
+    figures, raw, carved = angel_example(args.descriptor)
+    base = None if args.no_sklearn else sklearn_baseline(raw, carved)
     if args.json:
         print(json.dumps({"angel": figures, "sklearn_mlpclassifier": base}))
         return
@@ -124,6 +126,8 @@ def main() -> None:
         print(f"  {stage:5s} {f['nets']} nets in {f['seconds']:.1f} s: picked on validation {f['picked']} "
               f"(epoch {f['picked_best_epoch']}): test accuracy {f['picked_test_accuracy']:.4f} "
               f"(the best of any of its nets on test: {f['best_test_accuracy_any_net']:.4f})")
+    if args.no_sklearn:
+        return
     if base is None:
         print("  scikit-learn is not installed: no MLPClassifier baseline (pip install scikit-learn)")
         return

@@ -96,7 +96,7 @@ def check_data(data: Mapping[str, DataSpec], base_dir: Path, report: Report,
                        f"has {info.n_train} and {info.n_test}")
                 continue
             out[name] = DataInfo(name, info.modalities, info.n_outputs, info.n_train, info.n_test, path=path,
-                                 n_validation=info.n_validation)
+                                 n_validation=info.n_validation, class_targets=info.class_targets)
         else:
             out[name] = generated_info(name, spec.generate)
     return out
@@ -186,6 +186,10 @@ def check_stages(
                 _rows_fit(name, stage, info, report)
             if stage.validation is not None and ok(name, "validation"):
                 _validation_fits(name, stage.validation, info, report)
+            if ok(name, "train") and stage.train.loss == "cross_entropy" and info.class_targets is False:
+                report((*here, "train", "loss"), f"cross_entropy needs targets that are class probabilities (each "
+                       f"exemplar's targets >= 0 summing to 1, e.g. one-hot); data set {info.name!r}'s are not "
+                       "(use loss: sse)")
             if outputs is not None and outputs != info.n_outputs:
                 report((*here, "outputs"), f"{outputs} outputs, but data set {info.name!r} has "
                        f"{info.n_outputs} target columns")

@@ -41,6 +41,7 @@ class DataInfo:
     path: Path | None = None  # an NPZ file, resolved
     generate: Generate | None = None  # or a built-in generator
     n_validation: int = 0  # the file's own validation split (0: none)
+    class_targets: bool | None = None  # targets are class probabilities (None: not read; generators' are not)
 
     @property
     def n_inputs(self) -> int:
@@ -70,8 +71,9 @@ class DataInfo:
 def generated_info(name: str, gen: Generate) -> DataInfo:
     """The shape a built-in generator gives: the edge images, or any simulator scenario."""
     if gen.scenario == "edges":
-        return DataInfo(name, EDGE_MODALITIES, 1, gen.exemplars, gen.exemplars, generate=gen)
-    return DataInfo(name, SIMULATOR_MODALITIES, STEERING_BINS, gen.exemplars, gen.exemplars, generate=gen)
+        return DataInfo(name, EDGE_MODALITIES, 1, gen.exemplars, gen.exemplars, generate=gen, class_targets=False)
+    return DataInfo(name, SIMULATOR_MODALITIES, STEERING_BINS, gen.exemplars, gen.exemplars, generate=gen,
+                    class_targets=False)
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,8 @@ MAX_REPEATS = 100
 MAX_EPOCHS = 1_000_000
 MAX_LEARNING_RATE = 100.0
 MAX_INIT_SCALE = 100.0
+MAX_BATCH = 100_000_000
+MAX_WEIGHT_DECAY = 100.0
 MAX_EXEMPLARS = 100_000  # per split, for generated data
 MAX_DATA_SETS = 64
 MAX_STAGES = 64
@@ -220,12 +222,17 @@ HiddenSpec = Annotated[
 ]
 
 
+def _full_batch(v: Any) -> Any:
+    return None if v == "full" else v
+
+
 def _activations(v: Any) -> Any:
     return {"hidden": v, "output": v} if isinstance(v, str) else v
 
 
 class Activations(_Model):
-    """``sigmoid`` (the thesis's), ``tanh``, ``relu`` or ``linear``, for hidden and output layers."""
+    """``sigmoid`` (the thesis's), ``tanh``, ``relu`` or ``linear``, for hidden and output layers;
+    ``softmax`` for outputs under ``loss: cross_entropy`` (its default there)."""
 
     hidden: Activation = "sigmoid"
     output: Activation = "sigmoid"
@@ -253,6 +260,34 @@ class Train(_Model):
     betas: Annotated[list[Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)]],
                      Field(min_length=2, max_length=2)] = [0.9, 0.999]
     eps: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 1e-8
+    # the loss descended and reported (cross_entropy: softmax outputs, targets class probabilities)
+    loss: Literal["sse", "cross_entropy"] = "sse"
+    # full batch (the thesis's: one update an epoch) or mini-batches of this many training exemplars,
+    # in an order drawn every epoch from shuffle_seed and the epoch
+    batch: Annotated[Annotated[Whole, Field(ge=1, le=MAX_BATCH)] | None, BeforeValidator(_full_batch)] = None
+    shuffle_seed: Seed = 0
+    weight_decay: Annotated[Real, Field(ge=0, le=MAX_WEIGHT_DECAY)] = 0.0  # L2 on weights, as torch.optim's
+    schedule: Literal["constant", "cosine", "step"] = "constant"
+    step_every: Annotated[Whole, Field(ge=1, le=MAX_EPOCHS)] | None = None  # schedule step: epochs between drops
+    step_gamma: Annotated[Real, Field(gt=0, le=1)] = 0.1  # and the factor of each
+
+    @model_validator(mode="after")
+    def _rules(self) -> Train:
+        if self.schedule == "step" and self.step_every is None:
+            raise ValueError("schedule step needs step_every: the epochs between two drops of the rate")
+        if self.schedule != "step" and {"step_every", "step_gamma"} & self.model_fields_set:
+            raise ValueError("step_every and step_gamma are schedule step's; this stage's schedule is "
+                             f"{self.schedule}")
+        if self.batch is not None or self.weight_decay:
+            what = "mini-batches" if self.batch is not None else "weight decay"
+            if self.engine == "dual":
+                raise ValueError(f"{what} train on the primal engine (their steps are not those exemplar coordinates "
+                                 "follow); use engine auto or primal")
+            if self.batch is not None and self.precision == "bf16":
+                raise ValueError("mini-batches train in fp32 (bf16's running pre-activations follow full-batch steps)")
+        if "shuffle_seed" in self.model_fields_set and self.batch is None:
+            raise ValueError("shuffle_seed orders mini-batches; this stage trains full batch (set batch)")
+        return self
 
     @model_validator(mode="after")
     def _optimizer(self) -> Train:
@@ -523,6 +558,30 @@ class _Stage(_Model):
         """Distinct (hidden layers, learning rate, momentum, inputs, resolution) points of the stage's space."""
         return (len(self.hidden_layers()) * len(self.train.learning_rate) * len(self.train.momentum)
                 * self.input_sets() * len(self.resolution) * len(self.connectivity))
+
+    @model_validator(mode="before")
+    @classmethod
+    def _softmax_default(cls, v: Any) -> Any:
+        """Under ``loss: cross_entropy`` the outputs are a softmax unless the stage says otherwise."""
+        if isinstance(v, dict) and isinstance(v.get("train"), dict) and v["train"].get("loss") == "cross_entropy":
+            acts = v.get("activations")
+            if acts is None:
+                return {**v, "activations": {"output": "softmax"}}
+            if isinstance(acts, dict) and "output" not in acts:
+                return {**v, "activations": {**acts, "output": "softmax"}}
+        return v
+
+    @model_validator(mode="after")
+    def _loss_fits(self) -> _Stage:
+        acts = self.activations
+        if acts.hidden == "softmax":
+            raise ValueError("softmax is an output activation (a distribution over the classes), not a hidden one")
+        if self.train.loss == "cross_entropy" and acts.output != "softmax":
+            raise ValueError(f"loss cross_entropy trains softmax outputs, but the output activation is {acts.output} "
+                             "(drop activations.output, or set it to softmax)")
+        if acts.output == "softmax" and self.train.loss != "cross_entropy":
+            raise ValueError("softmax outputs train with loss cross_entropy (train: {loss: cross_entropy})")
+        return self
 
     @model_validator(mode="after")
     def _pruner_fits(self) -> _Stage:

@@ -699,7 +699,7 @@ class MonitorState:
         # (net, epoch), net by net, a few thousand to an event
         rows: list[tuple[str, int, float, float | None, int, float | None]] = []
         for s in ended:
-            c = s.spec.connections
+            c = s.spec.connections * s.job.config.updates_per_epoch  # a mini-batch epoch counts its updates
             val = s.validation_error or [math.nan] * len(s.train_error)  # a validation curve where its data had a set
             rows += [(s.net_id, e, tr, None if math.isnan(te) else te, c * e, None if math.isnan(v) else v)
                      for e, (tr, te, v) in enumerate(zip(s.train_error, s.test_error, val))]

@@ -222,7 +222,8 @@ class Maker:
             max_epochs=t.max_epochs, learning_rate=choice.learning_rate, momentum=choice.momentum,
             lr_scale=t.lr_scale, eval_every=t.eval_every, checkpoint_every=t.checkpoint_every,
             patience=t.patience, init_scale=t.init_scale, optimizer=t.optimizer, beta1=t.betas[0], beta2=t.betas[1],
-            eps=t.eps,
+            eps=t.eps, loss=t.loss, batch=t.batch, shuffle_seed=t.shuffle_seed, weight_decay=t.weight_decay,
+            schedule=t.schedule, step_every=t.step_every or 0, step_gamma=t.step_gamma,
         )
         net_id = self.net_id(choice)
         return MadeNet(

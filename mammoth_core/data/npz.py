@@ -45,7 +45,7 @@ import zipfile
 import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
@@ -85,6 +85,9 @@ class NpzInfo:
     n_outputs: int
     metadata: dict[str, Any]
     n_validation: int = 0  # 0: no validation split
+    # every split's targets are class probabilities (each row >= 0 and summing to 1, e.g. one-hot):
+    # what cross-entropy needs. None: not known (headers only; verify_npz reads the values)
+    class_targets: bool | None = None
 
     @property
     def splits(self) -> tuple[str, ...]:
@@ -156,7 +159,8 @@ def inspect_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_DATA_BYTES
 
 def verify_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_DATA_BYTES,
                time_limit_s: float = 600.0) -> NpzInfo:
-    """Everything :func:`inspect_npz` checks, then every value: all there, and finite as float32.
+    """Everything :func:`inspect_npz` checks, then every value: all there, and finite as float32;
+    and whether the targets are class probabilities (:attr:`NpzInfo.class_targets`).
 
     Streams each array at most ~16 MiB at a time, so memory stays bounded whatever the file's size.
     The first bad value is reported with its array, exemplar and column, and how many there are in
@@ -169,7 +173,9 @@ def verify_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_DATA_BYTES,
         info, arrays = _inspect(zf, src, max_bytes)
         total = sum(a.nbytes for a in arrays.values())
         done = 0
+        classes = True
         for arr in arrays.values():
+            kept: list[np.ndarray[Any, Any]] | None = [] if arr.key.endswith("/targets") else None
             bad = 0
             first: tuple[int, float] | None = None  # (row-major index, value) of the first bad value
             for start, values in _stream(zf, src, arr):
@@ -180,6 +186,8 @@ def verify_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_DATA_BYTES,
                         bad += count
                         if first is None or index < first[0]:  # Fortran order: a later chunk may hold it
                             first = (index, value)
+                if kept is not None:
+                    kept.append(np.asarray(values, dtype=np.float32).ravel())
                 done += values.nbytes
                 if time.monotonic() > deadline:
                     raise DataError(f"checking its values took longer than {time_limit_s:g} s; stopped after "
@@ -188,7 +196,11 @@ def verify_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_DATA_BYTES,
                 row, col = (int(i) for i in np.unravel_index(first[0], arr.shape))
                 raise DataError(f"{bad:,} non-finite value{'s' * (bad != 1)} (NaN or Inf); first at exemplar "
                                 f"{row}, column {col}: {_describe(first[1])}", source=src, array=arr.key)
-    return info
+            if kept is not None and classes:
+                t = (np.concatenate(kept) if kept else np.zeros(0, np.float32)).reshape(
+                    arr.shape, order="F" if arr.fortran else "C")
+                classes = bool((t >= 0).all() and np.allclose(t.sum(1, dtype=np.float64), 1.0, rtol=0, atol=1e-6))
+    return replace(info, class_targets=classes)
 
 
 def load_npz(

@@ -110,8 +110,11 @@ class Run:
         results = []
         for made in groups.values():
             data = self.data.job_data(made[0], self.RUN_ID)
-            constant = float(((data.test_targets - data.train_targets.mean(0)) ** 2).sum())
+            prior = data.train_targets.mean(0)  # the constant predictor: the training targets' mean
+            constants = {"sse": float(((data.test_targets - prior) ** 2).sum()),  # its error in either loss
+                         "cross_entropy": float(-(data.test_targets * prior.clamp_min(1e-12).log()).sum())}
             for m, s in zip(made, train([m.job for m in made], data)):
+                constant = constants[m.job.config.loss]
                 self.states[m.net_id] = s
                 status = cast(Ending, s.status.value)
                 fitness: dict[str, float] = {}
@@ -175,15 +178,17 @@ def test_the_quick_demo_learns(tmp_path: Path) -> None:
 
 
 def test_the_digits_example_learns_and_is_picked_on_its_validation_set(tmp_path: Path) -> None:
-    """``digits.yaml``: 12 sgd and 12 adam nets of 64-H-10 on the handwritten digits, a fifth of the
-    training half set aside to validate. Each stage's net picked on validation accuracy reaches at
-    least 95% on the untouched test half (measured: sgd 96.8%, adam 96.2%; scikit-learn's
-    MLPClassifier on the same split: 97.0-97.3%, bench/digits.py)."""
+    """``digits.yaml``: 12 sgd and 12 adam nets of 64-H-10 on SSE, and 18 of 64-H-10 with relu,
+    softmax and cross-entropy, Adam on mini-batches with weight decay, on the handwritten digits, a
+    fifth of the training half set aside to validate. Each stage's net picked on validation
+    accuracy reaches at least 95% on the untouched test half (measured: sgd 96.8%, adam 96.2%,
+    cross_entropy 97.3%; scikit-learn's MLPClassifier on the same split: 97.0-97.3%,
+    bench/digits.py); the cross-entropy stage's at least 96.5%."""
     run = Run(EXAMPLES / "digits.yaml", tmp_path)
     run.run()
-    assert len(run.history) == 24
-    run.check({"sgd": WIDE, "adam": WIDE})
-    for stage in ("sgd", "adam"):
+    assert len(run.history) == 42
+    run.check({"sgd": WIDE, "adam": WIDE, "cross_entropy": WIDE})
+    for stage in ("sgd", "adam", "cross_entropy"):
         picked = min((r for r in run.history.results.values() if r.choice.stage == stage),
                      key=lambda r: (r.fitness.get("classification_error", 1.0), r.fitness.get("sse", 1e9)))
         made = run.maker.make(picked.choice)
@@ -194,7 +199,9 @@ def test_the_digits_example_learns_and_is_picked_on_its_validation_set(tmp_path:
         y = forward(w, b, s.spec.activations, data.test_inputs)
         accuracy = float((y.argmax(1) == data.test_targets.argmax(1)).float().mean())
         print(f"{stage}: {made.net_id} test accuracy {accuracy:.4f}")
-        assert accuracy >= 0.95, (stage, accuracy)
+        assert accuracy >= (0.965 if stage == "cross_entropy" else 0.95), (stage, accuracy)
+        if stage == "cross_entropy":  # a softmax: each output row a distribution over the 10 digits
+            assert torch.allclose(y.sum(1), torch.ones(len(y)), atol=1e-5)
 
 
 def test_the_own_npz_example_learns(tmp_path: Path) -> None:
