@@ -462,3 +462,89 @@ def test_what_adam_cannot_do_is_said_before_a_run(extra: str, words: list[str]) 
     text = BASE.replace("learning_rate: 0.002", f"learning_rate: 0.002\n      {extra}")
     found = problems(text)
     assert any(p.path.startswith("stages.rf.train") and all(w in p.message for w in words) for p in found), found
+
+
+# ------------------------------------------------------------------------------------------------
+# Loss, mini-batches, weight decay, schedules
+# ------------------------------------------------------------------------------------------------
+def _classes_npz(path: Path, one_hot: bool, n: int = 12) -> Path:
+    import torch
+
+    g = torch.Generator().manual_seed(0)
+    t = (torch.nn.functional.one_hot(torch.arange(n) % 3, 3).float() if one_hot else torch.rand(n, 3, generator=g))
+    ds = Dataset(torch.rand(n, 5, generator=g), t, torch.rand(n, 5, generator=g), t.clone(), name=path.stem)
+    return save_npz(ds, path)
+
+
+CE_STAGE = textwrap.dedent("""\
+    name: c
+    data:
+      d: {path: d.npz}
+    stages:
+      s:
+        kind: plain
+        data: d
+        hidden: [3]
+        train: {loss: cross_entropy, batch: 4, weight_decay: 0.01, schedule: step, step_every: 10, step_gamma: 0.5,
+                optimizer: adam, learning_rate: 0.01}
+    """)
+
+
+def test_a_stage_trains_cross_entropy_on_mini_batches_with_decay_and_a_schedule(tmp_path: Path) -> None:
+    from angel.netmaker import History, StagedChooser
+    from angel.netmaker.maker import Maker
+
+    _classes_npz(tmp_path / "d.npz", one_hot=True)
+    (tmp_path / "d.yaml").write_text(CE_STAGE)
+    loaded = load(tmp_path / "d.yaml", verify_data=True)
+    stage = loaded.stage("s")
+    assert stage.activations.output == "softmax"  # cross_entropy's default output
+    made = Maker(loaded).make_all(StagedChooser(loaded).propose(History(), 100))[0]
+    c = made.job.config
+    assert (c.loss, c.batch, c.weight_decay, c.schedule, c.step_every, c.step_gamma) == (
+        "cross_entropy", 4, 0.01, "step", 10, 0.5)
+    assert made.job.spec.activations == ("sigmoid", "softmax")
+    full = loads(CE_STAGE.replace("batch: 4", "batch: full"), file="d.yaml", base_dir=tmp_path)
+    assert full.stage("s").train.batch is None
+
+
+def test_cross_entropy_on_targets_that_are_not_classes_is_refused_before_a_run(tmp_path: Path) -> None:
+    _classes_npz(tmp_path / "d.npz", one_hot=False)
+    (tmp_path / "d.yaml").write_text(CE_STAGE)
+    with pytest.raises(DescriptorError) as info:
+        load(tmp_path / "d.yaml", verify_data=True)
+    assert any(p.path == "stages.s.train.loss" and "class probabilities" in p.message for p in info.value.problems)
+    # the simulator's steering codes are not classes either
+    text = BASE.replace("learning_rate: 0.002", "learning_rate: 0.002\n      loss: cross_entropy")
+    find(problems(text), "stages.rf.train.loss", line_of(text, "loss: cross_entropy"), "class probabilities")
+
+
+@pytest.mark.parametrize(("extra", "words"), [
+    ("schedule: step", ["needs step_every"]),
+    ("step_every: 10", ["schedule step's"]),
+    ("batch: 8\n      engine: dual", ["primal engine"]),
+    ("weight_decay: 0.1\n      engine: dual", ["primal engine"]),
+    ("batch: 8\n      precision: bf16", ["fp32"]),
+    ("shuffle_seed: 3", ["orders mini-batches"]),
+    ("batch: 0", ["less than the minimum, 1"]),
+    ("weight_decay: -1", ["less than the minimum, 0"]),
+    ("schedule: linear", ["'constant', 'cosine' or 'step'"]),
+    ("loss: hinge", ["'sse' or 'cross_entropy'"]),
+])
+def test_what_the_training_rules_cannot_do_is_said_before_a_run(extra: str, words: list[str]) -> None:
+    text = BASE.replace("learning_rate: 0.002", f"learning_rate: 0.002\n      {extra}")
+    found = problems(text)
+    assert any(p.path.startswith("stages.rf") and all(w in p.message for w in words) for p in found), found
+
+
+@pytest.mark.parametrize(("activations", "words"), [
+    ("{output: sigmoid}", ["trains softmax outputs"]),
+    ("softmax", ["not a hidden one"]),
+])
+def test_softmax_goes_with_cross_entropy(activations: str, words: list[str]) -> None:
+    text = BASE.replace("    hidden: [2, 4]\n", f"    hidden: [2, 4]\n    activations: {activations}\n"
+                        "    train: {loss: cross_entropy}\n")
+    found = problems(text)
+    assert any(p.path.startswith("stages.mono") and all(w in p.message for w in words) for p in found), found
+    plain = BASE.replace("    hidden: [2, 4]\n", "    hidden: [2, 4]\n    activations: {output: softmax}\n")
+    assert any("with loss cross_entropy" in p.message for p in problems(plain))

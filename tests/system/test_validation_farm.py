@@ -24,6 +24,7 @@ def test_a_run_with_a_validation_set_selects_and_reports_on_it_and_adam_trains_a
     farms.append(farm)
     _validation_run(tmp_path, farm)
     _adam_run(tmp_path, farm)
+    _rules_run(tmp_path, farm)
 
 
 def _descriptor(tmp_path: Path, name: str, repeats: int, train: str) -> Path:
@@ -90,3 +91,47 @@ def _adam_run(tmp_path: Path, farm: Farm) -> None:
         assert s.job.config.optimizer == "adam"
         np.testing.assert_allclose(curve.train_error, s.train_error, rtol=1e-5)
         assert curve.train_error[-1] < 0.9 * curve.train_error[0]  # it learns
+
+
+def _rules_run(tmp_path: Path, farm: Farm) -> None:
+    """Cross-entropy on softmax outputs, Adam on mini-batches, weight decay and a cosine schedule on
+    the digits: the rules travel with the nets, the farm's curves are the library's, and a result
+    counts each mini-batch update as a weight adjustment."""
+    from angel.descriptor import load
+    from angel.netmaker import History, Maker, StagedChooser
+    from angel.netmaker.data import DataService
+    from mammoth_core.train import train
+
+    npz = Path(__file__).resolve().parents[2] / "descriptors" / "examples" / "digits.npz"  # in the data root
+    desc = tmp_path / "rules.yaml"
+    desc.write_text(textwrap.dedent(f"""\
+        name: rules
+        data:
+          digits: {{path: {npz}}}
+        stages:
+          digits:
+            kind: plain
+            data: digits
+            hidden: [8, 16]
+            validation: 0.2
+            activations: {{hidden: relu}}
+            train: {{max_epochs: 30, learning_rate: 0.003, optimizer: adam, loss: cross_entropy, batch: 64,
+                    weight_decay: 0.01, schedule: cosine, eval_every: 5}}
+            fitness: [classification_error]
+        """))
+    run = farm.submit(desc)
+    farm.wait(run)
+    _assert_complete(farm.store, run, 2)
+    loaded = load(desc)
+    made = Maker(loaded).make_all(StagedChooser(loaded).propose(History(), 100))
+    data = DataService(tmp_path / "nm2", lambda r, i: {}).job_data(made[0], run)
+    local = {s.net_id: s for s in train([m.job for m in made], data)}
+    table = farm.store.fitness(run)
+    results = {r.net_id: r for e in farm.store.replay(run) if isinstance(e, E.NetFinished) for r in e.results}
+    for net_id, s in local.items():
+        assert s.job.config.updates_per_epoch == 12  # 717 training exemplars in batches of 64
+        curve = table.curve(net_id)
+        np.testing.assert_allclose(curve.train_error, s.train_error, rtol=1e-5)
+        assert curve.train_error[-1] < 0.3 * curve.train_error[0]  # cross-entropy falls from ~ln 10 a digit
+        assert results[net_id].weight_adjustments == s.spec.connections * 30 * 12
+        assert int(curve.weight_adjustments[-1]) == s.spec.connections * 30 * 12
