@@ -303,6 +303,10 @@ def bench_sweep(
     as_json: Annotated[bool, typer.Option("--json", help="Print the figures as JSON.")] = False,
     optimizer: Annotated[str, typer.Option("--optimizer", help="sgd (the thesis's rule) or adam, in both the fused "
                                                                "runs and the per-net loop (torch.optim's).")] = "sgd",
+    loss: Annotated[str, typer.Option("--loss", help="sse (the thesis's) or cross_entropy (softmax outputs; the "
+                                                     "steering codes scaled to class probabilities).")] = "sse",
+    batch: Annotated[int | None, typer.Option("--batch", min=1, help="Mini-batches of this many training "
+                                                                      "exemplars (default: full batch).")] = None,
 ) -> None:
     """The thesis's Figure 4 workload: fused bundle engine vs a plain per-net PyTorch loop.
 
@@ -314,6 +318,8 @@ def bench_sweep(
 
     if optimizer not in ("sgd", "adam"):
         _fail(f"--optimizer must be sgd or adam, got {optimizer!r}")
+    if loss not in ("sse", "cross_entropy"):
+        _fail(f"--loss must be sse or cross_entropy, got {loss!r}")
     if inputs not in (1024, 1924, 900):
         _fail(f"--inputs must be 1024, 1924 or 900, got {inputs}")
     variants = []
@@ -328,7 +334,7 @@ def bench_sweep(
         console.print(f"Timing {runs}{' and the per-net loop' if baseline else ''}: "
                       f"{12 * seeds} nets x {epochs} epochs at {inputs} inputs ...")
     result = run_sweep_benchmark(inputs=inputs, seeds=seeds, epochs=epochs, variants=variants, baseline=baseline,
-                                 repeat=repeat, optimizer=optimizer)
+                                 repeat=repeat, optimizer=optimizer, loss=loss, batch=batch)
     if as_json:
         typer.echo(json.dumps(result.to_dict()))
         return

@@ -30,7 +30,7 @@ import copy
 import math
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import torch
@@ -41,8 +41,8 @@ from mammoth_core.bundle import choose_engine, epoch_flops
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.data.synthetic import steering_blobs
 from mammoth_core.reference import plain_net
-from mammoth_core.spec import MLPSpec
-from mammoth_core.state import NetJob, TrainConfig
+from mammoth_core.spec import Activation, MLPSpec
+from mammoth_core.state import NetJob, TrainConfig, batch_order
 from mammoth_core.train import train
 
 __all__ = ["Variant", "SweepBenchmark", "sweep_jobs", "run_sweep_benchmark", "per_net_loop", "gemm_seconds",
@@ -138,12 +138,20 @@ class SweepBenchmark:
         return asdict(self)
 
 
-def sweep_jobs(inputs: int, hidden: Sequence[int], seeds: int, epochs: int, optimizer: str = "sgd") -> list[NetJob]:
-    cfg = TrainConfig(max_epochs=epochs, eval_every=1, optimizer=optimizer)  # type: ignore[arg-type]
+def sweep_jobs(inputs: int, hidden: Sequence[int], seeds: int, epochs: int, optimizer: str = "sgd",
+               loss: str = "sse", batch: int | None = None) -> list[NetJob]:
+    cfg = TrainConfig(max_epochs=epochs, eval_every=1, optimizer=optimizer, loss=loss, batch=batch)  # type: ignore[arg-type]
+    out: Activation = "softmax" if loss == "cross_entropy" else "sigmoid"
     return [
-        NetJob(f"{inputs}-{h}-11/s{s}", MLPSpec((inputs, h, 11)), seed=1000 * s + h, config=cfg)
+        NetJob(f"{inputs}-{h}-11/s{s}", MLPSpec((inputs, h, 11), ("sigmoid", out)), seed=1000 * s + h, config=cfg)
         for s in range(seeds) for h in hidden
     ]
+
+
+def as_classes(data: Dataset) -> Dataset:
+    """The data with each exemplar's targets scaled to sum to 1 (soft class labels), for cross-entropy."""
+    return replace(data, train_targets=data.train_targets / data.train_targets.sum(1, keepdim=True),
+                   test_targets=data.test_targets / data.test_targets.sum(1, keepdim=True))
 
 
 def per_net_loop(jobs: Sequence[NetJob], data: Dataset, device: str | torch.device = "cpu"
@@ -156,18 +164,37 @@ def per_net_loop(jobs: Sequence[NetJob], data: Dataset, device: str | torch.devi
     start = time.perf_counter()
     for job in jobs:
         _, model, opt = plain_net(job, device=device)
+        cfg = job.config
+
+        def loss_of(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            if cfg.loss == "cross_entropy":
+                logits: torch.Tensor = model[:-1](x)
+                return -(t * torch.log_softmax(logits, dim=-1)).sum()
+            y: torch.Tensor = model(x)
+            return 0.5 * ((y - t) ** 2).sum()
+
         best, best_state = math.inf, None
-        for epoch in range(job.config.max_epochs + 1):
-            opt.zero_grad()
-            loss = 0.5 * ((model(xtr) - ttr) ** 2).sum()
+        for epoch in range(cfg.max_epochs + 1):
+            if cfg.batch is None:  # the training error and the step from one forward pass
+                opt.zero_grad()
+                loss = loss_of(xtr, ttr)
+            else:  # the training error of this epoch's weights, as the engine reports it
+                with torch.no_grad():
+                    loss_of(xtr, ttr).item()
             with torch.no_grad():
-                test = ((model(xte) - tte) ** 2).sum().item()
+                test = loss_of(xte, tte).item()
             if test < best:
                 best, best_state = test, copy.deepcopy(model.state_dict())
-            if epoch == job.config.max_epochs:
+            if epoch == cfg.max_epochs:
                 break
-            loss.backward()
-            opt.step()
+            if cfg.batch is None:
+                loss.backward()  # type: ignore[no-untyped-call]
+                opt.step()
+                continue
+            for idx in torch.split(batch_order(cfg.shuffle_seed, epoch, len(xtr)).to(device), cfg.batch):
+                opt.zero_grad()
+                loss_of(xtr[idx], ttr[idx]).backward()  # type: ignore[no-untyped-call]
+                opt.step()
         assert best_state is not None
         best_errors.append(best)
     sync(device)
@@ -238,6 +265,8 @@ def run_sweep_benchmark(
     repeat: int = 1,
     device: str | torch.device = "cpu",
     optimizer: str = "sgd",
+    loss: str = "sse",
+    batch: int | None = None,
 ) -> SweepBenchmark:
     """Run the workload with each fused variant and (optionally) the per-net loop; measure GEMMs.
 
@@ -246,16 +275,22 @@ def run_sweep_benchmark(
     every round, reports its best too.
     """
     data = data or steering_blobs(n_train, n_test, inputs=inputs, seed=0)
-    jobs = sweep_jobs(data.n_inputs, hidden, seeds, epochs, optimizer)
+    if loss == "cross_entropy":
+        data = as_classes(data)
+    jobs = sweep_jobs(data.n_inputs, hidden, seeds, epochs, optimizer, loss, batch)
     h_total = sum(j.spec.layers[1] for j in jobs)
     nets = len(jobs)
     flops = float(epoch_flops(h_total, data.n_inputs, n_train, n_test, "primal") * epochs)
-    wa = sum(j.spec.connections * epochs for j in jobs)
+    updates = 1 if batch is None else -(-n_train // batch)
+    if batch is not None:  # each epoch also runs the mini-batches' forward pass over the training set
+        flops *= (n_train + n_test + 2 * n_train) / (n_train + n_test + n_train)
+    wa = sum(j.spec.connections * epochs * updates for j in jobs)
 
     train(jobs[:2], data, engine="auto", device=device)  # warm up the GEMM library and allocator
 
     # (adam trains on the primal engine only: auto comes to primal)
-    resolved = [("primal" if optimizer == "adam" else choose_engine(data.n_inputs, n_train, n_test)) if e == "auto"
+    resolved = [("primal" if optimizer == "adam" or batch is not None else choose_engine(data.n_inputs, n_train, n_test))
+                if e == "auto"
                 else e for e, _ in variants]
     # a GEMM shape and its matmul precision: fp32, tf32 (fp32 tensors) or bf16
     keys = [(engine, p if p in ("bf16", "tf32") else "fp32") for engine, (_, p) in zip(resolved, variants)]

@@ -103,8 +103,10 @@ def train_reference(job: NetJob, data: Dataset, dtype: torch.dtype = torch.float
 
     def loss_of(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         if cfg.loss == "cross_entropy":  # on the logits: the module without its final Softmax
-            return -(t * torch.log_softmax(net[:-1](x), dim=-1)).sum()
-        return 0.5 * (net(x) - t).square().sum()
+            logits: torch.Tensor = net[:-1](x)
+            return -(t * torch.log_softmax(logits, dim=-1)).sum()
+        y: torch.Tensor = net(x)
+        return 0.5 * (y - t).square().sum()
 
     def error(x: torch.Tensor, t: torch.Tensor) -> float:
         with torch.no_grad():
@@ -113,7 +115,7 @@ def train_reference(job: NetJob, data: Dataset, dtype: torch.dtype = torch.float
 
     def step(x: torch.Tensor, t: torch.Tensor, factor: float) -> bool:
         opt.zero_grad()
-        loss_of(x, t).backward()
+        loss_of(x, t).backward()  # type: ignore[no-untyped-call]
         params = list(net.parameters())
         if not all(torch.isfinite(p.grad).all() for p in params if p.grad is not None):
             return False
@@ -155,7 +157,7 @@ def train_reference(job: NetJob, data: Dataset, dtype: torch.dtype = torch.float
             ok = step(xtr, ttr, factor)
         else:
             order = batch_order(cfg.shuffle_seed, epoch, len(xtr))
-            ok = all(step(xtr[idx], ttr[idx], factor) for idx in order.split(cfg.batch))
+            ok = all(step(xtr[idx], ttr[idx], factor) for idx in torch.split(order, cfg.batch))
         if not ok:
             state.status, state.diverged_epoch = NetStatus.DIVERGED, epoch
             break

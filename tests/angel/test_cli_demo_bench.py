@@ -44,6 +44,19 @@ def test_bench_sweep_reports_ratios_against_the_same_run() -> None:
     assert [v["precision"] for v in r["variants"]] == ["fp32", "bf16"]
 
 
+def test_bench_sweep_trains_the_newer_rules_in_both_runs() -> None:
+    """Cross-entropy with Adam on mini-batches runs in both (on the primal engine), and the weight
+    adjustments count each mini-batch update."""
+    result = runner.invoke(app, ["bench", "sweep", "--epochs", "4", "--inputs", "900", "--json", "--optimizer", "adam",
+                                 "--loss", "cross_entropy", "--batch", "250", "--variant", "auto/fp32"])
+    assert result.exit_code == 0, result.output
+    r = json.loads(result.stdout)
+    assert r["weight_adjustments"] == sum((900 * h + 11 * h) * 4 * 4 for h in range(1, 13))  # 1000 / 250 updates
+    assert r["variants"][0]["engine"] == "primal"
+    bad = runner.invoke(app, ["bench", "sweep", "--loss", "hinge"])
+    assert bad.exit_code == 2 and "--loss must be sse or cross_entropy" in bad.output
+
+
 def test_bench_repeat_reports_the_best_of_interleaved_runs() -> None:
     result = runner.invoke(app, ["bench", "sweep", "--epochs", "2", "--inputs", "900", "--json", "--no-baseline",
                                  "--repeat", "3", "--variant", "primal/fp32", "--variant", "dual/fp32"])
