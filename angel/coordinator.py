@@ -595,7 +595,7 @@ class Coordinator(RunRecovery):
         assign = P.Assign(run_id=c.run_id, job_id=c.job_id, nets=list(c.nets), data=c.data, resume=resume_hash,
                           queued=c.queued, snapshot_seconds=self.s.snapshot_seconds, precision=c.precision,
                           engine=c.engine, device=c.device, judge_epochs=list(c.judge_epochs),
-                          prune_nets=list(c.prune_nets))
+                          prune_nets=list(c.prune_nets), routines=list(c.routines))
         self.pool.submit(self._send_assign, c.worker_id, assign)
 
     def _send_assign(self, wid: str, assign: P.Assign) -> None:

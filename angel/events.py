@@ -242,7 +242,17 @@ class Fitness(_NetsEvent):
     test_error: list[float | None]
     weight_adjustments: list[Annotated[int, Field(ge=0)]]
     validation_error: list[float | None] | None = None
+    # fitness routines' curves by "routine:split" (e.g. "classification_error:test"), a value per row
+    curves: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]{1,64}:(validation|test)$")],
+                 list[float | None]] | None = Field(default=None, max_length=32)
     DURABLE: ClassVar[bool] = False
+
+    @field_validator("curves", mode="after")
+    @classmethod
+    def _finite_curves(cls, v: dict[str, list[float | None]] | None) -> dict[str, list[float | None]] | None:
+        if v is None:
+            return None
+        return {k: [x if x is not None and math.isfinite(x) else None for x in xs] for k, xs in v.items()}
 
     @field_validator("train_error", "test_error", "validation_error", mode="after")
     @classmethod
@@ -260,6 +270,7 @@ class Fitness(_NetsEvent):
             test_error=self.test_error,
             weight_adjustments=self.weight_adjustments,
             **({} if self.validation_error is None else {"validation_error": self.validation_error}),
+            **{f"curves[{k}]": v for k, v in (self.curves or {}).items()},
         )
         return self
 

@@ -1,11 +1,14 @@
 """Fitness routines: named functions of a net's outputs and targets, evaluated on the test set.
 
 A descriptor names the routines a stage reports (``fitness: [sse, steering_deviation]``); it never
-carries code. The Trainer calls each on the net's test-set outputs as it trains (appendix B 2.1.3:
-"a fitness evaluator which runs whatever routines are provided by the user"), and choosers rank
-nets by one of them (``winners.fitness``, default the stage's first).
+carries code. The Trainer runs each built-in one on the net's validation and test outputs as it
+trains, at every evaluated epoch (appendix B 2.1.3: "a fitness evaluator which runs whatever
+routines are provided by the user"): they are curves in the fitness table and the reports, and the
+value at a net's best epoch, on the set it is selected on, is what choosers rank it by
+(``winners.fitness``, default the stage's first). A routine another package installs runs once,
+when the net ends, on the coordinator (its code need not be on the workers).
 
-Built in:
+Built in (defined in :mod:`mammoth_core.fitness`):
 
 * ``sse`` -- summed squared output error ``sum((y - t)**2)`` over exemplars and outputs, the
   error the thesis stops training on (3.3.3);
@@ -38,6 +41,7 @@ import numpy as np
 import numpy.typing as npt
 
 from angel.exceptions import UsageError
+from mammoth_core import fitness as curves  # the built-ins' one definition (numpy; no torch at import)
 
 __all__ = [
     "ENTRY_POINT_GROUP", "FitnessFn", "FitnessRoutine", "BUILTIN", "sse", "steering_deviation",
@@ -86,28 +90,17 @@ def _matrix(x: Any, what: str) -> Array:
 
 def sse(outputs: Array, targets: Array) -> float:
     """Summed squared output error over every exemplar and output unit."""
-    return float(np.sum((outputs - targets) ** 2))
+    return float(curves.sse(outputs, targets))
 
 
 def steering_deviation(outputs: Array, targets: Array) -> float:
     """Mean steering deviation, percent of the full steering range (0 perfect, 100 opposite hard turns)."""
-    if outputs.shape[0] == 0:
-        return 0.0
-    from mammoth_core import steering  # here, not at import: checking a descriptor needs no torch
-
-    dev = steering.deviation_percent(steering.decode(outputs), steering.decode(targets))
-    return float(np.mean(dev))
+    return float(curves.steering_deviation(outputs, targets))
 
 
 def classification_error(outputs: Array, targets: Array) -> float:
     """Percent wrong: one column thresholded at 0.5, several by the most active unit."""
-    if outputs.shape[0] == 0:
-        return 0.0
-    if outputs.shape[1] == 1:
-        wrong = (outputs[:, 0] >= 0.5) != (targets[:, 0] >= 0.5)
-    else:
-        wrong = np.argmax(outputs, axis=1) != np.argmax(targets, axis=1)
-    return 100.0 * float(np.mean(wrong))
+    return float(curves.classification_error(outputs, targets))
 
 
 BUILTIN: Mapping[str, FitnessRoutine] = MappingProxyType({

@@ -43,14 +43,16 @@ WANT_TIMEOUT = 10.0  # seconds an unanswered want holds back the next one
 
 
 def told(e: EndedNet) -> P.ToldResult:
-    """A net's ending as its chooser learns it; the fitness routines besides sse (of a net that
-    finished or stopped) are named in ``evaluate``: the NetMaker computes them from its best weights."""
+    """A net's ending as its chooser learns it; the fitness routines besides its own error (sse
+    where that is its loss; of a net that finished or stopped) are named in ``evaluate``: the
+    NetMaker reads them from its curves or computes them from its best weights."""
     ok = e.status in ("finished", "stopped")
     sse = e.selection_error  # on the validation set where its data had one
     fitness = {"sse": math.inf if sse is None else sse} if ok else {}
     return result_to_wire(ChoiceResult(e.made.choice, status=e.status, fitness=fitness, best_epoch=e.best_epoch,
                                        epochs=e.epochs, weight_adjustments=e.weight_adjustments, reason=e.reason),
-                          evaluate=[f for f in e.made.fitness if f != "sse"] if ok else [])
+                          evaluate=[f for f in e.made.fitness if f != "sse" or e.made.job.config.loss != "sse"]
+                          if ok else [])
 
 
 class NetMakerLink:

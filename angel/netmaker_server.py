@@ -179,9 +179,11 @@ class NetMakerServer(ModuleServer):
         return tuple(r for r, t in zip(results, told) if not t.evaluate)
 
     def _evaluate(self, run_id: str, maker: Maker, later: list[tuple[ChoiceResult, list[str]]]) -> None:
-        """On a data thread: each net's fitness routines besides sse, from its best weights over
-        the set it is selected on (its validation set where its data has one, else its test set:
-        as its sse). A net whose weights or data cannot be had is ranked without them."""
+        """On a data thread: each net's fitness routines besides sse at its best epoch on the set it
+        is selected on (its validation set where its data has one, else its test set: as its sse).
+        The built-in ones the Trainer followed as curves are read from its state; the rest (routines
+        of other packages) run here on its best weights. A net whose state or data cannot be had is
+        ranked without them."""
         done: list[ChoiceResult] = []
         try:
             states = self._finals(run_id, tuple(maker.net_id(r.choice) for r, _ in later))
@@ -193,6 +195,10 @@ class NetMakerServer(ModuleServer):
             made = maker.make(r.choice)
             s = states.get(made.net_id)
             if s is not None:
+                followed = s.fitness_at_best()  # the Trainer's curves, at its best epoch on its selection set
+                values.update({k: v for k, v in followed.items() if k in names or k == "sse"})
+                names = [n for n in names if n not in followed]  # what it did not follow: routines of other packages
+            if s is not None and names:
                 try:
                     data = self.data.job_data(made, run_id)
                     w, b = s.best_model()

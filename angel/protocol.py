@@ -278,6 +278,9 @@ class Assign(Msg):
     # nets its pruner ended while they waited for this attempt: they end ``pruned`` at its first
     # epoch, before any weight changes, and hand back their states (curves, best weights)
     prune_nets: list[NetId] = Field(default=[], max_length=100_000)
+    # the stage's built-in fitness routines (mammoth_core.fitness.CURVES): the Trainer follows each
+    # as a curve on the held-out sets at every evaluated epoch, and they travel in the nets' states
+    routines: list[Annotated[str, Field(max_length=64)]] = Field(default=[], max_length=16)
 
 
 class AssignReply(Msg):

@@ -51,7 +51,7 @@ are dropped from the bundle, so it stops costing compute.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import cast
 
@@ -61,6 +61,7 @@ import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch sta
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.engines import GRAM_MEMORY_LIMIT, choose_engine, epoch_flops
 from mammoth_core.exceptions import SpecError
+from mammoth_core.fitness import CURVES, curve_key
 from mammoth_core.state import (
     Bf16Sum,
     Directive,
@@ -277,6 +278,7 @@ class Bundle:
         precision: Precision = "fp32",
         engine: EngineMode = "auto",
         device: str | torch.device = "cpu",
+        routines: Sequence[str] = (),
     ) -> None:
         if not states:
             raise SpecError("a bundle needs at least one net")
@@ -377,6 +379,14 @@ class Bundle:
             self.targets_train = self.targets[:, : self.n_train].contiguous()
             self.shuffle_seed = cfg0.shuffle_seed
         self._batch_inputs: dict[int, torch.Tensor] = {}  # (nb, k1) buffers of a mini-batch's inputs
+        # fitness routines followed as curves on the held-out splits (sse's is the error itself
+        # where the loss is sse); others (installed by other packages) are for the caller to run
+        self.routines = tuple(r for r in dict.fromkeys(routines)
+                              if r in CURVES and not (r == "sse" and self.loss == "sse"))
+        splits = [("validation", slice(self.n_train, self.n_train + self.n_val))] if self.n_val else []
+        self._splits = [*splits, ("test", slice(self.n_train + self.n_val, self.n_all))]
+        self._curve_keys = [curve_key(r, split) for split, _ in self._splits for r in self.routines]
+        self._curve_targets = {split: self.targets[:, cols].t().double().cpu().numpy() for split, cols in self._splits}
         self._finished: list[NetState] = []
         self._best_is_live = False  # layer 1's best weights are the live ones (until the next step)
         self.zc: torch.Tensor | None = None  # bf16 mode: running fp32 layer-1 pre-activations
@@ -582,6 +592,7 @@ class Bundle:
             rng_state=s.rng_state, status=s.status, diverged_epoch=s.diverged_epoch,
             train_error=list(s.train_error), test_error=list(s.test_error), dual=dual,
             validation_error=list(s.validation_error), best_validation_error=net.best_validation,
+            curves={k: list(v) for k, v in s.curves.items()},
             weight_sq=wsq, bias_sq=bsq,
             input_offset=None if self.offset is None else self.offset.detach().to("cpu").clone(),
             bf16_sum=running_sum,
@@ -866,6 +877,18 @@ class Bundle:
                 v.mul_(b2).addcmul_(gr, gr, value=1.0 - b2)
                 w.add_((m / v.sqrt().div_(net_rbc2).add_(eps)).mul_(rate).div_(net_bc1))
 
+    def _curves(self, acts: list[torch.Tensor], due: list[bool]) -> dict[str, list[float]]:
+        """Each followed routine on each held-out split, per net (NaN for a net not due), from this
+        epoch's outputs ``acts[-2]`` (probabilities for softmax outputs)."""
+        y = acts[-2]  # (N, outputs, n_all)
+        out: dict[str, list[float]] = {}
+        for split, cols in self._splits:
+            ys = y[:, :, cols].transpose(1, 2).double().cpu().numpy()  # (N, exemplars, outputs)
+            for r in self.routines:
+                values = CURVES[r](ys, self._curve_targets[split]).tolist()
+                out[curve_key(r, split)] = [v if d else math.nan for v, d in zip(values, due)]
+        return out
+
     def _batch_steps(self) -> None:
         """One epoch of mini-batches: the training exemplars in this epoch's order, a step per batch.
 
@@ -977,6 +1000,7 @@ class Bundle:
         va = [v if d else math.nan for v, d in zip(va, due)]
         split = self.n_val > 0
         sel = va if split else te  # what picks the best epoch
+        curves = self._curves(acts, due) if self.routines and any(due) else {}
         ended: list[tuple[str, NetStatus]] = []
         gone: set[int] = set()
         improved: list[int] = []
@@ -984,6 +1008,10 @@ class Bundle:
             if not math.isfinite(tr[j]) or (due[j] and not (math.isfinite(te[j]) and math.isfinite(sel[j]))):
                 self._end(j, NetStatus.DIVERGED, ended, gone)
                 continue
+            history = net.state.curves
+            for key in dict.fromkeys([*self._curve_keys, *history]):  # a new routine's curve starts NaN
+                history.setdefault(key, [math.nan] * len(net.state.train_error)).append(
+                    curves[key][j] if key in curves else math.nan)
             net.state.train_error.append(tr[j])
             net.state.test_error.append(te[j])
             if split:
@@ -1018,6 +1046,7 @@ class Bundle:
             best_test_error=tuple(net.best_test for net in self.nets),
             validation_error=tuple(va) if split and any(due) else None,
             best_validation_error=tuple(net.best_validation for net in self.nets) if split else (),
+            curves={k: tuple(v) for k, v in curves.items()},
         )
         directive = on_epoch(report) if on_epoch is not None else None
         if directive is not None and (directive.stop or directive.prune):

@@ -100,6 +100,8 @@ def states_to_bytes(states: Sequence[NetState]) -> bytes:
         tensors[f"{p}test_error"] = np.asarray(s.test_error, dtype=np.float64)
         if s.validation_error:  # only where its data had a validation split
             tensors[f"{p}validation_error"] = np.asarray(s.validation_error, dtype=np.float64)
+        for key, values in s.curves.items():  # fitness routines' curves, where it followed any
+            tensors[f"{p}curve.{key}"] = np.asarray(values, dtype=np.float64)
         if s.dual is not None:
             for name in DUAL:
                 tensors[f"{p}dual.{name}"] = getattr(s.dual, name)
@@ -151,6 +153,7 @@ def _state(i: int, r: NetSummary, n: dict[str, Any], tensors: dict[str, torch.Te
         best_test_error=r.best_test_error, status=r.status, diverged_epoch=r.diverged_epoch,
         train_error=r.train_error, test_error=r.test_error, dual=dual, input_offset=tensors.get(f"{p}input_offset"),
         bf16_sum=bf16_sum, validation_error=r.validation_error, best_validation_error=r.best_validation_error,
+        curves=r.curves,
         **{name: [tensors[f"{p}{name}.{l}"] for l in range(r.spec.depth)] for name in LISTS},
         **{name: [tensors[f"{p}{name}.{l}"] for l in range(r.spec.depth)] for name in ADAM_LISTS
            if f"{p}{name}.0" in tensors},

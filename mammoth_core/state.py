@@ -62,6 +62,7 @@ import torch
 
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.data.dataset import Dataset
+from mammoth_core.fitness import at_best
 from mammoth_core.job import (EngineMode, LrScale, NetJob, NetStatus, OfJob, Precision, TrainConfig, adjustments,
                               bundle_key, lr_factor)
 from mammoth_core.spec import MLPSpec
@@ -160,11 +161,18 @@ class NetState(OfJob):
     # adam: the second moments (the first are weight_velocity / bias_velocity); empty for sgd
     weight_sq: list[torch.Tensor] = field(default_factory=list)
     bias_sq: list[torch.Tensor] = field(default_factory=list)
+    # fitness routines followed as curves (Bundle's ``routines``), by "routine:split" (see
+    # mammoth_core.fitness.curve_key): one value per epoch like test_error, NaN where not evaluated
+    curves: dict[str, list[float]] = field(default_factory=dict)
 
     @property
     def selection_error(self) -> float:
         """The error that picked ``best_epoch``: validation where the data had a split, else test."""
         return self.best_validation_error if self.validation_error else self.best_test_error
+
+    def fitness_at_best(self) -> dict[str, float]:
+        """Each routine's value at the best epoch, on the split that selected it (see :func:`mammoth_core.fitness.at_best`)."""
+        return at_best(self.curves, self.best_epoch, bool(self.validation_error))
 
     @property
     def weight_adjustments_to_best(self) -> int | None:
@@ -210,6 +218,7 @@ class EpochReport:
     best_test_error: tuple[float, ...] = ()  # per net: test error at its best epoch so far, this one's included (inf: none)
     validation_error: tuple[float, ...] | None = None
     best_validation_error: tuple[float, ...] = ()
+    curves: dict[str, tuple[float, ...]] = field(default_factory=dict)  # per "routine:split", per net (NaN: not due)
 
     @property
     def best_selection_error(self) -> tuple[float, ...]:

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from mammoth_core.exceptions import CheckpointError, SpecError
+from mammoth_core.fitness import at_best
 from mammoth_core.job import NetJob, NetStatus, OfJob, TrainConfig
 from mammoth_core.spec import MLPSpec
 
@@ -54,6 +55,13 @@ class NetSummary(OfJob):
     test_error: list[float]  # NaN where the test set was not evaluated
     validation_error: list[float] = field(default_factory=list)  # likewise; empty: its data had no split
     best_validation_error: float = math.inf  # at best_epoch (inf: no split, or not evaluated yet)
+    # fitness routines' curves on the held-out splits, by "routine:split" (NaN where not evaluated)
+    curves: dict[str, list[float]] = field(default_factory=dict)
+
+    def fitness_at_best(self) -> dict[str, float]:
+        """Each routine's value at the best epoch on the split that selected it (validation where
+        the data had one, else test): what choosers rank on. Empty before any evaluation."""
+        return at_best(self.curves, self.best_epoch, bool(self.validation_error))
 
 
 @dataclass(frozen=True)
@@ -166,6 +174,8 @@ def _summary(i: int, n: dict[str, Any], h: Header, blob: bytes, source: str, fin
             test_error=h.array(blob, f"{p}test_error").tolist(),
             validation_error=h.array(blob, f"{p}validation_error").tolist() if f"{p}validation_error" in h.tensors else [],
             best_validation_error=float(n.get("best_validation_error", "inf")),
+            curves={name[len(p) + 6:]: h.array(blob, name).tolist() for name in h.tensors
+                    if name.startswith(f"{p}curve.")},
         )
         _check(where, summary, n, p, h.tensors, lambda name: h.tensors[name].code in finite or bool(
             np.isfinite(h.array(blob, name)).all()))
@@ -197,6 +207,9 @@ def _check(where: str, r: NetSummary, n: Mapping[str, Any], p: str, tensors: Map
         raise CheckpointError(f"{where}: train and test histories differ in length")
     if r.validation_error and len(r.validation_error) != len(r.train_error):
         raise CheckpointError(f"{where}: train and validation histories differ in length")
+    for key, values in r.curves.items():
+        if len(values) != len(r.train_error):
+            raise CheckpointError(f"{where}: the {key} curve and the train history differ in length")
     if math.isnan(r.best_validation_error):
         raise CheckpointError(f"{where}: best validation error is NaN")
     if r.epoch < 0 or (r.best_epoch is not None and not 0 <= r.best_epoch <= r.epoch):

@@ -56,12 +56,14 @@ def train(
     engine: EngineMode = "auto",
     device: str | torch.device = "cpu",
     max_bundle: int | None = None,
+    routines: Sequence[str] = (),
 ) -> list[NetState]:
     """Train nets (fresh jobs or resumed states) on one data set; return their final states.
 
     Compatible nets (same inputs, outputs, depth, activations, eval interval, optimizer kind, loss
     and mini-batching; mini-batch nets also at the same epoch) train together in fused bundles; each follows the trajectory it would follow alone. Returned states are in
-    the order given.
+    the order given. ``routines``: fitness routines (:data:`mammoth_core.fitness.CURVES`) to follow as
+    curves on the held-out splits at every evaluated epoch (:attr:`NetState.curves`).
     """
     dtype = torch.float64 if precision == "fp64" else torch.float32
     states = [n if isinstance(n, NetState) else init_state(n, dtype) for n in nets]
@@ -76,7 +78,8 @@ def train(
     for group in groups.values():
         size = max_bundle or len(group)
         for i in range(0, len(group), size):
-            bundle = Bundle(group[i : i + size], data, precision=precision, engine=engine, device=device)
+            bundle = Bundle(group[i : i + size], data, precision=precision, engine=engine, device=device,
+                            routines=routines)
             for s in bundle.run(on_epoch=on_epoch, on_checkpoint=on_checkpoint):
                 done[s.net_id] = s
     return [done[s.net_id] for s in states]

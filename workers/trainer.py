@@ -399,7 +399,7 @@ class _Trainer:
             if not running:
                 break
             out = train(running, data, on_epoch=self.on_epoch, on_checkpoint=self.on_checkpoint,
-                        precision=a.precision, engine=a.engine, device=a.device)
+                        precision=a.precision, engine=a.engine, device=a.device, routines=a.routines)
             by_id = {s.net_id: s for s in out}
             states = [by_id.get(s.net_id, s) for s in states]
             if any(s.status is NetStatus.RUNNING for s in states):  # paused: a checkpoint, a release, or time

@@ -257,6 +257,7 @@ class SendAssign:
     device: str = "cpu"  # which of the worker's devices (the Executor's choice)
     judge_epochs: tuple[int, ...] = ()  # where the stage's pruner judges its nets
     prune_nets: tuple[str, ...] = ()  # nets it pruned while they waited: ended at the first epoch
+    routines: tuple[str, ...] = ()  # the stage's built-in fitness routines, followed as curves
 
 
 @dataclass(frozen=True)

@@ -67,6 +67,7 @@ from angel.outcomes import OK
 from angel.pruning import Judge, Verdict, replay
 from angel.ranking import new_best, repeat_value, selection_error
 from angel.store import NetPhase
+from mammoth_core.fitness import CURVES
 from mammoth_core.job import config_record
 from mammoth_core.summary import NetSummary
 
@@ -385,7 +386,8 @@ class MonitorState:
         self._prune_sent.update(((job.job_id, n), self.now) for n in pruned)
         self._out.append(SendAssign(ev.worker_id, book.run_id, job.job_id, specs, data, job.resume_file, ev.queued,
                                     made.precision, made.engine, ev.device,
-                                    tuple(sorted(judge.epochs)) if judge is not None else (), pruned))
+                                    tuple(sorted(judge.epochs)) if judge is not None else (), pruned,
+                                    tuple(r for r in made.fitness if r in CURVES)))
 
     def _config(self, n: NetEntry) -> dict[str, float | int | str | bool | None]:
         return config_record(n.made.job.config)  # an sgd net's as before the newer rules existed
@@ -698,17 +700,23 @@ class MonitorState:
         # the complete fitness curves, from the states themselves (exactly once per net): rows of
         # (net, epoch), net by net, a few thousand to an event
         rows: list[tuple[str, int, float, float | None, int, float | None]] = []
+        keys = list(dict.fromkeys(k for s in ended for k in s.curves))  # fitness routines' curves, if any
+        curves: list[list[float | None]] = [[] for _ in keys]
         for s in ended:
             c = s.spec.connections * s.job.config.updates_per_epoch  # a mini-batch epoch counts its updates
             val = s.validation_error or [math.nan] * len(s.train_error)  # a validation curve where its data had a set
             rows += [(s.net_id, e, tr, None if math.isnan(te) else te, c * e, None if math.isnan(v) else v)
                      for e, (tr, te, v) in enumerate(zip(s.train_error, s.test_error, val))]
+            for k, out in zip(keys, curves):
+                out += [None if math.isnan(v) else v for v in s.curves.get(k, [math.nan] * len(s.train_error))]
         split = any(s.validation_error for s in ended)
         for i in range(0, len(rows), FITNESS_ROWS_PER_EVENT):
             net_ids, epochs, train, test, wa, va = zip(*rows[i:i + FITNESS_ROWS_PER_EVENT])
             self._log(book, E.Fitness(run_id=book.run_id, net_ids=list(net_ids), bundle_id=job.bundle_id,
                                       epochs=list(epochs), train_error=list(train), test_error=list(test),
-                                      weight_adjustments=list(wa), validation_error=list(va) if split else None))
+                                      weight_adjustments=list(wa), validation_error=list(va) if split else None,
+                                      curves={k: c[i:i + FITNESS_ROWS_PER_EVENT] for k, c in zip(keys, curves)}
+                                      or None))
         results, stopped, diverged, pruned, told = [], [], [], [], []
         for s in ended:
             n = book.nets[s.net_id]

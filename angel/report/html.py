@@ -166,7 +166,21 @@ def _best(r: Report) -> str:
         "error across repeats (a failed repeat counts as infinitely bad), and that architecture's best repeat. "
         "Picked on: the set whose error chose best epochs and winners (test: no validation set, so the test "
         "errors shown are optimistic); the errors shown are test errors at the picked epochs, relative; weight "
-        "adjustments to peak = connections x best epoch."))
+        "adjustments to peak = connections x best epoch.")) + _by_routine(r)
+
+
+def _by_routine(r: Report) -> str:
+    """Per stage and fitness routine the Trainer followed, the net that routine ranks first."""
+    rows = [(b.stage, name, b.selected_on, p.net_id, p.best_epoch,
+             "—" if p.fitness_selected.get(name) is None else f"{p.fitness_selected[name]:.4g}",
+             "—" if p.fitness.get(name) is None else f"{p.fitness[name]:.4g}")
+            for b in r.best for name, p in b.by_routine.items()]
+    if not rows:
+        return ""
+    return "<h3>Best nets per fitness routine</h3>" + _table(
+        ("Stage", "Routine", "Picked on", "Net", "Best epoch", "On the picking set", "On test"), rows,
+        numeric=(4, 5, 6), caption="Each net at its best epoch (picked by its error on the set in 'Picked on'); "
+        "ranked by the routine's value on that set, reported also on the test set.")
 
 
 def _repeats(r: Report, pngs: Mapping[str, Path], interactive: bool) -> str:

@@ -117,7 +117,7 @@ def surface_png(s: FitnessSurface, path: str | Path) -> Path:
     ax.set_xlabel("epochs")
     ax.set_ylabel("hidden units")
     ax.set_yticks(hidden if len(hidden) <= 12 else hidden[:: math.ceil(len(hidden) / 12)])
-    ax.set_zlabel("relative summed error" if s.relative_to != "none" else "SSE")
+    ax.set_zlabel(_z_axis(s))
     ax.set_title("mean test error over repeats", fontsize=9)
     ax.view_init(elev=28, azim=-125)
 
@@ -323,7 +323,7 @@ def surface_figure(s: FitnessSurface) -> Any:
         title={"text": s.label, "font": {"size": 13}}, height=560, margin={"l": 0, "r": 0, "t": 40, "b": 0},
         legend={"x": 0, "y": 1},
         scene={"xaxis": {"title": {"text": "epochs"}}, "yaxis": {"title": {"text": "hidden units"}, "dtick": 1},
-               "zaxis": {"title": {"text": "relative error" if s.relative_to != "none" else "SSE"}},
+               "zaxis": {"title": {"text": _z_axis(s)}},
                "camera": {"eye": {"x": -1.6, "y": -1.6, "z": 0.9}}},
     )
     return fig
@@ -402,3 +402,12 @@ def pareto_figure(b: StageBest) -> Any:
                       xaxis={"title": {"text": "mean weight adjustments trained"}, "type": "log"},
                       yaxis={"title": {"text": "mean best test error (relative)"}})
     return fig
+
+
+def _z_axis(s: FitnessSurface) -> str:
+    """A surface's z axis in a few words: its routine, or its error (SSE or cross-entropy)."""
+    if s.routine:
+        return s.routine.replace("_", " ")
+    if s.loss == "cross_entropy":
+        return "cross-entropy / exemplar" if s.relative_to != "none" else "cross-entropy"
+    return "relative summed error" if s.relative_to != "none" else "SSE"

@@ -68,7 +68,9 @@ def _wa(p: NetPick | None) -> str:
 
 
 def best_table(report: Report) -> Table:
-    t = Table(title="Best nets per stage", caption=f"Errors: summed squared test error / ({report.relative_to}) at "
+    t = Table(title="Best nets per stage", caption=f"Errors: each stage's summed test error (squared error; "
+              "cross-entropy where its train.loss is cross_entropy) / "
+              f"({report.relative_to}) at "
               "each net's best epoch; picked on: the set that chose best epochs and winners (test: no validation "
               "set, so those test errors are optimistic); consistent = lowest mean best error across repeats. "
               "Weight adjustments to peak = connections x best epoch.", caption_justify="left")
@@ -79,6 +81,24 @@ def best_table(report: Report) -> Table:
         thesis = f"{b.thesis.hidden} hidden @ {b.thesis.epochs} ({b.thesis.section})" if b.thesis else ""
         t.add_row(escape(f"{b.stage} ({b.kind})"), str(b.nets), b.selected_on, net_at(b.best), _wa(b.best),
                   consistent_text(b), net_at(b.consistent), _wa(b.consistent), escape(thesis))
+    return t
+
+
+def routine_table(report: Report) -> Table | None:
+    """Per stage and fitness routine the Trainer followed: the net with the lowest value at its best
+    epoch on the set that selected it, and its test value there (None: no stage has any)."""
+    rows = [(b, r, p) for b in report.best for r, p in b.by_routine.items()]
+    if not rows:
+        return None
+    t = Table(title="Best nets per fitness routine", caption="Each net at its best epoch (picked by its error on "
+              "the set in 'Picked on'); ranked by the routine's value on that set, reported also on the test set.",
+              caption_justify="left")
+    for col in ("Stage", "Routine", "Picked on", "Net", "Best epoch", "On the picking set", "On test"):
+        t.add_column(col, justify="right" if col in ("Best epoch", "On the picking set", "On test") else "left")
+    for b, r, p in rows:
+        sel, test = p.fitness_selected.get(r), p.fitness.get(r)
+        t.add_row(escape(b.stage), escape(r), b.selected_on, escape(p.net_id), str(p.best_epoch),
+                  "—" if sel is None else f"{sel:.4g}", "—" if test is None else f"{test:.4g}")
     return t
 
 
@@ -276,6 +296,9 @@ def report_renderables(report: Report) -> list[RenderableType]:
         out.append(caution)
     if report.best:
         out.append(best_table(report))
+        per_routine = routine_table(report)
+        if per_routine is not None:
+            out.append(per_routine)
     if report.surfaces:
         out.append(surface_table(report))
     for c in report.costs:

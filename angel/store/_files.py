@@ -345,7 +345,7 @@ class _Writer:
         if isinstance(event, Fitness):
             self.fitness.append(
                 seq, event.net_ids, event.epochs, event.train_error, event.test_error, event.weight_adjustments,
-                event.validation_error,
+                event.validation_error, event.curves,
             )
         elif isinstance(event, NetsChosen):
             self.nets.write(b"".join(c.model_dump_json().encode() + b"\n" for c in event.nets))
@@ -729,7 +729,7 @@ def _rebuild_fitness_segment(run_dir: Path, n: int, events: Path) -> None:
             e = rec.event
             if isinstance(e, Fitness):
                 w.append(rec.sequence, e.net_ids, e.epochs, e.train_error, e.test_error, e.weight_adjustments,
-                         e.validation_error)
+                         e.validation_error, e.curves)
         w.close()
 
     atomic_write(final, rebuild)

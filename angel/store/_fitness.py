@@ -17,6 +17,9 @@ Segment layout (little-endian)::
                    (NaN: not evaluated / not finite); `seq` is the fitness event's MCAP sequence
     kind 3, ROWS_V: the same with a validation_error f64 column after test_error, for an event of
                    nets whose data has a validation set (kind 2 rows read with NaN there)
+    kind 4, CURVE: one fitness routine's curve for the rows of the ROWS/ROWS_V block just before:
+                   u32 name length | the name ("classification_error:test"), padded to 8 | `count`
+                   f64 values (NaN: not evaluated); rows without one read NaN there
 
 One ROWS block per fitness event (one bundle epoch), so reading is a few numpy ``frombuffer`` calls
 per bundle epoch and one sort, not a parse per row. A reader stops at the first block that is
@@ -29,8 +32,8 @@ import json
 import os
 import struct
 import zlib
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
@@ -46,7 +49,7 @@ FILE_MAGIC = b"ANGLFIT1"
 _FILE_HEADER = struct.Struct("<8sII")
 _BLOCK = struct.Struct("<4sB3xIIII")
 _BLOCK_MAGIC = b"AFB1"
-_NAMES, _ROWS, _ROWS_V = 1, 2, 3
+_NAMES, _ROWS, _ROWS_V, _CURVE = 1, 2, 3, 4
 _ROW_BYTES = 8 + 8 + 8 + 4 + 4
 _COLUMNS = ("train_error", "test_error", "validation_error", "weight_adjustments", "net", "epoch")
 _DTYPES = ("<f8", "<f8", "<f8", "<i8", "<i4", "<i4")
@@ -92,9 +95,10 @@ class FitnessWriter:
         test_error: Sequence[float | None] | npt.ArrayLike,
         weight_adjustments: Sequence[int] | npt.ArrayLike,
         validation_error: Sequence[float | None] | npt.ArrayLike | None = None,
+        curves: Mapping[str, Sequence[float | None]] | None = None,
     ) -> None:
         """Append one bundle epoch (a NAMES block first if it brings new nets) and flush; a ROWS_V
-        block where the event has validation errors."""
+        block where the event has validation errors, then a CURVE block per fitness routine's curve."""
         index = self._index
         new = [n for n in net_ids if n not in index]
         if new:
@@ -112,6 +116,10 @@ class FitnessWriter:
             np.asarray(epochs, dtype="<i4").reshape(n),
         )
         self._write(_ROWS if validation_error is None else _ROWS_V, seq, n, b"".join(c.tobytes() for c in cols))
+        for key, values in (curves or {}).items():
+            name = key.encode()
+            head = struct.pack("<I", len(name)) + name
+            self._write(_CURVE, seq, n, head + b" " * (-len(head) % 8) + _floats(values, n).tobytes())
         self.blocks += 1
         self._f.flush()
 
@@ -155,6 +163,7 @@ class FitnessSegment:
     valid_bytes: int
     size: int
     problem: str | None
+    curves: dict[str, F64] = field(default_factory=dict)  # fitness routines' curves, NaN where a row has none
 
 
 def read_fitness_segment(path: Path) -> FitnessSegment:
@@ -167,6 +176,9 @@ def read_fitness_segment(path: Path) -> FitnessSegment:
     seqs: list[int] = []
     ends: list[int] = []
     cols: list[list[np.ndarray]] = [[] for _ in _COLUMNS]
+    curves: dict[str, list[tuple[int, F64]]] = {}  # name -> (first row, values) per CURVE block
+    rows = 0  # rows read so far
+    last = (0, 0)  # (first row, count) of the last rows block
     problem: str | None = None
     pos = 0
     if len(blob) < _FILE_HEADER.size or blob[:8] != FILE_MAGIC:
@@ -181,7 +193,7 @@ def read_fitness_segment(path: Path) -> FitnessSegment:
             magic, kind, seq, count, length, crc = _BLOCK.unpack_from(blob, pos)
             start = pos + _BLOCK.size
             end = start + length
-            if magic != _BLOCK_MAGIC or kind not in (_NAMES, _ROWS, _ROWS_V):
+            if magic != _BLOCK_MAGIC or kind not in (_NAMES, _ROWS, _ROWS_V, _CURVE):
                 problem = f"bad block at byte {pos}"
                 break
             if end > len(blob):
@@ -198,6 +210,16 @@ def read_fitness_segment(path: Path) -> FitnessSegment:
                     problem = f"unreadable names in block at byte {pos}"
                     break
                 names.extend(new)
+            elif kind == _CURVE:
+                size = int.from_bytes(payload[:4], "little") if length >= 4 else length
+                o = 4 + size + (-(4 + size) % 8)
+                if count != last[1] or o + 8 * count > length:
+                    problem = f"bad curve block at byte {pos}"
+                    break
+                name = bytes(payload[4:4 + size]).decode(errors="replace")
+                curves.setdefault(name, []).append((last[0], np.frombuffer(blob, dtype="<f8", count=count,
+                                                                           offset=start + o)))
+                ends[-1] = end  # an event's rows and its curves end together
             else:
                 if length < count * (_ROW_BYTES + 8 * (kind == _ROWS_V)):
                     problem = f"short rows block at byte {pos}"
@@ -211,8 +233,11 @@ def read_fitness_segment(path: Path) -> FitnessSegment:
                     o += count * np.dtype(dt).itemsize
                 seqs.append(seq)
                 ends.append(end)
+                last = (rows, count)
+                rows += count
             pos = end
     train, test, val, wadj, net, epoch = (np.concatenate(c) if c else np.empty(0, d) for c, d in zip(cols, _DTYPES))
+    full = _spread(curves, rows)
     return FitnessSegment(
         path=path,
         names=names,
@@ -227,7 +252,18 @@ def read_fitness_segment(path: Path) -> FitnessSegment:
         valid_bytes=pos,  # the end of the file, or the start of the first bad block
         size=len(blob),
         problem=problem,
+        curves=full,
     )
+
+
+def _spread(parts: Mapping[str, list[tuple[int, F64]]], rows: int) -> dict[str, F64]:
+    """Each curve as one column over all ``rows``, from its (first row, values) pieces; NaN elsewhere."""
+    out: dict[str, F64] = {}
+    for name, pieces in parts.items():
+        col = out[name] = np.full(rows, np.nan)
+        for first, values in pieces:
+            col[first:first + len(values)] = values
+    return out
 
 
 class FitnessSegmentBuilder:
@@ -240,6 +276,8 @@ class FitnessSegmentBuilder:
         self._index: dict[str, int] = {}
         self._seqs: list[int] = []
         self._cols: list[list[np.ndarray]] = [[] for _ in _COLUMNS]
+        self._curves: dict[str, list[tuple[int, F64]]] = {}
+        self._rows = 0
 
     def append(
         self,
@@ -250,9 +288,13 @@ class FitnessSegmentBuilder:
         test_error: Sequence[float | None] | npt.ArrayLike,
         weight_adjustments: Sequence[int] | npt.ArrayLike,
         validation_error: Sequence[float | None] | npt.ArrayLike | None = None,
+        curves: Mapping[str, Sequence[float | None]] | None = None,
     ) -> None:
         """One bundle epoch, as :meth:`FitnessWriter.append`."""
         n = len(net_ids)
+        for key, values in (curves or {}).items():
+            self._curves.setdefault(key, []).append((self._rows, _floats(values, n)))
+        self._rows += n
         for name in net_ids:
             self._index.setdefault(name, len(self._index))
         cols = (
@@ -273,7 +315,7 @@ class FitnessSegmentBuilder:
         return FitnessSegment(
             path=self.path, names=list(self._index), seqs=list(self._seqs), block_ends=[], net=net, epoch=epoch,
             train_error=train, test_error=test, validation_error=val, weight_adjustments=wadj, valid_bytes=0,
-            size=0, problem=None,
+            size=0, problem=None, curves=_spread(self._curves, self._rows),
         )
 
 
@@ -287,6 +329,17 @@ class NetCurve:
     test_error: F64
     weight_adjustments: I64
     validation_error: F64 | None = None  # None: its data had no validation set
+    curves: dict[str, F64] = field(default_factory=dict)  # fitness routines' curves by "routine:split"
+
+    def routine(self, name: str, split: str | None = None) -> F64 | None:
+        """A fitness routine's curve on ``split`` (default: the one it is selected on), NaN where not
+        evaluated; None where the net has none. ``sse`` is the error itself where no curve of it
+        was kept (a stage whose loss is sse)."""
+        split = split or self.selected_on
+        got = self.curves.get(f"{name}:{split}")
+        if got is None and name == "sse" and not any(k.startswith("sse:") for k in self.curves):
+            return self.validation_error if split == "validation" else self.test_error
+        return got
 
     @property
     def selected_on(self) -> str:
@@ -326,6 +379,7 @@ class FitnessTable:
     test_error: F64
     weight_adjustments: I64
     validation_error: F64 | None = None  # NaN where a net has none; None: no net of the run has one
+    curves: dict[str, F64] = field(default_factory=dict)  # fitness routines' curves, NaN where a row has none
 
     def __len__(self) -> int:
         return len(self.net_ids)
@@ -353,11 +407,14 @@ class FitnessTable:
         val = None if self.validation_error is None else self.validation_error[s]
         if val is not None and np.isnan(val).all():
             val = None  # this net's data had no validation set
-        return NetCurve(net_id, self.epoch[s], self.train_error[s], self.test_error[s], self.weight_adjustments[s], val)
+        curves = {k: v[s] for k, v in self.curves.items() if not np.isnan(v[s]).all()}
+        return NetCurve(net_id, self.epoch[s], self.train_error[s], self.test_error[s], self.weight_adjustments[s], val,
+                        curves)
 
     def matrix(self, column: str = "test_error") -> F64:
-        """``(nets, max epoch + 1)`` array of a column, NaN where a net has no row (surfaces)."""
-        values = getattr(self, column)
+        """``(nets, max epoch + 1)`` array of a column (or of a routine's curve, ``"classification_error:test"``),
+        NaN where a net has no row (surfaces)."""
+        values = self.curves.get(column, np.full(self.rows, np.nan)) if ":" in column else getattr(self, column)
         if values is None:  # no validation set in this run
             values = np.full(self.rows, np.nan)
         out = np.full((len(self.net_ids), int(self.epoch.max()) + 1 if self.rows else 0), np.nan)
@@ -378,6 +435,8 @@ class FitnessTable:
         test: list[F64] = [np.empty(0)]
         val: list[F64] = [np.empty(0)]
         wadj: list[I64] = [np.empty(0, np.int64)]
+        keys = list(dict.fromkeys(k for seg in segs for k in seg.curves))
+        curves: dict[str, list[F64]] = {k: [np.empty(0)] for k in keys}
         for seg in segs:
             local = np.fromiter((names.setdefault(n, len(names)) for n in seg.names), np.int64, len(seg.names))
             ok = seg.net < len(local)  # rows beyond the segment's names were cut off by a tear
@@ -387,14 +446,17 @@ class FitnessTable:
             test.append(seg.test_error[ok])
             val.append(seg.validation_error[ok])
             wadj.append(seg.weight_adjustments[ok])
+            for k in keys:
+                curves[k].append(seg.curves[k][ok] if k in seg.curves else np.full(int(ok.sum()), np.nan))
         return cls._build(
             list(names), np.concatenate(nets), np.concatenate(epochs), np.concatenate(train),
             np.concatenate(test), np.concatenate(wadj), np.concatenate(val),
+            {k: np.concatenate(v) for k, v in curves.items()},
         )
 
     @classmethod
     def _build(cls, names: list[str], net: I64, epoch: I32, train: F64, test: F64, wadj: I64,
-               val: F64 | None = None) -> FitnessTable:
+               val: F64 | None = None, curves: Mapping[str, F64] | None = None) -> FitnessTable:
         # stable sort by (net, epoch): among duplicates the later row comes last, and is kept
         order = np.lexsort((epoch, net))
         net, epoch = net[order], epoch[order]
@@ -415,7 +477,8 @@ class FitnessTable:
         np.cumsum(counts, out=offsets[1:])
         kept = None if val is None or np.isnan(val).all() else val[keep]
         return cls(
-            tuple(names), offsets, epoch[last].astype(np.int32), train[keep], test[keep], wadj[keep], kept
+            tuple(names), offsets, epoch[last].astype(np.int32), train[keep], test[keep], wadj[keep], kept,
+            {k: v[keep] for k, v in (curves or {}).items() if not np.isnan(v[keep]).all()},
         )
 
 

@@ -187,7 +187,7 @@ def verify_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_DATA_BYTES,
                         if first is None or index < first[0]:  # Fortran order: a later chunk may hold it
                             first = (index, value)
                 if kept is not None:
-                    kept.append(np.asarray(values, dtype=np.float32).ravel())
+                    kept.append(np.asarray(values, dtype=np.float64).ravel())
                 done += values.nbytes
                 if time.monotonic() > deadline:
                     raise DataError(f"checking its values took longer than {time_limit_s:g} s; stopped after "
@@ -197,7 +197,7 @@ def verify_npz(path: str | os.PathLike[str], *, max_bytes: int = MAX_DATA_BYTES,
                 raise DataError(f"{bad:,} non-finite value{'s' * (bad != 1)} (NaN or Inf); first at exemplar "
                                 f"{row}, column {col}: {_describe(first[1])}", source=src, array=arr.key)
             if kept is not None and classes:
-                t = (np.concatenate(kept) if kept else np.zeros(0, np.float32)).reshape(
+                t = (np.concatenate(kept) if kept else np.zeros(0)).reshape(
                     arr.shape, order="F" if arr.fortran else "C")
                 classes = bool((t >= 0).all() and np.allclose(t.sum(1, dtype=np.float64), 1.0, rtol=0, atol=1e-6))
     return replace(info, class_targets=classes)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import json
 import os
 import zipfile
@@ -160,9 +162,17 @@ def test_verify_passes_good_files_plain_compressed_and_chunked(tmp_path: Path, m
 
     for compress in (False, True):
         p = save_npz(_data(), tmp_path / f"ok-{compress}.npz", compress=compress)
-        assert npz.verify_npz(p) == inspect_npz(p)
+        verified = npz.verify_npz(p)
+        assert verified == replace(inspect_npz(p), class_targets=False)  # its targets are no class labels
+        assert inspect_npz(p).class_targets is None  # the headers alone cannot say
     monkeypatch.setattr(npz, "_CHUNK_BYTES", 12)  # 3 values a chunk: rows split across chunks
     assert npz.verify_npz(p).n_train == 30
+    d = _data()
+    for split in ("train", "test"):  # one-hot labels, in C and in Fortran order, read chunk by chunk
+        t = torch.nn.functional.one_hot(torch.arange(getattr(d, f"n_{split}")) % d.n_outputs, d.n_outputs).float()
+        d = replace(d, **{f"{split}_targets": t if split == "train" else t.t().contiguous().t()})
+    labels = save_npz(d, tmp_path / "labels.npz")
+    assert npz.verify_npz(labels).class_targets is True
     assert load_npz(p).content_hash() == _data().content_hash()
 
 

@@ -190,3 +190,50 @@ def test_sgd_nets_of_the_thesis_are_recorded_as_before() -> None:
     assert not {"loss", "batch", "weight_decay", "schedule", "optimizer", "beta1", "updates_per_epoch"} & set(rec)
     assert config_record(TrainConfig(batch=8, updates_per_epoch=3))["updates_per_epoch"] == 3
     assert TrainConfig(**config_record(replace(CE, batch=8, schedule="cosine"))) == replace(CE, batch=8, schedule="cosine")
+
+
+def test_fitness_routines_are_curves_of_the_held_out_sets() -> None:
+    """The engine follows each routine on the validation and test sets at every evaluated epoch,
+    from the very outputs of that epoch's weights: the last value is the routine on the final
+    weights, the best epoch's on the best ones; the curves checkpoint and resume bit for bit."""
+    from mammoth_core import fitness
+    from mammoth_core.mlp import forward
+
+    data = class_data(n_train=120).with_validation(0.25)
+    cfg = replace(CE, max_epochs=20, eval_every=4, batch=30)
+    jobs = [NetJob("a", _softmax(12, 3, 4), 1, cfg), NetJob("b", _softmax(12, 6, 4), 2, cfg)]
+    routines = ("classification_error", "sse", "no_such_routine")
+    got = train(jobs, data, routines=routines)
+    for s in got:
+        assert set(s.curves) == {f"{r}:{split}" for r in ("classification_error", "sse") for split in fitness.SPLITS}
+        for key, values in s.curves.items():
+            assert len(values) == len(s.train_error) == 21
+            assert [math.isfinite(v) for v in values] == [e % 4 == 0 for e in range(21)], key
+        for (w, b), e in ((s.model(), 20), (s.best_model(), s.best_epoch)):
+            assert e is not None
+            for split, x, t in (("validation", data.validation_inputs, data.validation_targets),
+                                ("test", data.test_inputs, data.test_targets)):
+                assert x is not None and t is not None
+                y = forward(w, b, s.spec.activations, x).double().numpy()
+                for r in ("classification_error", "sse"):
+                    want = float(fitness.CURVES[r](y, t.double().numpy()))
+                    assert math.isclose(s.curves[f"{r}:{split}"][e], want, rel_tol=1e-5, abs_tol=1e-9), (r, split, e)
+        at = s.fitness_at_best()
+        assert at == {r: s.curves[f"{r}:validation"][s.best_epoch] for r in ("classification_error", "sse")}
+    # the curves travel in checkpoints and a resumed net continues them exactly
+    paused = Bundle([init_state(j) for j in jobs], data, routines=routines).run(
+        on_epoch=lambda r: Directive(pause=True) if r.epoch == 9 else None)
+    resumed = {s.net_id: s for s in train(states_from_bytes(states_to_bytes(paused)), data, routines=routines)}
+    for s in got:
+        r = resumed[s.net_id]
+        assert_identical(s, r)
+        assert set(r.curves) == set(s.curves)
+        for key in s.curves:
+            assert torch.equal(torch.tensor(r.curves[key]).nan_to_num(-1.0), torch.tensor(s.curves[key]).nan_to_num(-1.0))
+
+
+def test_a_stage_whose_loss_is_sse_keeps_no_second_copy_of_it() -> None:
+    data = teacher_data()
+    s = train([NetJob("a", MLPSpec((20, 3, 5)), 1, TrainConfig(max_epochs=5))], data,
+              routines=("sse", "classification_error"))[0]
+    assert set(s.curves) == {"classification_error:test"}  # no validation set: the test set only

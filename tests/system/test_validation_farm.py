@@ -95,8 +95,9 @@ def _adam_run(tmp_path: Path, farm: Farm) -> None:
 
 def _rules_run(tmp_path: Path, farm: Farm) -> None:
     """Cross-entropy on softmax outputs, Adam on mini-batches, weight decay and a cosine schedule on
-    the digits: the rules travel with the nets, the farm's curves are the library's, and a result
-    counts each mini-batch update as a weight adjustment."""
+    the digits: the rules travel with the nets, the farm's curves are the library's (the
+    classification error's as well as the errors), and a result counts each mini-batch update as a
+    weight adjustment."""
     from angel.descriptor import load
     from angel.netmaker import History, Maker, StagedChooser
     from angel.netmaker.data import DataService
@@ -125,7 +126,7 @@ def _rules_run(tmp_path: Path, farm: Farm) -> None:
     loaded = load(desc)
     made = Maker(loaded).make_all(StagedChooser(loaded).propose(History(), 100))
     data = DataService(tmp_path / "nm2", lambda r, i: {}).job_data(made[0], run)
-    local = {s.net_id: s for s in train([m.job for m in made], data)}
+    local = {s.net_id: s for s in train([m.job for m in made], data, routines=["classification_error"])}
     table = farm.store.fitness(run)
     results = {r.net_id: r for e in farm.store.replay(run) if isinstance(e, E.NetFinished) for r in e.results}
     for net_id, s in local.items():
@@ -135,3 +136,9 @@ def _rules_run(tmp_path: Path, farm: Farm) -> None:
         assert curve.train_error[-1] < 0.3 * curve.train_error[0]  # cross-entropy falls from ~ln 10 a digit
         assert results[net_id].weight_adjustments == s.spec.connections * 30 * 12
         assert int(curve.weight_adjustments[-1]) == s.spec.connections * 30 * 12
+        # the Trainer followed the stage's routine as a curve on both held-out sets (every 5th epoch)
+        for split in ("validation", "test"):
+            got = curve.routine("classification_error", split)
+            assert got is not None and int(np.isfinite(got).sum()) == 7  # epochs 0, 5, ..., 30
+            np.testing.assert_allclose(got, s.curves[f"classification_error:{split}"], rtol=1e-5, equal_nan=True)
+        assert got[-1] < 50.0  # it learns to tell the digits apart

@@ -42,6 +42,13 @@ class NetPick(ReportModel):
     resolution: int = 1  # the factor its raw images were reduced by
     connectivity: str = "full"  # or rows: receptive fields over bands of image rows
     best_validation_error: float | None = None  # SSE at its best epoch, which it picked; None: no validation set
+    # each fitness routine the Trainer followed, at its best epoch: on the test set, and on the set
+    # that selected it (validation where there is one); and the curves themselves by "routine:split"
+    # over ``curve_epochs`` (the evaluated epochs; None where a value is not finite)
+    fitness: dict[str, float | None] = {}
+    fitness_selected: dict[str, float | None] = {}
+    curve_epochs: list[int] = []
+    curves: dict[str, list[float | None]] = {}
 
 
 class PointRow(ReportModel):
@@ -92,9 +99,56 @@ class StageBest(ReportModel):
     # what picked best epochs and ranked the nets: `validation` (a validation set), or `test` (none:
     # the test errors reported are then optimistic, the set that picked also measuring)
     selected_on: str = "test"
+    # per fitness routine the Trainer followed: the net with its lowest value at its best epoch on
+    # the set that selected it (ties: fewer connections, then net id); its test value is in its pick
+    by_routine: dict[str, NetPick] = {}
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def _routines(v: NetView) -> list[str]:
+    """The fitness routines a net's curves hold (beyond its loss)."""
+    return list(dict.fromkeys(k.rpartition(":")[0] for k in (v.curve.curves if v.curve is not None else {})))
+
+
+def _routine_at(v: NetView, routine: str, split: str, epoch: int | None) -> float | None:
+    if v.curve is None or epoch is None:
+        return None
+    values = v.curve.routine(routine, split)
+    i = int(np.searchsorted(v.curve.epochs, epoch))
+    if values is None or i >= len(v.curve.epochs) or v.curve.epochs[i] != epoch:
+        return None
+    return _finite(float(values[i]))
 
 
 def _pick(v: NetView, divisor: float) -> NetPick:
+    pick = _plain_pick(v, divisor)
+    names = _routines(v)
+    if not names or v.curve is None:
+        return pick
+    c = v.curve
+    shown = np.isfinite(c.test_error)  # the evaluated epochs
+    return pick.model_copy(update={
+        "fitness": {r: _routine_at(v, r, "test", pick.best_epoch) for r in names},
+        "fitness_selected": {r: _routine_at(v, r, v.selected_on, pick.best_epoch) for r in names},
+        "curve_epochs": [int(e) for e in c.epochs[shown]],
+        "curves": {k: [_finite(x) for x in values[shown].tolist()] for k, values in c.curves.items()},
+    })
+
+
+def _by_routine(nets: Sequence[NetView], divisor: float) -> dict[str, NetPick]:
+    out: dict[str, NetPick] = {}
+    for r in dict.fromkeys(name for v in nets for name in _routines(v)):
+        scored = [(value, v.connections, v.net_id, v) for v in nets
+                  if (b := v.best()) is not None and (value := _routine_at(v, r, v.selected_on, b[0])) is not None]
+        if scored:
+            out[r] = _pick(min(scored, key=lambda t: t[:3])[3], divisor)
+    return out
+
+
+def _plain_pick(v: NetView, divisor: float) -> NetPick:
     b = v.best()
     epoch, err = (b if b is not None and math.isfinite(b[1]) else (None, None))
     tr = v.train_at(epoch) if epoch is not None else None
@@ -223,5 +277,6 @@ def best_nets(views: Sequence[NetView], info: RunInfo, descriptor_name: str | No
             chosen=best if si.winners_by == "best" else consistent, points=shown,
             thesis=refs.get(stage), runner_up_point=rows[id(by_mean[1])] if len(by_mean) > 1 else None,
             selected_on="validation" if any(v.selected_on == "validation" for v in nets) else "test",
+            by_routine=_by_routine(nets, divisor),
         ))
     return out

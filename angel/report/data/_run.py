@@ -53,6 +53,7 @@ class StageInfo:
     pruner: str = "none"  # pruner.kind
     pruner_config: PrunerConfig | None = None  # with its defaults filled in (None: the descriptor did not load)
     shadow: bool = False  # pruner.shadow: judged, nothing pruned
+    loss: str = "sse"  # train.loss: what its errors are (sse, or cross_entropy)
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,8 @@ def describe_stages(text: str, base_dir: str | Path | None = None) -> RunInfo:
             extra = sum(m.width for m in loaded.raw_inputs(name))
         stages[name] = StageInfo(name, stage.kind, stage.data, loaded.stage_data(name).n_test, stage.winners.by,
                                  fenns, extra, i, stage.train.precision, stage.train.engine, stage.train.max_epochs,
-                                 stage.pruner.kind, stage.pruner_config(loaded.descriptor.seed), stage.pruner.shadow)
+                                 stage.pruner.kind, stage.pruner_config(loaded.descriptor.seed), stage.pruner.shadow,
+                                 stage.train.loss)
     return RunInfo(loaded.descriptor.name, stages)
 
 
@@ -117,7 +119,7 @@ def _from_yaml(text: str, problem: str) -> RunInfo:
                                       str(winners.get("by", "consistent")), fenns, None, i,
                                       str(train.get("precision", "fp32")), str(train.get("engine", "auto")),
                                       train["max_epochs"] if isinstance(train.get("max_epochs"), int) else None,
-                                      _pruner_kind(s.get("pruner")))
+                                      _pruner_kind(s.get("pruner")), loss=str(train.get("loss", "sse")))
     title = doc.get("name")
     return RunInfo(title if isinstance(title, str) else None, stages, problem)
 
@@ -240,5 +242,5 @@ def _fitness_from_log(path: Path, segment: int, seqs: Sequence[int]) -> FitnessS
         e = rec.event
         if isinstance(e, Fitness) and rec.sequence in wanted:
             out.append(rec.sequence, e.net_ids, e.epochs, e.train_error, e.test_error, e.weight_adjustments,
-                       e.validation_error)
+                       e.validation_error, e.curves)
     return out.segment()

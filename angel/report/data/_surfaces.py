@@ -66,7 +66,7 @@ class FitnessSurface(ReportModel):
     inputs: int
     outputs: int
     parents: list[str]
-    relative_to: Literal["test exemplars x output units", "none"]
+    relative_to: Literal["test exemplars x output units", "test exemplars", "none"]
     divisor: float  # SSE / divisor is what is shown
     z_label: str
     hidden: list[int]
@@ -78,6 +78,10 @@ class FitnessSurface(ReportModel):
     n: list[list[int]]
     best_cell: BestCell | None
     best_mean_cell: MeanCell | None
+    # "": the stage's error (its loss: sse, or cross_entropy); else the fitness routine the surface
+    # shows (its test-set curve, in its own unit, no divisor; no training curve)
+    routine: str = ""
+    loss: str = "sse"
 
     def csv_rows(self) -> Iterable[tuple[int, int, float | None, float | None, float | None, int]]:
         """(hidden, epoch, mean_test, std_test, mean_train, n) for every cell with data."""
@@ -136,18 +140,35 @@ def fitness_surfaces(views: Sequence[NetView], info: RunInfo) -> list[FitnessSur
             "connectivity": len({k[8] for k in keys}) > 1 or any(k[8] != "full" for k in keys),
         }
         parent_index = {p: i for i, p in enumerate(dict.fromkeys((k[3], k[4]) for k in keys))}
+        si = info.stage(stage)
         for key in keys:
-            out.append(_surface(stage, groups[key], info.stage(stage), several, parent_index[(key[3], key[4])]))
+            out.append(_surface(stage, groups[key], si, several, parent_index[(key[3], key[4])]))
+        for key in keys:  # a surface per fitness routine the Trainer followed (sse's is the error where that is the loss)
+            routines = dict.fromkeys(k.rpartition(":")[0] for v in groups[key] if v.curve is not None
+                                     for k in v.curve.curves if k.endswith(":test"))
+            for r in routines:
+                if not (r == "sse" and si.loss == "sse"):
+                    out.append(_surface(stage, groups[key], si, several, parent_index[(key[3], key[4])], r))
     return out
 
 
+def _column(v: NetView, routine: str) -> tuple[F64, F64 | None]:
+    """A net's test-set values and training ones (None for a routine) at its curve's epochs."""
+    assert v.curve is not None
+    if not routine:
+        return v.curve.test_error, v.curve.train_error
+    got = v.curve.routine(routine, "test")
+    return (np.full(len(v.curve.epochs), np.nan) if got is None else got), None
+
+
 def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[str, bool],
-             parent_no: int) -> FitnessSurface:
+             parent_no: int, routine: str = "") -> FitnessSurface:
     first = nets[0]
     outputs = first.layers[-1]
-    divisor = float(si.n_test * outputs) if si.n_test else 1.0
-    relative_to: Literal["test exemplars x output units", "none"] = (
-        "test exemplars x output units" if si.n_test else "none")
+    cross = si.loss == "cross_entropy" and not routine
+    divisor = 1.0 if routine or not si.n_test else float(si.n_test) if cross else float(si.n_test * outputs)
+    relative_to: Literal["test exemplars x output units", "test exemplars", "none"] = (
+        "none" if routine or not si.n_test else "test exemplars" if cross else "test exemplars x output units")
     slug, label = stage, f"{stage} ({si.kind} on {si.data})"
     if several["parents"]:
         slug += f"-w{parent_no}"
@@ -169,6 +190,9 @@ def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[st
     if several["m"]:
         slug += f"-m{_fmt(first.momentum)}"
     label += f", learning rate {_fmt(first.learning_rate)}, momentum {_fmt(first.momentum)}"
+    if routine:
+        slug += f"-{routine}"
+        label += f": {routine}"
 
     hidden = sorted({v.hidden for v in nets})
     evaluated = [v.curve.epochs[np.isfinite(v.curve.test_error)] for v in nets if v.curve is not None]
@@ -186,17 +210,21 @@ def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[st
             assert v.curve is not None
             pos = np.searchsorted(epochs, v.curve.epochs)
             hit = (pos < len(epochs)) & (epochs[np.minimum(pos, len(epochs) - 1)] == v.curve.epochs)
-            test[k, pos[hit]] = v.curve.test_error[hit] / divisor
-            train[k, pos[hit]] = v.curve.train_error[hit] / divisor
+            values, train_values = _column(v, routine)
+            test[k, pos[hit]] = values[hit] / divisor
+            if train_values is not None:
+                train[k, pos[hit]] = train_values[hit] / divisor
         mean_test[i], std_test[i], count[i] = _stats(test)
         mean_train[i] = _stats(train)[0]
 
     best_cell = None
     ranked = [(v.best(), v) for v in nets]
+    if routine:  # each net at the epoch it was selected at, valued by the routine there
+        ranked = [(None if b is None else (b[0], _at(v, routine, b[0])), v) for b, v in ranked]
     scored = [(b, v) for b, v in ranked if b is not None and math.isfinite(b[1])]
     if scored:
         (epoch, err), v = min(scored, key=lambda t: (t[0][1], t[1].connections, t[1].repeat or 0, t[1].net_id))
-        tr = v.train_at(epoch)
+        tr = None if routine else v.train_at(epoch)
         best_cell = BestCell(hidden=v.hidden, epoch=epoch, test_error=err, relative_test_error=err / divisor,
                              relative_train_error=None if tr is None else tr / divisor, net_id=v.net_id,
                              seed=v.seed, repeat=v.repeat)
@@ -209,13 +237,23 @@ def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[st
                              std_test=None if not math.isfinite(std_test[i, j]) else float(std_test[i, j]),
                              mean_train=None if not math.isfinite(mean_train[i, j]) else float(mean_train[i, j]),
                              n=int(count[i, j]))
-    z_label = ("relative summed test error (SSE / (test exemplars x outputs))" if si.n_test
-               else "summed squared test error (SSE)")
+    z_label = (f"{routine} on the test set" if routine
+               else ("mean test cross-entropy (nats per test exemplar)" if si.n_test else "summed test cross-entropy")
+               if cross else ("relative summed test error (SSE / (test exemplars x outputs))" if si.n_test
+                              else "summed squared test error (SSE)"))
     return FitnessSurface(
         slug=slug, stage=stage, kind=si.kind, data=si.data, label=label, extra_layers=list(first.extra),
         learning_rate=first.learning_rate, momentum=first.momentum, inputs=first.layers[0], outputs=outputs,
         parents=list(first.parents), relative_to=relative_to, divisor=divisor, z_label=z_label, hidden=hidden,
         epochs=[int(e) for e in epochs], repeats=repeats, mean_test=_cells(mean_test), std_test=_cells(std_test),
         mean_train=_cells(mean_train), n=count.tolist(),
-        best_cell=best_cell, best_mean_cell=best_mean,
+        best_cell=best_cell, best_mean_cell=best_mean, routine=routine, loss=si.loss,
     )
+
+
+def _at(v: NetView, routine: str, epoch: int) -> float:
+    """A routine's test-set value at one of a net's epochs (NaN where none)."""
+    values, _ = _column(v, routine)
+    assert v.curve is not None
+    i = int(np.searchsorted(v.curve.epochs, epoch))
+    return float(values[i]) if i < len(values) and v.curve.epochs[i] == epoch else math.nan

@@ -170,3 +170,33 @@ def test_validation_errors_ride_in_their_own_blocks_and_older_rows_read_as_none(
     w.close()
     old = read_fitness([tmp_path / "fitness-0001.bin"])
     assert old.validation_error is None and old.curve("a").validation_error is None
+
+
+def test_fitness_routines_curves_ride_in_their_own_blocks(fs_store: FileRunStore, tmp_path: Path) -> None:
+    """A routine's curve is a block after its rows: read back by net, NaN for rows without one, the
+    same after a rebuild from the log; a torn curve block loses that curve's values only."""
+    with fs_store.create("r1", "x") as run:
+        run.log(Fitness(run_id="r1", bundle_id="b0", net_ids=["plain", "plain"], epochs=[0, 1], train_error=[3.0, 2.0],
+                        test_error=[2.0, 1.0], weight_adjustments=[0, 1]))
+        run.log(Fitness(run_id="r1", bundle_id="b1", net_ids=["c", "c", "d"], epochs=[0, 1, 0],
+                        train_error=[4.0, 3.0, 5.0], test_error=[2.0, None, 2.5], weight_adjustments=[0, 1, 0],
+                        curves={"classification_error:test": [40.0, None, 55.0], "sse:test": [1.5, None, 1.7]}))
+    table = fs_store.fitness("r1")
+    c, d, plain = table.curve("c"), table.curve("d"), table.curve("plain")
+    ce = c.routine("classification_error", "test")
+    assert ce is not None and ce[0] == 40.0 and np.isnan(ce[1])
+    assert d.curves["sse:test"].tolist() == [1.7]
+    assert plain.curves == {} and plain.routine("classification_error") is None
+    np.testing.assert_array_equal(plain.routine("sse"), plain.test_error)  # the error itself, where no sse curve
+    assert table.matrix("classification_error:test")[table.index("d"), 0] == 55.0
+    fs_store.rebuild_fitness("r1")
+    again = fs_store.fitness("r1")
+    np.testing.assert_array_equal(again.matrix("classification_error:test"), table.matrix("classification_error:test"))
+    # a torn last block (its second curve): rows and the first curve stay
+    seg = next((fs_store.root / "r1").glob("fitness-*.bin"))
+    blob = seg.read_bytes()
+    torn = tmp_path / "fitness-0000.bin"
+    torn.write_bytes(blob[:-20])
+    read = read_fitness_segment(torn)
+    assert read.problem is not None and "torn" in read.problem
+    assert len(read.epoch) == 5 and "classification_error:test" in read.curves and "sse:test" not in read.curves
