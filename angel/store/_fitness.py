@@ -117,8 +117,8 @@ class FitnessWriter:
         )
         self._write(_ROWS if validation_error is None else _ROWS_V, seq, n, b"".join(c.tobytes() for c in cols))
         for key, values in (curves or {}).items():
-            name = key.encode()
-            head = struct.pack("<I", len(name)) + name
+            raw = key.encode()
+            head = struct.pack("<I", len(raw)) + raw
             self._write(_CURVE, seq, n, head + b" " * (-len(head) % 8) + _floats(values, n).tobytes())
         self.blocks += 1
         self._f.flush()
