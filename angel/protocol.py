@@ -378,6 +378,9 @@ class FitnessReport(Msg):
     # picked that epoch: the pruner judges on it)
     best_test_error: list[Error | None] | None = None
     best_validation_error: list[Error | None] | None = None
+    # the fitness routines the Trainer follows (Assign.routines), this epoch, by "routine:split"
+    curves: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_.\-]{1,64}:(validation|test)$")],
+                 list[float | None]] | None = Field(default=None, max_length=32)
 
     @model_validator(mode="after")
     def _aligned(self) -> FitnessReport:
@@ -386,7 +389,8 @@ class FitnessReport(Msg):
                                           "test_error": list(self.test_error or [None] * n),
                                           "validation_error": list(self.validation_error or [None] * n),
                                           "best_test_error": list(self.best_test_error or [None] * n),
-                                          "best_validation_error": list(self.best_validation_error or [None] * n)}
+                                          "best_validation_error": list(self.best_validation_error or [None] * n),
+                                          **{f"curves[{k}]": list(v) for k, v in (self.curves or {}).items()}}
         for name, values in lists.items():
             if len(values) != n:
                 raise ValueError(f"{name} has {len(values)} entries for {n} net_ids")
@@ -477,6 +481,8 @@ class NetRow(BaseModel):
     worker: str | None
     updated: float | None
     moves: int = 0
+    # the fitness routines the Trainer follows: each one's latest value on the test set
+    fitness: dict[str, float] | None = None
 
 
 class RunRow(BaseModel):

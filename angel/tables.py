@@ -209,7 +209,7 @@ def status_tables(st: StatusReply, nets: bool = True, workers: bool = True) -> l
     """Runs, workers and nets of an ``angel status`` reply."""
     out = []
     runs = Table(title="Runs")
-    for col in ("Run", "Name", "State", "Nets", "Done", "Running", "Queued", "Failed", "Best net", "Best test SSE"):
+    for col in ("Run", "Name", "State", "Nets", "Done", "Running", "Queued", "Failed", "Best net", "Best test error"):
         runs.add_column(col, no_wrap=col in ("Run", "Best net"))
     for r in st.runs:
         state = f"{r.state}: {r.message}" if r.message else r.state
@@ -246,13 +246,15 @@ def status_tables(st: StatusReply, nets: bool = True, workers: bool = True) -> l
         title = "Nets" if st.nets_total <= shown else f"Nets ({shown} of {st.nets_total:,}: running first, then the " \
                                                       f"most recently updated; --limit 0 for all)"
         n = Table(title=title)
-        for col in ("Net", "Stage", "State", "Epoch", "Test SSE", "Best test SSE", "Best epoch", "Worker", "Moves",
-                    "Updated"):
+        routines = list(dict.fromkeys(k for row in st.nets for k in (row.fitness or {})))
+        for col in ("Net", "Stage", "State", "Epoch", "Test error", "Best test error", "Best epoch", *routines,
+                    "Worker", "Moves", "Updated"):
             n.add_column(col, no_wrap=col == "Net")
         for row in st.nets:
+            got = row.fitness or {}
             n.add_row(row.net_id, row.stage, row.state, str(row.epoch), _err(row.test_error, 4),
                       _err(row.best_test_error, 4), "—" if row.best_epoch is None else str(row.best_epoch),
-                      row.worker or "—", str(row.moves), _ago(row.updated))
+                      *(_err(got.get(r), 4) for r in routines), row.worker or "—", str(row.moves), _ago(row.updated))
         out.append(n)
     return out
 

@@ -361,6 +361,7 @@ class _Trainer:
                 best_test_error=[_finite(v) for v in report.best_test_error] if judged else None,
                 best_validation_error=[_finite(v) for v in report.best_validation_error]
                 if judged and report.best_validation_error else None,
+                curves={k: [_finite(v) for v in values] for k, values in report.curves.items()} or None,
             )
             try:
                 self.bus.put(P.job_fitness(self.worker, self.a.job_id), msg.model_dump_json().encode())

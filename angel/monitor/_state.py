@@ -82,9 +82,10 @@ _PURPOSE: dict[str, Literal["snapshot", "pause", "best"]] = {
 # ----------------------------------------------------------------------------------------------
 # the state machine
 # ----------------------------------------------------------------------------------------------
-NetValues = tuple[str, str, str, str, int, float | None, int | None, float | None, str | None, float | None, int]
+NetValues = tuple[str, str, str, str, int, float | None, int | None, float | None, str | None, float | None, int,
+                  dict[str, float] | None]
 NET_ROW_FIELDS = ("net_id", "run_id", "stage", "state", "epoch", "best_test_error", "best_epoch", "test_error",
-                  "worker", "updated", "moves")  # what each of NetValues is: protocol.NetRow's fields, in order
+                  "worker", "updated", "moves", "fitness")  # what each of NetValues is: protocol.NetRow's fields, in order
 
 
 PRUNE_AGAIN_S = 5.0  # a pruned net still heard training this long after its Trainer was told: tell it again
@@ -157,7 +158,7 @@ class MonitorState:
         if msg.limit is not None and total > msg.limit:  # the rows worth a look, in O(nets log limit)
             rows = heapq.nsmallest(msg.limit, rows, key=lambda r: (r[1].state != "running", -(r[1].updated or 0.0)))
         nets: list[NetValues] = [(n.made.net_id, b.run_id, n.made.stage, n.state, n.epoch, n.best_test_error, n.best_epoch,
-                                  n.test_error, n.worker, n.updated, n.moves) for b, n in rows]
+                                  n.test_error, n.worker, n.updated, n.moves, n.fitness) for b, n in rows]
         return runs, nets, total
 
     def preparing_jobs(self) -> int:
@@ -500,6 +501,10 @@ class MonitorState:
             va = f.validation_error[i] if f.validation_error is not None else None
             if te is not None:
                 n.test_error = te
+            if f.curves:  # each followed routine's latest value on the test set
+                latest = {k[:-5]: v[i] for k, v in f.curves.items() if k.endswith(":test") and v[i] is not None}
+                if latest:
+                    n.fitness = {**(n.fitness or {}), **latest}
             if new_best(te, va, n.best_test_error, n.best_validation_error):  # the test error there is what it shows
                 n.best_test_error, n.best_epoch = te, n.epoch
                 if va is not None:

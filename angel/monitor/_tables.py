@@ -60,6 +60,7 @@ class NetEntry:
     best_test_error: float | None = None  # at best_epoch
     best_epoch: int | None = None  # picked by its validation error where its data has a set, else by test
     best_validation_error: float | None = None  # at best_epoch, where its data has a validation set
+    fitness: dict[str, float] | None = None  # the latest test-set value of each routine its Trainer follows
     worker: str | None = None
     updated: float | None = None
     resume_file: str | None = None  # checkpoint file (run-relative) to continue from

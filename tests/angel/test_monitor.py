@@ -517,14 +517,16 @@ def test_the_status_reply_made_straight_from_values_is_the_reply_the_models_make
 
     def models(values: list[M.NetValues]) -> list[P.NetRow]:  # the rows as the models make them, field by field
         return [P.NetRow(net_id=i, run_id=r, stage=s, state=st, epoch=e, best_test_error=b, best_epoch=be,
-                         test_error=t, worker=w, updated=u, moves=m) for i, r, s, st, e, b, be, t, w, u, m in values]
+                         test_error=t, worker=w, updated=u, moves=m, fitness=f)
+                for i, r, s, st, e, b, be, t, w, u, m, f in values]
 
     farm = Farm()
     farm.submit()
     a = farm.start(farm.only_job(), "w1")
     farm.feed(fitness(a, "w1", 3, 0.4))
     runs, values, total = farm.monitor.status(P.StatusRequest())
-    values = [*values, ("n-odd", RUN, "s", "failed", 0, None, None, math.inf, "w\"1", None, 2)]
+    values = [*values, ("n-odd", RUN, "s", "failed", 0, None, None, math.inf, "w\"1", None, 2,
+                        {"classification_error": 12.5})]
     head = P.StatusReply(coordinator={"pid": 1, "host": 'h"ost'}, runs=runs, workers=[], nets=[], nets_total=total)
     job = P.JobInfo(job_id="j~1", run_id=RUN, pid=7, epoch=3, nets=2, started=1.5, threads=2, device="cuda:0")
     gpu = [P.DeviceSlot(device="cpu", speed=1e6, slots=2), P.DeviceSlot(device="cuda:0", speed=3e7, slots=1, memory=8 << 30)]
@@ -814,3 +816,22 @@ def test_a_net_with_a_validation_set_is_told_and_recorded_by_its_validation_erro
     plain = M.EndedNet.of(e.made, states_for(a, error=0.25)[0])
     assert plain.best_validation_error is None and result_from_wire(told(plain)).fitness == {"sse": 0.25}
 
+
+
+def test_the_routines_a_trainer_follows_show_in_status_with_their_latest_test_values() -> None:
+    farm = Farm()
+    farm.submit()
+    a = farm.start(farm.only_job(), "w1")
+    ids = [n.net_id for n in a.nets]
+    for epoch, ce in ((1, 40.0), (2, 30.0)):
+        farm.feed(M.FitnessHeard(P.FitnessReport(
+            run_id=a.run_id, job_id=a.job_id, worker_id="w1", net_ids=ids, epoch=epoch, epochs=[epoch] * len(ids),
+            train_error=[1.0] * len(ids), test_error=[0.5] * len(ids),
+            curves={"classification_error:test": [ce] * len(ids), "classification_error:validation": [1.0] * len(ids)})))
+    farm.feed(fitness(a, "w1", 3, 0.4))  # an epoch without curves leaves the last values shown
+    _, values, _ = farm.monitor.status(P.StatusRequest())
+    shown = {v[0]: dict(zip(M.NET_ROW_FIELDS, v)) for v in values}
+    assert all(shown[i]["fitness"] == {"classification_error": 30.0} for i in ids)
+    with pytest.raises(ValueError):  # a curve not aligned with the nets is refused at the door
+        P.FitnessReport(run_id=a.run_id, job_id=a.job_id, worker_id="w1", net_ids=ids, epoch=4, epochs=[4] * len(ids),
+                        train_error=[1.0] * len(ids), test_error=None, curves={"classification_error:test": [1.0]})
