@@ -502,7 +502,7 @@ class MonitorState:
             if te is not None:
                 n.test_error = te
             if f.curves:  # each followed routine's latest value on the test set
-                latest = {k[:-5]: v[i] for k, v in f.curves.items() if k.endswith(":test") and v[i] is not None}
+                latest = {k[:-5]: x for k, v in f.curves.items() if k.endswith(":test") and (x := v[i]) is not None}
                 if latest:
                     n.fitness = {**(n.fitness or {}), **latest}
             if new_best(te, va, n.best_test_error, n.best_validation_error):  # the test error there is what it shows
