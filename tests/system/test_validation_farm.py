@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import textwrap
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -70,21 +71,27 @@ def _validation_run(tmp_path: Path, farm: Farm) -> None:
     assert best.best.best_test_error == pytest.approx(top.best_test_error, rel=1e-6)
 
 
-def _adam_run(tmp_path: Path, farm: Farm) -> None:
-    """The optimizer travels with the nets to the Trainer: the farm's curves are the library's."""
+def _run_and_train_here(cache: Path, farm: Farm, desc: Path, nets: int, routines: list[str] | None = None
+                        ) -> tuple[str, dict[str, Any]]:
+    """The descriptor's run on the farm, complete; and its nets as this process trains them."""
     from angel.descriptor import load
     from angel.netmaker import History, Maker, StagedChooser
     from angel.netmaker.data import DataService
     from mammoth_core.train import train
 
-    desc = _descriptor(tmp_path, "adam", 1, "{max_epochs: 200, learning_rate: 0.01, optimizer: adam, eval_every: 5}")
     run = farm.submit(desc)
     farm.wait(run)
-    _assert_complete(farm.store, run, 2)
+    _assert_complete(farm.store, run, nets)
     loaded = load(desc)
     made = Maker(loaded).make_all(StagedChooser(loaded).propose(History(), 100))
-    data = DataService(tmp_path / "nm", lambda r, i: {}).job_data(made[0], run)
-    local = {s.net_id: s for s in train([m.job for m in made], data)}
+    data = DataService(cache, lambda r, i: {}).job_data(made[0], run)
+    return run, {s.net_id: s for s in train([m.job for m in made], data, routines=routines or ())}
+
+
+def _adam_run(tmp_path: Path, farm: Farm) -> None:
+    """The optimizer travels with the nets to the Trainer: the farm's curves are the library's."""
+    desc = _descriptor(tmp_path, "adam", 1, "{max_epochs: 200, learning_rate: 0.01, optimizer: adam, eval_every: 5}")
+    run, local = _run_and_train_here(tmp_path / "nm", farm, desc, 2)
     table = farm.store.fitness(run)
     for net_id, s in local.items():
         curve = table.curve(net_id)
@@ -98,11 +105,6 @@ def _rules_run(tmp_path: Path, farm: Farm) -> None:
     the digits: the rules travel with the nets, the farm's curves are the library's (the
     classification error's as well as the errors), and a result counts each mini-batch update as a
     weight adjustment."""
-    from angel.descriptor import load
-    from angel.netmaker import History, Maker, StagedChooser
-    from angel.netmaker.data import DataService
-    from mammoth_core.train import train
-
     npz = Path(__file__).resolve().parents[2] / "descriptors" / "examples" / "digits.npz"  # in the data root
     desc = tmp_path / "rules.yaml"
     desc.write_text(textwrap.dedent(f"""\
@@ -120,13 +122,7 @@ def _rules_run(tmp_path: Path, farm: Farm) -> None:
                     weight_decay: 0.01, schedule: cosine, eval_every: 5}}
             fitness: [classification_error]
         """))
-    run = farm.submit(desc)
-    farm.wait(run)
-    _assert_complete(farm.store, run, 2)
-    loaded = load(desc)
-    made = Maker(loaded).make_all(StagedChooser(loaded).propose(History(), 100))
-    data = DataService(tmp_path / "nm2", lambda r, i: {}).job_data(made[0], run)
-    local = {s.net_id: s for s in train([m.job for m in made], data, routines=["classification_error"])}
+    run, local = _run_and_train_here(tmp_path / "nm2", farm, desc, 2, routines=["classification_error"])
     table = farm.store.fitness(run)
     results = {r.net_id: r for e in farm.store.replay(run) if isinstance(e, E.NetFinished) for r in e.results}
     for net_id, s in local.items():
