@@ -166,7 +166,7 @@ def _best(r: Report) -> str:
         "error across repeats (a failed repeat counts as infinitely bad), and that architecture's best repeat. "
         "Picked on: the set whose error chose best epochs and winners (test: no validation set, so the test "
         "errors shown are optimistic); the errors shown are test errors at the picked epochs, relative; weight "
-        "adjustments to peak = connections x best epoch.")) + _by_routine(r)
+        "adjustments to peak = connections x best epoch (x updates an epoch with mini-batches).")) + _by_routine(r)
 
 
 def _by_routine(r: Report) -> str:

@@ -73,7 +73,7 @@ def best_table(report: Report) -> Table:
               f"({report.relative_to}) at "
               "each net's best epoch; picked on: the set that chose best epochs and winners (test: no validation "
               "set, so those test errors are optimistic); consistent = lowest mean best error across repeats. "
-              "Weight adjustments to peak = connections x best epoch.", caption_justify="left")
+              "Weight adjustments to peak = connections x best epoch (x updates an epoch with mini-batches).", caption_justify="left")
     for col in ("Stage", "Nets", "Picked on", "Best net", "WA to peak", "Consistent size", "Its best repeat",
                 "WA to peak", "Thesis"):
         t.add_column(col, justify="right" if col in ("Nets", "WA to peak") else "left")

@@ -13,7 +13,6 @@ from angel.report._common import ReportModel
 from angel.report.data._nets import NetView
 from angel.report.data._run import RunInfo
 from angel.report.thesis import ThesisStage, thesis_stages
-from mammoth_core.accounting import weight_adjustments
 
 __all__ = ["NetPick", "PointRow", "StageBest", "best_nets"]
 
@@ -159,7 +158,7 @@ def _plain_pick(v: NetView, divisor: float) -> NetPick:
         outcome=v.outcome or v.phase, epochs=v.epochs, best_epoch=epoch, best_test_error=err,
         relative_best_test_error=None if err is None else err / divisor, train_error_at_best=tr,
         connections=v.connections,
-        weight_adjustments_to_peak=None if epoch is None else weight_adjustments(v.spec, epoch),
+        weight_adjustments_to_peak=None if epoch is None else v.adjustments_at(epoch),
         inputs=list(v.inputs), resolution=v.resolution, connectivity=v.connectivity,
         best_validation_error=sel[1] if sel is not None and math.isfinite(sel[1]) else None,
     )

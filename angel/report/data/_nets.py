@@ -15,7 +15,7 @@ import numpy as np
 from angel.events import ChosenNet
 from angel.ranking import status_value
 from angel.store import FitnessTable, NetCurve, RunState
-from mammoth_core.accounting import connections
+from mammoth_core.accounting import connections, weight_adjustments
 from mammoth_core.spec import MLPSpec, count_connections
 
 __all__ = ["NetView", "net_views"]
@@ -93,6 +93,15 @@ class NetView:
         """Its best test error, infinite when it failed or was never evaluated (as the NetMaker ranks)."""
         v = self.rank_value()
         return math.inf if v is None else v
+
+    def adjustments_at(self, epoch: int) -> int:
+        """Its weight adjustments by ``epoch``: as its curve recorded them (a mini-batch epoch counts
+        its updates), else connections x epochs (:func:`mammoth_core.accounting.weight_adjustments`)."""
+        if self.curve is not None:
+            i = int(np.searchsorted(self.curve.epochs, epoch))
+            if i < len(self.curve.epochs) and self.curve.epochs[i] == epoch:
+                return int(self.curve.weight_adjustments[i])
+        return weight_adjustments(self.spec, epoch)
 
     def train_at(self, epoch: int) -> float | None:
         if self.curve is None:
