@@ -134,6 +134,9 @@ def surface_png(s: FitnessSurface, path: str | Path) -> Path:
         hax.set_ylabel("hidden units")
         hax.set_yticks(hidden)
         hax.set_title(title, fontsize=9)
+        if k == 1 and s.routine:  # a routine is followed on the held-out sets only
+            hax.text(0.5, 0.5, f"{s.routine}: no training curve\n(followed on the validation and test sets)",
+                     ha="center", va="center", transform=hax.transAxes, fontsize=9)
         _mark(hax, s)
         fig.colorbar(mesh, ax=hax, shrink=0.85, extend="max", label="clipped at the 90th percentile")
 
