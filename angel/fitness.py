@@ -2,7 +2,7 @@
 
 A descriptor names the routines a stage reports (``fitness: [sse, steering_deviation]``); it never
 carries code. The Trainer runs each built-in one on the net's validation and test outputs as it
-trains, at every evaluated epoch (appendix B 2.1.3: "a fitness evaluator which runs whatever
+trains, at about 20 evaluated epochs (``train.fitness_every``; appendix B 2.1.3: "a fitness evaluator which runs whatever
 routines are provided by the user"): they are curves in the fitness table and the reports, and the
 value at a net's best epoch, on the set it is selected on, is what choosers rank it by
 (``winners.fitness``, default the stage's first). A routine another package installs runs once,

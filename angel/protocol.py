@@ -279,7 +279,7 @@ class Assign(Msg):
     # epoch, before any weight changes, and hand back their states (curves, best weights)
     prune_nets: list[NetId] = Field(default=[], max_length=100_000)
     # the stage's built-in fitness routines (mammoth_core.fitness.CURVES): the Trainer follows each
-    # as a curve on the held-out sets at every evaluated epoch, and they travel in the nets' states
+    # as a curve on the held-out sets (at each net's fitness_every), and they travel in the nets' states
     routines: list[Annotated[str, Field(max_length=64)]] = Field(default=[], max_length=16)
 
 

@@ -61,7 +61,7 @@ import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch sta
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.engines import GRAM_MEMORY_LIMIT, choose_engine, epoch_flops
 from mammoth_core.exceptions import SpecError
-from mammoth_core.fitness import CURVES, curve_key
+from mammoth_core.fitness import CURVES, ON_TENSORS, curve_every, curve_key
 from mammoth_core.state import (
     Bf16Sum,
     Directive,
@@ -386,7 +386,10 @@ class Bundle:
         splits = [("validation", slice(self.n_train, self.n_train + self.n_val))] if self.n_val else []
         self._splits = [*splits, ("test", slice(self.n_train + self.n_val, self.n_all))]
         self._curve_keys = [curve_key(r, split) for split, _ in self._splits for r in self.routines]
-        self._curve_targets = {split: self.targets[:, cols].t().double().cpu().numpy() for split, cols in self._splits}
+        self._curve_targets = {split: self.targets[:, cols].t().contiguous() for split, cols in self._splits}
+        self._curve_targets_np = {split: t.double().cpu().numpy() for split, t in self._curve_targets.items()}
+        self._curve_every = {s.net_id: curve_every(s.job.config.fitness_every, self.eval_every, s.job.config.max_epochs)
+                             for s in states}
         self._finished: list[NetState] = []
         self._best_is_live = False  # layer 1's best weights are the live ones (until the next step)
         self.zc: torch.Tensor | None = None  # bf16 mode: running fp32 layer-1 pre-activations
@@ -877,16 +880,33 @@ class Bundle:
                 v.mul_(b2).addcmul_(gr, gr, value=1.0 - b2)
                 w.add_((m / v.sqrt().div_(net_rbc2).add_(eps)).mul_(rate).div_(net_bc1))
 
-    def _curves(self, acts: list[torch.Tensor], due: list[bool]) -> dict[str, list[float]]:
-        """Each followed routine on each held-out split, per net (NaN for a net not due), from this
-        epoch's outputs ``acts[-2]`` (probabilities for softmax outputs)."""
+    def _curves(self, acts: list[torch.Tensor], points: list[bool]) -> dict[str, list[float]]:
+        """Each followed routine on each held-out split, per net (NaN for a net with no curve point
+        now, or outputs that are not finite), from this epoch's outputs ``acts[-2]`` (probabilities
+        for softmax outputs). sse and classification_error run on the tensors where they are; the
+        others on float64 numpy copies of the nets that have a point."""
         y = acts[-2]  # (N, outputs, n_all)
+        rows = torch.tensor([j for j, p in enumerate(points) if p], device=self.device)
         out: dict[str, list[float]] = {}
         for split, cols in self._splits:
-            ys = y[:, :, cols].transpose(1, 2).double().cpu().numpy()  # (N, exemplars, outputs)
+            ys = y.index_select(0, rows)[:, :, cols].transpose(1, 2)  # (nets with a point, exemplars, outputs)
+            finite = torch.isfinite(ys).all(2).all(1).tolist()
+            copy = None
             for r in self.routines:
-                values = CURVES[r](ys, self._curve_targets[split]).tolist()
-                out[curve_key(r, split)] = [v if d else math.nan for v, d in zip(values, due)]
+                if r in ON_TENSORS:
+                    values = CURVES[r](ys, self._curve_targets[split]).tolist()
+                else:
+                    if copy is None:
+                        copy = ys.double().cpu().numpy()
+                    ok = [i for i, f in enumerate(finite) if f]
+                    got = CURVES[r](copy[ok], self._curve_targets_np[split]).tolist() if ok else []
+                    values = [math.nan] * len(finite)
+                    for i, v in zip(ok, got):
+                        values[i] = v
+                full = [math.nan] * len(points)
+                for j, v, f in zip(rows.tolist(), values, finite):
+                    full[j] = float(v) if f else math.nan
+                out[curve_key(r, split)] = full
         return out
 
     def _batch_steps(self) -> None:
@@ -1000,7 +1020,9 @@ class Bundle:
         va = [v if d else math.nan for v, d in zip(va, due)]
         split = self.n_val > 0
         sel = va if split else te  # what picks the best epoch
-        curves = self._curves(acts, due) if self.routines and any(due) else {}
+        points = [d and (net.epoch % self._curve_every[net.state.net_id] == 0 or net.epoch >= self.lay.max_epochs[j])
+                  for j, (d, net) in enumerate(zip(due, self.nets))] if self.routines else []
+        curves = self._curves(acts, points) if any(points) else {}
         ended: list[tuple[str, NetStatus]] = []
         gone: set[int] = set()
         improved: list[int] = []

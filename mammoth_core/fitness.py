@@ -3,6 +3,8 @@
 Each is a function of a net's outputs and the targets, lower is better, and broadcasts over
 leading dimensions: ``outputs`` is ``(..., exemplars, outputs)`` (one net, or ``(nets, exemplars,
 outputs)`` for a bundle), ``targets`` ``(exemplars, outputs)``; the result has the leading shape.
+``sse`` and ``classification_error`` take numpy arrays or torch tensors alike (the engine runs them
+where its outputs are, without a copy); ``steering_deviation`` takes numpy arrays.
 The fused engine runs them on its held-out sets as the nets train (:class:`~mammoth_core.bundle.Bundle`'s
 ``routines``), so each is a curve like the errors; :mod:`angel.fitness` names them for descriptors
 and adds the routines other packages install.
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from types import MappingProxyType
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -30,7 +33,7 @@ Array = npt.NDArray[np.float64]
 
 def sse(outputs: Array, targets: Array) -> Array:
     """Summed squared output error over every exemplar and output unit."""
-    return np.asarray(np.sum((outputs - targets) ** 2, axis=(-2, -1)))
+    return ((outputs - targets) ** 2).sum((-2, -1))  # type: ignore[no-any-return]
 
 
 def steering_deviation(outputs: Array, targets: Array) -> Array:
@@ -45,18 +48,37 @@ def steering_deviation(outputs: Array, targets: Array) -> Array:
 
 def classification_error(outputs: Array, targets: Array) -> Array:
     """Percent wrong: one column thresholded at 0.5, several by the most active unit."""
-    if outputs.shape[-2] == 0:
+    n = outputs.shape[-2]
+    if n == 0:
         return np.zeros(outputs.shape[:-2])
     if outputs.shape[-1] == 1:
         wrong = (outputs[..., 0] >= 0.5) != (targets[..., 0] >= 0.5)
-    else:
-        wrong = np.argmax(outputs, axis=-1) != np.argmax(targets, axis=-1)
-    return np.asarray(100.0 * np.mean(wrong, axis=-1))
+    else:  # (methods, not numpy functions: a torch tensor stays one)
+        wrong = outputs.argmax(-1) != targets.argmax(-1)
+    return wrong.sum(-1) * (100.0 / n)  # type: ignore[no-any-return]
 
 
-CURVES: Mapping[str, Callable[[Array, Array], Array]] = MappingProxyType({
+CURVES: Mapping[str, Callable[[Any, Any], Any]] = MappingProxyType({  # (numpy arrays, or tensors: ON_TENSORS)
     "sse": sse, "steering_deviation": steering_deviation, "classification_error": classification_error})
 """The routines the engine follows as curves, by name."""
+
+ON_TENSORS = frozenset({"sse", "classification_error"})
+"""The routines that run on torch tensors as they are (the others get float64 numpy copies)."""
+
+CURVE_POINTS = 20
+"""A curve's points by default (``fitness_every`` 0): about this many over ``max_epochs``. What
+the routines cost, on the Figure 4 shapes (12 nets, 800 epochs, best of 3, one thread): at 20
+points classification_error added 1.7% to training and steering_deviation 7.8%; at 50 points
+4.6% and 23% (steering_deviation decodes every output vector; its cost is per net and exemplar,
+not per input, so wider nets pay less of their time)."""
+
+
+def curve_every(fitness_every: int, eval_every: int, max_epochs: int) -> int:
+    """Epochs between a net's curve points: ``fitness_every`` where set, else about
+    :data:`CURVE_POINTS` over its ``max_epochs``; always a multiple of ``eval_every`` (the
+    routines run only where the held-out sets are evaluated). The last epoch is a point too."""
+    want = fitness_every or max(1, -(-max_epochs // CURVE_POINTS))
+    return max(1, -(-want // eval_every)) * eval_every
 
 SPLITS = ("validation", "test")
 

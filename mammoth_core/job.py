@@ -57,6 +57,9 @@ class TrainConfig:
     schedule: Schedule = "constant"
     step_every: int = 0
     step_gamma: float = 0.1
+    # epochs between the points of its fitness routines' curves (mammoth_core.fitness.curve_every):
+    # 0, about 20 points over max_epochs; always at evaluated epochs, and at the last
+    fitness_every: int = 0
 
     def __post_init__(self) -> None:
         if self.max_epochs < 0:
@@ -98,6 +101,8 @@ class TrainConfig:
         if (self.schedule == "step") != (self.step_every > 0):
             raise SpecError("schedule 'step' needs step_every >= 1 epochs (and step_every is for it alone), "
                             f"got schedule {self.schedule!r} with step_every {self.step_every}")
+        if self.fitness_every < 0:
+            raise SpecError(f"fitness_every must be >= 0 (0: about 20 points a curve), got {self.fitness_every}")
         if not (math.isfinite(self.step_gamma) and 0 < self.step_gamma <= 1):
             raise SpecError(f"step_gamma must be in (0, 1], got {self.step_gamma}")
 
@@ -164,7 +169,7 @@ def lr_factor(config: TrainConfig, epoch: int) -> float:
 # none of them is written (checkpoints, the wire) exactly as before they existed
 OPTIONAL_FIELDS: dict[str, object] = {
     "optimizer": "sgd", "loss": "sse", "batch": None, "shuffle_seed": 0, "updates_per_epoch": 1,
-    "weight_decay": 0.0, "schedule": "constant", "step_every": 0, "step_gamma": 0.1}
+    "weight_decay": 0.0, "schedule": "constant", "step_every": 0, "step_gamma": 0.1, "fitness_every": 0}
 _ADAM_ONLY = ("beta1", "beta2", "eps")
 
 

@@ -63,7 +63,7 @@ def train(
     Compatible nets (same inputs, outputs, depth, activations, eval interval, optimizer kind, loss
     and mini-batching; mini-batch nets also at the same epoch) train together in fused bundles; each follows the trajectory it would follow alone. Returned states are in
     the order given. ``routines``: fitness routines (:data:`mammoth_core.fitness.CURVES`) to follow as
-    curves on the held-out splits at every evaluated epoch (:attr:`NetState.curves`).
+    curves on the held-out splits, at the evaluated epochs of each net's ``fitness_every`` (:func:`mammoth_core.fitness.curve_every`; :attr:`NetState.curves`).
     """
     dtype = torch.float64 if precision == "fp64" else torch.float32
     states = [n if isinstance(n, NetState) else init_state(n, dtype) for n in nets]

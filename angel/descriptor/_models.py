@@ -270,6 +270,8 @@ class Train(_Model):
     schedule: Literal["constant", "cosine", "step"] = "constant"
     step_every: Annotated[Whole, Field(ge=1, le=MAX_EPOCHS)] | None = None  # schedule step: epochs between drops
     step_gamma: Annotated[Real, Field(gt=0, le=1)] = 0.1  # and the factor of each
+    # epochs between the points of its fitness routines' curves (none: about 20 over max_epochs)
+    fitness_every: Annotated[Whole, Field(ge=1, le=MAX_EPOCHS)] | None = None
 
     @model_validator(mode="after")
     def _rules(self) -> Train:

@@ -224,6 +224,7 @@ class Maker:
             patience=t.patience, init_scale=t.init_scale, optimizer=t.optimizer, beta1=t.betas[0], beta2=t.betas[1],
             eps=t.eps, loss=t.loss, batch=t.batch, shuffle_seed=t.shuffle_seed, weight_decay=t.weight_decay,
             schedule=t.schedule, step_every=t.step_every or 0, step_gamma=t.step_gamma,
+            fitness_every=t.fitness_every or 0,
         )
         net_id = self.net_id(choice)
         return MadeNet(

@@ -237,3 +237,34 @@ def test_a_stage_whose_loss_is_sse_keeps_no_second_copy_of_it() -> None:
     s = train([NetJob("a", MLPSpec((20, 3, 5)), 1, TrainConfig(max_epochs=5))], data,
               routines=("sse", "classification_error"))[0]
     assert set(s.curves) == {"classification_error:test"}  # no validation set: the test set only
+
+
+def test_curve_points_are_about_twenty_by_default_and_at_evaluated_epochs() -> None:
+    from mammoth_core.fitness import curve_every
+
+    assert curve_every(0, 1, 800) == 40 and curve_every(0, 1, 30) == 2 and curve_every(0, 3, 100) == 6
+    assert curve_every(7, 5, 100) == 10  # a set value, rounded up to an evaluated epoch
+    data = class_data()
+    cfg = replace(CE, max_epochs=100, eval_every=1)
+    s = train([NetJob("a", _softmax(12, 3, 4), 1, cfg)], data, routines=["classification_error"])[0]
+    points = [e for e, v in enumerate(s.curves["classification_error:test"]) if math.isfinite(v)]
+    assert points == list(range(0, 101, 5))
+    fine = train([NetJob("a", _softmax(12, 3, 4), 1, replace(cfg, fitness_every=1))], data,
+                 routines=["classification_error"])[0]
+    assert all(math.isfinite(v) for v in fine.curves["classification_error:test"])
+
+
+def test_a_diverged_net_does_not_stop_its_bundles_steering_curves() -> None:
+    """steering_deviation refuses outputs that are not finite: a net of the bundle whose outputs
+    blew up is ended diverged, and the other nets keep their curves."""
+    from mammoth_core.data.synthetic import steering_blobs
+
+    data = steering_blobs(60, 40, inputs=1024, seed=0)
+    acts = ("relu", "linear")
+    cfg = TrainConfig(max_epochs=6, learning_rate=0.01, fitness_every=1)
+    wild = replace(cfg, learning_rate=1e12, lr_scale="none")
+    jobs = [NetJob("ok", MLPSpec((1024, 4, 11), acts), 1, cfg), NetJob("wild", MLPSpec((1024, 4, 11), acts), 2, wild)]
+    got = {s.net_id: s for s in train(jobs, data, routines=["steering_deviation"])}
+    assert got["wild"].status.value == "diverged"
+    assert got["ok"].status.value == "finished"
+    assert all(math.isfinite(v) for v in got["ok"].curves["steering_deviation:test"])
