@@ -457,8 +457,18 @@ def test_a_stage_may_train_with_adam() -> None:
     ("optimizer: adam\n      betas: [1.0, 0.99]", ["less than 1"]),
     ("optimizer: adam\n      eps: 0", ["more than 0"]),
     ("optimizer: rmsprop", ["'sgd' or 'adam'"]),
+    ("schedule: step", ["needs step_every"]),
+    ("step_every: 10", ["schedule step's"]),
+    ("batch: 8\n      engine: dual", ["primal engine"]),
+    ("weight_decay: 0.1\n      engine: dual", ["primal engine"]),
+    ("batch: 8\n      precision: bf16", ["fp32"]),
+    ("shuffle_seed: 3", ["orders mini-batches"]),
+    ("batch: 0", ["less than the minimum, 1"]),
+    ("weight_decay: -1", ["less than the minimum, 0"]),
+    ("schedule: linear", ["'constant', 'cosine' or 'step'"]),
+    ("loss: hinge", ["'sse' or 'cross_entropy'"]),
 ])
-def test_what_adam_cannot_do_is_said_before_a_run(extra: str, words: list[str]) -> None:
+def test_what_adam_and_the_other_training_rules_cannot_do_is_said_before_a_run(extra: str, words: list[str]) -> None:
     text = BASE.replace("learning_rate: 0.002", f"learning_rate: 0.002\n      {extra}")
     found = problems(text)
     assert any(p.path.startswith("stages.rf.train") and all(w in p.message for w in words) for p in found), found
@@ -517,24 +527,6 @@ def test_cross_entropy_on_targets_that_are_not_classes_is_refused_before_a_run(t
     # the simulator's steering codes are not classes either
     text = BASE.replace("learning_rate: 0.002", "learning_rate: 0.002\n      loss: cross_entropy")
     find(problems(text), "stages.rf.train.loss", line_of(text, "loss: cross_entropy"), "class probabilities")
-
-
-@pytest.mark.parametrize(("extra", "words"), [
-    ("schedule: step", ["needs step_every"]),
-    ("step_every: 10", ["schedule step's"]),
-    ("batch: 8\n      engine: dual", ["primal engine"]),
-    ("weight_decay: 0.1\n      engine: dual", ["primal engine"]),
-    ("batch: 8\n      precision: bf16", ["fp32"]),
-    ("shuffle_seed: 3", ["orders mini-batches"]),
-    ("batch: 0", ["less than the minimum, 1"]),
-    ("weight_decay: -1", ["less than the minimum, 0"]),
-    ("schedule: linear", ["'constant', 'cosine' or 'step'"]),
-    ("loss: hinge", ["'sse' or 'cross_entropy'"]),
-])
-def test_what_the_training_rules_cannot_do_is_said_before_a_run(extra: str, words: list[str]) -> None:
-    text = BASE.replace("learning_rate: 0.002", f"learning_rate: 0.002\n      {extra}")
-    found = problems(text)
-    assert any(p.path.startswith("stages.rf") and all(w in p.message for w in words) for p in found), found
 
 
 @pytest.mark.parametrize(("activations", "words"), [
