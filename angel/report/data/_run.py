@@ -54,6 +54,7 @@ class StageInfo:
     pruner_config: PrunerConfig | None = None  # with its defaults filled in (None: the descriptor did not load)
     shadow: bool = False  # pruner.shadow: judged, nothing pruned
     loss: str = "sse"  # train.loss: what its errors are (sse, or cross_entropy)
+    optimizer: str = "sgd"  # train.optimizer (adam has no momentum)
 
 
 @dataclass(frozen=True)
@@ -89,7 +90,7 @@ def describe_stages(text: str, base_dir: str | Path | None = None) -> RunInfo:
         stages[name] = StageInfo(name, stage.kind, stage.data, loaded.stage_data(name).n_test, stage.winners.by,
                                  fenns, extra, i, stage.train.precision, stage.train.engine, stage.train.max_epochs,
                                  stage.pruner.kind, stage.pruner_config(loaded.descriptor.seed), stage.pruner.shadow,
-                                 stage.train.loss)
+                                 stage.train.loss, stage.train.optimizer)
     return RunInfo(loaded.descriptor.name, stages)
 
 
@@ -119,7 +120,8 @@ def _from_yaml(text: str, problem: str) -> RunInfo:
                                       str(winners.get("by", "consistent")), fenns, None, i,
                                       str(train.get("precision", "fp32")), str(train.get("engine", "auto")),
                                       train["max_epochs"] if isinstance(train.get("max_epochs"), int) else None,
-                                      _pruner_kind(s.get("pruner")), loss=str(train.get("loss", "sse")))
+                                      _pruner_kind(s.get("pruner")), loss=str(train.get("loss", "sse")),
+                                      optimizer=str(train.get("optimizer", "sgd")))
     title = doc.get("name")
     return RunInfo(title if isinstance(title, str) else None, stages, problem)
 

@@ -189,7 +189,8 @@ def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[st
         slug += f"-lr{_fmt(first.learning_rate)}"
     if several["m"]:
         slug += f"-m{_fmt(first.momentum)}"
-    label += f", learning rate {_fmt(first.learning_rate)}, momentum {_fmt(first.momentum)}"
+    label += f", learning rate {_fmt(first.learning_rate)}" + (
+        ", adam" if si.optimizer == "adam" else f", momentum {_fmt(first.momentum)}")
     if routine:
         slug += f"-{routine}"
         label += f": {routine}"
