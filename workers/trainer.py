@@ -42,6 +42,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field, replace
+from collections.abc import Callable
 from typing import Any
 from pathlib import Path
 
@@ -112,19 +113,22 @@ def job_from_spec(n: P.NetJobSpec) -> NetJob:
                   TrainConfig(**n.config))  # type: ignore[arg-type]
 
 
-def fetch_blob(bus: Bus, key: str, expect_sha: str | None, cache: Path | None, timeout: float = 60.0) -> bytes:
+def fetch_blob(bus: Bus | Callable[[], Bus], key: str, expect_sha: str | None, cache: Path | None,
+               timeout: float = 60.0, unheard: Callable[[], None] | None = None) -> bytes:
     """A blob by content hash: from the local cache, else from whoever serves it (hash-checked).
 
     Nobody serving it yet (the NetMaker that serves data sets restarting) is waited out, asking
     again every half second until ``timeout``; of several answers (a stand-by copy that lacks the
-    blob), any good one will do."""
+    blob), any good one will do. ``bus`` may be a function giving the session to ask now, and
+    ``unheard`` is told of each round nobody answered: together they let the caller open a fresh
+    session between rounds (:class:`angel.bus.Unanswered`)."""
     if cache is not None and cache.exists():
         blob = cache.read_bytes()
         if expect_sha is None or P.sha256(blob) == expect_sha:
             return blob
     deadline = time.monotonic() + timeout
     while True:
-        replies = bus.query(key, timeout=max(1.0, deadline - time.monotonic()))
+        replies = (bus if isinstance(bus, Bus) else bus()).query(key, timeout=max(1.0, deadline - time.monotonic()))
         for r in replies:
             if not r.ok:
                 continue
@@ -138,6 +142,8 @@ def fetch_blob(bus: Bus, key: str, expect_sha: str | None, cache: Path | None, t
             return blob
         if replies:
             raise BusError(f"{key}: {replies[0].text}")
+        if unheard is not None:
+            unheard()
         if time.monotonic() >= deadline:
             raise BusError(f"{key}: nobody served it within {timeout:g} s")
         time.sleep(0.5)
@@ -312,6 +318,18 @@ class _Trainer:
             time.sleep(delay)
             delay = min(delay * 2, 5.0)
 
+    def _fetch(self, key: str, expect_sha: str | None, cache: Path | None, timeout: float = 60.0) -> bytes:
+        """:func:`fetch_blob` on the current session, opening a fresh one when rounds go unheard
+        (the same rule as uploads: :class:`angel.bus.Unanswered`)."""
+
+        def unheard() -> None:
+            if self.link.unanswered.missed(time.monotonic()):
+                self.link.reopen(f"asks for {key} of {self.a.job_id} unanswered")
+
+        blob = fetch_blob(lambda: self.bus, key, expect_sha, cache, timeout, unheard)
+        self.link.unanswered.answered()
+        return blob
+
     def fetch_data(self) -> Dataset:
         """The job's data set by content hash: the worker's cache, else the coordinator (re-fetched if damaged)."""
         ref = self.a.data
@@ -319,7 +337,7 @@ class _Trainer:
             return _DATA[ref.hash]
         path = self.cache / "data" / f"{ref.hash}.npz"
         for _ in range(2):
-            fetch_blob(self.bus, P.coord_data(ref.hash), None, path)
+            self._fetch(P.coord_data(ref.hash), None, path)
             try:
                 data = load_npz(path)
                 if data.content_hash() == ref.hash:
@@ -389,7 +407,7 @@ class _Trainer:
         states: list[NetState]
         dtype = torch.float64 if a.precision == "fp64" else torch.float32
         if a.resume:
-            ck = fetch_blob(self.bus, P.coord_ckpt(a.run_id, a.resume), a.resume, None)
+            ck = self._fetch(P.coord_ckpt(a.run_id, a.resume), a.resume, None)
             by_id = {s.net_id: s for s in states_from_bytes(ck, f"checkpoint {a.resume[:12]}")}
             states = [by_id.get(j.net_id) or init_state(j, dtype) for j in jobs]
         else:

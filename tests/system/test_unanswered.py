@@ -44,3 +44,37 @@ def test_a_client_no_one_answers_opens_a_fresh_session() -> None:
     finally:
         router.kill()  # by PID
         router.wait(10)
+
+
+def test_a_trainer_whose_data_asks_go_unheard_opens_a_fresh_session(caplog: pytest.LogCaptureFixture) -> None:
+    """A Trainer asking for its data or its checkpoint where nobody answers renews its session
+    between rounds (as its uploads do), and still gives up when the ask's time is out."""
+    import logging
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from angel import protocol as P
+    from angel.bus import BusConfig, BusError
+    from workers.trainer import Controls, _Link, _Trainer
+
+    endpoint = free_endpoint()
+    router = subprocess.Popen([sys.executable, "-m", "angel.router", "--listen", endpoint],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wait_for(lambda: reachable(endpoint), timeout=30, what="the router")
+        link = _Link(BusConfig(connect=(endpoint,), connect_timeout_ms=5000))
+        assign = P.Assign(run_id="r", job_id="r.b~0", nets=[P.NetJobSpec(net_id="n", layers=[2, 1], activations=["sigmoid"],
+                                                                       seed=1, config={})],
+                          data=P.DataRef(hash="0" * 64, n_inputs=2, n_outputs=1))
+        with tempfile.TemporaryDirectory() as tmp:
+            trainer = _Trainer(link, assign, "w1", Path(tmp), os.getppid(), Controls())
+            first = link.bus
+            with caplog.at_level(logging.WARNING), pytest.raises(BusError, match="nobody served it"):
+                trainer._fetch(P.coord_data("0" * 64), None, None, timeout=4)
+        assert link.reopened == 1 and link.bus is not first  # once: then not again within 30 s
+        assert "opened a fresh bus session (asks for angel/coord/data/" in caplog.text
+        link.close()
+    finally:
+        router.kill()  # by PID
+        router.wait(10)
