@@ -138,6 +138,8 @@ def _rules_run(tmp_path: Path, farm: Farm) -> None:
             assert got is not None and int(np.isfinite(got).sum()) == 7  # epochs 0, 5, ..., 30
             np.testing.assert_allclose(got, s.curves[f"classification_error:{split}"], rtol=1e-5, equal_nan=True)
         assert got[-1] < 50.0  # it learns to tell the digits apart
+    shown = farm.nets(run)  # angel status: each net's latest classification error, as its Trainer sent it
+    assert all(set(getattr(n, "fitness") or {}) == {"classification_error"} for n in shown.values()), shown
     (stage,) = build_report(read_run(farm.store, run)).best
     assert stage.best is not None and stage.best.best_epoch is not None
     assert stage.best.weight_adjustments_to_peak == stage.best.connections * stage.best.best_epoch * 12
