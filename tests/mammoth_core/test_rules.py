@@ -268,3 +268,15 @@ def test_a_diverged_net_does_not_stop_its_bundles_steering_curves() -> None:
     assert got["wild"].status.value == "diverged"
     assert got["ok"].status.value == "finished"
     assert all(math.isfinite(v) for v in got["ok"].curves["steering_deviation:test"])
+
+
+def test_cross_entropy_and_schedules_run_on_the_dual_engine_and_in_bf16_too() -> None:
+    """Only the output layer and the step sizes change: exemplar coordinates follow the same path
+    (float64, to rounding) and bf16's running sums stay close to fp32."""
+    jobs = [NetJob("a", _softmax(200, 3, 4), 1, replace(CE, schedule="cosine")), NetJob("b", _softmax(200, 5, 4), 2, CE)]
+    d64 = class_data(n_in=200, n_train=60, n_test=40, dtype=torch.float64)
+    for p, q in zip(train(jobs, d64, precision="fp64", engine="primal"), train(jobs, d64, precision="fp64", engine="dual")):
+        assert _rel(p.train_error, q.train_error) < 1e-12 and _abs(p.weights, q.weights) < 1e-12
+    d32 = class_data(n_in=200, n_train=60, n_test=40)
+    for b, f in zip(train(jobs, d32, precision="bf16"), train(jobs, d32)):
+        assert _rel(b.test_error, f.test_error) < 1e-3
