@@ -341,6 +341,15 @@ class NetCurve:
             return self.validation_error if split == "validation" else self.test_error
         return got
 
+    def routine_at(self, name: str, split: str, epoch: int) -> float | None:
+        """A fitness routine's value on ``split`` at ``epoch`` (:meth:`routine`); None where it has
+        no curve, no row at that epoch, or a value that is not finite there."""
+        values = self.routine(name, split)
+        i = int(np.searchsorted(self.epochs, epoch))
+        if values is None or i >= len(self.epochs) or self.epochs[i] != epoch or not np.isfinite(values[i]):
+            return None
+        return float(values[i])
+
     @property
     def selected_on(self) -> str:
         """The split that picks its best epoch: ``validation`` where its data had one, else ``test``."""

@@ -113,13 +113,7 @@ def _routines(v: NetView) -> list[str]:
 
 
 def _routine_at(v: NetView, routine: str, split: str, epoch: int | None) -> float | None:
-    if v.curve is None or epoch is None:
-        return None
-    values = v.curve.routine(routine, split)
-    i = int(np.searchsorted(v.curve.epochs, epoch))
-    if values is None or i >= len(v.curve.epochs) or v.curve.epochs[i] != epoch:
-        return None
-    return _finite(float(values[i]))
+    return None if v.curve is None or epoch is None else v.curve.routine_at(routine, split, epoch)
 
 
 def _pick(v: NetView, divisor: float) -> NetPick:

@@ -152,6 +152,10 @@ def fitness_surfaces(views: Sequence[NetView], info: RunInfo) -> list[FitnessSur
     return out
 
 
+def _nan(x: float | None) -> float:
+    return math.nan if x is None else x
+
+
 def _column(v: NetView, routine: str) -> tuple[F64, F64 | None]:
     """A net's test-set values and training ones (None for a routine) at its curve's epochs."""
     assert v.curve is not None
@@ -221,7 +225,8 @@ def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[st
     best_cell = None
     ranked = [(v.best(), v) for v in nets]
     if routine:  # each net at the epoch it was selected at, valued by the routine there
-        ranked = [(None if b is None else (b[0], _at(v, routine, b[0])), v) for b, v in ranked]
+        ranked = [(None if b is None or v.curve is None else (b[0], _nan(v.curve.routine_at(routine, "test", b[0]))), v)
+                  for b, v in ranked]
     scored = [(b, v) for b, v in ranked if b is not None and math.isfinite(b[1])]
     if scored:
         (epoch, err), v = min(scored, key=lambda t: (t[0][1], t[1].connections, t[1].repeat or 0, t[1].net_id))
@@ -251,10 +256,3 @@ def _surface(stage: str, nets: list[NetView], si: StageInfo, several: Mapping[st
         best_cell=best_cell, best_mean_cell=best_mean, routine=routine, loss=si.loss,
     )
 
-
-def _at(v: NetView, routine: str, epoch: int) -> float:
-    """A routine's test-set value at one of a net's epochs (NaN where none)."""
-    values, _ = _column(v, routine)
-    assert v.curve is not None
-    i = int(np.searchsorted(v.curve.epochs, epoch))
-    return float(values[i]) if i < len(values) and v.curve.epochs[i] == epoch else math.nan
