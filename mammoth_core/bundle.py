@@ -776,11 +776,12 @@ class Bundle:
         return rows.to(self.device, self.dtype), f.view(-1, 1, 1).to(self.device, self.dtype)
 
     def _apply(self, d1: torch.Tensor, grads: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor,
-               update: int = 0) -> None:
+               update: int = 0, factors: tuple[float | torch.Tensor, float | torch.Tensor] | None = None) -> None:
         """One momentum step (or adam step) on every packed net, from the gradients of the training
         exemplars ``x`` ``(nt, k1)`` (primal; the exemplar-coordinate engine needs none); ``update``
-        counts this epoch's mini-batches."""
-        f1, fn = self._factors()
+        counts this epoch's mini-batches, ``factors`` are this epoch's :meth:`_factors` (made here
+        when not given)."""
+        f1, fn = factors if factors is not None else self._factors()
         if self.adam:
             self._apply_adam(d1, grads, x, update, f1, fn)
             return
@@ -916,11 +917,12 @@ class Bundle:
         training error is then not finite)."""
         assert self.batch is not None
         order = batch_order(self.shuffle_seed, self.nets[0].epoch, self.n_train).to(self.device)
+        factors = self._factors()  # the epoch's, for every batch of it
         for i in range(self.updates):
             idx = order[i * self.batch:(i + 1) * self.batch]
             acts, xb = self._forward_batch(idx)
             d1, grads, _ = self._gradients(acts, len(idx))
-            self._apply(d1, grads, xb, i)
+            self._apply(d1, grads, xb, i, factors)
 
     def _adam_work(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Two layer-1-sized buffers for adam's step, made once per layout."""
