@@ -228,6 +228,7 @@ def worker(
     device: Annotated[list[str] | None, typer.Option("--device", help="A device to train on, its own slots and speed: cpu, cuda:0, ... (repeat; default: the CPU and every CUDA GPU).")] = None,
     fake_device: Annotated[list[str] | None, typer.Option("--fake-device", hidden=True, metavar="NAME:SPEED", help="Tests: a slot named NAME that trains on the CPU at a declared speed.")] = None,
     trainer_jobs: Annotated[int, typer.Option("--trainer-jobs", min=1, help="Jobs one Trainer process takes before a fresh one replaces it (it also retires once it has grown 1 GiB); 1: a new process for every job.")] = 100,
+    prefetch: Annotated[bool, typer.Option("--prefetch/--no-prefetch", help="Fetch the data sets of the jobs next in the queue into the cache while a job trains (off: only what each job needs, when it starts; for a metered link).")] = True,
     tls: Tls = None,
     security: SecurityFile = None,
     user: User = None,
@@ -289,7 +290,7 @@ def worker(
     settings = WorkerSettings(connect=_endpoints(connect, sec), worker_id=wid, slots=slots, policy=policy,
                               cache_dir=cache_dir or default_cache_dir(), speed=speed, threads=threads,
                               trainer_jobs=trainer_jobs, devices=tuple(device or ()), fake_devices=tuple(fakes),
-                              bus_extra=extra)
+                              bus_extra=extra, prefetch=prefetch)
     try:
         run_worker(settings)
     except (AngelError, ValueError) as e:

@@ -480,7 +480,7 @@ class Coordinator(RunRecovery):
             return
         for d in msg.decisions:
             if d.op == "place" and d.job is not None:
-                self._feed(M.Placed(d.job, d.worker, d.queued, d.device))
+                self._feed(M.Placed(d.job, d.worker, d.queued, d.device, tuple(d.prefetch)))
             elif d.op == "release" and d.job is not None:
                 self._feed(M.ReleaseAsked(d.job, d.worker, d.reason))
             elif d.op == "worker_gone":
@@ -595,7 +595,7 @@ class Coordinator(RunRecovery):
         assign = P.Assign(run_id=c.run_id, job_id=c.job_id, nets=list(c.nets), data=c.data, resume=resume_hash,
                           queued=c.queued, snapshot_seconds=self.s.snapshot_seconds, precision=c.precision,
                           engine=c.engine, device=c.device, judge_epochs=list(c.judge_epochs),
-                          prune_nets=list(c.prune_nets), routines=list(c.routines))
+                          prune_nets=list(c.prune_nets), routines=list(c.routines), prefetch=list(c.prefetch))
         self.pool.submit(self._send_assign, c.worker_id, assign)
 
     def _send_assign(self, wid: str, assign: P.Assign) -> None:

@@ -14,7 +14,10 @@ the commands to carry out. It owns every placement decision:
   release** the job when the expected gain beats the cost of moving — the job then starts from
   its checkpoint on the faster machine, which is reserved for it meanwhile;
 * a job whose machine vanished or released it goes back to the queue (its resume point is the
-  Monitor's business).
+  Monitor's business);
+* each start names the data sets the jobs at the front of the queue will train on
+  (``StartJob.prefetch``): a worker fetches those it lacks while this job trains, so the next
+  job on another data set does not wait for its data.
 
 Time is passed in (``now``), never read, so every decision is reproducible in tests.
 """
@@ -26,12 +29,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
-__all__ = ["DEFAULT_DEVICE", "machine_key", "Machine", "Placement", "StartJob", "ReleaseJob", "ProbeWorker",
+__all__ = ["DEFAULT_DEVICE", "PREFETCH", "machine_key", "Machine", "Placement", "StartJob", "ReleaseJob", "ProbeWorker",
            "Command", "ExecutorState"]
 
 JobState = Literal["queued", "starting", "running", "releasing"]
 
 DEFAULT_DEVICE = "cpu"  # a worker that names no devices offers this one
+PREFETCH = 2  # data sets named in a start for its worker to fetch ahead, at most
+PREFETCH_SCAN = 20  # queued jobs looked at for them (the front of the queue: what starts next)
 
 
 def machine_key(worker_id: str, device: str = DEFAULT_DEVICE) -> str:
@@ -72,6 +77,7 @@ class Placement:
     prefer: str | None = None  # a faster machine reserved for this job's next start
     refused_by: set[str] = field(default_factory=set)  # workers (not devices) that turned it down
     no_move_before: float = 0.0  # after a move is called off, leave the job alone for a while
+    data: str | None = None  # the content hash of the data set it trains on, where told
 
 
 @dataclass(frozen=True)
@@ -79,6 +85,7 @@ class StartJob:
     job_id: str
     worker_id: str
     device: str = DEFAULT_DEVICE
+    prefetch: tuple[str, ...] = ()  # data sets the jobs next in the queue want, other than this one's
 
 
 @dataclass(frozen=True)
@@ -163,7 +170,8 @@ class ExecutorState:
         m = self.machines.get(p.worker_id or "")
         return m if m is not None and m.worker_id == worker_id else None
 
-    def enqueue(self, job_id: str, work_left: float, now: float, front: bool = False) -> None:
+    def enqueue(self, job_id: str, work_left: float, now: float, front: bool = False, data: str | None = None) -> None:
+        """``data``: the content hash of the job's data set (for the prefetch hints of starts)."""
         p = self.jobs.get(job_id)
         if p is None:
             p = self.jobs[job_id] = Placement(job_id, "queued", None, now, work_left)
@@ -171,6 +179,8 @@ class ExecutorState:
             if p.worker_id is not None:
                 self._detach(p)
             p.state, p.since, p.work_left = "queued", now, work_left
+        if data is not None:
+            p.data = data
         if job_id in self._queued:
             self.queue.remove(job_id)
         self.queue.insert(0, job_id) if front else self.queue.append(job_id)
@@ -272,6 +282,7 @@ class ExecutorState:
         # biggest go to the fastest machines (a queue's order still says who starts first)
         room = sum(m.free for m in free)
         batch = sorted(self.queue[:room], key=lambda j: -self.jobs[j].work_left) if len(free) > 1 else self.queue
+        starts: list[tuple[Placement, Machine]] = []
         for job_id in batch:
             if not free:
                 break
@@ -289,12 +300,27 @@ class ExecutorState:
                 if r is not None and r.reserved_for == job_id:
                     r.reserved_for = None
             p.prefer = None
-            cmds.append(StartJob(job_id, m.worker_id, m.device))
+            starts.append((p, m))
         if placed:
             self.queue = [j for j in self.queue if j not in placed]
             self._queued -= placed
+        ahead = self._ahead()
+        cmds += [StartJob(p.job_id, m.worker_id, m.device, tuple(h for h in ahead if h != p.data)[:PREFETCH])
+                 for p, m in starts]
         cmds += self._moves(now)
         return cmds
+
+    def _ahead(self) -> list[str]:
+        """The data sets of the jobs at the front of the queue, first wanted first (distinct): the
+        next machine to free up takes them, and any machine may be that one."""
+        out: list[str] = []
+        for job_id in self.queue[:PREFETCH_SCAN]:
+            h = self.jobs[job_id].data
+            if h is not None and h not in out:
+                out.append(h)
+                if len(out) > PREFETCH:  # one more than a start names: its own may be among them
+                    break
+        return out
 
     def _choose(self, p: Placement, candidates: list[Machine]) -> Machine | None:
         """The machine reserved for ``p`` if free, else the fastest free one that has not refused

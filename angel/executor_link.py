@@ -34,7 +34,7 @@ ORDERS_PER_MESSAGE = 5000  # ~150 bytes each: well under protocol.MAX_MESSAGE_BY
 def order_to_wire(c: M.ExecutorOrder) -> P.Order:
     """The Monitor's command to the Executor as its wire message."""
     if isinstance(c, M.Enqueue):
-        return P.Order(op="enqueue", job=c.job, work=c.work, front=c.front)
+        return P.Order(op="enqueue", job=c.job, work=c.work, front=c.front, data=c.data)
     if isinstance(c, M.Unplace):
         return P.Order(op="unplace", job=c.job)
     if isinstance(c, M.Started):
@@ -94,7 +94,7 @@ class ExecutorLink:
                 if job.state == "given" and job.worker is not None:
                     orders.append(P.Order(op="adopt", job=job.key, worker=job.worker, work=work))
                 elif job.state == "waiting" and not job.preparing and job.nets:
-                    orders.append(P.Order(op="enqueue", job=job.key, work=work))
+                    orders.append(P.Order(op="enqueue", job=job.key, work=work, data=job.data_hash))
         self.orders.clear()  # superseded by the table itself
         self.new_work = False
         for i in range(0, max(1, len(orders)), ORDERS_PER_MESSAGE):  # the first replaces, the rest add

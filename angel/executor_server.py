@@ -108,7 +108,7 @@ class ExecutorServer(ModuleServer):
                 st.finished(job)
         for o in msg.orders:
             if o.op == "enqueue":
-                st.enqueue(o.job, o.work, now, front=o.front)
+                st.enqueue(o.job, o.work, now, front=o.front, data=o.data)
                 self.tick_soon()  # new work: place it once the orders waiting now are in
             elif o.op == "unplace":
                 st.finished(o.job)
@@ -132,7 +132,7 @@ class ExecutorServer(ModuleServer):
         for cmd in commands:
             if isinstance(cmd, StartJob):  # with the queue as it is after this tick's placements
                 self._out.append(P.Decision(op="place", worker=cmd.worker_id, device=cmd.device, job=cmd.job_id,
-                                            queued=len(self.state.queue)))
+                                            queued=len(self.state.queue), prefetch=list(cmd.prefetch)))
             elif isinstance(cmd, ReleaseJob):
                 self._out.append(P.Decision(op="release", worker=cmd.worker_id, job=cmd.job_id, reason=cmd.reason))
             elif isinstance(cmd, ProbeWorker):

@@ -281,6 +281,9 @@ class Assign(Msg):
     # the stage's built-in fitness routines (mammoth_core.fitness.CURVES): the Trainer follows each
     # as a curve on the held-out sets (at each net's fitness_every), and they travel in the nets' states
     routines: list[Annotated[str, Field(max_length=64)]] = Field(default=[], max_length=16)
+    # data sets (content hashes) the jobs next in the Executor's queue train on, other than this
+    # one's: the worker may fetch those it lacks into its cache while this job trains
+    prefetch: list[Sha256] = Field(default=[], max_length=8)
 
 
 class AssignReply(Msg):
@@ -563,6 +566,7 @@ class Order(BaseModel):
     work: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
     front: bool = False
     busy: bool = False
+    data: Sha256 | None = None  # for ``enqueue``: its data set's content hash (for prefetch hints)
 
 
 class ExecutorOrders(Msg):
@@ -588,6 +592,7 @@ class Decision(BaseModel):
     reason: Text = ""
     jobs: list[JobKey] = []
     queued: Annotated[int, Field(ge=0)] = 0  # for ``place``: jobs still queued after it (``Assign.queued``)
+    prefetch: list[Sha256] = Field(default=[], max_length=8)  # for ``place``: ``Assign.prefetch``
 
 
 class ExecutorDecisions(Msg):

@@ -68,6 +68,33 @@ def cross_device_resume(device: torch.device, inputs: int, epochs: int, n: int, 
             "max_best_test_error_rel_diff": best_diff, "checkpoint_bytes": len(blob)}
 
 
+def memory_check(device: torch.device, inputs: int, seeds: int, n: int, hidden: tuple[int, ...]
+                 ) -> dict[str, object]:
+    """On a GPU: the peak bytes torch allocated while the sweep's bundle trained a few epochs (each
+    engine), against the estimate that caps bundles on a device (``mammoth_core.train.bundle_size``):
+    the estimate must not be below it. Elsewhere nothing is measured here (the CPU's check is
+    tests/mammoth_core/test_memory.py)."""
+    if device.type != "cuda":
+        return {"measured": False}
+    from mammoth_core.engines import net_bytes, shared_bytes
+
+    data = steering_blobs(n, n, inputs=inputs, seed=2)
+    jobs = sweep_jobs(inputs, hidden, seeds, 3)
+    out: dict[str, object] = {"measured": True, "nets": len(jobs)}
+    for engine in ("primal", "dual"):
+        torch.cuda.synchronize(device)
+        torch.cuda.empty_cache()
+        before = torch.cuda.memory_allocated(device)
+        torch.cuda.reset_peak_memory_stats(device)
+        train(jobs, data, device=device, engine=engine)
+        torch.cuda.synchronize(device)
+        peak = torch.cuda.max_memory_allocated(device) - before
+        est = shared_bytes(inputs, data.n_outputs, n, 2 * n, engine) + sum(
+            net_bytes(sum(j.spec.layers[1:]), j.spec.parameters, 2 * n, engine) for j in jobs)
+        out[engine] = {"peak_bytes": peak, "estimate_bytes": est, "estimate_over_peak": est / max(peak, 1)}
+    return out
+
+
 def run(device: torch.device, inputs: int, seeds: int, epochs: int, n: int, hidden: tuple[int, ...],
         dense_n: int, baseline: bool) -> dict[str, object]:
     variants = [("primal", "fp32"), ("dual", "fp32")]
@@ -89,12 +116,13 @@ def run(device: torch.device, inputs: int, seeds: int, epochs: int, n: int, hidd
             "max_best_error_rel_diff_vs_fp32": v.max_best_error_rel_diff_vs_fp32,
         })
     resume = cross_device_resume(device, inputs, max(4, min(epochs, 200)), n)
+    memory = memory_check(device, inputs, seeds, n, hidden)
     return {
         "device": str(device), "device_name": _device_name(device), "torch": torch.__version__,
         "workload": {"nets": result.nets, "inputs": inputs, "hidden": list(hidden), "seeds": seeds, "epochs": epochs,
                      "n_train": n, "n_test": n},
         "per_net_loop_seconds": result.per_net_seconds, "dense_gemm_n": dense_n, "variants": rows,
-        "resume_on_cpu": resume, "wall_seconds": time.perf_counter() - t0,
+        "resume_on_cpu": resume, "memory": memory, "wall_seconds": time.perf_counter() - t0,
     }
 
 
@@ -124,6 +152,13 @@ def show(r: dict[str, object]) -> None:
     print(f"resumed on the CPU at epoch {res['moved_at_epoch']} of {res['epochs']} ({res['nets']} nets): training "
           f"errors within {res['max_train_error_rel_diff']:.2e} (relative) of the run that stayed on {r['device']}, "
           f"best test errors within {res['max_best_test_error_rel_diff']:.2e}")
+    mem = r["memory"]
+    assert isinstance(mem, dict)
+    for engine in ("primal", "dual"):
+        m = mem.get(engine)
+        if isinstance(m, dict):
+            print(f"memory, {engine}: peak {m['peak_bytes'] / 1e6:.1f} MB allocated, estimate {m['estimate_bytes'] / 1e6:.1f} MB "
+                  f"({m['estimate_over_peak']:.2f}x; below 1 would let a bundle outgrow its device)")
 
 
 def main() -> None:

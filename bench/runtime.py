@@ -6,6 +6,8 @@
     python bench/runtime.py sweep        # Figure 4 through a coordinator and 2 workers, vs fused in-process
     python bench/runtime.py sweep --repeat 3   # three rounds: the median round and the best
     python bench/runtime.py defaults     # 72 digits-like nets, default settings, `angel run`, vs fused
+    python bench/runtime.py prefetch     # a job on a second data set: start -> first epoch, with the data
+                                         # fetched ahead while the first stage trains vs `--no-prefetch`
     python bench/runtime.py all [--json]
 
 Real processes on 127.0.0.1 (a router, a coordinator, worker daemons, Trainers). Nothing here
@@ -432,9 +434,79 @@ def defaults(workers: int = 2, code: Path | None = None, patience: int | None = 
             "checkpoint_events": float(snapshots), "store_mb": store_mb}
 
 
+def prefetch(repeat: int = 3, exemplars: int = 6000) -> dict[str, float]:
+    """A run of two stages on two data sets (``exemplars`` of 1024-pixel range images each) on one
+    worker with one slot: the first stage's three jobs train one after another, then the second
+    stage's job. How long that job waits from its start (``net_started``) to its first epoch, on a
+    worker that fetches ahead the data of the jobs next in the queue and on one started with
+    ``--no-prefetch``, a farm each, the rounds alternating between them (each round a fresh pair of
+    data sets, so neither worker has them)."""
+    from angel.store import FileRunStore
+
+    waits: dict[str, list[float]] = {"prefetch": [], "no_prefetch": []}
+    walls: dict[str, list[float]] = {"prefetch": [], "no_prefetch": []}
+    size = 0.0
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        farms = {"prefetch": LocalFarm(root / "on", 1, threads=1),
+                 "no_prefetch": LocalFarm(root / "off", 1, threads=1, worker_args=("--no-prefetch",))}
+        clients = {}
+        try:
+            for name, farm in farms.items():
+                farm.start()
+                clients[name] = farm.client()
+                farm.wait_for_workers(clients[name])
+                _settled(farm)
+            for r in range(repeat):
+                for name, farm in farms.items():
+                    desc = _descriptor(root / f"{name}{r}.yaml", f"""\
+                        name: prefetch{r}
+                        max_bundle: 1
+                        data:
+                          a: {{generate: {{scenario: fenn_dirt, exemplars: {exemplars}, seed: {2 * r}}}}}
+                          b: {{generate: {{scenario: fenn_dirt, exemplars: {exemplars}, seed: {2 * r + 1}}}}}
+                        stages:
+                          first: {{kind: fenn, data: a, inputs: [range], hidden: [2, 3, 4],
+                                   train: {{max_epochs: 250, checkpoint_every: 250}}}}
+                          second: {{kind: fenn, data: b, inputs: [range], hidden: [2],
+                                    train: {{max_epochs: 20, checkpoint_every: 20}}}}
+                        """)
+                    t0 = time.perf_counter()
+                    reply = clients[name].submit(desc)
+                    assert reply.ok, reply.errors
+                    clients[name].wait(reply.run_id or "", every=0.05, timeout=600)
+                    walls[name].append(time.perf_counter() - t0)
+                    events = list(FileRunStore(farm.runs / "runs").replay(reply.run_id or ""))
+                    started = next(e for e in events if e.kind == "net_started" and e.bundle_id.startswith("b-"))
+                    first = next(e for e in events if e.kind == "fitness" and e.bundle_id.startswith("b-"))
+                    waits[name].append((first.time_ns - started.time_ns) / 1e9)
+                    cached = sorted((farm.runs / "worker-cache" / "local-1" / "data").glob("*.npz"))
+                    size = max(size, max(p.stat().st_size for p in cached) / 1e6)
+                    print(f"  round {r + 1} {name:11s}: second data set's job start -> first epoch "
+                          f"{waits[name][-1]:.3f} s, run {walls[name][-1]:.2f} s", flush=True)
+            import re
+
+            log = (farms["prefetch"].log_dir / "worker-1.log").read_text()
+            fetches = [float(t) for t in re.findall(r"fetched ahead: [0-9.]+ MB in ([0-9.]+) s", log)]
+        finally:
+            for name, farm in farms.items():
+                if name in clients:
+                    clients[name].close()
+                farm.stop()
+
+    def median(xs: list[float]) -> float:
+        return sorted(xs)[len(xs) // 2] if xs else float("nan")
+
+    on, off = median(waits["prefetch"]), median(waits["no_prefetch"])
+    return {"rounds": float(repeat), "data_set_mb": size, "fetched_ahead": float(len(fetches)),
+            "fetch_ahead_median_s": median(fetches), "start_to_first_epoch_prefetch_median_s": on,
+            "start_to_first_epoch_no_prefetch_median_s": off, "saved_median_s": off - on,
+            "run_prefetch_median_s": median(walls["prefetch"]), "run_no_prefetch_median_s": median(walls["no_prefetch"])}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("which", choices=["dispatch", "fitness", "sweep", "defaults", "all"])
+    ap.add_argument("which", choices=["dispatch", "fitness", "sweep", "defaults", "prefetch", "all"])
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--repeat", type=int, default=1, help="sweep: rounds of fused and farm runs, best of each")
     ap.add_argument("--patience", type=int, help="defaults: with this patience (nets end at different times)")
@@ -452,6 +524,8 @@ def main() -> None:
         out["sweep_two_bundles"] = sweep(max_bundle=6, repeat=args.repeat)
     if args.which in ("defaults", "all"):
         out["defaults_digits_like"] = defaults(code=args.code, patience=args.patience)
+    if args.which in ("prefetch", "all"):
+        out["prefetch"] = prefetch(repeat=args.repeat if args.repeat > 1 else 3)
     for name, figures in out.items():
         print(name)
         for k, v in figures.items():

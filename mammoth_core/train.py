@@ -39,11 +39,13 @@ import torch
 import mammoth_core._numerics  # noqa: F401  (denormals flushed before torch starts its threads)
 from mammoth_core.bundle import Bundle
 from mammoth_core.data.dataset import Dataset
+from mammoth_core.engines import choose_engine, net_bytes, shared_bytes
 from mammoth_core.exceptions import SpecError
 from mammoth_core.spec import MLPSpec
-from mammoth_core.state import EngineMode, NetJob, NetState, OnCheckpoint, OnEpoch, Precision, bundle_key, init_state
+from mammoth_core.state import (EngineMode, NetJob, NetState, NetStatus, OnCheckpoint, OnEpoch, Precision, bundle_key,
+                                init_state)
 
-__all__ = ["train"]
+__all__ = ["train", "bundle_size"]
 
 
 def train(
@@ -57,6 +59,7 @@ def train(
     device: str | torch.device = "cpu",
     max_bundle: int | None = None,
     routines: Sequence[str] = (),
+    memory: int | None = None,
 ) -> list[NetState]:
     """Train nets (fresh jobs or resumed states) on one data set; return their final states.
 
@@ -64,6 +67,11 @@ def train(
     and mini-batching; mini-batch nets also at the same epoch) train together in fused bundles; each follows the trajectory it would follow alone. Returned states are in
     the order given. ``routines``: fitness routines (:data:`mammoth_core.fitness.CURVES`) to follow as
     curves on the held-out splits, at the evaluated epochs of each net's ``fitness_every`` (:func:`mammoth_core.fitness.curve_every`; :attr:`NetState.curves`).
+
+    ``max_bundle`` and ``memory`` (bytes the device may give a bundle: :func:`bundle_size`) cap a
+    bundle; a group larger than that trains as several bundles, one after another. A bundle
+    that pauses (``on_epoch``'s directive) ends the call: the nets not yet trained are returned as
+    they came, still running, and a later call goes on with all of them.
     """
     dtype = torch.float64 if precision == "fp64" else torch.float32
     states = [n if isinstance(n, NetState) else init_state(n, dtype) for n in nets]
@@ -75,14 +83,35 @@ def train(
             # mini-batch nets share each epoch's order of exemplars: a bundle of them is at one epoch
             groups.setdefault((*bundle_key(s.job), s.epoch if s.job.config.batch is not None else None), []).append(s)
     done: dict[str, NetState] = {s.net_id: s for s in states if s.status.is_finished()}
+    paused = False
     for group in groups.values():
-        size = max_bundle or len(group)
+        size = min(max_bundle or len(group), bundle_size(group, data, precision, engine, memory))
         for i in range(0, len(group), size):
-            bundle = Bundle(group[i : i + size], data, precision=precision, engine=engine, device=device,
-                            routines=routines)
+            chunk = group[i : i + size]
+            if paused:  # an earlier bundle paused: these wait for the next call, as they are
+                done.update((s.net_id, s) for s in chunk)
+                continue
+            bundle = Bundle(chunk, data, precision=precision, engine=engine, device=device, routines=routines)
             for s in bundle.run(on_epoch=on_epoch, on_checkpoint=on_checkpoint):
                 done[s.net_id] = s
+                paused |= s.status is NetStatus.RUNNING
     return [done[s.net_id] for s in states]
+
+
+def bundle_size(group: Sequence[NetState], data: Dataset, precision: Precision = "fp32",
+                engine: EngineMode = "auto", memory: int | None = None) -> int:
+    """How many of ``group`` (nets that may share a bundle) fit one bundle in ``memory`` bytes, by
+    :func:`mammoth_core.engines.net_bytes` (their widest net's) and
+    :func:`~mammoth_core.engines.shared_bytes`; at least one (a net that does not fit is tried
+    alone), all of them when ``memory`` is None."""
+    if memory is None or not group:
+        return max(1, len(group))
+    itemsize = 8 if precision == "fp64" else 4
+    n_train, n_all = data.n_train, data.n_train + data.n_validation + data.n_test
+    eng = choose_engine(data.n_inputs, n_train, n_all - n_train, itemsize) if engine == "auto" else engine
+    per_net = max(net_bytes(sum(s.spec.layers[1:]), s.spec.parameters, n_all, eng, itemsize) for s in group)
+    room = memory - shared_bytes(data.n_inputs, data.n_outputs, n_train, n_all, eng, itemsize)
+    return max(1, min(len(group), room // per_net))
 
 
 def _check_fits(spec: MLPSpec, data: Dataset) -> None:

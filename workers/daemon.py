@@ -18,6 +18,9 @@ and runs each job it is given in a Trainer child process it supervises:
   worker's next Trainer (see :mod:`workers.trainer`), so back-to-back jobs pay no process start;
   one waits at most (a second one returning is told to exit), and one started with another
   torch thread count than the worker's current one is not kept.
+* The data sets the jobs next in the queue train on (``Assign.prefetch``) are fetched into the
+  cache while the job just started trains, one at a time, so a job on another data set starts
+  without waiting for its data (``--no-prefetch``: not on a metered link).
 * A Trainer that dies is reported to the coordinator as an event with its reason ("Trainer
   exited with signal 9 after epoch 41"); the daemon outlives it.
 * On SIGTERM/SIGINT the daemon releases its jobs (checkpoint and upload), waits for the Trainers,
@@ -43,6 +46,7 @@ from pathlib import Path
 
 from angel import protocol as P
 from angel.bus import Bus, BusConfig, BusError, Request
+from workers.blobs import data_cache_path, fetch_blob
 
 __all__ = ["WorkerSettings", "WorkerDaemon", "measure_speed", "default_cache_dir", "state_dir"]
 
@@ -83,6 +87,7 @@ class WorkerSettings:
     # tests and simulations: extra slots that train on the CPU under a name and a declared speed,
     # so placement by device can be tested on machines without a GPU
     fake_devices: tuple[tuple[str, float], ...] = ()
+    prefetch: bool = True  # fetch the data sets the next jobs want (Assign.prefetch) while a job trains
 
 
 @dataclass
@@ -170,6 +175,7 @@ class WorkerDaemon:
         self._idle_trainers: dict[int, tuple[int, int]] = {}
         self._back = threading.Condition(self.lock)  # a Trainer came back (or its job ended)
         self._warm: subprocess.Popen[str] | None = None
+        self._fetching: set[str] = set()  # data sets being fetched ahead
         self.threads = settings.threads or self._free_threads()
         self.threads_at = time.monotonic()
         self.speed = settings.speed if settings.speed is not None else measure_speed(self.threads)
@@ -347,14 +353,43 @@ class WorkerDaemon:
             nth = taken + 1
             job = _Job(a, proc, time.time(), threads=threads, nth=nth, device=a.device)
             self.jobs[a.job_id] = job
-        log.info("job %s of run %s started: %d net%s%s", a.job_id, a.run_id, len(a.nets), "s" if len(a.nets) != 1 else "",
-                 ", resuming from a checkpoint" if a.resume is not None else "")
+        cached = data_cache_path(self.s.cache_dir, a.data.hash).exists()
+        log.info("job %s of run %s started: %d net%s%s, data set %s %s", a.job_id, a.run_id, len(a.nets),
+                 "s" if len(a.nets) != 1 else "", ", resuming from a checkpoint" if a.resume is not None else "",
+                 a.data.hash[:12], "cached" if cached else "to fetch")
+        self._fetch_ahead(a.prefetch)
         threading.Thread(target=self._supervise, args=(job,), daemon=True, name=f"job {a.job_id}").start()
         if a.queued and nth >= self.s.trainer_jobs:
             # more work waits and this Trainer retires after this job: have a fresh one ready by then
             threading.Thread(target=self._keep_warm, args=(True,), daemon=True).start()
         self._publish_status()
         return P.AssignReply(accepted=True)
+
+    def _fetch_ahead(self, hashes: list[str]) -> None:
+        """Fetch into the cache, on a thread of its own and one at a time, the data sets named
+        that the cache lacks: the jobs next in the queue want them, and one may come here next.
+        A failure costs nothing (the Trainer fetches what it needs when its job comes)."""
+        if not self.s.prefetch:
+            return
+        with self.lock:
+            todo = [h for h in hashes if _HASH.fullmatch(h) and h not in self._fetching
+                    and not data_cache_path(self.s.cache_dir, h).exists()]
+            self._fetching.update(todo)
+        if todo:
+            threading.Thread(target=self._fetch_all, args=(todo,), daemon=True, name="prefetch").start()
+
+    def _fetch_all(self, hashes: list[str]) -> None:
+        for h in hashes:
+            start = time.monotonic()
+            try:
+                blob = fetch_blob(self.bus, P.coord_data(h), None, data_cache_path(self.s.cache_dir, h), timeout=30)
+                log.info("data set %s fetched ahead: %.1f MB in %.2f s", h[:12], len(blob) / 1e6,
+                         time.monotonic() - start)
+            except (BusError, OSError, ValueError) as e:
+                log.info("data set %s not fetched ahead: %s", h[:12], e)
+            finally:
+                with self.lock:
+                    self._fetching.discard(h)
 
     def _spawn_trainer(self) -> subprocess.Popen[str]:
         proc = subprocess.Popen(

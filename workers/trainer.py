@@ -51,7 +51,7 @@ import torch
 
 from angel import protocol as P
 from angel.bus import Bus, BusConfig, BusError, NoReply, Unanswered, swap_session
-from mammoth_core.atomic import atomic_write
+from workers.blobs import data_cache_path, fetch_blob
 from mammoth_core.checkpoint import states_from_bytes, states_to_bytes
 from mammoth_core.data.dataset import Dataset
 from mammoth_core.data.npz import load_npz
@@ -111,42 +111,6 @@ def job_from_spec(n: P.NetJobSpec) -> NetJob:
     fields = tuple(tuple((a, b) for a, b in f) for f in n.fields)
     return NetJob(n.net_id, MLPSpec(tuple(n.layers), tuple(n.activations), fields), n.seed,
                   TrainConfig(**n.config))  # type: ignore[arg-type]
-
-
-def fetch_blob(bus: Bus | Callable[[], Bus], key: str, expect_sha: str | None, cache: Path | None,
-               timeout: float = 60.0, unheard: Callable[[], None] | None = None) -> bytes:
-    """A blob by content hash: from the local cache, else from whoever serves it (hash-checked).
-
-    Nobody serving it yet (the NetMaker that serves data sets restarting) is waited out, asking
-    again every half second until ``timeout``; of several answers (a stand-by copy that lacks the
-    blob), any good one will do. ``bus`` may be a function giving the session to ask now, and
-    ``unheard`` is told of each round nobody answered: together they let the caller open a fresh
-    session between rounds (:class:`angel.bus.Unanswered`)."""
-    if cache is not None and cache.exists():
-        blob = cache.read_bytes()
-        if expect_sha is None or P.sha256(blob) == expect_sha:
-            return blob
-    deadline = time.monotonic() + timeout
-    while True:
-        replies = (bus if isinstance(bus, Bus) else bus()).query(key, timeout=max(1.0, deadline - time.monotonic()))
-        for r in replies:
-            if not r.ok:
-                continue
-            blob = r.payload
-            meta = P.BlobMeta.model_validate_json(r.attachment or b"{}")
-            if P.sha256(blob) != meta.sha256 or (expect_sha is not None and meta.sha256 != expect_sha):
-                raise BusError(f"{key}: blob damaged in transit (sha256 mismatch)")
-            if cache is not None:
-                cache.parent.mkdir(parents=True, exist_ok=True)
-                atomic_write(cache, blob)
-            return blob
-        if replies:
-            raise BusError(f"{key}: {replies[0].text}")
-        if unheard is not None:
-            unheard()
-        if time.monotonic() >= deadline:
-            raise BusError(f"{key}: nobody served it within {timeout:g} s")
-        time.sleep(0.5)
 
 
 @dataclass
@@ -335,7 +299,7 @@ class _Trainer:
         ref = self.a.data
         if ref.hash in _DATA:
             return _DATA[ref.hash]
-        path = self.cache / "data" / f"{ref.hash}.npz"
+        path = data_cache_path(self.cache, ref.hash)
         for _ in range(2):
             self._fetch(P.coord_data(ref.hash), None, path)
             try:
@@ -418,7 +382,8 @@ class _Trainer:
             if not running:
                 break
             out = train(running, data, on_epoch=self.on_epoch, on_checkpoint=self.on_checkpoint,
-                        precision=a.precision, engine=a.engine, device=a.device, routines=a.routines)
+                        precision=a.precision, engine=a.engine, device=a.device, routines=a.routines,
+                        memory=device_memory(a.device))
             by_id = {s.net_id: s for s in out}
             states = [by_id.get(s.net_id, s) for s in states]
             if any(s.status is NetStatus.RUNNING for s in states):  # paused: a checkpoint, a release, or time
@@ -439,6 +404,29 @@ class _Trainer:
         except (BrokenPipeError, OSError):
             pass
         return 0
+
+
+def device_memory(device: str) -> int | None:
+    """Bytes a bundle may take on ``device`` now: 90% of a GPU's free memory, half of what the
+    machine says is available for a CPU (its owner's programs need the rest); None where it
+    cannot be read. A bundle bigger than that trains as several, one after another
+    (:func:`mammoth_core.train.bundle_size`), rather than failing for lack of memory."""
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        try:
+            return int(0.9 * torch.cuda.mem_get_info(dev)[0])
+        except (RuntimeError, AssertionError):
+            return None
+    if dev.type != "cpu":
+        return None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024 // 2
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
 
 
 def _finite(v: float) -> float | None:

@@ -132,6 +132,7 @@ class Placed:
     worker_id: str
     queued: int = 0
     device: str = "cpu"  # which of the worker's devices
+    prefetch: tuple[str, ...] = ()  # data sets (content hashes) the jobs next in the queue want
 
 
 @dataclass(frozen=True)
@@ -258,6 +259,7 @@ class SendAssign:
     judge_epochs: tuple[int, ...] = ()  # where the stage's pruner judges its nets
     prune_nets: tuple[str, ...] = ()  # nets it pruned while they waited: ended at the first epoch
     routines: tuple[str, ...] = ()  # the stage's built-in fitness routines, followed as curves
+    prefetch: tuple[str, ...] = ()  # data sets for the worker to fetch ahead (the Executor's hint)
 
 
 @dataclass(frozen=True)
@@ -265,6 +267,7 @@ class Enqueue:
     job: str
     work: float
     front: bool
+    data: str | None = None  # the content hash of its data set (the Executor's prefetch hints)
 
 
 @dataclass(frozen=True)

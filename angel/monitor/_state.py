@@ -193,7 +193,7 @@ class MonitorState:
     def _queue(self, book: RunBook, job: JobEntry) -> None:
         """Back to the front of the Executor's queue (once its data is ready: see DataPrepared)."""
         if not job.preparing:
-            self._out.append(Enqueue(job.key, self.work_left(book, job), True))
+            self._out.append(Enqueue(job.key, self.work_left(book, job), True, job.data_hash))
 
     def _job_done(self, job: JobEntry) -> None:
         job.state = "done"
@@ -355,7 +355,7 @@ class MonitorState:
         job.data_hash, job.n_inputs, job.n_outputs = ev.result
         job.constant_sse = ev.constant_sse
         if job.state == "waiting" and job.nets:
-            self._out.append(Enqueue(job.key, self.work_left(book, job), False))
+            self._out.append(Enqueue(job.key, self.work_left(book, job), False, job.data_hash))
 
     # -- placing work --------------------------------------------------------------------------
     def _on_Placed(self, ev: Placed) -> None:
@@ -388,7 +388,8 @@ class MonitorState:
         self._out.append(SendAssign(ev.worker_id, book.run_id, job.job_id, specs, data, job.resume_file, ev.queued,
                                     made.precision, made.engine, ev.device,
                                     tuple(sorted(judge.epochs)) if judge is not None else (), pruned,
-                                    tuple(r for r in made.fitness if r in CURVES)))
+                                    tuple(r for r in made.fitness if r in CURVES),
+                                    tuple(h for h in ev.prefetch if h != job.data_hash)))
 
     def _config(self, n: NetEntry) -> dict[str, float | int | str | bool | None]:
         return config_record(n.made.job.config)  # an sgd net's as before the newer rules existed
@@ -678,7 +679,7 @@ class MonitorState:
             if job.nets:
                 for nid in job.nets:
                     book.nets[nid].state = "queued"
-                self._out.append(Enqueue(job.key, self.work_left(book, job), True))
+                self._out.append(Enqueue(job.key, self.work_left(book, job), True, job.data_hash))
             else:
                 self._job_done(job)
         self._out.append(Flush(book.run_id))  # acknowledged only once durable: a crash after loses nothing

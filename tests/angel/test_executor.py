@@ -171,3 +171,30 @@ def test_a_refusal_or_a_vanishing_worker_takes_every_device_of_it() -> None:
     ex.worker_status("w", speed=1e6, slots=1, available=True, now=60, devices=[("cpu", 1e6, 1), ("cuda:0", 2e7, 1)])
     ex.worker_status("w", speed=1e6, slots=1, available=True, now=61)  # the GPU is no longer offered
     assert sorted(k for k in ex.machines if k.startswith("w")) == ["w"]
+
+
+def test_a_start_names_the_data_sets_the_jobs_next_in_the_queue_want() -> None:
+    """Each start carries the data sets (other than its own) of the jobs at the front of the queue
+    after the tick's placements, first wanted first, at most PREFETCH of them: the next machine to
+    free up takes those jobs, and the worker fetches what it lacks meanwhile."""
+    a, b, c, d = ("a" * 64, "b" * 64, "c" * 64, "d" * 64)
+    ex = ExecutorState()
+    ex.worker_status("w", speed=1e6, slots=1, available=True, now=0)
+    for job, data in (("j1", a), ("j2", a), ("j3", b), ("j4", c), ("j5", d)):
+        ex.enqueue(job, 1e6, now=0, data=data)
+    assert ex.tick(1) == [StartJob("j1", "w", prefetch=(b, c))]  # j2 trains on the data j1 has
+    ex.finished("j1")
+    ex.enqueue("j6", 1e6, now=2)  # nothing said of its data (an older Monitor): no hint for it
+    assert ex.tick(3) == [StartJob("j2", "w", prefetch=(b, c))]
+    ex.finished("j2")
+    assert ex.tick(4) == [StartJob("j3", "w", prefetch=(c, d))]
+    ex.finished("j3")
+    ex.enqueue("j5", 1e6, now=5, front=True)  # requeued: its data stays known
+    assert ex.tick(6) == [StartJob("j5", "w", prefetch=(c,))]
+
+
+def test_no_start_names_data_when_the_queue_is_empty() -> None:
+    ex = _ex()
+    ex.enqueue("a", 1e7, now=0, data="a" * 64)
+    ex.enqueue("b", 1e7, now=0, data="b" * 64)
+    assert [c.prefetch for c in ex.tick(1) if isinstance(c, StartJob)] == [(), ()]

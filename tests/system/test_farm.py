@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -300,6 +301,47 @@ def test_back_to_back_jobs_reuse_the_waiting_trainer(tmp_path: Path, farms: list
     first, second = _curves(farm.store, runs[0]), _curves(farm.store, runs[1])
     for net_id in first:  # same nets, same seeds: a reused Trainer computes what a fresh one did
         assert _same(first[net_id], second[net_id]), net_id
+
+
+def test_the_data_of_the_jobs_next_in_line_is_fetched_while_a_job_trains(tmp_path: Path, farms: list[Farm]) -> None:
+    """A start names the data sets of the jobs behind it in the queue (Assign.prefetch): a worker
+    with one slot fetches the second stage's data set into its cache while the first stage's jobs
+    train, so the second stage's job starts with its data at hand. The first job's data set was
+    not in the (fresh) cache: the log's word for it is the check's own control."""
+    p = tmp_path / "two_data.yaml"
+    p.write_text(textwrap.dedent("""\
+        name: two_data
+        concurrency: 100
+        max_bundle: 1
+        data:
+          a: {generate: {scenario: edges, exemplars: 300, seed: 3}}
+          b: {generate: {scenario: edges, exemplars: 300, seed: 4}}
+        stages:
+          first:
+            kind: plain
+            data: a
+            hidden: [2, 3, 4]
+            train: {max_epochs: 4000, learning_rate: 0.1, eval_every: 50}
+          second:
+            kind: plain
+            data: b
+            hidden: [2]
+            train: {max_epochs: 200, learning_rate: 0.1}
+        """))
+    farm = Farm(tmp_path / "farm", 1)
+    farms.append(farm)
+    run = farm.submit(p)
+    farm.wait(run)
+    _assert_complete(farm.store, run, 4)
+    log = (farm.f.log_dir / "worker-1.log").read_text()
+    starts = {m.group(1): (m.group(2), m.group(3), m.start())
+              for m in re.finditer(r"job (\S+) of run \S+ started: .*data set ([0-9a-f]{12}) (cached|to fetch)", log)}
+    first = [v for k, v in starts.items() if ".a-" in k]
+    (second,) = [v for k, v in starts.items() if ".b-" in k]
+    assert len(first) == 3 and "to fetch" in [w for _, w, _ in first], starts  # a fresh cache: fetched at the start
+    ahead = re.search(rf"data set {second[0]} fetched ahead", log)
+    assert ahead is not None, log[-3000:]
+    assert second[1] == "cached" and ahead.start() < second[2], starts
 
 
 def test_a_worker_s_devices_are_slots_of_their_own_placed_by_speed(tmp_path: Path, farms: list[Farm]) -> None:
