@@ -380,6 +380,12 @@ from angel.cli_report import report_command  # noqa: E402
 
 app.command("report")(report_command)
 
+# winners out: angel export, angel predict
+from angel.cli_export import export_command, predict_command  # noqa: E402
+
+app.command("export")(export_command)
+app.command("predict")(predict_command)
+
 app.add_typer(data_app, name="data")
 app.command("drive")(drive_command)
 

@@ -79,7 +79,7 @@ class RecordedRun:
     batches: tuple[tuple[str, ...], ...]  # the net ids of each nets_chosen event
 
 
-def recorded_run(store: FileRunStore, run_id: str, data_roots: tuple[Path, ...]) -> RecordedRun:
+def recorded_run(store: FileRunStore, run_id: str, data_roots: tuple[Path, ...] | None) -> RecordedRun:
     meta_path = store.path(run_id) / "submit.json"
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     text = store.descriptor(run_id)
