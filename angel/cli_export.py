@@ -48,7 +48,7 @@ def export_command(
         _fail("--out FILE is required")
     try:
         loaded = load(run, net, runs=runs, best=best, consistent=consistent)
-        path = export(loaded, fmt, out)  # type: ignore[arg-type]
+        path = export(loaded, fmt, out)
     except AngelError as e:
         _fail(str(e))
     except OSError as e:

@@ -46,6 +46,7 @@ def submit_command(
         _print_problems(e)
         raise typer.Exit(2) from None
     client = _client(connect, timeout=30, sec=_security(tls, security, user, password_file))
+    why: str | None = None
     try:
         reply = client.submit(file)
         if not reply.ok or reply.run_id is None:
@@ -59,8 +60,11 @@ def submit_command(
             typer.echo(reply.run_id)
         if wait:
             final = _follow(client, reply.run_id, quiet=as_json)
+            why = _failed(final, reply.run_id)
             if as_json:
                 typer.echo(final.model_dump_json())
+            elif why is not None:
+                typer.echo(f"error: run {reply.run_id} failed: {why}", err=True)
             else:  # the cautions come from the record: the report reads it (one owner of those rules)
                 runs_dir = final.coordinator.get("runs_dir", "RUNS")
                 typer.echo(f"next: angel report {reply.run_id} --runs {runs_dir}   (on the coordinator's machine: "
@@ -69,11 +73,19 @@ def submit_command(
         _fail(str(e))
     finally:
         client.close()
+    if why is not None:
+        raise typer.Exit(1)
 
 
 def _follow(client, run_id: str, quiet: bool = False):  # type: ignore[no-untyped-def]
     with _run_progress(_console(stderr=True), quiet) as show:
         return client.wait(run_id, on_update=lambda st: show(next((r for r in st.runs if r.run_id == run_id), None)))
+
+
+def _failed(final, run_id: str) -> str | None:  # type: ignore[no-untyped-def]
+    """Why the run failed, where its final row says it did."""
+    row = next((r for r in final.runs if r.run_id == run_id), None)
+    return (row.message or "no reason given") if row is not None and row.state == "failed" else None
 
 
 def status_command(
@@ -213,8 +225,14 @@ def run_command(
                 client.close()
     except AngelError as e:
         _fail(str(e))
+    why = _failed(final, reply.run_id)
     if as_json:
         typer.echo(final.model_dump_json())
+        if why is not None:
+            raise typer.Exit(1)
         return
     for t in status_tables(final, nets=True, workers=False):
         _console().print(t)
+    if why is not None:
+        typer.echo(f"error: run {reply.run_id} failed: {why}", err=True)
+        raise typer.Exit(1)

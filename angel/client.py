@@ -90,9 +90,10 @@ class Client:
 
     def wait(self, run_id: str, on_update: Callable[[P.StatusReply], None] | None = None,
              every: float = 0.5, timeout: float | None = None) -> P.StatusReply:
-        """Poll until the run has finished; ``on_update`` sees every status on the way (run and
-        worker rows: a poll is cheap however many nets the run has). Returns the final status,
-        with every net's row."""
+        """Poll until the run has ended, finished or failed (its row's ``state`` says which, and
+        ``message`` why it failed); ``on_update`` sees every status on the way (run and worker
+        rows: a poll is cheap however many nets the run has). Returns the final status, with every
+        net's row."""
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             try:
@@ -103,7 +104,7 @@ class Client:
                 if on_update is not None:
                     on_update(st)
                 runs = [r for r in st.runs if r.run_id == run_id]
-                if runs and runs[0].state == "finished":
+                if runs and runs[0].state in ("finished", "failed"):
                     return self.status(run_id, nets=True)
             if deadline is not None and time.monotonic() > deadline:
                 raise BusError(f"run {run_id} did not finish within {timeout:g} s")

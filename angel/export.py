@@ -43,6 +43,7 @@ from angel.exceptions import AngelError, StoreError
 from mammoth_core.data.modality import Modality, decimate
 from mammoth_core.spec import MLPSpec
 from mammoth_core.state import NetState
+from angel._export_modules import Modular, Part, Single
 
 __all__ = ["FORMATS", "MODEL_FORMAT", "ModelDesc", "PartDesc", "LoadedNet", "compose", "load", "export",
            "open_model", "predict", "ExportError"]
@@ -68,7 +69,7 @@ class InputDesc(BaseModel):
 
     name: str
     width: int = Field(ge=1)
-    shape: tuple[int, ...] | None = None
+    shape: tuple[int, ...] = ()  # its image shape, where it has one
 
 
 class PartDesc(BaseModel):
@@ -101,7 +102,7 @@ class ModelDesc(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    format: Literal["angel-model/1"] = MODEL_FORMAT
+    format: Literal["angel-model/1"] = "angel-model/1"
     inputs: tuple[InputDesc, ...]
     parts: tuple[PartDesc, ...] = Field(min_length=1)
     task: PartDesc | None = None  # reads the parts' outputs concatenated; None: a single part is the model
@@ -120,72 +121,13 @@ class ModelDesc(BaseModel):
         return sum(i.width for i in self.inputs)
 
 
-_ACTS = {"sigmoid": nn.Sigmoid, "tanh": nn.Tanh, "relu": nn.ReLU, "linear": nn.Identity}
-
-
-def _act(name: str) -> nn.Module:
-    if name == "softmax":
-        return nn.Softmax(dim=-1)
-    return _ACTS[name]()
-
-
-class _Part(nn.Module):
-    """Columns of the row, block means where reduced, then Linear + activation layers."""
-
-    def __init__(self, desc: PartDesc, tensors: Mapping[str, torch.Tensor]) -> None:
-        super().__init__()
-        n = desc.name
-        self.register_buffer("index", tensors[f"{n}.index"].to(torch.int64).contiguous())
-        self.reduced = desc.reduced is not None
-        self.register_buffer("reduce", tensors[f"{n}.reduce"].float().contiguous() if self.reduced
-                             else torch.zeros(0, 0))
-        mods: list[nn.Module] = []
-        depth = len(desc.layers) - 1
-        for l in range(max(0, depth - 1 if desc.hidden_only else depth)):
-            lin = nn.Linear(desc.layers[l], desc.layers[l + 1])
-            with torch.no_grad():
-                lin.weight.copy_(tensors[f"{n}.w{l}"].float())
-                lin.bias.copy_(tensors[f"{n}.b{l}"].float())
-            mods += [lin, _act(desc.activations[l])]
-        self.mlp = nn.Sequential(*mods)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        h = torch.index_select(x, 1, self.index)
-        if self.reduced:
-            h = torch.matmul(h, self.reduce)
-        return self.mlp(h)
-
-
-class _Single(nn.Module):
-    def __init__(self, part: _Part) -> None:
-        super().__init__()
-        self.part = part
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.part(x.to(torch.float32))
-
-
-class _Modular(nn.Module):
-    """FeNNs (and additional raw columns) concatenated, then the Task Net."""
-
-    def __init__(self, parts: list[_Part], task: _Part) -> None:
-        super().__init__()
-        self.parts = nn.ModuleList(parts)
-        self.task = task
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        x = x.to(torch.float32)
-        outs: list[torch.Tensor] = []
-        for p in self.parts:
-            outs.append(p(x))
-        return self.task(torch.cat(outs, dim=1))
-
-
 def compose(desc: ModelDesc, tensors: Mapping[str, torch.Tensor]) -> nn.Module:
     """The module a description and its tensors make (in eval mode, no gradients)."""
     try:
-        parts = [_Part(p, tensors) for p in desc.parts]
-        module: nn.Module = _Single(parts[0]) if desc.task is None else _Modular(parts, _Part(desc.task, tensors))
+        parts = [Part(p.name, p.reduced is not None, p.layers, p.activations, p.hidden_only, tensors) for p in desc.parts]
+        t = desc.task
+        module: nn.Module = (Single(parts[0]) if t is None
+                             else Modular(parts, Part(t.name, False, t.layers, t.activations, False, tensors)))
     except KeyError as e:
         raise ExportError(f"the model's tensors lack {e.args[0]}") from None
     module.eval()
@@ -223,7 +165,8 @@ class LoadedNet:
 
     def __call__(self, x: torch.Tensor | np.ndarray) -> torch.Tensor:
         with torch.no_grad():
-            return self.module(torch.as_tensor(x, dtype=torch.float32))
+            y: torch.Tensor = self.module(torch.as_tensor(x, dtype=torch.float32))
+            return y
 
 
 def _net_id(run_dir_root: Path, run_id: str, net: str | None, best: str | None, consistent: str | None) -> str:
@@ -292,12 +235,14 @@ def _columns(layout: Sequence[InputDesc], modalities: Sequence[str], resolution:
     width = sum(m.width for _, m in blocks)
     if resolution == 1:
         return width, None
-    mats = []
-    for _, m in blocks:
-        mod = Modality(m.name, m.width, m.shape)
-        mats.append(torch.from_numpy(decimate(np.eye(m.width), mod, resolution)))
-    tensors[f"{name}.reduce"] = torch.block_diag(*mats).float()
-    return width, int(tensors[f"{name}.reduce"].shape[1])
+    mats = [decimate(np.eye(m.width), Modality(m.name, m.width, m.shape), resolution) for _, m in blocks]
+    reduce = np.zeros((width, sum(a.shape[1] for a in mats)), dtype=np.float32)  # block diagonal: each its own
+    r = c = 0
+    for a in mats:
+        reduce[r : r + a.shape[0], c : c + a.shape[1]] = a
+        r, c = r + a.shape[0], c + a.shape[1]
+    tensors[f"{name}.reduce"] = torch.from_numpy(reduce)
+    return width, reduce.shape[1]
 
 
 def _mlp(state: NetState, name: str, tensors: dict[str, torch.Tensor]) -> None:
@@ -408,8 +353,10 @@ def export(net: LoadedNet, fmt: Format, out: str | Path) -> Path:
         blob = save({k: v.contiguous() for k, v in net.tensors.items()}, metadata={"angel.model": meta})
         atomic_write(path, blob)
     elif fmt == "torchscript":
-        scripted = torch.jit.script(net.module)
-        atomic_write(path, lambda f: torch.jit.save(scripted, f, _extra_files={"angel.model": meta}))
+        with warnings.catch_warnings():  # torch 2.13 calls TorchScript deprecated; it still writes and loads it
+            warnings.simplefilter("ignore", DeprecationWarning)
+            scripted = torch.jit.script(net.module)
+            atomic_write(path, lambda f: torch.jit.save(scripted, f, _extra_files={"angel.model": meta}))
     elif fmt == "onnx":
         with warnings.catch_warnings():  # the exporter's own deprecation notices are not the user's
             warnings.simplefilter("ignore")
@@ -488,10 +435,12 @@ def open_model(path: str | Path) -> OpenModel:
             return OpenModel(p, "safetensors", desc, compose(desc, tensors))
         if head[:2] == b"PK":  # a TorchScript archive is a zip
             extra = {"angel.model": ""}
-            module = torch.jit.load(str(p), map_location="cpu", _extra_files=extra)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                module = torch.jit.load(str(p), map_location="cpu", _extra_files=extra)  # type: ignore[no-untyped-call]
             module.eval()
-            desc = ModelDesc.model_validate_json(extra["angel.model"]) if extra["angel.model"] else None
-            return OpenModel(p, "torchscript", desc, module)
+            found = ModelDesc.model_validate_json(extra["angel.model"]) if extra["angel.model"] else None
+            return OpenModel(p, "torchscript", found, module)
         import onnxruntime as ort
 
         sess = ort.InferenceSession(str(p), providers=["CPUExecutionProvider"])

@@ -27,7 +27,7 @@ from angel import protocol as P
 from angel.bus import Bus
 from angel.exceptions import AngelError, BusError
 from angel.module_server import ServingModule
-from angel.monitor import DataPrepared, EndedNet, RunBook, Unresumable
+from angel.monitor import DataPrepared, EndedNet, RunBook, RunBroken, Unresumable
 from angel.netmaker import ChoiceResult
 from angel.netmaker._base import NetChoice
 from angel.netmaker.maker import Maker
@@ -169,14 +169,14 @@ class NetMakerLink:
 
     # -- the NetMaker's answers ----------------------------------------------------------------
     def answers(self, msg: P.NetMakerMade, books: dict[str, RunBook]
-                ) -> list[NetsMade | RunDone | DataPrepared | Unresumable]:
+                ) -> list[NetsMade | RunDone | DataPrepared | Unresumable | RunBroken]:
         """What the serving NetMaker said, as the Monitor's events (:class:`Unresumable` where it
         cannot read the run's descriptor). A run it does not hold as the Monitor does, or whose
         nets it sent are not understood, is told to it again here."""
         if msg.netmaker != self.serving:
             self.refuse("netmaker answers", msg.netmaker, f"netmaker {self.serving} serves")
             return []
-        out: list[NetsMade | RunDone | DataPrepared | Unresumable] = []
+        out: list[NetsMade | RunDone | DataPrepared | Unresumable | RunBroken] = []
         for p in msg.prepared:
             waiting = self.preparing.get(p.run_id)
             if waiting is None or waiting.pop(p.bundle_id, None) is None:
@@ -205,6 +205,8 @@ class NetMakerLink:
                 self.resume(book)
             elif a.op == "failed":
                 out.append(Unresumable(a.run_id, a.reason))
+            elif a.op == "broken":
+                out.append(RunBroken(a.run_id, a.reason))
         return out
 
     def wants_again(self) -> bool:

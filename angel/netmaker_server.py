@@ -57,6 +57,7 @@ from mammoth_core.state import NetState
 __all__ = ["NetMakerSettings", "NetMakerServer"]
 
 log = logging.getLogger("angel.netmaker")
+BROKEN_AFTER = 3  # asks about a run failing in a row (each after the Monitor told the run again): the run is broken
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,7 @@ class NetMakerServer(ModuleServer):
         self.s = settings
         self.state = NetMakerState()
         self._resuming: dict[str, ResumeRun] = {}  # a resume whose choices are still arriving
+        self._failing: dict[str, int] = {}  # asks about a run that failed in a row (BROKEN_AFTER: it is broken)
         self._out: list[P.Made] = []
         self._prepared: list[P.Prepared] = []
         self.made = 0  # nets made since it started
@@ -129,9 +131,19 @@ class NetMakerServer(ModuleServer):
         for ask in msg.asks:
             try:
                 self._ask(ask)
+                if ask.op == "want":
+                    self._failing.pop(ask.run_id, None)
             except (ValueError, KeyError, TypeError, AngelError, MammothError) as e:
-                log.warning("run %s: %s ask not understood: %s", ask.run_id, ask.op, e)
-                self._out.append(P.Made(op="resync", run_id=ask.run_id))
+                tries = self._failing[ask.run_id] = self._failing.get(ask.run_id, 0) + 1
+                if tries < BROKEN_AFTER:  # the Monitor and this NetMaker may disagree for a moment: retell it
+                    log.warning("run %s: %s ask not understood: %s", ask.run_id, ask.op, e)
+                    self._out.append(P.Made(op="resync", run_id=ask.run_id))
+                else:  # the same failure, told the run again and again: it cannot go on
+                    log.error("run %s: its nets cannot be made (%d tries): %s", ask.run_id, tries, e)
+                    self._failing.pop(ask.run_id, None)
+                    self.state.handle(CloseRun(ask.run_id))
+                    self._out.append(P.Made(op="broken", run_id=ask.run_id,
+                                            reason=f"the NetMaker cannot make its nets: {e}"))
         for p in msg.prepare:
             self._settle(p.run_id)
             run = self.state.runs.get(p.run_id)

@@ -697,11 +697,13 @@ class Made(BaseModel):
     """What the NetMaker says about a run: ``made`` (``choices`` in the order made, grouped into
     ``bundles`` of their net ids; ``seq``: the ``want`` it answers, also when it made none);
     ``done`` (nothing more to train); ``resync`` (send me the run again); ``failed`` (it cannot
-    read the run's descriptor: ``reason``)."""
+    read the run's descriptor: ``reason``; the run is tried again at the Monitor's next start);
+    ``broken`` (it cannot make the run's nets, the same way each time it is told the run again:
+    ``reason``; the run ends failed)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    op: Literal["made", "done", "resync", "failed"]
+    op: Literal["made", "done", "resync", "failed", "broken"]
     run_id: Id
     seq: Annotated[int, Field(ge=0)] = 0
     chooser: Text = ""

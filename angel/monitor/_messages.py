@@ -26,7 +26,8 @@ from mammoth_core.summary import NetSummary
 __all__ = [
     "RunOpened", "RunRecovered", "DataPrepared", "WorkerListed", "WorkerGone", "TrainerSeen", "FitnessHeard",
     "JobFailedHeard", "UploadHeard", "CheckpointStored", "Placed", "ReleaseAsked",
-    "AssignAnswered", "KillAsked", "RestartAsked", "RunPaused", "ResumeFailed", "Unresumable", "Advance",
+    "AssignAnswered", "KillAsked", "RestartAsked", "RunPaused", "ResumeFailed", "Unresumable", "RunBroken",
+    "Advance",
     "MonitorEvent",
     "Log", "Flush", "Note", "Refused", "Reply", "SendControl", "SendAssign", "Enqueue", "Unplace", "Started",
     "Progress", "Refusal", "Adopt", "Prepare", "Ended", "EndedNet", "StoreCheckpoint",
@@ -190,6 +191,15 @@ class Unresumable:
 
 
 @dataclass(frozen=True)
+class RunBroken:
+    """The NetMaker cannot make the run's nets (asked again and again, it fails the same way): the
+    run ends failed with ``why``, as a run whose data is bad does; other runs go on."""
+
+    run_id: str
+    why: str
+
+
+@dataclass(frozen=True)
 class Advance:
     """Ask the NetMaker for nets wherever there is room (after results, and about once a second)."""
 
@@ -197,7 +207,7 @@ class Advance:
 MonitorEvent = (RunOpened | RunRecovered | NetsMade | RunDone | DataPrepared | WorkerListed | WorkerGone | TrainerSeen
                 | FitnessHeard | JobFailedHeard | UploadHeard | CheckpointStored | Placed
                 | ReleaseAsked | AssignAnswered | KillAsked | RestartAsked | RunPaused | ResumeFailed | Unresumable
-                | Advance)
+                | RunBroken | Advance)
 
 
 # ----------------------------------------------------------------------------------------------

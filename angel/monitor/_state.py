@@ -45,6 +45,7 @@ from angel.monitor._messages import (
     StoreCheckpoint,
     TrainerSeen,
     Unplace,
+    RunBroken,
     Unresumable,
     UploadHeard,
     WorkerGone,
@@ -306,6 +307,11 @@ class MonitorState:
         p = self.paused.get(ev.run_id)
         if p is not None:
             p.why, p.retry_at = ev.why, ev.retry_at
+
+    def _on_RunBroken(self, ev: RunBroken) -> None:
+        book = self.runs.get(ev.run_id)
+        if book is not None and not book.finished:
+            self._fail_run(book, ev.why)
 
     def _on_Unresumable(self, ev: Unresumable) -> None:
         book = self.runs.get(ev.run_id)

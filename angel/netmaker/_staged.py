@@ -78,8 +78,11 @@ def stage_space(loaded: LoadedDescriptor, name: str,
     sets = loaded.input_sets(name)
     resolutions = stage.resolutions()
     chosen = len(sets) > 1
+    # a net's input width depends on its gene where there is a choice of inputs or of resolution,
+    # and on the stage's one resolution where that is not 1 (a 1024-pixel image read at 1/2 is 256)
+    varied = chosen or resolutions != (1,)
     layouts = tuple(tuple(layout_at(ms, f) for f in resolutions) for ms in sets) \
-        if chosen or len(resolutions) > 1 or "rows" in stage.connectivity else ()
+        if varied or "rows" in stage.connectivity else ()
     return StageSpace(
         stage=name,
         kind=stage.kind,
@@ -87,7 +90,7 @@ def stage_space(loaded: LoadedDescriptor, name: str,
         input_sets=tuple(tuple(m.name for m in ms) for ms in sets) if chosen else ((),),
         resolutions=resolutions,
         input_widths=(tuple(tuple(sum(w for w, _ in lay) for lay in per) for per in layouts)
-                      if chosen or len(resolutions) > 1 else ()),
+                      if varied else ()),
         connectivities=stage.connectivities(),
         input_layouts=layouts if "rows" in stage.connectivity else (),
         outputs=loaded.outputs(name),

@@ -455,6 +455,24 @@ def test_data_that_cannot_be_made_fails_the_run_with_its_reason() -> None:
     assert farm.events(E.RunFinished)[-1].outcome == "failed"  # type: ignore[attr-defined]
 
 
+def test_nets_that_cannot_be_made_fail_the_run_with_its_reason() -> None:
+    """The NetMaker says the run is broken (its nets cannot be made, every time it is told the run
+    again): the run ends failed, running work is killed, and its status says why; it does not
+    wait for nets forever."""
+    farm = Farm()
+    farm.submit()
+    a = farm.start(farm.only_job(), "w1")
+    out = farm.monitor.handle(M.RunBroken(RUN, "the NetMaker cannot make its nets: choice does not fit"), now=1.0)
+    assert any(isinstance(c, M.SendControl) and c.control.action == "kill" and c.control.job_id == a.job_id
+               for c in out)
+    assert farm.book.failed is not None and "does not fit" in farm.book.failed
+    assert all(n.state == "failed" for n in farm.book.nets.values())
+    runs, _, _ = farm.monitor.status(P.StatusRequest())
+    assert [(r.state, "does not fit" in r.message) for r in runs] == [("failed", True)]
+    assert farm.monitor.handle(M.RunBroken(RUN, "again"), now=2.0) == []  # ended: told twice changes nothing
+    assert farm.book.failed is not None and "does not fit" in farm.book.failed
+
+
 def test_a_store_that_cannot_be_written_pauses_the_run_and_refuses_uploads() -> None:
     farm = Farm()
     farm.submit()

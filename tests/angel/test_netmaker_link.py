@@ -55,3 +55,15 @@ def test_an_answered_want_with_none_due_meanwhile_asks_nothing_more() -> None:
     link.answers(P.NetMakerMade(netmaker="nm1", made=[P.Made(op="made", run_id="r", seq=first.seq)]),
                  {"r": book})
     assert not link.wants_again()
+
+
+def test_broken_and_failed_answers_are_told_apart() -> None:
+    """``failed``: the NetMaker cannot read the descriptor (tried again at the next start);
+    ``broken``: it cannot make the run's nets, the same way each time (the run ends failed)."""
+    from angel.monitor import RunBroken, Unresumable
+
+    link, book = _link()
+    got = link.answers(P.NetMakerMade(netmaker="nm1", made=[P.Made(op="broken", run_id="r", reason="no fit"),
+                                                            P.Made(op="failed", run_id="r", reason="no file")]),
+                       {"r": book})
+    assert got == [RunBroken("r", "no fit"), Unresumable("r", "no file")]

@@ -261,6 +261,23 @@ def test_a_task_net_is_fed_by_a_fenn_read_at_lower_resolution(tmp_path: Path):
     assert task[0].spec.inputs == 3  # the winner's hidden units
 
 
+def test_a_stage_s_one_resolution_sizes_its_nets():
+    """``resolution: [2]`` alone is not a gene, but it still reduces the images: the nets are
+    256-H-11, and the Maker makes what the chooser proposes (it once proposed 1024-H-11, which no
+    net of the stage fits, and the run waited for nets forever)."""
+    text = """
+data: {world: {generate: {scenario: fenn_dirt, exemplars: 60}}}
+stages:
+  fenn: {kind: fenn, data: world, inputs: [range], resolution: [2], hidden: [2, 3], train: {max_epochs: 5}}
+"""
+    loaded = loads(text)
+    choices = StagedChooser(loaded).propose(History(), 10)
+    assert [c.layers for c in choices] == [(256, 2, 11), (256, 3, 11)]
+    made = [Maker(loaded).make(c) for c in choices]
+    assert [m.data.resolution for m in made] == [2, 2] and made[0].spec.inputs == 256
+    assert "res2" not in made[0].net_id  # the stage has one resolution: nothing to tell its nets apart by
+
+
 def test_a_reused_fenn_says_the_resolution_it_was_trained_at():
     text = """
 data: {site: {generate: {scenario: conflicting_site2, exemplars: 60}}}

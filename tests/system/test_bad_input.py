@@ -144,6 +144,9 @@ def test_a_restart_never_dies_on_one_run(tmp_path: Path) -> None:
 
             wait_for(lambda: states().get(ids["nan"], None) is not None and states()[ids["nan"]].state == "failed"
                      if attempt == 0 else ids["nan"] not in states(), timeout=60, what="the NaN run failed")
+            if attempt == 0:  # waiting for a run that fails ends with it (it used to wait on forever)
+                final = client.wait(ids["nan"], timeout=30)
+                assert [r.state for r in final.runs if r.run_id == ids["nan"]] == ["failed"]
             rows = states()
             assert rows[ids["big"]].state == "failed" and "cannot resume" in rows[ids["big"]].message
             assert "1,000,000,000,000" in rows[ids["big"]].message
