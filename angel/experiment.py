@@ -601,10 +601,66 @@ class Driver:
         return {"kind": self.kind, "label": self.label, "connections": self.connections, "path": self.path}
 
 
-def load_driver(path: str | os.PathLike[str]) -> Driver:
-    """A monolith checkpoint (exactly one net, 1924 inputs, 11 outputs) or a MAMMOTH bundle whose
-    layout is the simulator's; :class:`CheckpointError` for anything else, saying what it holds."""
+def _is_exported(path: str | os.PathLike[str]) -> bool:
+    """A model file from ``angel export`` (or any ONNX or TorchScript model), not a checkpoint."""
+    p = Path(path)
+    if p.suffix in (".onnx", ".pt"):
+        return True
+    try:
+        with p.open("rb") as f:
+            head = f.read(8)
+            if head[:2] == b"PK":
+                return True
+            n = int.from_bytes(head, "little")
+            if len(head) < 8 or n > 100_000_000:
+                return False
+            header = json.loads(f.read(n))
+    except (OSError, ValueError):
+        return False
+    return isinstance(header, dict) and "angel.model" in (header.get("__metadata__") or {})
+
+
+def _exported_driver(path: str | os.PathLike[str]) -> Driver:
+    from angel.exceptions import AngelError
+    from angel.export import open_model
+
     source = str(path)
+    try:
+        model = open_model(Path(path))
+    except AngelError as e:
+        raise CheckpointError(str(e)) from None
+    d = model.desc
+    if d is not None and ([(i.name, i.width) for i in d.inputs] != [(m.name, m.width) for m in MODALITIES]
+                          or d.outputs != BINS):
+        raise CheckpointError(f"{source}: the model reads {[(i.name, i.width) for i in d.inputs]} and gives "
+                              f"{d.outputs} outputs; the simulator gives {[(m.name, m.width) for m in MODALITIES]} "
+                              f"and steers with {BINS}")
+    if d is None and model.n_inputs not in (None, INPUTS):
+        raise CheckpointError(f"{source}: the model takes {model.n_inputs} inputs; the simulator gives {INPUTS}")
+    probe = model.run(np.zeros((1, INPUTS), dtype=np.float32))
+    if probe.shape != (1, BINS):
+        raise CheckpointError(f"{source}: the model gives {probe.shape[1:]} outputs; the simulator steers with {BINS}")
+
+    def policy(inputs: npt.NDArray[np.float32]) -> torch.Tensor:
+        return torch.from_numpy(model.run(inputs))
+
+    if d is None:
+        return Driver("monolith", f"{model.fmt} model", policy, 0, source)
+    kind: Literal["monolith", "mammoth"] = "mammoth" if d.task is not None else "monolith"
+    label = (f"MAMMOTH {' + '.join(d.fenns)} -> Task Net {'-'.join(map(str, d.task.layers))}" if d.task is not None
+             else f"{d.kind} {d.net_id}") + f" ({model.fmt}, run {d.run_id})"
+    # as MammothNet counts them: every FeNN's whole net (its output layer trained it), then the Task Net
+    connections = sum(a * b for p in (*d.parts, *([d.task] if d.task else [])) for a, b in zip(p.layers, p.layers[1:]))
+    return Driver(kind, label, policy, connections, source)
+
+
+def load_driver(path: str | os.PathLike[str]) -> Driver:
+    """A monolith checkpoint (exactly one net, 1924 inputs, 11 outputs), a MAMMOTH bundle whose
+    layout is the simulator's, or a steering model from ``angel export`` (any format); a
+    :class:`CheckpointError` for anything else, saying what it holds."""
+    source = str(path)
+    if _is_exported(path):
+        return _exported_driver(path)
     _, states, meta = _read(path)
     if "mammoth" in meta:
         bundle = _bundle(source, states, meta["mammoth"])

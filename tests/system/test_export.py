@@ -6,6 +6,7 @@ half resolution, plus an additional raw modality, and its Task Net) from raw inp
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import textwrap
@@ -178,6 +179,22 @@ def test_the_cli_exports_and_predicts(ran: Ran, tmp_path: Path) -> None:
     with np.load(y) as got:
         assert set(got.files) == {"train/outputs", "test/outputs"}
         assert np.abs(got["test/outputs"] - _angel_forward(ran, ran.net("task"))).max() <= 1e-6
+
+
+def test_angel_drive_drives_an_exported_mammoth_net(ran: Ran) -> None:
+    """A farmed MAMMOTH winner drives in closed loop straight from its exported file."""
+    model = ran.file("task", "onnx")
+    out = subprocess.run([sys.executable, "-m", "angel.cli", "drive", str(model), "--scenario", "conflicting_site2",
+                          "--cycles", "32", "--json"], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout)
+    assert got["net"]["kind"] == "mammoth" and "onnx" in got["net"]["label"]
+    assert got["results"][0]["cycles"] >= 32
+    monolith = ran.file("monolith", "torchscript")
+    from angel.experiment import load_driver
+
+    driver = load_driver(monolith)
+    assert driver.kind == "monolith" and driver.connections == 1924 * 3 + 3 * 11
 
 
 def test_bad_requests_say_what_is_wrong(ran: Ran, tmp_path: Path) -> None:
