@@ -351,13 +351,15 @@ def bench_sweep(
 # the other files' verbs, registered in the order `angel --help` lists them
 # ----------------------------------------------------------------------------------------------
 # the farm's processes: angel up, monitor, executor, netmaker, worker (and worker pause/resume)
-from angel.cli_serve import executor_command, monitor_command, netmaker_command, up_command, worker_app  # noqa: E402
+from angel.cli_serve import (dashboard_command, executor_command, monitor_command, netmaker_command,  # noqa: E402
+                             up_command, worker_app)
 
 app.command("up")(up_command)
 app.command("monitor")(monitor_command)
 app.command("executor")(executor_command)
 app.command("netmaker")(netmaker_command)
 app.add_typer(worker_app, name="worker")
+app.command("dashboard")(dashboard_command)
 
 # the farm's clients: angel submit, status, top, kill, restart; and angel run, a farm on this machine
 from angel.cli_steer import (kill_command, restart_command, run_command, status_command,  # noqa: E402

@@ -331,3 +331,44 @@ def worker_resume(
         (d / "paused").unlink(missing_ok=True)
         typer.echo(f"resumed {d.name}")
 
+
+
+def dashboard_command(
+    connect: Connect = None,
+    listen: Annotated[str, typer.Option("--listen", help="HOST:PORT to serve the page on (loopback by default; "
+                                                         "anything else is reachable from other machines).")
+                      ] = "127.0.0.1:8470",
+    token: Annotated[str | None, typer.Option("--token", help="The token actions need (default: a new random one, "
+                                                              "printed in the ready line).", show_default=False)] = None,
+    tls: Tls = None,
+    security: SecurityFile = None,
+    user: User = None,
+    password_file: PasswordFile = None,
+    log_level: LogLevel = None,
+    log_file: LogFile = None,
+    log_json: LogJson = False,
+) -> None:
+    """Run the dashboard: the farm as a live web page (runs, nets, fitness surfaces, workers,
+    modules), with kill, restart and submit. A client of the Monitor like `angel status`."""
+    from angel.dashboard import Served, serve
+
+    _logging(log_level, log_file, log_json)
+    host = listen.rpartition(":")[0].strip("[]")
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        typer.echo(f"warning: --listen {listen}: the dashboard is reachable from other machines; its actions need "
+                   "its token, but its pages are readable by anyone who can reach it", err=True)
+    sec = _security(tls, security, user, password_file)
+    extra: dict[str, object] = {}
+    if sec is not None:
+        from angel.security import client_config
+
+        extra = client_config(sec, "operator")
+
+    def ready(s: Served) -> None:
+        typer.echo(f"angel dashboard ready: {s.url}?token={s.token}  (the token lets the page kill, restart and "
+                   f"submit; without it the page is read-only)", err=True)
+
+    try:
+        serve(_endpoints(connect, sec), listen, extra=extra, token=token, ready=ready)
+    except (AngelError, ValueError, OSError) as e:
+        _fail(str(e))

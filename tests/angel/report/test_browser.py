@@ -32,33 +32,7 @@ from .conftest import RUN, write_run
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
-CHROMIUM = "/usr/bin/chromium"
-FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--no-first-run")
-NO_NETWORK = ("--host-resolver-rules=MAP * ~NOTFOUND", "--proxy-server=127.0.0.1:9", "--proxy-bypass-list=<-loopback>")
-# Chromium has deprecated its automatic fall-back to software WebGL; where it no longer falls
-# back, this opts in (WebGL for plotly's 3-D surfaces, on a machine without a GPU).
-SOFTWARE_WEBGL = ("--enable-unsafe-swiftshader", "--use-angle=swiftshader")
-
-
-def _chromium() -> str:
-    found = CHROMIUM if os.access(CHROMIUM, os.X_OK) else shutil.which("chromium")
-    if found:
-        return found
-    if os.geteuid() != 0 or shutil.which("apt-get") is None:
-        pytest.skip("Chromium is not installed (/usr/bin/chromium) and cannot be: not root, or no apt-get")
-    env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
-    tail = ""
-    for cmd in (["apt-get", "install", "-y", "-q", "chromium"], ["apt-get", "update", "-q"],
-                ["apt-get", "install", "-y", "-q", "chromium"]):
-        try:
-            done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
-        except subprocess.TimeoutExpired:
-            pytest.skip(f"Chromium could not be installed: {' '.join(cmd)} timed out")
-        tail = (done.stdout + done.stderr)[-400:]
-        if cmd[1] == "install" and done.returncode == 0 and os.access(CHROMIUM, os.X_OK):
-            return CHROMIUM
-    pytest.skip(f"Chromium could not be installed with apt-get install -y chromium: {tail.strip()}")
+from tests.browser import FLAGS, NO_NETWORK, SOFTWARE_WEBGL, chromium as _chromium
 
 
 def _run(browser: str, profile: Path, *args: str, extra: tuple[str, ...] = ()) -> subprocess.CompletedProcess[str]:

@@ -1,0 +1,372 @@
+"""``angel dashboard``: the User Interface module (thesis B 2.1.5) as a live web page.
+
+Its own process, a client of the farm like any other (it asks the Monitor over Zenoh, as
+``angel status`` does, and reads nothing behind its back): a poller keeps the latest status, the
+page is pushed updates (server-sent events), and actions (kill, restart, submit) go to the
+Monitor as the CLI sends them.
+
+* :class:`DashboardView` -- pure: the latest status as the page needs it (runs, workers, modules,
+  every net's row, each net's curve as its live test errors arrived), paged, sorted and filtered
+  nets, a stage's fitness surface (mean test error over hidden units x epochs) as it grows;
+* :func:`make_app` -- the Starlette app: the page and its one local script (plotly.js, from the
+  installed plotly: no asset from outside the machine), the JSON API, the event stream;
+* :class:`Poller` -- the thread that asks the Monitor: the light status every second, every net's
+  row at a pace that follows what a full status costs (2 s at least; 5 times its time at most);
+* :func:`serve` -- all of it under uvicorn.
+
+Actions need the dashboard's token (``X-Angel-Token``), printed in its ready line as part of the
+page's address; the page keeps it for the session. It listens on loopback unless told otherwise;
+with TLS on, it acts under the identity it was given (an operator's, to kill and restart).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import bisect
+import json
+import logging
+import math
+import re
+import secrets
+import threading
+import time
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["DashboardView", "Poller", "make_app", "serve", "hidden_of", "MAX_POINTS"]
+
+log = logging.getLogger("angel.dashboard")
+
+MAX_POINTS = 400  # curve points kept per net (older ones thinned, every other one, when it fills)
+SURFACE_BINS = 40  # epoch columns of a live surface
+_ARCH = re.compile(r"^\d+(?:-\d+)+$")
+_SORTS = ("net_id", "stage", "state", "epoch", "best_test_error", "test_error", "worker", "moves", "updated")
+
+
+def hidden_of(net_id: str) -> int | None:
+    """A net's first hidden layer's units, from its id (``stage/.../1024-3-11/lr0.1/r0``)."""
+    for part in net_id.split("/"):
+        if _ARCH.match(part):
+            layers = part.split("-")
+            return int(layers[1]) if len(layers) > 2 else 0
+    return None
+
+
+@dataclass
+class DashboardView:
+    """The farm as the page shows it, from the Monitor's status replies (as JSON objects)."""
+
+    max_points: int = MAX_POINTS
+    overview: dict[str, Any] = field(default_factory=dict)  # coordinator, runs, workers, modules
+    nets: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict)  # (run, net) -> row
+    curves: dict[tuple[str, str], list[tuple[int, float]]] = field(default_factory=dict)
+    version: int = 0  # bumps with every change the page should hear of
+    nets_version: int = 0
+    _order: dict[tuple[object, ...], list[tuple[str, str]]] = field(default_factory=dict, repr=False)
+
+    def take_overview(self, reply: dict[str, Any]) -> None:
+        self.overview = {k: reply.get(k) for k in ("coordinator", "runs", "workers", "modules")}
+        self.version += 1
+
+    def take_nets(self, rows: list[dict[str, Any]]) -> None:
+        """Every net's row (a full status): rows replace what was there; a new (epoch, test error)
+        is a point of the net's curve."""
+        for r in rows:
+            key = (str(r["run_id"]), str(r["net_id"]))
+            self.nets[key] = r
+            e, err = r.get("epoch"), r.get("test_error")
+            if isinstance(e, int) and isinstance(err, (int, float)) and math.isfinite(err):
+                pts = self.curves.setdefault(key, [])
+                if not pts or e > pts[-1][0]:
+                    pts.append((e, float(err)))
+                    if len(pts) > self.max_points:
+                        del pts[1:-1:2]  # thin the middle: the first and the latest stay
+        self.nets_version += 1
+        self.version += 1
+        self._order.clear()
+
+    def page(self, run: str | None = None, offset: int = 0, limit: int = 100, sort: str = "updated",
+             desc: bool = True, text: str = "", state: str = "") -> dict[str, Any]:
+        """A page of net rows, sorted and filtered (``text``: in the id or stage; ``state``)."""
+        sort = sort if sort in _SORTS else "updated"
+        key = (run, sort, desc, text, state, self.nets_version)
+        order = self._order.get(key)
+        if order is None:
+            want = text.lower()
+            keys = [k for k, r in self.nets.items() if (run is None or k[0] == run)
+                    and (not state or r.get("state") == state)
+                    and (not want or want in k[1].lower() or want in str(r.get("stage", "")).lower())]
+            present = [k for k in keys if self.nets[k].get(sort) is not None]
+            absent = [k for k in keys if self.nets[k].get(sort) is None]
+            present.sort(key=lambda k: (self.nets[k][sort], k[1]), reverse=desc)
+            order = present + sorted(absent, key=lambda k: k[1])  # no value: last, whichever way
+            if len(self._order) > 64:
+                self._order.clear()
+            self._order[key] = order
+        limit = max(1, min(limit, 1000))
+        offset = max(0, offset)
+        return {"total": len(order), "offset": offset, "limit": limit, "sort": sort, "desc": desc,
+                "rows": [self.nets[k] for k in order[offset : offset + limit]]}
+
+    def curve(self, run: str, net: str) -> dict[str, Any]:
+        pts = self.curves.get((run, net), [])
+        return {"run_id": run, "net_id": net, "epochs": [e for e, _ in pts], "test_error": [v for _, v in pts]}
+
+    def surface(self, run: str, stage: str) -> dict[str, Any]:
+        """Mean test error over hidden units x epochs of a stage's nets, as their curves have
+        arrived: at each epoch column, each net's latest point at or before it (a net not yet
+        there is left out of that column's mean)."""
+        by_hidden: dict[int, list[list[tuple[int, float]]]] = {}
+        for (r, net), net_row in self.nets.items():
+            if r != run or net_row.get("stage") != stage:
+                continue
+            h = hidden_of(net)
+            pts = self.curves.get((r, net))
+            if h is None or not pts:
+                continue
+            by_hidden.setdefault(h, []).append(pts)
+        top = max((p[-1][0] for curves in by_hidden.values() for p in curves), default=0)
+        if top <= 0:
+            return {"run_id": run, "stage": stage, "hidden": [], "epochs": [], "z": [], "nets": 0}
+        step = max(1, math.ceil(top / SURFACE_BINS))
+        epochs = list(range(0, top + 1, step))
+        if epochs[-1] != top:
+            epochs.append(top)
+        hidden = sorted(by_hidden)
+        z: list[list[float | None]] = []
+        for h in hidden:
+            row: list[float | None] = []
+            for e in epochs:
+                vals = []
+                for pts in by_hidden[h]:
+                    i = bisect.bisect_right(pts, (e, math.inf)) - 1
+                    if i >= 0:
+                        vals.append(pts[i][1])
+                row.append(sum(vals) / len(vals) if vals else None)
+            z.append(row)
+        return {"run_id": run, "stage": stage, "hidden": hidden, "epochs": epochs, "z": z,
+                "nets": sum(len(c) for c in by_hidden.values())}
+
+
+class Poller(threading.Thread):
+    """Asks the Monitor for the status: the light one every ``every`` seconds, every net's row at
+    a pace that follows what that costs. ``ask(nets)`` returns a status reply's JSON object."""
+
+    def __init__(self, view: DashboardView, lock: threading.Lock, ask: Callable[[bool], dict[str, Any]],
+                 every: float = 1.0) -> None:
+        super().__init__(daemon=True, name="dashboard-poller")
+        self.view, self.lock, self.ask, self.every = view, lock, ask, every
+        self.stopping = threading.Event()
+        self.full_seconds = 0.0  # what the last full status took
+        self.error: str | None = None  # the last failure to reach the Monitor (None: reached)
+
+    def run(self) -> None:
+        next_full = 0.0
+        while not self.stopping.is_set():
+            t0 = time.monotonic()
+            try:
+                full = t0 >= next_full
+                reply = self.ask(full)
+                took = time.monotonic() - t0
+                with self.lock:
+                    self.view.take_overview(reply)
+                    if full:
+                        self.view.take_nets(reply.get("nets") or [])
+                if full:
+                    self.full_seconds = took
+                    next_full = time.monotonic() + max(2.0 * self.every, 5 * took)
+                self.error = None
+            except Exception as e:  # the Monitor away, restarting: say so on the page, keep asking
+                if self.error is None:
+                    log.warning("cannot reach the Monitor: %s", e)
+                self.error = str(e)[:300]
+                with self.lock:
+                    self.view.version += 1
+            self.stopping.wait(max(0.05, self.every - (time.monotonic() - t0)))
+
+
+def make_app(view: DashboardView, lock: threading.Lock, token: str, *, kill: Callable[[str, str | None], Any],
+             restart: Callable[[str, str | None], Any], submit: Callable[[str, str], Any],
+             poller: Poller | None = None) -> Any:
+    """The Starlette app over ``view``; ``kill``/``restart``/``submit`` carry out actions (they
+    return a ``SimpleReply``/``SubmitReply``-like object with ``ok`` and ``message``/``errors``)."""
+    from starlette.applications import Starlette
+    from starlette.requests import Request
+    from starlette.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
+    from starlette.routing import Route
+
+    from angel.dashboard_page import PAGE
+
+    plotly_js: list[bytes] = []
+
+    def _json(data: object, status: int = 200) -> Response:
+        return Response(json.dumps(data, allow_nan=False, default=_none), status_code=status,
+                        media_type="application/json")
+
+    def _allowed(request: Request) -> bool:
+        return secrets.compare_digest(request.headers.get("x-angel-token", ""), token)
+
+    async def index(_: Request) -> Response:
+        return HTMLResponse(PAGE)
+
+    async def plotly(_: Request) -> Response:
+        if not plotly_js:
+            from plotly.offline import get_plotlyjs  # type: ignore[import-untyped,import-not-found,unused-ignore]
+
+            plotly_js.append(get_plotlyjs().encode())
+        return Response(plotly_js[0], media_type="text/javascript",
+                        headers={"cache-control": "max-age=86400"})
+
+    async def status(_: Request) -> Response:
+        with lock:
+            body = dict(view.overview)
+        body["dashboard"] = {"error": poller.error if poller else None,
+                             "full_status_seconds": poller.full_seconds if poller else None,
+                             "nets": len(view.nets)}
+        return _json(body)
+
+    async def nets(request: Request) -> Response:
+        q = request.query_params
+        try:
+            offset, limit = int(q.get("offset", 0)), int(q.get("limit", 100))
+        except ValueError:
+            return _json({"error": "offset and limit are whole numbers"}, 400)
+        with lock:
+            out = view.page(q.get("run") or None, offset, limit, q.get("sort", "updated"),
+                            q.get("desc", "1") not in ("0", "false"), q.get("q", ""), q.get("state", ""))
+        return _json(out)
+
+    async def curve(request: Request) -> Response:
+        with lock:
+            return _json(view.curve(request.query_params.get("run", ""), request.query_params.get("net", "")))
+
+    async def surface(request: Request) -> Response:
+        with lock:
+            return _json(view.surface(request.query_params.get("run", ""), request.query_params.get("stage", "")))
+
+    async def events(request: Request) -> Response:
+        async def stream() -> AsyncIterator[bytes]:
+            seen = -1
+            yield b"retry: 2000\n\n"
+            while not await request.is_disconnected():
+                with lock:
+                    v, nv = view.version, view.nets_version
+                if v != seen:
+                    seen = v
+                    data = json.dumps({"version": v, "nets_version": nv, "error": poller.error if poller else None})
+                    yield f"event: update\ndata: {data}\n\n".encode()
+                await asyncio.sleep(0.2)
+
+        return StreamingResponse(stream(), media_type="text/event-stream",
+                                 headers={"cache-control": "no-cache", "x-accel-buffering": "no"})
+
+    async def act(request: Request) -> Response:
+        if not _allowed(request):
+            return _json({"ok": False, "message": "this needs the dashboard's token (see its ready line)"}, 403)
+        try:
+            body = await request.json()
+        except ValueError:
+            return _json({"ok": False, "message": "the body is not JSON"}, 400)
+        action = request.path_params["action"]
+        try:
+            if action in ("kill", "restart"):
+                net = body.get("net")
+                if not isinstance(net, str) or not net:
+                    return _json({"ok": False, "message": "name a net"}, 400)
+                run = body.get("run") if isinstance(body.get("run"), str) else None
+                reply = (kill if action == "kill" else restart)(net, run)
+                return _json({"ok": bool(reply.ok), "message": str(getattr(reply, "message", ""))},
+                             200 if reply.ok else 409)
+            text, name = body.get("descriptor"), body.get("filename") or "dashboard.yaml"
+            if not isinstance(text, str) or not isinstance(name, str):
+                return _json({"ok": False, "errors": ["send the descriptor's text"]}, 400)
+            problems = _check(text, name)
+            if problems:
+                return _json({"ok": False, "errors": problems}, 422)
+            reply = submit(text, name)
+            if not reply.ok:
+                return _json({"ok": False, "errors": [{"message": e} for e in reply.errors]}, 422)
+            return _json({"ok": True, "run_id": reply.run_id})
+        except Exception as e:  # the Monitor away: the page says so, the dashboard stays up
+            return _json({"ok": False, "message": f"the Monitor did not answer: {str(e)[:300]}"}, 503)
+
+    return Starlette(routes=[
+        Route("/", index), Route("/assets/plotly.js", plotly), Route("/api/status", status), Route("/api/nets", nets),
+        Route("/api/curve", curve), Route("/api/surface", surface), Route("/api/events", events),
+        Route("/api/{action:str}", act, methods=["POST"]),
+    ])
+
+
+def _none(x: object) -> None:
+    return None  # a value JSON cannot hold (NaN is already null in the Monitor's rows)
+
+
+def _check(text: str, filename: str) -> list[dict[str, Any]]:
+    """A descriptor's problems, each with its line and field, before the Monitor sees it."""
+    from angel.descriptor import loads
+    from angel.exceptions import DescriptorError
+
+    try:
+        loads(text, file=filename)
+    except DescriptorError as e:
+        return [{"line": p.line, "field": p.path, "message": p.message} for p in e.problems]
+    return []
+
+
+@dataclass
+class Served:
+    """A dashboard's address and token (what its ready line prints)."""
+
+    url: str
+    token: str
+
+
+def serve(connect: tuple[str, ...], listen: str = "127.0.0.1:8470", *, extra: dict[str, object] | None = None,
+          base_dir: Path | None = None, token: str | None = None,
+          ready: Callable[[Served], None] | None = None) -> None:
+    """Run the dashboard until SIGTERM/SIGINT: a client of the router(s) at ``connect``."""
+    import uvicorn
+
+    from angel import protocol as P
+    from angel.client import Client
+
+    host, _, port = listen.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--listen {listen!r}: expected HOST:PORT, e.g. 127.0.0.1:8470")
+    client = Client(connect, timeout=30, extra=extra)
+    view, lock = DashboardView(), threading.Lock()
+    token = token or secrets.token_urlsafe(18)
+    base = (base_dir or Path.cwd()).resolve()
+
+    def ask(nets: bool) -> dict[str, Any]:
+        raw = client._rpc(P.StatusRequest(nets=nets))
+        out: dict[str, Any] = json.loads(raw)
+        return out
+
+    def submit(text: str, name: str) -> P.SubmitReply:
+        msg = P.Submit(descriptor=text, filename=name, base_dir=str(base))
+        return P.SubmitReply.model_validate_json(client._rpc(msg, timeout=120))
+
+    poller = Poller(view, lock, ask)
+    app = make_app(view, lock, token, kill=lambda n, r: client.kill(n, r), restart=lambda n, r: client.restart(n, r),
+                   submit=submit, poller=poller)
+    config = uvicorn.Config(app, host=host, port=int(port), log_level="warning", access_log=False, lifespan="off")
+    server = uvicorn.Server(config)
+    poller.start()
+    url = f"http://{host if ':' not in host else '[' + host + ']'}:{port}/"
+
+    async def main() -> None:
+        task = asyncio.create_task(server.serve())
+        while not server.started and not task.done():
+            await asyncio.sleep(0.05)
+        if server.started and ready is not None:
+            ready(Served(url, token))
+        await task
+
+    try:
+        asyncio.run(main())
+    finally:
+        poller.stopping.set()
+        client.close()
