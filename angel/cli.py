@@ -240,6 +240,22 @@ def plan(
 # ----------------------------------------------------------------------------------------------
 # demo: the built-in default job
 # ----------------------------------------------------------------------------------------------
+def _free_address(address: str) -> str:
+    """``address`` (HOST:PORT) if its port is free, else the same host on a free port."""
+    import socket
+
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        _fail(f"--dashboard {address!r}: expected HOST:PORT (e.g. 127.0.0.1:8470) or off")
+    with socket.socket() as s:
+        try:
+            s.bind((host.strip("[]"), int(port)))
+            return address
+        except OSError:
+            s.bind((host.strip("[]"), 0))
+            return f"{host}:{s.getsockname()[1]}"
+
+
 @app.command()
 def demo(
     quick: Annotated[bool, typer.Option("--quick", help="The edge-detector FeNN on built-in edge images: under a minute.")] = False,
@@ -247,6 +263,9 @@ def demo(
     runs: Annotated[Path, typer.Option("--runs", help="Run store directory.")] = Path("runs"),
     out: Annotated[Path | None, typer.Option("--out", help="Report directory (default RUNS/report, RUNS/report-quick with --quick).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the headline as JSON.")] = False,
+    dashboard: Annotated[str, typer.Option("--dashboard", metavar="HOST:PORT|off",
+                                           help="Watch it live: the dashboard's address (printed once the farm is "
+                                                "up; a free port if that one is taken); off: none.")] = "127.0.0.1:8470",
 ) -> None:
     """The built-in default job: MAMMOTH against a monolith, farmed to local workers, with a report.
 
@@ -260,9 +279,16 @@ def demo(
     err = _console(stderr=True)
     if not as_json:
         err.print(f"ANGEL demo: a coordinator and {workers} workers on loopback; run store in {runs}", soft_wrap=True)
+    board = None if dashboard == "off" else _free_address(dashboard)
+
+    def said(url: str) -> None:
+        if not as_json:
+            err.print(f"dashboard: {url}", soft_wrap=True)
+
     with _run_progress(err, as_json) as show:
         try:
-            h = run_demo(quick, runs, out, workers, on_update=lambda st: show(st.runs[0] if st.runs else None))
+            h = run_demo(quick, runs, out, workers, on_update=lambda st: show(st.runs[0] if st.runs else None),
+                         dashboard=board, on_dashboard=said)
         except AngelError as e:
             _fail(str(e))
     if as_json:

@@ -13,6 +13,7 @@ opened) prints one ``error:`` line on stderr and exits 2, never a traceback.
 from __future__ import annotations
 
 import os
+import re
 import socket
 import time
 from collections.abc import Callable
@@ -61,6 +62,9 @@ def up_command(
     max_crashes: MaxCrashes = 3,
     max_restarts: MaxRestarts = 10,
     snapshot_seconds: SnapshotSeconds = 30.0,
+    dashboard: Annotated[str | None, typer.Option(
+        "--dashboard", metavar="HOST:PORT", help="Also start the dashboard (angel dashboard) there, e.g. 127.0.0.1:8470; "
+                                                 "its address and token are in the ready line.", show_default=False)] = None,
     log_level: LogLevel = None,
     log_file: LogFile = None,
     log_json: LogJson = False,
@@ -83,8 +87,14 @@ def up_command(
     warning = open_endpoints_warning(eps, tls=sec is not None and sec.tls is not None)
     if warning:
         typer.echo(f"warning: {warning}", err=True)
+    if dashboard is not None and sec is not None:
+        _fail("--dashboard with TLS: the dashboard acts as an operator; start it with its own identity: "
+              "angel dashboard --tls DIR --user OPERATOR ...")
+    if dashboard is not None and not re.fullmatch(r"\[?[A-Za-z0-9.:-]+\]?:\d+", dashboard):
+        _fail(f"--dashboard {dashboard!r}: expected HOST:PORT, e.g. 127.0.0.1:8470")
     try:
         serve(eps, tuple(connect or ()), runs, data_roots=tuple(p.resolve() for p in data_root or [Path.cwd()]),
+              dashboard=dashboard,
               router_extra=router_config(sec, eps) if sec is not None else None,
               coord_extra=client_config(sec, "coordinator") if sec is not None else None,
               module_extra={m: client_config(sec, m) for m in ("netmaker", "executor")} if sec is not None else None,
@@ -338,8 +348,9 @@ def dashboard_command(
     listen: Annotated[str, typer.Option("--listen", help="HOST:PORT to serve the page on (loopback by default; "
                                                          "anything else is reachable from other machines).")
                       ] = "127.0.0.1:8470",
-    token: Annotated[str | None, typer.Option("--token", help="The token actions need (default: a new random one, "
-                                                              "printed in the ready line).", show_default=False)] = None,
+    token: Annotated[str | None, typer.Option("--token", envvar="ANGEL_DASHBOARD_TOKEN",
+                                              help="The token actions need (default: a new random one, printed in the "
+                                                   "ready line).", show_default=False)] = None,
     tls: Tls = None,
     security: SecurityFile = None,
     user: User = None,

@@ -22,7 +22,6 @@ with TLS on, it acts under the identity it was given (an operator's, to kill and
 from __future__ import annotations
 
 import asyncio
-import bisect
 import json
 import logging
 import math
@@ -65,6 +64,7 @@ class DashboardView:
     version: int = 0  # bumps with every change the page should hear of
     nets_version: int = 0
     _order: dict[tuple[object, ...], list[tuple[str, str]]] = field(default_factory=dict, repr=False)
+    _surfaces: dict[tuple[str, str], tuple[int, dict[str, Any]]] = field(default_factory=dict, repr=False)
 
     def take_overview(self, reply: dict[str, Any]) -> None:
         self.overview = {k: reply.get(k) for k in ("coordinator", "runs", "workers", "modules")}
@@ -117,8 +117,27 @@ class DashboardView:
     def surface(self, run: str, stage: str) -> dict[str, Any]:
         """Mean test error over hidden units x epochs of a stage's nets, as their curves have
         arrived: at each epoch column, each net's latest point at or before it (a net not yet
-        there is left out of that column's mean)."""
-        by_hidden: dict[int, list[list[tuple[int, float]]]] = {}
+        there is left out of that column's mean). Kept until the next full status
+        (:meth:`surfaces` makes them all at once)."""
+        got = self._surfaces.get((run, stage))
+        if got is None or got[0] != self.nets_version:
+            got = (self.nets_version, self._surface(run, stage))
+            self._surfaces[run, stage] = got
+        return got[1]
+
+    def surfaces(self) -> None:
+        """Make every run's stages' surfaces now (the poller, after a full status: the page's
+        requests then find them made)."""
+        for run, stage in {(k[0], str(r.get("stage"))) for k, r in self.nets.items()}:
+            self.surface(run, stage)
+
+    def _surface(self, run: str, stage: str) -> dict[str, Any]:
+        import numpy as np
+
+        hidden_of_net: list[int] = []
+        starts: list[int] = []
+        epochs_l: list[int] = []
+        values_l: list[float] = []
         for (r, net), net_row in self.nets.items():
             if r != run or net_row.get("stage") != stage:
                 continue
@@ -126,28 +145,42 @@ class DashboardView:
             pts = self.curves.get((r, net))
             if h is None or not pts:
                 continue
-            by_hidden.setdefault(h, []).append(pts)
-        top = max((p[-1][0] for curves in by_hidden.values() for p in curves), default=0)
+            hidden_of_net.append(h)
+            starts.append(len(epochs_l))
+            epochs_l.extend(e for e, _ in pts)
+            values_l.extend(v for _, v in pts)
+        if not hidden_of_net:
+            return {"run_id": run, "stage": stage, "hidden": [], "epochs": [], "z": [], "nets": 0}
+        n = len(hidden_of_net)
+        ep = np.asarray(epochs_l, dtype=np.int64)
+        val = np.asarray(values_l, dtype=np.float64)
+        start = np.asarray(starts, dtype=np.int64)
+        end = np.append(start[1:], len(ep))
+        top = int(ep[end - 1].max())
         if top <= 0:
             return {"run_id": run, "stage": stage, "hidden": [], "epochs": [], "z": [], "nets": 0}
         step = max(1, math.ceil(top / SURFACE_BINS))
-        epochs = list(range(0, top + 1, step))
-        if epochs[-1] != top:
-            epochs.append(top)
-        hidden = sorted(by_hidden)
+        cols = list(range(0, top + 1, step))
+        if cols[-1] != top:
+            cols.append(top)
+        edges = np.asarray(cols, dtype=np.int64)
+        # each net's points are one ascending run of a single sorted key: net index, then epoch
+        owner = np.repeat(np.arange(n, dtype=np.int64), end - start)
+        span = int(max(top, int(ep.max())) + 2)
+        keys = owner * span + ep
+        q = (np.arange(n, dtype=np.int64)[:, None] * span + edges[None, :]).ravel()
+        idx = np.searchsorted(keys, q, side="right") - 1
+        ok = (idx >= 0) & (owner[np.clip(idx, 0, None)] == np.repeat(np.arange(n), len(cols)))
+        at = np.where(ok, val[np.clip(idx, 0, None)], np.nan).reshape(n, len(cols))
+        hid = np.asarray(hidden_of_net)
+        hidden = sorted(set(hidden_of_net))
         z: list[list[float | None]] = []
         for h in hidden:
-            row: list[float | None] = []
-            for e in epochs:
-                vals = []
-                for pts in by_hidden[h]:
-                    i = bisect.bisect_right(pts, (e, math.inf)) - 1
-                    if i >= 0:
-                        vals.append(pts[i][1])
-                row.append(sum(vals) / len(vals) if vals else None)
-            z.append(row)
-        return {"run_id": run, "stage": stage, "hidden": hidden, "epochs": epochs, "z": z,
-                "nets": sum(len(c) for c in by_hidden.values())}
+            block = at[hid == h]
+            counts = (~np.isnan(block)).sum(axis=0)
+            sums = np.nansum(block, axis=0)
+            z.append([float(s / c) if c else None for s, c in zip(sums, counts)])
+        return {"run_id": run, "stage": stage, "hidden": hidden, "epochs": cols, "z": z, "nets": n}
 
 
 class Poller(threading.Thread):
@@ -174,6 +207,13 @@ class Poller(threading.Thread):
                     self.view.take_overview(reply)
                     if full:
                         self.view.take_nets(reply.get("nets") or [])
+                if full:  # this thread alone changes the view: it reads it without the lock
+                    made = DashboardView(nets=self.view.nets, curves=self.view.curves,
+                                         nets_version=self.view.nets_version)
+                    made.surfaces()
+                    with self.lock:
+                        for k, v in made._surfaces.items():
+                            self.view._surfaces.setdefault(k, v)
                 if full:
                     self.full_seconds = took
                     next_full = time.monotonic() + max(2.0 * self.every, 5 * took)
@@ -257,7 +297,7 @@ def make_app(view: DashboardView, lock: threading.Lock, token: str, *, kill: Cal
                     seen = v
                     data = json.dumps({"version": v, "nets_version": nv, "error": poller.error if poller else None})
                     yield f"event: update\ndata: {data}\n\n".encode()
-                await asyncio.sleep(0.2)
+                await asyncio.sleep(0.05)
 
         return StreamingResponse(stream(), media_type="text/event-stream",
                                  headers={"cache-control": "no-cache", "x-accel-buffering": "no"})

@@ -151,12 +151,18 @@ textarea { width: 100%; height: 180px; font: 12px monospace; } .grid { display: 
   }
 
   function refresh(force) {
+    var t0 = performance.now(), b = document.body;
     return getJSON('/api/status').then(function (o) {
       renderOverview(o);
       var work = [];
       if (force || st.netsVersion !== st.seenNets) { st.seenNets = st.netsVersion; work.push(loadNets(), loadSurface(), loadCurve()); }
-      return Promise.all(work);
-    }).then(function () { document.body.setAttribute('data-ready', '1'); document.body.setAttribute('data-updated', String(Date.now())); });
+      return Promise.all(work).then(function () { return work.length; });
+    }).then(function (parts) {
+      // how long this update took, fetched and drawn (what the dashboard's benchmark reads)
+      if (parts) { b.setAttribute('data-refresh-ms', (performance.now() - t0).toFixed(1)); b.setAttribute('data-refreshes', String(Number(b.dataset.refreshes || 0) + 1)); }
+      if (b.dataset.ready !== '1') { b.setAttribute('data-first-ms', performance.now().toFixed(1)); }
+      b.setAttribute('data-ready', '1'); b.setAttribute('data-updated', String(Date.now()));
+    });
   }
 
   var es = new EventSource('/api/events');

@@ -172,8 +172,10 @@ def headline(report: object, run_id: str, html: Path, seconds: float) -> Headlin
 
 def run_demo(quick: bool, runs: Path, out: Path | None = None, workers: int = 2,
              on_update: Callable[[P.StatusReply], None] | None = None,
-             on_started: Callable[[str], None] | None = None) -> Headline:
-    """Run the demo on a local farm and write its report; return the headline figures."""
+             on_started: Callable[[str], None] | None = None, dashboard: str | None = None,
+             on_dashboard: Callable[[str], None] | None = None) -> Headline:
+    """Run the demo on a local farm and write its report; return the headline figures.
+    ``dashboard``: HOST:PORT to serve the dashboard on meanwhile (its address to ``on_dashboard``)."""
     import time
 
     from angel.local import local_farm
@@ -184,10 +186,12 @@ def run_demo(quick: bool, runs: Path, out: Path | None = None, workers: int = 2,
     desc = runs / ("demo-edges.yaml" if quick else "demo-conflicting.yaml")
     desc.write_text(QUICK_DESCRIPTOR if quick else DEMO_DESCRIPTOR)
     t0 = time.perf_counter()
-    with local_farm(runs, workers, data_roots=(runs,)) as farm:
+    with local_farm(runs, workers, data_roots=(runs,), dashboard=dashboard) as farm:
         client = farm.client()
         try:
             farm.wait_for_workers(client)
+            if on_dashboard is not None and farm.dashboard_url:
+                on_dashboard(farm.dashboard_url)
             reply = client.submit(desc)
             if not reply.ok or reply.run_id is None:
                 raise UsageError("the demo descriptor was refused:\n" + "\n".join(reply.errors))

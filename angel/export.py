@@ -443,7 +443,15 @@ def open_model(path: str | Path) -> OpenModel:
             return OpenModel(p, "torchscript", found, module)
         import onnxruntime as ort
 
-        sess = ort.InferenceSession(str(p), providers=["CPUExecutionProvider"])
+        from mammoth_core._numerics import flush_denormals
+
+        opts = ort.SessionOptions()
+        # onnxruntime otherwise turns flush-to-zero off on the thread that makes the session, which
+        # torch's own GEMMs then share: saturated sigmoid nets would train many times slower here
+        # (and denormals are zeros in our nets' arithmetic anyway: mammoth_core._numerics)
+        opts.add_session_config_entry("session.set_denormal_as_zero", "1")
+        sess = ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"])
+        flush_denormals()
         meta = sess.get_modelmeta().custom_metadata_map.get("angel.model")
         return OpenModel(p, "onnx", ModelDesc.model_validate_json(meta) if meta else None, sess)
     except ExportError:

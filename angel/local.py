@@ -17,6 +17,7 @@ import hashlib
 import json
 import logging
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -101,7 +102,8 @@ def stop_router(runs: Path, pid: int | None) -> None:
 def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_ms: int = 3000,
           data_roots: tuple[Path, ...] = (), router_extra: dict[str, object] | None = None,
           coord_extra: dict[str, object] | None = None, modules: bool = True,
-          module_extra: dict[str, dict[str, object]] | None = None, **limits: float) -> None:
+          module_extra: dict[str, dict[str, object]] | None = None, dashboard: str | None = None,
+          **limits: float) -> None:
     """``angel up``: router (unless connecting to a site's routers) + coordinator, until SIGINT/SIGTERM.
 
     ``modules``: start (and restart) the Executor and the NetMaker too (``angel monitor``: not).
@@ -112,7 +114,8 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
     ``router_extra`` / ``coord_extra``: zenoh config entries (TLS, users, access control) for the
     router and for the coordinator's own client session (``angel.security`` builds them);
     ``module_extra``: the NetMaker's and the Executor's, by name (each its own identity; without
-    it, none: the loopback farm).
+    it, none: the loopback farm). ``dashboard``: HOST:PORT to start (and restart) ``angel
+    dashboard`` on too, with a fresh token (its address is in the ready line).
     """
     from angel.coordinator import Coordinator, CoordinatorSettings
 
@@ -143,6 +146,15 @@ def serve(listen: tuple[str, ...], connect: tuple[str, ...], runs: Path, lease_m
                                dict((module_extra or {}).get("executor", {})), halt=stopping),
                    ModuleWatch("netmaker", netmaker_command(endpoints, runs, lease_ms=lease_ms, data_roots=data_roots),
                                dict((module_extra or {}).get("netmaker", {})), halt=stopping)] if modules else []
+        if dashboard is not None:
+            # a token given by whoever started us (angel demo, LocalFarm), else a fresh one
+            token = os.environ.pop("ANGEL_DASHBOARD_TOKEN", "") or secrets.token_urlsafe(18)
+            cmd = [sys.executable, "-m", "angel.cli", "dashboard", "--listen", dashboard,
+                   *sum((["--connect", ep] for ep in endpoints), [])]
+            # the token goes through the environment, not argv (which every user can read in ps)
+            board = ModuleWatch("dashboard", cmd, {}, halt=stopping, env={"ANGEL_DASHBOARD_TOKEN": token})
+            board.url = f"http://{dashboard}/?token={token}"
+            watches.append(board)
         coord = Coordinator(CoordinatorSettings(runs=runs, connect=endpoints, lease_ms=lease_ms, data_roots=data_roots,
                                                 bus_extra=dict(coord_extra or {}), fence=lease.fence,
                                                 **limits))  # type: ignore[arg-type]
@@ -191,7 +203,8 @@ def _say_ready(coord: Coordinator, listen: tuple[str, ...], connect: tuple[str, 
         time.sleep(0.1)
     tls = any(ep.startswith(("tls/", "quic/")) for ep in (*listen, *connect))
     where = f"listening at {', '.join(listen)}" if listen else f"connected to {', '.join(connect)}"
-    mods = "; ".join(f"{w.module} pid {w.proc.pid}" for w in watches if w.proc is not None)
+    mods = "; ".join(f"{w.module} pid {w.proc.pid}" + (f" at {w.url}" if w.url else "")
+                     for w in watches if w.proc is not None)
     ep = (listen or connect or endpoints)[0]
     proto, _, rest = ep.partition("/")
     host, _, port = rest.rpartition(":")
@@ -316,9 +329,10 @@ class ModuleWatch(threading.Thread):
     ``angel up``'s goes; its zenoh config (credentials) reaches it on stdin."""
 
     def __init__(self, name: str, cmd: list[str], extra: dict[str, object],
-                 halt: threading.Event | None = None) -> None:
+                 halt: threading.Event | None = None, env: dict[str, str] | None = None) -> None:
         super().__init__(daemon=True, name=f"{name}-watch")
-        self.module, self.cmd, self.extra = name, cmd, extra
+        self.module, self.cmd, self.extra, self.env = name, cmd, extra, env
+        self.url = ""  # where it serves, for the ready line (the dashboard)
         self.proc: subprocess.Popen[bytes] | None = None
         self.stopping = halt or threading.Event()  # set: angel up is stopping, start nothing more
         self.lock = threading.Lock()
@@ -326,7 +340,8 @@ class ModuleWatch(threading.Thread):
 
     def _spawn(self) -> None:
         # a session of its own, as the router's: a Ctrl-C reaches angel up, which stops it in order
-        proc = subprocess.Popen(self.cmd, stdin=subprocess.PIPE, start_new_session=True)
+        proc = subprocess.Popen(self.cmd, stdin=subprocess.PIPE, start_new_session=True,
+                                env={**os.environ, **self.env} if self.env else None)
         assert proc.stdin is not None
         proc.stdin.write(json.dumps(self.extra).encode())
         proc.stdin.close()
@@ -418,8 +433,10 @@ class LocalFarm:
     def __init__(self, runs: Path, workers: int, endpoint: str | None = None, policy: str = "always",
                  log_dir: Path | None = None, speeds: list[float] | None = None, threads: int | None = None,
                  data_roots: tuple[Path, ...] = (), coordinator_args: tuple[str, ...] = (),
-                 worker_args: tuple[str, ...] = ()) -> None:
+                 worker_args: tuple[str, ...] = (), dashboard: str | None = None) -> None:
         self.runs = runs
+        self.dashboard = dashboard  # HOST:PORT: `angel up --dashboard` there (its address: dashboard_url)
+        self.dashboard_url = ""
         self.coordinator_args = coordinator_args  # extra ``angel up`` options
         self.worker_args = worker_args  # extra ``angel worker`` options, for every worker
         self.endpoint = endpoint or free_endpoint()
@@ -433,18 +450,24 @@ class LocalFarm:
         self.log_dir = log_dir or runs / "logs"
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
 
-    def _spawn(self, name: str, *args: str) -> subprocess.Popen[bytes]:
+    def _spawn(self, name: str, *args: str, env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         with open(self.log_dir / f"{name}.log", "ab") as log:
             p = subprocess.Popen([sys.executable, "-m", "angel.cli", *args], stdout=log, stderr=subprocess.STDOUT,
-                                 start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                                 start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
         self.procs[name] = p
         return p
 
     def start(self) -> None:
         roots = sum((["--data-root", str(r)] for r in self.data_roots), [])
+        board: tuple[str, ...] = ()
+        env = None
+        if self.dashboard is not None:
+            token = secrets.token_urlsafe(18)
+            board, env = ("--dashboard", self.dashboard), {"ANGEL_DASHBOARD_TOKEN": token}
+            self.dashboard_url = f"http://{self.dashboard}/?token={token}"
         self._spawn("coordinator", "up", "--listen", self.endpoint, "--runs", str(self.runs), *roots,
-                    *self.coordinator_args)
+                    *board, *self.coordinator_args, env=env)
         for i in range(self.n_workers):
             args = ["worker", "--connect", self.endpoint, "--id", f"local-{i + 1}", "--policy", self.policy,
                     "--cache-dir", str(self.runs / "worker-cache" / f"local-{i + 1}"), "--threads", str(self.threads)]

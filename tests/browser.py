@@ -52,7 +52,8 @@ class Page:
 
         self.proc = subprocess.Popen([chromium(), *FLAGS, *extra, f"--user-data-dir={profile}",
                                       "--remote-debugging-port=0", "--window-size=1400,1800", "about:blank"],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                     start_new_session=True)  # its helpers are its group: stopped with it
         port = None
         deadline = time.monotonic() + 60
         assert self.proc.stderr is not None
@@ -123,7 +124,10 @@ class Page:
         try:
             self._conn.__exit__(None, None, None)
         finally:
-            self.proc.kill()
+            try:
+                os.killpg(self.proc.pid, 9)  # the browser and every helper process it started
+            except ProcessLookupError:
+                pass
             self.proc.wait(timeout=10)
             if self.proc.stderr is not None:
                 self.proc.stderr.close()

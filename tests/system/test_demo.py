@@ -34,3 +34,8 @@ def test_quick_demo_farms_the_sweep_and_writes_the_report(tmp_path: Path) -> Non
     assert (html.parent / "report.json").exists() and list(html.parent.glob("surface-*.png"))
     # each demo its own folder: the quick one's report is not where the full one's goes
     assert html.parent == (tmp_path / "runs" / "report-quick").resolve()
+    # the dashboard ran beside it (angel up --dashboard): its address, with a token, in the ready line
+    import re
+
+    log = (tmp_path / "runs" / "logs" / "coordinator.log").read_text()
+    assert re.search(r"dashboard pid \d+ at http://127\.0\.0\.1:\d+/\?token=\S+", log), log[-2000:]
