@@ -320,7 +320,10 @@ def test_a_lock_file_deleted_lets_a_second_angel_up_in_and_the_first_steps_down_
     runs, endpoint = tmp_path / "farm", free_endpoint()
     runs.mkdir()
     desc = _descriptor(tmp_path)
-    desc.write_text(desc.read_text().replace("max_epochs: 300", "max_epochs: 4000"))
+    # long enough to be running still when the second takes over (about 6 s after the first net
+    # runs): at 4,000 epochs warm Trainers finished it first in CI, and the second had no open run
+    desc.write_text(desc.read_text().replace("max_epochs: 300", "max_epochs: 40000")
+                    .replace("checkpoint_every: 50", "checkpoint_every: 500"))
     first = _up(runs, endpoint, tmp_path / "first.log")
     second: subprocess.Popen[bytes] | None = None
     worker: subprocess.Popen[bytes] | None = None
