@@ -29,7 +29,7 @@ import re
 import secrets
 import threading
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,6 +42,9 @@ MAX_POINTS = 400  # curve points kept per net (older ones thinned, every other o
 SURFACE_BINS = 40  # epoch columns of a live surface
 _ARCH = re.compile(r"^\d+(?:-\d+)+$")
 _SORTS = ("net_id", "stage", "state", "epoch", "best_test_error", "test_error", "worker", "moves", "updated")
+
+
+OrderKey = tuple[str | None, str, bool, str, str]  # a page's run, sort column, descending, text and state filters
 
 
 def hidden_of(net_id: str) -> int | None:
@@ -60,38 +63,56 @@ class DashboardView:
     max_points: int = MAX_POINTS
     overview: dict[str, Any] = field(default_factory=dict)  # coordinator, runs, workers, modules
     nets: dict[tuple[str, str], dict[str, Any]] = field(default_factory=dict)  # (run, net) -> row
-    curves: dict[tuple[str, str], list[tuple[int, float]]] = field(default_factory=dict)
+    # each net's curve: its epochs and its test errors there, as two lists (cheap to gather)
+    curves: dict[tuple[str, str], tuple[list[int], list[float]]] = field(default_factory=dict)
     version: int = 0  # bumps with every change the page should hear of
     nets_version: int = 0
     _order: dict[tuple[object, ...], list[tuple[str, str]]] = field(default_factory=dict, repr=False)
     _surfaces: dict[tuple[str, str], tuple[int, dict[str, Any]]] = field(default_factory=dict, repr=False)
+    _hidden: dict[str, int | None] = field(default_factory=dict, repr=False)  # net id -> hidden units
+    asked: dict[OrderKey, None] = field(default_factory=dict, repr=False)  # the orders pages asked for lately
 
-    def take_overview(self, reply: dict[str, Any]) -> None:
+    def take_overview(self, reply: dict[str, Any], *, tell: bool = True) -> None:
         self.overview = {k: reply.get(k) for k in ("coordinator", "runs", "workers", "modules")}
-        self.version += 1
+        if tell:
+            self.tell()
 
-    def take_nets(self, rows: list[dict[str, Any]]) -> None:
+    def take_nets(self, rows: list[dict[str, Any]], *, tell: bool = True) -> None:
         """Every net's row (a full status): rows replace what was there; a new (epoch, test error)
-        is a point of the net's curve."""
+        is a point of the net's curve. ``tell``: the page hears of it now (else at :meth:`tell`)."""
+        nets, curves, cap = self.nets, self.curves, self.max_points
         for r in rows:
-            key = (str(r["run_id"]), str(r["net_id"]))
-            self.nets[key] = r
+            key = (r["run_id"], r["net_id"])
+            nets[key] = r
             e, err = r.get("epoch"), r.get("test_error")
-            if isinstance(e, int) and isinstance(err, (int, float)) and math.isfinite(err):
-                pts = self.curves.setdefault(key, [])
-                if not pts or e > pts[-1][0]:
-                    pts.append((e, float(err)))
-                    if len(pts) > self.max_points:
-                        del pts[1:-1:2]  # thin the middle: the first and the latest stay
+            if type(e) is int and isinstance(err, float) and math.isfinite(err):
+                c = curves.get(key)
+                if c is None:
+                    curves[key] = ([e], [err])
+                elif e > c[0][-1]:
+                    c[0].append(e)
+                    c[1].append(err)
+                    if len(c[0]) > cap:  # thin the middle: the first and the latest stay
+                        del c[0][1:-1:2], c[1][1:-1:2]
         self.nets_version += 1
-        self.version += 1
         self._order.clear()
+        if tell:
+            self.tell()
+
+    def tell(self) -> None:
+        """Let the page know something changed (the event stream sends an update)."""
+        self.version += 1
 
     def page(self, run: str | None = None, offset: int = 0, limit: int = 100, sort: str = "updated",
              desc: bool = True, text: str = "", state: str = "") -> dict[str, Any]:
         """A page of net rows, sorted and filtered (``text``: in the id or stage; ``state``)."""
         sort = sort if sort in _SORTS else "updated"
-        key = (run, sort, desc, text, state, self.nets_version)
+        asked: OrderKey = (run, sort, desc, text, state)
+        key = (*asked, self.nets_version)
+        self.asked.pop(asked, None)
+        self.asked[asked] = None  # most recent last: the poller sorts these ahead of the next request
+        while len(self.asked) > 8:
+            self.asked.pop(next(iter(self.asked)))
         order = self._order.get(key)
         if order is None:
             want = text.lower()
@@ -111,8 +132,8 @@ class DashboardView:
                 "rows": [self.nets[k] for k in order[offset : offset + limit]]}
 
     def curve(self, run: str, net: str) -> dict[str, Any]:
-        pts = self.curves.get((run, net), [])
-        return {"run_id": run, "net_id": net, "epochs": [e for e, _ in pts], "test_error": [v for _, v in pts]}
+        epochs, errors = self.curves.get((run, net), ([], []))
+        return {"run_id": run, "net_id": net, "epochs": list(epochs), "test_error": list(errors)}
 
     def surface(self, run: str, stage: str) -> dict[str, Any]:
         """Mean test error over hidden units x epochs of a stage's nets, as their curves have
@@ -125,11 +146,14 @@ class DashboardView:
             self._surfaces[run, stage] = got
         return got[1]
 
-    def surfaces(self) -> None:
-        """Make every run's stages' surfaces now (the poller, after a full status: the page's
-        requests then find them made)."""
+    def surfaces(self, orders: Sequence[OrderKey] = ()) -> None:
+        """Make every run's stages' surfaces now, and the nets' orders in ``orders`` (the pages'
+        recent requests): the poller, after a full status, so that the page's requests find them
+        made."""
         for run, stage in {(k[0], str(r.get("stage"))) for k, r in self.nets.items()}:
             self.surface(run, stage)
+        for o in orders:
+            self.page(o[0], 0, 1, o[1], o[2], o[3], o[4])
 
     def _surface(self, run: str, stage: str) -> dict[str, Any]:
         import numpy as np
@@ -138,17 +162,19 @@ class DashboardView:
         starts: list[int] = []
         epochs_l: list[int] = []
         values_l: list[float] = []
-        for (r, net), net_row in self.nets.items():
-            if r != run or net_row.get("stage") != stage:
+        known = self._hidden
+        for key, net_row in self.nets.items():
+            if key[0] != run or net_row.get("stage") != stage:
                 continue
-            h = hidden_of(net)
-            pts = self.curves.get((r, net))
-            if h is None or not pts:
+            net = key[1]
+            h = known[net] if net in known else known.setdefault(net, hidden_of(net))
+            c = self.curves.get(key)
+            if h is None or c is None:
                 continue
             hidden_of_net.append(h)
             starts.append(len(epochs_l))
-            epochs_l.extend(e for e, _ in pts)
-            values_l.extend(v for _, v in pts)
+            epochs_l += c[0]
+            values_l += c[1]
         if not hidden_of_net:
             return {"run_id": run, "stage": stage, "hidden": [], "epochs": [], "z": [], "nets": 0}
         n = len(hidden_of_net)
@@ -204,16 +230,25 @@ class Poller(threading.Thread):
                 reply = self.ask(full)
                 took = time.monotonic() - t0
                 with self.lock:
-                    self.view.take_overview(reply)
+                    self.view.take_overview(reply, tell=not full)
                     if full:
-                        self.view.take_nets(reply.get("nets") or [])
+                        self.view.take_nets(reply.get("nets") or [], tell=False)
                 if full:  # this thread alone changes the view: it reads it without the lock
+                    with self.lock:
+                        orders = list(self.view.asked)
                     made = DashboardView(nets=self.view.nets, curves=self.view.curves,
-                                         nets_version=self.view.nets_version)
-                    made.surfaces()
+                                         nets_version=self.view.nets_version, _hidden=self.view._hidden)
+                    made.surfaces(orders)
                     with self.lock:
                         for k, v in made._surfaces.items():
-                            self.view._surfaces.setdefault(k, v)
+                            had = self.view._surfaces.get(k)
+                            if had is None or had[0] < v[0]:  # not one a request made older
+                                self.view._surfaces[k] = v
+                        for k2, o in made._order.items():
+                            self.view._order.setdefault(k2, o)
+                        # the page hears of it once its surfaces are made: its requests then find
+                        # this thread asleep, not holding the interpreter for them
+                        self.view.tell()
                 if full:
                     self.full_seconds = took
                     next_full = time.monotonic() + max(2.0 * self.every, 5 * took)
@@ -381,8 +416,10 @@ def serve(connect: tuple[str, ...], listen: str = "127.0.0.1:8470", *, extra: di
     base = (base_dir or Path.cwd()).resolve()
 
     def ask(nets: bool) -> dict[str, Any]:
+        import pydantic_core
+
         raw = client._rpc(P.StatusRequest(nets=nets))
-        out: dict[str, Any] = json.loads(raw)
+        out: dict[str, Any] = pydantic_core.from_json(raw)  # twice as fast as json.loads on 50,000 rows
         return out
 
     def submit(text: str, name: str) -> P.SubmitReply:

@@ -18,7 +18,7 @@ tr.sel td { background: #eef5ff; } .bad { color: #c62828; } .ok { color: #1a7f37
 button { font: inherit; padding: 0 6px; } .bar { background: #e8e8e8; width: 120px; height: 10px; display: inline-block; }
 .bar > span { background: #3b7ddd; height: 10px; display: block; } #notice { min-height: 1.4em; }
 textarea { width: 100%; height: 180px; font: 12px monospace; } .grid { display: grid; grid-template-columns: 1fr 1fr; gap: 12px; }
-.plot { width: 100%; height: 380px; } .scroll { overflow-x: auto; }
+.plot { width: 100%; height: 380px; contain: strict; } .scroll { overflow-x: auto; contain: content; }
 </style></head>
 <body data-ready="0">
 <h1>ANGEL <span class="muted" id="coordinator"></span></h1>
@@ -42,14 +42,13 @@ textarea { width: 100%; height: 180px; font: 12px monospace; } .grid { display: 
 <tbody></tbody></table></div>
 <div class="grid"><div><h2>Fitness surface <select id="stage"></select></h2><div id="surface" class="plot"></div></div>
 <div><h2>Curve <span class="muted" id="curve-net"></span></h2><div id="curve" class="plot"></div></div></div>
-<h2>Workers</h2><div class="scroll"><table id="workers"><thead><tr><th>Worker</th><th>Host</th><th>Speed (M WA/s)</th>
+<h2>Workers <span class="muted" id="workers-more"></span></h2><div class="scroll"><table id="workers"><thead><tr><th>Worker</th><th>Host</th><th>Speed (M WA/s)</th>
 <th>Available</th><th>Why</th><th>Slots</th><th>Threads</th><th>Jobs</th><th>Devices</th></tr></thead><tbody></tbody></table></div>
 <h2>Submit a search</h2>
 <div>File name <input id="filename" value="search.yaml" size="30"> (relative data paths resolve where the dashboard runs)</div>
 <textarea id="descriptor" spellcheck="false" placeholder="name: my-search&#10;data: ...&#10;stages: ..."></textarea>
 <div><button id="submit">Submit</button> <span id="submit-result"></span></div>
 <ul id="submit-errors" class="bad"></ul>
-<script src="/assets/plotly.js"></script>
 <script>
 (function () {
   var params = new URLSearchParams(location.search);
@@ -71,7 +70,10 @@ textarea { width: 100%; height: 180px; font: 12px monospace; } .grid { display: 
     return fetch('/api/' + action, {method: 'POST', headers: {'content-type': 'application/json', 'x-angel-token': token},
       body: JSON.stringify(body)}).then(function (r) { return r.json().then(function (j) { j.status = r.status; return j; }); });
   }
-  function rows(tbody, html) { tbody.innerHTML = html.join(''); }
+  function rows(tbody, html) {  // redrawn only when it changed: a big table's layout is most of an update
+    var text = html.join('');
+    if (tbody.__angelHTML !== text) { tbody.innerHTML = text; tbody.__angelHTML = text; }
+  }
 
   function renderOverview(o) {
     st.overview = o;
@@ -94,7 +96,11 @@ textarea { width: 100%; height: 180px; font: 12px monospace; } .grid { display: 
         '</td><td class="num">' + r.done + '</td><td class="num">' + r.running + '</td><td class="num">' + r.queued +
         '</td><td class="num">' + r.failed + '</td><td>' + esc(r.best || '—') + '</td><td class="num">' + num(r.best_test_error) +
         '</td><td><code>angel report ' + esc(r.run_id) + ' --runs ' + esc(c.runs_dir || 'RUNS') + '</code></td></tr>'; }));
-    rows($('workers').tBodies[0], (o.workers || []).map(function (w) {
+    var workers = (o.workers || []).slice().sort(function (a, b) { return (b.jobs || []).length - (a.jobs || []).length; });
+    var shown = st.allWorkers ? workers : workers.slice(0, 50);
+    $('workers-more').innerHTML = workers.length > shown.length ? ' ' + shown.length + ' of ' + workers.length +
+      ' (busy first) <a href="#" id="all-workers">show all</a>' : '';
+    rows($('workers').tBodies[0], shown.map(function (w) {
       return '<tr><td>' + esc(w.worker_id) + '</td><td>' + esc(w.host) + '</td><td class="num">' + num(w.speed / 1e6, 1) +
         '</td><td class="' + (w.available ? 'ok' : 'bad') + '">' + (w.available ? 'yes' : 'no') + '</td><td>' + esc(w.reason) +
         '</td><td class="num">' + w.slots + '</td><td class="num">' + (w.threads || '—') + '</td><td>' + esc((w.jobs || []).join(', ')) +
@@ -127,16 +133,23 @@ textarea { width: 100%; height: 180px; font: 12px monospace; } .grid { display: 
     var q = '/api/nets?offset=' + st.offset + '&limit=' + st.limit + '&sort=' + st.sort + '&desc=' + (st.desc ? 1 : 0) +
       '&q=' + encodeURIComponent($('filter').value) + '&state=' + encodeURIComponent($('state-filter').value) +
       (st.run ? '&run=' + encodeURIComponent(st.run) : '');
-    return getJSON(q).then(renderNets);
+    var t0 = performance.now();
+    return getJSON(q).then(function (p) {
+      window.__angelTimes.nets_fetch = performance.now() - t0;
+      renderNets(p);
+    });
   }
 
   function loadSurface() {
     if (!st.run || !st.stage || !window.Plotly) { return Promise.resolve(); }
+    var t0 = performance.now();
     return getJSON('/api/surface?run=' + encodeURIComponent(st.run) + '&stage=' + encodeURIComponent(st.stage)).then(function (s) {
-      Plotly.react('surface', [{type: 'heatmap', x: s.epochs, y: s.hidden.map(String), z: s.z, colorscale: 'Viridis',
+      window.__angelTimes.surface_fetch = performance.now() - t0;
+      return Plotly.react('surface', [{type: 'heatmap', x: s.epochs, y: s.hidden.map(String), z: s.z, colorscale: 'Viridis',
         colorbar: {title: {text: 'test error'}}}], {margin: {t: 20, r: 10, b: 40, l: 50}, xaxis: {title: {text: 'epoch'}},
-        yaxis: {title: {text: 'hidden units'}, type: 'category'}}, {displaylogo: false, responsive: true});
-      $('surface').setAttribute('data-nets', s.nets);
+        yaxis: {title: {text: 'hidden units'}, type: 'category'}}, {displaylogo: false, responsive: true}).then(function () {
+        $('surface').setAttribute('data-nets', s.nets);
+      });
     });
   }
 
@@ -150,12 +163,21 @@ textarea { width: 100%; height: 180px; font: 12px monospace; } .grid { display: 
     });
   }
 
+  function timed(name, promise) {
+    var t = performance.now();
+    return promise.then(function (x) { window.__angelTimes[name] = performance.now() - t; return x; });
+  }
+  window.__angelTimes = {};
   function refresh(force) {
     var t0 = performance.now(), b = document.body;
-    return getJSON('/api/status').then(function (o) {
+    return timed('status', getJSON('/api/status')).then(function (o) {
+      var t = performance.now();
       renderOverview(o);
+      window.__angelTimes.overview = performance.now() - t;
       var work = [];
-      if (force || st.netsVersion !== st.seenNets) { st.seenNets = st.netsVersion; work.push(loadNets(), loadSurface(), loadCurve()); }
+      if (force || st.netsVersion !== st.seenNets) {
+        st.seenNets = st.netsVersion; work.push(timed('nets', loadNets()), timed('surface', loadSurface()), timed('curve', loadCurve()));
+      }
       return Promise.all(work).then(function () { return work.length; });
     }).then(function (parts) {
       // how long this update took, fetched and drawn (what the dashboard's benchmark reads)
@@ -171,6 +193,7 @@ textarea { width: 100%; height: 180px; font: 12px monospace; } .grid { display: 
   document.addEventListener('click', function (e) {
     var t = e.target;
     if (t.dataset.pick) { e.preventDefault(); st.run = t.dataset.pick; st.offset = 0; st.stage = null; refresh(true); }
+    else if (t.id === 'all-workers') { e.preventDefault(); st.allWorkers = true; refresh(false); }
     else if (t.dataset.curve) { e.preventDefault(); st.net = t.dataset.curve; loadCurve(); }
     else if (t.dataset.sort) { st.desc = st.sort === t.dataset.sort ? !st.desc : true; st.sort = t.dataset.sort; st.offset = 0; loadNets(); }
     else if (t.dataset.kill || t.dataset.restart) {
@@ -195,6 +218,11 @@ textarea { width: 100%; height: 180px; font: 12px monospace; } .grid { display: 
   };
   if (!token) { notice('read-only: open the address the dashboard printed (with its token) to kill, restart and submit', false); }
   refresh(true);
+  // plotly.js (4.8 MB) after the tables: the page shows its data first, then draws its plots
+  var plotly = document.createElement('script');
+  plotly.src = '/assets/plotly.js';
+  plotly.onload = function () { loadSurface(); loadCurve(); document.body.setAttribute('data-plots', '1'); };
+  document.body.appendChild(plotly);
 })();
 </script>
 </body></html>

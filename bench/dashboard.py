@@ -11,8 +11,9 @@ page, making the surfaces) and the page's (fetching and drawing), on one machine
 Monitor spends making a full status for 50,000 nets (about 1 s, bench/fleet.py) is apart from
 it: the page never waits for it (the poller does, in the background).
 
-* first load: from navigation to the page showing its first data (runs, nets page, surface):
-  ``performance.now()`` when it first sets ``data-ready``;
+* first load: from navigation to the page showing its first data (modules, runs, workers, the
+  first page of nets): ``performance.now()`` when it first sets ``data-ready``; and to its plots
+  drawn too (plotly.js, 4.8 MB, loads after the tables): ``data-plots``;
 * update: each refresh after a pushed event (status, the nets page, the surface, drawn),
   ``data-refresh-ms``, over ``--updates`` of them; the median and the worst.
 
@@ -34,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
+WORKERS = 500  # the simulated fleet bench/fleet.py runs
 sys.path.insert(0, str(REPO))
 
 
@@ -60,7 +62,7 @@ def _snapshots(nets: int, count: int) -> list[bytes]:
                       "best_test_error": 5.0, "created": now, "work_done": epoch, "work_planned": 10_000,
                       "stages": {"s": [epoch, 10_000]}}],
             "workers": [{"worker_id": f"w{i}", "host": "bench", "speed": 1e7, "available": True, "action": "run",
-                         "reason": "", "slots": 1, "jobs": [], "seen": now} for i in range(500)],
+                         "reason": "", "slots": 1, "jobs": [], "seen": now} for i in range(WORKERS)],
             "modules": [], "nets": rows}).encode())
     return out
 
@@ -79,7 +81,9 @@ def measure(nets: int, updates: int) -> dict[str, float]:
     def ask(full: bool) -> dict[str, Any]:
         k = min(next(feed) // 1, len(snaps) - 1) if full else state["k"]
         state["k"] = k
-        out: dict[str, Any] = json.loads(snaps[k] if full else light[k])
+        import pydantic_core
+
+        out: dict[str, Any] = pydantic_core.from_json(snaps[k] if full else light[k])  # as angel.dashboard.serve
         return out
 
     view, lock = DashboardView(), threading.Lock()
@@ -96,7 +100,7 @@ def measure(nets: int, updates: int) -> dict[str, float]:
     while not server.started:
         time.sleep(0.05)
     poller.start()
-    while view.nets_version < 1:  # the first full status is in, as a dashboard that has been up a moment
+    while not view._surfaces:  # the first full status is in and its surfaces made: a dashboard up a moment
         time.sleep(0.05)
     with tempfile.TemporaryDirectory() as tmp:
         page = Page(Path(tmp) / "profile", "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
@@ -104,14 +108,17 @@ def measure(nets: int, updates: int) -> dict[str, float]:
         try:
             page.goto(f"http://127.0.0.1:{port}/")
             first = float(page.wait("document.body && document.body.dataset.firstMs", timeout=60))
+            plots = float(page.wait("document.body.dataset.plots === '1' && performance.now()", timeout=60))
             seen = int(page.eval("Number(document.body.dataset.refreshes || 0)"))
             times: list[float] = []
+            parts: list[dict[str, float]] = []  # each update's steps: status, overview drawn, nets, surface
             deadline = time.monotonic() + 30 * updates
             while len(times) < updates and time.monotonic() < deadline:
                 got = int(page.eval("Number(document.body.dataset.refreshes || 0)"))
                 if got > seen:
                     seen = got
                     times.append(float(page.eval("document.body.dataset.refreshMs")))
+                    parts.append(json.loads(page.eval("JSON.stringify(window.__angelTimes)")))
                 time.sleep(0.02)
             errors = list(page.errors)
         finally:
@@ -120,7 +127,10 @@ def measure(nets: int, updates: int) -> dict[str, float]:
             server.should_exit = True
     if errors:
         raise SystemExit(f"the page raised: {errors[:3]}")
-    return {"nets": float(len(view.nets)), "first_load_ms": first, "updates": float(len(times)),
+    steps = {k: statistics.median(p.get(k, math.nan) for p in parts) for k in ("status", "overview", "nets_fetch", "nets", "surface_fetch", "surface")} \
+        if parts else {}
+    return {"nets": float(len(view.nets)), "first_load_ms": first, "plots_drawn_ms": plots, "updates": float(len(times)),
+            **{f"update_{k}_median_ms": v for k, v in steps.items()},
             "update_median_ms": statistics.median(times) if times else math.nan,
             "update_max_ms": max(times) if times else math.nan, "full_status_parse_s": poller.full_seconds}
 
@@ -140,9 +150,12 @@ def main() -> None:
         print(json.dumps(out))
         return
     for name, r in (("baseline", base), ("big", big)):
-        print(f"{int(r['nets']):>7,} nets: first load {r['first_load_ms']:7.1f} ms; updates ({int(r['updates'])}): median "
+        print(f"{int(r['nets']):>7,} nets: first load {r['first_load_ms']:7.1f} ms (plots by {r['plots_drawn_ms']:.0f} ms); updates ({int(r['updates'])}): median "
               f"{r['update_median_ms']:6.1f} ms, worst {r['update_max_ms']:6.1f} ms; the dashboard parsed a full "
               f"status in {r['full_status_parse_s']:.2f} s")
+        print("          update steps (median ms): " + ", ".join(f"{k[7:-10]} {v:.0f}" for k, v in r.items()
+                                                          if k.startswith("update_") and k.endswith("_median_ms")
+                                                          and k != "update_median_ms"))
     print(f"ratios, {int(big['nets']):,} / {int(base['nets']):,} nets: first load {out['first_load_ratio']:.2f}x, "
           f"update {out['update_ratio']:.2f}x")
 

@@ -159,7 +159,8 @@ def test_the_page_submits_shows_errors_grows_its_surface_and_kills(dash: tuple[L
     try:
         page.goto(f"{d.url}?token={TOKEN}")
         page.wait("document.body.dataset.ready === '1'", what="the page's first load")
-        assert page.eval("typeof Plotly") == "object"  # served by the dashboard itself
+        page.wait("document.body.dataset.plots === '1'", what="plotly.js, served by the dashboard itself")
+        assert page.eval("typeof Plotly") == "object"
         page.eval(f"document.getElementById('descriptor').value = {json.dumps(BAD)}; "
                   "document.getElementById('submit').click(); true")
         errors = page.wait("document.getElementById('submit-errors').textContent", what="the descriptor's error")
