@@ -270,6 +270,7 @@ def make_app(view: DashboardView, lock: threading.Lock, token: str, *, kill: Cal
     from starlette.applications import Starlette
     from starlette.requests import Request
     from starlette.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
+    from starlette.concurrency import run_in_threadpool
     from starlette.routing import Route
 
     from angel.dashboard_page import PAGE
@@ -351,16 +352,17 @@ def make_app(view: DashboardView, lock: threading.Lock, token: str, *, kill: Cal
                 if not isinstance(net, str) or not net:
                     return _json({"ok": False, "message": "name a net"}, 400)
                 run = body.get("run") if isinstance(body.get("run"), str) else None
-                reply = (kill if action == "kill" else restart)(net, run)
+                # a request to the Monitor waits for its answer: on a thread, not the page's event loop
+                reply = await run_in_threadpool(kill if action == "kill" else restart, net, run)
                 return _json({"ok": bool(reply.ok), "message": str(getattr(reply, "message", ""))},
                              200 if reply.ok else 409)
             text, name = body.get("descriptor"), body.get("filename") or "dashboard.yaml"
             if not isinstance(text, str) or not isinstance(name, str):
                 return _json({"ok": False, "errors": ["send the descriptor's text"]}, 400)
-            problems = _check(text, name)
+            problems = await run_in_threadpool(_check, text, name)
             if problems:
                 return _json({"ok": False, "errors": problems}, 422)
-            reply = submit(text, name)
+            reply = await run_in_threadpool(submit, text, name)
             if not reply.ok:
                 return _json({"ok": False, "errors": [{"message": e} for e in reply.errors]}, 422)
             return _json({"ok": True, "run_id": reply.run_id})
