@@ -155,14 +155,19 @@ def _endpoints(connect: list[str] | None, sec=None) -> tuple[str, ...]:  # type:
     return secure_endpoints(eps, sec)
 
 
+def _operator_extra(sec) -> dict[str, object]:  # type: ignore[no-untyped-def]
+    """The zenoh config of a client acting as an operator (none for plain loopback)."""
+    if sec is None:
+        return {}
+    from angel.security import client_config
+
+    return client_config(sec, "operator")
+
+
 def _client(connect: list[str] | None, timeout: float = 10.0, sec=None):  # type: ignore[no-untyped-def]
     from angel.client import Client
 
-    extra: dict[str, object] = {}
-    if sec is not None:
-        from angel.security import client_config
-
-        extra = client_config(sec, "operator")
+    extra = _operator_extra(sec)
     try:
         return Client(_endpoints(connect, sec), timeout=timeout, extra=extra, connect_timeout=_GLOBAL["connect_timeout"])
     except AngelError as e:

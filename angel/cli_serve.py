@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Annotated, Literal
 import typer
 
 from angel.cli_common import (Connect, LogFile, LogJson, LogLevel, PasswordFile, SecurityFile, Tls, User, _endpoints,
-                              _fail, _logging, _security)
+                              _fail, _logging, _operator_extra, _security)
 from angel.exceptions import AngelError
 from mammoth_core.atomic import atomic_write
 
@@ -369,11 +369,7 @@ def dashboard_command(
         typer.echo(f"warning: --listen {listen}: the dashboard is reachable from other machines; its actions need "
                    "its token, but its pages are readable by anyone who can reach it", err=True)
     sec = _security(tls, security, user, password_file)
-    extra: dict[str, object] = {}
-    if sec is not None:
-        from angel.security import client_config
-
-        extra = client_config(sec, "operator")
+    extra = _operator_extra(sec)
 
     def ready(s: Served) -> None:
         typer.echo(f"angel dashboard ready: {s.url}?token={s.token}  (the token lets the page kill, restart and "

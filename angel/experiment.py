@@ -601,25 +601,6 @@ class Driver:
         return {"kind": self.kind, "label": self.label, "connections": self.connections, "path": self.path}
 
 
-def _is_exported(path: str | os.PathLike[str]) -> bool:
-    """A model file from ``angel export`` (or any ONNX or TorchScript model), not a checkpoint."""
-    p = Path(path)
-    if p.suffix in (".onnx", ".pt"):
-        return True
-    try:
-        with p.open("rb") as f:
-            head = f.read(8)
-            if head[:2] == b"PK":
-                return True
-            n = int.from_bytes(head, "little")
-            if len(head) < 8 or n > 100_000_000:
-                return False
-            header = json.loads(f.read(n))
-    except (OSError, ValueError):
-        return False
-    return isinstance(header, dict) and "angel.model" in (header.get("__metadata__") or {})
-
-
 def _exported_driver(path: str | os.PathLike[str]) -> Driver:
     from angel.exceptions import AngelError
     from angel.export import open_model
@@ -659,7 +640,9 @@ def load_driver(path: str | os.PathLike[str]) -> Driver:
     layout is the simulator's, or a steering model from ``angel export`` (any format); a
     :class:`CheckpointError` for anything else, saying what it holds."""
     source = str(path)
-    if _is_exported(path):
+    from angel.export import model_format
+
+    if model_format(Path(path)) is not None:  # a file from angel export, not a checkpoint
         return _exported_driver(path)
     _, states, meta = _read(path)
     if "mammoth" in meta:

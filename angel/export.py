@@ -25,6 +25,7 @@ from a run and one read back from safetensors.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import warnings
@@ -46,7 +47,7 @@ from mammoth_core.state import NetState
 from angel._export_modules import Modular, Part, Single
 
 __all__ = ["FORMATS", "MODEL_FORMAT", "ModelDesc", "PartDesc", "LoadedNet", "compose", "load", "export",
-           "open_model", "predict", "ExportError"]
+           "model_format", "open_model", "predict", "ExportError"]
 
 log = logging.getLogger("angel.export")
 
@@ -208,10 +209,8 @@ def _raw_layout(ref: object) -> tuple[InputDesc, ...]:
     elif ref.scenario == "edges":
         from mammoth_core.data.edges import make_edges
 
-        mods = make_edges(2, 2, seed=0).modalities
-        if not mods:
-            ds = make_edges(2, 2, seed=0)
-            mods = (Modality("inputs", ds.n_inputs),)
+        ds = make_edges(2, 2, seed=0)
+        mods = ds.modalities or (Modality("inputs", ds.n_inputs),)
     else:
         from mammoth_core.sim.data import MODALITIES
 
@@ -412,18 +411,39 @@ class OpenModel:
         return None
 
 
+def model_format(path: str | Path) -> Format | None:
+    """What kind of model file ``path`` is, from its name and first bytes: ``onnx``/``torchscript``
+    by suffix or a zip archive, ``safetensors`` only where it holds an ``angel.model`` description
+    (a checkpoint is a safetensors file too, and no model); None for anything else."""
+    p = Path(path)
+    if p.suffix == ".onnx":
+        return "onnx"
+    if p.suffix == ".pt":
+        return "torchscript"
+    try:
+        with p.open("rb") as f:
+            head = f.read(8)
+            if head[:2] == b"PK":  # a TorchScript archive is a zip
+                return "torchscript"
+            n = int.from_bytes(head, "little")  # safetensors: an 8-byte header length, then its JSON
+            if len(head) < 8 or n > min(100_000_000, p.stat().st_size):
+                return None
+            header = json.loads(f.read(n))
+    except (OSError, ValueError):
+        return None
+    meta = header.get("__metadata__") if isinstance(header, dict) else None
+    return "safetensors" if isinstance(meta, dict) and "angel.model" in meta else None
+
+
 def open_model(path: str | Path) -> OpenModel:
     """A model file written by :func:`export` (or any ONNX/TorchScript model of one float input
     ``(batch, inputs)``), ready to run."""
     p = Path(path)
     if not p.is_file():
         raise ExportError(f"no model file {p}")
-    with p.open("rb") as f:
-        head = f.read(9)
-    # safetensors: an 8-byte little-endian header length, then its JSON header
-    safetensors_like = len(head) == 9 and head[8:9] == b"{" and int.from_bytes(head[:8], "little") < p.stat().st_size
+    fmt = model_format(p)
     try:
-        if p.suffix == ".safetensors" or (p.suffix not in (".onnx", ".pt") and safetensors_like):
+        if fmt == "safetensors" or (fmt is None and p.suffix == ".safetensors"):
             from safetensors import safe_open
 
             with safe_open(str(p), framework="pt") as f:
@@ -433,7 +453,7 @@ def open_model(path: str | Path) -> OpenModel:
                 raise ExportError(f"{p}: a safetensors file without an angel.model description")
             desc = ModelDesc.model_validate_json(meta)
             return OpenModel(p, "safetensors", desc, compose(desc, tensors))
-        if head[:2] == b"PK":  # a TorchScript archive is a zip
+        if fmt == "torchscript":
             extra = {"angel.model": ""}
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", DeprecationWarning)
@@ -482,16 +502,3 @@ def predict(model: str | Path | OpenModel, data: str | Path, out: str | Path | N
 
         atomic_write(Path(out), lambda f: np.savez(f, **got))  # type: ignore[arg-type]
     return got
-
-
-def describe(path: str | Path) -> str:
-    """One paragraph on a model file: what it reads, what it is, where it came from."""
-    m = open_model(path)
-    if m.desc is None:
-        return f"{m.path}: a {m.fmt} model made elsewhere (no ANGEL description)"
-    d = m.desc
-    parts = " + ".join(f"{p.name} {'-'.join(map(str, p.layers)) or 'raw'}" for p in d.parts)
-    task = f" -> task {'-'.join(map(str, d.task.layers))}" if d.task is not None else ""
-    inputs = ", ".join(f"{i.name} ({i.width})" for i in d.inputs)
-    return (f"{m.path} ({m.fmt}): net {d.net_id} of run {d.run_id}, stage {d.stage} ({d.kind}); reads {inputs}; "
-            f"{parts}{task}; {d.outputs} outputs; best epoch {d.best_epoch}, best test error {d.best_test_error}")

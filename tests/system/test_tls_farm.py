@@ -26,13 +26,26 @@ def _angel(*args: str, timeout: float = 90) -> subprocess.CompletedProcess[str]:
                           timeout=timeout)
 
 
-def test_a_tls_farm_trains_and_refuses_strangers(tmp_path: Path) -> None:
-    lab, other = tmp_path / "lab", tmp_path / "other-lab"
+def _labs(lab: Path, other: Path) -> None:
+    """This lab (a worker w1 and an operator alice) and another lab (its operator mallory)."""
     for cmd in (["certs", "init", str(lab), "--host", "localhost"], ["certs", "worker", str(lab), "w1"],
                 ["certs", "user", str(lab), "alice"], ["certs", "init", str(other), "--host", "localhost"],
                 ["certs", "user", str(other), "mallory"]):
         out = _angel(*cmd)
         assert out.returncode == 0, out.stderr
+
+
+def _spawn(logs: Path, name: str, *args: str) -> subprocess.Popen[bytes]:
+    """An `angel` verb as a process of its own group, its output in ``logs/<name>.log``."""
+    with open(logs / f"{name}.log", "wb") as f:
+        return subprocess.Popen([sys.executable, "-m", "angel.cli", *args], cwd=REPO, stdout=f,
+                                stderr=subprocess.STDOUT, start_new_session=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def test_a_tls_farm_trains_and_refuses_strangers(tmp_path: Path) -> None:
+    lab, other = tmp_path / "lab", tmp_path / "other-lab"
+    _labs(lab, other)
     port = free_port()
     runs = tmp_path / "runs"
     logs = tmp_path / "logs"
@@ -40,10 +53,7 @@ def test_a_tls_farm_trains_and_refuses_strangers(tmp_path: Path) -> None:
     procs: list[subprocess.Popen[bytes]] = []
 
     def spawn(name: str, *args: str) -> None:
-        with open(logs / f"{name}.log", "wb") as f:
-            procs.append(subprocess.Popen([sys.executable, "-m", "angel.cli", *args], cwd=REPO, stdout=f,
-                                          stderr=subprocess.STDOUT, start_new_session=True,
-                                          env={**os.environ, "PYTHONUNBUFFERED": "1"}))
+        procs.append(_spawn(logs, name, *args))
 
     try:
         spawn("up", "up", "--tls", str(lab), "--listen", f"tls/127.0.0.1:{port}", "--runs", str(runs),
@@ -99,21 +109,14 @@ def test_the_dashboard_acts_under_an_operator_s_identity_over_tls(tmp_path: Path
     import urllib.request
 
     lab, other = tmp_path / "lab", tmp_path / "other-lab"
-    for cmd in (["certs", "init", str(lab), "--host", "localhost"], ["certs", "worker", str(lab), "w1"],
-                ["certs", "user", str(lab), "alice"], ["certs", "init", str(other), "--host", "localhost"],
-                ["certs", "user", str(other), "mallory"]):
-        out = _angel(*cmd)
-        assert out.returncode == 0, out.stderr
+    _labs(lab, other)
     port, web, stranger_web = free_port(), free_port(), free_port()  # the router, the dashboards
     logs = tmp_path / "logs"
     logs.mkdir()
     procs: list[subprocess.Popen[bytes]] = []
 
     def spawn(name: str, *args: str) -> None:
-        with open(logs / f"{name}.log", "wb") as f:
-            procs.append(subprocess.Popen([sys.executable, "-m", "angel.cli", *args], cwd=REPO, stdout=f,
-                                          stderr=subprocess.STDOUT, start_new_session=True,
-                                          env={**os.environ, "PYTHONUNBUFFERED": "1"}))
+        procs.append(_spawn(logs, name, *args))
 
     def get(port_: int, path: str) -> dict:  # type: ignore[type-arg]
         with urllib.request.urlopen(f"http://127.0.0.1:{port_}{path}", timeout=30) as r:
